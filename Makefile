@@ -1,0 +1,38 @@
+# terrashade: `make run` shades the bundled demo DEM, `make test` runs the test suite.
+# Both create .venv on first use and reinstall when pyproject.toml changes.
+PYTHON ?= python3
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+OUT    ?= out
+
+.PHONY: all run test bench lint tables clean
+
+all: test
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e ".[dev]"
+	@touch $@
+
+run: $(STAMP)
+	@mkdir -p $(OUT)
+	$(BIN)/terrashade devices
+	$(BIN)/terrashade shade --demo -o $(OUT)/sierra_svf.tif --product svf
+
+test: $(STAMP)
+	$(BIN)/python -m pytest
+
+bench: $(STAMP)
+	$(BIN)/python tests/benchmarks/bench_sh.py
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/python -m compute.tables --check
+
+tables: $(STAMP)
+	$(BIN)/python -m compute.tables
+
+clean:
+	rm -rf $(VENV) $(OUT) .pytest_cache .ruff_cache .hypothesis

@@ -1,0 +1,543 @@
+"""Horizons of a height field for D azimuths: exact hull sweep and SN08 multi-resolution marching.
+
+Geometry (conventions in ``compute/README.md``): heights in metres, row 0 north, column 0 west.
+Pixel centre (r, c) sits at east ``x = (c − (W−1)/2)·dx[r]`` and north ``y = ys[r]`` metres,
+with ``dx`` the per-row east–west spacing and ``ys`` the per-row northing (relative to the
+centre row), so geographic rasters with per-row geodesic spacing are handled exactly.
+Direction k looks towards compass azimuth ``A_k = 360°·k/D`` clockwise from north, i.e. the
+unit vector ``(east, north) = (sin A_k, cos A_k)`` and SH azimuth ``φ_k = 90° − A_k``.
+
+The result is the horizon slope ``t = tan σ`` per direction and pixel, ``(D, rows, cols)``
+float32; σ is the elevation angle of the horizon, negative when the terrain ahead falls away.
+Pixels with nothing ahead inside the raster get t = 0 (the world beyond the edge is taken as a
+horizontal plane); nodata pixels get NaN and never occlude.
+
+Earth curvature: the height of a point at distance d drops by ``d²/(2 R_eff)`` with
+``R_eff = R_earth / (1 − k)`` (k the refraction coefficient). In the hull sweep this is exact:
+sweep the heights ``h − s²/(2R)`` (s along the line) and add ``s_p/R`` to the slope of p.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+EARTH_RADIUS_M = 6_371_008.8
+"""Mean Earth radius (IUGG), metres."""
+REFRACTION_COEFFICIENT = 0.13
+"""Default atmospheric refraction coefficient k (the geodetic standard for visible light)."""
+MAX_DIRECTIONS = 1024
+
+
+def effective_radius(refraction: float = REFRACTION_COEFFICIENT) -> float:
+    """``R_earth / (1 − k)``: the radius of the curvature that light rays see."""
+    if not 0.0 <= refraction < 1.0:
+        raise ValueError(f"refraction coefficient must be in [0, 1), got {refraction}")
+    return EARTH_RADIUS_M / (1.0 - refraction)
+
+
+def compass_azimuths(directions: int) -> np.ndarray:
+    """Compass azimuths ``2πk/D`` in radians, clockwise from north."""
+    check_directions(directions)
+    return 2.0 * math.pi * np.arange(directions) / directions
+
+
+def sh_azimuths(directions: int) -> np.ndarray:
+    """SH azimuths φ_k = π/2 − A_k (counter-clockwise from east) of the same directions."""
+    return 0.5 * math.pi - compass_azimuths(directions)
+
+
+def check_directions(directions: int) -> None:
+    """Raise ``ValueError`` unless 1 <= directions <= MAX_DIRECTIONS."""
+    if not isinstance(directions, int | np.integer) or not 1 <= directions <= MAX_DIRECTIONS:
+        raise ValueError(f"directions must be an integer in 1..{MAX_DIRECTIONS}, got {directions!r}")
+
+
+@dataclass(frozen=True)
+class Grid:
+    """Metric geometry of a raster: per-row east–west spacing and northing, metres."""
+
+    dx: np.ndarray
+    ys: np.ndarray
+
+    @classmethod
+    def regular(cls, rows: int, dx: float, dy: float | None = None) -> Grid:
+        """A grid of constant spacing (dy defaults to dx)."""
+        dy = dx if dy is None else dy
+        return cls(np.full(rows, float(dx)), ((rows - 1) / 2.0 - np.arange(rows)) * float(dy))
+
+    @classmethod
+    def from_spacing(cls, dx: np.ndarray, dy: np.ndarray) -> Grid:
+        """From per-row ``dx`` and row-to-row ``dy`` (as :class:`tiles.raster.HeightField` holds them)."""
+        dx = np.asarray(dx, dtype=np.float64)
+        dy = np.asarray(dy, dtype=np.float64)
+        y = -np.concatenate([[0.0], np.cumsum(dy[:-1])])
+        return cls(dx, y - 0.5 * (y[0] + y[-1]))
+
+    def check(self, shape: tuple[int, int]) -> None:
+        """Raise ``ValueError`` unless the grid matches ``shape`` and is sane."""
+        rows = shape[0]
+        if self.dx.shape != (rows,) or self.ys.shape != (rows,):
+            raise ValueError(f"grid has {self.dx.shape} spacings for a raster of {rows} rows")
+        if not (np.all(np.isfinite(self.dx)) and np.all(self.dx > 0) and np.all(np.isfinite(self.ys))):
+            raise ValueError("grid spacing must be finite and positive")
+
+    @property
+    def mean_dy(self) -> float:
+        """Mean north–south spacing, metres."""
+        n = len(self.ys)
+        return float((self.ys[0] - self.ys[-1]) / (n - 1)) if n > 1 else float(self.dx[0])
+
+    def positions(self, cols: int) -> tuple[np.ndarray, np.ndarray]:
+        """(x, y) of every pixel centre, metres, shape (rows, cols) each."""
+        c = np.arange(cols) - (cols - 1) / 2.0
+        x = c[None, :] * self.dx[:, None]
+        y = np.broadcast_to(self.ys[:, None], (len(self.ys), cols))
+        return x, y
+
+
+@dataclass(frozen=True)
+class SweepLines:
+    """How one azimuth's lines cover the raster (shared by the numpy reference and the kernel).
+
+    Lines are one pixel apart across the azimuth. Along the major axis (columns if
+    ``major_is_col``) each step moves one pixel; at major index j, line ℓ passes the fractional
+    minor position ``μ = ℓ + base + ioff[j] + frac[j]``, where the DEM's bilinear surface is the
+    linear interpolation of the two pixels at minor indices ``ℓ + base + ioff[j]`` and the next.
+    Each pixel lies between two lines and takes their horizons' linear interpolation.
+    ``forward`` is +1 when increasing j goes towards the azimuth (the sweep starts at j = Lm − 1).
+    """
+
+    major_is_col: bool
+    ioff: np.ndarray
+    frac: np.ndarray
+    base: int
+    n_lines: int
+    forward: int
+    de: float
+    dn: float
+
+
+def sweep_lines(azimuth: float, shape: tuple[int, int], grid: Grid) -> SweepLines:
+    """Lines parallel to the compass ``azimuth`` (radians) through a raster of ``shape``."""
+    rows, cols = shape
+    de, dn = math.sin(azimuth), math.cos(azimuth)
+    vc = de / float(np.mean(grid.dx))  # columns per metre along the ray
+    vr = -dn / grid.mean_dy  # rows per metre (rows grow southwards)
+    major_is_col = abs(vc) >= abs(vr)
+    if major_is_col:
+        lm, ln, slope, fwd = cols, rows, vr / vc, vc
+    else:
+        lm, ln, slope, fwd = rows, cols, vc / vr, vr
+    pos = np.arange(lm) * slope
+    ioff = np.floor(pos + 1e-9).astype(np.int32)
+    frac = np.clip(pos - ioff, 0.0, 1.0).astype(np.float32)
+    frac[frac < 1e-6] = 0.0
+    base = -int(ioff.max()) - 1
+    n_lines = ln + int(ioff.max()) + 1 - int(ioff.min())
+    return SweepLines(major_is_col, ioff, frac, base, n_lines, 1 if fwd > 0 else -1, de, dn)
+
+
+def _line_points(h: np.ndarray, grid: Grid, sl: SweepLines) -> tuple[np.ndarray, np.ndarray]:
+    """Heights and along-azimuth positions ``s`` of every line point, ``(n_lines, Lm)`` each, float64.
+
+    NaN height where the point's taps leave the raster or touch nodata.
+    """
+    rows, cols = h.shape
+    lm, ln = (cols, rows) if sl.major_is_col else (rows, cols)
+    j = np.arange(lm)
+    i0 = np.arange(sl.n_lines)[:, None] + sl.base + sl.ioff[None, :]
+    f = np.broadcast_to(sl.frac.astype(np.float64)[None, :], i0.shape)
+    i1 = i0 + (f > 0)
+    ok = (i0 >= 0) & (i1 <= ln - 1)
+    a = np.clip(i0, 0, ln - 1)
+    b = np.clip(i1, 0, ln - 1)
+    jj = np.broadcast_to(j[None, :], i0.shape)
+    cx = 0.5 * (cols - 1)
+    if sl.major_is_col:
+        ha, hb = h[a, jj], h[b, jj]
+        x = (jj - cx) * ((1 - f) * grid.dx[a] + f * grid.dx[b])
+        y = (1 - f) * grid.ys[a] + f * grid.ys[b]
+    else:
+        ha, hb = h[jj, a], h[jj, b]
+        x = (a + f - cx) * grid.dx[jj]
+        y = grid.ys[jj]
+    hl = np.where(ok, (1 - f) * ha + f * hb, np.nan)
+    return hl, x * sl.de + y * sl.dn
+
+
+def _gather(tl: np.ndarray, sl: SweepLines, shape: tuple[int, int], h: np.ndarray) -> np.ndarray:
+    """Pixel horizons from line-point horizons ``tl (n_lines, Lm)``: linear across the two lines."""
+    rows, cols = shape
+    lm, ln = (cols, rows) if sl.major_is_col else (rows, cols)
+    i = np.arange(ln)[:, None]
+    j = np.arange(lm)[None, :]
+    la = i - sl.base - sl.ioff[None, :]  # line through (or just past) the pixel
+    f = sl.frac.astype(np.float64)[None, :]
+    ta, tb = tl[la, j], tl[la - 1, j]
+    wa = np.where(np.isfinite(ta), 1.0 - f, 0.0)
+    wb = np.where(np.isfinite(tb) & (f > 0), f, 0.0)
+    w = wa + wb
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = np.where(w > 0, (wa * np.nan_to_num(ta) + wb * np.nan_to_num(tb)) / w, 0.0)
+    out = out if sl.major_is_col else out.T
+    return np.where(np.isfinite(h), out, np.nan)
+
+
+def _curvature_inv2r(curvature: bool, refraction: float) -> float:
+    return 0.5 / effective_radius(refraction) if curvature else 0.0
+
+
+def check_height(height: np.ndarray, grid: Grid) -> np.ndarray:
+    """Validate a height raster (2-D, real, some finite values) and its grid; returns float32."""
+    h = np.asarray(height)
+    if h.ndim != 2 or h.shape[0] < 1 or h.shape[1] < 1:
+        raise ValueError(f"height must be a non-empty 2-D raster (rows, cols), got shape {h.shape}")
+    if not np.issubdtype(h.dtype, np.number) or np.iscomplexobj(h):
+        raise ValueError(f"height must hold real numbers, got dtype {h.dtype}")
+    grid.check(h.shape)
+    h32 = np.ascontiguousarray(h, dtype=np.float32)
+    h32[~np.isfinite(h32)] = np.nan
+    return h32
+
+
+def exact_reference(
+    height: np.ndarray,
+    grid: Grid,
+    directions: int = 16,
+    *,
+    curvature: bool = False,
+    refraction: float = REFRACTION_COEFFICIENT,
+) -> np.ndarray:
+    """Exact horizon slopes by the convex-hull line sweep (Timonen & Westerholm 2010), numpy float64.
+
+    All lines of one azimuth advance in lock step (the kernel runs one work-item per line);
+    each point pops the hull vertices that its tangent passes over, reads its horizon from the
+    top of the stack and is pushed. O(1) amortised per pixel and direction, unlimited range.
+    """
+    check_directions(directions)
+    h = check_height(height, grid).astype(np.float64)
+    inv2r = _curvature_inv2r(curvature, refraction)
+    out = np.empty((directions,) + h.shape)
+    for k, az in enumerate(compass_azimuths(directions)):
+        sl = sweep_lines(float(az), h.shape, grid)
+        hl, s_all = _line_points(h, grid, sl)
+        lm = hl.shape[1]
+        lines = np.arange(sl.n_lines)
+        tl = np.full(hl.shape, np.nan)
+        st_s = np.zeros(hl.shape)
+        st_h = np.zeros(hl.shape)
+        sp = np.zeros(sl.n_lines, dtype=np.int64)
+        for step in range(lm):
+            j = lm - 1 - step if sl.forward > 0 else step
+            hp = hl[:, j]
+            li = lines[np.isfinite(hp)]
+            s = s_all[li, j]
+            hh = hp[li] - s * s * inv2r
+            while True:
+                cand = sp[li] >= 2
+                if not cand.any():
+                    break
+                lc = li[cand]
+                top = sp[lc] - 1
+                ts, th = st_s[lc, top], st_h[lc, top]
+                ss, sh_ = st_s[lc, top - 1], st_h[lc, top - 1]
+                pop = (sh_ - hh[cand]) * (ts - s[cand]) >= (th - hh[cand]) * (ss - s[cand])
+                if not pop.any():
+                    break
+                sp[lc[pop]] -= 1
+            has = sp[li] >= 1
+            t = np.zeros(len(li))
+            lh = li[has]
+            top = sp[lh] - 1
+            t[has] = (st_h[lh, top] - hh[has]) / (st_s[lh, top] - s[has]) + 2.0 * inv2r * s[has]
+            tl[li, j] = t
+            st_s[li, sp[li]] = s
+            st_h[li, sp[li]] = hh
+            sp[li] += 1
+        out[k] = _gather(tl, sl, h.shape, h)
+    return out
+
+
+def exact_opencl_buffer(
+    runtime: object,
+    height: np.ndarray,
+    grid: Grid,
+    directions: int = 16,
+    *,
+    curvature: bool = False,
+    refraction: float = REFRACTION_COEFFICIENT,
+    progress: object = None,
+) -> object:
+    """Run ``kernels/horizon.cl:horizon_exact`` for every azimuth; returns the device buffer of
+    slopes, ``(directions, rows, cols)`` float32, left on the device for the products.
+
+    ``progress``, if given, is called with 1 after each azimuth is enqueued and finished.
+    """
+    import pyopencl as cl
+
+    check_directions(directions)
+    h = check_height(height, grid)
+    rows, cols = h.shape
+    rt = runtime
+    ctx, q = rt.context, rt.queue  # type: ignore[attr-defined]
+    kern = rt.kernel("horizon", "horizon_exact")  # type: ignore[attr-defined]
+    mf = cl.mem_flags
+    d_h = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=h)
+    d_dx = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=grid.dx.astype(np.float32))
+    d_ys = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=grid.ys.astype(np.float32))
+    d_out = cl.Buffer(ctx, mf.READ_WRITE, directions * rows * cols * 4)
+    inv2r = np.float32(_curvature_inv2r(curvature, refraction))
+    gather = rt.kernel("horizon", "horizon_gather")  # type: ignore[attr-defined]
+    lines = [sweep_lines(float(az), (rows, cols), grid) for az in compass_azimuths(directions)]
+    scratch = max(sl.n_lines * (cols if sl.major_is_col else rows) for sl in lines)
+    d_stack = cl.Buffer(ctx, mf.READ_WRITE, scratch * 8)
+    d_line_t = cl.Buffer(ctx, mf.READ_WRITE, scratch * 4)
+    gsize = (((cols + 7) // 8) * 8, ((rows + 7) // 8) * 8)
+    for k, sl in enumerate(lines):
+        d_ioff = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=sl.ioff)
+        d_frac = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=sl.frac)
+        kern(
+            q, (sl.n_lines,), rt.serial_local_size(), d_h, d_dx, d_ys, d_ioff, d_frac, d_stack,  # type: ignore[attr-defined]
+            d_line_t, np.int32(rows), np.int32(cols), np.int32(sl.major_is_col), np.int32(sl.base),
+            np.int32(sl.n_lines), np.int32(sl.forward), np.float32(sl.de), np.float32(sl.dn), inv2r,
+        )
+        evt = gather(q, gsize, (8, 8), d_h, d_line_t, d_ioff, d_frac, d_out, np.int32(k), np.int32(rows),
+                     np.int32(cols), np.int32(sl.major_is_col), np.int32(sl.base))
+        if progress is not None:
+            evt.wait()
+            progress(1)  # type: ignore[operator]
+    return d_out
+
+
+def exact_opencl(
+    runtime: object,
+    height: np.ndarray,
+    grid: Grid,
+    directions: int = 16,
+    **kwargs: object,
+) -> np.ndarray:
+    """:func:`exact_reference` on an OpenCL device, float32 ``(directions, rows, cols)``."""
+    import pyopencl as cl
+
+    rows, cols = np.shape(height)
+    d_out = exact_opencl_buffer(runtime, height, grid, directions, **kwargs)  # type: ignore[arg-type]
+    out = np.empty((directions, rows, cols), dtype=np.float32)
+    cl.enqueue_copy(runtime.queue, out, d_out)  # type: ignore[attr-defined]
+    return out
+
+
+# --- SN08 multi-resolution marching -------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class MarchSchedule:
+    """Sample schedule of technique §4.2: ``τ_k = 2^{k/n}`` texels, read at level ``log₂ τ_k − δ``.
+
+    Defaults are the study's recommendation (2 per octave, δ = 2, max pyramid), recalibrated on
+    the real DEMs in compute/README.md.
+    """
+
+    samples_per_octave: int = 2
+    level_offset: float = 3.0
+    pyramid: str = "max"
+    blend_weight: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.samples_per_octave <= 16:
+            raise ValueError(f"samples per octave must be in 1..16, got {self.samples_per_octave}")
+        if not 0.0 <= self.level_offset <= 8.0:
+            raise ValueError(f"level offset must be in [0, 8], got {self.level_offset}")
+
+    def taus(self, radius_px: float) -> np.ndarray:
+        """Sample distances in level-0 texels, 1 .. radius_px."""
+        if not radius_px >= 1.0:
+            raise ValueError(f"the march radius must cover at least one pixel, got {radius_px:.3g} px")
+        k = np.arange(int(math.floor(self.samples_per_octave * math.log2(radius_px) + 1e-9)) + 1)
+        return np.exp2(k / self.samples_per_octave)
+
+    def levels(self, taus: np.ndarray, n_levels: int) -> np.ndarray:
+        """Fractional pyramid level of each sample."""
+        return np.clip(np.log2(taus) - self.level_offset, 0.0, n_levels - 1)
+
+
+def _base_spacing(grid: Grid) -> float:
+    return float(min(np.mean(grid.dx), abs(grid.mean_dy)))
+
+
+def _bilinear_nan(level: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """NaN-aware bilinear sample of ``level`` at (col u, row v) texel coordinates; NaN where no tap."""
+    rows, cols = level.shape
+    c0 = np.floor(u).astype(np.int64)
+    r0 = np.floor(v).astype(np.int64)
+    fu, fv = u - c0, v - r0
+    acc = np.zeros(u.shape)
+    wsum = np.zeros(u.shape)
+    for dr, wr in ((0, 1 - fv), (1, fv)):
+        for dc, wc in ((0, 1 - fu), (1, fu)):
+            rr, cc = r0 + dr, c0 + dc
+            inside = (rr >= 0) & (rr < rows) & (cc >= 0) & (cc < cols)
+            val = np.where(inside, level[np.clip(rr, 0, rows - 1), np.clip(cc, 0, cols - 1)], np.nan)
+            w = wr * wc * np.isfinite(val)
+            acc += np.where(w > 0, w * np.nan_to_num(val), 0.0)
+            wsum += w
+    return np.where(wsum > 0, acc / np.maximum(wsum, 1e-30), np.nan)
+
+
+def _trilinear(pyr: list[np.ndarray], col: np.ndarray, row: np.ndarray, lev: float) -> np.ndarray:
+    l0 = int(math.floor(lev))
+    f = lev - l0
+    vals = []
+    for li in (l0, min(l0 + 1, len(pyr) - 1)):
+        s = 2.0**li
+        vals.append(_bilinear_nan(pyr[li], (col + 0.5) / s - 0.5, (row + 0.5) / s - 0.5))
+    a, b = vals
+    if f == 0.0:
+        return a
+    return np.where(np.isnan(a), b, np.where(np.isnan(b), a, (1 - f) * a + f * b))
+
+
+def multires_reference(
+    height: np.ndarray,
+    grid: Grid,
+    directions: int = 16,
+    *,
+    radius_m: float,
+    schedule: MarchSchedule | None = None,
+    curvature: bool = False,
+    refraction: float = REFRACTION_COEFFICIENT,
+) -> np.ndarray:
+    """SN08 multi-resolution horizon slopes out to ``radius_m``, numpy float64 ``(D, rows, cols)``.
+
+    Each sample k reads the pyramid at distance ``τ_k`` (trilinear between levels, NaN-aware
+    bilinear within one); the slope is ``(f_ℓ(x + τ d) − f_0(x) − τ²/(2R)) / τ`` and the horizon
+    its maximum over k (negative values kept; 0 when no sample lies inside the raster).
+    """
+    from .pyramid import build_reference
+
+    check_directions(directions)
+    sched = schedule or MarchSchedule()
+    h = check_height(height, grid).astype(np.float64)
+    rows, cols = h.shape
+    s0 = _base_spacing(grid)
+    taus = sched.taus(radius_m / s0)
+    pyr = build_reference(h, sched.pyramid, sched.blend_weight)
+    levs = sched.levels(taus, len(pyr))
+    inv2r = _curvature_inv2r(curvature, refraction)
+    rr, cc = np.meshgrid(np.arange(rows, dtype=np.float64), np.arange(cols, dtype=np.float64), indexing="ij")
+    dx_row = grid.dx[:, None]
+    dy = abs(grid.mean_dy)
+    out = np.empty((directions, rows, cols))
+    for j, az in enumerate(compass_azimuths(directions)):
+        de, dn = math.sin(az), math.cos(az)
+        best = np.full((rows, cols), -np.inf)
+        for tau, lev in zip(taus, levs, strict=True):
+            dist = tau * s0
+            col = cc + de * dist / dx_row
+            row = rr - dn * dist / dy
+            inside = (col >= -0.5) & (col <= cols - 0.5) & (row >= -0.5) & (row <= rows - 0.5)
+            val = _trilinear(pyr, col, row, float(lev))
+            slope = (val - h - dist * dist * inv2r) / dist
+            ok = inside & np.isfinite(slope)
+            best = np.where(ok, np.maximum(best, slope), best)
+        best[np.isinf(best)] = 0.0
+        best[~np.isfinite(h)] = np.nan
+        out[j] = best
+    return out
+
+
+def multires_opencl_buffer(
+    runtime: object,
+    height: np.ndarray,
+    grid: Grid,
+    directions: int = 16,
+    *,
+    radius_m: float,
+    schedule: MarchSchedule | None = None,
+    curvature: bool = False,
+    refraction: float = REFRACTION_COEFFICIENT,
+    progress: object = None,
+) -> object:
+    """:func:`multires_reference` on the device (``kernels/horizon.cl:horizon_multires``).
+
+    Returns the device buffer of slopes ``(directions, rows, cols)`` float32.
+    """
+    import pyopencl as cl
+
+    from .pyramid import build_opencl, n_levels
+
+    check_directions(directions)
+    sched = schedule or MarchSchedule()
+    h = check_height(height, grid)
+    rows, cols = h.shape
+    rt = runtime
+    ctx, q = rt.context, rt.queue  # type: ignore[attr-defined]
+    mf = cl.mem_flags
+    s0 = _base_spacing(grid)
+    taus = sched.taus(radius_m / s0)
+    nl = n_levels(h.shape)
+    levs = sched.levels(taus, nl)
+    d_h = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=h)
+    d_pyr, lay = build_opencl(rt, d_h, h.shape, nl, sched.pyramid, sched.blend_weight)
+    lay_arr = np.array(lay, dtype=np.int32).reshape(-1)
+    sample = np.stack([taus * s0, levs]).T.astype(np.float32).reshape(-1)  # (dist_m, level) per sample
+    bufs = [cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=a) for a in
+            (lay_arr, sample, grid.dx.astype(np.float32))]
+    d_out = cl.Buffer(ctx, mf.READ_WRITE, directions * rows * cols * 4)
+    dense = bool(np.all(np.isfinite(h)))
+    kern = rt.kernel("horizon", "horizon_multires", {"HAS_NODATA": 0 if dense else 1})  # type: ignore[attr-defined]
+    local = (16, 4) if rt.is_cpu else None  # type: ignore[attr-defined]  # measured best on PoCL
+    gsize = (((cols + 15) // 16) * 16, ((rows + 3) // 4) * 4)
+    for j, az in enumerate(compass_azimuths(directions)):
+        evt = kern(q, gsize, local, d_pyr, *bufs, d_out, np.int32(j), np.int32(rows), np.int32(cols), np.int32(nl),
+                   np.int32(len(taus)), np.float32(math.sin(az)), np.float32(math.cos(az)),
+                   np.float32(abs(grid.mean_dy)), np.float32(_curvature_inv2r(curvature, refraction)))
+        if progress is not None:
+            evt.wait()
+            progress(1)  # type: ignore[operator]
+    return d_out
+
+
+def lines_brute_force(
+    height: np.ndarray,
+    grid: Grid,
+    directions: int = 16,
+    *,
+    radius_m: float | None = None,
+    curvature: bool = False,
+    refraction: float = REFRACTION_COEFFICIENT,
+) -> np.ndarray:
+    """Ground truth: max slope to *every* point ahead on the same sweep line within ``radius_m``.
+
+    O(N · line length) per direction (vectorised over lines). With ``radius_m=None`` it equals
+    :func:`exact_reference` (the hull sweep only skips points that cannot be the maximum); with
+    a radius it is the exact horizon at that range, the reference for ``multires``.
+    """
+    check_directions(directions)
+    h = check_height(height, grid).astype(np.float64)
+    inv2r = _curvature_inv2r(curvature, refraction)
+    rmax = np.inf if radius_m is None else float(radius_m) * (1 + 1e-9)
+    out = np.empty((directions,) + h.shape)
+    for k, az in enumerate(compass_azimuths(directions)):
+        sl = sweep_lines(float(az), h.shape, grid)
+        hl, sline = _line_points(h, grid, sl)
+        if sl.forward < 0:  # make "ahead" the +j side
+            hl, sline = hl[:, ::-1], sline[:, ::-1]
+        lm = hl.shape[1]
+        best = np.full(hl.shape, -np.inf)
+        for step in range(1, lm):
+            ds = sline[:, step:] - sline[:, :-step]
+            dh = hl[:, step:] - hl[:, :-step] - ds * ds * inv2r
+            with np.errstate(invalid="ignore"):
+                slope = np.where(np.isfinite(dh) & (ds <= rmax), dh / ds, -np.inf)
+            best[:, :-step] = np.maximum(best[:, :-step], slope)
+            if not np.any(ds <= rmax):
+                break
+        best[np.isinf(best)] = 0.0
+        best[~np.isfinite(hl)] = np.nan
+        if sl.forward < 0:
+            best = best[:, ::-1]
+        out[k] = _gather(best, sl, h.shape, h)
+    return out

@@ -1,0 +1,185 @@
+/* Exact horizons by the convex-hull line sweep (Timonen & Westerholm 2010) on the DEM's
+ * bilinear surface; numpy reference: compute/horizon.py:exact_reference (same line layout,
+ * same arithmetic). One work-item per line of one azimuth; the hull stack lives in global
+ * scratch, n_lines x major_len float2 (s, h). The horizon of each line point goes to
+ * line_t (n_lines x major_len); horizon_gather then interpolates it to the pixels. */
+
+__kernel void horizon_exact(__global const float *height, /* rows x cols, NaN = nodata */
+                            __global const float *dx,     /* per-row east-west spacing, m */
+                            __global const float *ys,     /* per-row northing, m */
+                            __global const int *ioff,     /* integer minor offset per major step */
+                            __global const float *frac,   /* fractional minor offset per major step */
+                            __global float2 *stack,       /* n_lines x major_len scratch */
+                            __global float *line_t,       /* n_lines x major_len horizon slopes */
+                            const int rows, const int cols, const int major_is_col,
+                            const int base, const int n_lines, const int forward,
+                            const float de, const float dn, const float inv2r)
+{
+    const int line = get_global_id(0);
+    if (line >= n_lines) return;
+    const int lm = major_is_col ? cols : rows;
+    const int ln = major_is_col ? rows : cols;
+    const float cx = 0.5f * (float)(cols - 1);
+    __global float2 *st = stack + (size_t)line * (size_t)lm;
+    __global float *lt = line_t + (size_t)line * (size_t)lm;
+    int sp = 0;
+    for (int step = 0; step < lm; ++step) {
+        const int j = forward > 0 ? lm - 1 - step : step;
+        const int i0 = line + base + ioff[j];
+        const float f = frac[j];
+        const int i1 = i0 + (f > 0.0f ? 1 : 0);
+        if (i0 < 0 || i1 > ln - 1) { lt[j] = NAN; continue; }
+        float ha, hb, x, y;
+        if (major_is_col) {
+            ha = height[(size_t)i0 * cols + j];
+            hb = height[(size_t)i1 * cols + j];
+            x = ((float)j - cx) * ((1.0f - f) * dx[i0] + f * dx[i1]);
+            y = (1.0f - f) * ys[i0] + f * ys[i1];
+        } else {
+            ha = height[(size_t)j * cols + i0];
+            hb = height[(size_t)j * cols + i1];
+            x = ((float)i0 + f - cx) * dx[j];
+            y = ys[j];
+        }
+        const float hp = (1.0f - f) * ha + f * hb;
+        if (isnan(hp)) { lt[j] = NAN; continue; }
+        const float s = x * de + y * dn;
+        const float hh = hp - s * s * inv2r;
+        while (sp >= 2) {
+            const float2 top = st[sp - 1];
+            const float2 sec = st[sp - 2];
+            if ((sec.y - hh) * (top.x - s) >= (top.y - hh) * (sec.x - s)) --sp;
+            else break;
+        }
+        float t = 0.0f;
+        if (sp >= 1) {
+            const float2 top = st[sp - 1];
+            t = (top.y - hh) / (top.x - s) + 2.0f * inv2r * s;
+        }
+        lt[j] = t;
+        st[sp++] = (float2)(s, hh);
+    }
+}
+
+/* Pixel horizons from the two lines around each pixel (numpy: horizon.py:_gather). */
+__kernel void horizon_gather(__global const float *height, __global const float *line_t,
+                             __global const int *ioff, __global const float *frac,
+                             __global float *slopes, const int dir, const int rows, const int cols,
+                             const int major_is_col, const int base)
+{
+    const int c = get_global_id(0), r = get_global_id(1);
+    if (c >= cols || r >= rows) return;
+    const size_t idx = (size_t)r * (size_t)cols + (size_t)c;
+    __global float *out = slopes + (size_t)dir * (size_t)rows * (size_t)cols;
+    if (isnan(height[idx])) { out[idx] = NAN; return; }
+    const int lm = major_is_col ? cols : rows;
+    const int j = major_is_col ? c : r;
+    const int i = major_is_col ? r : c;
+    const int la = i - base - ioff[j];
+    const float f = frac[j];
+    const float ta = line_t[(size_t)la * lm + j];
+    const float tb = line_t[(size_t)(la - 1) * lm + j];
+    const float wa = isnan(ta) ? 0.0f : 1.0f - f;
+    const float wb = (isnan(tb) || f <= 0.0f) ? 0.0f : f;
+    const float w = wa + wb;
+    out[idx] = w > 0.0f ? ((wa > 0.0f ? wa * ta : 0.0f) + (wb > 0.0f ? wb * tb : 0.0f)) / w : 0.0f;
+}
+
+/* NaN-aware bilinear sample of pyramid level `lev` at texel coordinates (u, v);
+ * returns NAN when no tap is valid. lay: (offset, rows, cols) per level. */
+inline float pyr_bilinear(__global const float *pyr, __global const int *lay, const int lev,
+                          const float u, const float v)
+{
+    const int off = lay[3 * lev], rows = lay[3 * lev + 1], cols = lay[3 * lev + 2];
+    const float fu0 = floor(u), fv0 = floor(v);
+    const int c0 = (int)fu0, r0 = (int)fv0;
+    const float fu = u - fu0, fv = v - fv0;
+    float acc = 0.0f, wsum = 0.0f;
+    for (int dr = 0; dr < 2; ++dr) {
+        const int rr = r0 + dr;
+        const float wr = dr ? fv : 1.0f - fv;
+        for (int dc = 0; dc < 2; ++dc) {
+            const int cc = c0 + dc;
+            const float w = wr * (dc ? fu : 1.0f - fu);
+            if (rr < 0 || rr >= rows || cc < 0 || cc >= cols || w <= 0.0f) continue;
+            const float val = pyr[off + rr * cols + cc];
+            if (isnan(val)) continue;
+            acc += w * val;
+            wsum += w;
+        }
+    }
+    return wsum > 0.0f ? acc / wsum : NAN;
+}
+
+#ifndef HAS_NODATA
+#define HAS_NODATA 1
+#endif
+
+/* Bilinear sample with clamp-to-edge taps, for rasters without nodata. Inside the raster's
+ * half-pixel border this equals the reference's exclude-and-renormalise of outside taps. */
+inline float pyr_bilinear_dense(__global const float *pyr, __global const int *lay, const int lev,
+                                const float u, const float v)
+{
+    const int off = lay[3 * lev], rows = lay[3 * lev + 1], cols = lay[3 * lev + 2];
+    const float uc = clamp(u, 0.0f, (float)(cols - 1)), vc = clamp(v, 0.0f, (float)(rows - 1));
+    const float fu0 = floor(uc), fv0 = floor(vc);
+    const int c0 = (int)fu0, r0 = (int)fv0;
+    const int c1 = min(c0 + 1, cols - 1), r1 = min(r0 + 1, rows - 1);
+    const float fu = uc - fu0, fv = vc - fv0;
+    __global const float *p = pyr + off;
+    const float top = mix(p[r0 * cols + c0], p[r0 * cols + c1], fu);
+    const float bot = mix(p[r1 * cols + c0], p[r1 * cols + c1], fu);
+    return mix(top, bot, fv);
+}
+
+/* SN08 multi-resolution march for one azimuth (numpy reference: horizon.py:multires_reference).
+ * samples: (distance m, fractional level) per sample. One work-item per pixel. Built with
+ * HAS_NODATA=0 for rasters without nodata: uniform control flow, no NaN tests. */
+#ifndef N_SAMPLES
+#define N_SAMPLES n_samples
+#endif
+
+__kernel void horizon_multires(__global const float *pyr, __global const int *lay,
+                               __constant const float *samples, __global const float *dx,
+                               __global float *slopes, const int dir, const int rows, const int cols,
+                               const int n_levels, const int n_samples, const float de, const float dn,
+                               const float dy, const float inv2r)
+{
+    const int c = get_global_id(0), r = get_global_id(1);
+    if (c >= cols || r >= rows) return;
+    const size_t idx = (size_t)r * (size_t)cols + (size_t)c;
+    __global float *out = slopes + (size_t)dir * (size_t)rows * (size_t)cols;
+    const float hp = pyr[idx];
+#if HAS_NODATA
+    if (isnan(hp)) { out[idx] = NAN; return; }
+#endif
+    const float sx = de / dx[r], sy = -dn / dy;
+    const float none = -3.0e38f;
+    float best = none;
+    for (int k = 0; k < N_SAMPLES; ++k) {
+        const float dist = samples[2 * k], lev = samples[2 * k + 1];
+        const float col = (float)c + sx * dist, row = (float)r + sy * dist;
+        const int inside = col >= -0.5f && col <= (float)cols - 0.5f && row >= -0.5f && row <= (float)rows - 0.5f;
+        const int l0 = (int)floor(lev);
+        const int l1 = min(l0 + 1, n_levels - 1);
+        const float f = lev - (float)l0;
+        const float s0 = 1.0f / (float)(1 << l0), s1 = 1.0f / (float)(1 << l1);
+#if HAS_NODATA
+        if (!inside) continue;
+        const float a = pyr_bilinear(pyr, lay, l0, (col + 0.5f) * s0 - 0.5f, (row + 0.5f) * s0 - 0.5f);
+        float val = a;
+        if (f > 0.0f) {
+            const float b = pyr_bilinear(pyr, lay, l1, (col + 0.5f) * s1 - 0.5f, (row + 0.5f) * s1 - 0.5f);
+            val = isnan(a) ? b : (isnan(b) ? a : (1.0f - f) * a + f * b);
+        }
+        if (isnan(val)) continue;
+#else
+        float val = pyr_bilinear_dense(pyr, lay, l0, (col + 0.5f) * s0 - 0.5f, (row + 0.5f) * s0 - 0.5f);
+        if (f > 0.0f) /* uniform across work-items: the same sample k */
+            val = mix(val, pyr_bilinear_dense(pyr, lay, l1, (col + 0.5f) * s1 - 0.5f, (row + 0.5f) * s1 - 0.5f), f);
+#endif
+        const float slope = (val - hp - dist * dist * inv2r) / dist;
+        best = inside ? fmax(best, slope) : best;
+    }
+    out[idx] = best == none ? 0.0f : best;
+}

@@ -1,0 +1,166 @@
+"""Terrain products of a height field: the pipeline from heights to svf, ao, horizons and SH visibility.
+
+:func:`shade_terrain` runs on any :class:`compute.backend.Backend`; the numpy backend uses the
+float64 references, the OpenCL backend keeps the slopes on the device between the stages.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import exp as _exp
+from . import horizon as hz
+from . import visibility
+from .horizon import Grid
+
+PRODUCTS = ("svf", "ao", "horizon", "logvis", "vis")
+HORIZON_MODES = ("auto", "exact", "multires")
+VIS_DOMAINS = ("primal", "log")
+
+
+@dataclass(frozen=True)
+class TerrainParams:
+    """Parameters of the height-field stage, range-checked on construction.
+
+    ``radius_m`` limits the horizon search (``multires`` marches to it; ``exact`` is unlimited
+    within the raster and ignores it). ``vis_domain`` chooses how ``vis`` is formed: ``primal``
+    (``UNIT − Σ A_j p``, no exponentiation: terrain without blockers) or ``log``
+    (``sh_exp(logvis)``, the route that composes with blockers).
+    """
+
+    directions: int = 16
+    horizon: str = "auto"
+    radius_m: float | None = None
+    curvature: bool = False
+    refraction: float = hz.REFRACTION_COEFFICIENT
+    eps: float = visibility.EPS_HF
+    vis_domain: str = "primal"
+
+    def __post_init__(self) -> None:
+        hz.check_directions(self.directions)
+        if self.horizon not in HORIZON_MODES:
+            raise ValueError(f"horizon mode must be one of {', '.join(HORIZON_MODES)}, got {self.horizon!r}")
+        if self.radius_m is not None and not (math.isfinite(self.radius_m) and self.radius_m > 0):
+            raise ValueError(f"radius must be a positive number of metres, got {self.radius_m}")
+        hz.effective_radius(self.refraction)
+        if not 0.0 < self.eps < 1.0:
+            raise ValueError(f"eps must be in (0, 1), got {self.eps}")
+        if self.vis_domain not in VIS_DOMAINS:
+            raise ValueError(f"vis domain must be one of {', '.join(VIS_DOMAINS)}, got {self.vis_domain!r}")
+
+
+def band_names(product: str, params: TerrainParams) -> list[str]:
+    """Band descriptions of a product's raster."""
+    if product in ("svf", "ao"):
+        return [product]
+    if product == "horizon":
+        d = params.directions
+        return [f"horizon_deg_az{360.0 * k / d:g}" for k in range(d)]
+    from .sh import band_of
+
+    return [f"{product}_l{band_of(i)[0]}_m{band_of(i)[1]}" for i in range(16)]
+
+
+def product_bands(product: str, params: TerrainParams) -> int:
+    """Number of bands of a product."""
+    return len(band_names(product, params))
+
+
+def resolve_mode(params: TerrainParams, backend_name: str) -> str:
+    """The horizon mode ``auto`` stands for on a backend (see compute/README.md, 'Horizon modes')."""
+    if params.horizon != "auto":
+        return params.horizon
+    return "exact"
+
+
+def shade_terrain_reference(
+    height: np.ndarray,
+    grid: Grid,
+    product: str,
+    params: TerrainParams,
+    progress: Callable[[int], None] | None = None,
+) -> np.ndarray:
+    """Float64 numpy route: slopes by the reference horizon, then the product; ``(bands, rows, cols)``."""
+    if product not in PRODUCTS:
+        raise ValueError(f"unknown product {product!r}; expected one of {', '.join(PRODUCTS)}")
+    mode = resolve_mode(params, "numpy")
+    if mode == "exact":
+        t = hz.exact_reference(
+            height, grid, params.directions, curvature=params.curvature, refraction=params.refraction
+        )
+    else:
+        t = hz.multires_reference(
+            height, grid, params.directions, radius_m=_radius(params, grid),
+            curvature=params.curvature, refraction=params.refraction,
+        )
+    if progress is not None:
+        progress(params.directions)
+    return _finish_reference(t, height, grid, product, params)
+
+
+def _finish_reference(t: np.ndarray, height: np.ndarray, grid: Grid, product: str, params: TerrainParams) -> np.ndarray:
+    if product == "svf":
+        return visibility.svf_reference(t)[None]
+    if product == "ao":
+        return visibility.ao_reference(t, visibility.normals(height, grid))[None]
+    if product == "horizon":
+        return visibility.horizon_degrees(t)
+    if product == "logvis":
+        return visibility.sh_visibility_reference(t, domain="log", eps=params.eps)
+    if params.vis_domain == "primal":
+        return visibility.sh_visibility_reference(t, domain="primal")
+    logv = visibility.sh_visibility_reference(t, domain="log", eps=params.eps)
+    out = np.full_like(logv, np.nan)
+    ok = np.isfinite(logv[0])
+    out[:, ok] = np.moveaxis(_exp.sh_exp(np.moveaxis(logv[:, ok], 0, -1)), -1, 0)
+    return out
+
+
+def _radius(params: TerrainParams, grid: Grid) -> float:
+    """The march radius: the parameter, else the default of technique §4.2 (128 texels)."""
+    if params.radius_m is not None:
+        return params.radius_m
+    return 128.0 * float(min(np.min(grid.dx), abs(grid.mean_dy)))
+
+
+def shade_terrain_opencl(
+    runtime: object,
+    height: np.ndarray,
+    grid: Grid,
+    product: str,
+    params: TerrainParams,
+    progress: Callable[[int], None] | None = None,
+) -> np.ndarray:
+    """Float32 OpenCL route, slopes kept on the device; ``(bands, rows, cols)``."""
+    import pyopencl as cl
+
+    if product not in PRODUCTS:
+        raise ValueError(f"unknown product {product!r}; expected one of {', '.join(PRODUCTS)}")
+    h = hz.check_height(height, grid)
+    d = params.directions
+    mode = resolve_mode(params, "opencl")
+    if mode == "exact":
+        d_t = hz.exact_opencl_buffer(
+            runtime, h, grid, d, curvature=params.curvature, refraction=params.refraction, progress=progress
+        )
+    else:
+        d_t = hz.multires_opencl_buffer(
+            runtime, h, grid, d, radius_m=_radius(params, grid),
+            curvature=params.curvature, refraction=params.refraction, progress=progress,
+        )
+    shape = (d, *h.shape)
+    if product == "horizon":
+        t = np.empty(shape, np.float32)
+        cl.enqueue_copy(runtime.queue, t, d_t)  # type: ignore[attr-defined]
+        return np.degrees(np.arctan(t))
+    if product in ("svf", "ao"):
+        nrm = visibility.normals(h, grid) if product == "ao" else None
+        return visibility.products_opencl(runtime, d_t, shape, product, nrm=nrm)
+    if product == "logvis":
+        return visibility.products_opencl(runtime, d_t, shape, "sh", domain="log", eps=params.eps)
+    dom = "primal" if params.vis_domain == "primal" else "exp"
+    return visibility.products_opencl(runtime, d_t, shape, "sh", domain=dom, eps=params.eps)

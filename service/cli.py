@@ -1,0 +1,241 @@
+"""The ``terrashade`` command line.
+
+Exit codes: 0 success, 2 bad usage, 3 bad input data (unreadable or unsupported DEM, out-of-range
+parameter), 4 no usable OpenCL device, 1 anything else (with a one-line message; set
+``TERRASHADE_DEBUG=1`` for the traceback). Outputs are written atomically: a failed run leaves
+no file behind.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+EXIT_OK, EXIT_FAILURE, EXIT_USAGE, EXIT_INPUT, EXIT_DEVICE = 0, 1, 2, 3, 4
+MEMORY_ENV = "TERRASHADE_MEMORY_MB"
+DEFAULT_MEMORY_MB = 4096
+WINDOW_RADIUS_M = 10_000.0
+"""Horizon range kept across window seams when a raster is too large for one pass and no
+``--radius`` is given."""
+
+log = logging.getLogger("terrashade")
+
+
+class CLIError(Exception):
+    """A user-facing failure with its exit code."""
+
+    def __init__(self, message: str, code: int) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    return v
+
+
+def _float(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser (exposed for the docs and the tests)."""
+    from compute.terrain import HORIZON_MODES, PRODUCTS, VIS_DOMAINS
+
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("-v", "--verbose", action="store_true", help="log progress details")
+    ap = argparse.ArgumentParser(prog="terrashade", description="Soft terrain shadowing with log-SH visibility.",
+                                 parents=[common])
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    sh = sub.add_parser("shade", help="compute a terrain product of a DEM raster", parents=[common],
+                        description="Compute sky-view factor, ambient occlusion, horizons or SH visibility of "
+                                    "a georeferenced DEM; the output has the same grid and georeference.")
+    src = sh.add_mutually_exclusive_group(required=True)
+    src.add_argument("dem", nargs="?", type=Path, help="input DEM raster (GeoTIFF, COG, any GDAL raster)")
+    src.add_argument("--demo", action="store_true", help="use the bundled demo DEM (Sierra Nevada, 30 m)")
+    sh.add_argument("-o", "--output", type=Path, required=True, help="output GeoTIFF (float32)")
+    sh.add_argument("--product", choices=PRODUCTS, default="svf",
+                    help="svf: sky-view factor; ao: cosine-weighted visible fraction; horizon: elevation "
+                         "angle per direction (deg); logvis / vis: 16-band SH visibility (default: svf)")
+    sh.add_argument("--directions", type=_positive_int, default=16, help="number of azimuths (default 16)")
+    sh.add_argument("--radius", type=_float, default=None, metavar="M",
+                    help="horizon search radius in metres (multires marches to it; exact ignores it)")
+    sh.add_argument("--horizon", choices=HORIZON_MODES, default="auto",
+                    help="exact: hull sweep, unlimited range; multires: SN08 marching; auto (default)")
+    sh.add_argument("--backend", choices=("auto", "opencl", "numpy"), default=None,
+                    help="compute backend (default: $TERRASHADE_BACKEND or auto)")
+    sh.add_argument("--device", default=None, help="OpenCL device, 'P:D' or a name substring (see `devices`)")
+    sh.add_argument("--curvature", action="store_true", help="account for Earth curvature and refraction")
+    sh.add_argument("--refraction", type=_float, default=0.13, help="refraction coefficient k (default 0.13)")
+    sh.add_argument("--eps", type=_float, default=None, help="ε of the log-visibility (default 0.3)")
+    sh.add_argument("--vis-domain", choices=VIS_DOMAINS, default="primal",
+                    help="vis product: primal (no exponentiation) or log (sh_exp of logvis)")
+    sh.add_argument("--pixel-size", type=_float, default=None, metavar="M",
+                    help="pixel size in metres (required for rasters without georeference)")
+    sh.add_argument("--band", type=_positive_int, default=1, help="raster band holding heights (default 1)")
+    sh.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+
+    sub.add_parser("devices", help="list OpenCL devices", parents=[common])
+    return ap
+
+
+@dataclass(frozen=True)
+class Window:
+    """A processing window: core rows/cols written out, and the halo-padded rows/cols read."""
+
+    core: tuple[int, int, int, int]
+    padded: tuple[int, int, int, int]
+
+
+def plan_windows(shape: tuple[int, int], bytes_per_pixel: int, budget: int, halo: int) -> list[Window]:
+    """Cover the raster with square windows whose padded size fits ``budget`` bytes."""
+    rows, cols = shape
+    if rows * cols * bytes_per_pixel <= budget:
+        return [Window((0, rows, 0, cols), (0, rows, 0, cols))]
+    side = int(math.sqrt(budget / bytes_per_pixel)) - 2 * halo
+    if side < 64:
+        raise CLIError(f"the memory budget ({budget >> 20} MiB, ${MEMORY_ENV}) is too small for a window with a "
+                       f"halo of {halo} px; raise it or lower --radius", EXIT_INPUT)
+    out = []
+    for r0 in range(0, rows, side):
+        for c0 in range(0, cols, side):
+            r1, c1 = min(rows, r0 + side), min(cols, c0 + side)
+            out.append(Window((r0, r1, c0, c1), (max(0, r0 - halo), min(rows, r1 + halo), max(0, c0 - halo),
+                                                  min(cols, c1 + halo))))
+    return out
+
+
+def _progress(total: int, quiet: bool):  # noqa: ANN202 - tqdm or a no-op
+    if quiet:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="dir", delay=1.0, leave=False, file=sys.stderr, desc="horizons")
+
+
+def cmd_shade(args: argparse.Namespace) -> int:
+    """``terrashade shade``."""
+    from compute import backend as backend_mod
+    from compute.horizon import Grid
+    from compute.terrain import TerrainParams, band_names, resolve_mode
+    from compute.visibility import EPS_HF
+    from tiles import demo_dem
+    from tiles.raster import DemReader, RasterWriter
+
+    dem = demo_dem() if args.demo else args.dem
+    try:
+        params = TerrainParams(
+            directions=args.directions, horizon=args.horizon, radius_m=args.radius, curvature=args.curvature,
+            refraction=args.refraction, eps=EPS_HF if args.eps is None else args.eps, vis_domain=args.vis_domain,
+        )
+    except ValueError as exc:
+        raise CLIError(str(exc), EXIT_INPUT) from exc
+    out = args.output
+    if out.exists() and dem.exists() and out.resolve() == dem.resolve():
+        raise CLIError(f"the output {out} would overwrite the input DEM", EXIT_USAGE)
+    backend = backend_mod.select(args.backend, device=args.device)
+    log.info("backend: %s (%s)", backend.name, getattr(backend, "device", ""))
+    with DemReader(dem, pixel_size=args.pixel_size, band=args.band) as reader:
+        names = band_names(args.product, params)
+        budget = int(float(os.environ.get(MEMORY_ENV, DEFAULT_MEMORY_MB))) << 20
+        bpp = 4 * (params.directions + len(names) + 6) + 8
+        spacing = float(min(reader.dx.min(), reader.dy.min()))
+        radius = params.radius_m if params.radius_m is not None else WINDOW_RADIUS_M
+        windows = plan_windows(reader.shape, bpp, budget, int(math.ceil(radius / spacing)))
+        if len(windows) > 1:
+            log.info("%d windows with a %.0f m halo", len(windows), radius)
+        mode = resolve_mode(params, backend.name)
+        log.info("horizons: %s, %d directions", mode, params.directions)
+        bar = _progress(len(windows) * params.directions, args.quiet)
+        seen_data = False
+        t0 = time.perf_counter()
+        try:
+            with RasterWriter(out, reader, len(names), names) as writer:
+                for w in windows:
+                    pr0, pr1, pc0, pc1 = w.padded
+                    h = reader.read((pr0, pr1), (pc0, pc1))
+                    r0, r1, c0, c1 = w.core
+                    if not np.isfinite(h).any():
+                        writer.write(np.full((len(names), r1 - r0, c1 - c0), np.nan, np.float32), r0, c0)
+                        if bar is not None:
+                            bar.update(params.directions)
+                        continue
+                    seen_data = True
+                    grid = Grid.from_spacing(reader.dx[pr0:pr1], reader.dy[pr0:pr1])
+                    res = backend.terrain(h, grid, args.product, params, bar.update if bar is not None else None)
+                    writer.write(res[:, r0 - pr0 : r1 - pr0, c0 - pc0 : c1 - pc0], r0, c0)
+                if not seen_data:
+                    raise CLIError(f"{dem}: every pixel is nodata", EXIT_INPUT)
+        finally:
+            if bar is not None:
+                bar.close()
+    log.info("done in %.2f s", time.perf_counter() - t0)
+    print(f"wrote {out} ({args.product}, {len(names)} band{'s' if len(names) > 1 else ''}, "
+          f"{reader.shape[1]} x {reader.shape[0]}, {mode} horizons, {params.directions} directions, "
+          f"{backend.name})")
+    return EXIT_OK
+
+
+def cmd_devices(args: argparse.Namespace) -> int:
+    """``terrashade devices``."""
+    from compute.cl_runtime import DEVICE_ENV, choose_device, list_devices
+
+    devices = list_devices()
+    if not devices:
+        raise CLIError("no OpenCL device found", EXIT_DEVICE)
+    default = choose_device()
+    for key, label, dev in devices:
+        mark = "*" if dev == default else " "
+        print(f"{mark} {key}  {label}  (OpenCL {dev.version.split()[1]}, {dev.max_compute_units} units, "
+              f"{dev.global_mem_size >> 20} MiB)")
+    print(f"(* = default; choose with --device or {DEVICE_ENV})")
+    return EXIT_OK
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``terrashade`` console script."""
+    from compute.errors import DeviceUnavailable, KernelBuildError
+    from tiles.errors import TileError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="terrashade: %(message)s")
+    logging.getLogger("pyopencl").setLevel(logging.WARNING)
+    try:
+        return {"shade": cmd_shade, "devices": cmd_devices}[args.command](args)
+    except CLIError as exc:
+        print(f"terrashade: error: {exc}", file=sys.stderr)
+        return exc.code
+    except DeviceUnavailable as exc:
+        print(f"terrashade: error: {exc}", file=sys.stderr)
+        return EXIT_DEVICE
+    except (TileError, ValueError) as exc:
+        print(f"terrashade: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        print("terrashade: interrupted; no output written", file=sys.stderr)
+        return 130
+    except (KernelBuildError, OSError, MemoryError) as exc:
+        if os.environ.get("TERRASHADE_DEBUG"):
+            raise
+        print(f"terrashade: error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

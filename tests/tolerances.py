@@ -1,0 +1,25 @@
+"""Named tolerances, one reason each (compare kernels with references, references with truth)."""
+
+QUAD_EXACT = 1e-12
+"""Quadrature of band-limited integrands with enough nodes is exact up to float64 round-off."""
+
+CLOSED_FORM = 1e-12
+"""Closed forms (basis table, cap ZH, clamped cosine) against an independent float64 route."""
+
+F32_SH_ALGEBRA = 2e-6
+"""float32 kernel product/square vs float64 numpy, relative to max |output|: ~10 ulp of float32."""
+
+F32_SH_EXP = 5e-5
+"""float32 kernel sh_exp vs float64 numpy, relative L2 per vector: k squarings amplify f32 rounding."""
+
+F32_BASIS = 2e-6
+"""float32 device basis evaluation vs float64 numpy, absolute (|y_i| < 3)."""
+
+EXP_PS2_TERRAIN_MEAN = 0.01
+"""Issue 2 / technique §3.6: ps2 vs exp* on terrain-like log vectors at ε = 0.3, mean rel. L2 ≤ 1%."""
+
+EXP_PS2_TERRAIN_MAX = 0.015
+"""Worst single terrain-like vector, ps2 vs exp* (study: 0.75% mean; measured worst 1.0% over 200 vectors)."""
+
+EXP_SUM_SMALL = 2e-3
+"""exp(a + b) vs exp(a)*exp(b) for ‖a‖, ‖b‖ ≤ 0.5: both sides carry order-4 truncation of this size."""
