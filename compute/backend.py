@@ -113,12 +113,21 @@ class OpenCLBackend:
             return out.reshape(shape)
         ctx, q = self.runtime.context, self.runtime.queue
         mf = cl.mem_flags
-        bufs = [cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=a) for a in inputs]
-        d_out = cl.Buffer(ctx, mf.WRITE_ONLY, out.nbytes)
+        # On CPU devices the host arrays serve as device memory (no copies); elsewhere copy in.
+        host = mf.USE_HOST_PTR if self.runtime.is_cpu else mf.COPY_HOST_PTR
+        bufs = [cl.Buffer(ctx, mf.READ_ONLY | host, hostbuf=a) for a in inputs]
         gsize = ((n + _LOCAL - 1) // _LOCAL) * _LOCAL
         with self._lock:
-            evt = kernel(q, (gsize,), (_LOCAL,), *bufs, d_out, np.uint32(n), *scalars)
-            cl.enqueue_copy(q, out, d_out)
+            if self.runtime.is_cpu:
+                d_out = cl.Buffer(ctx, mf.WRITE_ONLY | mf.USE_HOST_PTR, hostbuf=out)
+                evt = kernel(q, (gsize,), (_LOCAL,), *bufs, d_out, np.uint32(n), *scalars)
+                mapped, _ = cl.enqueue_map_buffer(q, d_out, cl.map_flags.READ, 0, out.shape, out.dtype,
+                                                  wait_for=[evt])
+                del mapped  # mapping synchronises the host copy (a no-op on unified memory)
+            else:
+                d_out = cl.Buffer(ctx, mf.WRITE_ONLY, out.nbytes)
+                evt = kernel(q, (gsize,), (_LOCAL,), *bufs, d_out, np.uint32(n), *scalars)
+                cl.enqueue_copy(q, out, d_out)
         evt.wait()
         self.last_kernel_s = (evt.profile.end - evt.profile.start) * 1e-9
         return out.reshape(shape)

@@ -363,6 +363,11 @@ class MarchSchedule:
         return np.clip(np.log2(taus) - self.level_offset, 0.0, n_levels - 1)
 
 
+_EDGE = 1e-3
+"""Samples count as inside the raster when more than this many pixels within its outer edge, so
+that float32 and float64 agree on samples that land exactly on the edge (e.g. 60° at τ = 1)."""
+
+
 def _base_spacing(grid: Grid) -> float:
     return float(min(np.mean(grid.dx), abs(grid.mean_dy)))
 
@@ -437,7 +442,8 @@ def multires_reference(
             dist = tau * s0
             col = cc + de * dist / dx_row
             row = rr - dn * dist / dy
-            inside = (col >= -0.5) & (col <= cols - 0.5) & (row >= -0.5) & (row <= rows - 0.5)
+            e = _EDGE
+            inside = (col > -0.5 + e) & (col < cols - 0.5 - e) & (row > -0.5 + e) & (row < rows - 0.5 - e)
             val = _trilinear(pyr, col, row, float(lev))
             slope = (val - h - dist * dist * inv2r) / dist
             ok = inside & np.isfinite(slope)

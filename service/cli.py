@@ -102,21 +102,26 @@ class Window:
     padded: tuple[int, int, int, int]
 
 
-def plan_windows(shape: tuple[int, int], bytes_per_pixel: int, budget: int, halo: int) -> list[Window]:
-    """Cover the raster with square windows whose padded size fits ``budget`` bytes."""
+def plan_windows(shape: tuple[int, int], bytes_per_pixel: int, budget: int, halo: int, align: int = 1) -> list[Window]:
+    """Cover the raster with square windows whose padded size fits ``budget`` bytes.
+
+    Padded windows start on multiples of ``align`` pixels, so that a height pyramid built on a
+    window has the same texels as the whole raster's (multires marching is then seamless).
+    """
     rows, cols = shape
     if rows * cols * bytes_per_pixel <= budget:
         return [Window((0, rows, 0, cols), (0, rows, 0, cols))]
-    side = int(math.sqrt(budget / bytes_per_pixel)) - 2 * halo
+    side = int(math.sqrt(budget / bytes_per_pixel)) - 2 * halo - align
     if side < 64:
-        raise CLIError(f"the memory budget ({budget >> 20} MiB, ${MEMORY_ENV}) is too small for a window with a "
-                       f"halo of {halo} px; raise it or lower --radius", EXIT_INPUT)
+        raise CLIError(f"the memory budget ({budget / (1 << 20):.1f} MiB, ${MEMORY_ENV}) is too small for a window "
+                       f"with a halo of {halo} px; raise it or lower --radius", EXIT_INPUT)
     out = []
     for r0 in range(0, rows, side):
         for c0 in range(0, cols, side):
             r1, c1 = min(rows, r0 + side), min(cols, c0 + side)
-            out.append(Window((r0, r1, c0, c1), (max(0, r0 - halo), min(rows, r1 + halo), max(0, c0 - halo),
-                                                  min(cols, c1 + halo))))
+            pr0 = max(0, (r0 - halo) // align * align)
+            pc0 = max(0, (c0 - halo) // align * align)
+            out.append(Window((r0, r1, c0, c1), (pr0, min(rows, r1 + halo), pc0, min(cols, c1 + halo))))
     return out
 
 
@@ -126,6 +131,15 @@ def _progress(total: int, quiet: bool):  # noqa: ANN202 - tqdm or a no-op
     from tqdm import tqdm
 
     return tqdm(total=total, unit="dir", delay=1.0, leave=False, file=sys.stderr, desc="horizons")
+
+
+def multires_alignment(radius_px: float) -> int:
+    """Pixels per texel of the coarsest pyramid level the march reads, times 4 (tap reach)."""
+    from compute.horizon import MarchSchedule
+
+    sched = MarchSchedule()
+    level = float(sched.levels(sched.taus(max(radius_px, 1.0)), 64).max())
+    return 1 << (int(math.ceil(level)) + 2)
 
 
 def cmd_shade(args: argparse.Namespace) -> int:
@@ -152,11 +166,15 @@ def cmd_shade(args: argparse.Namespace) -> int:
     log.info("backend: %s (%s)", backend.name, getattr(backend, "device", ""))
     with DemReader(dem, pixel_size=args.pixel_size, band=args.band) as reader:
         names = band_names(args.product, params)
-        budget = int(float(os.environ.get(MEMORY_ENV, DEFAULT_MEMORY_MB))) << 20
+        budget = int(float(os.environ.get(MEMORY_ENV, DEFAULT_MEMORY_MB)) * (1 << 20))
         bpp = 4 * (params.directions + len(names) + 6) + 8
         spacing = float(min(reader.dx.min(), reader.dy.min()))
         radius = params.radius_m if params.radius_m is not None else WINDOW_RADIUS_M
-        windows = plan_windows(reader.shape, bpp, budget, int(math.ceil(radius / spacing)))
+        halo, align = int(math.ceil(radius / spacing)), 1
+        if resolve_mode(params, backend.name) == "multires":
+            align = multires_alignment(radius / spacing)
+            halo += align  # bilinear taps of the coarsest texel reach past the sample
+        windows = plan_windows(reader.shape, bpp, budget, halo, align)
         if len(windows) > 1:
             log.info("%d windows with a %.0f m halo", len(windows), radius)
         mode = resolve_mode(params, backend.name)

@@ -23,3 +23,25 @@ EXP_PS2_TERRAIN_MAX = 0.015
 
 EXP_SUM_SMALL = 2e-3
 """exp(a + b) vs exp(a)*exp(b) for ‖a‖, ‖b‖ ≤ 0.5: both sides carry order-4 truncation of this size."""
+
+F32_SLOPE = 5e-5
+"""float32 kernel horizon slope vs float64 numpy, absolute (slopes ~0.1–1; metre-scale positions)."""
+
+F32_PRODUCT = 5e-6
+"""float32 svf / ao vs float64 numpy, absolute (values in [0, 1])."""
+
+F32_SH_VIS = 2e-5
+"""float32 SH visibility vs float64 numpy, absolute (coefficients ≤ √(4π) × |log ε|)."""
+
+EXACT_VS_BILINEAR_RAY_DEG = 0.35
+"""Exact sweep vs a bilinear-surface ray march, mean |Δσ| (deg): the two differ only between
+sample points (measured 0.21° on sierra, 0.26° on bigtujunga, 0.1–0.2° on synthetic)."""
+
+MULTIRES_MEAN_DEG = 1.0
+"""Issue 3: multires vs exact at equal radius, mean |Δσ| ≤ 1.0° (measured 0.42° / 0.56°)."""
+
+MULTIRES_BIAS_DEG = 0.5
+"""Issue 3: multires vs exact at equal radius, |mean Δσ| ≤ 0.5° (measured +0.09° / −0.02°)."""
+
+SVF_RMS = 0.005
+"""Issue 3: svf vs a 256-azimuth brute force, RMS ≤ 0.005."""

@@ -159,7 +159,8 @@ __kernel void horizon_multires(__global const float *pyr, __global const int *la
     for (int k = 0; k < N_SAMPLES; ++k) {
         const float dist = samples[2 * k], lev = samples[2 * k + 1];
         const float col = (float)c + sx * dist, row = (float)r + sy * dist;
-        const int inside = col >= -0.5f && col <= (float)cols - 0.5f && row >= -0.5f && row <= (float)rows - 0.5f;
+        const float e = 0.5f - 1e-3f; /* horizon.py:_EDGE */
+        const int inside = col > -e && col < (float)cols - 1.0f + e && row > -e && row < (float)rows - 1.0f + e;
         const int l0 = (int)floor(lev);
         const int l1 = min(l0 + 1, n_levels - 1);
         const float f = lev - (float)l0;

@@ -1,0 +1,187 @@
+"""Horizons: exact sweep and multires march against brute force; kernels against references."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pyopencl as cl
+import pytest
+
+from compute import horizon as hz
+from tests import tolerances as tol
+from tests.terrain import bilinear_ray_horizons, fractal
+
+
+@pytest.fixture(scope="module")
+def field() -> tuple[np.ndarray, hz.Grid]:
+    """A 64×72 fractal terrain with anisotropic spacing (dx = 30 m, dy = 25 m) and a nodata hole."""
+    h = fractal(np.random.default_rng(5), 72)[:64]
+    h[20:23, 30:34] = np.nan
+    return h, hz.Grid.regular(64, 30.0, 25.0)
+
+
+def deg(t: np.ndarray) -> np.ndarray:
+    return np.degrees(np.arctan(t))
+
+
+def test_azimuth_convention() -> None:
+    """Band k looks at compass azimuth 360k/D clockwise from north; φ = 90° − A."""
+    assert np.allclose(np.degrees(hz.compass_azimuths(4)), [0, 90, 180, 270])
+    assert np.allclose(np.degrees(hz.sh_azimuths(4)), [90, 0, -90, -180])
+
+
+def test_tilted_plane_is_analytic() -> None:
+    """On a plane rising to the east with slope g, the horizon towards azimuth A is atan(g sin A)."""
+    g = 0.2
+    grid = hz.Grid.regular(40, 10.0)
+    x, _ = grid.positions(50)
+    h = g * x
+    t = hz.exact_reference(h, grid, 8)
+    az = hz.compass_azimuths(8)
+    for k in range(8):
+        inner = t[k, 5:-5, 5:-5]
+        rising = g * math.sin(az[k])
+        if rising > 1e-9:
+            assert np.allclose(inner, rising, atol=1e-9)
+        else:  # falling or level: the plane itself, seen just ahead, is the horizon
+            assert np.allclose(inner[np.isfinite(inner)], rising, atol=1e-9)
+
+
+def test_single_peak_shadow() -> None:
+    """A 100 m pillar 10 pixels north of a receiver subtends atan(100/(10·dy)) towards north."""
+    h = np.zeros((41, 41))
+    h[10, 20] = 100.0
+    grid = hz.Grid.regular(41, 20.0, 20.0)
+    t = hz.exact_reference(h, grid, 4)
+    assert t[0, 20, 20] == pytest.approx(100.0 / 200.0)
+    assert t[2, 20, 20] == pytest.approx(0.0)  # south: flat
+
+
+def test_exact_equals_brute_force_on_lines(field) -> None:
+    """The hull only skips points that cannot be the maximum: identical to trying every point."""
+    h, grid = field
+    for curvature in (False, True):
+        a = hz.exact_reference(h, grid, 12, curvature=curvature)
+        b = hz.lines_brute_force(h, grid, 12, curvature=curvature)
+        assert np.array_equal(np.isnan(a), np.isnan(b))
+        assert np.nanmax(np.abs(a - b)) < 1e-12
+
+
+@pytest.fixture(scope="module")
+def smooth_field() -> tuple[np.ndarray, hz.Grid]:
+    """A 96×96 fractal of rms slope 0.25 on a 30 × 25 m grid."""
+    return fractal(np.random.default_rng(5), 96, rms_slope=0.25), hz.Grid.regular(96, 30.0, 25.0)
+
+
+def test_exact_equals_ray_march_along_the_axes(smooth_field) -> None:
+    """Along rows and columns the sweep samples the same surface as an O(N²) ray march."""
+    h, grid = smooth_field
+    a = deg(hz.exact_reference(h, grid, 4))
+    b = deg(bilinear_ray_horizons(h, grid, 4))
+    d = np.abs(a - b)[:, 2:-2, 2:-2]
+    assert d[0].max() < 1e-3 and d[2].max() < 1e-3  # north/south: pixel centres (float32 heights)
+    assert d.mean() < 0.06  # east/west ray steps of 0.25 px miss no sample, catch sub-texel bumps
+
+
+def test_exact_vs_bilinear_ray_brute_force(smooth_field) -> None:
+    """Off the axes the sweep sees the bilinear surface at pixel columns (or rows) only, linear in
+    between: identical up to that interpolation. Real DEMs: 0.21° (sierra), 0.26° (bigtujunga);
+    this rougher synthetic: 0.89°."""
+    h, grid = smooth_field
+    a = deg(hz.exact_reference(h, grid, 16))
+    b = deg(bilinear_ray_horizons(h, grid, 16))
+    d = (a - b)[:, 2:-2, 2:-2]
+    assert np.mean(np.abs(d)) < 1.0
+    assert -0.6 < np.mean(d) <= 0.0  # the ray march sees more of the surface: never a lower horizon on average
+
+
+def test_curvature_lowers_distant_horizons() -> None:
+    """A 500 m ridge 30 km away drops by d²/(2R_eff) = 61 m (k = 0.13): slope (500−61)/30000."""
+    h = np.zeros((3, 1201))
+    h[:, -1] = 500.0
+    grid = hz.Grid.regular(3, 25.0)
+    t = hz.exact_reference(h, grid, 4, curvature=True)
+    d = 1200 * 25.0
+    expect = (500.0 - d * d / (2 * hz.effective_radius(0.13))) / d
+    assert t[1, 1, 0] == pytest.approx(expect, rel=1e-9)
+    assert hz.exact_reference(h, grid, 4)[1, 1, 0] == pytest.approx(500.0 / d)
+
+
+def test_negative_horizons_kept() -> None:
+    """On a cone's summit every horizon falls below the horizontal."""
+    grid = hz.Grid.regular(41, 10.0)
+    x, y = grid.positions(41)
+    h = -0.3 * np.hypot(x, y)
+    t = hz.exact_reference(h, grid, 8)
+    assert np.all(t[:, 20, 20] < -0.25)
+
+
+def test_nodata_is_nan_and_never_occludes(field) -> None:
+    h, grid = field
+    t = hz.exact_reference(h, grid, 8)
+    assert np.all(np.isnan(t[:, ~np.isfinite(h)]))
+    assert np.all(np.isfinite(t[:, np.isfinite(h)]))
+
+
+def test_multires_vs_exact_at_equal_radius() -> None:
+    """Issue 3 bar on a synthetic fractal (the real DEMs are in test_real_dems.py)."""
+    h = fractal(np.random.default_rng(9), 128, rms_slope=0.3)
+    grid = hz.Grid.regular(128, 30.0)
+    radius = 1500.0
+    m = deg(hz.multires_reference(h, grid, 8, radius_m=radius))
+    e = deg(hz.lines_brute_force(h, grid, 8, radius_m=radius))
+    d = (m - e)[:, 8:-8, 8:-8]
+    assert np.mean(np.abs(d)) <= tol.MULTIRES_MEAN_DEG
+    assert abs(np.mean(d)) <= tol.MULTIRES_BIAS_DEG
+
+
+def test_multires_schedule() -> None:
+    s = hz.MarchSchedule()
+    taus = s.taus(128)
+    assert len(taus) == 15 and taus[0] == 1 and taus[-1] == 128  # 2 per octave out to R
+    assert list(s.levels(np.array([1.0, 8.0, 16.0, 22.6274]), 8)[:3]) == [0.0, 0.0, 1.0]
+    with pytest.raises(ValueError, match="at least one pixel"):
+        s.taus(0.5)
+
+
+@pytest.mark.parametrize("bad", [0, -3, 5000, 2.5])
+def test_bad_direction_counts(bad) -> None:
+    with pytest.raises(ValueError, match="directions must be an integer"):
+        hz.exact_reference(np.zeros((4, 4)), hz.Grid.regular(4, 1.0), bad)
+
+
+def test_bad_rasters() -> None:
+    with pytest.raises(ValueError, match="2-D"):
+        hz.exact_reference(np.zeros(5), hz.Grid.regular(5, 1.0))
+    with pytest.raises(ValueError, match="spacings"):
+        hz.exact_reference(np.zeros((5, 5)), hz.Grid.regular(4, 1.0))
+    with pytest.raises(ValueError, match="positive"):
+        hz.Grid.regular(5, -1.0).check((5, 5))
+
+
+# --- kernels --------------------------------------------------------------------------------------
+
+
+def test_exact_kernel_matches_reference(cl_backend, field) -> None:
+    h, grid = field
+    for curvature in (False, True):
+        a = hz.exact_reference(h, grid, 16, curvature=curvature)
+        b = hz.exact_opencl(cl_backend.runtime, h, grid, 16, curvature=curvature)
+        assert np.array_equal(np.isnan(a), np.isnan(b))
+        assert np.nanmax(np.abs(a - b)) < tol.F32_SLOPE
+
+
+@pytest.mark.parametrize("with_hole", [False, True])
+def test_multires_kernel_matches_reference(cl_backend, field, with_hole: bool) -> None:
+    h, grid = field
+    if not with_hole:
+        h = np.nan_to_num(h, nan=1000.0)
+    a = hz.multires_reference(h, grid, 8, radius_m=1200.0)
+    d = hz.multires_opencl_buffer(cl_backend.runtime, h, grid, 8, radius_m=1200.0)
+    b = np.empty(a.shape, np.float32)
+    cl.enqueue_copy(cl_backend.runtime.queue, b, d)
+    assert np.array_equal(np.isnan(a), np.isnan(b))
+    diff = np.abs(a - b)[np.isfinite(a)]
+    # beside nodata a float32 sample can land on the other side of a hole's edge: allow 0.1% of pixels
+    assert np.mean(diff < tol.F32_SLOPE) > (0.999 if with_hole else 1.0 - 1e-12)

@@ -1,0 +1,139 @@
+"""The terrashade command line, end to end: products, bad input, exit codes, windows."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+import rasterio
+
+from service import cli
+from tests.rasters import write_tif
+from tests.terrain import fractal
+
+
+@pytest.fixture
+def dem(tmp_path):
+    h = fractal(np.random.default_rng(3), 96).astype(np.float32)
+    h[40:44, 50:53] = -9999
+    return write_tif(tmp_path / "dem.tif", h, nodata=-9999)
+
+
+def run(capsys, *argv: str) -> tuple[int, str, str]:
+    code = cli.main(list(argv))
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+@pytest.mark.parametrize(("product", "bands"), [("svf", 1), ("ao", 1), ("horizon", 8), ("logvis", 16), ("vis", 16)])
+def test_products(capsys, tmp_path, dem, product: str, bands: int) -> None:
+    out = tmp_path / f"{product}.tif"
+    code, stdout, _ = run(capsys, "shade", str(dem), "-o", str(out), "--product", product, "--directions", "8",
+                          "--backend", "numpy", "-q")
+    assert code == 0 and "wrote" in stdout
+    with rasterio.open(out) as ds, rasterio.open(dem) as src:
+        assert ds.count == bands and ds.transform == src.transform and ds.crs == src.crs
+        a = ds.read()
+    assert np.all(np.isnan(a[:, 40:44, 50:53])) and np.isfinite(a[:, :40]).all()
+    if product in ("svf", "ao"):
+        assert 0.3 < np.nanmin(a) and np.nanmax(a) <= 1.0 + 1e-6
+
+
+def test_opencl_matches_numpy_through_the_cli(capsys, tmp_path, dem) -> None:
+    from tests.conftest import OPENCL_DEVICES
+
+    if not OPENCL_DEVICES:
+        pytest.skip("no OpenCL device (install pyopencl[pocl])")
+    for b in ("numpy", "opencl"):
+        assert run(capsys, "shade", str(dem), "-o", str(tmp_path / f"{b}.tif"), "--backend", b, "-q")[0] == 0
+    a, c = (rasterio.open(tmp_path / f"{b}.tif").read(1) for b in ("numpy", "opencl"))
+    assert np.nanmax(np.abs(a - c)) < 1e-5
+
+
+def test_windows_have_no_seams(capsys, tmp_path, monkeypatch, caplog) -> None:
+    """A small memory budget forces windows; multires out to R with a halo of R is seamless."""
+    dem = write_tif(tmp_path / "big.tif", fractal(np.random.default_rng(8), 200).astype(np.float32))
+    args = ["--backend", "numpy", "--horizon", "multires", "--radius", "600", "--directions", "8", "-q"]
+    whole = tmp_path / "whole.tif"
+    assert run(capsys, "shade", str(dem), "-o", str(whole), *args)[0] == 0
+    monkeypatch.setenv(cli.MEMORY_ENV, "2")  # 2 MiB: windows of ~90 px, a 20 + 16-px halo, aligned to 16 px
+    tiled = tmp_path / "tiled.tif"
+    with caplog.at_level("INFO", logger="terrashade"):
+        assert run(capsys, "shade", str(dem), "-o", str(tiled), *args)[0] == 0
+    assert re.search(r"\b([2-9]|\d\d+) windows", caplog.text)
+    assert np.allclose(rasterio.open(whole).read(), rasterio.open(tiled).read(), equal_nan=True, atol=1e-9)
+
+
+def test_plan_windows_cover_everything() -> None:
+    ws = cli.plan_windows((250, 130), 100, 100 * 100 * 100, 10)
+    cover = np.zeros((250, 130), int)
+    for w in ws:
+        r0, r1, c0, c1 = w.core
+        cover[r0:r1, c0:c1] += 1
+        p = w.padded
+        assert p[0] <= r0 and p[1] >= r1 and p[2] <= c0 and p[3] >= c1
+    assert np.all(cover == 1) and len(ws) > 1
+    with pytest.raises(cli.CLIError, match="memory budget"):
+        cli.plan_windows((5000, 5000), 100, 100 * 100 * 100, 200)
+
+
+@pytest.mark.parametrize(
+    ("args", "code", "message"),
+    [
+        (["--directions", "0"], 3, "directions"),
+        (["--directions", "100000"], 3, "directions"),
+        (["--radius", "0"], 3, "radius"),
+        (["--radius", "-30"], 3, "radius"),
+        (["--radius", "nan"], 3, "radius"),
+        (["--eps", "2"], 3, "eps"),
+    ],
+)
+def test_bad_parameters(capsys, tmp_path, dem, args, code: int, message: str) -> None:
+    out = tmp_path / "o.tif"
+    c, _, err = run(capsys, "shade", str(dem), "-o", str(out), *args)
+    assert c == code and message in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_bad_inputs(capsys, tmp_path) -> None:
+    junk = tmp_path / "junk.tif"
+    junk.write_text("hello")
+    nogeo = write_tif(tmp_path / "nogeo.tif", np.zeros((8, 8), np.float32), crs=None)
+    allnan = write_tif(tmp_path / "nan.tif", np.full((8, 8), np.nan, np.float32))
+    for path, message in ((junk, "cannot read DEM"), (tmp_path / "none.tif", "no such file"),
+                          (nogeo, "--pixel-size"), (allnan, "every pixel is nodata")):
+        out = tmp_path / "o.tif"
+        c, _, err = run(capsys, "shade", str(path), "-o", str(out), "--backend", "numpy")
+        assert c == 3 and message in err and "Traceback" not in err
+        assert not out.exists() and not list(tmp_path.glob(".o.tif.*"))
+    assert run(capsys, "shade", str(nogeo), "-o", str(tmp_path / "ok.tif"), "--pixel-size", "10", "-q",
+               "--backend", "numpy")[0] == 0
+
+
+def test_refuses_to_overwrite_input(capsys, dem) -> None:
+    c, _, err = run(capsys, "shade", str(dem), "-o", str(dem))
+    assert c == 2 and "overwrite the input" in err
+
+
+def test_usage_errors(capsys) -> None:
+    with pytest.raises(SystemExit) as e:
+        cli.main(["shade", "--product", "nope", "x.tif", "-o", "y.tif"])
+    assert e.value.code == 2
+    with pytest.raises(SystemExit):
+        cli.main(["shade", "x.tif"])  # no -o
+
+
+def test_device_unavailable_exit_code(capsys, tmp_path, dem, monkeypatch) -> None:
+    from compute import cl_runtime
+
+    monkeypatch.setattr(cl_runtime, "list_devices", lambda: [])
+    c, _, err = run(capsys, "shade", str(dem), "-o", str(tmp_path / "o.tif"), "--backend", "opencl")
+    assert c == 4 and "pyopencl[pocl]" in err
+
+
+def test_devices_command(capsys) -> None:
+    from tests.conftest import OPENCL_DEVICES
+
+    code, out, _ = run(capsys, "devices")
+    assert (code == 0 and "0:0" in out) if OPENCL_DEVICES else code == 4
