@@ -336,12 +336,13 @@ def exact_opencl(
 class MarchSchedule:
     """Sample schedule of technique §4.2: ``τ_k = 2^{k/n}`` texels, read at level ``log₂ τ_k − δ``.
 
-    Defaults are the study's recommendation (2 per octave, δ = 2, max pyramid), recalibrated on
-    the real DEMs in compute/README.md.
+    The defaults (2 per octave, δ = 2, max pyramid) are the study's recommendation and, on the
+    real DEMs, the best for the line march (:data:`LINE_SCHEDULE`); the 2-D pixel march is
+    unbiased only with δ = 3 (:data:`PIXEL_SCHEDULE`). Measurements in compute/README.md.
     """
 
     samples_per_octave: int = 2
-    level_offset: float = 3.0
+    level_offset: float = 2.0
     pyramid: str = "max"
     blend_weight: float = 0.5
 
@@ -362,6 +363,12 @@ class MarchSchedule:
         """Fractional pyramid level of each sample."""
         return np.clip(np.log2(taus) - self.level_offset, 0.0, n_levels - 1)
 
+
+LINE_SCHEDULE = MarchSchedule(2, 2.0, "max")
+"""Default for :func:`multires_lines_reference` (sierra 0.29° / +0.08°, bigtujunga 0.42° / −0.01°)."""
+PIXEL_SCHEDULE = MarchSchedule(2, 3.0, "max")
+"""Default for :func:`multires_reference` (sierra 0.42° / +0.09°, bigtujunga 0.56° / −0.02°)."""
+MARCHES = ("lines", "pixels")
 
 _EDGE = 1e-3
 """Samples count as inside the raster when more than this many pixels within its outer edge, so
@@ -423,7 +430,7 @@ def multires_reference(
     from .pyramid import build_reference
 
     check_directions(directions)
-    sched = schedule or MarchSchedule()
+    sched = schedule or PIXEL_SCHEDULE
     h = check_height(height, grid).astype(np.float64)
     rows, cols = h.shape
     s0 = _base_spacing(grid)
@@ -475,7 +482,7 @@ def multires_opencl_buffer(
     from .pyramid import build_opencl, n_levels
 
     check_directions(directions)
-    sched = schedule or MarchSchedule()
+    sched = schedule or PIXEL_SCHEDULE
     h = check_height(height, grid)
     rows, cols = h.shape
     rt = runtime
@@ -547,3 +554,179 @@ def lines_brute_force(
             best = best[:, ::-1]
         out[k] = _gather(best, sl, h.shape, h)
     return out
+
+
+def line_pyramid_reference(hl: np.ndarray, levels: int) -> list[np.ndarray]:
+    """1-D max pyramids of line profiles ``(n_lines, Lm)``: level ℓ+1 = NaN-aware max of pairs."""
+    out = [hl]
+    for _ in range(levels - 1):
+        a = out[-1]
+        n = a.shape[1]
+        pad = np.full((a.shape[0], n + n % 2), np.nan)
+        pad[:, :n] = a
+        with np.errstate(invalid="ignore"):
+            pair = np.stack([pad[:, 0::2], pad[:, 1::2]])
+            m = np.where(np.isnan(pair[0]), pair[1], np.where(np.isnan(pair[1]), pair[0], np.maximum(pair[0], pair[1])))
+        out.append(m)
+    return out
+
+
+def _line_sample(level: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """NaN-aware linear sample of 1-D profiles ``level (n_lines, n)`` at texel coordinates ``q``."""
+    n = level.shape[1]
+    i0 = np.floor(q).astype(np.int64)
+    f = q - i0
+    rows = np.arange(level.shape[0])[:, None]
+    a = np.where((i0 >= 0) & (i0 < n), level[rows, np.clip(i0, 0, n - 1)], np.nan)
+    b = np.where((i0 + 1 >= 0) & (i0 + 1 < n), level[rows, np.clip(i0 + 1, 0, n - 1)], np.nan)
+    wa = np.where(np.isfinite(a), 1 - f, 0.0)
+    wb = np.where(np.isfinite(b), f, 0.0)
+    w = wa + wb
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(w > 0, (wa * np.nan_to_num(a) + wb * np.nan_to_num(b)) / w, np.nan)
+
+
+def line_step_m(sl: SweepLines, grid: Grid) -> float:
+    """Metres along the azimuth per major step of a sweep line."""
+    if sl.major_is_col:
+        return float(np.mean(grid.dx)) / abs(sl.de)
+    return abs(grid.mean_dy) / abs(sl.dn)
+
+
+def multires_lines_reference(
+    height: np.ndarray,
+    grid: Grid,
+    directions: int = 16,
+    *,
+    radius_m: float,
+    schedule: MarchSchedule | None = None,
+    curvature: bool = False,
+    refraction: float = REFRACTION_COEFFICIENT,
+) -> np.ndarray:
+    """SN08 multi-resolution marching along the sweep lines of :func:`exact_reference`.
+
+    Each line's profile (the bilinear surface at every major step) gets a 1-D max pyramid;
+    every line point samples it ahead at ``τ_k = 2^{k/n}`` steps, level ``log₂ τ − δ``, linear
+    within a level and between levels; pixels take the two lines around them, as in the sweep.
+    The profile and its pyramid stay in a few kilobytes, so on CPUs the march runs from cache.
+    """
+    check_directions(directions)
+    sched = schedule or LINE_SCHEDULE
+    h = check_height(height, grid).astype(np.float64)
+    inv2r = _curvature_inv2r(curvature, refraction)
+    out = np.empty((directions,) + h.shape)
+    for k, az in enumerate(compass_azimuths(directions)):
+        sl = sweep_lines(float(az), h.shape, grid)
+        hl, _ = _line_points(h, grid, sl)
+        if sl.forward < 0:  # make "ahead" the +j side
+            hl = hl[:, ::-1]
+        lm = hl.shape[1]
+        step = line_step_m(sl, grid)
+        taus = sched.taus(max(radius_m / step, 1.0))
+        n_lev = max(1, int(math.ceil(math.log2(lm))) + 1)
+        levs = sched.levels(taus, n_lev)
+        pyr = line_pyramid_reference(hl, n_lev)
+        j = np.arange(lm, dtype=np.float64)[None, :]
+        best = np.full(hl.shape, -np.inf)
+        for tau, lev in zip(taus, levs, strict=True):
+            q = j + tau
+            inside = q <= lm - 1 + 1e-9
+            l0 = int(math.floor(lev))
+            f = lev - l0
+            l1 = min(l0 + 1, n_lev - 1)
+            a = _line_sample(pyr[l0], np.broadcast_to((q + 0.5) / 2**l0 - 0.5, hl.shape))
+            val = a
+            if f > 0:
+                b = _line_sample(pyr[l1], np.broadcast_to((q + 0.5) / 2**l1 - 0.5, hl.shape))
+                val = np.where(np.isnan(a), b, np.where(np.isnan(b), a, (1 - f) * a + f * b))
+            dist = tau * step
+            slope = (val - hl - dist * dist * inv2r) / dist
+            best = np.where(inside & np.isfinite(slope), np.maximum(best, slope), best)
+        best[np.isinf(best)] = 0.0
+        best[~np.isfinite(hl)] = np.nan
+        if sl.forward < 0:
+            best = best[:, ::-1]
+        out[k] = _gather(best, sl, h.shape, h)
+    return out
+
+
+def _level_layout_1d(n: int, levels: int) -> list[tuple[int, int]]:
+    """(offset, length) of each level of a 1-D pyramid of a profile of length n, packed."""
+    out, off = [], 0
+    for _ in range(levels):
+        out.append((off, n))
+        off += n
+        n = (n + 1) // 2
+    return out
+
+
+def _line_sample_table(taus: np.ndarray, levs: np.ndarray, step: float, lm: int) -> np.ndarray:
+    """Per sample: tau (steps), distance (m), level fraction, 1/2^l0, (offset, length) of levels l0 and
+    l1 = l0 + 1 (capped), l0, l1: the ``SAMPLE_STRIDE`` = 10 floats the line-march kernel reads."""
+    lay = _level_layout_1d(lm, max(1, int(math.ceil(math.log2(lm))) + 1))
+    rows = []
+    for tau, lev in zip(taus, levs, strict=True):
+        l0 = int(math.floor(lev))
+        l1 = min(l0 + 1, len(lay) - 1)
+        rows.append([tau, tau * step, lev - l0, 2.0**-l0, *lay[l0], *lay[l1], l0, l1])
+    return np.asarray(rows, dtype=np.float32).reshape(-1)
+
+
+def multires_lines_opencl_buffer(
+    runtime: object,
+    height: np.ndarray,
+    grid: Grid,
+    directions: int = 16,
+    *,
+    radius_m: float,
+    schedule: MarchSchedule | None = None,
+    curvature: bool = False,
+    refraction: float = REFRACTION_COEFFICIENT,
+    progress: object = None,
+) -> object:
+    """:func:`multires_lines_reference` on the device (``horizon_multires_lines`` + ``horizon_gather``).
+
+    Returns the device buffer of slopes ``(directions, rows, cols)`` float32.
+    """
+    import pyopencl as cl
+
+    check_directions(directions)
+    sched = schedule or LINE_SCHEDULE
+    h = check_height(height, grid)
+    rows, cols = h.shape
+    rt = runtime
+    ctx, q = rt.context, rt.queue  # type: ignore[attr-defined]
+    mf = cl.mem_flags
+    dense = bool(np.all(np.isfinite(h)))
+    march = rt.kernel("horizon", "horizon_multires_lines", {"HAS_NODATA": 0 if dense else 1})  # type: ignore[attr-defined]
+    gather = rt.kernel("horizon", "horizon_gather")  # type: ignore[attr-defined]
+    d_h = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=h)
+    d_dx = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=grid.dx.astype(np.float32))
+    d_ys = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=grid.ys.astype(np.float32))
+    d_out = cl.Buffer(ctx, mf.READ_WRITE, directions * rows * cols * 4)
+    inv2r = np.float32(_curvature_inv2r(curvature, refraction))
+    lines = [sweep_lines(float(az), (rows, cols), grid) for az in compass_azimuths(directions)]
+    max_lm = max(rows, cols)
+    n_lev = max(1, int(math.ceil(math.log2(max_lm))) + 1)
+    max_lines = max(sl.n_lines for sl in lines)
+    d_scratch = cl.Buffer(ctx, mf.READ_WRITE, max_lines * (3 * max_lm + n_lev + 1) * 4)
+    d_line_t = cl.Buffer(ctx, mf.READ_WRITE, max_lines * max_lm * 4)
+    gsize = (((cols + 7) // 8) * 8, ((rows + 7) // 8) * 8)
+    for k, sl in enumerate(lines):
+        lm = cols if sl.major_is_col else rows
+        levels_k = max(1, int(math.ceil(math.log2(lm))) + 1)
+        step = line_step_m(sl, grid)
+        taus = sched.taus(max(radius_m / step, 1.0))
+        table = _line_sample_table(taus, sched.levels(taus, levels_k), step, lm)
+        d_ioff = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=sl.ioff)
+        d_frac = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=sl.frac)
+        d_tab = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=table)
+        march(q, (sl.n_lines,), rt.serial_local_size(), d_h, d_dx, d_ys, d_ioff, d_frac, d_scratch, d_line_t,  # type: ignore[attr-defined]
+              d_tab, np.int32(len(taus)), np.int32(levels_k), np.int32(rows), np.int32(cols),
+              np.int32(sl.major_is_col), np.int32(sl.base), np.int32(sl.n_lines), np.int32(sl.forward), inv2r)
+        evt = gather(q, gsize, (8, 8), d_h, d_line_t, d_ioff, d_frac, d_out, np.int32(k), np.int32(rows),
+                     np.int32(cols), np.int32(sl.major_is_col), np.int32(sl.base))
+        if progress is not None:
+            evt.wait()
+            progress(1)  # type: ignore[operator]
+    return d_out

@@ -19,6 +19,7 @@ from .horizon import Grid
 
 PRODUCTS = ("svf", "ao", "horizon", "logvis", "vis")
 HORIZON_MODES = ("auto", "exact", "multires")
+MARCHES = hz.MARCHES
 VIS_DOMAINS = ("primal", "log")
 
 
@@ -27,7 +28,10 @@ class TerrainParams:
     """Parameters of the height-field stage, range-checked on construction.
 
     ``radius_m`` limits the horizon search (``multires`` marches to it; ``exact`` is unlimited
-    within the raster and ignores it). ``vis_domain`` chooses how ``vis`` is formed: ``primal``
+    within the raster and ignores it). ``march`` picks the multires variant: ``lines`` (along
+    the sweep lines, 1-D pyramids: the default, faster on CPUs and more accurate) or ``pixels``
+    (SN08's per-pixel march over the 2-D pyramid, the talk's GPU setting). ``vis_domain``
+    chooses how ``vis`` is formed: ``primal``
     (``UNIT − Σ A_j p``, no exponentiation: terrain without blockers) or ``log``
     (``sh_exp(logvis)``, the route that composes with blockers).
     """
@@ -39,6 +43,7 @@ class TerrainParams:
     refraction: float = hz.REFRACTION_COEFFICIENT
     eps: float = visibility.EPS_HF
     vis_domain: str = "primal"
+    march: str = "lines"
 
     def __post_init__(self) -> None:
         hz.check_directions(self.directions)
@@ -49,6 +54,8 @@ class TerrainParams:
         hz.effective_radius(self.refraction)
         if not 0.0 < self.eps < 1.0:
             raise ValueError(f"eps must be in (0, 1), got {self.eps}")
+        if self.march not in MARCHES:
+            raise ValueError(f"march must be one of {', '.join(MARCHES)}, got {self.march!r}")
         if self.vis_domain not in VIS_DOMAINS:
             raise ValueError(f"vis domain must be one of {', '.join(VIS_DOMAINS)}, got {self.vis_domain!r}")
 
@@ -93,7 +100,8 @@ def shade_terrain_reference(
             height, grid, params.directions, curvature=params.curvature, refraction=params.refraction
         )
     else:
-        t = hz.multires_reference(
+        march = hz.multires_lines_reference if params.march == "lines" else hz.multires_reference
+        t = march(
             height, grid, params.directions, radius_m=_radius(params, grid),
             curvature=params.curvature, refraction=params.refraction,
         )
@@ -148,7 +156,8 @@ def shade_terrain_opencl(
             runtime, h, grid, d, curvature=params.curvature, refraction=params.refraction, progress=progress
         )
     else:
-        d_t = hz.multires_opencl_buffer(
+        march = hz.multires_lines_opencl_buffer if params.march == "lines" else hz.multires_opencl_buffer
+        d_t = march(
             runtime, h, grid, d, radius_m=_radius(params, grid),
             curvature=params.curvature, refraction=params.refraction, progress=progress,
         )

@@ -23,8 +23,9 @@ import numpy as np
 from . import sh
 from .horizon import Grid, sh_azimuths
 
-EPS_HF = 0.3
-"""Default ε of the height-field log-visibility (technique §4.7; recalibrated in compute/README.md)."""
+EPS_HF = 0.4
+"""Default ε of the height-field log-visibility: calibrated on the real DEMs (compute/README.md), where
+0.4 beat the synthetic study's 0.3 on all four DEMs."""
 
 _NLP_CONST = np.array([math.sqrt(2) / 2, math.sqrt(6) / 4, math.sqrt(10) / 4, math.sqrt(14) / 16])
 

@@ -77,12 +77,16 @@ def build_parser() -> argparse.ArgumentParser:
                     help="horizon search radius in metres (multires marches to it; exact ignores it)")
     sh.add_argument("--horizon", choices=HORIZON_MODES, default="auto",
                     help="exact: hull sweep, unlimited range; multires: SN08 marching; auto (default)")
+    sh.add_argument("--march", choices=("lines", "pixels"), default="lines",
+                    help="multires variant: lines (1-D pyramids along the sweep lines; default) or pixels "
+                         "(per-pixel march over a 2-D pyramid)")
     sh.add_argument("--backend", choices=("auto", "opencl", "numpy"), default=None,
                     help="compute backend (default: $TERRASHADE_BACKEND or auto)")
     sh.add_argument("--device", default=None, help="OpenCL device, 'P:D' or a name substring (see `devices`)")
     sh.add_argument("--curvature", action="store_true", help="account for Earth curvature and refraction")
     sh.add_argument("--refraction", type=_float, default=0.13, help="refraction coefficient k (default 0.13)")
-    sh.add_argument("--eps", type=_float, default=None, help="ε of the log-visibility (default 0.3)")
+    sh.add_argument("--eps", type=_float, default=None,
+                    help="ε of the height-field log-visibility (default 0.4, calibrated on real DEMs)")
     sh.add_argument("--vis-domain", choices=VIS_DOMAINS, default="primal",
                     help="vis product: primal (no exponentiation) or log (sh_exp of logvis)")
     sh.add_argument("--pixel-size", type=_float, default=None, metavar="M",
@@ -135,9 +139,8 @@ def _progress(total: int, quiet: bool):  # noqa: ANN202 - tqdm or a no-op
 
 def multires_alignment(radius_px: float) -> int:
     """Pixels per texel of the coarsest pyramid level the march reads, times 4 (tap reach)."""
-    from compute.horizon import MarchSchedule
+    from compute.horizon import PIXEL_SCHEDULE as sched
 
-    sched = MarchSchedule()
     level = float(sched.levels(sched.taus(max(radius_px, 1.0)), 64).max())
     return 1 << (int(math.ceil(level)) + 2)
 
@@ -156,6 +159,7 @@ def cmd_shade(args: argparse.Namespace) -> int:
         params = TerrainParams(
             directions=args.directions, horizon=args.horizon, radius_m=args.radius, curvature=args.curvature,
             refraction=args.refraction, eps=EPS_HF if args.eps is None else args.eps, vis_domain=args.vis_domain,
+            march=args.march,
         )
     except ValueError as exc:
         raise CLIError(str(exc), EXIT_INPUT) from exc
@@ -171,8 +175,8 @@ def cmd_shade(args: argparse.Namespace) -> int:
         spacing = float(min(reader.dx.min(), reader.dy.min()))
         radius = params.radius_m if params.radius_m is not None else WINDOW_RADIUS_M
         halo, align = int(math.ceil(radius / spacing)), 1
-        if resolve_mode(params, backend.name) == "multires":
-            align = multires_alignment(radius / spacing)
+        if resolve_mode(params, backend.name) == "multires" and params.march == "pixels":
+            align = multires_alignment(radius / spacing)  # texels of the 2-D pyramid match the whole raster's
             halo += align  # bilinear taps of the coarsest texel reach past the sample
         windows = plan_windows(reader.shape, bpp, budget, halo, align)
         if len(windows) > 1:

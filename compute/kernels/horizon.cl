@@ -87,7 +87,7 @@ __kernel void horizon_gather(__global const float *height, __global const float 
 
 /* NaN-aware bilinear sample of pyramid level `lev` at texel coordinates (u, v);
  * returns NAN when no tap is valid. lay: (offset, rows, cols) per level. */
-inline float pyr_bilinear(__global const float *pyr, __global const int *lay, const int lev,
+inline float pyr_bilinear(__global const float *pyr, __constant const int *lay, const int lev,
                           const float u, const float v)
 {
     const int off = lay[3 * lev], rows = lay[3 * lev + 1], cols = lay[3 * lev + 2];
@@ -115,18 +115,17 @@ inline float pyr_bilinear(__global const float *pyr, __global const int *lay, co
 #define HAS_NODATA 1
 #endif
 
-/* Bilinear sample with clamp-to-edge taps, for rasters without nodata. Inside the raster's
- * half-pixel border this equals the reference's exclude-and-renormalise of outside taps. */
-inline float pyr_bilinear_dense(__global const float *pyr, __global const int *lay, const int lev,
-                                const float u, const float v)
+/* Bilinear sample of one level (offset, rows, cols) with clamp-to-edge taps, for rasters
+ * without nodata. Inside the raster's half-pixel border this equals the reference's
+ * exclude-and-renormalise of outside taps. */
+inline float level_bilinear(__global const float *restrict p, const int rows, const int cols,
+                            const float u, const float v)
 {
-    const int off = lay[3 * lev], rows = lay[3 * lev + 1], cols = lay[3 * lev + 2];
     const float uc = clamp(u, 0.0f, (float)(cols - 1)), vc = clamp(v, 0.0f, (float)(rows - 1));
     const float fu0 = floor(uc), fv0 = floor(vc);
     const int c0 = (int)fu0, r0 = (int)fv0;
     const int c1 = min(c0 + 1, cols - 1), r1 = min(r0 + 1, rows - 1);
     const float fu = uc - fu0, fv = vc - fv0;
-    __global const float *p = pyr + off;
     const float top = mix(p[r0 * cols + c0], p[r0 * cols + c1], fu);
     const float bot = mix(p[r1 * cols + c0], p[r1 * cols + c1], fu);
     return mix(top, bot, fv);
@@ -139,9 +138,9 @@ inline float pyr_bilinear_dense(__global const float *pyr, __global const int *l
 #define N_SAMPLES n_samples
 #endif
 
-__kernel void horizon_multires(__global const float *pyr, __global const int *lay,
-                               __constant const float *samples, __global const float *dx,
-                               __global float *slopes, const int dir, const int rows, const int cols,
+__kernel void horizon_multires(__global const float *restrict pyr, __constant const int *lay,
+                               __constant const float *samples, __global const float *restrict dx,
+                               __global float *restrict slopes, const int dir, const int rows, const int cols,
                                const int n_levels, const int n_samples, const float de, const float dn,
                                const float dy, const float inv2r)
 {
@@ -175,12 +174,137 @@ __kernel void horizon_multires(__global const float *pyr, __global const int *la
         }
         if (isnan(val)) continue;
 #else
-        float val = pyr_bilinear_dense(pyr, lay, l0, (col + 0.5f) * s0 - 0.5f, (row + 0.5f) * s0 - 0.5f);
+        float val = level_bilinear(pyr + lay[3 * l0], lay[3 * l0 + 1], lay[3 * l0 + 2],
+                                   (col + 0.5f) * s0 - 0.5f, (row + 0.5f) * s0 - 0.5f);
         if (f > 0.0f) /* uniform across work-items: the same sample k */
-            val = mix(val, pyr_bilinear_dense(pyr, lay, l1, (col + 0.5f) * s1 - 0.5f, (row + 0.5f) * s1 - 0.5f), f);
+            val = mix(val, level_bilinear(pyr + lay[3 * l1], lay[3 * l1 + 1], lay[3 * l1 + 2],
+                                          (col + 0.5f) * s1 - 0.5f, (row + 0.5f) * s1 - 0.5f), f);
 #endif
         const float slope = (val - hp - dist * dist * inv2r) / dist;
         best = inside ? fmax(best, slope) : best;
     }
     out[idx] = best == none ? 0.0f : best;
+}
+
+#define SAMPLE_STRIDE 10
+
+/* NaN-aware linear sample of a 1-D profile p[0..n) at texel coordinate q. */
+inline float profile_sample(__global const float *restrict p, const int n, const float q)
+{
+    const float q0 = floor(q);
+    const int i0 = (int)q0;
+    const float f = q - q0;
+    const float a = (i0 >= 0 && i0 < n) ? p[i0] : NAN;
+    const float b = (i0 + 1 >= 0 && i0 + 1 < n) ? p[i0 + 1] : NAN;
+    const float wa = isnan(a) ? 0.0f : 1.0f - f;
+    const float wb = isnan(b) ? 0.0f : f;
+    const float w = wa + wb;
+    return w > 0.0f ? ((wa > 0.0f ? wa * a : 0.0f) + (wb > 0.0f ? wb * b : 0.0f)) / w : NAN;
+}
+
+/* SN08 marching along one sweep line (numpy reference: horizon.py:multires_lines_reference).
+ * One work-item per line: the line's profile (the bilinear surface at every major step, in
+ * "ahead" order) and its 1-D max pyramid go to scratch (2 lm + n_levels floats per line);
+ * every point then marches ahead. samples: (tau in steps, fractional level, distance m). */
+__kernel void horizon_multires_lines(__global const float *restrict height, __global const float *restrict dx,
+                                     __global const float *restrict ys, __global const int *restrict ioff,
+                                     __global const float *restrict frac, __global float *restrict scratch,
+                                     __global float *restrict line_t, __constant const float *samples,
+                                     const int n_samples, const int n_levels,
+                                     const int rows, const int cols, const int major_is_col,
+                                     const int base, const int n_lines, const int forward, const float inv2r)
+{
+    const int line = get_global_id(0);
+    if (line >= n_lines) return;
+    const int lm = major_is_col ? cols : rows;
+    const int ln = major_is_col ? rows : cols;
+    __global float *p = scratch + (size_t)line * (size_t)(3 * lm + n_levels);
+    __global float *lt = line_t + (size_t)line * (size_t)lm;
+    /* level 0: the profile, index q = steps ahead-order */
+    for (int q = 0; q < lm; ++q) {
+        const int j = forward > 0 ? q : lm - 1 - q;
+        const int i0 = line + base + ioff[j];
+        const float f = frac[j];
+        const int i1 = i0 + (f > 0.0f ? 1 : 0);
+        float v = NAN;
+        if (i0 >= 0 && i1 <= ln - 1) {
+            const float ha = major_is_col ? height[(size_t)i0 * cols + j] : height[(size_t)j * cols + i0];
+            const float hb = major_is_col ? height[(size_t)i1 * cols + j] : height[(size_t)j * cols + i1];
+            v = (1.0f - f) * ha + f * hb;
+        }
+        p[q] = v;
+    }
+    /* 1-D max pyramid */
+    int off = 0, n = lm;
+    for (int l = 1; l < n_levels; ++l) {
+        const int n2 = (n + 1) / 2;
+        for (int i = 0; i < n2; ++i) {
+            const float a = p[off + 2 * i];
+            const float b = 2 * i + 1 < n ? p[off + 2 * i + 1] : NAN;
+            p[off + n + i] = isnan(a) ? b : (isnan(b) ? a : fmax(a, b));
+        }
+        off += n;
+        n = n2;
+    }
+    /* march, sample-major: for one sample k every point shares level, offsets and fraction, so
+     * the inner loop is a stream over the line. Per sample k (host table, SAMPLE_STRIDE floats):
+     * tau (steps), dist (m), level fraction, 1/2^l0, (offset, length) of levels l0 and l0+1, l0, l1. */
+    __global float *best = p + off + n; /* after the pyramid: lm floats */
+    int qa = lm, qb = -1; /* the line's valid points, qa..qb */
+    for (int q = 0; q < lm; ++q) {
+        best[q] = -3.0e38f;
+        if (!isnan(p[q])) { qa = min(qa, q); qb = q; }
+    }
+    for (int k = 0; k < n_samples; ++k) {
+        __constant const float *sk = samples + SAMPLE_STRIDE * k;
+        const float tau = sk[0], dist = sk[1], fl = sk[2], s0 = sk[3];
+        const int o0 = (int)sk[4], n0 = (int)sk[5], o1 = (int)sk[6], n1 = (int)sk[7];
+        const int l0 = (int)sk[8], l1 = (int)sk[9];
+        const float inv_d = 1.0f / dist, drop = dist * dist * inv2r;
+        const int qmax = min(qb, (int)floor((float)(lm - 1) + 1e-6f - tau)); /* sample still on the line */
+#if !HAS_NODATA
+        /* no nodata inside the line: NaN texels lie only outside qa..qb at every level, so clamping
+         * taps to the valid texels equals the reference's NaN-aware renormalisation */
+        const int lo0 = qa >> l0, hi0 = qb >> l0, lo1 = qa >> l1, hi1 = qb >> l1;
+#endif
+        for (int q = max(qa, 0); q <= qmax; ++q) {
+            const float qs = (float)q + tau;
+#if HAS_NODATA
+            const float a = profile_sample(p + o0, n0, (qs + 0.5f) * s0 - 0.5f);
+            float val = a;
+            if (fl > 0.0f) {
+                const float b = profile_sample(p + o1, n1, (qs + 0.5f) * (0.5f * s0) - 0.5f);
+                val = isnan(a) ? b : (isnan(b) ? a : (1.0f - fl) * a + fl * b);
+            }
+            if (isnan(val)) continue;
+#else
+            /* a level's sample is NaN in the reference iff both taps lie outside lo..hi */
+            const float ur = (qs + 0.5f) * s0 - 0.5f;
+            const int va = ur >= (float)(lo0 - 1) && ur < (float)(hi0 + 1);
+            const float u = clamp(ur, (float)lo0, (float)hi0);
+            const float u0 = floor(u);
+            const int i0 = (int)u0, i1 = min(i0 + 1, hi0);
+            const float a = mix(p[o0 + i0], p[o0 + i1], u - u0);
+            float val = a;
+            if (fl > 0.0f) {
+                const float vr = (qs + 0.5f) * (0.5f * s0) - 0.5f;
+                const int vb = vr >= (float)(lo1 - 1) && vr < (float)(hi1 + 1);
+                const float v = clamp(vr, (float)lo1, (float)hi1);
+                const float v0 = floor(v);
+                const int k0 = (int)v0, k1 = min(k0 + 1, hi1);
+                const float b = mix(p[o1 + k0], p[o1 + k1], v - v0);
+                if (!va && !vb) continue;
+                val = !va ? b : (!vb ? a : mix(a, b, fl));
+            } else if (!va) {
+                continue;
+            }
+#endif
+            best[q] = fmax(best[q], (val - p[q] - drop) * inv_d);
+        }
+    }
+    for (int q = 0; q < lm; ++q) {
+        const int j = forward > 0 ? q : lm - 1 - q;
+        const float b = best[q];
+        lt[j] = isnan(p[q]) ? NAN : (b == -3.0e38f ? 0.0f : b);
+    }
 }

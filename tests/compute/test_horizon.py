@@ -124,12 +124,13 @@ def test_nodata_is_nan_and_never_occludes(field) -> None:
     assert np.all(np.isfinite(t[:, np.isfinite(h)]))
 
 
-def test_multires_vs_exact_at_equal_radius() -> None:
+@pytest.mark.parametrize("march", [hz.multires_lines_reference, hz.multires_reference])
+def test_multires_vs_exact_at_equal_radius(march) -> None:
     """Issue 3 bar on a synthetic fractal (the real DEMs are in test_real_dems.py)."""
     h = fractal(np.random.default_rng(9), 128, rms_slope=0.3)
     grid = hz.Grid.regular(128, 30.0)
     radius = 1500.0
-    m = deg(hz.multires_reference(h, grid, 8, radius_m=radius))
+    m = deg(march(h, grid, 8, radius_m=radius))
     e = deg(hz.lines_brute_force(h, grid, 8, radius_m=radius))
     d = (m - e)[:, 8:-8, 8:-8]
     assert np.mean(np.abs(d)) <= tol.MULTIRES_MEAN_DEG
@@ -137,10 +138,11 @@ def test_multires_vs_exact_at_equal_radius() -> None:
 
 
 def test_multires_schedule() -> None:
-    s = hz.MarchSchedule()
+    s = hz.PIXEL_SCHEDULE
     taus = s.taus(128)
     assert len(taus) == 15 and taus[0] == 1 and taus[-1] == 128  # 2 per octave out to R
     assert list(s.levels(np.array([1.0, 8.0, 16.0, 22.6274]), 8)[:3]) == [0.0, 0.0, 1.0]
+    assert list(hz.LINE_SCHEDULE.levels(np.array([1.0, 4.0, 8.0]), 8)) == [0.0, 0.0, 1.0]
     with pytest.raises(ValueError, match="at least one pixel"):
         s.taus(0.5)
 
@@ -168,6 +170,20 @@ def test_exact_kernel_matches_reference(cl_backend, field) -> None:
     for curvature in (False, True):
         a = hz.exact_reference(h, grid, 16, curvature=curvature)
         b = hz.exact_opencl(cl_backend.runtime, h, grid, 16, curvature=curvature)
+        assert np.array_equal(np.isnan(a), np.isnan(b))
+        assert np.nanmax(np.abs(a - b)) < tol.F32_SLOPE
+
+
+@pytest.mark.parametrize("with_hole", [False, True])
+def test_multires_lines_kernel_matches_reference(cl_backend, field, with_hole: bool) -> None:
+    h, grid = field
+    if not with_hole:
+        h = np.nan_to_num(h, nan=1000.0)
+    for curvature in (False, True):
+        a = hz.multires_lines_reference(h, grid, 12, radius_m=1200.0, curvature=curvature)
+        d = hz.multires_lines_opencl_buffer(cl_backend.runtime, h, grid, 12, radius_m=1200.0, curvature=curvature)
+        b = np.empty(a.shape, np.float32)
+        cl.enqueue_copy(cl_backend.runtime.queue, b, d)
         assert np.array_equal(np.isnan(a), np.isnan(b))
         assert np.nanmax(np.abs(a - b)) < tol.F32_SLOPE
 

@@ -130,13 +130,15 @@ def field() -> tuple[np.ndarray, hz.Grid]:
 
 
 @pytest.mark.parametrize("product", terrain.PRODUCTS)
-@pytest.mark.parametrize("mode", ["exact", "multires"])
+@pytest.mark.parametrize("mode", ["exact", "multires-lines", "multires-pixels"])
 def test_backends_agree_on_products(cl_backend, field, product: str, mode: str) -> None:
     """The OpenCL route (slopes kept on the device) matches the float64 numpy route."""
     h, grid = field
-    if mode == "multires":
+    if mode == "multires-pixels":  # beside nodata a float32 tap may fall on the other side of a hole
         h = np.nan_to_num(h, nan=1000.0)
-    params = terrain.TerrainParams(directions=12, horizon=mode, radius_m=600.0, vis_domain="log")
+    horizon, _, march = mode.partition("-")
+    params = terrain.TerrainParams(directions=12, horizon=horizon, radius_m=600.0, vis_domain="log",
+                                   march=march or "lines")
     a = terrain.shade_terrain_reference(h, grid, product, params)
     b = cl_backend.terrain(h, grid, product, params)
     assert a.shape == b.shape == (terrain.product_bands(product, params),) + h.shape

@@ -52,9 +52,12 @@ def test_opencl_matches_numpy_through_the_cli(capsys, tmp_path, dem) -> None:
 
 
 def test_windows_have_no_seams(capsys, tmp_path, monkeypatch, caplog) -> None:
-    """A small memory budget forces windows; multires out to R with a halo of R is seamless."""
+    """A small memory budget forces windows; the pixel march out to R with an aligned halo of R is
+    identical to the whole raster; the line march differs only at the level of interpolation (its
+    lines start where each window does). (The exact sweep sees as far as the halo in windows.)"""
     dem = write_tif(tmp_path / "big.tif", fractal(np.random.default_rng(8), 200).astype(np.float32))
-    args = ["--backend", "numpy", "--horizon", "multires", "--radius", "600", "--directions", "8", "-q"]
+    args = ["--backend", "numpy", "--horizon", "multires", "--march", "pixels", "--radius", "600",
+            "--directions", "8", "-q"]
     whole = tmp_path / "whole.tif"
     assert run(capsys, "shade", str(dem), "-o", str(whole), *args)[0] == 0
     monkeypatch.setenv(cli.MEMORY_ENV, "2")  # 2 MiB: windows of ~90 px, a 20 + 16-px halo, aligned to 16 px
@@ -63,6 +66,14 @@ def test_windows_have_no_seams(capsys, tmp_path, monkeypatch, caplog) -> None:
         assert run(capsys, "shade", str(dem), "-o", str(tiled), *args)[0] == 0
     assert re.search(r"\b([2-9]|\d\d+) windows", caplog.text)
     assert np.allclose(rasterio.open(whole).read(), rasterio.open(tiled).read(), equal_nan=True, atol=1e-9)
+    for extra in (["--horizon", "multires", "--march", "lines"],):
+        a = ["--backend", "numpy", "--radius", "600", "--directions", "8", "-q", *extra]
+        monkeypatch.delenv(cli.MEMORY_ENV)
+        assert run(capsys, "shade", str(dem), "-o", str(whole), *a)[0] == 0
+        monkeypatch.setenv(cli.MEMORY_ENV, "2")
+        assert run(capsys, "shade", str(dem), "-o", str(tiled), *a)[0] == 0
+        d = np.abs(rasterio.open(whole).read(1) - rasterio.open(tiled).read(1))
+        assert d.mean() < 2e-3 and d.max() < 0.03, extra  # svf: invisible at 8 bits (1/255 = 0.004)
 
 
 def test_plan_windows_cover_everything() -> None:

@@ -1,0 +1,104 @@
+"""Benchmark: horizons and svf of sierra_30m.tif (1100², 36 azimuths), every mode and backend.
+
+Run: ``python tests/benchmarks/bench_horizon.py [--dem PATH] [--directions 36] [--radius 3000]``.
+Each case runs in its own process so that its peak memory (max RSS) is its own. Prints, side by
+side: the compute time of the ``svf`` product (horizons + svf, no file I/O) in seconds and
+Mpixel/s, the peak memory, and the accuracy of its horizons against the exact mode on OpenCL
+(mean |Δσ| in degrees; svf RMS). Peers measured on this machine class (shared/data/README.md,
+3000 m radius) are printed beside. Targets (issue 3, 2-core CI machine): svf with the default
+mode ≤ 1.0 s; multires at 3000 m ≤ 3 s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+PEERS = {"RVT sky_view_factor": 10.8, "WhiteboxTools": 32.6, "SAGA ta_lighting": 35.6, "horayzon": 94.8,
+         "GRASS r.horizon": 100.0}
+CASES = ("auto-opencl", "exact-opencl", "multires-opencl", "exact-numpy", "multires-numpy")
+
+
+def run_case(case: str, dem: Path, directions: int, radius: float, out: Path) -> dict:
+    """In the child process: time one case, save its slopes and svf."""
+    sys.path.insert(0, str(ROOT))
+    from compute import backend as backend_mod
+    from compute import horizon as hz
+    from compute.terrain import TerrainParams
+    from tiles.raster import read_dem
+
+    mode, be_name = case.split("-")
+    d = read_dem(dem)
+    grid = hz.Grid.from_spacing(d.dx, d.dy)
+    be = backend_mod.select(be_name, allow_fallback=False)
+    params = TerrainParams(directions=directions, horizon=mode, radius_m=radius)
+    if be_name == "opencl":  # build the programs and warm the caches on a small raster
+        be.terrain(d.height[:64, :64], hz.Grid.from_spacing(d.dx[:64], d.dy[:64]), "svf", params)
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    t0 = time.perf_counter()
+    svf = be.terrain(d.height, grid, "svf", params)
+    dt = time.perf_counter() - t0
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    hor = be.terrain(d.height, grid, "horizon", params)
+    np.save(out / f"{case}-svf.npy", svf[0].astype(np.float32))
+    np.save(out / f"{case}-hor.npy", hor.astype(np.float32))
+    return {"seconds": dt, "peak_mb": rss / 1024, "delta_mb": (rss - rss0) / 1024, "pixels": int(d.height.size),
+            "device": getattr(be, "device", "numpy")}
+
+
+def main() -> None:
+    """Run every case in a subprocess and print the table."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--dem", type=Path, default=ROOT / "tiles" / "data" / "sierra_30m.tif")
+    ap.add_argument("--directions", type=int, default=36)
+    ap.add_argument("--radius", type=float, default=3000.0)
+    ap.add_argument("--cases", default=",".join(CASES))
+    ap.add_argument("--case", help=argparse.SUPPRESS)
+    ap.add_argument("--out", type=Path, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.case:
+        print(json.dumps(run_case(args.case, args.dem, args.directions, args.radius, args.out)))
+        return
+    cases = args.cases.split(",")
+    with tempfile.TemporaryDirectory() as tmp:
+        res = {}
+        for c in cases:
+            p = subprocess.run([sys.executable, __file__, "--case", c, "--out", tmp, "--dem", str(args.dem),
+                                "--directions", str(args.directions), "--radius", str(args.radius)],
+                               capture_output=True, text=True)
+            if p.returncode != 0:
+                print(f"{c}: failed\n{p.stderr.strip().splitlines()[-1] if p.stderr else ''}")
+                continue
+            res[c] = json.loads(p.stdout.strip().splitlines()[-1])
+            print(f"  {c}: {res[c]['seconds']:.2f} s", file=sys.stderr)
+        ref_case = "exact-opencl" if "exact-opencl" in res else next(iter(res))
+        ref_h = np.load(Path(tmp) / f"{ref_case}-hor.npy")
+        ref_s = np.load(Path(tmp) / f"{ref_case}-svf.npy")
+        n = next(iter(res.values()))["pixels"]
+        print(f"{args.dem.name}: {n / 1e6:.2f} Mpx, {args.directions} azimuths, multires radius {args.radius:g} m; "
+              f"device: {next((r['device'] for r in res.values() if r['device'] != 'numpy'), '-')}")
+        print(f"{'case':<17}{'svf s':>8}{'Mpx/s':>8}{'peak MB':>9}{'+MB':>7}{'|dσ| deg':>10}{'bias deg':>10}"
+              f"{'svf RMS':>9}{'RVT / this':>12}")
+        for c, r in res.items():
+            h = np.load(Path(tmp) / f"{c}-hor.npy")
+            s = np.load(Path(tmp) / f"{c}-svf.npy")
+            dh = h - ref_h
+            print(f"{c:<17}{r['seconds']:8.2f}{n / r['seconds'] / 1e6:8.2f}{r['peak_mb']:9.0f}{r['delta_mb']:7.0f}"
+                  f"{np.nanmean(np.abs(dh)):10.3f}{np.nanmean(dh):10.3f}{np.sqrt(np.nanmean((s - ref_s) ** 2)):9.4f}"
+                  f"{PEERS['RVT sky_view_factor'] / r['seconds']:11.1f}x")
+        print("peers, svf at 3000 m on this machine class (s): "
+              + ", ".join(f"{k} {v:g}" for k, v in PEERS.items()))
+        print(f"accuracy columns are against {ref_case} (unlimited range); multires sees only {args.radius:g} m")
+
+
+if __name__ == "__main__":
+    main()

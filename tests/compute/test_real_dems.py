@@ -1,0 +1,73 @@
+"""Accuracy on the real DEMs of ../shared/data (skipped when that folder is absent)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from compute import horizon as hz
+from compute import visibility as vis
+from tests import tolerances as tol
+from tests.terrain import bilinear_ray_horizons
+
+DEMS = {
+    "sierra": "topocalc/sierra_30m.tif",  # 30 m Albers, high Sierra
+    "bigtujunga": "topotoolbox-dems/bigtujunga.tif",  # 30 m UTM, steep San Gabriels
+    "pysheds": "pysheds/dem.tif",  # 3 arc-second geographic, flat Texas
+    "sanfrancisco": "rio-rgbify/elev.tif",  # Web Mercator, non-square pixels
+}
+
+
+def crop(shared_data, name: str, size: int, r0: int = 100, c0: int = 100) -> tuple[np.ndarray, hz.Grid]:
+    from tiles.raster import read_dem
+
+    d = read_dem(shared_data / DEMS[name])
+    r0, c0 = min(r0, d.shape[0] - size), min(c0, d.shape[1] - size)
+    h = d.height[r0 : r0 + size, c0 : c0 + size]
+    return h, hz.Grid.from_spacing(d.dx[r0 : r0 + size], d.dy[r0 : r0 + size])
+
+
+def deg(t: np.ndarray) -> np.ndarray:
+    return np.degrees(np.arctan(t))
+
+
+@pytest.mark.parametrize("name", ["sierra", "bigtujunga"])
+def test_exact_vs_bilinear_ray_march(shared_data, name: str) -> None:
+    """The sweep against an O(N²) ray march on the bilinear surface, at a 1.5 km range."""
+    h, grid = crop(shared_data, name, 128)
+    a = deg(hz.lines_brute_force(h, grid, 8, radius_m=1500.0))
+    b = deg(bilinear_ray_horizons(h, grid, 8, step_px=0.5, radius_m=1500.0))
+    d = (a - b)[:, 4:-4, 4:-4]
+    assert np.mean(np.abs(d)) < tol.EXACT_VS_BILINEAR_RAY_DEG
+
+
+@pytest.mark.parametrize("name", ["sierra", "bigtujunga", "pysheds", "sanfrancisco"])
+def test_exact_sweep_equals_brute_force(shared_data, name: str) -> None:
+    h, grid = crop(shared_data, name, 96)
+    a = hz.exact_reference(h, grid, 8, curvature=True)
+    b = hz.lines_brute_force(h, grid, 8, curvature=True)
+    assert np.nanmax(np.abs(a - b)) < 1e-9
+
+
+@pytest.mark.parametrize("march", ["lines", "pixels"])
+@pytest.mark.parametrize("name", ["sierra", "bigtujunga"])
+def test_multires_vs_exact_at_equal_radius(shared_data, name: str, march: str) -> None:
+    """Issue 3: mean |error| ≤ 1.0°, bias ≤ 0.5°. Measured on 300² crops, lines: 0.29° / +0.08°
+    and 0.42° / −0.01°; pixels: 0.42° / +0.09° and 0.56° / −0.02°."""
+    h, grid = crop(shared_data, name, 200)
+    fn = hz.multires_lines_reference if march == "lines" else hz.multires_reference
+    m = deg(fn(h, grid, 16, radius_m=3000.0))
+    e = deg(hz.lines_brute_force(h, grid, 16, radius_m=3000.0))
+    d = (m - e)[:, 10:-10, 10:-10]
+    assert np.mean(np.abs(d)) <= tol.MULTIRES_MEAN_DEG
+    assert abs(np.mean(d)) <= tol.MULTIRES_BIAS_DEG
+
+
+@pytest.mark.parametrize("name", ["sierra", "bigtujunga", "pysheds", "sanfrancisco"])
+def test_svf_against_256_azimuth_brute_force(shared_data, name: str) -> None:
+    """Issue 3: the default svf (exact, 16 directions) within RMS 0.005 of a 256-azimuth brute force
+    (measured 0.0020 sierra, 0.0029 bigtujunga, 0.0005 pysheds, 0.0014 San Francisco on 256² crops)."""
+    h, grid = crop(shared_data, name, 72)
+    ours = vis.svf_reference(hz.exact_reference(h, grid, 16))
+    ref = vis.svf_reference(hz.lines_brute_force(h, grid, 256))
+    assert np.sqrt(np.nanmean((ours - ref) ** 2)) <= tol.SVF_RMS
