@@ -267,39 +267,102 @@ __kernel void horizon_multires_lines(__global const float *restrict height, __gl
          * taps to the valid texels equals the reference's NaN-aware renormalisation */
         const int lo0 = qa >> l0, hi0 = qb >> l0, lo1 = qa >> l1, hi1 = qb >> l1;
 #endif
-        for (int q = max(qa, 0); q <= qmax; ++q) {
-            const float qs = (float)q + tau;
-#if HAS_NODATA
-            const float a = profile_sample(p + o0, n0, (qs + 0.5f) * s0 - 0.5f);
-            float val = a;
-            if (fl > 0.0f) {
-                const float b = profile_sample(p + o1, n1, (qs + 0.5f) * (0.5f * s0) - 0.5f);
-                val = isnan(a) ? b : (isnan(b) ? a : (1.0f - fl) * a + fl * b);
+        int q = max(qa, 0);
+#if !HAS_NODATA
+        if (l0 == 0 && fl == 0.0f) {
+            /* level 0: the sample sits tau steps ahead at a fixed fraction, a contiguous stream.
+             * Both taps valid while q + t0 + 1 <= qb; at q = qb - t0 only the tap qb is. */
+            const int t0 = (int)floor(tau);
+            const float fr = tau - (float)t0;
+            const int qfast = min(qmax, qb - t0 - 1);
+            for (; q <= qfast; ++q)
+                best[q] = fmax(best[q], (mix(p[q + t0], p[q + t0 + 1], fr) - p[q] - drop) * inv_d);
+            if (q <= qmax && q == qb - t0) {
+                best[q] = fmax(best[q], (p[qb] - p[q] - drop) * inv_d);
             }
-            if (isnan(val)) continue;
-#else
-            /* a level's sample is NaN in the reference iff both taps lie outside lo..hi */
-            const float ur = (qs + 0.5f) * s0 - 0.5f;
-            const int va = ur >= (float)(lo0 - 1) && ur < (float)(hi0 + 1);
-            const float u = clamp(ur, (float)lo0, (float)hi0);
-            const float u0 = floor(u);
-            const int i0 = (int)u0, i1 = min(i0 + 1, hi0);
-            const float a = mix(p[o0 + i0], p[o0 + i1], u - u0);
-            float val = a;
-            if (fl > 0.0f) {
-                const float vr = (qs + 0.5f) * (0.5f * s0) - 0.5f;
-                const int vb = vr >= (float)(lo1 - 1) && vr < (float)(hi1 + 1);
-                const float v = clamp(vr, (float)lo1, (float)hi1);
-                const float v0 = floor(v);
-                const int k0 = (int)v0, k1 = min(k0 + 1, hi1);
-                const float b = mix(p[o1 + k0], p[o1 + k1], v - v0);
-                if (!va && !vb) continue;
-                val = !va ? b : (!vb ? a : mix(a, b, fl));
-            } else if (!va) {
-                continue;
-            }
+            continue;
+        }
 #endif
-            best[q] = fmax(best[q], (val - p[q] - drop) * inv_d);
+#if !HAS_NODATA
+        /* interior: both taps of both levels inside lo..hi, no clamps or validity tests needed;
+         * the bounds are shrunk by one so that float rounding cannot step outside */
+        int qin0 = (int)ceil(((float)lo0 + 0.5f) / s0 - tau - 0.5f) + 1;
+        int qin1 = (int)floor(((float)hi0 - 0.5f) / s0 - tau - 0.5f) - 1;
+        if (fl > 0.0f) {
+            const float s1 = 0.5f * s0;
+            qin0 = max(qin0, (int)ceil(((float)lo1 + 0.5f) / s1 - tau - 0.5f) + 1);
+            qin1 = min(qin1, (int)floor(((float)hi1 - 0.5f) / s1 - tau - 0.5f) - 1);
+        }
+        qin0 = max(qin0, q);
+        qin1 = min(qin1, qmax);
+        const int qgen_end = min(qin0 - 1, qmax);
+#else
+        const int qgen_end = qmax;
+#endif
+        for (int pass = 0; pass < 2; ++pass) {
+#if !HAS_NODATA
+            if (pass == 1) {
+                if (qin0 <= qin1) {
+                    const float ua0 = (tau + 0.5f) * s0 - 0.5f;
+                    if (fl > 0.0f) {
+                        const float s1 = 0.5f * s0, ub0 = (tau + 0.5f) * s1 - 0.5f;
+                        for (int qq = qin0; qq <= qin1; ++qq) {
+                            const float u = mad((float)qq, s0, ua0), v = mad((float)qq, s1, ub0);
+                            const int i0 = (int)u, k0 = (int)v;
+                            const float a = mix(p[o0 + i0], p[o0 + i0 + 1], u - (float)i0);
+                            const float b = mix(p[o1 + k0], p[o1 + k0 + 1], v - (float)k0);
+                            best[qq] = fmax(best[qq], (mix(a, b, fl) - p[qq] - drop) * inv_d);
+                        }
+                    } else {
+                        for (int qq = qin0; qq <= qin1; ++qq) {
+                            const float u = mad((float)qq, s0, ua0);
+                            const int i0 = (int)u;
+                            const float a = mix(p[o0 + i0], p[o0 + i0 + 1], u - (float)i0);
+                            best[qq] = fmax(best[qq], (a - p[qq] - drop) * inv_d);
+                        }
+                    }
+                    q = qin1 + 1;
+                }
+            }
+            const int qend = pass == 0 ? qgen_end : qmax;
+#else
+            if (pass == 1) break;
+            const int qend = qgen_end;
+#endif
+            for (; q <= qend; ++q) {
+                const float qs = (float)q + tau;
+#if HAS_NODATA
+                const float a = profile_sample(p + o0, n0, (qs + 0.5f) * s0 - 0.5f);
+                float val = a;
+                if (fl > 0.0f) {
+                    const float b = profile_sample(p + o1, n1, (qs + 0.5f) * (0.5f * s0) - 0.5f);
+                    val = isnan(a) ? b : (isnan(b) ? a : (1.0f - fl) * a + fl * b);
+                }
+                if (isnan(val)) continue;
+#else
+                /* a level's sample is NaN in the reference iff both taps lie outside lo..hi */
+                const float ur = (qs + 0.5f) * s0 - 0.5f;
+                const int va = ur >= (float)(lo0 - 1) && ur < (float)(hi0 + 1);
+                const float u = clamp(ur, (float)lo0, (float)hi0);
+                const float u0 = floor(u);
+                const int i0 = (int)u0, i1 = min(i0 + 1, hi0);
+                const float a = mix(p[o0 + i0], p[o0 + i1], u - u0);
+                float val = a;
+                if (fl > 0.0f) {
+                    const float vr = (qs + 0.5f) * (0.5f * s0) - 0.5f;
+                    const int vb = vr >= (float)(lo1 - 1) && vr < (float)(hi1 + 1);
+                    const float v = clamp(vr, (float)lo1, (float)hi1);
+                    const float v0 = floor(v);
+                    const int k0 = (int)v0, k1 = min(k0 + 1, hi1);
+                    const float b = mix(p[o1 + k0], p[o1 + k1], v - v0);
+                    if (!va && !vb) continue;
+                    val = !va ? b : (!vb ? a : mix(a, b, fl));
+                } else if (!va) {
+                    continue;
+                }
+#endif
+                best[q] = fmax(best[q], (val - p[q] - drop) * inv_d);
+            }
         }
     }
     for (int q = 0; q < lm; ++q) {

@@ -25,7 +25,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 PEERS = {"RVT sky_view_factor": 10.8, "WhiteboxTools": 32.6, "SAGA ta_lighting": 35.6, "horayzon": 94.8,
          "GRASS r.horizon": 100.0}
-CASES = ("auto-opencl", "exact-opencl", "multires-opencl", "exact-numpy", "multires-numpy")
+CASES = ("auto-opencl", "exact-opencl", "multires-opencl", "pixels-opencl", "exact-numpy", "multires-numpy")
+"""mode-backend; ``multires`` marches along the sweep lines, ``pixels`` is the 2-D per-pixel march
+(``pixels-numpy`` takes about 3 minutes here: pass it in ``--cases`` to include it)."""
 
 
 def run_case(case: str, dem: Path, directions: int, radius: float, out: Path) -> dict:
@@ -37,10 +39,12 @@ def run_case(case: str, dem: Path, directions: int, radius: float, out: Path) ->
     from tiles.raster import read_dem
 
     mode, be_name = case.split("-")
+    march = "pixels" if mode == "pixels" else "lines"
+    mode = "multires" if mode == "pixels" else mode
     d = read_dem(dem)
     grid = hz.Grid.from_spacing(d.dx, d.dy)
     be = backend_mod.select(be_name, allow_fallback=False)
-    params = TerrainParams(directions=directions, horizon=mode, radius_m=radius)
+    params = TerrainParams(directions=directions, horizon=mode, radius_m=radius, march=march)
     if be_name == "opencl":  # build the programs and warm the caches on a small raster
         be.terrain(d.height[:64, :64], hz.Grid.from_spacing(d.dx[:64], d.dy[:64]), "svf", params)
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
@@ -53,6 +57,24 @@ def run_case(case: str, dem: Path, directions: int, radius: float, out: Path) ->
     np.save(out / f"{case}-hor.npy", hor.astype(np.float32))
     return {"seconds": dt, "peak_mb": rss / 1024, "delta_mb": (rss - rss0) / 1024, "pixels": int(d.height.size),
             "device": getattr(be, "device", "numpy")}
+
+
+def equal_radius_reference(dem: Path, directions: int, radius: float) -> tuple[tuple[slice, slice], np.ndarray]:
+    """Exact horizons (deg) within ``radius`` on the central 200² pixels, from a crop with a full-radius margin."""
+    sys.path.insert(0, str(ROOT))
+    from compute import horizon as hz
+    from tiles.raster import read_dem
+
+    d = read_dem(dem)
+    rows, cols = d.shape
+    margin = int(np.ceil(radius / min(d.dx.min(), d.dy.min()))) + 2
+    r0, c0 = rows // 2 - 100, cols // 2 - 100
+    a0, b0 = max(0, r0 - margin), max(0, c0 - margin)
+    a1, b1 = min(rows, r0 + 200 + margin), min(cols, c0 + 200 + margin)
+    grid = hz.Grid.from_spacing(d.dx[a0:a1], d.dy[a0:a1])
+    t = hz.lines_brute_force(d.height[a0:a1, b0:b1], grid, directions, radius_m=radius)
+    inner = (slice(r0 - a0, r0 - a0 + 200), slice(c0 - b0, c0 - b0 + 200))
+    return (slice(r0, r0 + 200), slice(c0, c0 + 200)), np.degrees(np.arctan(t[(slice(None), *inner)]))
 
 
 def main() -> None:
@@ -86,18 +108,23 @@ def main() -> None:
         n = next(iter(res.values()))["pixels"]
         print(f"{args.dem.name}: {n / 1e6:.2f} Mpx, {args.directions} azimuths, multires radius {args.radius:g} m; "
               f"device: {next((r['device'] for r in res.values() if r['device'] != 'numpy'), '-')}")
+        eq = equal_radius_reference(args.dem, args.directions, args.radius)
         print(f"{'case':<17}{'svf s':>8}{'Mpx/s':>8}{'peak MB':>9}{'+MB':>7}{'|dσ| deg':>10}{'bias deg':>10}"
-              f"{'svf RMS':>9}{'RVT / this':>12}")
+              f"{'svf RMS':>9}{'@R |dσ|':>9}{'@R bias':>9}{'RVT / this':>12}")
         for c, r in res.items():
             h = np.load(Path(tmp) / f"{c}-hor.npy")
             s = np.load(Path(tmp) / f"{c}-svf.npy")
             dh = h - ref_h
+            de = h[(slice(None), *eq[0])] - eq[1]
             print(f"{c:<17}{r['seconds']:8.2f}{n / r['seconds'] / 1e6:8.2f}{r['peak_mb']:9.0f}{r['delta_mb']:7.0f}"
                   f"{np.nanmean(np.abs(dh)):10.3f}{np.nanmean(dh):10.3f}{np.sqrt(np.nanmean((s - ref_s) ** 2)):9.4f}"
+                  f"{np.nanmean(np.abs(de)):9.3f}{np.nanmean(de):9.3f}"
                   f"{PEERS['RVT sky_view_factor'] / r['seconds']:11.1f}x")
         print("peers, svf at 3000 m on this machine class (s): "
               + ", ".join(f"{k} {v:g}" for k, v in PEERS.items()))
-        print(f"accuracy columns are against {ref_case} (unlimited range); multires sees only {args.radius:g} m")
+        print(f"|dσ|, bias, svf RMS: against {ref_case} (unlimited range; multires sees only {args.radius:g} m). "
+              f"@R: against the exact horizon within {args.radius:g} m (brute force over every line point) "
+              f"on the central 200² pixels")
 
 
 if __name__ == "__main__":
