@@ -57,10 +57,17 @@ def check_directions(directions: int) -> None:
 
 @dataclass(frozen=True)
 class Grid:
-    """Metric geometry of a raster: per-row east–west spacing and northing, metres."""
+    """Metric geometry of a raster: per-row east–west spacing and northing, metres.
+
+    A window of a larger raster carries its ``origin`` (first row, first column) and the whole
+    raster's ``line_spacing`` (mean dx, mean dy): the sweep lines are then the whole raster's
+    lines, so windows agree with the whole raster wherever the horizon lies within the halo.
+    """
 
     dx: np.ndarray
     ys: np.ndarray
+    origin: tuple[int, int] = (0, 0)
+    line_spacing: tuple[float, float] | None = None
 
     @classmethod
     def regular(cls, rows: int, dx: float, dy: float | None = None) -> Grid:
@@ -69,12 +76,18 @@ class Grid:
         return cls(np.full(rows, float(dx)), ((rows - 1) / 2.0 - np.arange(rows)) * float(dy))
 
     @classmethod
-    def from_spacing(cls, dx: np.ndarray, dy: np.ndarray) -> Grid:
+    def from_spacing(cls, dx: np.ndarray, dy: np.ndarray, *, origin: tuple[int, int] = (0, 0),
+                     line_spacing: tuple[float, float] | None = None) -> Grid:
         """From per-row ``dx`` and row-to-row ``dy`` (as :class:`tiles.raster.HeightField` holds them)."""
         dx = np.asarray(dx, dtype=np.float64)
         dy = np.asarray(dy, dtype=np.float64)
         y = -np.concatenate([[0.0], np.cumsum(dy[:-1])])
-        return cls(dx, y - 0.5 * (y[0] + y[-1]))
+        return cls(dx, y - 0.5 * (y[0] + y[-1]), origin, line_spacing)
+
+    @property
+    def nominal_spacing(self) -> tuple[float, float]:
+        """(dx, dy) that define the sweep lines' slope: the whole raster's for a window."""
+        return self.line_spacing or (float(np.mean(self.dx)), abs(self.mean_dy))
 
     def check(self, shape: tuple[int, int]) -> None:
         """Raise ``ValueError`` unless the grid matches ``shape`` and is sane."""
@@ -124,16 +137,18 @@ def sweep_lines(azimuth: float, shape: tuple[int, int], grid: Grid) -> SweepLine
     """Lines parallel to the compass ``azimuth`` (radians) through a raster of ``shape``."""
     rows, cols = shape
     de, dn = math.sin(azimuth), math.cos(azimuth)
-    vc = de / float(np.mean(grid.dx))  # columns per metre along the ray
-    vr = -dn / grid.mean_dy  # rows per metre (rows grow southwards)
+    sx, sy = grid.nominal_spacing
+    vc = de / sx  # columns per metre along the ray
+    vr = -dn / sy  # rows per metre (rows grow southwards)
     major_is_col = abs(vc) >= abs(vr)
     if major_is_col:
-        lm, ln, slope, fwd = cols, rows, vr / vc, vc
+        lm, ln, slope, fwd, j0 = cols, rows, vr / vc, vc, grid.origin[1]
     else:
-        lm, ln, slope, fwd = rows, cols, vc / vr, vr
-    pos = np.arange(lm) * slope
-    ioff = np.floor(pos + 1e-9).astype(np.int32)
-    frac = np.clip(pos - ioff, 0.0, 1.0).astype(np.float32)
+        lm, ln, slope, fwd, j0 = rows, cols, vc / vr, vr, grid.origin[0]
+    pos = (np.arange(lm) + j0) * slope  # the whole raster's lines, seen from this window
+    whole = np.floor(pos + 1e-9)
+    ioff = (whole - math.floor(j0 * slope + 1e-9)).astype(np.int32)
+    frac = np.clip(pos - whole, 0.0, 1.0).astype(np.float32)
     frac[frac < 1e-6] = 0.0
     base = -int(ioff.max()) - 1
     n_lines = ln + int(ioff.max()) + 1 - int(ioff.min())
@@ -588,9 +603,8 @@ def _line_sample(level: np.ndarray, q: np.ndarray) -> np.ndarray:
 
 def line_step_m(sl: SweepLines, grid: Grid) -> float:
     """Metres along the azimuth per major step of a sweep line."""
-    if sl.major_is_col:
-        return float(np.mean(grid.dx)) / abs(sl.de)
-    return abs(grid.mean_dy) / abs(sl.dn)
+    sx, sy = grid.nominal_spacing
+    return sx / abs(sl.de) if sl.major_is_col else sy / abs(sl.dn)
 
 
 def multires_lines_reference(

@@ -183,6 +183,7 @@ def cmd_shade(args: argparse.Namespace) -> int:
             log.info("%d windows with a %.0f m halo", len(windows), radius)
         mode = resolve_mode(params, backend.name)
         log.info("horizons: %s, %d directions", mode, params.directions)
+        whole = Grid.from_spacing(reader.dx, reader.dy)
         bar = _progress(len(windows) * params.directions, args.quiet)
         seen_data = False
         t0 = time.perf_counter()
@@ -198,7 +199,8 @@ def cmd_shade(args: argparse.Namespace) -> int:
                             bar.update(params.directions)
                         continue
                     seen_data = True
-                    grid = Grid.from_spacing(reader.dx[pr0:pr1], reader.dy[pr0:pr1])
+                    grid = Grid.from_spacing(reader.dx[pr0:pr1], reader.dy[pr0:pr1], origin=(pr0, pc0),
+                                             line_spacing=whole.nominal_spacing)
                     res = backend.terrain(h, grid, args.product, params, bar.update if bar is not None else None)
                     writer.write(res[:, r0 - pr0 : r1 - pr0, c0 - pc0 : c1 - pc0], r0, c0)
                 if not seen_data:

@@ -162,6 +162,22 @@ def test_bad_rasters() -> None:
         hz.Grid.regular(5, -1.0).check((5, 5))
 
 
+def test_window_uses_the_whole_rasters_lines(smooth_field) -> None:
+    """A window (origin, whole-raster line spacing) sweeps the whole raster's lines: wherever the
+    horizon lies within the window's halo, window and whole raster agree exactly."""
+    h, grid = smooth_field
+    whole = hz.exact_reference(h, grid, 8)
+    near = hz.lines_brute_force(h, grid, 8, radius_m=20 * 25.0)  # horizons within 20 px
+    r0, r1, c0, c1 = 20, 80, 14, 90
+    win = hz.Grid.from_spacing(grid.dx[r0:r1], np.full(r1 - r0, 25.0), origin=(r0, c0),
+                               line_spacing=grid.nominal_spacing)
+    part = hz.exact_reference(h[r0:r1, c0:c1], win, 8)
+    core = (slice(None), slice(20, -20), slice(20, -20))
+    local = np.abs(whole - near)[:, r0:r1, c0:c1][core] < 1e-12
+    assert local.mean() > 0.3
+    assert np.abs(part[core] - whole[:, r0:r1, c0:c1][core])[local].max() < 1e-9
+
+
 # --- kernels --------------------------------------------------------------------------------------
 
 

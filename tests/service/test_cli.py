@@ -54,7 +54,7 @@ def test_opencl_matches_numpy_through_the_cli(capsys, tmp_path, dem) -> None:
 def test_windows_have_no_seams(capsys, tmp_path, monkeypatch, caplog) -> None:
     """A small memory budget forces windows; the pixel march out to R with an aligned halo of R is
     identical to the whole raster; the line march differs only at the level of interpolation (its
-    lines start where each window does). (The exact sweep sees as far as the halo in windows.)"""
+    1-D pyramids start where each window does). The exact sweep: test_horizon.py::test_windows_*."""
     dem = write_tif(tmp_path / "big.tif", fractal(np.random.default_rng(8), 200).astype(np.float32))
     args = ["--backend", "numpy", "--horizon", "multires", "--march", "pixels", "--radius", "600",
             "--directions", "8", "-q"]
