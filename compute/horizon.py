@@ -276,6 +276,17 @@ def exact_reference(
     return out
 
 
+def _upload_raster(ctx: object, h: np.ndarray, grid: Grid) -> tuple[object, object, object]:
+    """Device copies of the heights and the grid's per-row dx and northing (float32)."""
+    import pyopencl as cl
+
+    mf = cl.mem_flags
+    return tuple(  # type: ignore[return-value]
+        cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(a, dtype=np.float32))
+        for a in (h, grid.dx, grid.ys)
+    )
+
+
 def exact_opencl_buffer(
     runtime: object,
     height: np.ndarray,
@@ -300,9 +311,7 @@ def exact_opencl_buffer(
     ctx, q = rt.context, rt.queue  # type: ignore[attr-defined]
     kern = rt.kernel("horizon", "horizon_exact")  # type: ignore[attr-defined]
     mf = cl.mem_flags
-    d_h = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=h)
-    d_dx = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=grid.dx.astype(np.float32))
-    d_ys = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=grid.ys.astype(np.float32))
+    d_h, d_dx, d_ys = _upload_raster(ctx, h, grid)
     d_out = cl.Buffer(ctx, mf.READ_WRITE, directions * rows * cols * 4)
     inv2r = np.float32(_curvature_inv2r(curvature, refraction))
     gather = rt.kernel("horizon", "horizon_gather")  # type: ignore[attr-defined]
@@ -714,9 +723,7 @@ def multires_lines_opencl_buffer(
     dense = bool(np.all(np.isfinite(h)))
     march = rt.kernel("horizon", "horizon_multires_lines", {"HAS_NODATA": 0 if dense else 1})  # type: ignore[attr-defined]
     gather = rt.kernel("horizon", "horizon_gather")  # type: ignore[attr-defined]
-    d_h = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=h)
-    d_dx = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=grid.dx.astype(np.float32))
-    d_ys = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=grid.ys.astype(np.float32))
+    d_h, d_dx, d_ys = _upload_raster(ctx, h, grid)
     d_out = cl.Buffer(ctx, mf.READ_WRITE, directions * rows * cols * 4)
     inv2r = np.float32(_curvature_inv2r(curvature, refraction))
     lines = [sweep_lines(float(az), (rows, cols), grid) for az in compass_azimuths(directions)]
