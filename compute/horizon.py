@@ -375,6 +375,10 @@ class MarchSchedule:
             raise ValueError(f"samples per octave must be in 1..16, got {self.samples_per_octave}")
         if not 0.0 <= self.level_offset <= 8.0:
             raise ValueError(f"level offset must be in [0, 8], got {self.level_offset}")
+        if self.pyramid not in ("max", "mean", "blend"):
+            raise ValueError(f"pyramid kind must be one of max, mean, blend, got {self.pyramid!r}")
+        if not 0.0 <= self.blend_weight <= 1.0:
+            raise ValueError(f"blend weight must be in [0, 1], got {self.blend_weight}")
 
     def taus(self, radius_px: float) -> np.ndarray:
         """Sample distances in level-0 texels, 1 .. radius_px."""
@@ -635,6 +639,8 @@ def multires_lines_reference(
     """
     check_directions(directions)
     sched = schedule or LINE_SCHEDULE
+    if sched.pyramid != "max":
+        raise ValueError("the line march uses 1-D max pyramids; mean and blend are for the pixel march")
     h = check_height(height, grid).astype(np.float64)
     inv2r = _curvature_inv2r(curvature, refraction)
     out = np.empty((directions,) + h.shape)
@@ -715,6 +721,8 @@ def multires_lines_opencl_buffer(
 
     check_directions(directions)
     sched = schedule or LINE_SCHEDULE
+    if sched.pyramid != "max":
+        raise ValueError("the line march uses 1-D max pyramids; mean and blend are for the pixel march")
     h = check_height(height, grid)
     rows, cols = h.shape
     rt = runtime

@@ -44,6 +44,8 @@ class TerrainParams:
     eps: float = visibility.EPS_HF
     vis_domain: str = "primal"
     march: str = "lines"
+    schedule: hz.MarchSchedule | None = None
+    """Multires sample schedule; None takes the march's calibrated default."""
 
     def __post_init__(self) -> None:
         hz.check_directions(self.directions)
@@ -54,6 +56,8 @@ class TerrainParams:
         hz.effective_radius(self.refraction)
         if not 0.0 < self.eps < 1.0:
             raise ValueError(f"eps must be in (0, 1), got {self.eps}")
+        if self.schedule is not None and not isinstance(self.schedule, hz.MarchSchedule):
+            raise ValueError("schedule must be a compute.horizon.MarchSchedule")
         if self.march not in MARCHES:
             raise ValueError(f"march must be one of {', '.join(MARCHES)}, got {self.march!r}")
         if self.vis_domain not in VIS_DOMAINS:
@@ -102,7 +106,7 @@ def shade_terrain_reference(
     else:
         march = hz.multires_lines_reference if params.march == "lines" else hz.multires_reference
         t = march(
-            height, grid, params.directions, radius_m=_radius(params, grid),
+            height, grid, params.directions, radius_m=_radius(params, grid), schedule=params.schedule,
             curvature=params.curvature, refraction=params.refraction,
         )
     if progress is not None:
@@ -158,7 +162,7 @@ def shade_terrain_opencl(
     else:
         march = hz.multires_lines_opencl_buffer if params.march == "lines" else hz.multires_opencl_buffer
         d_t = march(
-            runtime, h, grid, d, radius_m=_radius(params, grid),
+            runtime, h, grid, d, radius_m=_radius(params, grid), schedule=params.schedule,
             curvature=params.curvature, refraction=params.refraction, progress=progress,
         )
     shape = (d, *h.shape)

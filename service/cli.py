@@ -80,6 +80,13 @@ def build_parser() -> argparse.ArgumentParser:
     sh.add_argument("--march", choices=("lines", "pixels"), default="lines",
                     help="multires variant: lines (1-D pyramids along the sweep lines; default) or pixels "
                          "(per-pixel march over a 2-D pyramid)")
+    sh.add_argument("--samples-per-octave", type=_positive_int, default=None,
+                    help="multires samples per octave of distance (default 2)")
+    sh.add_argument("--level-offset", type=_float, default=None,
+                    help="multires: read the pyramid this many levels finer than the distance needs "
+                         "(default 2 for lines, 3 for pixels)")
+    sh.add_argument("--pyramid", choices=("max", "mean", "blend"), default=None,
+                    help="multires pyramid (default max; the pixel march also offers mean and blend)")
     sh.add_argument("--backend", choices=("auto", "opencl", "numpy"), default=None,
                     help="compute backend (default: $TERRASHADE_BACKEND or auto)")
     sh.add_argument("--device", default=None, help="OpenCL device, 'P:D' or a name substring (see `devices`)")
@@ -148,7 +155,7 @@ def multires_alignment(radius_px: float) -> int:
 def cmd_shade(args: argparse.Namespace) -> int:
     """``terrashade shade``."""
     from compute import backend as backend_mod
-    from compute.horizon import Grid
+    from compute.horizon import LINE_SCHEDULE, PIXEL_SCHEDULE, Grid, MarchSchedule
     from compute.terrain import TerrainParams, band_names, resolve_mode
     from compute.visibility import EPS_HF
     from tiles import demo_dem
@@ -156,10 +163,20 @@ def cmd_shade(args: argparse.Namespace) -> int:
 
     dem = demo_dem() if args.demo else args.dem
     try:
+        schedule = None
+        if args.samples_per_octave is not None or args.level_offset is not None or args.pyramid is not None:
+            base = LINE_SCHEDULE if args.march == "lines" else PIXEL_SCHEDULE
+            if args.march == "lines" and args.pyramid not in (None, "max"):
+                raise ValueError("the line march uses a max pyramid; --pyramid mean/blend needs --march pixels")
+            schedule = MarchSchedule(
+                args.samples_per_octave or base.samples_per_octave,
+                base.level_offset if args.level_offset is None else args.level_offset,
+                args.pyramid or base.pyramid,
+            )
         params = TerrainParams(
             directions=args.directions, horizon=args.horizon, radius_m=args.radius, curvature=args.curvature,
             refraction=args.refraction, eps=EPS_HF if args.eps is None else args.eps, vis_domain=args.vis_domain,
-            march=args.march,
+            march=args.march, schedule=schedule,
         )
     except ValueError as exc:
         raise CLIError(str(exc), EXIT_INPUT) from exc

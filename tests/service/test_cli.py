@@ -98,6 +98,9 @@ def test_plan_windows_cover_everything() -> None:
         (["--radius", "-30"], 3, "radius"),
         (["--radius", "nan"], 3, "radius"),
         (["--eps", "2"], 3, "eps"),
+        (["--horizon", "multires", "--level-offset", "-1"], 3, "level offset"),
+        (["--horizon", "multires", "--samples-per-octave", "99"], 3, "samples per octave"),
+        (["--horizon", "multires", "--pyramid", "mean"], 3, "needs --march pixels"),
     ],
 )
 def test_bad_parameters(capsys, tmp_path, dem, args, code: int, message: str) -> None:
@@ -120,6 +123,19 @@ def test_bad_inputs(capsys, tmp_path) -> None:
         assert not out.exists() and not list(tmp_path.glob(".o.tif.*"))
     assert run(capsys, "shade", str(nogeo), "-o", str(tmp_path / "ok.tif"), "--pixel-size", "10", "-q",
                "--backend", "numpy")[0] == 0
+
+
+def test_schedule_options_change_the_march(capsys, tmp_path, dem) -> None:
+    outs = []
+    for extra in ([], ["--samples-per-octave", "4", "--level-offset", "3"],
+                  ["--march", "pixels", "--pyramid", "blend"]):
+        out = tmp_path / f"m{len(outs)}.tif"
+        code = run(capsys, "shade", str(dem), "-o", str(out), "--horizon", "multires", "--radius", "900",
+                   "--backend", "numpy", "--directions", "8", "-q", *extra)[0]
+        assert code == 0
+        outs.append(rasterio.open(out).read(1))
+    assert not np.allclose(outs[0], outs[1], equal_nan=True) and not np.allclose(outs[0], outs[2], equal_nan=True)
+    assert np.nanmax(np.abs(outs[0] - outs[1])) < 0.05  # a different schedule, the same horizons roughly
 
 
 def test_refuses_to_overwrite_input(capsys, dem) -> None:
