@@ -49,8 +49,8 @@ class Backend(Protocol):
         ...
 
     def terrain(self, height: np.ndarray, grid: Grid, product: str, params: TerrainParams,
-                progress: Callable[[int], None] | None = None) -> np.ndarray:
-        """A terrain product ``(bands, rows, cols)`` (see :mod:`compute.terrain`)."""
+                progress: Callable[[int], None] | None = None, spheres: np.ndarray | None = None) -> np.ndarray:
+        """A terrain product ``(bands, rows, cols)``, optionally with sphere blockers (see :mod:`compute.terrain`)."""
         ...
 
 
@@ -73,9 +73,9 @@ class NumpyBackend:
         return _exp.sh_exp(f, method)
 
     def terrain(self, height: np.ndarray, grid: Grid, product: str, params: TerrainParams,
-                progress: Callable[[int], None] | None = None) -> np.ndarray:
+                progress: Callable[[int], None] | None = None, spheres: np.ndarray | None = None) -> np.ndarray:
         """See :func:`compute.terrain.shade_terrain_reference`."""
-        return terrain.shade_terrain_reference(height, grid, product, params, progress)
+        return terrain.shade_terrain_reference(height, grid, product, params, progress, spheres)
 
 
 def _as_f32_rows(a: object, name: str) -> tuple[np.ndarray, tuple[int, ...]]:
@@ -172,10 +172,10 @@ class OpenCLBackend:
 
 
     def terrain(self, height: np.ndarray, grid: Grid, product: str, params: TerrainParams,
-                progress: Callable[[int], None] | None = None) -> np.ndarray:
+                progress: Callable[[int], None] | None = None, spheres: np.ndarray | None = None) -> np.ndarray:
         """See :func:`compute.terrain.shade_terrain_opencl`."""
         with self._lock:
-            return terrain.shade_terrain_opencl(self.runtime, height, grid, product, params, progress)
+            return terrain.shade_terrain_opencl(self.runtime, height, grid, product, params, progress, spheres)
 
 
 def _env_flag(name: str, default: bool) -> bool:

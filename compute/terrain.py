@@ -88,14 +88,36 @@ def resolve_mode(params: TerrainParams, backend_name: str) -> str:
     return "exact"
 
 
+BLOCKER_PRODUCTS = ("logvis", "vis", "ao")
+"""Products that sphere blockers change (svf and horizon are properties of the terrain alone)."""
+
+
+def _check_blockers(product: str, spheres: np.ndarray | None) -> bool:
+    if spheres is None:
+        return False
+    if product not in BLOCKER_PRODUCTS:
+        raise ValueError(f"blockers apply to the {', '.join(BLOCKER_PRODUCTS)} products, not {product!r}")
+    return True
+
+
 def shade_terrain_reference(
     height: np.ndarray,
     grid: Grid,
     product: str,
     params: TerrainParams,
     progress: Callable[[int], None] | None = None,
+    spheres: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Float64 numpy route: slopes by the reference horizon, then the product; ``(bands, rows, cols)``."""
+    """Float64 numpy route: slopes by the reference horizon, then the product; ``(bands, rows, cols)``.
+
+    ``spheres`` (M, 4) ``[x, y, z, r]`` in the grid's local metres add sphere blockers: the
+    terrain's log-SH plus the spheres' fitted log-ZH, exponentiated (:mod:`compute.blockers`).
+    """
+    if _check_blockers(product, spheres):
+        from . import blockers
+
+        hf = shade_terrain_reference(height, grid, "logvis", params, progress)
+        return blockers.cast_reference(height, grid, hf, spheres, product)  # type: ignore[arg-type]
     if product not in PRODUCTS:
         raise ValueError(f"unknown product {product!r}; expected one of {', '.join(PRODUCTS)}")
     mode = resolve_mode(params, "numpy")
@@ -146,9 +168,17 @@ def shade_terrain_opencl(
     product: str,
     params: TerrainParams,
     progress: Callable[[int], None] | None = None,
+    spheres: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Float32 OpenCL route, slopes kept on the device; ``(bands, rows, cols)``."""
+    """Float32 OpenCL route, slopes kept on the device; ``(bands, rows, cols)``; ``spheres`` as in
+    :func:`shade_terrain_reference` (binned, ``kernels/blockers.cl``)."""
     import pyopencl as cl
+
+    if _check_blockers(product, spheres):
+        from . import blockers
+
+        hf = shade_terrain_opencl(runtime, height, grid, "logvis", params, progress)
+        return blockers.cast_opencl(runtime, height, grid, hf, spheres, product)  # type: ignore[arg-type]
 
     if product not in PRODUCTS:
         raise ValueError(f"unknown product {product!r}; expected one of {', '.join(PRODUCTS)}")

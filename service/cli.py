@@ -96,6 +96,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="ε of the height-field log-visibility (default 0.4, calibrated on real DEMs)")
     sh.add_argument("--vis-domain", choices=VIS_DOMAINS, default="primal",
                     help="vis product: primal (no exponentiation) or log (sh_exp of logvis)")
+    sh.add_argument("--blockers", type=Path, default=None, metavar="SCENE.json",
+                    help="sphere blockers (JSON scene, see README) casting soft shadows; for logvis, vis, ao")
     sh.add_argument("--pixel-size", type=_float, default=None, metavar="M",
                     help="pixel size in metres (required for rasters without georeference)")
     sh.add_argument("--band", type=_positive_int, default=1, help="raster band holding heights (default 1)")
@@ -160,6 +162,7 @@ def cmd_shade(args: argparse.Namespace) -> int:
     from compute.visibility import EPS_HF
     from tiles import demo_dem
     from tiles.raster import DemReader, RasterWriter
+    from tiles.scene import load_scene, spheres_local
 
     dem = demo_dem() if args.demo else args.dem
     try:
@@ -186,6 +189,12 @@ def cmd_shade(args: argparse.Namespace) -> int:
     backend = backend_mod.select(args.backend, device=args.device)
     log.info("backend: %s (%s)", backend.name, getattr(backend, "device", ""))
     with DemReader(dem, pixel_size=args.pixel_size, band=args.band) as reader:
+        scene = None
+        if args.blockers is not None:
+            if args.product not in ("logvis", "vis", "ao"):
+                raise CLIError(f"--blockers applies to the logvis, vis and ao products, not {args.product}", EXIT_USAGE)
+            scene = load_scene(args.blockers, reader)
+            log.info("%d sphere blockers", len(scene))
         names = band_names(args.product, params)
         budget = int(float(os.environ.get(MEMORY_ENV, DEFAULT_MEMORY_MB)) * (1 << 20))
         bpp = 4 * (params.directions + len(names) + 6) + 8
@@ -218,7 +227,9 @@ def cmd_shade(args: argparse.Namespace) -> int:
                     seen_data = True
                     grid = Grid.from_spacing(reader.dx[pr0:pr1], reader.dy[pr0:pr1], origin=(pr0, pc0),
                                              line_spacing=whole.nominal_spacing)
-                    res = backend.terrain(h, grid, args.product, params, bar.update if bar is not None else None)
+                    spheres = None if scene is None else spheres_local(scene, grid, (pr0, pc0), h.shape)
+                    res = backend.terrain(h, grid, args.product, params, bar.update if bar is not None else None,
+                                          spheres)
                     writer.write(res[:, r0 - pr0 : r1 - pr0, c0 - pc0 : c1 - pc0], r0, c0)
                 if not seen_data:
                     raise CLIError(f"{dem}: every pixel is nodata", EXIT_INPUT)

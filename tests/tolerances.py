@@ -45,3 +45,9 @@ MULTIRES_BIAS_DEG = 0.5
 
 SVF_RMS = 0.005
 """Issue 3: svf vs a 256-azimuth brute force, RMS ≤ 0.005."""
+
+SPHERE_TWO = 0.02
+"""2 overlapping fitted spheres vs exact P[v] from ray tests, rel. L2 (technique §5.2: 0.7%)."""
+
+SPHERE_EIGHT = 0.08
+"""8 fitted spheres vs exact P[v], rel. L2 (technique §5.2: 4.8%, the order-4 floor is 4.2%)."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 
 import numpy as np
@@ -164,3 +165,34 @@ def test_devices_command(capsys) -> None:
 
     code, out, _ = run(capsys, "devices")
     assert (code == 0 and "0:0" in out) if OPENCL_DEVICES else code == 4
+
+
+def test_blockers_darken_and_match_across_backends(capsys, tmp_path, dem) -> None:
+    from tests.conftest import OPENCL_DEVICES
+
+    with rasterio.open(dem) as ds:
+        x, y = ds.xy(48, 48)
+        z = float(ds.read(1)[48, 48]) + 150.0
+    s = tmp_path / "scene.json"
+    s.write_text(json.dumps({"spheres": [{"center": [x, y, z], "radius": 60.0}]}))
+    outs = {}
+    for b in ["numpy", *(["opencl"] if OPENCL_DEVICES else [])]:
+        for with_b in (False, True):
+            out = tmp_path / f"{b}{with_b}.tif"
+            extra = ["--blockers", str(s)] if with_b else []
+            assert run(capsys, "shade", str(dem), "-o", str(out), "--product", "vis", "--vis-domain", "log",
+                       "--backend", b, "-q", *extra)[0] == 0
+            outs[b, with_b] = rasterio.open(out).read(1)  # the DC band: mean visibility
+    dark = outs["numpy", False] - outs["numpy", True]
+    assert dark[48, 48] > 0.05 and np.nanmin(dark) > -1e-9 and dark[0, 0] == pytest.approx(0.0, abs=1e-9)
+    if OPENCL_DEVICES:
+        assert np.nanmax(np.abs(outs["numpy", True] - outs["opencl", True])) < 1e-4
+
+
+def test_blockers_errors(capsys, tmp_path, dem) -> None:
+    s = tmp_path / "bad.json"
+    s.write_text(json.dumps({"spheres": [{"center": [0, 0, 0], "radius": 0}]}))
+    c, _, err = run(capsys, "shade", str(dem), "-o", str(tmp_path / "o.tif"), "--product", "ao", "--blockers", str(s))
+    assert c == 3 and "spheres[0]" in err and not (tmp_path / "o.tif").exists()
+    c, _, err = run(capsys, "shade", str(dem), "-o", str(tmp_path / "o.tif"), "--blockers", str(s))
+    assert c == 2 and "applies to the logvis, vis and ao" in err

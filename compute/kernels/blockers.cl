@@ -1,0 +1,70 @@
+/* Sphere blockers cast onto the terrain; numpy reference: compute/blockers.py:
+ * cast_reference. One work-item per pixel: the pixel's height-field log-SH plus the log-ZH of
+ * every sphere in its bin (fitted table, ZH-rotated to the sphere), then sh_exp and, for ao,
+ * the dot product with the clamped cosine about the normal. */
+#include "sh_exp.h"
+
+#define OUT_LOG 0
+#define OUT_VIS 1
+#define OUT_AO 2
+#define SIN_MIN 0.02f /* blockers.py:SIN_MIN */
+
+__kernel void cast_blockers(__global const float *restrict logvis,  /* 16 x npix, HF log-SH */
+                            __global const float *restrict height,  /* npix */
+                            __global const float *restrict normals, /* 3 x npix */
+                            __global const float *restrict dx, __global const float *restrict ys,
+                            __global const float4 *restrict spheres, /* x, y, z, r (local metres) */
+                            __global const int *restrict bin_start, __global const int *restrict bin_items,
+                            const int bins_x, const int bin_size,
+                            __global const float *restrict table, const int n_table, const float inv_step_deg,
+                            __global float *restrict out, const int rows, const int cols, const int mode,
+                            const float threshold, const int max_k)
+{
+    const int c = get_global_id(0), r = get_global_id(1);
+    if (c >= cols || r >= rows) return;
+    const size_t npix = (size_t)rows * (size_t)cols;
+    const size_t idx = (size_t)r * (size_t)cols + (size_t)c;
+    const int nbands = mode == OUT_AO ? 1 : SH_N;
+    const float h = height[idx];
+    if (isnan(h)) {
+        for (int i = 0; i < nbands; ++i) out[i * npix + idx] = NAN;
+        return;
+    }
+    const float px = ((float)c - 0.5f * (float)(cols - 1)) * dx[r], py = ys[r];
+    const float nx = normals[idx], ny = normals[npix + idx], nz = normals[2 * npix + idx];
+    float v[SH_N];
+    for (int i = 0; i < SH_N; ++i) v[i] = logvis[i * npix + idx];
+    const int bin = (r / bin_size) * bins_x + c / bin_size;
+    for (int it = bin_start[bin]; it < bin_start[bin + 1]; ++it) {
+        const float4 s = spheres[bin_items[it]];
+        const float vx = s.x - px, vy = s.y - py, vz = s.z - h;
+        const float d = sqrt(vx * vx + vy * vy + vz * vz);
+        float sin_t, ax, ay, az;
+        if (d <= s.w) { sin_t = 1.0f; ax = nx; ay = ny; az = nz; } /* inside: a full hemisphere */
+        else { sin_t = s.w / d; ax = vx / d; ay = vy / d; az = vz / d; }
+        if (sin_t < SIN_MIN || vx * nx + vy * ny + vz * nz < -s.w) continue;
+        const float t = asin(fmin(sin_t, 1.0f)) * (180.0f / SH_PI) * inv_step_deg;
+        const int i0 = min((int)floor(t), n_table - 2);
+        const float f = t - (float)i0;
+        float z[4];
+        for (int k = 0; k < 4; ++k) z[k] = mix(table[4 * i0 + k], table[4 * (i0 + 1) + k], f);
+        sh_add_rotated_zh(z, ax, ay, az, v);
+    }
+    if (mode == OUT_LOG) {
+        for (int i = 0; i < SH_N; ++i) out[i * npix + idx] = v[i];
+        return;
+    }
+    sh_exp_vec(v, threshold, max_k, SH_EXP_PS2);
+    if (mode == OUT_VIS) {
+        for (int i = 0; i < SH_N; ++i) out[i * npix + idx] = v[i];
+        return;
+    }
+    /* ao = <V, clamped cosine about n> / pi */
+    const float hz[4] = {0.886226925f / SH_PI, 1.023326708f / SH_PI, 0.495415912f / SH_PI, 0.0f};
+    float hn[SH_N];
+    for (int i = 0; i < SH_N; ++i) hn[i] = 0.0f;
+    sh_add_rotated_zh(hz, nx, ny, nz, hn);
+    float e = 0.0f;
+    for (int i = 0; i < SH_N; ++i) e += v[i] * hn[i];
+    out[idx] = e;
+}

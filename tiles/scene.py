@@ -1,0 +1,121 @@
+"""Blocker scene files (JSON): spheres placed in a DEM's coordinate system.
+
+Schema (every key but ``spheres`` optional)::
+
+    {
+      "crs": "EPSG:32611",            # the spheres' CRS; default: the DEM's; "EPSG:4979" = lon, lat, h
+      "spheres": [
+        {"center": [x, y, z], "radius": r},   # x, y in the CRS; z and r in metres, z in the DEM's datum
+        ...
+      ]
+    }
+
+Spheres come back as rows ``[row, col, z, r]``: fractional pixel coordinates of the centre in
+the DEM (pixel centres at integers), height and radius in metres. Errors name the entry.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import TileError
+
+MAX_SPHERES = 100_000
+MAX_SCENE_BYTES = 64 << 20
+KEYS = {"crs", "spheres"}
+SPHERE_KEYS = {"center", "radius"}
+
+
+class UnsupportedScene(TileError):
+    """A scene file that cannot be read or holds an invalid entry."""
+
+
+def load_scene(path: str | os.PathLike[str], dem: Any) -> np.ndarray:
+    """Read a scene for ``dem`` (a :class:`tiles.raster.DemReader`); returns ``(M, 4)`` [row, col, z, r]."""
+    p = Path(path)
+    if not p.is_file():
+        raise UnsupportedScene(f"scene {p}: no such file")
+    if p.stat().st_size > MAX_SCENE_BYTES:
+        raise UnsupportedScene(f"scene {p}: larger than {MAX_SCENE_BYTES >> 20} MiB")
+    try:
+        doc = json.loads(p.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise UnsupportedScene(f"scene {p}: not valid JSON ({exc})") from exc
+    if not isinstance(doc, dict):
+        raise UnsupportedScene(f"scene {p}: the top level must be an object with a 'spheres' list")
+    extra = set(doc) - KEYS
+    if extra:
+        raise UnsupportedScene(f"scene {p}: unknown key(s) {sorted(extra)}; expected {sorted(KEYS)}")
+    spheres = doc.get("spheres")
+    if not isinstance(spheres, list):
+        raise UnsupportedScene(f"scene {p}: 'spheres' must be a list")
+    if len(spheres) > MAX_SPHERES:
+        raise UnsupportedScene(f"scene {p}: {len(spheres)} spheres exceed the limit of {MAX_SPHERES}")
+    rows = []
+    for i, s in enumerate(spheres):
+        where = f"scene {p}: spheres[{i}]"
+        if not isinstance(s, dict) or set(s) != SPHERE_KEYS:
+            raise UnsupportedScene(f"{where}: must be an object with exactly {sorted(SPHERE_KEYS)}")
+        c, r = s["center"], s["radius"]
+        if not (isinstance(c, list) and len(c) == 3 and all(isinstance(v, int | float) for v in c)):
+            raise UnsupportedScene(f"{where}: 'center' must be three numbers [x, y, z]")
+        if not isinstance(r, int | float) or isinstance(r, bool):
+            raise UnsupportedScene(f"{where}: 'radius' must be a number of metres")
+        vals = [float(v) for v in c] + [float(r)]
+        if not all(math.isfinite(v) for v in vals) or vals[3] <= 0:
+            raise UnsupportedScene(f"{where}: centre and radius must be finite and the radius positive, got {s}")
+        rows.append(vals)
+    arr = np.array(rows, dtype=np.float64).reshape(-1, 4)
+    return _to_pixels(arr, doc.get("crs"), dem, p)
+
+
+def _to_pixels(xyzr: np.ndarray, crs: str | None, dem: Any, path: Path) -> np.ndarray:
+    if len(xyzr) == 0:
+        return np.zeros((0, 4))
+    x, y = xyzr[:, 0], xyzr[:, 1]
+    if crs is not None:
+        if dem.crs is None:
+            raise UnsupportedScene(f"scene {path}: has a 'crs' but the DEM has no georeference")
+        from rasterio.crs import CRS
+        from rasterio.errors import CRSError
+        from rasterio.warp import transform
+
+        try:
+            src = CRS.from_user_input("EPSG:4326" if str(crs).upper() == "EPSG:4979" else crs)
+        except CRSError as exc:
+            raise UnsupportedScene(f"scene {path}: unknown crs {crs!r} ({exc})") from exc
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            xs, ys = transform(src, dem.crs, x.tolist(), y.tolist())
+        x, y = np.asarray(xs), np.asarray(ys)
+    t = dem.transform
+    if dem.crs is None or t is None or t.is_identity:  # plain pixel grid: x, y are metres from the top-left corner
+        col = x / dem.dx.mean() - 0.5
+        row = -y / dem.dy.mean() - 0.5
+    else:
+        col = (x - t.c) / t.a - 0.5
+        row = (y - t.f) / t.e - 0.5
+    return np.stack([row, col, xyzr[:, 2], xyzr[:, 3]], axis=1)
+
+
+def spheres_local(pix: np.ndarray, grid: Any, origin: tuple[int, int], shape: tuple[int, int]) -> np.ndarray:
+    """Spheres ``[row, col, z, r]`` (whole-DEM pixels) in a window's local metres ``[x, y, z, r]``."""
+    if len(pix) == 0:
+        return np.zeros((0, 4))
+    rows, cols = shape
+    r = pix[:, 0] - origin[0]
+    c = pix[:, 1] - origin[1]
+    idx = np.arange(rows, dtype=np.float64)
+    dx = np.interp(r, idx, grid.dx)
+    step = (grid.ys[0] - grid.ys[-1]) / (rows - 1) if rows > 1 else float(grid.dx[0])
+    y = np.interp(r, idx, grid.ys)  # inside the window; outside, extrapolate the row spacing
+    y = np.where(r < 0, grid.ys[0] - r * step, np.where(r > rows - 1, grid.ys[-1] - (r - (rows - 1)) * step, y))
+    x = (c - 0.5 * (cols - 1)) * dx
+    return np.stack([x, y, pix[:, 2], pix[:, 3]], axis=1)
