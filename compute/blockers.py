@@ -148,14 +148,24 @@ def log_visibility_reference(
     model: str = "fitted",
     eps: float = 1e-3,
     inside: str = "clamp",
+    ratio_attenuation: bool = False,
 ) -> np.ndarray:
-    """Sum of the spheres' log-SH at receivers ``points (N, 3)`` with ``normals (N, 3)``: ``(N, 16)``."""
+    """Sum of the spheres' log-SH at receivers ``points (N, 3)`` with ``normals (N, 3)``: ``(N, 16)``.
+
+    ``ratio_attenuation`` scales each receiver's sum by Ω_union / Σ Ω_b (the talk's solid-angle
+    weighting against overlapping spheres; the union estimated as independent caps). Measured
+    against exact multi-sphere visibility (compute/README.md) it helps the ``talk`` model and not
+    the ``fitted`` one, whose logs already compose exactly; it is off by default and the kernels
+    leave it out.
+    """
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     s = check_spheres(spheres)
     if inside not in ("clamp", "skip"):
         raise ValueError(f"inside must be 'clamp' or 'skip', got {inside!r}")
     n = None if normals is None else np.asarray(normals, dtype=np.float64).reshape(-1, 3)
     out = np.zeros((len(p), sh.N_COEFFS))
+    omega = np.zeros(len(p))
+    keep = np.ones(len(p))
     for c in s:
         v = c[None, :3] - p
         d = np.linalg.norm(v, axis=1)
@@ -170,6 +180,12 @@ def log_visibility_reference(
         idx = np.nonzero(ok)[0]
         if len(idx):
             out[idx] += sh.rotate_zh(log_zh(sin_t[idx], model, eps), axis[idx])
+            om = 2 * math.pi * (1 - np.sqrt(1 - sin_t[idx] ** 2))
+            omega[idx] += om
+            keep[idx] *= 1 - om / (4 * math.pi)
+    if ratio_attenuation:
+        union = 4 * math.pi * (1 - keep)
+        out *= np.where(omega > 0, union / np.maximum(omega, 1e-300), 1.0)[:, None]
     return out
 
 

@@ -103,6 +103,22 @@ def build_parser() -> argparse.ArgumentParser:
     sh.add_argument("--band", type=_positive_int, default=1, help="raster band holding heights (default 1)")
     sh.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
 
+    pt = sub.add_parser("points", help="shade 3-D points on meshes above a DEM", parents=[common],
+                        description="SH visibility and ao of points (with normals) above a DEM: the terrain's "
+                                    "cast shadow by offset marching plus sphere blockers; JSON in, JSON out.")
+    pt.add_argument("dem", type=Path, help="input DEM raster")
+    pt.add_argument("--points", type=Path, required=True, help="points JSON (see README)")
+    pt.add_argument("--blockers", type=Path, default=None, help="sphere blockers scene JSON")
+    pt.add_argument("-o", "--output", type=Path, required=True, help="output JSON")
+    pt.add_argument("--directions", type=_positive_int, default=16, help="number of azimuths (default 16)")
+    pt.add_argument("--radius", type=_float, default=None, metavar="M",
+                    help="terrain search radius in metres (default: the raster's diagonal)")
+    pt.add_argument("--eps", type=_float, default=None, help="ε of the height-field log-visibility (default 0.4)")
+    pt.add_argument("--curvature", action="store_true", help="account for Earth curvature and refraction")
+    pt.add_argument("--backend", choices=("auto", "opencl", "numpy"), default=None, help="compute backend")
+    pt.add_argument("--device", default=None, help="OpenCL device, 'P:D' or a name substring")
+    pt.add_argument("--pixel-size", type=_float, default=None, metavar="M", help="pixel size in metres")
+
     sub.add_parser("devices", help="list OpenCL devices", parents=[common])
     return ap
 
@@ -243,6 +259,64 @@ def cmd_shade(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_points(args: argparse.Namespace) -> int:
+    """``terrashade points``."""
+    import json
+    import tempfile
+
+    from compute import backend as backend_mod
+    from compute import points as pts_mod
+    from compute.horizon import Grid, check_directions
+    from compute.visibility import EPS_HF
+    from tiles.raster import DemReader
+    from tiles.scene import load_points, load_scene, spheres_local
+
+    eps = EPS_HF if args.eps is None else args.eps
+    if not 0.0 < eps < 1.0:
+        raise CLIError(f"eps must be in (0, 1), got {eps}", EXIT_INPUT)
+    if args.radius is not None and not (math.isfinite(args.radius) and args.radius > 0):
+        raise CLIError(f"radius must be a positive number of metres, got {args.radius}", EXIT_INPUT)
+    check_directions(args.directions)
+    backend = backend_mod.select(args.backend, device=args.device)
+    with DemReader(args.dem, pixel_size=args.pixel_size) as reader:
+        h = reader.read()
+        if not np.isfinite(h).any():
+            raise CLIError(f"{args.dem}: every pixel is nodata", EXIT_INPUT)
+        grid = Grid.from_spacing(reader.dx, reader.dy)
+        pix, normals, given = load_points(args.points, reader)
+        spheres = None
+        if args.blockers is not None:
+            spheres = spheres_local(load_scene(args.blockers, reader), grid, (0, 0), h.shape)
+    local = spheres_local(pix, grid, (0, 0), h.shape)[:, :3]
+    kw = {"directions": args.directions, "eps": eps, "radius_m": args.radius, "curvature": args.curvature}
+    t0 = time.perf_counter()
+    if backend.name == "opencl":
+        vis, ao = pts_mod.shade_opencl(backend.runtime, h, grid, local, normals, spheres, **kw)  # type: ignore[attr-defined]
+    else:
+        vis, ao = pts_mod.shade_reference(h, grid, local, normals, spheres, **kw)
+    log.info("%d points in %.3f s", len(local), time.perf_counter() - t0)
+    doc = {
+        "conventions": "vis: order-4 real SH (16, index l(l+1)+m, no Condon-Shortley phase, x east, y north, z up); "
+                       "ao: cosine-weighted visible fraction about the normal",
+        "points": [{"position": g, "vis": [round(float(x), 7) for x in v], "ao": round(float(a), 7)}
+                   for g, v, a in zip(given, vis, ao, strict=True)],
+    }
+    out = args.output
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".part", dir=out.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(doc, f)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, out)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    print(f"wrote {out} ({len(local)} points, {backend.name})")
+    return EXIT_OK
+
+
 def cmd_devices(args: argparse.Namespace) -> int:
     """``terrashade devices``."""
     from compute.cl_runtime import DEVICE_ENV, choose_device, list_devices
@@ -269,7 +343,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="terrashade: %(message)s")
     logging.getLogger("pyopencl").setLevel(logging.WARNING)
     try:
-        return {"shade": cmd_shade, "devices": cmd_devices}[args.command](args)
+        return {"shade": cmd_shade, "points": cmd_points, "devices": cmd_devices}[args.command](args)
     except CLIError as exc:
         print(f"terrashade: error: {exc}", file=sys.stderr)
         return exc.code

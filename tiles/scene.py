@@ -31,28 +31,40 @@ MAX_SPHERES = 100_000
 MAX_SCENE_BYTES = 64 << 20
 KEYS = {"crs", "spheres"}
 SPHERE_KEYS = {"center", "radius"}
+MAX_POINTS = 10_000_000
+POINT_KEYS = {"position", "normal"}
 
 
 class UnsupportedScene(TileError):
     """A scene file that cannot be read or holds an invalid entry."""
 
 
-def load_scene(path: str | os.PathLike[str], dem: Any) -> np.ndarray:
-    """Read a scene for ``dem`` (a :class:`tiles.raster.DemReader`); returns ``(M, 4)`` [row, col, z, r]."""
-    p = Path(path)
+def _read_json(p: Path, what: str, keys: set[str], listed: str) -> dict:
     if not p.is_file():
-        raise UnsupportedScene(f"scene {p}: no such file")
+        raise UnsupportedScene(f"{what} {p}: no such file")
     if p.stat().st_size > MAX_SCENE_BYTES:
-        raise UnsupportedScene(f"scene {p}: larger than {MAX_SCENE_BYTES >> 20} MiB")
+        raise UnsupportedScene(f"{what} {p}: larger than {MAX_SCENE_BYTES >> 20} MiB")
     try:
         doc = json.loads(p.read_text())
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise UnsupportedScene(f"scene {p}: not valid JSON ({exc})") from exc
+        raise UnsupportedScene(f"{what} {p}: not valid JSON ({exc})") from exc
     if not isinstance(doc, dict):
-        raise UnsupportedScene(f"scene {p}: the top level must be an object with a 'spheres' list")
-    extra = set(doc) - KEYS
+        raise UnsupportedScene(f"{what} {p}: the top level must be an object with a '{listed}' list")
+    extra = set(doc) - keys
     if extra:
-        raise UnsupportedScene(f"scene {p}: unknown key(s) {sorted(extra)}; expected {sorted(KEYS)}")
+        raise UnsupportedScene(f"{what} {p}: unknown key(s) {sorted(extra)}; expected {sorted(keys)}")
+    return doc
+
+
+def _triple(v: object) -> bool:
+    return isinstance(v, list) and len(v) == 3 and all(
+        isinstance(x, int | float) and not isinstance(x, bool) for x in v)
+
+
+def load_scene(path: str | os.PathLike[str], dem: Any) -> np.ndarray:
+    """Read a scene for ``dem`` (a :class:`tiles.raster.DemReader`); returns ``(M, 4)`` [row, col, z, r]."""
+    p = Path(path)
+    doc = _read_json(p, "scene", KEYS, "spheres")
     spheres = doc.get("spheres")
     if not isinstance(spheres, list):
         raise UnsupportedScene(f"scene {p}: 'spheres' must be a list")
@@ -64,7 +76,7 @@ def load_scene(path: str | os.PathLike[str], dem: Any) -> np.ndarray:
         if not isinstance(s, dict) or set(s) != SPHERE_KEYS:
             raise UnsupportedScene(f"{where}: must be an object with exactly {sorted(SPHERE_KEYS)}")
         c, r = s["center"], s["radius"]
-        if not (isinstance(c, list) and len(c) == 3 and all(isinstance(v, int | float) for v in c)):
+        if not _triple(c):
             raise UnsupportedScene(f"{where}: 'center' must be three numbers [x, y, z]")
         if not isinstance(r, int | float) or isinstance(r, bool):
             raise UnsupportedScene(f"{where}: 'radius' must be a number of metres")
@@ -103,6 +115,37 @@ def _to_pixels(xyzr: np.ndarray, crs: str | None, dem: Any, path: Path) -> np.nd
         col = (x - t.c) / t.a - 0.5
         row = (y - t.f) / t.e - 0.5
     return np.stack([row, col, xyzr[:, 2], xyzr[:, 3]], axis=1)
+
+
+def load_points(path: str | os.PathLike[str], dem: Any) -> tuple[np.ndarray, np.ndarray, list]:
+    """Read a points file: ``{"crs"?, "points": [{"position": [x, y, z], "normal": [nx, ny, nz]}]}``.
+
+    Returns ``(pixels (N, 4) [row, col, z, 0], normals (N, 3), positions as given)``; normals are
+    in the local east, north, up frame.
+    """
+    p = Path(path)
+    doc = _read_json(p, "points", {"crs", "points"}, "points")
+    pts = doc.get("points")
+    if not isinstance(pts, list):
+        raise UnsupportedScene(f"points {p}: 'points' must be a list")
+    if len(pts) > MAX_POINTS:
+        raise UnsupportedScene(f"points {p}: {len(pts)} points exceed the limit of {MAX_POINTS}")
+    xyz, nrm = [], []
+    for i, q in enumerate(pts):
+        where = f"points {p}: points[{i}]"
+        if not isinstance(q, dict) or set(q) != POINT_KEYS:
+            raise UnsupportedScene(f"{where}: must be an object with exactly {sorted(POINT_KEYS)}")
+        if not _triple(q["position"]) or not _triple(q["normal"]):
+            raise UnsupportedScene(f"{where}: 'position' and 'normal' must be three numbers each")
+        a, n = [float(v) for v in q["position"]], [float(v) for v in q["normal"]]
+        if not all(math.isfinite(v) for v in a + n) or not any(n):
+            raise UnsupportedScene(f"{where}: position and normal must be finite, the normal non-zero")
+        xyz.append(a + [1.0])
+        nrm.append(n)
+    arr = np.array(xyz, dtype=np.float64).reshape(-1, 4)
+    pix = _to_pixels(arr, doc.get("crs"), dem, p)
+    pix[:, 3] = 0.0
+    return pix, np.array(nrm, dtype=np.float64).reshape(-1, 3), [q["position"] for q in pts]
 
 
 def spheres_local(pix: np.ndarray, grid: Any, origin: tuple[int, int], shape: tuple[int, int]) -> np.ndarray:

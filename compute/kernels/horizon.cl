@@ -85,31 +85,7 @@ __kernel void horizon_gather(__global const float *height, __global const float 
     out[idx] = w > 0.0f ? ((wa > 0.0f ? wa * ta : 0.0f) + (wb > 0.0f ? wb * tb : 0.0f)) / w : 0.0f;
 }
 
-/* NaN-aware bilinear sample of pyramid level `lev` at texel coordinates (u, v);
- * returns NAN when no tap is valid. lay: (offset, rows, cols) per level. */
-inline float pyr_bilinear(__global const float *pyr, __constant const int *lay, const int lev,
-                          const float u, const float v)
-{
-    const int off = lay[3 * lev], rows = lay[3 * lev + 1], cols = lay[3 * lev + 2];
-    const float fu0 = floor(u), fv0 = floor(v);
-    const int c0 = (int)fu0, r0 = (int)fv0;
-    const float fu = u - fu0, fv = v - fv0;
-    float acc = 0.0f, wsum = 0.0f;
-    for (int dr = 0; dr < 2; ++dr) {
-        const int rr = r0 + dr;
-        const float wr = dr ? fv : 1.0f - fv;
-        for (int dc = 0; dc < 2; ++dc) {
-            const int cc = c0 + dc;
-            const float w = wr * (dc ? fu : 1.0f - fu);
-            if (rr < 0 || rr >= rows || cc < 0 || cc >= cols || w <= 0.0f) continue;
-            const float val = pyr[off + rr * cols + cc];
-            if (isnan(val)) continue;
-            acc += w * val;
-            wsum += w;
-        }
-    }
-    return wsum > 0.0f ? acc / wsum : NAN;
-}
+#include "pyramid_sample.h"
 
 #ifndef HAS_NODATA
 #define HAS_NODATA 1

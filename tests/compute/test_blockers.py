@@ -92,6 +92,25 @@ def test_overlapping_spheres_against_ray_tests() -> None:
     assert np.mean(errs[8]) <= tol.SPHERE_EIGHT
 
 
+def test_ratio_attenuation_helps_the_talk_model_only() -> None:
+    """The talk's solid-angle weighting against overlap: measured, kept as an option (off)."""
+    rng = np.random.default_rng(12)
+    err = {}
+    for _ in range(10):
+        c = random_unit(rng, 24) * rng.uniform(2, 5, (24, 1))
+        c[:, 2] = np.abs(c[:, 2]) + 0.5
+        s = np.hstack([c, rng.uniform(0.5, 1.5, (24, 1))])
+        truth = ray_visibility_projection(np.zeros(3), s)
+        for model in ("fitted", "talk"):
+            for att in (False, True):
+                f = blockers.log_visibility_reference(np.zeros((1, 3)), None, s, model=model, ratio_attenuation=att)
+                err.setdefault((model, att), []).append(rel_l2(exp.sh_exp(f[0]), truth))
+    m = {k: np.mean(v) for k, v in err.items()}
+    assert m["talk", True] < m["talk", False]
+    assert m["fitted", False] < m["talk", True]  # the fitted logs beat the attenuated closed form
+    assert m["fitted", False] <= m["fitted", True] * 1.02
+
+
 def test_culling() -> None:
     up = np.array([[0.0, 0.0, 1.0]])
     origin = np.zeros((1, 3))

@@ -196,3 +196,32 @@ def test_blockers_errors(capsys, tmp_path, dem) -> None:
     assert c == 3 and "spheres[0]" in err and not (tmp_path / "o.tif").exists()
     c, _, err = run(capsys, "shade", str(dem), "-o", str(tmp_path / "o.tif"), "--blockers", str(s))
     assert c == 2 and "applies to the logvis, vis and ao" in err
+
+
+def test_points_command(capsys, tmp_path, dem) -> None:
+    from tests.conftest import OPENCL_DEVICES
+
+    with rasterio.open(dem) as ds:
+        xy = [ds.xy(r, c) for r, c in ((10, 10), (30, 60), (80, 20))]
+        z = [float(ds.read(1)[r, c]) + 2.0 for r, c in ((10, 10), (30, 60), (80, 20))]
+    pts = tmp_path / "pts.json"
+    pts.write_text(json.dumps({"points": [{"position": [x, y, zz], "normal": [0, 0, 1]}
+                                          for (x, y), zz in zip(xy, z, strict=True)]}))
+    res = {}
+    for b in ["numpy", *(["opencl"] if OPENCL_DEVICES else [])]:
+        out = tmp_path / f"{b}.json"
+        code, stdout, _ = run(capsys, "points", str(dem), "--points", str(pts), "-o", str(out), "--backend", b)
+        assert code == 0 and "3 points" in stdout
+        doc = json.loads(out.read_text())
+        assert len(doc["points"]) == 3 and len(doc["points"][0]["vis"]) == 16
+        res[b] = np.array([q["ao"] for q in doc["points"]])
+    assert np.all((res["numpy"] > 0.3) & (res["numpy"] <= 1.0 + 1e-6))
+    if OPENCL_DEVICES:
+        assert np.abs(res["numpy"] - res["opencl"]).max() < 1e-4
+
+
+def test_points_bad_input(capsys, tmp_path, dem) -> None:
+    pts = tmp_path / "pts.json"
+    pts.write_text(json.dumps({"points": [{"position": [0, 0, 0], "normal": [0, 0, 0]}]}))
+    c, _, err = run(capsys, "points", str(dem), "--points", str(pts), "-o", str(tmp_path / "o.json"))
+    assert c == 3 and "points[0]" in err and not (tmp_path / "o.json").exists()

@@ -1,0 +1,80 @@
+/* Shading points on meshes: terrain cast visibility by offset marching plus sphere blockers;
+ * numpy reference: compute/points.py:shade_reference. One work-item per point. */
+#include "sh_exp.h"
+#include "pyramid_sample.h"
+
+#define SIN_MIN 0.02f /* blockers.py:SIN_MIN */
+#define EDGE (0.5f - 1e-3f) /* horizon.py:_EDGE */
+
+__kernel void shade_points(__global const float *restrict pyr, __constant const int *lay,
+                           __global const float *restrict pts,   /* N x 3 local metres */
+                           __global const float *restrict nrm,   /* N x 3 unit normals */
+                           __global const float *restrict pix,   /* N x 3: fractional col, row; dx there */
+                           __constant const float *samples,      /* (dist m, level) per sample */
+                           __global const float *restrict dirs,  /* D x 2 (de, dn) */
+                           __global const float *restrict tent,  /* D x 16 x 4 */
+                           __global const float4 *restrict spheres, const int n_spheres,
+                           __global const float *restrict table, const int n_table, const float inv_step_deg,
+                           __global float *restrict vis_out,     /* N x 16 */
+                           __global float *restrict ao_out,      /* N */
+                           const int n_points, const int ndir, const int n_samples, const int rows,
+                           const int cols, const int n_levels, const float dy, const float inv2r,
+                           const float log_eps, const float threshold, const int max_k)
+{
+    const int i = get_global_id(0);
+    if (i >= n_points) return;
+    const float px = pts[3 * i], py = pts[3 * i + 1], pz = pts[3 * i + 2];
+    const float nx = nrm[3 * i], ny = nrm[3 * i + 1], nz = nrm[3 * i + 2];
+    const float col0 = pix[3 * i], row0 = pix[3 * i + 1], dxp = pix[3 * i + 2];
+    float v[SH_N];
+    for (int k = 0; k < SH_N; ++k) v[k] = 0.0f;
+    for (int j = 0; j < ndir; ++j) {
+        const float sx = dirs[2 * j] / dxp, sy = -dirs[2 * j + 1] / dy;
+        float best = 0.0f; /* sigma >= 0: an infinite base plane */
+        for (int k = 0; k < n_samples; ++k) {
+            const float dist = samples[2 * k], lev = samples[2 * k + 1];
+            const float col = col0 + sx * dist, row = row0 + sy * dist;
+            if (!(col > -EDGE && col < (float)cols - 1.0f + EDGE && row > -EDGE && row < (float)rows - 1.0f + EDGE))
+                continue;
+            const int l0 = (int)floor(lev), l1 = min(l0 + 1, n_levels - 1);
+            const float f = lev - (float)l0;
+            const float s0 = 1.0f / (float)(1 << l0), s1 = 1.0f / (float)(1 << l1);
+            const float a = pyr_bilinear(pyr, lay, l0, (col + 0.5f) * s0 - 0.5f, (row + 0.5f) * s0 - 0.5f);
+            float val = a;
+            if (f > 0.0f) {
+                const float b = pyr_bilinear(pyr, lay, l1, (col + 0.5f) * s1 - 0.5f, (row + 0.5f) * s1 - 0.5f);
+                val = isnan(a) ? b : (isnan(b) ? a : (1.0f - f) * a + f * b);
+            }
+            if (isnan(val)) continue;
+            best = fmax(best, (val - pz - dist * dist * inv2r) / dist);
+        }
+        const float c2 = 1.0f / (1.0f + best * best), s = best * sqrt(c2);
+        const float q0 = 0.70710678118654752f * (1.0f + s), q1 = -0.61237243569579452f * c2;
+        const float q2 = -0.79056941504209483f * s * c2, q3 = 0.23385358667337133f * c2 * (5.0f * c2 - 4.0f);
+        __global const float *a = tent + (size_t)j * SH_N * 4;
+        for (int k = 0; k < SH_N; ++k)
+            v[k] += log_eps * (a[4 * k] * q0 + a[4 * k + 1] * q1 + a[4 * k + 2] * q2 + a[4 * k + 3] * q3);
+    }
+    for (int b = 0; b < n_spheres; ++b) {
+        const float4 sp = spheres[b];
+        const float vx = sp.x - px, vy = sp.y - py, vz = sp.z - pz;
+        const float d = sqrt(vx * vx + vy * vy + vz * vz);
+        if (d <= sp.w) continue; /* the point's own mesh */
+        const float sin_t = sp.w / d;
+        if (sin_t < SIN_MIN || vx * nx + vy * ny + vz * nz < -sp.w) continue;
+        const float t = asin(fmin(sin_t, 1.0f)) * (180.0f / SH_PI) * inv_step_deg;
+        const int i0 = min((int)floor(t), n_table - 2);
+        const float f = t - (float)i0;
+        float z[4];
+        for (int k = 0; k < 4; ++k) z[k] = mix(table[4 * i0 + k], table[4 * (i0 + 1) + k], f);
+        sh_add_rotated_zh(z, vx / d, vy / d, vz / d, v);
+    }
+    sh_exp_vec(v, threshold, max_k, SH_EXP_PS2);
+    const float hz[4] = {0.886226925f / SH_PI, 1.023326708f / SH_PI, 0.495415912f / SH_PI, 0.0f};
+    float hn[SH_N];
+    for (int k = 0; k < SH_N; ++k) hn[k] = 0.0f;
+    sh_add_rotated_zh(hz, nx, ny, nz, hn);
+    float e = 0.0f;
+    for (int k = 0; k < SH_N; ++k) { vis_out[(size_t)i * SH_N + k] = v[k]; e += v[k] * hn[k]; }
+    ao_out[i] = e;
+}

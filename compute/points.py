@@ -1,0 +1,190 @@
+"""Shading points on meshes above the terrain: terrain cast visibility plus sphere blockers.
+
+For 3-D points with normals (local metres: x east, y north, z the height in the DEM's datum):
+
+1. **HF cast visibility** by offset marching (technique §4.8): SN08 samples of the 2-D max
+   pyramid at τ_k = 2^{k/n} texels out to ``radius_m`` (default: the raster's diagonal), the
+   slope ``(f(p_xy + τ d) − p_z − τ²/2R)/τ`` measured from the point's own height, and
+   σ = max(0, max_k slope): with an infinite base plane every downward ray meets the ground;
+2. the NLP slices of those horizons give the log-SH (ε_HF), as for terrain pixels;
+3. every sphere blocker adds its fitted log-ZH, except spheres that contain the point (its own
+   mesh's self-visibility);
+4. ``sh_exp`` gives the visibility; ``ao = ⟨V, clamped cosine about n⟩/π``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import blockers, sh, visibility
+from . import exp as _exp
+from . import horizon as hz
+
+MAX_POINTS = 10_000_000
+
+
+def check_points(points: object, normals: object) -> tuple[np.ndarray, np.ndarray]:
+    """Validate ``(N, 3)`` positions and normals; normals are normalised (zero ones refused)."""
+    p = np.asarray(points, dtype=np.float64)
+    n = np.asarray(normals, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or n.shape != p.shape:
+        raise ValueError(f"points and normals must both have shape (N, 3), got {p.shape} and {n.shape}")
+    if len(p) > MAX_POINTS:
+        raise ValueError(f"{len(p)} points exceed the limit of {MAX_POINTS}")
+    bad = np.nonzero(~np.all(np.isfinite(p), axis=1) | ~np.all(np.isfinite(n), axis=1))[0]
+    if len(bad):
+        raise ValueError(f"point {int(bad[0])}: position and normal must be finite")
+    ln = np.linalg.norm(n, axis=1)
+    if np.any(ln == 0):
+        raise ValueError(f"point {int(np.nonzero(ln == 0)[0][0])}: the normal has zero length")
+    return p, n / ln[:, None]
+
+
+def _pixel_coords(points: np.ndarray, grid: hz.Grid, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Fractional (col, row) of local points: the inverse of Grid.positions."""
+    rows, cols = shape
+    ys = grid.ys
+    step = (ys[0] - ys[-1]) / (rows - 1) if rows > 1 else float(grid.dx[0])
+    row = (ys[0] - points[:, 1]) / step
+    dx = np.interp(row, np.arange(rows, dtype=np.float64), grid.dx)
+    col = points[:, 0] / dx + 0.5 * (cols - 1)
+    return col, row
+
+
+def default_radius(grid: hz.Grid, shape: tuple[int, int]) -> float:
+    """The raster's diagonal in metres: every point sees the whole raster."""
+    return math.hypot(shape[0] * abs(grid.mean_dy), shape[1] * float(np.max(grid.dx)))
+
+
+def slopes_reference(
+    height: np.ndarray,
+    grid: hz.Grid,
+    points: np.ndarray,
+    directions: int = 16,
+    *,
+    radius_m: float | None = None,
+    schedule: hz.MarchSchedule | None = None,
+    curvature: bool = False,
+    refraction: float = hz.REFRACTION_COEFFICIENT,
+) -> np.ndarray:
+    """Horizon slopes ``(D, N)`` seen from the points, σ ≥ 0 (numpy float64)."""
+    from .pyramid import build_reference
+
+    hz.check_directions(directions)
+    sched = schedule or hz.PIXEL_SCHEDULE
+    h = hz.check_height(height, grid).astype(np.float64)
+    shape = h.shape
+    rows, cols = shape
+    p = np.asarray(points, dtype=np.float64)
+    col0, row0 = _pixel_coords(p, grid, shape)
+    s0 = hz._base_spacing(grid)
+    taus = sched.taus((radius_m or default_radius(grid, shape)) / s0)
+    pyr = build_reference(h, sched.pyramid, sched.blend_weight)
+    levs = sched.levels(taus, len(pyr))
+    inv2r = hz._curvature_inv2r(curvature, refraction)
+    dx = np.interp(row0, np.arange(rows, dtype=np.float64), grid.dx)
+    dy = abs(grid.mean_dy)
+    out = np.zeros((directions, len(p)))
+    e = hz._EDGE
+    for j, az in enumerate(hz.compass_azimuths(directions)):
+        de, dn = math.sin(az), math.cos(az)
+        best = np.zeros(len(p))  # σ ≥ 0
+        for tau, lev in zip(taus, levs, strict=True):
+            dist = tau * s0
+            col = col0 + de * dist / dx
+            row = row0 - dn * dist / dy
+            inside = (col > -0.5 + e) & (col < cols - 0.5 - e) & (row > -0.5 + e) & (row < rows - 0.5 - e)
+            val = hz._trilinear(pyr, col, row, float(lev))
+            slope = (val - p[:, 2] - dist * dist * inv2r) / dist
+            best = np.where(inside & np.isfinite(slope), np.maximum(best, slope), best)
+        out[j] = best
+    return out
+
+
+def shade_reference(
+    height: np.ndarray,
+    grid: hz.Grid,
+    points: np.ndarray,
+    normals: np.ndarray,
+    spheres: np.ndarray | None = None,
+    *,
+    directions: int = 16,
+    eps: float = visibility.EPS_HF,
+    radius_m: float | None = None,
+    curvature: bool = False,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(vis (N, 16), ao (N,))`` of mesh points (see the module docstring)."""
+    p, n = check_points(points, normals)
+    t = slopes_reference(height, grid, p, directions, radius_m=radius_m, curvature=curvature)
+    logv = visibility.sh_visibility_reference(t[:, :, None], domain="log", eps=eps)[:, :, 0].T
+    if spheres is not None and len(spheres):
+        logv = logv + blockers.log_visibility_reference(p, n, spheres, inside="skip")
+    vis = _exp.sh_exp(logv)
+    ao = np.sum(vis * sh.rotate_zh(sh.clamped_cosine_zh() / math.pi, n), axis=-1)
+    return vis, ao
+
+
+def shade_opencl(
+    runtime: object,
+    height: np.ndarray,
+    grid: hz.Grid,
+    points: np.ndarray,
+    normals: np.ndarray,
+    spheres: np.ndarray | None = None,
+    *,
+    directions: int = 16,
+    eps: float = visibility.EPS_HF,
+    radius_m: float | None = None,
+    curvature: bool = False,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`shade_reference` on the device (``kernels/points.cl:shade_points``), float32."""
+    import pyopencl as cl
+
+    from .pyramid import build_opencl, n_levels
+
+    p, n = check_points(points, normals)
+    hz.check_directions(directions)
+    sched = hz.PIXEL_SCHEDULE
+    h = hz.check_height(height, grid)
+    rows, cols = h.shape
+    rt = runtime
+    ctx, q = rt.context, rt.queue  # type: ignore[attr-defined]
+    mf = cl.mem_flags
+    s0 = hz._base_spacing(grid)
+    taus = sched.taus((radius_m or default_radius(grid, h.shape)) / s0)
+    nl = n_levels(h.shape)
+    levs = sched.levels(taus, nl)
+    d_h = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=h)
+    d_pyr, lay = build_opencl(rt, d_h, h.shape, nl, sched.pyramid, sched.blend_weight)
+    col, row = _pixel_coords(p, grid, h.shape)
+    dxp = np.interp(row, np.arange(rows, dtype=np.float64), grid.dx)
+    az = hz.compass_azimuths(directions)
+    sph = blockers.check_spheres(spheres if spheres is not None else np.zeros((0, 4)))
+    deg, zs, _ = blockers.table()
+    host = [
+        np.array(lay, np.int32).reshape(-1), p, n, np.stack([col, row, dxp], axis=1),
+        np.stack([taus * s0, levs], axis=1), np.stack([np.sin(az), np.cos(az)], axis=1),
+        visibility.tent_matrices(directions), sph if len(sph) else np.zeros((1, 4)), zs,
+    ]
+    d = [cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR,
+                   hostbuf=np.ascontiguousarray(a, dtype=np.int32 if k == 0 else np.float32))
+         for k, a in enumerate(host)]
+    vis = np.empty((len(p), sh.N_COEFFS), np.float32)
+    ao = np.empty(len(p), np.float32)
+    if len(p) == 0:
+        return vis, ao
+    d_vis = cl.Buffer(ctx, mf.WRITE_ONLY, vis.nbytes)
+    d_ao = cl.Buffer(ctx, mf.WRITE_ONLY, ao.nbytes)
+    gsize = ((len(p) + 63) // 64) * 64
+    rt.kernel("points", "shade_points")(  # type: ignore[attr-defined]
+        q, (gsize,), (64,), d_pyr, d[0], d[1], d[2], d[3], d[4], d[5], d[6], d[7], np.int32(len(sph)), d[8],
+        np.int32(len(deg)), np.float32(1.0 / (deg[1] - deg[0])), d_vis, d_ao, np.int32(len(p)), np.int32(directions),
+        np.int32(len(taus)), np.int32(rows), np.int32(cols), np.int32(nl), np.float32(abs(grid.mean_dy)),
+        np.float32(hz._curvature_inv2r(curvature, hz.REFRACTION_COEFFICIENT)), np.float32(math.log(eps)),
+        np.float32(_exp.THRESHOLDS["ps2"]), np.int32(_exp.MAX_SQUARINGS),
+    )
+    cl.enqueue_copy(q, vis, d_vis)
+    cl.enqueue_copy(q, ao, d_ao)
+    return vis, ao
