@@ -290,9 +290,14 @@ def bin_spheres(spheres: np.ndarray, grid: object, shape: tuple[int, int], bin_s
 
 
 def cast_opencl(
-    runtime: object, height: np.ndarray, grid: object, hf_log: np.ndarray, spheres: np.ndarray, output: str = "vis",
+    runtime: object, height: np.ndarray, grid: object, hf_log: np.ndarray | None, spheres: np.ndarray,
+    output: str = "vis", *, slopes: object = None, directions: int = 0, eps: float = 0.4,
 ) -> np.ndarray:
-    """:func:`cast_reference` on the device (``kernels/blockers.cl:cast_blockers``), spheres binned."""
+    """:func:`cast_reference` on the device (``kernels/blockers.cl:cast_blockers``), spheres binned.
+
+    The terrain's log-SH is ``hf_log`` (a host array), or it is built in the same pass from the
+    device buffer ``slopes`` of ``directions`` horizons with ε = ``eps`` (the pipeline's route).
+    """
     import pyopencl as cl
 
     from .visibility import normals as _normals
@@ -308,17 +313,27 @@ def cast_opencl(
     start, items, bins_x = bin_spheres(s, grid, h.shape)
     deg, zs, _ = table()
     nrm = _normals(h, grid)  # type: ignore[arg-type]
-    arrays = [np.ascontiguousarray(hf_log, dtype=np.float32), h, np.ascontiguousarray(nrm, dtype=np.float32),
+    arrays = [h, np.ascontiguousarray(nrm, dtype=np.float32),
               np.asarray(grid.dx, np.float32), np.asarray(grid.ys, np.float32),  # type: ignore[attr-defined]
               np.ascontiguousarray(s if len(s) else np.zeros((1, 4)), dtype=np.float32), start, items]
     bufs = [cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=a) for a in arrays]
+    from .visibility import tent_matrices
+
+    if slopes is not None:
+        tent = tent_matrices(directions)
+        hf_args = [slopes, cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=tent.astype(np.float32)),
+                   np.int32(directions), np.float32(math.log(eps))]
+    else:
+        dummy = cl.Buffer(ctx, mf.READ_ONLY, 4)
+        hf_args = [cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(hf_log, np.float32)),
+                   dummy, np.int32(0), np.float32(0.0)]
     d_table = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=zs.astype(np.float32))
     bands = 1 if output == "ao" else sh.N_COEFFS
     out = np.empty((bands, rows, cols), np.float32)
     d_out = cl.Buffer(ctx, mf.WRITE_ONLY, out.nbytes)
     gsize = (((cols + 7) // 8) * 8, ((rows + 7) // 8) * 8)
     rt.kernel("blockers", "cast_blockers")(  # type: ignore[attr-defined]
-        q, gsize, (8, 8), *bufs[:6], bufs[6], bufs[7], np.int32(bins_x), np.int32(BIN_SIZE), d_table,
+        q, gsize, (8, 8), *hf_args, *bufs, np.int32(bins_x), np.int32(BIN_SIZE), d_table,
         np.int32(len(deg)), np.float32(1.0 / (deg[1] - deg[0])), d_out, np.int32(rows), np.int32(cols),
         np.int32(CAST_OUTPUTS.index(output)), np.float32(_exp.THRESHOLDS["ps2"]), np.int32(_exp.MAX_SQUARINGS),
     )

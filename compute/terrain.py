@@ -161,6 +161,20 @@ def _radius(params: TerrainParams, grid: Grid) -> float:
     return 128.0 * float(min(np.min(grid.dx), abs(grid.mean_dy)))
 
 
+def _slopes_opencl(runtime: object, h: np.ndarray, grid: Grid, params: TerrainParams,
+                   progress: Callable[[int], None] | None) -> object:
+    d = params.directions
+    if resolve_mode(params, "opencl") == "exact":
+        return hz.exact_opencl_buffer(
+            runtime, h, grid, d, curvature=params.curvature, refraction=params.refraction, progress=progress
+        )
+    march = hz.multires_lines_opencl_buffer if params.march == "lines" else hz.multires_opencl_buffer
+    return march(
+        runtime, h, grid, d, radius_m=_radius(params, grid), schedule=params.schedule,
+        curvature=params.curvature, refraction=params.refraction, progress=progress,
+    )
+
+
 def shade_terrain_opencl(
     runtime: object,
     height: np.ndarray,
@@ -177,24 +191,16 @@ def shade_terrain_opencl(
     if _check_blockers(product, spheres):
         from . import blockers
 
-        hf = shade_terrain_opencl(runtime, height, grid, "logvis", params, progress)
-        return blockers.cast_opencl(runtime, height, grid, hf, spheres, product)  # type: ignore[arg-type]
+        h = hz.check_height(height, grid)
+        d_t = _slopes_opencl(runtime, h, grid, params, progress)
+        return blockers.cast_opencl(runtime, h, grid, None, spheres, product,  # type: ignore[arg-type]
+                                    slopes=d_t, directions=params.directions, eps=params.eps)
 
     if product not in PRODUCTS:
         raise ValueError(f"unknown product {product!r}; expected one of {', '.join(PRODUCTS)}")
     h = hz.check_height(height, grid)
     d = params.directions
-    mode = resolve_mode(params, "opencl")
-    if mode == "exact":
-        d_t = hz.exact_opencl_buffer(
-            runtime, h, grid, d, curvature=params.curvature, refraction=params.refraction, progress=progress
-        )
-    else:
-        march = hz.multires_lines_opencl_buffer if params.march == "lines" else hz.multires_opencl_buffer
-        d_t = march(
-            runtime, h, grid, d, radius_m=_radius(params, grid), schedule=params.schedule,
-            curvature=params.curvature, refraction=params.refraction, progress=progress,
-        )
+    d_t = _slopes_opencl(runtime, h, grid, params, progress)
     shape = (d, *h.shape)
     if product == "horizon":
         t = np.empty(shape, np.float32)

@@ -178,11 +178,12 @@ def products_opencl(
     nrm: np.ndarray | None = None,
     domain: str = "log",
     eps: float = EPS_HF,
+    on_device: bool = False,
 ) -> np.ndarray:
     """Run one product kernel of ``kernels/visibility.cl`` on device slopes ``(D, rows, cols)``.
 
     ``product`` is ``"svf"``, ``"ao"`` (needs ``nrm``) or ``"sh"`` (``domain`` log, primal or exp).
-    Returns float32 ``(bands, rows, cols)``.
+    Returns float32 ``(bands, rows, cols)``, or with ``on_device`` the device buffer holding it.
     """
     import pyopencl as cl
 
@@ -225,5 +226,7 @@ def products_opencl(
         )
     else:
         raise ValueError(f"unknown product kernel {product!r}")
+    if on_device:
+        return d_out  # type: ignore[return-value]
     cl.enqueue_copy(q, out, d_out)
     return out

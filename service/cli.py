@@ -176,9 +176,10 @@ def cmd_shade(args: argparse.Namespace) -> int:
     from compute.horizon import LINE_SCHEDULE, PIXEL_SCHEDULE, Grid, MarchSchedule
     from compute.terrain import TerrainParams, band_names, resolve_mode
     from compute.visibility import EPS_HF
+    from service.scene import scene_spheres
     from tiles import demo_dem
     from tiles.raster import DemReader, RasterWriter
-    from tiles.scene import load_scene, spheres_local
+    from tiles.scene import spheres_local
 
     dem = demo_dem() if args.demo else args.dem
     try:
@@ -209,7 +210,7 @@ def cmd_shade(args: argparse.Namespace) -> int:
         if args.blockers is not None:
             if args.product not in ("logvis", "vis", "ao"):
                 raise CLIError(f"--blockers applies to the logvis, vis and ao products, not {args.product}", EXIT_USAGE)
-            scene = load_scene(args.blockers, reader)
+            scene = scene_spheres(args.blockers, reader)
             log.info("%d sphere blockers", len(scene))
         names = band_names(args.product, params)
         budget = int(float(os.environ.get(MEMORY_ENV, DEFAULT_MEMORY_MB)) * (1 << 20))
@@ -268,8 +269,9 @@ def cmd_points(args: argparse.Namespace) -> int:
     from compute import points as pts_mod
     from compute.horizon import Grid, check_directions
     from compute.visibility import EPS_HF
+    from service.scene import scene_spheres
     from tiles.raster import DemReader
-    from tiles.scene import load_points, load_scene, spheres_local
+    from tiles.scene import load_points, spheres_local
 
     eps = EPS_HF if args.eps is None else args.eps
     if not 0.0 < eps < 1.0:
@@ -286,7 +288,7 @@ def cmd_points(args: argparse.Namespace) -> int:
         pix, normals, given = load_points(args.points, reader)
         spheres = None
         if args.blockers is not None:
-            spheres = spheres_local(load_scene(args.blockers, reader), grid, (0, 0), h.shape)
+            spheres = spheres_local(scene_spheres(args.blockers, reader), grid, (0, 0), h.shape)
     local = spheres_local(pix, grid, (0, 0), h.shape)[:, :3]
     kw = {"directions": args.directions, "eps": eps, "radius_m": args.radius, "curvature": args.curvature}
     t0 = time.perf_counter()

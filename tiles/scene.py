@@ -1,17 +1,27 @@
 """Blocker scene files (JSON): spheres placed in a DEM's coordinate system.
 
-Schema (every key but ``spheres`` optional)::
+Schema (every key optional)::
 
     {
-      "crs": "EPSG:32611",            # the spheres' CRS; default: the DEM's; "EPSG:4979" = lon, lat, h
+      "crs": "EPSG:32611",            # the coordinates' CRS; default: the DEM's; "EPSG:4979" = lon, lat, h
       "spheres": [
         {"center": [x, y, z], "radius": r},   # x, y in the CRS; z and r in metres, z in the DEM's datum
         ...
+      ],
+      "meshes": [
+        {"path": "plane.glb",                 # OBJ, PLY, STL, glTF/GLB; relative to the scene file
+         "position": [x, y, z],               # where the mesh's origin goes (CRS, metres)
+         "orientation": [w, x, y, z],         # unit quaternion, mesh frame x east, y north, z up; default identity
+         "scale": 1.0,                        # uniform; default 1
+         "spheres": 32,                       # how many spheres approximate it; default 32
+         "fill": "solid",                     # "hull": use the convex hull of a mesh that is not closed
+         "updates": [{"sphere": 3, "center": [x, y, z], "radius": r}]}   # skinning: move single spheres
       ]
     }
 
 Spheres come back as rows ``[row, col, z, r]``: fractional pixel coordinates of the centre in
-the DEM (pixel centres at integers), height and radius in metres. Errors name the entry.
+the DEM (pixel centres at integers), height and radius in metres; meshes as :class:`MeshEntry`
+records (the service fits and places their spheres). Errors name the entry.
 """
 
 from __future__ import annotations
@@ -20,6 +30,7 @@ import json
 import math
 import os
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +40,9 @@ from .errors import TileError
 
 MAX_SPHERES = 100_000
 MAX_SCENE_BYTES = 64 << 20
-KEYS = {"crs", "spheres"}
+KEYS = {"crs", "spheres", "meshes"}
+MESH_KEYS = {"path", "position", "orientation", "scale", "spheres", "fill", "updates"}
+MAX_MESH_SPHERES = 1024
 SPHERE_KEYS = {"center", "radius"}
 MAX_POINTS = 10_000_000
 POINT_KEYS = {"position", "normal"}
@@ -37,6 +50,20 @@ POINT_KEYS = {"position", "normal"}
 
 class UnsupportedScene(TileError):
     """A scene file that cannot be read or holds an invalid entry."""
+
+
+@dataclass(frozen=True)
+class MeshEntry:
+    """One mesh of a scene: where it goes (DEM pixel coordinates and height) and how."""
+
+    path: Path
+    position: tuple[float, float, float]
+    """(row, col, z): the mesh origin in fractional DEM pixels, z in metres."""
+    orientation: tuple[float, float, float, float]
+    scale: float
+    spheres: int
+    fill: str
+    updates: tuple[tuple[int, tuple[float, float, float] | None, float | None], ...]
 
 
 def _read_json(p: Path, what: str, keys: set[str], listed: str) -> dict:
@@ -62,10 +89,21 @@ def _triple(v: object) -> bool:
 
 
 def load_scene(path: str | os.PathLike[str], dem: Any) -> np.ndarray:
-    """Read a scene for ``dem`` (a :class:`tiles.raster.DemReader`); returns ``(M, 4)`` [row, col, z, r]."""
+    """Read the spheres of a scene for ``dem`` (a :class:`tiles.raster.DemReader`): ``(M, 4)`` [row, col, z, r].
+
+    Refuses scenes with meshes: :func:`load_scene_full` reads those.
+    """
+    spheres, meshes = load_scene_full(path, dem)
+    if meshes:
+        raise UnsupportedScene(f"scene {path}: has meshes; use load_scene_full")
+    return spheres
+
+
+def load_scene_full(path: str | os.PathLike[str], dem: Any) -> tuple[np.ndarray, list[MeshEntry]]:
+    """Read a scene for ``dem``: ``(spheres (M, 4) [row, col, z, r], meshes)``."""
     p = Path(path)
     doc = _read_json(p, "scene", KEYS, "spheres")
-    spheres = doc.get("spheres")
+    spheres = doc.get("spheres", [])
     if not isinstance(spheres, list):
         raise UnsupportedScene(f"scene {p}: 'spheres' must be a list")
     if len(spheres) > MAX_SPHERES:
@@ -85,7 +123,62 @@ def load_scene(path: str | os.PathLike[str], dem: Any) -> np.ndarray:
             raise UnsupportedScene(f"{where}: centre and radius must be finite and the radius positive, got {s}")
         rows.append(vals)
     arr = np.array(rows, dtype=np.float64).reshape(-1, 4)
-    return _to_pixels(arr, doc.get("crs"), dem, p)
+    meshes = _meshes(doc.get("meshes", []), doc.get("crs"), dem, p)
+    return _to_pixels(arr, doc.get("crs"), dem, p), meshes
+
+
+def _number(v: object) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(float(v))
+
+
+def _meshes(entries: object, crs: str | None, dem: Any, p: Path) -> list[MeshEntry]:
+    if not isinstance(entries, list):
+        raise UnsupportedScene(f"scene {p}: 'meshes' must be a list")
+    out = []
+    for i, m in enumerate(entries):
+        where = f"scene {p}: meshes[{i}]"
+        if not isinstance(m, dict) or "path" not in m or "position" not in m:
+            raise UnsupportedScene(f"{where}: must be an object with at least 'path' and 'position'")
+        extra = set(m) - MESH_KEYS
+        if extra:
+            raise UnsupportedScene(f"{where}: unknown key(s) {sorted(extra)}; expected {sorted(MESH_KEYS)}")
+        if not isinstance(m["path"], str):
+            raise UnsupportedScene(f"{where}: 'path' must be a string")
+        if not _triple(m["position"]) or not all(_number(v) for v in m["position"]):
+            raise UnsupportedScene(f"{where}: 'position' must be three finite numbers")
+        q = m.get("orientation", [1.0, 0.0, 0.0, 0.0])
+        if not (isinstance(q, list) and len(q) == 4 and all(_number(v) for v in q) and any(q)):
+            raise UnsupportedScene(f"{where}: 'orientation' must be a non-zero quaternion [w, x, y, z]")
+        scale = m.get("scale", 1.0)
+        if not _number(scale) or scale <= 0:
+            raise UnsupportedScene(f"{where}: 'scale' must be a positive number")
+        n = m.get("spheres", 32)
+        if not isinstance(n, int) or isinstance(n, bool) or not 1 <= n <= MAX_MESH_SPHERES:
+            raise UnsupportedScene(f"{where}: 'spheres' must be an integer in 1..{MAX_MESH_SPHERES}")
+        fill = m.get("fill", "solid")
+        if fill not in ("solid", "hull"):
+            raise UnsupportedScene(f"{where}: 'fill' must be 'solid' or 'hull'")
+        ups = []
+        for k, u in enumerate(m.get("updates", [])):
+            uw = f"{where}.updates[{k}]"
+            if not isinstance(u, dict) or "sphere" not in u or not set(u) <= {"sphere", "center", "radius"}:
+                raise UnsupportedScene(f"{uw}: must be an object with 'sphere' and 'center' and/or 'radius'")
+            if not isinstance(u["sphere"], int) or not 0 <= u["sphere"] < n:
+                raise UnsupportedScene(f"{uw}: 'sphere' must be an index in 0..{n - 1}")
+            c = u.get("center")
+            if c is not None and (not _triple(c) or not all(_number(v) for v in c)):
+                raise UnsupportedScene(f"{uw}: 'center' must be three finite numbers")
+            r = u.get("radius")
+            if r is not None and (not _number(r) or r <= 0):
+                raise UnsupportedScene(f"{uw}: 'radius' must be a positive number")
+            centre = None if c is None else tuple(float(v) for v in c)
+            ups.append((u["sphere"], centre, None if r is None else float(r)))
+        mp = Path(m["path"])
+        mp = mp if mp.is_absolute() else p.parent / mp
+        pos = _to_pixels(np.array([[*map(float, m["position"]), 1.0]]), crs, dem, p)[0]
+        out.append(MeshEntry(mp, (float(pos[0]), float(pos[1]), float(pos[2])), tuple(map(float, q)),
+                             float(scale), n, fill, tuple(ups)))
+    return out
 
 
 def _to_pixels(xyzr: np.ndarray, crs: str | None, dem: Any, path: Path) -> np.ndarray:

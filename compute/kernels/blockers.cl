@@ -3,13 +3,17 @@
  * every sphere in its bin (fitted table, ZH-rotated to the sphere), then sh_exp and, for ao,
  * the dot product with the clamped cosine about the normal. */
 #include "sh_exp.h"
+#include "hf_log.h"
 
 #define OUT_LOG 0
 #define OUT_VIS 1
 #define OUT_AO 2
 #define SIN_MIN 0.02f /* blockers.py:SIN_MIN */
 
-__kernel void cast_blockers(__global const float *restrict logvis,  /* 16 x npix, HF log-SH */
+/* The terrain's log-SH comes either ready (logvis, 16 x npix; ndir = 0) or as horizon slopes
+ * (ndir x npix, with the tent matrices and log eps), built here in the same pass. */
+__kernel void cast_blockers(__global const float *restrict logvis,  /* 16 x npix, or slopes */
+                            __global const float *restrict tent, const int ndir, const float log_eps,
                             __global const float *restrict height,  /* npix */
                             __global const float *restrict normals, /* 3 x npix */
                             __global const float *restrict dx, __global const float *restrict ys,
@@ -33,7 +37,12 @@ __kernel void cast_blockers(__global const float *restrict logvis,  /* 16 x npix
     const float px = ((float)c - 0.5f * (float)(cols - 1)) * dx[r], py = ys[r];
     const float nx = normals[idx], ny = normals[npix + idx], nz = normals[2 * npix + idx];
     float v[SH_N];
-    for (int i = 0; i < SH_N; ++i) v[i] = logvis[i * npix + idx];
+    if (ndir > 0) {
+        hf_slices(logvis, tent, npix, idx, ndir, v);
+        for (int i = 0; i < SH_N; ++i) v[i] *= log_eps;
+    } else {
+        for (int i = 0; i < SH_N; ++i) v[i] = logvis[i * npix + idx];
+    }
     const int bin = (r / bin_size) * bins_x + c / bin_size;
     for (int it = bin_start[bin]; it < bin_start[bin + 1]; ++it) {
         const float4 s = spheres[bin_items[it]];

@@ -1,6 +1,7 @@
 /* Per-pixel products from horizon slopes; numpy references in compute/visibility.py.
  * slopes: directions x rows x cols (t = tan sigma), NaN for nodata. One work-item per pixel. */
 #include "sh_exp.h"
+#include "hf_log.h"
 
 #define DOMAIN_LOG 0
 #define DOMAIN_PRIMAL 1
@@ -49,19 +50,7 @@ __kernel void sh_visibility(__global const float *slopes, __global const float *
     const size_t p = get_global_id(0);
     if (p >= npix) return;
     float v[SH_N];
-    for (int i = 0; i < SH_N; ++i) v[i] = 0.0f;
-    for (int j = 0; j < ndir; ++j) {
-        const float t = slopes[(size_t)j * npix + p];
-        const float c2 = 1.0f / (1.0f + t * t);
-        const float s = t * sqrt(c2);
-        const float q0 = 0.70710678118654752f * (1.0f + s);
-        const float q1 = -0.61237243569579452f * c2;
-        const float q2 = -0.79056941504209483f * s * c2;
-        const float q3 = 0.23385358667337133f * c2 * (5.0f * c2 - 4.0f);
-        __global const float *a = tent + (size_t)j * SH_N * 4;
-        for (int i = 0; i < SH_N; ++i)
-            v[i] += a[4 * i] * q0 + a[4 * i + 1] * q1 + a[4 * i + 2] * q2 + a[4 * i + 3] * q3;
-    }
+    hf_slices(slopes, tent, npix, p, ndir, v);
     if (isnan(slopes[p])) {
         for (int i = 0; i < SH_N; ++i) out[(size_t)i * npix + p] = NAN;
         return;

@@ -4,7 +4,9 @@ Run: ``python tests/benchmarks/bench_blockers.py [--repeat 5]``. Scenes like the
 (one figure, "Cone Man"), 50 (two objects, "Whale"), 402 (a chain and a ball, "Wrecking Ball"),
 clustered 30–300 m above the terrain. Times are for the ``vis`` product through the log route
 (16 exact directions, sh_exp per pixel), best of ``--repeat``, in ms per tile, with the added cost
-over the HF-only tile. Targets (issue 4, 2-core machine): 25 spheres add ≤ 30 %; 402 spheres ≤ 150 ms.
+over the HF-only tile; then 10 000 points on meshes above the tile (terrain cast visibility out to
+the tile's diagonal, 16 directions, plus the 402 spheres). Targets (issue 4, 2-core machine):
+25 spheres add ≤ 30 %; 402 spheres ≤ 150 ms.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ sys.path.insert(0, str(ROOT))
 from compute import backend as backend_mod  # noqa: E402
 from compute import blockers  # noqa: E402
 from compute import horizon as hz  # noqa: E402
+from compute import points as points_mod  # noqa: E402
 from compute.terrain import TerrainParams  # noqa: E402
 from tiles import demo_dem  # noqa: E402
 from tiles.raster import read_dem  # noqa: E402
@@ -77,6 +80,18 @@ def main() -> None:
               for n, s in scenes.items()}
         print(f"{name:<8}" + "".join(f"{ms[n]:14.1f}" for n in scenes)
               + f"{100 * (ms[25] / ms[0] - 1):9.0f}%{100 * (ms[402] / ms[0] - 1):10.0f}%")
+        pts = blockers.terrain_points(h, grid)[rng.integers(0, 256, 10_000), rng.integers(0, 256, 10_000)]
+        pts[:, 2] += rng.uniform(2, 100, len(pts))
+        nrm = rng.normal(size=(len(pts), 3))
+        nrm[:, 2] = np.abs(nrm[:, 2])
+        def fn(be=be, pts=pts, nrm=nrm, name=name) -> None:
+            if name == "opencl":
+                points_mod.shade_opencl(be.runtime, h, grid, pts, nrm, scenes[402])
+            else:
+                points_mod.shade_reference(h, grid, pts, nrm, scenes[402])
+
+        fn()
+        print(f"{'':<8}10 000 mesh points with 402 spheres: {1e3 * best(fn, rep):.1f} ms")
 
 
 if __name__ == "__main__":

@@ -225,3 +225,29 @@ def test_points_bad_input(capsys, tmp_path, dem) -> None:
     pts.write_text(json.dumps({"points": [{"position": [0, 0, 0], "normal": [0, 0, 0]}]}))
     c, _, err = run(capsys, "points", str(dem), "--points", str(pts), "-o", str(tmp_path / "o.json"))
     assert c == 3 and "points[0]" in err and not (tmp_path / "o.json").exists()
+
+
+def test_mesh_blocker_through_the_cli(capsys, tmp_path, dem) -> None:
+    """A box mesh hovering over the DEM darkens the ground under it like its spheres should."""
+    import trimesh
+
+    trimesh.creation.box(extents=[200, 120, 60]).export(tmp_path / "box.glb")
+    with rasterio.open(dem) as ds:
+        x, y = ds.xy(48, 48)
+        z = float(ds.read(1)[48, 48]) + 200.0
+    scene = tmp_path / "scene.json"
+    scene.write_text(json.dumps({"meshes": [{"path": "box.glb", "position": [x, y, z], "spheres": 16,
+                                             "orientation": [0.9239, 0, 0, 0.3827], "scale": 1.5}]}))
+    outs = []
+    for extra in ([], ["--blockers", str(scene)]):
+        out = tmp_path / f"ao{len(outs)}.tif"
+        assert run(capsys, "shade", str(dem), "-o", str(out), "--product", "ao", "--backend", "numpy", "-q",
+                   *extra)[0] == 0
+        outs.append(rasterio.open(out).read(1))
+    dark = outs[0] - outs[1]
+    assert dark[48, 48] > 0.1 and dark[0, 0] < 0.02
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"meshes": [{"path": "missing.obj", "position": [x, y, z]}]}))
+    c, _, err = run(capsys, "shade", str(dem), "-o", str(tmp_path / "x.tif"), "--product", "ao", "--blockers",
+                    str(bad))
+    assert c == 3 and "missing.obj" in err and "no such file" in err
