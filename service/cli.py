@@ -212,6 +212,7 @@ def cmd_shade(args: argparse.Namespace) -> int:
                 raise CLIError(f"--blockers applies to the logvis, vis and ao products, not {args.product}", EXIT_USAGE)
             scene = scene_spheres(args.blockers, reader)
             log.info("%d sphere blockers", len(scene))
+            _warn_below(scene, reader)
         names = band_names(args.product, params)
         budget = int(float(os.environ.get(MEMORY_ENV, DEFAULT_MEMORY_MB)) * (1 << 20))
         bpp = 4 * (params.directions + len(names) + 6) + 8
@@ -260,6 +261,30 @@ def cmd_shade(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _warn_below(spheres: np.ndarray, reader: object, height: np.ndarray | None = None) -> None:
+    """Warn (and go on) about spheres buried under the terrain."""
+    from service.scene import below_terrain
+
+    if len(spheres) == 0:
+        return
+    if height is None:
+        r0, r1 = int(max(0, np.floor(spheres[:, 0].min()))), int(np.ceil(spheres[:, 0].max())) + 1
+        c0, c1 = int(max(0, np.floor(spheres[:, 1].min()))), int(np.ceil(spheres[:, 1].max())) + 1
+        rows, cols = reader.shape  # type: ignore[attr-defined]
+        r1, c1 = min(r1, rows), min(c1, cols)
+        if r0 >= r1 or c0 >= c1:
+            return
+        part = reader.read((r0, r1), (c0, c1))  # type: ignore[attr-defined]
+        shifted = spheres - np.array([r0, c0, 0.0, 0.0])
+        buried = below_terrain(shifted, part)
+    else:
+        buried = below_terrain(spheres, height)
+    if buried:
+        shown = ", ".join(str(i) for i in buried[:10]) + (" ..." if len(buried) > 10 else "")
+        print(f"terrashade: warning: {len(buried)} sphere(s) lie entirely below the terrain and cast nothing "
+              f"(sphere index {shown}; listed spheres first, then each mesh's)", file=sys.stderr)
+
+
 def cmd_points(args: argparse.Namespace) -> int:
     """``terrashade points``."""
     import json
@@ -288,7 +313,9 @@ def cmd_points(args: argparse.Namespace) -> int:
         pix, normals, given = load_points(args.points, reader)
         spheres = None
         if args.blockers is not None:
-            spheres = spheres_local(scene_spheres(args.blockers, reader), grid, (0, 0), h.shape)
+            pix_s = scene_spheres(args.blockers, reader)
+            _warn_below(pix_s, reader, h)
+            spheres = spheres_local(pix_s, grid, (0, 0), h.shape)
     local = spheres_local(pix, grid, (0, 0), h.shape)[:, :3]
     kw = {"directions": args.directions, "eps": eps, "radius_m": args.radius, "curvature": args.curvature}
     t0 = time.perf_counter()

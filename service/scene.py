@@ -32,8 +32,22 @@ def mesh_sphere_set(entry: MeshEntry) -> SphereSet:
     return s
 
 
+def below_terrain(spheres: np.ndarray, height: np.ndarray) -> list[int]:
+    """Indices of spheres whose top lies below the terrain under their centre (they cast nothing)."""
+    out = []
+    rows, cols = height.shape
+    for i, (r, c, z, rad) in enumerate(spheres):
+        ri, ci = int(round(r)), int(round(c))
+        if 0 <= ri < rows and 0 <= ci < cols and np.isfinite(height[ri, ci]) and z + rad < height[ri, ci]:
+            out.append(i)
+    return out
+
+
 def scene_spheres(path: Path, dem: Any) -> np.ndarray:
-    """All spheres of a scene as ``(M, 4)`` [row, col, z, r] in the DEM's pixels (z, r in metres)."""
+    """All spheres of a scene as ``(M, 4)`` [row, col, z, r] in the DEM's pixels (z, r in metres).
+
+    Listed spheres come first, in file order, then each mesh's spheres.
+    """
     spheres, meshes = load_scene_full(path, dem)
     rows = [spheres]
     for m in meshes:

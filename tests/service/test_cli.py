@@ -189,6 +189,18 @@ def test_blockers_darken_and_match_across_backends(capsys, tmp_path, dem) -> Non
         assert np.nanmax(np.abs(outs["numpy", True] - outs["opencl", True])) < 1e-4
 
 
+def test_buried_spheres_warn_and_go_on(capsys, tmp_path, dem) -> None:
+    with rasterio.open(dem) as ds:
+        x, y = ds.xy(20, 20)
+        z = float(ds.read(1)[20, 20])
+    s = tmp_path / "s.json"
+    s.write_text(json.dumps({"spheres": [{"center": [x, y, z + 100], "radius": 10},
+                                         {"center": [x, y, z - 50], "radius": 10}]}))
+    c, out, err = run(capsys, "shade", str(dem), "-o", str(tmp_path / "o.tif"), "--product", "ao", "--blockers",
+                      str(s), "--backend", "numpy", "-q")
+    assert c == 0 and "1 sphere(s) lie entirely below the terrain" in err and "index 1" in err
+
+
 def test_blockers_errors(capsys, tmp_path, dem) -> None:
     s = tmp_path / "bad.json"
     s.write_text(json.dumps({"spheres": [{"center": [0, 0, 0], "radius": 0}]}))
