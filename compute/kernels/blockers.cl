@@ -3,12 +3,12 @@
  * every sphere in its bin (fitted table, ZH-rotated to the sphere), then sh_exp and, for ao,
  * the dot product with the clamped cosine about the normal. */
 #include "sh_exp.h"
+#include "sphere_log.h"
 #include "hf_log.h"
 
 #define OUT_LOG 0
 #define OUT_VIS 1
 #define OUT_AO 2
-#define SIN_MIN 0.02f /* blockers.py:SIN_MIN */
 
 /* The terrain's log-SH comes either ready (logvis, 16 x npix; ndir = 0) or as horizon slopes
  * (ndir x npix, with the tent matrices and log eps), built here in the same pass. */
@@ -52,12 +52,7 @@ __kernel void cast_blockers(__global const float *restrict logvis,  /* 16 x npix
         if (d <= s.w) { sin_t = 1.0f; ax = nx; ay = ny; az = nz; } /* inside: a full hemisphere */
         else { sin_t = s.w / d; ax = vx / d; ay = vy / d; az = vz / d; }
         if (sin_t < SIN_MIN || vx * nx + vy * ny + vz * nz < -s.w) continue;
-        const float t = asin(fmin(sin_t, 1.0f)) * (180.0f / SH_PI) * inv_step_deg;
-        const int i0 = min((int)floor(t), n_table - 2);
-        const float f = t - (float)i0;
-        float z[4];
-        for (int k = 0; k < 4; ++k) z[k] = mix(table[4 * i0 + k], table[4 * (i0 + 1) + k], f);
-        sh_add_rotated_zh(z, ax, ay, az, v);
+        sphere_add_log(table, n_table, inv_step_deg, sin_t, ax, ay, az, v);
     }
     if (mode == OUT_LOG) {
         for (int i = 0; i < SH_N; ++i) out[i * npix + idx] = v[i];
@@ -68,12 +63,5 @@ __kernel void cast_blockers(__global const float *restrict logvis,  /* 16 x npix
         for (int i = 0; i < SH_N; ++i) out[i * npix + idx] = v[i];
         return;
     }
-    /* ao = <V, clamped cosine about n> / pi */
-    const float hz[4] = {0.886226925f / SH_PI, 1.023326708f / SH_PI, 0.495415912f / SH_PI, 0.0f};
-    float hn[SH_N];
-    for (int i = 0; i < SH_N; ++i) hn[i] = 0.0f;
-    sh_add_rotated_zh(hz, nx, ny, nz, hn);
-    float e = 0.0f;
-    for (int i = 0; i < SH_N; ++i) e += v[i] * hn[i];
-    out[idx] = e;
+    out[idx] = sh_ao(v, nx, ny, nz);
 }

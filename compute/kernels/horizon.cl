@@ -142,12 +142,7 @@ __kernel void horizon_multires(__global const float *restrict pyr, __constant co
         const float s0 = 1.0f / (float)(1 << l0), s1 = 1.0f / (float)(1 << l1);
 #if HAS_NODATA
         if (!inside) continue;
-        const float a = pyr_bilinear(pyr, lay, l0, (col + 0.5f) * s0 - 0.5f, (row + 0.5f) * s0 - 0.5f);
-        float val = a;
-        if (f > 0.0f) {
-            const float b = pyr_bilinear(pyr, lay, l1, (col + 0.5f) * s1 - 0.5f, (row + 0.5f) * s1 - 0.5f);
-            val = isnan(a) ? b : (isnan(b) ? a : (1.0f - f) * a + f * b);
-        }
+        const float val = pyr_trilinear(pyr, lay, n_levels, lev, col, row);
         if (isnan(val)) continue;
 #else
         float val = level_bilinear(pyr + lay[3 * l0], lay[3 * l0 + 1], lay[3 * l0 + 2],

@@ -1,9 +1,9 @@
 /* Shading points on meshes: terrain cast visibility by offset marching plus sphere blockers;
  * numpy reference: compute/points.py:shade_reference. One work-item per point. */
 #include "sh_exp.h"
+#include "sphere_log.h"
 #include "pyramid_sample.h"
 
-#define SIN_MIN 0.02f /* blockers.py:SIN_MIN */
 #define EDGE (0.5f - 1e-3f) /* horizon.py:_EDGE */
 
 __kernel void shade_points(__global const float *restrict pyr, __constant const int *lay,
@@ -36,15 +36,7 @@ __kernel void shade_points(__global const float *restrict pyr, __constant const 
             const float col = col0 + sx * dist, row = row0 + sy * dist;
             if (!(col > -EDGE && col < (float)cols - 1.0f + EDGE && row > -EDGE && row < (float)rows - 1.0f + EDGE))
                 continue;
-            const int l0 = (int)floor(lev), l1 = min(l0 + 1, n_levels - 1);
-            const float f = lev - (float)l0;
-            const float s0 = 1.0f / (float)(1 << l0), s1 = 1.0f / (float)(1 << l1);
-            const float a = pyr_bilinear(pyr, lay, l0, (col + 0.5f) * s0 - 0.5f, (row + 0.5f) * s0 - 0.5f);
-            float val = a;
-            if (f > 0.0f) {
-                const float b = pyr_bilinear(pyr, lay, l1, (col + 0.5f) * s1 - 0.5f, (row + 0.5f) * s1 - 0.5f);
-                val = isnan(a) ? b : (isnan(b) ? a : (1.0f - f) * a + f * b);
-            }
+            const float val = pyr_trilinear(pyr, lay, n_levels, lev, col, row);
             if (isnan(val)) continue;
             best = fmax(best, (val - pz - dist * dist * inv2r) / dist);
         }
@@ -62,19 +54,9 @@ __kernel void shade_points(__global const float *restrict pyr, __constant const 
         if (d <= sp.w) continue; /* the point's own mesh */
         const float sin_t = sp.w / d;
         if (sin_t < SIN_MIN || vx * nx + vy * ny + vz * nz < -sp.w) continue;
-        const float t = asin(fmin(sin_t, 1.0f)) * (180.0f / SH_PI) * inv_step_deg;
-        const int i0 = min((int)floor(t), n_table - 2);
-        const float f = t - (float)i0;
-        float z[4];
-        for (int k = 0; k < 4; ++k) z[k] = mix(table[4 * i0 + k], table[4 * (i0 + 1) + k], f);
-        sh_add_rotated_zh(z, vx / d, vy / d, vz / d, v);
+        sphere_add_log(table, n_table, inv_step_deg, sin_t, vx / d, vy / d, vz / d, v);
     }
     sh_exp_vec(v, threshold, max_k, SH_EXP_PS2);
-    const float hz[4] = {0.886226925f / SH_PI, 1.023326708f / SH_PI, 0.495415912f / SH_PI, 0.0f};
-    float hn[SH_N];
-    for (int k = 0; k < SH_N; ++k) hn[k] = 0.0f;
-    sh_add_rotated_zh(hz, nx, ny, nz, hn);
-    float e = 0.0f;
-    for (int k = 0; k < SH_N; ++k) { vis_out[(size_t)i * SH_N + k] = v[k]; e += v[k] * hn[k]; }
-    ao_out[i] = e;
+    for (int k = 0; k < SH_N; ++k) vis_out[(size_t)i * SH_N + k] = v[k];
+    ao_out[i] = sh_ao(v, nx, ny, nz);
 }

@@ -28,4 +28,18 @@ inline float pyr_bilinear(__global const float *pyr, __constant const int *lay, 
     return wsum > 0.0f ? acc / wsum : NAN;
 }
 
+/* NaN-aware trilinear sample at fractional level `lev` (linear between levels l0 and l0 + 1,
+ * either alone where the other is NaN) of the level-0 position (col, row). */
+inline float pyr_trilinear(__global const float *pyr, __constant const int *lay, const int n_levels,
+                           const float lev, const float col, const float row)
+{
+    const int l0 = (int)floor(lev), l1 = min(l0 + 1, n_levels - 1);
+    const float f = lev - (float)l0;
+    const float s0 = 1.0f / (float)(1 << l0), s1 = 1.0f / (float)(1 << l1);
+    const float a = pyr_bilinear(pyr, lay, l0, (col + 0.5f) * s0 - 0.5f, (row + 0.5f) * s0 - 0.5f);
+    if (!(f > 0.0f)) return a;
+    const float b = pyr_bilinear(pyr, lay, l1, (col + 0.5f) * s1 - 0.5f, (row + 0.5f) * s1 - 0.5f);
+    return isnan(a) ? b : (isnan(b) ? a : (1.0f - f) * a + f * b);
+}
+
 #endif
