@@ -116,12 +116,33 @@ def shade_terrain_reference(
     if _check_blockers(product, spheres):
         from . import blockers
 
-        hf = shade_terrain_reference(height, grid, "logvis", params, progress)
-        return blockers.cast_reference(height, grid, hf, spheres, product)  # type: ignore[arg-type]
+        t = _slopes_reference(height, grid, params, progress)
+        hf = _finish_reference(t, height, grid, "logvis", params)
+        if product != "ao":
+            return blockers.cast_reference(height, grid, hf, spheres, product)  # type: ignore[arg-type]
+        shaded = blockers.cast_reference(height, grid, hf, spheres, "ao")  # type: ignore[arg-type]
+        clear = blockers.cast_reference(height, grid, hf, np.zeros((0, 4)), "ao")
+        return blocker_ao(_finish_reference(t, height, grid, "ao", params), shaded, clear)
     if product not in PRODUCTS:
         raise ValueError(f"unknown product {product!r}; expected one of {', '.join(PRODUCTS)}")
-    mode = resolve_mode(params, "numpy")
-    if mode == "exact":
+    return _finish_reference(_slopes_reference(height, grid, params, progress), height, grid, product, params)
+
+
+def blocker_ao(terrain_ao: np.ndarray, shaded: np.ndarray, clear: np.ndarray) -> np.ndarray:
+    """ao with blockers: the terrain's exact ao times the SH ratio of the blockers' shadow.
+
+    ``shaded`` and ``clear`` are the SH-route ao with and without the spheres; their ratio (at
+    most 1) carries the blockers' darkening onto the exact per-azimuth ao, so that pixels out of
+    the blockers' reach keep the ao of the terrain alone and no pixel gets brighter.
+    """
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = np.where(clear > 1e-6, np.clip(shaded / clear, 0.0, 1.0), 1.0)
+    return (terrain_ao * ratio).astype(terrain_ao.dtype, copy=False)
+
+
+def _slopes_reference(height: np.ndarray, grid: Grid, params: TerrainParams,
+                      progress: Callable[[int], None] | None) -> np.ndarray:
+    if resolve_mode(params, "numpy") == "exact":
         t = hz.exact_reference(
             height, grid, params.directions, curvature=params.curvature, refraction=params.refraction
         )
@@ -133,7 +154,7 @@ def shade_terrain_reference(
         )
     if progress is not None:
         progress(params.directions)
-    return _finish_reference(t, height, grid, product, params)
+    return t
 
 
 def _finish_reference(t: np.ndarray, height: np.ndarray, grid: Grid, product: str, params: TerrainParams) -> np.ndarray:
@@ -193,8 +214,14 @@ def shade_terrain_opencl(
 
         h = hz.check_height(height, grid)
         d_t = _slopes_opencl(runtime, h, grid, params, progress)
-        return blockers.cast_opencl(runtime, h, grid, None, spheres, product,  # type: ignore[arg-type]
-                                    slopes=d_t, directions=params.directions, eps=params.eps)
+        kw = {"slopes": d_t, "directions": params.directions, "eps": params.eps}
+        if product != "ao":
+            return blockers.cast_opencl(runtime, h, grid, None, spheres, product, **kw)  # type: ignore[arg-type]
+        shaded = blockers.cast_opencl(runtime, h, grid, None, spheres, "ao", **kw)  # type: ignore[arg-type]
+        clear = blockers.cast_opencl(runtime, h, grid, None, np.zeros((0, 4)), "ao", **kw)
+        exact = visibility.products_opencl(runtime, d_t, (params.directions, *h.shape), "ao",
+                                           nrm=visibility.normals(h, grid))
+        return blocker_ao(exact, shaded, clear)
 
     if product not in PRODUCTS:
         raise ValueError(f"unknown product {product!r}; expected one of {', '.join(PRODUCTS)}")

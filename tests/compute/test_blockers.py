@@ -183,6 +183,28 @@ def test_bins_cover_every_reach(scene) -> None:
             assert i in items[start[k] : start[k + 1]]
 
 
+@pytest.mark.parametrize("backend_name", ["numpy", "opencl"])
+def test_ao_with_blockers_never_brightens(scene, backend_name: str) -> None:
+    """ao with blockers = the terrain's exact ao × the SH shadow ratio: out of reach it is the
+    terrain's ao to the bit, nowhere brighter (regression: the SH-route ao was up to 0.23
+    brighter than the exact ao in steep terrain, 2026-12)."""
+    from compute import backend as bm
+    from compute import terrain
+    from tests.conftest import OPENCL_DEVICES
+
+    if backend_name == "opencl" and not OPENCL_DEVICES:
+        pytest.skip("no OpenCL device (install pyopencl[pocl])")
+    h, grid, _, sp = scene
+    be = bm.select(backend_name)
+    p = terrain.TerrainParams(directions=16)
+    base = be.terrain(h, grid, "ao", p)
+    with_b = be.terrain(h, grid, "ao", p, spheres=sp)
+    d = base - with_b
+    assert np.nanmin(d) >= -1e-6 and np.nanmax(d) > 0.01
+    far = np.array([[1e6, 1e6, 0.0, 1.0]])
+    assert np.allclose(be.terrain(h, grid, "ao", p, spheres=far), base, equal_nan=True, atol=1e-7)
+
+
 def test_sphere_over_flat_ground_darkens_ao_analytically() -> None:
     """Flat ground, one sphere overhead: ao = 1 − sin² θ_b under it, 1 far away; never brighter."""
     h = np.zeros((41, 41))
@@ -194,3 +216,7 @@ def test_sphere_over_flat_ground_darkens_ao_analytically() -> None:
     th = math.asin(20.0 / 50.0)
     assert ao[20, 20] == pytest.approx(base[20, 20] * (1 - math.sin(th) ** 2), abs=0.02)
     assert np.all(ao <= base + 1e-9)
+    from compute import terrain
+
+    exact = terrain.shade_terrain_reference(h, grid, "ao", terrain.TerrainParams(), spheres=sphere)[0]
+    assert exact[20, 20] == pytest.approx(1 - math.sin(th) ** 2, abs=0.02)  # flat: terrain ao is 1

@@ -257,7 +257,8 @@ def test_mesh_blocker_through_the_cli(capsys, tmp_path, dem) -> None:
                    *extra)[0] == 0
         outs.append(rasterio.open(out).read(1))
     dark = outs[0] - outs[1]
-    assert dark[48, 48] > 0.1 and dark[0, 0] < 0.02
+    assert dark[48, 48] > 0.1 and dark[0, 0] == pytest.approx(0.0, abs=1e-9)
+    assert np.nanmin(dark) >= -1e-7  # a blocker never brightens a pixel
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"meshes": [{"path": "missing.obj", "position": [x, y, z]}]}))
     c, _, err = run(capsys, "shade", str(dem), "-o", str(tmp_path / "x.tif"), "--product", "ao", "--blockers",
