@@ -228,6 +228,7 @@ def terrain_points(height: np.ndarray, grid: object) -> np.ndarray:
 
 def cast_reference(
     height: np.ndarray, grid: object, hf_log: np.ndarray, spheres: np.ndarray, output: str = "vis",
+    nrm: np.ndarray | None = None,
 ) -> np.ndarray:
     """Add the spheres' log-SH to the terrain's ``hf_log (16, rows, cols)``; return ``output``:
     ``logvis`` and ``vis`` (16 bands) or ``ao`` (1 band, ⟨V, clamped cosine about n⟩/π)."""
@@ -238,7 +239,7 @@ def cast_reference(
     s = check_spheres(spheres)
     h = np.asarray(height, dtype=np.float64)
     ok = np.isfinite(h)
-    nrm = _normals(h, grid)  # type: ignore[arg-type]
+    nrm = _normals(h, grid) if nrm is None else nrm  # type: ignore[arg-type]
     pts = terrain_points(h, grid)[ok]
     logv = np.moveaxis(np.asarray(hf_log, dtype=np.float64), 0, -1)[ok]
     logv = logv + log_visibility_reference(pts, np.moveaxis(nrm, 0, -1)[ok], s, inside="clamp")
@@ -292,6 +293,7 @@ def bin_spheres(spheres: np.ndarray, grid: object, shape: tuple[int, int], bin_s
 def cast_opencl(
     runtime: object, height: np.ndarray, grid: object, hf_log: np.ndarray | None, spheres: np.ndarray,
     output: str = "vis", *, slopes: object = None, directions: int = 0, eps: float = 0.4,
+    nrm: np.ndarray | None = None,
 ) -> np.ndarray:
     """:func:`cast_reference` on the device (``kernels/blockers.cl:cast_blockers``), spheres binned.
 
@@ -312,7 +314,7 @@ def cast_opencl(
     mf = cl.mem_flags
     start, items, bins_x = bin_spheres(s, grid, h.shape)
     deg, zs, _ = table()
-    nrm = _normals(h, grid)  # type: ignore[arg-type]
+    nrm = _normals(h, grid) if nrm is None else nrm  # type: ignore[arg-type]
     arrays = [h, np.ascontiguousarray(nrm, dtype=np.float32),
               np.asarray(grid.dx, np.float32), np.asarray(grid.ys, np.float32),  # type: ignore[attr-defined]
               np.ascontiguousarray(s if len(s) else np.zeros((1, 4)), dtype=np.float32), start, items]

@@ -120,8 +120,9 @@ def shade_terrain_reference(
         hf = _finish_reference(t, height, grid, "logvis", params)
         if product != "ao":
             return blockers.cast_reference(height, grid, hf, spheres, product)  # type: ignore[arg-type]
-        shaded = blockers.cast_reference(height, grid, hf, spheres, "ao")  # type: ignore[arg-type]
-        clear = blockers.cast_reference(height, grid, hf, np.zeros((0, 4)), "ao")
+        nrm = visibility.normals(height, grid)
+        shaded = blockers.cast_reference(height, grid, hf, spheres, "ao", nrm)  # type: ignore[arg-type]
+        clear = blockers.cast_reference(height, grid, hf, np.zeros((0, 4)), "ao", nrm)
         return blocker_ao(_finish_reference(t, height, grid, "ao", params), shaded, clear)
     if product not in PRODUCTS:
         raise ValueError(f"unknown product {product!r}; expected one of {', '.join(PRODUCTS)}")
@@ -214,13 +215,13 @@ def shade_terrain_opencl(
 
         h = hz.check_height(height, grid)
         d_t = _slopes_opencl(runtime, h, grid, params, progress)
-        kw = {"slopes": d_t, "directions": params.directions, "eps": params.eps}
+        nrm = visibility.normals(h, grid)
+        kw = {"slopes": d_t, "directions": params.directions, "eps": params.eps, "nrm": nrm}
         if product != "ao":
             return blockers.cast_opencl(runtime, h, grid, None, spheres, product, **kw)  # type: ignore[arg-type]
         shaded = blockers.cast_opencl(runtime, h, grid, None, spheres, "ao", **kw)  # type: ignore[arg-type]
         clear = blockers.cast_opencl(runtime, h, grid, None, np.zeros((0, 4)), "ao", **kw)
-        exact = visibility.products_opencl(runtime, d_t, (params.directions, *h.shape), "ao",
-                                           nrm=visibility.normals(h, grid))
+        exact = visibility.products_opencl(runtime, d_t, (params.directions, *h.shape), "ao", nrm=nrm)
         return blocker_ao(exact, shaded, clear)
 
     if product not in PRODUCTS:
