@@ -20,6 +20,7 @@ run: $(STAMP)
 	@mkdir -p $(OUT)
 	$(BIN)/terrashade devices
 	$(BIN)/terrashade shade --demo -o $(OUT)/sierra_svf.tif --product svf
+	$(BIN)/terrashade shade --demo -o $(OUT)/sierra_shaded.png --product shaded --datetime 2026-12-13T10:00-08:00
 
 test: $(STAMP)
 	$(BIN)/python -m pytest

@@ -20,6 +20,8 @@ from . import exp as _exp
 from . import sh, terrain
 from .errors import DeviceUnavailable
 from .horizon import Grid
+from .lighting import Lighting
+from .shading import Material
 from .terrain import TerrainParams
 
 BACKEND_ENV = "TERRASHADE_BACKEND"
@@ -53,6 +55,12 @@ class Backend(Protocol):
         """A terrain product ``(bands, rows, cols)``, optionally with sphere blockers (see :mod:`compute.terrain`)."""
         ...
 
+    def render(self, height: np.ndarray, grid: Grid, product: str, params: TerrainParams, lighting: Lighting,
+               material: Material, spheres: np.ndarray | None = None,
+               progress: Callable[[int], None] | None = None) -> np.ndarray:
+        """Shaded radiance ``(3, rows, cols)`` or diffuse transfer ``(16, rows, cols)`` (see :mod:`compute.render`)."""
+        ...
+
 
 class NumpyBackend:
     """The float64 numpy references; always available."""
@@ -76,6 +84,14 @@ class NumpyBackend:
                 progress: Callable[[int], None] | None = None, spheres: np.ndarray | None = None) -> np.ndarray:
         """See :func:`compute.terrain.shade_terrain_reference`."""
         return terrain.shade_terrain_reference(height, grid, product, params, progress, spheres)
+
+    def render(self, height: np.ndarray, grid: Grid, product: str, params: TerrainParams, lighting: Lighting,
+               material: Material, spheres: np.ndarray | None = None,
+               progress: Callable[[int], None] | None = None) -> np.ndarray:
+        """See :func:`compute.render.render_reference`."""
+        from . import render
+
+        return render.render_reference(height, grid, product, params, lighting, material, spheres, progress)
 
 
 def _as_f32_rows(a: object, name: str) -> tuple[np.ndarray, tuple[int, ...]]:
@@ -176,6 +192,16 @@ class OpenCLBackend:
         """See :func:`compute.terrain.shade_terrain_opencl`."""
         with self._lock:
             return terrain.shade_terrain_opencl(self.runtime, height, grid, product, params, progress, spheres)
+
+    def render(self, height: np.ndarray, grid: Grid, product: str, params: TerrainParams, lighting: Lighting,
+               material: Material, spheres: np.ndarray | None = None,
+               progress: Callable[[int], None] | None = None) -> np.ndarray:
+        """See :func:`compute.render.render_opencl`."""
+        from . import render
+
+        with self._lock:
+            return render.render_opencl(self.runtime, height, grid, product, params, lighting, material, spheres,
+                                        progress)
 
 
 def _env_flag(name: str, default: bool) -> bool:

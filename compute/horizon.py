@@ -225,18 +225,20 @@ def exact_reference(
     *,
     curvature: bool = False,
     refraction: float = REFRACTION_COEFFICIENT,
+    azimuths: np.ndarray | None = None,
 ) -> np.ndarray:
     """Exact horizon slopes by the convex-hull line sweep (Timonen & Westerholm 2010), numpy float64.
 
     All lines of one azimuth advance in lock step (the kernel runs one work-item per line);
     each point pops the hull vertices that its tangent passes over, reads its horizon from the
     top of the stack and is pushed. O(1) amortised per pixel and direction, unlimited range.
+    ``azimuths`` (compass degrees) replaces the ``directions`` equally spaced ones (the sun's).
     """
-    check_directions(directions)
+    azs = _azimuth_list(directions, azimuths)
     h = check_height(height, grid).astype(np.float64)
     inv2r = _curvature_inv2r(curvature, refraction)
-    out = np.empty((directions,) + h.shape)
-    for k, az in enumerate(compass_azimuths(directions)):
+    out = np.empty((len(azs),) + h.shape)
+    for k, az in enumerate(azs):
         sl = sweep_lines(float(az), h.shape, grid)
         hl, s_all = _line_points(h, grid, sl)
         lm = hl.shape[1]
@@ -276,6 +278,16 @@ def exact_reference(
     return out
 
 
+def _azimuth_list(directions: int, azimuths: np.ndarray | None) -> np.ndarray:
+    if azimuths is None:
+        check_directions(directions)
+        return compass_azimuths(directions)
+    a = np.atleast_1d(np.asarray(azimuths, dtype=np.float64))
+    if a.ndim != 1 or a.size < 1 or a.size > MAX_DIRECTIONS or not np.all(np.isfinite(a)):
+        raise ValueError(f"azimuths must be 1 to {MAX_DIRECTIONS} finite compass degrees")
+    return np.radians(a % 360.0)
+
+
 def _upload_raster(ctx: object, h: np.ndarray, grid: Grid) -> tuple[object, object, object]:
     """Device copies of the heights and the grid's per-row dx and northing (float32)."""
     import pyopencl as cl
@@ -296,15 +308,18 @@ def exact_opencl_buffer(
     curvature: bool = False,
     refraction: float = REFRACTION_COEFFICIENT,
     progress: object = None,
+    azimuths: np.ndarray | None = None,
 ) -> object:
     """Run ``kernels/horizon.cl:horizon_exact`` for every azimuth; returns the device buffer of
     slopes, ``(directions, rows, cols)`` float32, left on the device for the products.
 
-    ``progress``, if given, is called with 1 after each azimuth is enqueued and finished.
+    ``progress``, if given, is called with 1 after each azimuth is enqueued and finished;
+    ``azimuths`` as in :func:`exact_reference`.
     """
     import pyopencl as cl
 
-    check_directions(directions)
+    azs = _azimuth_list(directions, azimuths)
+    directions = len(azs)
     h = check_height(height, grid)
     rows, cols = h.shape
     rt = runtime
@@ -315,7 +330,7 @@ def exact_opencl_buffer(
     d_out = cl.Buffer(ctx, mf.READ_WRITE, directions * rows * cols * 4)
     inv2r = np.float32(_curvature_inv2r(curvature, refraction))
     gather = rt.kernel("horizon", "horizon_gather")  # type: ignore[attr-defined]
-    lines = [sweep_lines(float(az), (rows, cols), grid) for az in compass_azimuths(directions)]
+    lines = [sweep_lines(float(az), (rows, cols), grid) for az in azs]
     scratch = max(sl.n_lines * (cols if sl.major_is_col else rows) for sl in lines)
     d_stack = cl.Buffer(ctx, mf.READ_WRITE, scratch * 8)
     d_line_t = cl.Buffer(ctx, mf.READ_WRITE, scratch * 4)
@@ -348,7 +363,9 @@ def exact_opencl(
 
     rows, cols = np.shape(height)
     d_out = exact_opencl_buffer(runtime, height, grid, directions, **kwargs)  # type: ignore[arg-type]
-    out = np.empty((directions, rows, cols), dtype=np.float32)
+    azs = kwargs.get("azimuths")
+    n = directions if azs is None else len(np.atleast_1d(azs))  # type: ignore[arg-type]
+    out = np.empty((n, rows, cols), dtype=np.float32)
     cl.enqueue_copy(runtime.queue, out, d_out)  # type: ignore[attr-defined]
     return out
 

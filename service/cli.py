@@ -54,6 +54,7 @@ def _float(text: str) -> float:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for the docs and the tests)."""
+    from compute.render import RENDER_PRODUCTS
     from compute.terrain import HORIZON_MODES, PRODUCTS, VIS_DOMAINS
 
     common = argparse.ArgumentParser(add_help=False)
@@ -68,10 +69,13 @@ def build_parser() -> argparse.ArgumentParser:
     src = sh.add_mutually_exclusive_group(required=True)
     src.add_argument("dem", nargs="?", type=Path, help="input DEM raster (GeoTIFF, COG, any GDAL raster)")
     src.add_argument("--demo", action="store_true", help="use the bundled demo DEM (Sierra Nevada, 30 m)")
-    sh.add_argument("-o", "--output", type=Path, required=True, help="output GeoTIFF (float32)")
-    sh.add_argument("--product", choices=PRODUCTS, default="svf",
+    sh.add_argument("-o", "--output", type=Path, required=True,
+                    help="output file: GeoTIFF (float32) for the terrain products; shaded: .png, .tif (RGB, "
+                         "georeferenced), .exr (linear half) or .npy; transfer: .exr, .npy or .tif")
+    sh.add_argument("--product", choices=PRODUCTS + RENDER_PRODUCTS, default="svf",
                     help="svf: sky-view factor; ao: cosine-weighted visible fraction; horizon: elevation "
-                         "angle per direction (deg); logvis / vis: 16-band SH visibility (default: svf)")
+                         "angle per direction (deg); logvis / vis: 16-band SH visibility; shaded: RGB picture "
+                         "under sun and sky; transfer: 16-band diffuse SH transfer (default: svf)")
     sh.add_argument("--directions", type=_positive_int, default=16, help="number of azimuths (default 16)")
     sh.add_argument("--radius", type=_float, default=None, metavar="M",
                     help="horizon search radius in metres (multires marches to it; exact ignores it)")
@@ -102,6 +106,41 @@ def build_parser() -> argparse.ArgumentParser:
                     help="pixel size in metres (required for rasters without georeference)")
     sh.add_argument("--band", type=_positive_int, default=1, help="raster band holding heights (default 1)")
     sh.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    lg = sh.add_argument_group("lighting (shaded)")
+    lg.add_argument("--sun-azimuth", type=_float, default=None, metavar="DEG",
+                    help="sun compass azimuth, clockwise from true north (default 315)")
+    lg.add_argument("--sun-elevation", type=_float, default=None, metavar="DEG",
+                    help="sun elevation above the horizon (default 45; below 0 is night)")
+    lg.add_argument("--datetime", default=None, metavar="ISO-8601",
+                    help="place the sun by date and time with a UTC offset (e.g. 2026-06-21T15:00+02:00), "
+                         "seen from the DEM's centre (NREL SPA, refraction included)")
+    lg.add_argument("--sun-irradiance", default="1", metavar="E|R,G,B",
+                    help="sun irradiance at normal incidence (default 1)")
+    lg.add_argument("--sun-mode", choices=("directional", "sh", "none"), default="directional",
+                    help="directional: sharp sun with horizon penumbra and sphere ray tests (default); sh: fold "
+                         "the sun into the SH light (soft only); none: no sun")
+    lg.add_argument("--sky", default=None, metavar="none|uniform|cie:N",
+                    help="sky model: uniform, or the CIE standard general sky type N = 1..15 (1-5 overcast, "
+                         "6-10 partly cloudy, 11-15 clear; default cie:12, or none with --envmap/--sh-light)")
+    lg.add_argument("--sky-irradiance", default=str(0.25), metavar="E|R,G,B",
+                    help="horizontal irradiance of the unoccluded sky (default 0.25)")
+    lg.add_argument("--envmap", type=Path, default=None, metavar="FILE",
+                    help="lat-long HDR environment map (.hdr, .exr; centre column looks north, row 0 the zenith)")
+    lg.add_argument("--envmap-scale", type=_float, default=1.0, help="radiance scale of the environment map")
+    lg.add_argument("--envmap-rotation", type=_float, default=0.0, metavar="DEG",
+                    help="compass azimuth the map's centre column looks at (default 0, north)")
+    lg.add_argument("--sh-light", type=Path, default=None, metavar="FILE",
+                    help="raw SH radiance: JSON list or .npy of 16 (grey) or 3 x 16 (RGB) coefficients")
+    mt = sh.add_argument_group("material and picture (shaded)")
+    mt.add_argument("--albedo", default=None, metavar="A|R,G,B|RASTER",
+                    help="diffuse albedo in [0, 1]: one number, R,G,B, or a raster on the DEM's grid (default 0.5)")
+    mt.add_argument("--specular", default=None, metavar="K|R,G,B", help="Phong specular colour (default 0: none)")
+    mt.add_argument("--phong-exponent", type=_float, default=32.0, help="normalized Phong exponent (default 32)")
+    mt.add_argument("--glossy", choices=("log", "triple"), default="log",
+                    help="glossy route: log (the talk's log-BRDF, DC-renormalized) or triple (triple product)")
+    mt.add_argument("--view", default=None, metavar="AZ,EL", help="view direction (default: nadir, 0,90)")
+    mt.add_argument("--exposure", type=_float, default=0.0, metavar="EV",
+                    help="exposure in stops for 8-bit outputs: sRGB(pi * 2^EV * radiance) (default 0)")
 
     pt = sub.add_parser("points", help="shade 3-D points on meshes above a DEM", parents=[common],
                         description="SH visibility and ao of points (with normals) above a DEM: the terrain's "
@@ -173,15 +212,29 @@ def multires_alignment(radius_px: float) -> int:
 def cmd_shade(args: argparse.Namespace) -> int:
     """``terrashade shade``."""
     from compute import backend as backend_mod
+    from compute import render as render_mod
     from compute.horizon import LINE_SCHEDULE, PIXEL_SCHEDULE, Grid, MarchSchedule
     from compute.terrain import TerrainParams, band_names, resolve_mode
     from compute.visibility import EPS_HF
+    from service import lights
     from service.scene import scene_spheres
     from tiles import demo_dem
+    from tiles.images import ImageSink, check_output
     from tiles.raster import DemReader, RasterWriter
     from tiles.scene import spheres_local
 
     dem = demo_dem() if args.demo else args.dem
+    render = args.product in render_mod.RENDER_PRODUCTS
+    if render:
+        try:
+            check_output(args.output, args.product)
+        except ValueError as exc:
+            raise CLIError(str(exc), EXIT_USAGE) from exc
+    else:
+        given = [f"--{k.replace('_', '-')}" for k, v in _render_options(args).items() if v]
+        if given:
+            raise CLIError(f"{', '.join(given)} appl{'ies' if len(given) == 1 else 'y'} to the shaded and transfer "
+                           f"products, not {args.product}", EXIT_USAGE)
     try:
         schedule = None
         if args.samples_per_octave is not None or args.level_offset is not None or args.pyramid is not None:
@@ -208,14 +261,20 @@ def cmd_shade(args: argparse.Namespace) -> int:
     with DemReader(dem, pixel_size=args.pixel_size, band=args.band) as reader:
         scene = None
         if args.blockers is not None:
-            if args.product not in ("logvis", "vis", "ao"):
-                raise CLIError(f"--blockers applies to the logvis, vis and ao products, not {args.product}", EXIT_USAGE)
+            if args.product not in ("logvis", "vis", "ao", *render_mod.RENDER_PRODUCTS):
+                raise CLIError(f"--blockers applies to the logvis, vis, ao, shaded and transfer products, not "
+                               f"{args.product}", EXIT_USAGE)
             scene = scene_spheres(args.blockers, reader)
             log.info("%d sphere blockers", len(scene))
             _warn_below(scene, reader)
-        names = band_names(args.product, params)
+        albedo_path = None
+        if render:
+            lighting, material, albedo_path = _render_setup(args, reader, lights)
+            names = render_mod.band_names(args.product)
+        else:
+            names = band_names(args.product, params)
         budget = int(float(os.environ.get(MEMORY_ENV, DEFAULT_MEMORY_MB)) * (1 << 20))
-        bpp = 4 * (params.directions + len(names) + 6) + 8
+        bpp = 4 * (params.directions + len(names) + 6) + 8 + (4 * 40 if render else 0)
         spacing = float(min(reader.dx.min(), reader.dy.min()))
         radius = params.radius_m if params.radius_m is not None else WINDOW_RADIUS_M
         halo, align = int(math.ceil(radius / spacing)), 1
@@ -232,7 +291,9 @@ def cmd_shade(args: argparse.Namespace) -> int:
         seen_data = False
         t0 = time.perf_counter()
         try:
-            with RasterWriter(out, reader, len(names), names) as writer:
+            sink = (ImageSink(out, args.product, reader, names, args.exposure) if render
+                    else RasterWriter(out, reader, len(names), names))
+            with sink as writer:
                 for w in windows:
                     pr0, pr1, pc0, pc1 = w.padded
                     h = reader.read((pr0, pr1), (pc0, pc1))
@@ -246,8 +307,15 @@ def cmd_shade(args: argparse.Namespace) -> int:
                     grid = Grid.from_spacing(reader.dx[pr0:pr1], reader.dy[pr0:pr1], origin=(pr0, pc0),
                                              line_spacing=whole.nominal_spacing)
                     spheres = None if scene is None else spheres_local(scene, grid, (pr0, pc0), h.shape)
-                    res = backend.terrain(h, grid, args.product, params, bar.update if bar is not None else None,
-                                          spheres)
+                    step = bar.update if bar is not None else None
+                    if render:
+                        mat = material
+                        if albedo_path is not None:
+                            mat = material.with_albedo(lights.read_albedo_window(albedo_path, reader.shape,
+                                                                                 (pr0, pr1), (pc0, pc1)))
+                        res = backend.render(h, grid, args.product, params, lighting, mat, spheres, step)
+                    else:
+                        res = backend.terrain(h, grid, args.product, params, step, spheres)
                     writer.write(res[:, r0 - pr0 : r1 - pr0, c0 - pc0 : c1 - pc0], r0, c0)
                 if not seen_data:
                     raise CLIError(f"{dem}: every pixel is nodata", EXIT_INPUT)
@@ -259,6 +327,41 @@ def cmd_shade(args: argparse.Namespace) -> int:
           f"{reader.shape[1]} x {reader.shape[0]}, {mode} horizons, {params.directions} directions, "
           f"{backend.name})")
     return EXIT_OK
+
+
+def _render_options(args: argparse.Namespace) -> dict[str, object]:
+    """Lighting and material options the user changed from their defaults."""
+    defaults = {"sun_azimuth": None, "sun_elevation": None, "datetime": None, "sun_irradiance": "1",
+                "sun_mode": "directional", "sky": None, "sky_irradiance": "0.25", "envmap": None,
+                "envmap_scale": 1.0, "envmap_rotation": 0.0, "sh_light": None, "albedo": None, "specular": None,
+                "phong_exponent": 32.0, "glossy": "log", "view": None, "exposure": 0.0}
+    return {k: getattr(args, k) != v for k, v in defaults.items()}
+
+
+def _render_setup(args: argparse.Namespace, reader: object, lights: object) -> tuple[object, object, Path | None]:
+    """Lighting, material and albedo raster path of a shaded/transfer request."""
+    lmod = lights
+    opts = lmod.LightOptions(  # type: ignore[attr-defined]
+        sun_azimuth=args.sun_azimuth, sun_elevation=args.sun_elevation, datetime=args.datetime,
+        sun_irradiance=lmod.parse_rgb(args.sun_irradiance, "sun irradiance"), sun_mode=args.sun_mode,  # type: ignore[attr-defined]
+        sky=args.sky, sky_irradiance=lmod.parse_rgb(args.sky_irradiance, "sky irradiance"),  # type: ignore[attr-defined]
+        envmap=args.envmap, envmap_scale=args.envmap_scale, envmap_rotation=args.envmap_rotation,
+        sh_light=args.sh_light,
+    )
+    lighting = lmod.build_lighting(opts, reader)  # type: ignore[attr-defined]
+    albedo_path = Path(args.albedo) if lmod.is_raster_path(args.albedo) else None  # type: ignore[attr-defined]
+    if albedo_path is not None and not albedo_path.is_file():
+        raise CLIError(f"--albedo {args.albedo}: neither a number, R,G,B nor an existing raster", EXIT_INPUT)
+    material = lmod.build_material(None if albedo_path else args.albedo, args.specular, args.phong_exponent,  # type: ignore[attr-defined]
+                                   args.view, args.glossy)
+    if albedo_path is not None:  # validate the raster's size and values before the horizons run
+        rows, cols = reader.shape  # type: ignore[attr-defined]
+        lmod.read_albedo_window(albedo_path, (rows, cols), (0, min(rows, 1)), (0, min(cols, 1)))  # type: ignore[attr-defined]
+    sun = lighting.sun
+    if args.product == "shaded" and sun is not None:
+        log.info("sun: azimuth %.2f deg (grid), elevation %.2f deg, radius %.4f deg, %s", sun.azimuth_deg,
+                 sun.elevation_deg, sun.angular_radius_deg, lighting.sun_mode)
+    return lighting, material, albedo_path
 
 
 def _warn_below(spheres: np.ndarray, reader: object, height: np.ndarray | None = None) -> None:

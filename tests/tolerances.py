@@ -51,3 +51,26 @@ SPHERE_TWO = 0.02
 
 SPHERE_EIGHT = 0.08
 """8 fitted spheres vs exact P[v], rel. L2 (technique §5.2: 4.8%, the order-4 floor is 4.2%)."""
+
+SUN_POSITION_DEG = 0.01
+"""Issue 5: solar positions within 0.01° of the reference implementation (NREL SPA test vector and
+a second SPA implementation)."""
+
+LH_TABLE_INTERP = 0.004
+"""L∗H(n) hemi-octahedral table (64², bilinear) vs the exact L∗H at the normal, relative to the
+largest irradiance: measured 0.15 % worst for a CIE clear sky."""
+
+F32_SHADE = 2e-4
+"""float32 shading kernel vs float64 reference, relative to the largest radiance (LH table lookup
+and exp in float32, measured 2.5e-5 typical)."""
+
+F32_SHADE_SUN_SPHERES = 2e-3
+"""float32 kernel with sphere ray tests against the sun's disc: at penumbra pixels the kernel takes a
+large sphere's edge as straight across the 0.27° disc (float-safe), the reference the exact lens."""
+
+COS_LAW = 0.01
+"""Issue 5: a flat plane under the sun alone follows cos(incidence) within 1 %."""
+
+SHADING_REAL_DEM_MEAN = 0.05
+"""Issue 5: mean relative shading error on the real DEMs for sky plus sun, against exact 256-azimuth
+horizons and quadrature over the same band-limited light."""

@@ -146,6 +146,42 @@ class DemReader:
         self.dx = dx.astype(np.float64)
         self.dy = dy.astype(np.float64)
 
+    @property
+    def georeferenced(self) -> bool:
+        """Whether the raster has a CRS and a non-identity geotransform."""
+        return self.crs is not None and self.transform is not None and not self.transform.is_identity
+
+    def centre_lonlat(self) -> tuple[float, float] | None:
+        """WGS84 longitude and latitude of the raster's centre, None without a georeference."""
+        pts = self._lonlat([(self.shape[1] / 2.0, self.shape[0] / 2.0)])
+        return None if pts is None else pts[0]
+
+    def grid_north_deg(self) -> float:
+        """Compass bearing (degrees clockwise from true north) of the grid's up direction at the
+        centre: the meridian convergence of projected CRSs, 0 for geographic or ungeoreferenced ones.
+        A true azimuth A is the grid azimuth ``A − grid_north_deg()``."""
+        c, r = self.shape[1] / 2.0, self.shape[0] / 2.0
+        pts = self._lonlat([(c, r), (c, r - 1.0)])
+        if pts is None or self.geographic:
+            return 0.0
+        from geographiclib.geodesic import Geodesic
+
+        (lon0, lat0), (lon1, lat1) = pts
+        return float(Geodesic.WGS84.Inverse(lat0, lon0, lat1, lon1)["azi1"])
+
+    def _lonlat(self, colrow: list[tuple[float, float]]) -> list[tuple[float, float]] | None:
+        if not self.georeferenced:
+            return None
+        from rasterio.warp import transform as warp
+
+        t = self.transform
+        xs = [t.c + t.a * c + t.b * r for c, r in colrow]
+        ys = [t.f + t.d * c + t.e * r for c, r in colrow]
+        lon, lat = warp(self.crs, "EPSG:4326", xs, ys)
+        if not all(math.isfinite(v) for v in (*lon, *lat)):
+            raise UnsupportedDEM(f"{self.path}: the raster's centre cannot be located on the Earth")
+        return list(zip((float(v) for v in lon), (float(v) for v in lat), strict=True))
+
     def read(self, rows: tuple[int, int] | None = None, cols: tuple[int, int] | None = None) -> np.ndarray:
         """Heights of a window (whole raster by default) as float32 metres, NaN for nodata."""
         from rasterio.errors import RasterioError
@@ -203,8 +239,10 @@ class RasterWriter:
     """
 
     def __init__(self, path: str | os.PathLike[str], like: DemReader | HeightField, count: int,
-                 descriptions: list[str] | None = None) -> None:
+                 descriptions: list[str] | None = None, *, rgb: bool = False) -> None:
         self.path = Path(path)
+        self.rgb = rgb
+        """8-bit RGB(A) (sRGB, alpha 0 on nodata) instead of float32 bands."""
         if self.path.is_dir():
             raise UnsupportedDEM(f"output {self.path} is a directory")
         self.like = like
@@ -221,6 +259,13 @@ class RasterWriter:
             "driver": "GTiff", "width": cols, "height": rows, "count": self.count, "dtype": "float32",
             "nodata": float("nan"), "compress": "deflate", "predictor": 3, "BIGTIFF": "IF_SAFER",
         }
+        if self.rgb:
+            if self.count not in (3, 4):
+                raise ValueError(f"an RGB GeoTIFF has 3 or 4 bands, got {self.count}")
+            profile.update(dtype="uint8", photometric="RGB", predictor=2)
+            profile.pop("nodata")
+            if self.count == 4:
+                profile["alpha"] = "YES"
         if rows >= 256 and cols >= 256:
             profile.update(tiled=True, blockxsize=256, blockysize=256)
         if self.like.crs is not None:
@@ -241,7 +286,7 @@ class RasterWriter:
         """Write ``bands (count, rows, cols)`` with its top-left pixel at (row0, col0)."""
         from rasterio.windows import Window
 
-        arr = np.asarray(bands, dtype=np.float32)
+        arr = np.asarray(bands, dtype=np.uint8 if self.rgb else np.float32)
         if arr.ndim == 2:
             arr = arr[None]
         if arr.shape[0] != self.count:

@@ -26,6 +26,7 @@ sys.path.insert(0, str(ROOT))
 
 from compute import exp, sh, visibility  # noqa: E402
 from compute import horizon as hz  # noqa: E402
+from tests.truth import oracle_visibility, reference_shading  # noqa: E402
 from tiles.raster import read_dem  # noqa: E402
 
 DEMS = {
@@ -45,34 +46,6 @@ def lights() -> dict[str, np.ndarray]:
         s = np.array([math.cos(e) * math.cos(0.7), math.cos(e) * math.sin(0.7), math.sin(e)])
         out[f"sun{elev}"] = sh.project(lambda d, s=s: 0.3 + 8.0 * np.maximum(d @ s, 0.0) ** 32)
     return out
-
-
-def reference_shading(t_ref: np.ndarray, nrm: np.ndarray, light: np.ndarray) -> np.ndarray:
-    """E_ref per pixel: t_ref (256, n) slopes, nrm (3, n), light (16,)."""
-    d = t_ref.shape[0]
-    phi = hz.sh_azimuths(d)
-    x, w = np.polynomial.legendre.leggauss(24)
-    sig = np.arctan(t_ref)  # (d, n)
-    e = sig[..., None] + 0.5 * (math.pi / 2 - sig)[..., None] * (x + 1)  # (d, n, q)
-    we = 0.5 * (math.pi / 2 - sig)[..., None] * w
-    cp, sp = np.cos(phi)[:, None, None], np.sin(phi)[:, None, None]
-    dirs = np.stack([np.cos(e) * cp, np.cos(e) * sp, np.sin(e)], axis=-1)  # (d, n, q, 3)
-    lv = sh.eval_basis(dirs) @ light
-    cosn = np.maximum(np.einsum("dnqk,kn->dnq", dirs, nrm), 0.0)
-    return np.sum(lv * cosn * np.cos(e) * we, axis=(0, 2)) * (2 * math.pi / d) / math.pi
-
-
-def oracle_visibility(t_ref: np.ndarray) -> np.ndarray:
-    """P[v] per pixel from 256-azimuth horizons, exact per azimuth: (n, 16)."""
-    d = t_ref.shape[0]
-    phi = hz.sh_azimuths(d)
-    x, w = np.polynomial.legendre.leggauss(24)
-    sig = np.arctan(t_ref)
-    e = sig[..., None] + 0.5 * (math.pi / 2 - sig)[..., None] * (x + 1)
-    we = 0.5 * (math.pi / 2 - sig)[..., None] * w
-    cp, sp = np.cos(phi)[:, None, None], np.sin(phi)[:, None, None]
-    dirs = np.stack([np.cos(e) * cp, np.cos(e) * sp, np.sin(e)], axis=-1)
-    return np.einsum("dnqi,dnq->ni", sh.eval_basis(dirs), np.cos(e) * we) * (2 * math.pi / d)
 
 
 def shade(v: np.ndarray, nrm: np.ndarray, light: np.ndarray) -> np.ndarray:

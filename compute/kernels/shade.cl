@@ -1,0 +1,177 @@
+/* Per-pixel shading and diffuse transfer; numpy references: compute/shading.py
+ * (shade_reference, sun_visibility_reference, transfer_reference) and compute/brdf.py (lh_lookup).
+ * One work-item per pixel; every per-pixel array is band-major (band x npix). */
+#include "sh_exp.h"
+
+#define SHADE_SPECULAR 1
+#define SHADE_GLOSSY_LOG 2
+#define SHADE_SUN 4
+#define SHADE_ALBEDO_RASTER 8
+#define SHADE_VIS_FROM_LOG 16 /* V = sh_exp(V_log): the log route (with blockers) */
+
+/* Parameter block (compute/shading.py:_shade_params). */
+#define P_VIEW 0
+#define P_SPEC 3
+#define P_LOBE 6
+#define P_ALPHA 10
+#define P_SUN_DIR 11
+#define P_SUN_IRR 14
+#define P_SUN_RAD 17
+#define P_SUN_ELEV_DEG 18
+#define P_SUN_RAD_DEG 19
+#define P_SIZE 20
+
+/* Visible fraction of a disc whose centre is gap / radius radii above a straight edge. */
+inline float disc_fraction_above(const float gap_over_r)
+{
+    const float d = clamp(gap_over_r, -1.0f, 1.0f);
+    return 1.0f - (acos(d) - d * sqrt(fmax(1.0f - d * d, 0.0f))) / SH_PI;
+}
+
+/* Fraction of the sun's disc (radius r) covered by a blocker disc of radius b at separation d
+ * (radians). A blocker far larger than the sun is a straight edge across it (float-safe). */
+inline float disc_covered(const float d, const float r, const float b)
+{
+    if (d >= b + r) return 0.0f;
+    if (b > 16.0f * r) return 1.0f - disc_fraction_above((d - b) / r);
+    if (d <= fabs(b - r)) return b >= r ? 1.0f : (b / r) * (b / r);
+    const float c1 = clamp(((d - b) * (d + b) + r * r) / (2.0f * d * r), -1.0f, 1.0f);
+    const float c2 = clamp(((d - r) * (d + r) + b * b) / (2.0f * d * b), -1.0f, 1.0f);
+    const float k = fmax((-d + r + b) * (d + r - b) * (d - r + b) * (d + r + b), 0.0f);
+    return (r * r * acos(c1) + b * b * acos(c2) - 0.5f * sqrt(k)) / (SH_PI * r * r);
+}
+
+/* Bilinear lookup of the hemi-octahedral L*H(n) table (size x size nodes of 3 x 16) into lh. */
+inline void lh_lookup(__global const float *restrict table, const int size, const float nx, const float ny,
+                      const float nz, float *lh)
+{
+    const float s = fabs(nx) + fabs(ny) + fmax(nz, 0.0f);
+    const float px = nx / s, py = ny / s;
+    const float fu = clamp((px + py + 1.0f) * 0.5f * (float)(size - 1), 0.0f, (float)(size - 1));
+    const float fv = clamp((px - py + 1.0f) * 0.5f * (float)(size - 1), 0.0f, (float)(size - 1));
+    const int i0 = min((int)floor(fu), size - 2), j0 = min((int)floor(fv), size - 2);
+    const float a = fu - (float)i0, b = fv - (float)j0;
+    const float w00 = (1.0f - a) * (1.0f - b), w10 = a * (1.0f - b), w01 = (1.0f - a) * b, w11 = a * b;
+    __global const float *t00 = table + ((size_t)i0 * size + j0) * 3 * SH_N;
+    __global const float *t10 = t00 + (size_t)size * 3 * SH_N;
+    __global const float *t01 = t00 + 3 * SH_N;
+    __global const float *t11 = t10 + 3 * SH_N;
+    for (int k = 0; k < 3 * SH_N; ++k) lh[k] = w00 * t00[k] + w10 * t10[k] + w01 * t01[k] + w11 * t11[k];
+}
+
+__kernel void shade(__global const float *restrict vis,      /* 16 x npix */
+                    __global const float *restrict logvis,   /* 16 x npix (glossy log route) */
+                    __global const float *restrict normals,  /* 3 x npix */
+                    __global const float *restrict albedo,   /* 3 x npix, or 3 */
+                    __global const float *restrict table, const int table_size,
+                    __global const float *restrict light,    /* 3 x 16 SH radiance */
+                    __global const float *restrict prm,      /* P_SIZE floats */
+                    __global const float *restrict sun_slopes, /* npix: horizon slope in the sun's azimuth */
+                    __global const float *restrict height, __global const float *restrict dx,
+                    __global const float *restrict ys,
+                    __global const float4 *restrict spheres, const int n_spheres,
+                    __global float *restrict out,            /* 3 x npix */
+                    const int rows, const int cols, const int flags,
+                    const float threshold, const int max_k)
+{
+    const size_t p = get_global_id(0);
+    const size_t npix = (size_t)rows * (size_t)cols;
+    if (p >= npix) return;
+    const float nx = normals[p], ny = normals[npix + p], nz = normals[2 * npix + p];
+    if (isnan(vis[p]) || isnan(nz)) {
+        for (int c = 0; c < 3; ++c) out[c * npix + p] = NAN;
+        return;
+    }
+    float v[SH_N];
+    if (flags & SHADE_VIS_FROM_LOG) {
+        for (int i = 0; i < SH_N; ++i) v[i] = logvis[i * npix + p];
+        sh_exp_vec(v, threshold, max_k, SH_EXP_PS2);
+    } else {
+        for (int i = 0; i < SH_N; ++i) v[i] = vis[i * npix + p];
+    }
+    float alb[3];
+    for (int c = 0; c < 3; ++c) alb[c] = (flags & SHADE_ALBEDO_RASTER) ? albedo[c * npix + p] : albedo[c];
+
+    float lh[3 * SH_N];
+    lh_lookup(table, table_size, nx, ny, nz, lh);
+    float rgb[3];
+    for (int c = 0; c < 3; ++c) {
+        float e = 0.0f;
+        for (int i = 0; i < SH_N; ++i) e += v[i] * lh[c * SH_N + i];
+        rgb[c] = alb[c] * e;
+    }
+
+    /* mirror direction of the view about the normal */
+    const float vx = prm[P_VIEW], vy = prm[P_VIEW + 1], vz = prm[P_VIEW + 2];
+    const float ndv = nx * vx + ny * vy + nz * vz;
+    float rx = 2.0f * ndv * nx - vx, ry = 2.0f * ndv * ny - vy, rz = 2.0f * ndv * nz - vz;
+    const float rn = rsqrt(rx * rx + ry * ry + rz * rz);
+    rx *= rn; ry *= rn; rz *= rn;
+
+    if (flags & SHADE_SPECULAR) {
+        const float lobe[4] = {prm[P_LOBE], prm[P_LOBE + 1], prm[P_LOBE + 2], prm[P_LOBE + 3]};
+        float f[SH_N], g[SH_N];
+        for (int i = 0; i < SH_N; ++i) f[i] = 0.0f;
+        sh_add_rotated_zh(lobe, rx, ry, rz, f);
+        if (flags & SHADE_GLOSSY_LOG) {
+            for (int i = 0; i < SH_N; ++i) g[i] = logvis[i * npix + p] + f[i];
+            sh_exp_vec(g, threshold, max_k, SH_EXP_PS2);
+        } else {
+            sh_product(v, f, g);
+        }
+        for (int c = 0; c < 3; ++c) {
+            float e = 0.0f;
+            for (int i = 0; i < SH_N; ++i) e += light[c * SH_N + i] * g[i];
+            rgb[c] += prm[P_SPEC + c] * e;
+        }
+    }
+
+    if (flags & SHADE_SUN) {
+        const float sx = prm[P_SUN_DIR], sy = prm[P_SUN_DIR + 1], sz = prm[P_SUN_DIR + 2];
+        const float sigma = degrees(atan(sun_slopes[p]));
+        float sv = disc_fraction_above((prm[P_SUN_ELEV_DEG] - sigma) / prm[P_SUN_RAD_DEG]);
+        if (n_spheres > 0 && sv > 0.0f) {
+            const int r = (int)(p / (size_t)cols), c = (int)(p % (size_t)cols);
+            const float px = ((float)c - 0.5f * (float)(cols - 1)) * dx[r], py = ys[r], pz = height[p];
+            const float rs = prm[P_SUN_RAD];
+            for (int k = 0; k < n_spheres && sv > 0.0f; ++k) {
+                const float4 sp = spheres[k];
+                const float ddx = sp.x - px, ddy = sp.y - py, ddz = sp.z - pz;
+                const float dist = sqrt(ddx * ddx + ddy * ddy + ddz * ddz);
+                if (dist <= sp.w) { sv = 0.0f; break; }
+                const float beta = asin(sp.w / dist);
+                const float gamma = acos(clamp((ddx * sx + ddy * sy + ddz * sz) / dist, -1.0f, 1.0f));
+                sv *= 1.0f - disc_covered(gamma, rs, beta);
+            }
+        }
+        const float nds = nx * sx + ny * sy + nz * sz;
+        float spec = 0.0f;
+        if ((flags & SHADE_SPECULAR) && nds > 0.0f) {
+            const float a = prm[P_ALPHA];
+            const float rds = fmax(rx * sx + ry * sy + rz * sz, 0.0f);
+            spec = (a + 1.0f) / (2.0f * SH_PI) * pow(rds, a);
+        }
+        for (int c = 0; c < 3; ++c)
+            rgb[c] += prm[P_SUN_IRR + c] * sv * (alb[c] / SH_PI * fmax(nds, 0.0f) + prm[P_SPEC + c] * spec);
+    }
+    for (int c = 0; c < 3; ++c) out[c * npix + p] = rgb[c];
+}
+
+/* T = V * max(n . w, 0): the diffuse transfer (16 x npix). */
+__kernel void transfer(__global const float *restrict vis, __global const float *restrict normals,
+                       __global float *restrict out, const uint npix)
+{
+    const size_t p = get_global_id(0);
+    if (p >= npix) return;
+    const float nx = normals[p], ny = normals[npix + p], nz = normals[2 * npix + p];
+    if (isnan(vis[p]) || isnan(nz)) {
+        for (int i = 0; i < SH_N; ++i) out[i * npix + p] = NAN;
+        return;
+    }
+    const float hz[4] = {0.886226925f, 1.023326708f, 0.495415912f, 0.0f};
+    float h[SH_N], v[SH_N], t[SH_N];
+    for (int i = 0; i < SH_N; ++i) { h[i] = 0.0f; v[i] = vis[i * npix + p]; }
+    sh_add_rotated_zh(hz, nx, ny, nz, h);
+    sh_product(v, h, t);
+    for (int i = 0; i < SH_N; ++i) out[i * npix + p] = t[i];
+}

@@ -1,0 +1,139 @@
+"""Shaded radiance and diffuse transfer of a height field: the pipeline from heights to pictures.
+
+Horizons (the terrain mode of :class:`compute.terrain.TerrainParams`) → visibility V (primal
+without blockers, ``sh_exp`` of the log-SH with them) → :mod:`compute.shading`. The sun's shadow
+always comes from the exact hull-sweep horizon in the sun's azimuth (one more sweep), whatever
+the mode of the sky's horizons.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from . import horizon as hz
+from . import shading, visibility
+from .horizon import Grid
+from .lighting import Lighting
+from .shading import Material
+from .terrain import TerrainParams, _slopes_opencl, _slopes_reference
+
+RENDER_PRODUCTS = ("shaded", "transfer")
+
+
+def band_names(product: str) -> list[str]:
+    """Band names of a render product: R, G, B radiance or the 16 transfer coefficients."""
+    if product == "shaded":
+        return ["R", "G", "B"]
+    if product == "transfer":
+        from .sh import band_of
+
+        return [f"transfer_l{band_of(i)[0]}_m{band_of(i)[1]}" for i in range(16)]
+    raise ValueError(f"unknown render product {product!r}; expected one of {', '.join(RENDER_PRODUCTS)}")
+
+
+def _check(product: str, lighting: Lighting, material: Material) -> None:
+    band_names(product)
+    if not isinstance(lighting, Lighting) or not isinstance(material, Material):
+        raise ValueError("render needs a compute.lighting.Lighting and a compute.shading.Material")
+
+
+def render_reference(
+    height: np.ndarray,
+    grid: Grid,
+    product: str,
+    params: TerrainParams,
+    lighting: Lighting,
+    material: Material,
+    spheres: np.ndarray | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> np.ndarray:
+    """Float64 numpy route: ``(3, rows, cols)`` linear radiance (``shaded``) or ``(16, rows, cols)`` (``transfer``)."""
+    _check(product, lighting, material)
+    h = hz.check_height(height, grid).astype(np.float64)
+    t = _slopes_reference(h, grid, params, progress)
+    nrm = visibility.normals(h, grid)
+    light = lighting.resolved()
+    logvis = None
+    if spheres is not None:
+        from . import blockers
+        from .exp import sh_exp
+
+        hf = visibility.sh_visibility_reference(t, domain="log", eps=params.eps)
+        logvis = blockers.cast_reference(h, grid, hf, spheres, "logvis")
+        vis = _exp_bands(logvis, sh_exp)
+    else:
+        vis = visibility.sh_visibility_reference(t, domain=params.vis_domain, eps=params.eps)
+        if params.vis_domain == "log":
+            from .exp import sh_exp
+
+            logvis, vis = vis, _exp_bands(vis, sh_exp)
+        elif product == "shaded" and material.has_specular and material.glossy == "log":
+            logvis = visibility.sh_visibility_reference(t, domain="log", eps=params.eps)
+    if product == "transfer":
+        return shading.transfer_reference(vis, nrm)
+    sun_vis = None
+    if light.directional_sun:
+        st = hz.exact_reference(h, grid, azimuths=np.array([light.sun.azimuth_deg]),  # type: ignore[union-attr]
+                                curvature=params.curvature, refraction=params.refraction)[0]
+        sun_vis = shading.sun_visibility_reference(st, light.sun, shading.pixel_positions(h, grid), spheres)  # type: ignore[arg-type]
+    return shading.shade_reference(vis, nrm, light, material, logvis=logvis, sun_vis=sun_vis)
+
+
+def _exp_bands(logvis: np.ndarray, sh_exp: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+    out = np.full_like(logvis, np.nan)
+    ok = np.all(np.isfinite(logvis), axis=0)
+    out[:, ok] = np.moveaxis(sh_exp(np.moveaxis(logvis[:, ok], 0, -1)), -1, 0)
+    return out
+
+
+def render_opencl(
+    runtime: object,
+    height: np.ndarray,
+    grid: Grid,
+    product: str,
+    params: TerrainParams,
+    lighting: Lighting,
+    material: Material,
+    spheres: np.ndarray | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> np.ndarray:
+    """Float32 OpenCL route of :func:`render_reference`; slopes, V and V_log stay on the device."""
+    import pyopencl as cl
+
+    _check(product, lighting, material)
+    h = hz.check_height(height, grid)
+    rows, cols = h.shape
+    d = params.directions
+    d_t = _slopes_opencl(runtime, h, grid, params, progress)
+    nrm = visibility.normals(h, grid)
+    light = lighting.resolved()
+    shape = (d, rows, cols)
+    d_vis = d_logvis = None
+    if spheres is not None:
+        from . import blockers
+
+        kw = {"slopes": d_t, "directions": d, "eps": params.eps, "nrm": nrm}
+        if product == "transfer":
+            vis = blockers.cast_opencl(runtime, h, grid, None, spheres, "vis", **kw)  # type: ignore[arg-type]
+            d_vis = cl.Buffer(runtime.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,  # type: ignore[attr-defined]
+                              hostbuf=np.ascontiguousarray(vis, dtype=np.float32))
+        else:
+            logvis = blockers.cast_opencl(runtime, h, grid, None, spheres, "logvis", **kw)  # type: ignore[arg-type]
+            d_logvis = cl.Buffer(runtime.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,  # type: ignore[attr-defined]
+                                 hostbuf=np.ascontiguousarray(logvis, dtype=np.float32))
+    else:
+        dom = "primal" if params.vis_domain == "primal" else "exp"
+        d_vis = visibility.products_opencl(runtime, d_t, shape, "sh", domain=dom, eps=params.eps, on_device=True)
+        if product == "shaded" and material.has_specular and material.glossy == "log":
+            d_logvis = visibility.products_opencl(runtime, d_t, shape, "sh", domain="log", eps=params.eps,
+                                                  on_device=True)
+    if product == "transfer":
+        return shading.transfer_opencl(runtime, d_vis, (rows, cols), nrm)
+    d_sun = None
+    if light.directional_sun:
+        d_sun = hz.exact_opencl_buffer(runtime, h, grid, azimuths=np.array([light.sun.azimuth_deg]),  # type: ignore[union-attr]
+                                       curvature=params.curvature, refraction=params.refraction)
+    return shading.shade_opencl(runtime, d_vis, (rows, cols), nrm, light, material, d_logvis=d_logvis,
+                                d_sun_slopes=d_sun, height=h, grid=grid, spheres=spheres)

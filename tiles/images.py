@@ -1,0 +1,247 @@
+"""Image files: shaded pictures (PNG, EXR), SH transfer (EXR, .npy) and lat-long environment maps.
+
+PNG and EXR go through OpenImageIO, GeoTIFF through rasterio (:mod:`tiles.raster`). Every write
+goes to a temporary file beside the target, renamed into place on success.
+
+* 8-bit outputs are sRGB-encoded: ``srgb(π · 2^exposure · L)`` clipped to [0, 1], so a white
+  Lambertian surface under unit irradiance is white at exposure 0; nodata pixels get alpha 0.
+* EXR outputs are linear half floats: ``R, G, B`` (+ ``A``) radiance, or the 16 transfer
+  coefficients in channels ``sh00_l0_m0`` … ``sh15_l3_m3`` (names sort in SH index order),
+  with the basis written into the header (``terrashade:basis``).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+
+from .errors import TileError
+
+SH_BASIS_NOTE = ("real orthonormal SH, order 4 (16 coefficients), index l(l+1)+m, no Condon-Shortley phase; "
+                 "theta from +z (up), phi from +x (east) towards +y (north); coefficients of "
+                 "T = V * max(n.w, 0), so that irradiance = sum_i L_i T_i for SH radiance L in the same basis")
+MAX_ENVMAP_PIXELS = 1 << 26
+"""Largest environment map read (64 Mpx; a 16k x 8k lat-long map is 128 Mpx: downsample it first)."""
+
+
+class ImageError(TileError):
+    """An image that cannot be read or written as asked (the message names the file and why)."""
+
+
+def transfer_channel_names() -> list[str]:
+    """EXR channel names of the transfer coefficients, sorting in SH index order."""
+    names = []
+    for i in range(16):
+        l = int(math.isqrt(i))
+        names.append(f"sh{i:02d}_l{l}_m{i - l * (l + 1)}")
+    return names
+
+
+def srgb_encode(linear: np.ndarray) -> np.ndarray:
+    """The sRGB transfer function of values in [0, 1] (IEC 61966-2-1)."""
+    x = np.clip(linear, 0.0, 1.0)
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
+
+
+def to_8bit(rgb: np.ndarray, exposure: float = 0.0) -> np.ndarray:
+    """Linear radiance ``(3, rows, cols)`` → ``(4, rows, cols)`` uint8 sRGB plus alpha (0 on NaN)."""
+    if not math.isfinite(exposure) or abs(exposure) > 64:
+        raise ValueError(f"exposure must be a finite number of stops within ±64, got {exposure}")
+    ok = np.all(np.isfinite(rgb), axis=0)
+    scaled = np.where(ok, np.asarray(rgb, dtype=np.float64) * (math.pi * 2.0**exposure), 0.0)
+    out = np.empty((4, *rgb.shape[1:]), np.uint8)
+    out[:3] = np.round(srgb_encode(scaled) * 255.0).astype(np.uint8)
+    out[3] = np.where(ok, 255, 0).astype(np.uint8)
+    return out
+
+
+@contextmanager
+def atomic_path(path: Path) -> Iterator[str]:
+    """A temporary path beside ``path`` (same suffix) that replaces it when the block succeeds."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".part{path.suffix}", dir=path.parent)
+    os.close(fd)
+    try:
+        yield tmp
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o666 & ~mask)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def write_oiio(path: str | os.PathLike[str], pixels: np.ndarray, channel_names: list[str], *, half: bool,
+               attributes: dict[str, str] | None = None) -> None:
+    """Write ``pixels (channels, rows, cols)`` (uint8, or float written as half/float) with OpenImageIO."""
+    import OpenImageIO as oiio
+
+    p = Path(path)
+    arr = np.ascontiguousarray(np.moveaxis(np.asarray(pixels), 0, -1))
+    rows, cols, ch = arr.shape
+    if arr.dtype == np.uint8:
+        fmt = oiio.UINT8
+    else:
+        arr = arr.astype(np.float32)
+        fmt = oiio.HALF if half else oiio.FLOAT
+    spec = oiio.ImageSpec(cols, rows, ch, fmt)
+    spec.channelnames = tuple(channel_names)
+    if "A" in channel_names:
+        spec.alpha_channel = channel_names.index("A")
+    for k, v in (attributes or {}).items():
+        spec.attribute(k, v)
+    if p.suffix.lower() == ".exr":
+        spec.attribute("compression", "zip")
+    with atomic_path(p) as tmp:
+        out = oiio.ImageOutput.create(tmp)
+        if out is None:
+            raise ImageError(f"{p}: cannot create the image ({oiio.geterror()})")
+        try:
+            if not out.open(tmp, spec):
+                raise ImageError(f"{p}: cannot open for writing ({out.geterror()})")
+            if not out.write_image(arr):
+                raise ImageError(f"{p}: writing failed ({out.geterror()})")
+        finally:
+            out.close()
+
+
+def write_npy(path: str | os.PathLike[str], array: np.ndarray) -> None:
+    """Save a float32 array as ``.npy``, atomically."""
+    p = Path(path)
+    with atomic_path(p) as tmp, open(tmp, "wb") as f:
+        np.save(f, np.asarray(array, dtype=np.float32))
+
+
+def read_envmap(path: str | os.PathLike[str]) -> np.ndarray:
+    """A lat-long HDR environment map (``.hdr``, ``.exr``, any format OpenImageIO reads) as float32
+    ``(rows, cols, channels)`` linear radiance. Raises :class:`ImageError` when it is unreadable
+    or not lat-long (width = 2 × height)."""
+    import OpenImageIO as oiio
+
+    p = Path(path)
+    if not p.is_file():
+        raise ImageError(f"{p}: no such environment map")
+    inp = oiio.ImageInput.open(str(p))
+    if inp is None:
+        raise ImageError(f"{p}: not a readable image ({oiio.geterror().strip() or 'unknown format'})")
+    try:
+        spec = inp.spec()
+        w, h = spec.width, spec.height
+        if w * h > MAX_ENVMAP_PIXELS:
+            raise ImageError(f"{p}: {w} x {h} pixels is more than the {MAX_ENVMAP_PIXELS >> 20} Mpx read; "
+                             "downsample the map")
+        if w != 2 * h:
+            raise ImageError(f"{p}: an environment map must be lat-long (width = 2 x height), got {w} x {h}")
+        data = inp.read_image(0, 0, 0, min(spec.nchannels, 3), oiio.FLOAT)
+        if data is None:
+            raise ImageError(f"{p}: cannot decode the pixels ({inp.geterror().strip()})")
+    finally:
+        inp.close()
+    arr = np.asarray(data, dtype=np.float32)
+    if arr.ndim == 2:
+        arr = arr[:, :, None]
+    return arr
+
+
+def read_oiio(path: str | os.PathLike[str]) -> tuple[np.ndarray, list[str], Callable[[str], object]]:
+    """Pixels ``(channels, rows, cols)`` float32, channel names and a header attribute getter (tests, tools)."""
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        raise ImageError(f"{path}: not a readable image ({oiio.geterror().strip()})")
+    try:
+        spec = inp.spec()
+        data = np.asarray(inp.read_image(oiio.FLOAT), dtype=np.float32)
+        names = list(spec.channelnames)
+        attrs = {a.name: a.value for a in spec.extra_attribs}
+    finally:
+        inp.close()
+    if data.ndim == 2:
+        data = data[:, :, None]
+    return np.moveaxis(data, -1, 0), names, attrs.get
+
+
+OUTPUT_FORMATS = {
+    "shaded": (".png", ".tif", ".tiff", ".exr", ".npy"),
+    "transfer": (".exr", ".npy", ".tif", ".tiff"),
+}
+"""File types each render product can be written as, chosen by the output's extension."""
+
+
+def check_output(path: Path, product: str) -> str:
+    """The output format of ``path`` for ``product`` (its lower-case suffix), or a ValueError."""
+    ext = path.suffix.lower()
+    allowed = OUTPUT_FORMATS.get(product, (".tif", ".tiff"))
+    if ext not in allowed:
+        raise ValueError(f"cannot write the {product} product as {ext or 'a file without extension'}: "
+                         f"use {', '.join(allowed)}")
+    return ext
+
+
+class ImageSink:
+    """Collects a render product window by window and writes it as its extension asks.
+
+    GeoTIFF streams through :class:`tiles.raster.RasterWriter` (8-bit RGBA for ``shaded``, float32
+    for ``transfer``); PNG, EXR and ``.npy`` are assembled in memory and written on a clean exit.
+    Nothing appears at ``path`` unless the block succeeds.
+    """
+
+    def __init__(self, path: Path, product: str, like: object, names: list[str], exposure: float = 0.0) -> None:
+        self.path, self.product, self.like, self.names = Path(path), product, like, names
+        self.ext = check_output(self.path, product)
+        to_8bit(np.zeros((3, 1, 1)), exposure)  # validates the exposure up front
+        self.exposure = exposure
+        self._writer: object = None
+        self._full: np.ndarray | None = None
+
+    def __enter__(self) -> ImageSink:
+        from .raster import RasterWriter
+
+        rows, cols = self.like.shape  # type: ignore[attr-defined]
+        if self.ext in (".tif", ".tiff"):
+            if self.product == "shaded":
+                self._writer = RasterWriter(self.path, self.like, 4, ["red", "green", "blue", "alpha"], rgb=True)  # type: ignore[arg-type]
+            else:
+                self._writer = RasterWriter(self.path, self.like, len(self.names), self.names)  # type: ignore[arg-type]
+            self._writer.__enter__()  # type: ignore[attr-defined]
+        else:
+            self._full = np.full((len(self.names), rows, cols), np.nan, np.float32)
+        return self
+
+    def write(self, bands: np.ndarray, row0: int, col0: int) -> None:
+        """Write linear ``bands (count, rows, cols)`` with its top-left pixel at (row0, col0)."""
+        if self._writer is not None:
+            data = to_8bit(bands, self.exposure) if self.product == "shaded" else bands
+            self._writer.write(data, row0, col0)  # type: ignore[attr-defined]
+        else:
+            assert self._full is not None
+            self._full[:, row0 : row0 + bands.shape[1], col0 : col0 + bands.shape[2]] = bands
+
+    def __exit__(self, exc_type: object, *rest: object) -> None:
+        if self._writer is not None:
+            self._writer.__exit__(exc_type, *rest)  # type: ignore[attr-defined]
+            return
+        if exc_type is not None:
+            return
+        full = self._full
+        assert full is not None
+        if self.ext == ".npy":
+            write_npy(self.path, full)
+        elif self.ext == ".png":
+            write_oiio(self.path, to_8bit(full, self.exposure), ["R", "G", "B", "A"], half=False)
+        elif self.product == "shaded":
+            alpha = np.all(np.isfinite(full), axis=0)[None].astype(np.float32)
+            write_oiio(self.path, np.concatenate([np.nan_to_num(full, nan=0.0) * alpha, alpha]),
+                       ["R", "G", "B", "A"], half=True, attributes={"terrashade:units": "linear radiance"})
+        else:
+            write_oiio(self.path, full, transfer_channel_names(), half=True,
+                       attributes={"terrashade:basis": SH_BASIS_NOTE})
