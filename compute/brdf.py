@@ -119,27 +119,46 @@ def lh_exact(light: np.ndarray, normals: np.ndarray) -> np.ndarray:
     lq = y @ light.T  # (Q, 3) radiance at the nodes
     hz = clamped_cosine_bands() / math.pi
     cosang = np.asarray(normals, dtype=np.float64) @ dirs.T  # (N, Q)
-    hq = np.zeros_like(cosang)
-    for l in range(_H_BANDS):
+    hq = np.full_like(cosang, hz[0] * _legendre_norm(0))
+    p_prev, p_cur = np.ones_like(cosang), cosang.copy()  # Legendre recurrence: P_{l+1} from P_l, P_{l-1}
+    for l in range(1, _H_BANDS):
         if hz[l] != 0.0:
-            hq += hz[l] * _legendre_norm(l) * np.polynomial.legendre.Legendre.basis(l)(cosang)
-    return np.einsum("nq,qc,qi->nci", hq * w[None, :], lq, y)
+            hq += hz[l] * _legendre_norm(l) * p_cur
+        p_prev, p_cur = p_cur, ((2 * l + 1) * cosang * p_cur - l * p_prev) / (l + 1)
+    b = (lq[:, :, None] * y[:, None, :]).reshape(len(w), -1)  # (Q, 3·16)
+    return ((hq * w[None, :]) @ b).reshape(-1, 3, sh.N_COEFFS)
 
 
 def lh_table(light: np.ndarray, size: int = LH_TABLE_SIZE) -> np.ndarray:
-    """The L∗H(n) table ``(size, size, 3, 16)``: node (i, j) at u = −1 + 2i/(size−1), v likewise."""
+    """The L∗H(n) table ``(size, size, 3, 16)``: node (i, j) at u = −1 + 2i/(size−1), v likewise.
+
+    Cached per light (a tile server shades many tiles under one light); the result is read-only.
+    """
     if size < 2:
         raise ValueError(f"the LH table needs at least 2 nodes per side, got {size}")
+    c = np.ascontiguousarray(light, dtype=np.float64)
+    return _lh_table_cached(c.tobytes(), c.shape, size)
+
+
+@lru_cache(maxsize=16)
+def _lh_table_cached(key: bytes, shape: tuple[int, ...], size: int) -> np.ndarray:
+    light = np.frombuffer(key, dtype=np.float64).reshape(shape)
     g = np.linspace(-1.0, 1.0, size)
     uu, vv = np.meshgrid(g, g, indexing="ij")
     n = hemi_oct_decode(uu, vv).reshape(3, -1).T
-    return lh_exact(light, n).reshape(size, size, 3, sh.N_COEFFS)
+    t = lh_exact(light, n).reshape(size, size, 3, sh.N_COEFFS)
+    t.setflags(write=False)
+    return t
 
 
 def lh_lookup(table: np.ndarray, normals: np.ndarray) -> np.ndarray:
-    """Bilinear lookup of :func:`lh_table` at normals ``(3, ...)`` → ``(3, 16, ...)``."""
+    """Bilinear lookup of :func:`lh_table` at normals ``(3, ...)`` → ``(3, 16, ...)`` (NaN at NaN normals)."""
     size = table.shape[0]
-    u, v = hemi_oct_encode(np.asarray(normals, dtype=np.float64))
+    n = np.asarray(normals, dtype=np.float64)
+    bad = ~np.all(np.isfinite(n), axis=0)
+    if bad.any():
+        n = np.where(bad[None], np.array([0.0, 0.0, 1.0]).reshape(3, *([1] * (n.ndim - 1))), n)
+    u, v = hemi_oct_encode(n)
     fu = np.clip((u + 1.0) * 0.5 * (size - 1), 0.0, size - 1.0)
     fv = np.clip((v + 1.0) * 0.5 * (size - 1), 0.0, size - 1.0)
     i0 = np.minimum(np.floor(fu).astype(np.int64), size - 2)
@@ -147,6 +166,7 @@ def lh_lookup(table: np.ndarray, normals: np.ndarray) -> np.ndarray:
     a, b = (fu - i0)[..., None, None], (fv - j0)[..., None, None]
     t = (table[i0, j0] * (1 - a) * (1 - b) + table[i0 + 1, j0] * a * (1 - b)
          + table[i0, j0 + 1] * (1 - a) * b + table[i0 + 1, j0 + 1] * a * b)
+    t[bad] = np.nan
     return np.moveaxis(np.moveaxis(t, -1, 0), -1, 0)
 
 

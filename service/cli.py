@@ -358,6 +358,9 @@ def _render_setup(args: argparse.Namespace, reader: object, lights: object) -> t
         rows, cols = reader.shape  # type: ignore[attr-defined]
         lmod.read_albedo_window(albedo_path, (rows, cols), (0, min(rows, 1)), (0, min(cols, 1)))  # type: ignore[attr-defined]
     sun = lighting.sun
+    if args.product == "shaded" and sun is not None and sun.below_horizon and args.sun_mode != "none":
+        print(f"terrashade: warning: the sun is below the horizon (elevation {sun.elevation_deg:.2f} deg): "
+              "a night picture", file=sys.stderr)
     if args.product == "shaded" and sun is not None:
         log.info("sun: azimuth %.2f deg (grid), elevation %.2f deg, radius %.4f deg, %s", sun.azimuth_deg,
                  sun.elevation_deg, sun.angular_radius_deg, lighting.sun_mode)

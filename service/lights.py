@@ -124,10 +124,7 @@ def build_lighting(opts: LightOptions, reader: object) -> lt.Lighting:
     irr = lt.check_rgb(opts.sun_irradiance, "sun irradiance")
     if opts.sun_mode == "none":
         irr = np.zeros(3)
-    light = lt.Lighting(coeffs, sun, irr, "sh" if opts.sun_mode == "sh" else "directional")
-    if sun.below_horizon and (opts.datetime is not None or opts.sun_elevation is not None):
-        log.warning("the sun is below the horizon (elevation %.2f deg): a night picture", sun.elevation_deg)
-    return light
+    return lt.Lighting(coeffs, sun, irr, "sh" if opts.sun_mode == "sh" else "directional")
 
 
 def build_material(albedo: str | None, specular: str | None, phong_exponent: float, view: str | None,

@@ -37,3 +37,37 @@ def oracle_visibility(t_ref: np.ndarray) -> np.ndarray:
     d = t_ref.shape[0]
     dirs, e, we = _elevation_nodes(t_ref)
     return np.einsum("dnqi,dnq->ni", sh.eval_basis(dirs), np.cos(e) * we) * (2 * math.pi / d)
+
+
+def shading_errors(h: np.ndarray, grid: hz.Grid, sky_type: int = 12, sun_elev: float = 30.0,
+                   directions: int = 16, border: int = 16, backend: object = None) -> np.ndarray:
+    """Relative error of the shaded product (sky + directional sun, albedo 1) per interior pixel.
+
+    Truth: exact horizons at 256 azimuths, binary visibility, quadrature of the same band-limited
+    CIE sky, and the sun's disc above the exact horizon in its azimuth (one of the 256).
+    """
+    from compute import lighting, render, shading, terrain, visibility
+    from compute.sun import SunPosition, disc_fraction_above
+
+    k = 96  # compass 135°
+    sun = SunPosition(360.0 * k / 256, sun_elev)
+    light = lighting.Lighting(lighting.cie_sky(sky_type, sun, 0.3), sun, 1.0)
+    params = terrain.TerrainParams(directions=directions)
+    mat = shading.Material(1.0)
+    if backend is None:
+        ours = render.render_reference(h, grid, "shaded", params, light, mat)[0]
+    else:
+        ours = np.asarray(backend.render(h, grid, "shaded", params, light, mat), dtype=np.float64)[0]
+    t_ref = hz.exact_reference(h, grid, 256)
+    nrm = visibility.normals(h, grid)
+    sl = (slice(border, -border), slice(border, -border))
+    tr = t_ref[:, sl[0], sl[1]].reshape(256, -1)
+    nn = nrm[:, sl[0], sl[1]].reshape(3, -1)
+    sky = reference_shading(tr, nn, light.sh[0])
+    s = sun.direction
+    cos_i = np.maximum(np.einsum("kn,k->n", nn, s), 0.0)
+    sun_term = cos_i / math.pi * disc_fraction_above(sun_elev - np.degrees(np.arctan(tr[k])), sun.angular_radius_deg)
+    ref = sky + sun_term
+    got = ours[sl].reshape(-1)
+    ok = np.isfinite(ref) & np.isfinite(got)
+    return np.abs(got[ok] - ref[ok]) / np.maximum(ref[ok], 1e-3)

@@ -54,7 +54,7 @@ def to_8bit(rgb: np.ndarray, exposure: float = 0.0) -> np.ndarray:
     if not math.isfinite(exposure) or abs(exposure) > 64:
         raise ValueError(f"exposure must be a finite number of stops within ±64, got {exposure}")
     ok = np.all(np.isfinite(rgb), axis=0)
-    scaled = np.where(ok, np.asarray(rgb, dtype=np.float64) * (math.pi * 2.0**exposure), 0.0)
+    scaled = np.where(ok, np.asarray(rgb, dtype=np.float32) * np.float32(math.pi * 2.0**exposure), np.float32(0))
     out = np.empty((4, *rgb.shape[1:]), np.uint8)
     out[:3] = np.round(srgb_encode(scaled) * 255.0).astype(np.uint8)
     out[3] = np.where(ok, 255, 0).astype(np.uint8)
@@ -100,6 +100,8 @@ def write_oiio(path: str | os.PathLike[str], pixels: np.ndarray, channel_names: 
         spec.attribute(k, v)
     if p.suffix.lower() == ".exr":
         spec.attribute("compression", "zip")
+    if p.suffix.lower() == ".png":
+        spec.attribute("png:compressionLevel", 3)  # 2-3x faster than zlib's default 6, ~10 % larger
     with atomic_path(p) as tmp:
         out = oiio.ImageOutput.create(tmp)
         if out is None:

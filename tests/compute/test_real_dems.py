@@ -71,3 +71,14 @@ def test_svf_against_256_azimuth_brute_force(shared_data, name: str) -> None:
     ours = vis.svf_reference(hz.exact_reference(h, grid, 16))
     ref = vis.svf_reference(hz.lines_brute_force(h, grid, 256))
     assert np.sqrt(np.nanmean((ours - ref) ** 2)) <= tol.SVF_RMS
+
+
+@pytest.mark.parametrize("name", list(DEMS))
+def test_shading_against_exact_horizon_quadrature(shared_data, name: str) -> None:
+    """Issue 5: sky plus sun on the real DEMs, mean relative error ≤ 5 % (numbers: compute/README.md)."""
+    from tests.tolerances import SHADING_REAL_DEM_MEAN
+    from tests.truth import shading_errors
+
+    h, grid = crop(shared_data, name, 80)
+    err = shading_errors(h, grid)
+    assert err.mean() <= SHADING_REAL_DEM_MEAN

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from datetime import datetime, timedelta, timezone
+from datetime import UTC, datetime, timedelta, timezone
 
 import numpy as np
 import pytest
@@ -27,7 +27,7 @@ def test_against_second_implementation(rng) -> None:
     sunposition = pytest.importorskip("sunposition")
     worst = 0.0
     for _ in range(40):
-        when = datetime(1950, 1, 1, tzinfo=timezone.utc) + timedelta(seconds=float(rng.uniform(0, 150 * 365.25 * 86400)))
+        when = datetime(1950, 1, 1, tzinfo=UTC) + timedelta(seconds=float(rng.uniform(0, 150 * 365.25 * 86400)))
         lat, lon, alt = rng.uniform(-70, 70), rng.uniform(-180, 180), rng.uniform(0, 3000)
         p = sun.solar_position(when, lat, lon, alt, pressure_pa=101_325.0, temperature_c=12.0)
         from pvlib.spa import calculate_deltat
@@ -44,7 +44,7 @@ def test_against_second_implementation(rng) -> None:
 
 
 def test_refraction_lifts_the_low_sun() -> None:
-    when = datetime(2026, 6, 21, 4, 5, tzinfo=timezone.utc)  # near sunrise in central Europe
+    when = datetime(2026, 6, 21, 4, 5, tzinfo=UTC)  # near sunrise in central Europe
     wet = sun.solar_position(when, 48.0, 11.0, 0.0)
     vac = sun.solar_position(when, 48.0, 11.0, 0.0, pressure_pa=0.0)
     h = vac.elevation_deg  # Bennett's refraction (arcminutes) at the standard atmosphere, 10 °C
@@ -53,8 +53,8 @@ def test_refraction_lifts_the_low_sun() -> None:
 
 
 def test_disc_radius_follows_the_distance() -> None:
-    jan = sun.solar_position(datetime(2026, 1, 3, 12, tzinfo=timezone.utc), 0.0, 0.0)
-    jul = sun.solar_position(datetime(2026, 7, 4, 12, tzinfo=timezone.utc), 0.0, 0.0)
+    jan = sun.solar_position(datetime(2026, 1, 3, 12, tzinfo=UTC), 0.0, 0.0)
+    jul = sun.solar_position(datetime(2026, 7, 4, 12, tzinfo=UTC), 0.0, 0.0)
     assert jan.angular_radius_deg == pytest.approx(0.2710, abs=2e-4)  # perihelion
     assert jul.angular_radius_deg == pytest.approx(0.2621, abs=2e-4)  # aphelion
 
