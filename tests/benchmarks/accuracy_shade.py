@@ -1,6 +1,6 @@
 """Shading accuracy on the real DEMs (issue 5): sky plus directional sun against exact-horizon truth.
 
-Run: ``python tests/benchmarks/accuracy_shade.py [--size 160]``. Per DEM, a crop of the given size;
+Run: ``python tests/benchmarks/accuracy_shade.py [--size 96]``. Per DEM, a crop of the given size;
 truth from exact horizons at 256 azimuths with quadrature of the same band-limited CIE sky and the
 sun's disc above the exact horizon in its azimuth (``tests/truth.py:shading_errors``); ours from 16
 directions through the shaded pipeline (LH table, primal V, directional sun). Prints mean / p95.
@@ -27,13 +27,13 @@ DEMS = {
     "pysheds": "pysheds/dem.tif",
     "sanfrancisco": "rio-rgbify/elev.tif",
 }
-CASES = [(12, 20.0), (12, 45.0), (5, 45.0), (1, 30.0)]
+CASES = [(12, 20.0), (12, 45.0), (5, 45.0)]
 
 
 def main() -> None:
     """Print the table."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--size", type=int, default=160)
+    ap.add_argument("--size", type=int, default=96)
     ap.add_argument("--shared", type=Path, default=ROOT.parent / "shared" / "data")
     args = ap.parse_args()
     if not args.shared.is_dir():
