@@ -17,7 +17,7 @@ from . import shading, visibility
 from .horizon import Grid
 from .lighting import Lighting
 from .shading import Material
-from .terrain import TerrainParams, _slopes_opencl, _slopes_reference
+from .terrain import TerrainParams, _slopes_opencl, _slopes_reference, exp_bands
 
 RENDER_PRODUCTS = ("shaded", "transfer")
 
@@ -58,17 +58,14 @@ def render_reference(
     logvis = None
     if spheres is not None:
         from . import blockers
-        from .exp import sh_exp
 
         hf = visibility.sh_visibility_reference(t, domain="log", eps=params.eps)
         logvis = blockers.cast_reference(h, grid, hf, spheres, "logvis")
-        vis = _exp_bands(logvis, sh_exp)
+        vis = exp_bands(logvis)
     else:
         vis = visibility.sh_visibility_reference(t, domain=params.vis_domain, eps=params.eps)
         if params.vis_domain == "log":
-            from .exp import sh_exp
-
-            logvis, vis = vis, _exp_bands(vis, sh_exp)
+            logvis, vis = vis, exp_bands(vis)
         elif product == "shaded" and material.has_specular and material.glossy == "log":
             logvis = visibility.sh_visibility_reference(t, domain="log", eps=params.eps)
     if product == "transfer":
@@ -79,13 +76,6 @@ def render_reference(
                                 curvature=params.curvature, refraction=params.refraction)[0]
         sun_vis = shading.sun_visibility_reference(st, light.sun, shading.pixel_positions(h, grid), spheres)  # type: ignore[arg-type]
     return shading.shade_reference(vis, nrm, light, material, logvis=logvis, sun_vis=sun_vis)
-
-
-def _exp_bands(logvis: np.ndarray, sh_exp: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
-    out = np.full_like(logvis, np.nan)
-    ok = np.all(np.isfinite(logvis), axis=0)
-    out[:, ok] = np.moveaxis(sh_exp(np.moveaxis(logvis[:, ok], 0, -1)), -1, 0)
-    return out
 
 
 def render_opencl(

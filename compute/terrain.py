@@ -169,10 +169,14 @@ def _finish_reference(t: np.ndarray, height: np.ndarray, grid: Grid, product: st
         return visibility.sh_visibility_reference(t, domain="log", eps=params.eps)
     if params.vis_domain == "primal":
         return visibility.sh_visibility_reference(t, domain="primal")
-    logv = visibility.sh_visibility_reference(t, domain="log", eps=params.eps)
-    out = np.full_like(logv, np.nan)
-    ok = np.isfinite(logv[0])
-    out[:, ok] = np.moveaxis(_exp.sh_exp(np.moveaxis(logv[:, ok], 0, -1)), -1, 0)
+    return exp_bands(visibility.sh_visibility_reference(t, domain="log", eps=params.eps))
+
+
+def exp_bands(logvis: np.ndarray) -> np.ndarray:
+    """``sh_exp`` of band-major log vectors ``(16, rows, cols)``; NaN pixels stay NaN."""
+    out = np.full_like(logvis, np.nan)
+    ok = np.all(np.isfinite(logvis), axis=0)
+    out[:, ok] = np.moveaxis(_exp.sh_exp(np.moveaxis(logvis[:, ok], 0, -1)), -1, 0)
     return out
 
 

@@ -141,6 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
     mt.add_argument("--view", default=None, metavar="AZ,EL", help="view direction (default: nadir, 0,90)")
     mt.add_argument("--exposure", type=_float, default=0.0, metavar="EV",
                     help="exposure in stops for 8-bit outputs: sRGB(pi * 2^EV * radiance) (default 0)")
+    sh.set_defaults(render_defaults={a.dest: a.default for g in (lg, mt) for a in g._group_actions})
 
     pt = sub.add_parser("points", help="shade 3-D points on meshes above a DEM", parents=[common],
                         description="SH visibility and ao of points (with normals) above a DEM: the terrain's "
@@ -269,7 +270,7 @@ def cmd_shade(args: argparse.Namespace) -> int:
             _warn_below(scene, reader)
         albedo_path = None
         if render:
-            lighting, material, albedo_path = _render_setup(args, reader, lights)
+            lighting, material, albedo_path = _render_setup(args, reader)
             names = render_mod.band_names(args.product)
         else:
             names = band_names(args.product, params)
@@ -329,34 +330,31 @@ def cmd_shade(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _render_options(args: argparse.Namespace) -> dict[str, object]:
-    """Lighting and material options the user changed from their defaults."""
-    defaults = {"sun_azimuth": None, "sun_elevation": None, "datetime": None, "sun_irradiance": "1",
-                "sun_mode": "directional", "sky": None, "sky_irradiance": "0.25", "envmap": None,
-                "envmap_scale": 1.0, "envmap_rotation": 0.0, "sh_light": None, "albedo": None, "specular": None,
-                "phong_exponent": 32.0, "glossy": "log", "view": None, "exposure": 0.0}
-    return {k: getattr(args, k) != v for k, v in defaults.items()}
+def _render_options(args: argparse.Namespace) -> dict[str, bool]:
+    """Which lighting and material options the user changed from their argparse defaults."""
+    return {dest: getattr(args, dest) != default for dest, default in args.render_defaults.items()}
 
 
-def _render_setup(args: argparse.Namespace, reader: object, lights: object) -> tuple[object, object, Path | None]:
+def _render_setup(args: argparse.Namespace, reader: object) -> tuple[object, object, Path | None]:
     """Lighting, material and albedo raster path of a shaded/transfer request."""
-    lmod = lights
-    opts = lmod.LightOptions(  # type: ignore[attr-defined]
+    from service import lights
+
+    opts = lights.LightOptions(
         sun_azimuth=args.sun_azimuth, sun_elevation=args.sun_elevation, datetime=args.datetime,
-        sun_irradiance=lmod.parse_rgb(args.sun_irradiance, "sun irradiance"), sun_mode=args.sun_mode,  # type: ignore[attr-defined]
-        sky=args.sky, sky_irradiance=lmod.parse_rgb(args.sky_irradiance, "sky irradiance"),  # type: ignore[attr-defined]
+        sun_irradiance=lights.parse_rgb(args.sun_irradiance, "sun irradiance"), sun_mode=args.sun_mode,
+        sky=args.sky, sky_irradiance=lights.parse_rgb(args.sky_irradiance, "sky irradiance"),
         envmap=args.envmap, envmap_scale=args.envmap_scale, envmap_rotation=args.envmap_rotation,
         sh_light=args.sh_light,
     )
-    lighting = lmod.build_lighting(opts, reader)  # type: ignore[attr-defined]
-    albedo_path = Path(args.albedo) if lmod.is_raster_path(args.albedo) else None  # type: ignore[attr-defined]
+    lighting = lights.build_lighting(opts, reader)
+    albedo_path = Path(args.albedo) if lights.is_raster_path(args.albedo) else None
     if albedo_path is not None and not albedo_path.is_file():
         raise CLIError(f"--albedo {args.albedo}: neither a number, R,G,B nor an existing raster", EXIT_INPUT)
-    material = lmod.build_material(None if albedo_path else args.albedo, args.specular, args.phong_exponent,  # type: ignore[attr-defined]
-                                   args.view, args.glossy)
+    material = lights.build_material(None if albedo_path else args.albedo, args.specular, args.phong_exponent,
+                                     args.view, args.glossy)
     if albedo_path is not None:  # validate the raster's size and values before the horizons run
         rows, cols = reader.shape  # type: ignore[attr-defined]
-        lmod.read_albedo_window(albedo_path, (rows, cols), (0, min(rows, 1)), (0, min(cols, 1)))  # type: ignore[attr-defined]
+        lights.read_albedo_window(albedo_path, (rows, cols), (0, min(rows, 1)), (0, min(cols, 1)))
     sun = lighting.sun
     if args.product == "shaded" and sun is not None and sun.below_horizon and args.sun_mode != "none":
         print(f"terrashade: warning: the sun is below the horizon (elevation {sun.elevation_deg:.2f} deg): "

@@ -49,10 +49,16 @@ def srgb_encode(linear: np.ndarray) -> np.ndarray:
     return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
 
 
-def to_8bit(rgb: np.ndarray, exposure: float = 0.0) -> np.ndarray:
-    """Linear radiance ``(3, rows, cols)`` → ``(4, rows, cols)`` uint8 sRGB plus alpha (0 on NaN)."""
+def check_exposure(exposure: float) -> float:
+    """An exposure in stops: finite, within ±64."""
     if not math.isfinite(exposure) or abs(exposure) > 64:
         raise ValueError(f"exposure must be a finite number of stops within ±64, got {exposure}")
+    return float(exposure)
+
+
+def to_8bit(rgb: np.ndarray, exposure: float = 0.0) -> np.ndarray:
+    """Linear radiance ``(3, rows, cols)`` → ``(4, rows, cols)`` uint8 sRGB plus alpha (0 on NaN)."""
+    check_exposure(exposure)
     ok = np.all(np.isfinite(rgb), axis=0)
     scaled = np.where(ok, np.asarray(rgb, dtype=np.float32) * np.float32(math.pi * 2.0**exposure), np.float32(0))
     out = np.empty((4, *rgb.shape[1:]), np.uint8)
@@ -200,8 +206,7 @@ class ImageSink:
     def __init__(self, path: Path, product: str, like: object, names: list[str], exposure: float = 0.0) -> None:
         self.path, self.product, self.like, self.names = Path(path), product, like, names
         self.ext = check_output(self.path, product)
-        to_8bit(np.zeros((3, 1, 1)), exposure)  # validates the exposure up front
-        self.exposure = exposure
+        self.exposure = check_exposure(exposure)
         self._writer: object = None
         self._full: np.ndarray | None = None
 

@@ -18,15 +18,10 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from compute import horizon as hz  # noqa: E402
+from tests.benchmarks.calibrate_eps import DEMS  # noqa: E402
 from tests.truth import shading_errors  # noqa: E402
 from tiles.raster import read_dem  # noqa: E402
 
-DEMS = {
-    "sierra": "topocalc/sierra_30m.tif",
-    "bigtujunga": "topotoolbox-dems/bigtujunga.tif",
-    "pysheds": "pysheds/dem.tif",
-    "sanfrancisco": "rio-rgbify/elev.tif",
-}
 CASES = [(12, 20.0), (12, 45.0), (5, 45.0)]
 
 

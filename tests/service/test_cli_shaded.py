@@ -10,6 +10,7 @@ import pytest
 import rasterio
 
 from service import cli
+from tests.clirun import run
 from tests.rasters import write_tif
 from tests.terrain import fractal
 from tiles import images
@@ -20,12 +21,6 @@ def dem(tmp_path):
     h = fractal(np.random.default_rng(3), 64).astype(np.float32)
     h[30:33, 20:22] = -9999
     return write_tif(tmp_path / "dem.tif", h, nodata=-9999)
-
-
-def run(capsys, *argv: str) -> tuple[int, str, str]:
-    code = cli.main(list(argv))
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 @pytest.mark.parametrize("ext", [".png", ".tif", ".exr", ".npy"])
