@@ -27,6 +27,7 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python tests/benchmarks/bench_sh.py
+	$(BIN)/python tests/benchmarks/bench_shade.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
