@@ -74,3 +74,18 @@ COS_LAW = 0.01
 SHADING_REAL_DEM_MEAN = 0.05
 """Issue 5: mean relative shading error on the real DEMs for sky plus sun, against exact 256-azimuth
 horizons and quadrature over the same band-limited light."""
+
+GROUND_SPACING_CLOSED_FORM = 1e-5
+"""Issue 6: GeographicLib geodesic spacing per row vs the closed form res·cosφ·N/a, res·cosφ·M/a
+(ecosystem §4: they agree to < 0.1 mm at z ≥ 12); measured 2e-8 at z ≥ 10."""
+
+TILE_SEAM_EXACT = 2e-4
+"""Issue 6: svf of tiles shaded one by one vs their mosaic when every window holds all the terrain
+(float32 arithmetic on window-relative positions only; measured 6.4e-5 max)."""
+
+TILE_SEAM_SVF_MAX = 0.02
+TILE_SEAM_SVF_MEAN = 0.002
+"""Issue 6: svf of the demo DEM's z12 tiles shaded one by one vs their 3 x 3 mosaic, 9.6 km halo
+(316 px: one ring at z12, the rest from z11): measured max 0.0122, mean 0.0011, border jumps
+within 0.0066 of the mosaic's; the difference is the far field's coarser zoom (a 16 km halo,
+z12 + z10: max 0.0034, mean 0.0003)."""

@@ -1,4 +1,5 @@
-"""terrashade files and tiles: DEM rasters in and out (and, later, tile math and stores).
+"""terrashade files and tiles: DEM rasters in and out, tile math, DEM tile codecs, halos, the tile
+store, raster ingest and tile outputs.
 
 Imports neither :mod:`compute` nor :mod:`service`.
 """

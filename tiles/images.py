@@ -121,6 +121,22 @@ def write_oiio(path: str | os.PathLike[str], pixels: np.ndarray, channel_names: 
             out.close()
 
 
+def encode_image(pixels: np.ndarray, fmt: str, channel_names: list[str], *, half: bool = False,
+                 attributes: dict[str, str] | None = None) -> tuple[str, bytes]:
+    """``(media type, bytes)`` of ``pixels (channels, rows, cols)`` as a ``png``, ``webp`` (lossless),
+    ``exr`` or ``tif`` image in memory."""
+    media = {"png": "image/png", "webp": "image/webp", "exr": "image/x-exr", "tif": "image/tiff"}
+    if fmt not in media:
+        raise ImageError(f"cannot encode an image as {fmt!r}; use {', '.join(media)}")
+    attrs = dict(attributes or {})
+    if fmt == "webp":
+        attrs["compression"] = "lossless"
+    with tempfile.TemporaryDirectory(prefix="terrashade-img-") as d:
+        p = Path(d) / f"tile.{fmt}"
+        write_oiio(p, pixels, channel_names, half=half, attributes=attrs)
+        return media[fmt], p.read_bytes()
+
+
 def write_npy(path: str | os.PathLike[str], array: np.ndarray) -> None:
     """Save a float32 array as ``.npy``, atomically."""
     p = Path(path)

@@ -1,0 +1,289 @@
+"""Tile outputs: PMTiles v3 archives, MBTiles 1.3 databases and plain ``{z}/{x}/{y}.{ext}`` trees.
+
+All three take tiles in any order through one writer (``write(z, x, y, data)``) and appear only
+when complete: PMTiles and MBTiles are built in a temporary file beside the target and renamed
+into place on a clean close (an exception leaves the old file, or nothing); a directory tree
+writes each tile atomically (temporary name, then rename) and its ``tilejson.json`` last, so a
+tree can be resumed (``exists``) after an interruption. MBTiles rows are TMS (``tile_row =
+2^z − 1 − y``); PMTiles tiles are sorted by tile id (Hilbert order) before writing, so the
+archive is clustered. Metadata follows TileJSON 3.0 (``bounds``, ``center``, ``minzoom``,
+``maxzoom``, ``attribution``) plus ``encoding`` for DEM tiles (``mapbox``/``terrarium``, what
+MapLibre's ``raster-dem`` source reads) and ``tileSize``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import sqlite3
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from . import grid
+from .errors import TileError
+
+KINDS = ("pmtiles", "mbtiles", "dir")
+FORMATS = ("png", "webp", "jpg", "tif", "exr", "npy")
+
+
+class ArchiveError(TileError):
+    """An output that cannot be written or read."""
+
+
+def kind_of(path: str | Path) -> str:
+    """``pmtiles``, ``mbtiles`` or ``dir`` from a path's suffix."""
+    suffix = Path(path).suffix.lower()
+    return {".pmtiles": "pmtiles", ".mbtiles": "mbtiles"}.get(suffix, "dir")
+
+
+class _Base:
+    def __init__(self, path: Path, fmt: str, metadata: dict) -> None:
+        if fmt not in FORMATS:
+            raise ArchiveError(f"tile format must be one of {', '.join(FORMATS)}, got {fmt!r}")
+        self.path, self.fmt, self.metadata = path, fmt, dict(metadata)
+        self.count = 0
+        self.zooms: set[int] = set()
+        self.boxes: list[tuple[float, float, float, float]] = []
+        if not path.parent.exists():
+            raise ArchiveError(f"the folder of {path} does not exist")
+
+    def _note(self, z: int, x: int, y: int, data: bytes) -> None:
+        grid.check_tile(z, x, y)
+        if not isinstance(data, bytes | bytearray) or not data:
+            raise ArchiveError(f"tile {z}/{x}/{y}: tile data must be non-empty bytes")
+        self.count += 1
+        self.zooms.add(z)
+        self.boxes.append(grid.bounds(z, x, y))
+
+    def tilejson(self) -> dict:
+        """TileJSON-style metadata of what was written."""
+        md: dict[str, Any] = {"tilejson": "3.0.0", "format": self.fmt, **self.metadata}
+        if self.boxes:
+            w = min(b[0] for b in self.boxes)
+            s = min(b[1] for b in self.boxes)
+            e = max(b[2] for b in self.boxes)
+            n = max(b[3] for b in self.boxes)
+            md.setdefault("bounds", [w, s, e, n])
+            md["minzoom"], md["maxzoom"] = min(self.zooms), max(self.zooms)
+            md.setdefault("center", [(w + e) / 2, (s + n) / 2, min(self.zooms)])
+        return md
+
+    def __enter__(self) -> _Base:
+        return self
+
+    def __exit__(self, exc_type: object, *rest: object) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+    def close(self) -> None:  # pragma: no cover - overridden
+        """Finish the output."""
+
+    def abort(self) -> None:  # pragma: no cover - overridden
+        """Drop what was written."""
+
+
+def _temp_beside(path: Path, suffix: str) -> Path:
+    """A temporary file next to ``path`` with the permissions a plain ``open`` would give."""
+    from .raster import _umask
+
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
+    os.fchmod(fd, 0o666 & ~_umask())
+    os.close(fd)
+    return Path(tmp)
+
+
+class PMTilesWriter(_Base):
+    """A PMTiles v3 archive (the ``pmtiles`` package); tiles spooled to disk, sorted on close."""
+
+    def __init__(self, path: Path, fmt: str, metadata: dict) -> None:
+        super().__init__(path, fmt, metadata)
+        self._spool = tempfile.TemporaryFile(dir=path.parent)
+        self._index: list[tuple[int, int, int]] = []  # (tileid, offset, length)
+        self._offset = 0
+
+    def write(self, z: int, x: int, y: int, data: bytes) -> None:
+        """Add a tile."""
+        from pmtiles.tile import zxy_to_tileid
+
+        self._note(z, x, y, data)
+        self._spool.write(data)
+        self._index.append((zxy_to_tileid(z, x, y), self._offset, len(data)))
+        self._offset += len(data)
+
+    def close(self) -> None:
+        """Sort, write the archive beside the target, rename it into place."""
+        from pmtiles.tile import Compression, TileType
+        from pmtiles.writer import Writer
+
+        if not self.count:
+            self.abort()
+            raise ArchiveError(f"{self.path}: no tiles to write")
+        md = self.tilejson()
+        w, s, e, n = md["bounds"]
+        tile_type = {"png": TileType.PNG, "webp": TileType.WEBP, "jpg": TileType.JPEG}.get(self.fmt, TileType.UNKNOWN)
+        header = {
+            "tile_type": tile_type, "tile_compression": Compression.NONE,
+            "min_lon_e7": int(w * 1e7), "min_lat_e7": int(s * 1e7), "max_lon_e7": int(e * 1e7),
+            "max_lat_e7": int(n * 1e7), "center_zoom": int(md["center"][2]),
+            "center_lon_e7": int(md["center"][0] * 1e7), "center_lat_e7": int(md["center"][1] * 1e7),
+        }
+        tmp = _temp_beside(self.path, ".pmtiles")
+        try:
+            with open(tmp, "wb") as f:
+                wr = Writer(f)
+                seen: set[int] = set()
+                for tileid, off, length in sorted(self._index, key=lambda t: t[0]):
+                    if tileid in seen:
+                        raise ArchiveError(f"{self.path}: a tile was written twice (tile id {tileid})")
+                    seen.add(tileid)
+                    self._spool.seek(off)
+                    wr.write_tile(tileid, self._spool.read(length))
+                wr.finalize(header, md)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, self.path)
+        finally:
+            self._spool.close()
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
+
+    def abort(self) -> None:
+        """Drop the spool."""
+        self._spool.close()
+
+
+class MBTilesWriter(_Base):
+    """An MBTiles 1.3 SQLite database (TMS rows), built beside the target and renamed in."""
+
+    def __init__(self, path: Path, fmt: str, metadata: dict) -> None:
+        super().__init__(path, fmt, metadata)
+        self._tmp = _temp_beside(path, ".mbtiles")
+        self._con = sqlite3.connect(self._tmp)
+        self._con.executescript(
+            "CREATE TABLE metadata (name TEXT, value TEXT);"
+            "CREATE TABLE tiles (zoom_level INTEGER, tile_column INTEGER, tile_row INTEGER, tile_data BLOB);"
+            "CREATE UNIQUE INDEX tile_index ON tiles (zoom_level, tile_column, tile_row);"
+            "CREATE UNIQUE INDEX name ON metadata (name);")
+
+    def write(self, z: int, x: int, y: int, data: bytes) -> None:
+        """Add a tile."""
+        self._note(z, x, y, data)
+        try:
+            self._con.execute("INSERT INTO tiles VALUES (?, ?, ?, ?)", (z, x, (1 << z) - 1 - y, bytes(data)))
+        except sqlite3.IntegrityError as exc:
+            raise ArchiveError(f"{self.path}: tile {z}/{x}/{y} written twice") from exc
+
+    def close(self) -> None:
+        """Write the metadata, commit and rename into place."""
+        if not self.count:
+            self.abort()
+            raise ArchiveError(f"{self.path}: no tiles to write")
+        md = self.tilejson()
+        rows = {"name": md.get("name", self.path.stem), "format": self.fmt, "type": md.get("type", "baselayer"),
+                "version": str(md.get("version", "1")), "bounds": ",".join(f"{v:.8f}" for v in md["bounds"]),
+                "center": ",".join(f"{v:.8f}" for v in md["center"][:2]) + f",{int(md['center'][2])}",
+                "minzoom": str(md["minzoom"]), "maxzoom": str(md["maxzoom"])}
+        for k, v in md.items():
+            if k not in rows and k not in ("tilejson", "center", "bounds"):
+                rows[k] = v if isinstance(v, str) else json.dumps(v)
+        self._con.executemany("INSERT INTO metadata VALUES (?, ?)", sorted(rows.items()))
+        self._con.commit()
+        self._con.close()
+        os.replace(self._tmp, self.path)
+
+    def abort(self) -> None:
+        """Drop the temporary database."""
+        self._con.close()
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(self._tmp)
+
+
+class DirWriter(_Base):
+    """A ``{z}/{x}/{y}.{fmt}`` tree (XYZ rows) with ``tilejson.json``; each tile written atomically."""
+
+    def __init__(self, path: Path, fmt: str, metadata: dict) -> None:
+        super().__init__(path, fmt, metadata)
+        if path.exists() and not path.is_dir():
+            raise ArchiveError(f"{path} exists and is not a folder")
+
+    def tile_path(self, z: int, x: int, y: int) -> Path:
+        """Where a tile goes."""
+        return self.path / str(z) / str(x) / f"{y}.{self.fmt}"
+
+    def exists(self, z: int, x: int, y: int) -> bool:
+        """Whether a tile is already there (for resuming)."""
+        return self.tile_path(z, x, y).is_file()
+
+    def write(self, z: int, x: int, y: int, data: bytes) -> None:
+        """Write a tile (replacing one already there)."""
+        self._note(z, x, y, data)
+        p = self.tile_path(z, x, y)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        tmp = _temp_beside(p, ".part")
+        tmp.write_bytes(bytes(data))
+        os.replace(tmp, p)
+
+    def close(self) -> None:
+        """Write ``tilejson.json`` (tiles template relative to the tree)."""
+        self.path.mkdir(parents=True, exist_ok=True)
+        md = self.tilejson() if self.count else {"tilejson": "3.0.0", "format": self.fmt, **self.metadata}
+        md.setdefault("tiles", [f"{{z}}/{{x}}/{{y}}.{self.fmt}"])
+        tmp = _temp_beside(self.path / "tilejson.json", ".part")
+        tmp.write_text(json.dumps(md, indent=1))
+        os.replace(tmp, self.path / "tilejson.json")
+
+    def abort(self) -> None:
+        """Tiles already written stay (each is complete); no tilejson is written."""
+
+
+def open_writer(path: str | Path, fmt: str, metadata: dict | None = None, kind: str | None = None) -> _Base:
+    """A writer for ``path`` (kind from its suffix unless given): use as a context manager."""
+    p = Path(path)
+    k = kind or kind_of(p)
+    cls = {"pmtiles": PMTilesWriter, "mbtiles": MBTilesWriter, "dir": DirWriter}.get(k)
+    if cls is None:
+        raise ArchiveError(f"output kind must be one of {', '.join(KINDS)}, got {k!r}")
+    return cls(p, fmt, metadata or {})
+
+
+def read_tile(path: str | Path, z: int, x: int, y: int) -> bytes | None:
+    """A tile of a PMTiles, MBTiles or directory output (None when absent)."""
+    p = Path(path)
+    k = kind_of(p)
+    if k == "pmtiles":
+        from pmtiles.reader import MmapSource, Reader
+
+        with open(p, "rb") as f:
+            return Reader(MmapSource(f)).get(z, x, y)
+    if k == "mbtiles":
+        con = sqlite3.connect(f"file:{p}?mode=ro", uri=True)
+        try:
+            row = con.execute("SELECT tile_data FROM tiles WHERE zoom_level = ? AND tile_column = ? AND tile_row = ?",
+                              (z, x, (1 << z) - 1 - y)).fetchone()
+        finally:
+            con.close()
+        return None if row is None else bytes(row[0])
+    files = list((p / str(z) / str(x)).glob(f"{y}.*"))
+    return files[0].read_bytes() if files else None
+
+
+def read_metadata(path: str | Path) -> dict:
+    """The metadata of an output (PMTiles JSON metadata, MBTiles metadata table, tilejson.json)."""
+    p = Path(path)
+    k = kind_of(p)
+    if k == "pmtiles":
+        from pmtiles.reader import MmapSource, Reader
+
+        with open(p, "rb") as f:
+            return dict(Reader(MmapSource(f)).metadata())
+    if k == "mbtiles":
+        con = sqlite3.connect(f"file:{p}?mode=ro", uri=True)
+        try:
+            return dict(con.execute("SELECT name, value FROM metadata").fetchall())
+        finally:
+            con.close()
+    return json.loads((p / "tilejson.json").read_text())

@@ -1,0 +1,220 @@
+"""Halo assembly: the neighbourhood a tile (or a block of tiles) needs to shade without seams.
+
+For a march radius of R pixels the window is the block grown by R on every side, in zoom-z
+global pixels (:class:`tiles.grid.TileFrame`), filled in two layers, in the spirit of SN08's
+multi-resolution sampling (detail near, coarse far):
+
+* **near**: same-zoom tiles out to ``near_rings`` tiles around the block, at full resolution;
+* **far**: the rest of the window from zoom ``z − k`` with ``k = max(1, ⌈log₂(R / size)⌉)``
+  (one coarse tile spans at least R), upsampled bilinearly to zoom z. ``k`` depends on R and
+  the tile size only, so every tile of a zoom reads the same far field.
+
+Missing data rule (reported in :attr:`Halo.meta`):
+
+1. a missing same-zoom tile is filled from its nearest ancestor present within
+   ``max_fallback`` zooms, upsampled (``meta["filled"]``);
+2. a missing far-field tile likewise;
+3. what is still missing, and rows past the poles, stay NaN (``meta["missing"]``,
+   ``meta["beyond_pole"]``): no data, which the compute core treats like the world beyond a
+   raster's edge (never occludes; slopes one-sided).
+
+x wraps around the antimeridian. The block's own tiles must exist (:class:`TileNotFound`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import grid
+from .errors import TileNotFound
+
+Fetch = Callable[[int, int, int], "np.ndarray | None"]
+"""``fetch(z, x, y)`` → float32 heights ``(size, size)`` (NaN = no data) or None when absent."""
+MAX_HALO_PX = 4096
+
+
+@dataclass
+class Halo:
+    """An assembled window: heights, their frame, where the block sits and how it was filled."""
+
+    heights: np.ndarray
+    frame: grid.TileFrame
+    inner: tuple[slice, slice]
+    meta: dict = field(default_factory=dict)
+
+    def crop(self, bands: np.ndarray) -> np.ndarray:
+        """The block's pixels of a ``(..., rows, cols)`` array over the window."""
+        return bands[..., self.inner[0], self.inner[1]]
+
+
+def far_zoom_step(radius_px: int, size: int, near_rings: int = 1) -> int:
+    """``k`` of the far field (0 when the near rings reach R)."""
+    if radius_px <= near_rings * size:
+        return 0
+    return max(1, math.ceil(math.log2(radius_px / size)))
+
+
+def halo_pixels(radius_m: float, z: int, y: int, size: int) -> int:
+    """R in pixels for a march radius in metres around tile row y (the finest row spacing rules)."""
+    if not (math.isfinite(radius_m) and radius_m > 0):
+        raise ValueError(f"radius must be a positive number of metres, got {radius_m}")
+    dx, dy = grid.rows_spacing(z, y * size, size, size)
+    r = math.ceil(radius_m / float(min(dx.min(), dy.min())))
+    if r > MAX_HALO_PX:
+        raise ValueError(f"a radius of {radius_m:.0f} m is {r} px at zoom {z}, over the {MAX_HALO_PX}-px halo limit; "
+                         "shade at a coarser zoom or lower the radius")
+    return r
+
+
+def _bilinear(src: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """NaN-aware bilinear samples of ``src`` at rows ``u`` × cols ``v`` (texel centres at integers)."""
+    rows, cols = src.shape
+    r0 = np.floor(u).astype(np.int64)
+    c0 = np.floor(v).astype(np.int64)
+    fr, fc = (u - r0)[:, None], (v - c0)[None, :]
+    acc = np.zeros((len(u), len(v)))
+    wsum = np.zeros_like(acc)
+    for dr, wr in ((0, 1 - fr), (1, fr)):
+        rr = r0 + dr
+        rok = (rr >= 0) & (rr < rows)
+        rr = np.clip(rr, 0, rows - 1)
+        for dc, wc in ((0, 1 - fc), (1, fc)):
+            cc = c0 + dc
+            cok = (cc >= 0) & (cc < cols)
+            val = src[rr[:, None], np.clip(cc, 0, cols - 1)[None, :]]
+            ok = rok[:, None] & cok[None, :] & np.isfinite(val)
+            w = np.where(ok, wr * wc, 0.0)
+            acc += w * np.where(ok, val, 0.0)
+            wsum += w
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(wsum > 1e-12, acc / np.maximum(wsum, 1e-300), np.nan)
+
+
+class _Source:
+    """Tiles by zoom with ancestor fallback, wrapping x."""
+
+    def __init__(self, fetch: Fetch, size: int, max_fallback: int) -> None:
+        self.fetch = fetch
+        self.size = size
+        self.max_fallback = max_fallback
+        self.filled: list[dict] = []
+        self.missing: list[list[int]] = []
+        self._memo: dict[tuple[int, int, int], np.ndarray | None] = {}
+
+    def raw(self, z: int, x: int, y: int) -> np.ndarray | None:
+        key = (z, x, y)
+        if key not in self._memo:
+            a = self.fetch(z, x, y)
+            if a is not None:
+                a = np.asarray(a, dtype=np.float32)
+                if a.shape != (self.size, self.size):
+                    raise ValueError(f"tile {z}/{x}/{y} is {a.shape}, not {self.size} x {self.size}")
+            self._memo[key] = a
+        return self._memo[key]
+
+    def tile(self, z: int, x: int, y: int, *, record: bool = True) -> np.ndarray | None:
+        """Heights of z/x/y at its own resolution, from an ancestor when absent."""
+        a = self.raw(z, x, y)
+        if a is not None:
+            return a
+        for up in range(1, min(self.max_fallback, z) + 1):
+            pz, px, py = z - up, x >> up, y >> up
+            p = self.raw(pz, px, py)
+            if p is None:
+                continue
+            s = self.size
+            f = 1 << up
+            sub = (np.arange(s) + 0.5) / f - 0.5  # child pixel centres in ancestor texels
+            u = (y - (py << up)) * s / f + sub
+            v = (x - (px << up)) * s / f + sub
+            if record:
+                self.filled.append({"tile": [z, x, y], "from_zoom": pz})
+            return _bilinear(p, u, v).astype(np.float32)
+        if record:
+            self.missing.append([z, x, y])
+        return None
+
+
+def assemble(fetch: Fetch, z: int, x: int, y: int, *, size: int = 256, radius_px: int,
+             near_rings: int = 1, nx: int = 1, ny: int = 1, max_fallback: int = 8) -> Halo:
+    """The window of the ``nx`` × ``ny`` block of tiles whose top-left tile is z/x/y, grown by
+    ``radius_px`` (see the module doc for the fill rule)."""
+    z, x, y = grid.check_tile(z, x, y)
+    size = grid.check_size(size)
+    n = 1 << z
+    if not (isinstance(radius_px, int | np.integer) and 0 <= radius_px <= MAX_HALO_PX):
+        raise ValueError(f"halo radius must be an integer number of pixels in 0..{MAX_HALO_PX}, got {radius_px!r}")
+    if near_rings < 0 or nx < 1 or ny < 1 or y + ny > n or nx > n:
+        raise ValueError(f"bad block: {nx} x {ny} tiles from {z}/{x}/{y} with {near_rings} near ring(s)")
+    r = int(radius_px)
+    frame = grid.TileFrame(z, y * size - r, x * size - r, ny * size + 2 * r, nx * size + 2 * r, size)
+    src = _Source(fetch, size, max_fallback)
+    out = np.full((frame.rows, frame.cols), np.nan, dtype=np.float32)
+    k = min(far_zoom_step(r, size, near_rings), z)
+    meta: dict = {"zoom": z, "tile_size": size, "radius_px": r, "near_rings": near_rings, "far_zoom": None,
+                  "beyond_pole": bool(frame.row0 < 0 or frame.row0 + frame.rows > n * size)}
+    if k > 0:
+        meta["far_zoom"] = z - k
+        _fill_far(out, frame, src, z - k)
+    # near: same-zoom tiles (the block and its rings) overwrite the far field
+    t_r0 = math.floor(frame.row0 / size)
+    t_c0 = math.floor(frame.col0 / size)
+    t_r1 = math.floor((frame.row0 + frame.rows - 1) / size)
+    t_c1 = math.floor((frame.col0 + frame.cols - 1) / size)
+    for ty in range(max(t_r0, y - near_rings), min(t_r1, y + ny - 1 + near_rings) + 1):
+        for tx in range(max(t_c0, x - near_rings), min(t_c1, x + nx - 1 + near_rings) + 1):
+            if not 0 <= ty < n:
+                continue
+            inside = y <= ty < y + ny and x <= tx < x + nx
+            tz = (z, tx % n, ty)
+            a = src.raw(*tz) if inside else src.tile(*tz)
+            if a is None:
+                if inside:
+                    raise TileNotFound(f"no DEM tile {z}/{tx % n}/{ty}")
+                continue
+            _paste(out, frame, a, ty * size, tx * size)
+    meta["filled"] = src.filled
+    meta["missing"] = src.missing
+    meta["complete"] = not (src.filled or src.missing or meta["beyond_pole"])
+    inner = (slice(r, r + ny * size), slice(r, r + nx * size))
+    return Halo(out, frame, inner, meta)
+
+
+def _paste(out: np.ndarray, frame: grid.TileFrame, a: np.ndarray, g_row: int, g_col: int) -> None:
+    """Copy ``a`` (whose top-left is global pixel g_row, g_col) into the window where they overlap."""
+    r0 = max(g_row, frame.row0)
+    r1 = min(g_row + a.shape[0], frame.row0 + frame.rows)
+    c0 = max(g_col, frame.col0)
+    c1 = min(g_col + a.shape[1], frame.col0 + frame.cols)
+    if r0 < r1 and c0 < c1:
+        out[r0 - frame.row0:r1 - frame.row0, c0 - frame.col0:c1 - frame.col0] = \
+            a[r0 - g_row:r1 - g_row, c0 - g_col:c1 - g_col]
+
+
+def _fill_far(out: np.ndarray, frame: grid.TileFrame, src: _Source, zc: int) -> None:
+    """The whole window from zoom ``zc``, upsampled (near tiles then overwrite their part)."""
+    size = src.size
+    k = frame.z - zc
+    f = 1 << k
+    nc = 1 << zc
+    # coarse global pixel range covering the window, one texel of margin for the bilinear taps
+    cr0 = math.floor(frame.row0 / f) - 1
+    cr1 = math.ceil((frame.row0 + frame.rows) / f) + 1
+    cc0 = math.floor(frame.col0 / f) - 1
+    cc1 = math.ceil((frame.col0 + frame.cols) / f) + 1
+    coarse = np.full((cr1 - cr0, cc1 - cc0), np.nan, dtype=np.float32)
+    cframe = grid.TileFrame(zc, cr0, cc0, cr1 - cr0, cc1 - cc0, size)
+    for ty in range(math.floor(cr0 / size), math.floor((cr1 - 1) / size) + 1):
+        if not 0 <= ty < nc:
+            continue
+        for tx in range(math.floor(cc0 / size), math.floor((cc1 - 1) / size) + 1):
+            a = src.tile(zc, tx % nc, ty)
+            if a is not None:
+                _paste(coarse, cframe, a, ty * size, tx * size)
+    u = (frame.row0 + np.arange(frame.rows) + 0.5) / f - 0.5 - cr0
+    v = (frame.col0 + np.arange(frame.cols) + 0.5) / f - 0.5 - cc0
+    out[...] = _bilinear(coarse, u, v)

@@ -1,0 +1,177 @@
+"""Ingest a georeferenced raster (GeoTIFF, COG, any GDAL raster) into a DEM tile pyramid.
+
+The finest zoom is cut by reprojecting the source onto each WebMercatorQuad tile with rasterio
+(``bilinear`` where the tile is finer than the source, ``average`` where it is coarser, nodata
+kept as NaN); each coarser zoom averages its four children (NaN-aware 2 × 2 means), the way
+overviews are built. Heights are resampled, never encoded RGB. Tiles without any data are
+skipped; a re-ingest writes only the tiles whose bytes change, so caches are invalidated only
+where the DEM did. The whole ingest is one store transaction: it lands completely or not at all.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import grid
+from .errors import UnreadableDEM, UnsupportedDEM
+from .store import TileStore
+
+MAX_INGEST_TILES = 200_000
+
+
+@dataclass(frozen=True)
+class IngestReport:
+    """What an ingest wrote."""
+
+    layer: str
+    minzoom: int
+    maxzoom: int
+    tiles: int
+    written: int
+    unchanged: int
+    bounds: tuple[float, float, float, float]
+
+
+def _open(path: str | Path):  # noqa: ANN202 - rasterio dataset
+    import rasterio
+    from rasterio.errors import RasterioIOError
+
+    p = Path(path)
+    if not p.exists():
+        raise UnreadableDEM(p, "no such file")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", rasterio.errors.NotGeoreferencedWarning)
+            ds = rasterio.open(p)
+    except (RasterioIOError, rasterio.errors.RasterioError) as exc:
+        raise UnreadableDEM(p, str(exc).split("\n")[0]) from exc
+    if ds.crs is None or ds.transform.is_identity:
+        ds.close()
+        raise UnsupportedDEM(f"{p}: has no georeference; tiles need one")
+    return ds
+
+
+def lonlat_bounds(ds: object) -> tuple[float, float, float, float]:
+    """The raster's (west, south, east, north), clamped to the Web Mercator latitude limit."""
+    from rasterio.warp import transform_bounds
+
+    w, s, e, n = transform_bounds(ds.crs, "EPSG:4326", *ds.bounds, densify_pts=21)  # type: ignore[attr-defined]
+    lim = grid.MAX_LATITUDE - 1e-9
+    return (max(w, -180.0), max(s, -lim), min(e, 180.0), min(n, lim))
+
+
+def native_zoom(ds: object, size: int) -> int:
+    """The zoom whose ground pixel size is nearest (in log scale) to the raster's own."""
+    from .raster import ground_spacing
+
+    dx, dy = ground_spacing(ds.crs, ds.transform, ds.height, ds.width)  # type: ignore[attr-defined]
+    native = float(np.median(np.concatenate([dx, dy])))
+    w, s, e, n = lonlat_bounds(ds)
+    lat = math.radians(0.5 * (s + n))
+    z = math.log2(2.0 * grid.ORIGIN_SHIFT * math.cos(lat) / (size * native))
+    return int(min(max(round(z), 0), grid.MAX_ZOOM))
+
+
+def parse_zooms(text: str | None, default_max: int) -> tuple[int, int]:
+    """``"8-12"``, ``"12"`` or None (→ ``default_max − 4 … default_max``) as ``(minzoom, maxzoom)``."""
+    if text is None:
+        return (max(default_max - 4, 0), default_max)
+    try:
+        parts = [int(p) for p in str(text).split("-")]
+    except ValueError as exc:
+        raise ValueError(f"zooms must look like 12 or 8-12, got {text!r}") from exc
+    lo, hi = (parts[0], parts[0]) if len(parts) == 1 else tuple(parts) if len(parts) == 2 else (None, None)
+    if lo is None or not 0 <= lo <= hi <= grid.MAX_ZOOM:
+        raise ValueError(f"zooms must look like 12 or 8-12 within 0..{grid.MAX_ZOOM}, got {text!r}")
+    return (lo, hi)
+
+
+def _cut(ds: object, z: int, x: int, y: int, size: int, band: int) -> np.ndarray:
+    import rasterio
+    from affine import Affine
+    from rasterio.warp import Resampling, reproject
+
+    minx, miny, maxx, maxy = grid.xy_bounds(z, x, y)
+    res = (maxx - minx) / size
+    dst = np.full((size, size), np.nan, dtype=np.float32)
+    src_res = min(abs(ds.transform.a), abs(ds.transform.e))  # type: ignore[attr-defined]
+    coarser = False
+    if ds.crs.is_projected:  # type: ignore[attr-defined]
+        lat = math.radians(0.5 * (grid.bounds(z, x, y)[1] + grid.bounds(z, x, y)[3]))
+        coarser = res * math.cos(lat) > 1.5 * src_res * ds.crs.linear_units_factor[1]  # type: ignore[attr-defined]
+    else:
+        coarser = res / 111_320.0 > 1.5 * src_res
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        reproject(
+            source=rasterio.band(ds, band), destination=dst,
+            src_nodata=ds.nodata, dst_nodata=np.nan,  # type: ignore[attr-defined]
+            dst_transform=Affine(res, 0.0, minx, 0.0, -res, maxy), dst_crs="EPSG:3857",
+            resampling=Resampling.average if coarser else Resampling.bilinear,
+        )
+    return dst
+
+
+def _downsample(children: dict[tuple[int, int], np.ndarray], size: int) -> np.ndarray:
+    """A parent tile from its (up to four) children, each averaged 2 × 2 (NaN-aware)."""
+    out = np.full((size, size), np.nan, dtype=np.float32)
+    half = size // 2
+    for (dx, dy), c in children.items():
+        b = c.reshape(half, 2, half, 2)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            m = np.nanmean(b, axis=(1, 3))
+        out[dy * half:(dy + 1) * half, dx * half:(dx + 1) * half] = m
+    return out
+
+
+def ingest(path: str | Path, store: TileStore, layer: str, *, zooms: tuple[int, int] | None = None,
+           tile_size: int = 256, encoding: str = "float32", band: int = 1,
+           progress: Callable[[int], None] | None = None) -> IngestReport:
+    """Cut ``path`` into tiles of ``layer`` for ``zooms`` (default: the raster's native zoom and
+    four coarser ones); one transaction."""
+    size = grid.check_size(tile_size)
+    with _open(path) as ds:
+        if ds.count < band:
+            raise UnsupportedDEM(f"{path}: has {ds.count} band(s), band {band} requested")
+        zmin, zmax = zooms if zooms is not None else parse_zooms(None, native_zoom(ds, size))
+        for zz in (zmin, zmax):
+            grid.check_tile(zz, 0, 0)
+        bounds = lonlat_bounds(ds)
+        base = grid.tiles_in_bbox(*bounds, zmax)
+        if len(base) > MAX_INGEST_TILES:
+            raise UnsupportedDEM(f"{path}: {len(base)} tiles at zoom {zmax} exceed the limit of {MAX_INGEST_TILES}; "
+                                 "ingest a lower zoom")
+        attrs = {"source": str(Path(path).name), "crs": str(ds.crs)}
+        level: dict[tuple[int, int], np.ndarray] = {}
+        for _, x, y in base:
+            a = _cut(ds, zmax, x, y, size, band)
+            if np.any(np.isfinite(a)):
+                level[(x, y)] = a
+            if progress is not None:
+                progress(1)
+    if not level:
+        raise UnsupportedDEM(f"{path}: every pixel is nodata")
+    pyramid = {zmax: level}
+    for z in range(zmax - 1, zmin - 1, -1):
+        parents: dict[tuple[int, int], dict[tuple[int, int], np.ndarray]] = {}
+        for (x, y), a in pyramid[z + 1].items():
+            parents.setdefault((x >> 1, y >> 1), {})[(x & 1, y & 1)] = a
+        pyramid[z] = {k: _downsample(ch, size) for k, ch in parents.items()}
+    written = unchanged = total = 0
+    with store.bulk() as w:
+        w.create_layer(layer, tile_size=size, encoding=encoding, exist_ok=True, attrs=attrs)
+        for z in range(zmin, zmax + 1):
+            for (x, y), a in sorted(pyramid[z].items(), key=lambda kv: (kv[0][1], kv[0][0])):
+                total += 1
+                if w.put_dem(layer, z, x, y, a, allow_nodata=True, skip_unchanged=True):
+                    written += 1
+                else:
+                    unchanged += 1
+    return IngestReport(layer, zmin, zmax, total, written, unchanged, bounds)

@@ -1,0 +1,639 @@
+"""The tile store: DEM tiles, blocker sets and shading results in one SQLite file (WAL mode).
+
+Embedded by default (stdlib :mod:`sqlite3`, no server). What it holds:
+
+* **DEM layers and tiles**, versioned. Every write (a tile put or delete, a blocker change)
+  takes the next value of one store-wide clock, so versions are monotonic and comparable. A
+  tile's history is kept (``prune`` drops old versions); a delete is a tombstone version.
+* **Blocker sets** per scene, versioned, each change with the footprint it touched (the union
+  of the old and new spheres' footprints).
+* **Results**: encoded tiles keyed by layer, z/x/y, product, parameter hash, input versions and
+  code version (:func:`result_key`), each with the EPSG:3857 box of the window it was shaded
+  from (tile plus halo), in an R*Tree for invalidation queries.
+* **HF log-SH** per tile and terrain-parameter hash, at the DEM version it was computed from,
+  so that a blocker change re-runs only blockers and exponentiation.
+
+Input versions of a window are *effective* versions: the newest DEM tile version (or blocker
+change) whose box intersects the window. A result therefore stays valid (same key) until
+something inside its window changes, and the invalidation queries (:meth:`TileStore.stale_for_dem`,
+:meth:`TileStore.stale_for_blockers`) return exactly the cached results whose windows a change
+touches.
+
+Durability: every write is one ``BEGIN IMMEDIATE`` transaction, validated before it starts
+(tiles are decoded, heights range-checked), with ``synchronous=FULL``: an acknowledged write
+survives a crash, an interrupted one leaves nothing.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import io
+import json
+import re
+import sqlite3
+import threading
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import codecs, grid
+from .errors import StoreError, TileNotFound, WrongTileShape
+
+SCHEMA_VERSION = 1
+NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+MAX_ARRAY_BYTES = 256 << 20
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS layers (
+    name TEXT PRIMARY KEY, tile_size INTEGER NOT NULL, encoding TEXT NOT NULL,
+    attrs TEXT NOT NULL DEFAULT '{}', created REAL NOT NULL);
+CREATE TABLE IF NOT EXISTS dem_tiles (
+    layer TEXT NOT NULL REFERENCES layers(name) ON DELETE CASCADE,
+    z INTEGER NOT NULL, x INTEGER NOT NULL, y INTEGER NOT NULL, version INTEGER NOT NULL,
+    encoding TEXT, data BLOB, sha256 TEXT, deleted INTEGER NOT NULL DEFAULT 0,
+    minx REAL NOT NULL, miny REAL NOT NULL, maxx REAL NOT NULL, maxy REAL NOT NULL,
+    created REAL NOT NULL, PRIMARY KEY (layer, z, x, y, version));
+CREATE INDEX IF NOT EXISTS dem_tiles_box ON dem_tiles (layer, minx, maxx);
+CREATE TABLE IF NOT EXISTS blocker_sets (
+    scene TEXT NOT NULL, version INTEGER NOT NULL, spheres TEXT NOT NULL,
+    minx REAL, miny REAL, maxx REAL, maxy REAL, created REAL NOT NULL,
+    PRIMARY KEY (scene, version));
+CREATE TABLE IF NOT EXISTS results (
+    id INTEGER PRIMARY KEY, key TEXT NOT NULL UNIQUE, layer TEXT NOT NULL,
+    z INTEGER NOT NULL, x INTEGER NOT NULL, y INTEGER NOT NULL, product TEXT NOT NULL,
+    params_hash TEXT NOT NULL, inputs TEXT NOT NULL, code_version TEXT NOT NULL, scene TEXT,
+    dem_version INTEGER NOT NULL, blockers_version INTEGER NOT NULL,
+    media_type TEXT NOT NULL, data BLOB NOT NULL, created REAL NOT NULL);
+CREATE INDEX IF NOT EXISTS results_tile ON results (layer, z, x, y);
+CREATE VIRTUAL TABLE IF NOT EXISTS results_box USING rtree(id, minx, maxx, miny, maxy);
+CREATE TABLE IF NOT EXISTS hf_logsh (
+    layer TEXT NOT NULL, z INTEGER NOT NULL, x INTEGER NOT NULL, y INTEGER NOT NULL,
+    params_hash TEXT NOT NULL, dem_version INTEGER NOT NULL, data BLOB NOT NULL, created REAL NOT NULL,
+    PRIMARY KEY (layer, z, x, y, params_hash));
+"""
+
+Box = tuple[float, float, float, float]
+"""``(minx, miny, maxx, maxy)`` in EPSG:3857 metres."""
+
+
+@dataclass(frozen=True)
+class Layer:
+    """A DEM layer: its tile size and the encoding its tiles are kept in."""
+
+    name: str
+    tile_size: int
+    encoding: str
+    attrs: dict
+
+
+@dataclass(frozen=True)
+class DemTile:
+    """A stored DEM tile: encoded bytes, their encoding and the tile's version."""
+
+    z: int
+    x: int
+    y: int
+    version: int
+    encoding: str
+    data: bytes
+
+    def heights(self, size: int | None = None) -> np.ndarray:
+        """Decoded heights, float32 metres (NaN = no data)."""
+        return codecs.decode(self.data, self.encoding, size=size, allow_nodata=True)
+
+
+@dataclass(frozen=True)
+class StaleResult:
+    """A cached result that a change makes stale."""
+
+    key: str
+    layer: str
+    z: int
+    x: int
+    y: int
+    product: str
+    scene: str | None
+
+
+def check_name(name: object, what: str) -> str:
+    """A layer or scene name: 1–64 of letters, digits, ``_ . -``, starting alphanumeric."""
+    if not isinstance(name, str) or not NAME_RE.match(name):
+        raise ValueError(f"{what} name must be 1-64 letters, digits, '_', '.' or '-' (starting with a letter "
+                         f"or digit), got {name!r}")
+    return name
+
+
+def params_hash(params: dict) -> str:
+    """A stable hash of canonical JSON parameters (sorted keys, no spaces)."""
+    text = json.dumps(params, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:32]
+
+
+def result_key(layer: str, z: int, x: int, y: int, product: str, phash: str, inputs: dict,
+               code_version: str) -> str:
+    """The cache key of a result: a hash of every component."""
+    parts = {"layer": layer, "z": z, "x": x, "y": y, "product": product, "params": phash, "inputs": inputs,
+             "code": code_version}
+    return hashlib.sha256(json.dumps(parts, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def tile_box(z: int, x: int, y: int) -> Box:
+    """A tile's EPSG:3857 box."""
+    return grid.xy_bounds(z, x, y)
+
+
+def window_box(z: int, x: int, y: int, size: int, halo_px: int) -> Box:
+    """The EPSG:3857 box of a tile grown by ``halo_px`` pixels (its shading window)."""
+    minx, miny, maxx, maxy = grid.xy_bounds(z, x, y)
+    pad = halo_px * grid.pixel_size_m(z, size)
+    return (minx - pad, miny - pad, maxx + pad, maxy + pad)
+
+
+def sphere_box(lon: float, lat: float, reach_m: float) -> Box:
+    """The EPSG:3857 box of the ground a sphere can shade: ``reach_m`` around its centre.
+
+    Web Mercator stretches ground distances by ``1/cos φ``; the box is grown accordingly.
+    """
+    r, c = grid.lonlat_to_global_pixel(0, np.array([lon]), np.array([lat]), 256)
+    res = grid.pixel_size_m(0, 256)
+    x = float(c[0]) * res - grid.ORIGIN_SHIFT
+    y = grid.ORIGIN_SHIFT - float(r[0]) * res
+    pad = reach_m / max(np.cos(np.radians(lat)), 1e-6) * 1.01
+    return (x - pad, y - pad, x + pad, y + pad)
+
+
+def _union(boxes: Iterable[Box]) -> Box | None:
+    b = list(boxes)
+    if not b:
+        return None
+    a = np.array(b, dtype=np.float64)
+    return (float(a[:, 0].min()), float(a[:, 1].min()), float(a[:, 2].max()), float(a[:, 3].max()))
+
+
+def content_hash(heights: np.ndarray) -> str:
+    """SHA-256 of a tile's float32 heights (NaN canonical): equal heights, equal hash, whatever the
+    encoder wrote around them."""
+    a = np.ascontiguousarray(np.asarray(heights, dtype=np.float32))
+    a = np.where(np.isnan(a), np.float32(np.nan), a)
+    return hashlib.sha256(a.tobytes()).hexdigest()
+
+
+def array_to_bytes(a: np.ndarray) -> bytes:
+    """``.npy`` bytes of an array."""
+    buf = io.BytesIO()
+    np.save(buf, np.ascontiguousarray(a), allow_pickle=False)
+    return buf.getvalue()
+
+
+def array_from_bytes(b: bytes) -> np.ndarray:
+    """The array of ``.npy`` bytes."""
+    return np.load(io.BytesIO(b), allow_pickle=False)
+
+
+class TileStore:
+    """A tile store in one SQLite file; safe to share between threads (a connection per thread)."""
+
+    def __init__(self, path: str | Path, *, create: bool = True, timeout_s: float = 30.0) -> None:
+        self.path = Path(path)
+        self.timeout_s = timeout_s
+        self._local = threading.local()
+        if not self.path.exists() and not create:
+            raise StoreError(f"no tile store at {self.path}")
+        if self.path.is_dir():
+            raise StoreError(f"{self.path} is a directory, not a tile store")
+        try:
+            con = self._conn()
+            version = con.execute("SELECT value FROM meta WHERE key = 'schema'").fetchone() if self._has_meta(con) \
+                else None
+            if version is None:
+                with self._tx() as c:
+                    for stmt in _SCHEMA.split(";"):
+                        if stmt.strip():
+                            c.execute(stmt)
+                    c.execute("INSERT OR IGNORE INTO meta VALUES ('schema', ?), ('clock', '0')", (str(SCHEMA_VERSION),))
+            elif int(version[0]) > SCHEMA_VERSION:
+                raise StoreError(f"{self.path} has store schema {version[0]}; this terrashade reads up to "
+                                 f"{SCHEMA_VERSION}")
+        except sqlite3.DatabaseError as exc:
+            raise StoreError(f"{self.path} is not a terrashade tile store ({exc})") from exc
+
+    @staticmethod
+    def _has_meta(con: sqlite3.Connection) -> bool:
+        return con.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'meta'").fetchone() is not None
+
+    def _conn(self) -> sqlite3.Connection:
+        con = getattr(self._local, "con", None)
+        if con is None:
+            con = sqlite3.connect(self.path, timeout=self.timeout_s, isolation_level=None)
+            con.execute("PRAGMA journal_mode=WAL")
+            con.execute("PRAGMA synchronous=FULL")
+            con.execute("PRAGMA foreign_keys=ON")
+            self._local.con = con
+        return con
+
+    def close(self) -> None:
+        """Close this thread's connection."""
+        con = getattr(self._local, "con", None)
+        if con is not None:
+            con.close()
+            self._local.con = None
+
+    def __enter__(self) -> TileStore:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @contextlib.contextmanager
+    def _tx(self) -> Iterator[sqlite3.Connection]:
+        con = self._conn()
+        try:
+            con.execute("BEGIN IMMEDIATE")
+        except sqlite3.OperationalError as exc:
+            raise StoreError(f"tile store {self.path} is busy or read-only ({exc})") from exc
+        try:
+            yield con
+        except BaseException:
+            con.execute("ROLLBACK")
+            raise
+        con.execute("COMMIT")
+
+    @staticmethod
+    def _tick(con: sqlite3.Connection) -> int:
+        (clock,) = con.execute("SELECT CAST(value AS INTEGER) + 1 FROM meta WHERE key = 'clock'").fetchone()
+        con.execute("UPDATE meta SET value = ? WHERE key = 'clock'", (str(clock),))
+        return int(clock)
+
+    @property
+    def clock(self) -> int:
+        """The newest version handed out."""
+        return int(self._conn().execute("SELECT value FROM meta WHERE key = 'clock'").fetchone()[0])
+
+    def integrity_check(self) -> str:
+        """SQLite's ``PRAGMA integrity_check`` (``"ok"`` when sound)."""
+        return str(self._conn().execute("PRAGMA integrity_check").fetchone()[0])
+
+    # --- layers ---------------------------------------------------------------------------
+
+    def create_layer(self, name: str, *, tile_size: int = 256, encoding: str = "float32",
+                     attrs: dict | None = None, exist_ok: bool = False) -> Layer:
+        """Create a DEM layer (tiles of ``tile_size`` kept in ``encoding``)."""
+        size, enc = _layer_args(name, tile_size, encoding)
+        with self._tx() as con:
+            self._create_layer(con, name, size, enc.name, attrs, exist_ok)
+        return self.layer(name)
+
+    @staticmethod
+    def _create_layer(con: sqlite3.Connection, name: str, size: int, enc: str, attrs: dict | None,
+                      exist_ok: bool) -> None:
+        row = con.execute("SELECT tile_size, encoding FROM layers WHERE name = ?", (name,)).fetchone()
+        if row is not None:
+            if not exist_ok:
+                raise ValueError(f"layer {name!r} exists")
+            if (row[0], row[1]) != (size, enc):
+                raise ValueError(f"layer {name!r} exists with {row[0]}-px {row[1]} tiles, not {size}-px {enc}")
+        else:
+            con.execute("INSERT INTO layers VALUES (?, ?, ?, ?, ?)", (name, size, enc, json.dumps(attrs or {}),
+                                                                      time.time()))
+
+    def layer(self, name: str) -> Layer:
+        """A layer, or :class:`TileNotFound`."""
+        row = self._conn().execute("SELECT name, tile_size, encoding, attrs FROM layers WHERE name = ?",
+                                   (name,)).fetchone()
+        if row is None:
+            raise TileNotFound(f"no DEM layer {name!r}")
+        return Layer(row[0], int(row[1]), row[2], json.loads(row[3]))
+
+    def layers(self) -> list[Layer]:
+        """Every layer."""
+        names = [r[0] for r in self._conn().execute("SELECT name FROM layers ORDER BY name")]
+        return [self.layer(n) for n in names]
+
+    def layer_summary(self, name: str) -> dict:
+        """Zoom range, tile count, newest version and lon/lat bounds of a layer's live tiles."""
+        self.layer(name)
+        rows = self._conn().execute(
+            "SELECT z, MIN(minx), MIN(miny), MAX(maxx), MAX(maxy), COUNT(*), MAX(version) FROM "
+            f"({self._LIVE}) GROUP BY z", (name,)).fetchall()
+        if not rows:
+            return {"tiles": 0, "minzoom": None, "maxzoom": None, "bounds": None, "version": 0}
+        box = _union((r[1], r[2], r[3], r[4]) for r in rows)
+        w, s = _lonlat_of(box[0], box[1])
+        e, n = _lonlat_of(box[2], box[3])
+        return {"tiles": sum(r[5] for r in rows), "minzoom": min(r[0] for r in rows),
+                "maxzoom": max(r[0] for r in rows), "bounds": [w, s, e, n], "version": max(r[6] for r in rows)}
+
+    _LIVE = ("SELECT t.* FROM dem_tiles t WHERE t.layer = ? AND t.deleted = 0 AND t.version = "
+             "(SELECT MAX(version) FROM dem_tiles u WHERE u.layer = t.layer AND u.z = t.z AND u.x = t.x AND u.y = t.y)")
+
+    # --- DEM tiles ------------------------------------------------------------------------
+
+    def _prepare_dem(self, lay: Layer, data: bytes | np.ndarray, encoding: str | None,
+                     allow_nodata: bool) -> tuple[bytes, str]:
+        """Validate a tile; its bytes in the layer's encoding and the hash of the heights they hold
+        (nothing is written yet)."""
+        if isinstance(data, np.ndarray):
+            heights = data.astype(np.float32)
+            if heights.shape != (lay.tile_size, lay.tile_size):
+                raise WrongTileShape(f"layer {lay.name!r} holds {lay.tile_size}-px tiles, got {heights.shape}")
+            codecs.check_heights(heights, allow_nodata=allow_nodata)
+            blob = codecs.encode(heights, lay.encoding, allow_nodata=allow_nodata)
+            heights = codecs.quantize(heights, lay.encoding).astype(np.float32)
+        else:
+            if encoding is None:
+                raise ValueError("encoded DEM tile bytes need their encoding")
+            heights = codecs.decode(data, encoding, size=lay.tile_size, allow_nodata=allow_nodata)
+            if codecs.resolve(encoding).name == lay.encoding:
+                blob = bytes(data)
+            else:
+                blob = codecs.encode(heights, lay.encoding, allow_nodata=allow_nodata)
+                heights = codecs.quantize(heights, lay.encoding).astype(np.float32)
+        return blob, content_hash(heights)
+
+    def _insert_dem(self, con: sqlite3.Connection, layer: str, z: int, x: int, y: int, blob: bytes, digest: str,
+                    encoding: str, skip_unchanged: bool) -> int | None:
+        if skip_unchanged:
+            row = con.execute("SELECT sha256 FROM dem_tiles WHERE layer = ? AND z = ? AND x = ? AND y = ? "
+                              "ORDER BY version DESC LIMIT 1", (layer, z, x, y)).fetchone()
+            if row is not None and row[0] == digest:
+                return None
+        v = self._tick(con)
+        con.execute("INSERT INTO dem_tiles VALUES (?, ?, ?, ?, ?, ?, ?, ?, 0, ?, ?, ?, ?, ?)",
+                    (layer, z, x, y, v, encoding, blob, digest, *tile_box(z, x, y), time.time()))
+        return v
+
+    def put_dem(self, layer: str, z: int, x: int, y: int, data: bytes | np.ndarray, encoding: str | None = None,
+                *, allow_nodata: bool = False, skip_unchanged: bool = False) -> int | None:
+        """Store a DEM tile (encoded bytes in ``encoding``, or a heights array); returns its version
+        (None when ``skip_unchanged`` and the bytes equal the newest version's).
+
+        The tile is decoded and checked first (size, pixel format, heights); nothing is written
+        when a check fails. Bytes in an encoding other than the layer's are re-encoded.
+        """
+        z, x, y = grid.check_tile(z, x, y)
+        lay = self.layer(layer)
+        blob, digest = self._prepare_dem(lay, data, encoding, allow_nodata)
+        with self._tx() as con:
+            return self._insert_dem(con, layer, z, x, y, blob, digest, lay.encoding, skip_unchanged)
+
+    @contextlib.contextmanager
+    def bulk(self) -> Iterator[_Bulk]:
+        """One transaction for many DEM writes (``put_dem`` as above): all land, or none."""
+        with self._tx() as con:
+            yield _Bulk(self, con)
+
+    def delete_dem(self, layer: str, z: int, x: int, y: int) -> int:
+        """Delete a tile (a tombstone version, so caches see the change); returns that version."""
+        z, x, y = grid.check_tile(z, x, y)
+        self.layer(layer)
+        if self.get_dem(layer, z, x, y) is None:
+            raise TileNotFound(f"layer {layer!r} has no tile {z}/{x}/{y}")
+        with self._tx() as con:
+            v = self._tick(con)
+            con.execute("INSERT INTO dem_tiles VALUES (?, ?, ?, ?, ?, NULL, NULL, NULL, 1, ?, ?, ?, ?, ?)",
+                        (layer, z, x, y, v, *tile_box(z, x, y), time.time()))
+        return v
+
+    def get_dem(self, layer: str, z: int, x: int, y: int, version: int | None = None) -> DemTile | None:
+        """The newest version of a tile (or the given one), None when absent or deleted."""
+        z, x, y = grid.check_tile(z, x, y)
+        q = "SELECT version, encoding, data, deleted FROM dem_tiles WHERE layer = ? AND z = ? AND x = ? AND y = ?"
+        args: tuple = (layer, z, x, y)
+        if version is not None:
+            q += " AND version = ?"
+            args += (int(version),)
+        row = self._conn().execute(q + " ORDER BY version DESC LIMIT 1", args).fetchone()
+        if row is None or row[3]:
+            return None
+        return DemTile(z, x, y, int(row[0]), row[1], bytes(row[2]))
+
+    def dem_heights(self, layer: str, z: int, x: int, y: int) -> np.ndarray | None:
+        """Decoded heights of the newest version of a tile, or None."""
+        t = self.get_dem(layer, z, x, y)
+        return None if t is None else t.heights()
+
+    def dem_tiles(self, layer: str, zoom: int | None = None) -> list[tuple[int, int, int]]:
+        """``(z, x, y)`` of every live tile of a layer (one zoom, or all), sorted."""
+        self.layer(layer)
+        q = f"SELECT z, x, y FROM ({self._LIVE})"
+        args: tuple = (layer,)
+        if zoom is not None:
+            q += " WHERE z = ?"
+            args += (int(zoom),)
+        return [tuple(r) for r in self._conn().execute(q + " ORDER BY z, y, x", args)]  # type: ignore[misc]
+
+    def fetcher(self, layer: str) -> Callable[[int, int, int], np.ndarray | None]:
+        """A ``fetch(z, x, y) -> heights | None`` for :func:`tiles.halo.assemble`, memoised per call."""
+        cache: dict[tuple[int, int, int], np.ndarray | None] = {}
+
+        def fetch(z: int, x: int, y: int) -> np.ndarray | None:
+            k = (z, x, y)
+            if k not in cache:
+                cache[k] = self.dem_heights(layer, z, x, y)
+            return cache[k]
+
+        return fetch
+
+    def dem_version(self, layer: str, box: Box, max_zoom: int | None = None) -> int:
+        """Effective DEM version of a window: the newest tile version (puts and deletes) of zooms
+        ``<= max_zoom`` whose box intersects ``box`` (0 when none)."""
+        q = ("SELECT MAX(version) FROM dem_tiles WHERE layer = ? AND minx < ? AND maxx > ? AND miny < ? "
+             "AND maxy > ?")
+        args: tuple = (layer, box[2], box[0], box[3], box[1])
+        if max_zoom is not None:
+            q += " AND z <= ?"
+            args += (int(max_zoom),)
+        (v,) = self._conn().execute(q, args).fetchone()
+        return int(v or 0)
+
+    def prune(self, layer: str, keep: int = 1) -> int:
+        """Drop all but the newest ``keep`` versions of each tile (tombstones stay); returns rows deleted.
+
+        Effective versions of windows never decrease: the newest version of each tile survives."""
+        if keep < 1:
+            raise ValueError("keep at least one version")
+        with self._tx() as con:
+            cur = con.execute(
+                "DELETE FROM dem_tiles WHERE layer = ? AND deleted = 0 AND (SELECT COUNT(*) FROM dem_tiles u "
+                "WHERE u.layer = dem_tiles.layer AND u.z = dem_tiles.z AND u.x = dem_tiles.x AND u.y = dem_tiles.y "
+                "AND u.version > dem_tiles.version) >= ?", (layer, keep))
+            return cur.rowcount
+
+    # --- blockers -------------------------------------------------------------------------
+
+    def put_blockers(self, scene: str, spheres: list[dict], footprints: Iterable[Box]) -> int:
+        """Store a scene's new blocker set; ``footprints`` are the boxes the change touched (old and
+        new footprints of every sphere that moved, appeared or went). Returns the new version."""
+        check_name(scene, "scene")
+        text = json.dumps(spheres, sort_keys=True)
+        box = _union(footprints)
+        with self._tx() as con:
+            v = self._tick(con)
+            con.execute("INSERT INTO blocker_sets VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                        (scene, v, text, *(box or (None,) * 4), time.time()))
+        return v
+
+    def get_blockers(self, scene: str, version: int | None = None) -> tuple[int, list[dict]]:
+        """``(version, spheres)`` of a scene's newest (or given) blocker set; ``(0, [])`` when none."""
+        q = "SELECT version, spheres FROM blocker_sets WHERE scene = ?"
+        args: tuple = (scene,)
+        if version is not None:
+            q += " AND version = ?"
+            args += (int(version),)
+        row = self._conn().execute(q + " ORDER BY version DESC LIMIT 1", args).fetchone()
+        if row is None:
+            if version is not None:
+                raise TileNotFound(f"scene {scene!r} has no blocker version {version}")
+            return 0, []
+        return int(row[0]), json.loads(row[1])
+
+    def blockers_version(self, scene: str | None, box: Box) -> int:
+        """Effective blocker version of a window: the newest change of ``scene`` touching ``box``."""
+        if scene is None:
+            return 0
+        (v,) = self._conn().execute(
+            "SELECT MAX(version) FROM blocker_sets WHERE scene = ? AND minx < ? AND maxx > ? AND miny < ? "
+            "AND maxy > ?", (scene, box[2], box[0], box[3], box[1])).fetchone()
+        return int(v or 0)
+
+    # --- results --------------------------------------------------------------------------
+
+    def put_result(self, key: str, *, layer: str, z: int, x: int, y: int, product: str, phash: str,
+                   inputs: dict, code_version: str, media_type: str, data: bytes, window: Box,
+                   scene: str | None = None) -> None:
+        """Cache an encoded result under ``key`` (from :func:`result_key`)."""
+        if not isinstance(data, bytes | bytearray) or not data:
+            raise ValueError("a result is a non-empty byte string")
+        with self._tx() as con:
+            old = con.execute("SELECT id FROM results WHERE key = ?", (key,)).fetchone()
+            if old is not None:
+                con.execute("DELETE FROM results WHERE id = ?", old)
+                con.execute("DELETE FROM results_box WHERE id = ?", old)
+            cur = con.execute(
+                "INSERT INTO results (key, layer, z, x, y, product, params_hash, inputs, code_version, scene, "
+                "dem_version, blockers_version, media_type, data, created) VALUES "
+                "(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (key, layer, z, x, y, product, phash, json.dumps(inputs, sort_keys=True), code_version, scene,
+                 int(inputs.get("dem", 0)), int(inputs.get("blockers", 0)), media_type, bytes(data), time.time()))
+            con.execute("INSERT INTO results_box VALUES (?, ?, ?, ?, ?)",
+                        (cur.lastrowid, window[0], window[2], window[1], window[3]))
+
+    def get_result(self, key: str) -> tuple[str, bytes] | None:
+        """``(media_type, data)`` of a cached result, or None."""
+        row = self._conn().execute("SELECT media_type, data FROM results WHERE key = ?", (key,)).fetchone()
+        return None if row is None else (row[0], bytes(row[1]))
+
+    def _stale(self, where: str, args: tuple, box: Box) -> list[StaleResult]:
+        rows = self._conn().execute(
+            "SELECT r.key, r.layer, r.z, r.x, r.y, r.product, r.scene FROM results r JOIN results_box b ON b.id = r.id "
+            f"WHERE b.minx < ? AND b.maxx > ? AND b.miny < ? AND b.maxy > ? AND {where} ORDER BY r.z, r.y, r.x",
+            (box[2], box[0], box[3], box[1], *args)).fetchall()
+        return [StaleResult(*r) for r in rows]
+
+    def stale_for_dem(self, layer: str, z: int, x: int, y: int) -> list[StaleResult]:
+        """Cached results that the newest version of DEM tile z/x/y makes stale: those of the layer
+        at zooms ``>= z`` whose window (tile plus halo) intersects the tile and that were shaded
+        from an older DEM version."""
+        z, x, y = grid.check_tile(z, x, y)
+        (v,) = self._conn().execute(
+            "SELECT MAX(version) FROM dem_tiles WHERE layer = ? AND z = ? AND x = ? AND y = ?", (layer, z, x, y)
+        ).fetchone()
+        if v is None:
+            return []
+        return self._stale("r.layer = ? AND r.z >= ? AND r.dem_version < ?", (layer, z, int(v)), tile_box(z, x, y))
+
+    def stale_for_blockers(self, scene: str, footprints: Iterable[Box]) -> list[StaleResult]:
+        """Cached results of ``scene`` whose windows a blocker change (old and new footprints) touches
+        and that were shaded with an older blocker version."""
+        v, _ = self.get_blockers(scene)
+        out: dict[str, StaleResult] = {}
+        for box in footprints:
+            for r in self._stale("r.scene = ? AND r.blockers_version < ?", (scene, v), box):
+                out[r.key] = r
+        return sorted(out.values(), key=lambda r: (r.z, r.y, r.x, r.key))
+
+    def purge(self, keys: Iterable[str]) -> int:
+        """Delete cached results by key; returns how many went."""
+        n = 0
+        with self._tx() as con:
+            for k in keys:
+                row = con.execute("SELECT id FROM results WHERE key = ?", (k,)).fetchone()
+                if row is not None:
+                    con.execute("DELETE FROM results WHERE id = ?", row)
+                    con.execute("DELETE FROM results_box WHERE id = ?", row)
+                    n += 1
+        return n
+
+    def result_count(self) -> int:
+        """Number of cached results."""
+        return int(self._conn().execute("SELECT COUNT(*) FROM results").fetchone()[0])
+
+    # --- HF log-SH ------------------------------------------------------------------------
+
+    def put_hf_logsh(self, layer: str, z: int, x: int, y: int, phash: str, dem_version: int,
+                     logsh: np.ndarray) -> None:
+        """Cache a tile's terrain log-SH (band-major ``(16, size, size)``) at the DEM version it used."""
+        z, x, y = grid.check_tile(z, x, y)
+        a = np.asarray(logsh, dtype=np.float32)
+        if a.ndim != 3 or a.shape[0] != 16:
+            raise ValueError(f"HF log-SH must be (16, rows, cols), got {a.shape}")
+        blob = array_to_bytes(a)
+        if len(blob) > MAX_ARRAY_BYTES:
+            raise ValueError(f"HF log-SH of {len(blob)} bytes exceeds {MAX_ARRAY_BYTES >> 20} MiB")
+        with self._tx() as con:
+            con.execute("INSERT OR REPLACE INTO hf_logsh VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                        (layer, z, x, y, phash, int(dem_version), blob, time.time()))
+
+    def get_hf_logsh(self, layer: str, z: int, x: int, y: int, phash: str, dem_version: int) -> np.ndarray | None:
+        """The cached log-SH if it was computed from ``dem_version``, else None."""
+        row = self._conn().execute(
+            "SELECT dem_version, data FROM hf_logsh WHERE layer = ? AND z = ? AND x = ? AND y = ? AND params_hash = ?",
+            (layer, z, x, y, phash)).fetchone()
+        if row is None or int(row[0]) != int(dem_version):
+            return None
+        return array_from_bytes(bytes(row[1]))
+
+
+def _layer_args(name: str, tile_size: int, encoding: str) -> tuple[int, codecs.Encoding]:
+    check_name(name, "layer")
+    size = grid.check_size(tile_size)
+    enc = codecs.resolve(encoding)
+    if enc.name not in ("float32", "exr", "mapbox", "terrarium"):
+        raise ValueError(f"layers keep tiles as float32, exr, mapbox or terrarium, not {enc.name}")
+    return size, enc
+
+
+class _Bulk:
+    """DEM writes inside one open transaction of :meth:`TileStore.bulk`."""
+
+    def __init__(self, store: TileStore, con: sqlite3.Connection) -> None:
+        self._store = store
+        self._con = con
+        self._layers: dict[str, Layer] = {}
+
+    def create_layer(self, name: str, *, tile_size: int = 256, encoding: str = "float32",
+                     attrs: dict | None = None, exist_ok: bool = False) -> None:
+        """As :meth:`TileStore.create_layer`, inside the bulk transaction."""
+        size, enc = _layer_args(name, tile_size, encoding)
+        self._store._create_layer(self._con, name, size, enc.name, attrs, exist_ok)
+
+    def put_dem(self, layer: str, z: int, x: int, y: int, data: bytes | np.ndarray, encoding: str | None = None,
+                *, allow_nodata: bool = False, skip_unchanged: bool = False) -> int | None:
+        """As :meth:`TileStore.put_dem`, inside the bulk transaction."""
+        z, x, y = grid.check_tile(z, x, y)
+        if layer not in self._layers:
+            self._layers[layer] = self._store.layer(layer)
+        lay = self._layers[layer]
+        blob, digest = self._store._prepare_dem(lay, data, encoding, allow_nodata)
+        return self._store._insert_dem(self._con, layer, z, x, y, blob, digest, lay.encoding, skip_unchanged)
+
+
+def _lonlat_of(mx: float, my: float) -> tuple[float, float]:
+    lon = mx / grid.ORIGIN_SHIFT * 180.0
+    lat = float(np.degrees(2.0 * np.arctan(np.exp(my / grid.EARTH_A)) - 0.5 * np.pi))
+    return (max(-180.0, min(180.0, lon)), lat)
