@@ -61,6 +61,11 @@ class Backend(Protocol):
         """Shaded radiance ``(3, rows, cols)`` or diffuse transfer ``(16, rows, cols)`` (see :mod:`compute.render`)."""
         ...
 
+    def cast(self, height: np.ndarray, grid: Grid, hf_log: np.ndarray, spheres: np.ndarray, output: str = "vis",
+             nrm: np.ndarray | None = None) -> np.ndarray:
+        """Sphere blockers added to a given terrain log-SH (see :func:`compute.blockers.cast_reference`)."""
+        ...
+
 
 class NumpyBackend:
     """The float64 numpy references; always available."""
@@ -92,6 +97,13 @@ class NumpyBackend:
         from . import render
 
         return render.render_reference(height, grid, product, params, lighting, material, spheres, progress)
+
+    def cast(self, height: np.ndarray, grid: Grid, hf_log: np.ndarray, spheres: np.ndarray, output: str = "vis",
+             nrm: np.ndarray | None = None) -> np.ndarray:
+        """See :func:`compute.blockers.cast_reference`."""
+        from . import blockers
+
+        return blockers.cast_reference(height, grid, hf_log, spheres, output, nrm)
 
 
 def _as_f32_rows(a: object, name: str) -> tuple[np.ndarray, tuple[int, ...]]:
@@ -202,6 +214,14 @@ class OpenCLBackend:
         with self._lock:
             return render.render_opencl(self.runtime, height, grid, product, params, lighting, material, spheres,
                                         progress)
+
+    def cast(self, height: np.ndarray, grid: Grid, hf_log: np.ndarray, spheres: np.ndarray, output: str = "vis",
+             nrm: np.ndarray | None = None) -> np.ndarray:
+        """See :func:`compute.blockers.cast_opencl` (``kernels/blockers.cl``)."""
+        from . import blockers
+
+        with self._lock:
+            return blockers.cast_opencl(self.runtime, height, grid, hf_log, spheres, output, nrm=nrm)
 
 
 def _env_flag(name: str, default: bool) -> bool:

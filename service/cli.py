@@ -12,6 +12,7 @@ import argparse
 import logging
 import math
 import os
+import sqlite3
 import sys
 import time
 from dataclasses import dataclass
@@ -50,6 +51,46 @@ def _float(text: str) -> float:
         return float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+
+
+def add_render_options(p: argparse.ArgumentParser) -> None:
+    """The lighting and material groups of the shaded and transfer products (``shade``, ``tiles``)."""
+    lg = p.add_argument_group("lighting (shaded)")
+    lg.add_argument("--sun-azimuth", type=_float, default=None, metavar="DEG",
+                    help="sun compass azimuth, clockwise from true north (default 315)")
+    lg.add_argument("--sun-elevation", type=_float, default=None, metavar="DEG",
+                    help="sun elevation above the horizon (default 45; below 0 is night)")
+    lg.add_argument("--datetime", default=None, metavar="ISO-8601",
+                    help="place the sun by date and time with a UTC offset (e.g. 2026-06-21T15:00+02:00), "
+                         "seen from the DEM's centre (NREL SPA, refraction included)")
+    lg.add_argument("--sun-irradiance", default="1", metavar="E|R,G,B",
+                    help="sun irradiance at normal incidence (default 1)")
+    lg.add_argument("--sun-mode", choices=("directional", "sh", "none"), default="directional",
+                    help="directional: sharp sun with horizon penumbra and sphere ray tests (default); sh: fold "
+                         "the sun into the SH light (soft only); none: no sun")
+    lg.add_argument("--sky", default=None, metavar="none|uniform|cie:N",
+                    help="sky model: uniform, or the CIE standard general sky type N = 1..15 (1-5 overcast, "
+                         "6-10 partly cloudy, 11-15 clear; default cie:12, or none with --envmap/--sh-light)")
+    lg.add_argument("--sky-irradiance", default=str(0.25), metavar="E|R,G,B",
+                    help="horizontal irradiance of the unoccluded sky (default 0.25)")
+    lg.add_argument("--envmap", type=Path, default=None, metavar="FILE",
+                    help="lat-long HDR environment map (.hdr, .exr; centre column looks north, row 0 the zenith)")
+    lg.add_argument("--envmap-scale", type=_float, default=1.0, help="radiance scale of the environment map")
+    lg.add_argument("--envmap-rotation", type=_float, default=0.0, metavar="DEG",
+                    help="compass azimuth the map's centre column looks at (default 0, north)")
+    lg.add_argument("--sh-light", type=Path, default=None, metavar="FILE",
+                    help="raw SH radiance: JSON list or .npy of 16 (grey) or 3 x 16 (RGB) coefficients")
+    mt = p.add_argument_group("material and picture (shaded)")
+    mt.add_argument("--albedo", default=None, metavar="A|R,G,B|RASTER",
+                    help="diffuse albedo in [0, 1]: one number, R,G,B, or a raster on the DEM's grid (default 0.5)")
+    mt.add_argument("--specular", default=None, metavar="K|R,G,B", help="Phong specular colour (default 0: none)")
+    mt.add_argument("--phong-exponent", type=_float, default=32.0, help="normalized Phong exponent (default 32)")
+    mt.add_argument("--glossy", choices=("log", "triple"), default="log",
+                    help="glossy route: log (the talk's log-BRDF, DC-renormalized) or triple (triple product)")
+    mt.add_argument("--view", default=None, metavar="AZ,EL", help="view direction (default: nadir, 0,90)")
+    mt.add_argument("--exposure", type=_float, default=0.0, metavar="EV",
+                    help="exposure in stops for 8-bit outputs: sRGB(pi * 2^EV * radiance) (default 0)")
+    p.set_defaults(render_defaults={a.dest: a.default for g in (lg, mt) for a in g._group_actions})
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -106,42 +147,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="pixel size in metres (required for rasters without georeference)")
     sh.add_argument("--band", type=_positive_int, default=1, help="raster band holding heights (default 1)")
     sh.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
-    lg = sh.add_argument_group("lighting (shaded)")
-    lg.add_argument("--sun-azimuth", type=_float, default=None, metavar="DEG",
-                    help="sun compass azimuth, clockwise from true north (default 315)")
-    lg.add_argument("--sun-elevation", type=_float, default=None, metavar="DEG",
-                    help="sun elevation above the horizon (default 45; below 0 is night)")
-    lg.add_argument("--datetime", default=None, metavar="ISO-8601",
-                    help="place the sun by date and time with a UTC offset (e.g. 2026-06-21T15:00+02:00), "
-                         "seen from the DEM's centre (NREL SPA, refraction included)")
-    lg.add_argument("--sun-irradiance", default="1", metavar="E|R,G,B",
-                    help="sun irradiance at normal incidence (default 1)")
-    lg.add_argument("--sun-mode", choices=("directional", "sh", "none"), default="directional",
-                    help="directional: sharp sun with horizon penumbra and sphere ray tests (default); sh: fold "
-                         "the sun into the SH light (soft only); none: no sun")
-    lg.add_argument("--sky", default=None, metavar="none|uniform|cie:N",
-                    help="sky model: uniform, or the CIE standard general sky type N = 1..15 (1-5 overcast, "
-                         "6-10 partly cloudy, 11-15 clear; default cie:12, or none with --envmap/--sh-light)")
-    lg.add_argument("--sky-irradiance", default=str(0.25), metavar="E|R,G,B",
-                    help="horizontal irradiance of the unoccluded sky (default 0.25)")
-    lg.add_argument("--envmap", type=Path, default=None, metavar="FILE",
-                    help="lat-long HDR environment map (.hdr, .exr; centre column looks north, row 0 the zenith)")
-    lg.add_argument("--envmap-scale", type=_float, default=1.0, help="radiance scale of the environment map")
-    lg.add_argument("--envmap-rotation", type=_float, default=0.0, metavar="DEG",
-                    help="compass azimuth the map's centre column looks at (default 0, north)")
-    lg.add_argument("--sh-light", type=Path, default=None, metavar="FILE",
-                    help="raw SH radiance: JSON list or .npy of 16 (grey) or 3 x 16 (RGB) coefficients")
-    mt = sh.add_argument_group("material and picture (shaded)")
-    mt.add_argument("--albedo", default=None, metavar="A|R,G,B|RASTER",
-                    help="diffuse albedo in [0, 1]: one number, R,G,B, or a raster on the DEM's grid (default 0.5)")
-    mt.add_argument("--specular", default=None, metavar="K|R,G,B", help="Phong specular colour (default 0: none)")
-    mt.add_argument("--phong-exponent", type=_float, default=32.0, help="normalized Phong exponent (default 32)")
-    mt.add_argument("--glossy", choices=("log", "triple"), default="log",
-                    help="glossy route: log (the talk's log-BRDF, DC-renormalized) or triple (triple product)")
-    mt.add_argument("--view", default=None, metavar="AZ,EL", help="view direction (default: nadir, 0,90)")
-    mt.add_argument("--exposure", type=_float, default=0.0, metavar="EV",
-                    help="exposure in stops for 8-bit outputs: sRGB(pi * 2^EV * radiance) (default 0)")
-    sh.set_defaults(render_defaults={a.dest: a.default for g in (lg, mt) for a in g._group_actions})
+    add_render_options(sh)
 
     pt = sub.add_parser("points", help="shade 3-D points on meshes above a DEM", parents=[common],
                         description="SH visibility and ao of points (with normals) above a DEM: the terrain's "
@@ -160,6 +166,9 @@ def build_parser() -> argparse.ArgumentParser:
     pt.add_argument("--pixel-size", type=_float, default=None, metavar="M", help="pixel size in metres")
 
     sub.add_parser("devices", help="list OpenCL devices", parents=[common])
+    from service import tilecli
+
+    tilecli.add_parsers(sub, common)
     return ap
 
 
@@ -476,7 +485,10 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="terrashade: %(message)s")
     logging.getLogger("pyopencl").setLevel(logging.WARNING)
     try:
-        return {"shade": cmd_shade, "points": cmd_points, "devices": cmd_devices}[args.command](args)
+        from service import tilecli
+
+        commands = {"shade": cmd_shade, "points": cmd_points, "devices": cmd_devices, **tilecli.COMMANDS}
+        return commands[args.command](args)
     except CLIError as exc:
         print(f"terrashade: error: {exc}", file=sys.stderr)
         return exc.code
@@ -489,6 +501,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("terrashade: interrupted; no output written", file=sys.stderr)
         return 130
+    except sqlite3.Error as exc:
+        if os.environ.get("TERRASHADE_DEBUG"):
+            raise
+        print(f"terrashade: error: tile store: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
     except (KernelBuildError, OSError, MemoryError) as exc:
         if os.environ.get("TERRASHADE_DEBUG"):
             raise

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +25,7 @@ from compute import blockers  # noqa: E402
 from compute import horizon as hz  # noqa: E402
 from compute import points as points_mod  # noqa: E402
 from compute.terrain import TerrainParams  # noqa: E402
+from tests.benchmarks.bench_sh import best_of as best  # noqa: E402
 from tiles import demo_dem  # noqa: E402
 from tiles.raster import read_dem  # noqa: E402
 
@@ -43,14 +43,6 @@ def scene(h: np.ndarray, grid: hz.Grid, n: int, rng: np.random.Generator) -> np.
     return np.array(out)
 
 
-def best(fn, repeat: int) -> float:
-    """Best wall time in seconds."""
-    ts = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return min(ts)
 
 
 def main() -> None:

@@ -1,0 +1,118 @@
+"""Benchmark (issue 6): tile jobs against their baselines, side by side.
+
+Run: ``python tests/benchmarks/bench_tiles.py [--radius 5000] [--repeat 2]``. On the demo DEM's
+z12 tiles (ingested into a temporary store):
+
+* **halo overhead**: a 3 x 3 block shaded tile by tile (each with its own halo) against the same
+  block shaded as one mosaic window (the whole-raster route of ``terrashade shade``);
+* **result cache**: a cached tile against shading it;
+* **blocker change**: the blocker pass on the cached HF log-SH against the full pipeline with the
+  spheres over the tile's window;
+* **codecs**: decoding and encoding one 512² tile per encoding (the real Fuji tile when
+  ``../shared/data`` is there, else the demo DEM).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT))
+
+from compute import backend as backend_mod  # noqa: E402
+from compute.terrain import TerrainParams  # noqa: E402
+from service import tilejobs  # noqa: E402
+from tests.benchmarks.bench_sh import best_of as best  # noqa: E402
+from tiles import codecs, demo_dem, grid, halo  # noqa: E402
+from tiles.ingest import ingest  # noqa: E402
+from tiles.store import TileStore  # noqa: E402
+
+BLOCK = (12, 690, 1586)
+
+
+def row(name: str, ours: float, base: float, base_name: str) -> None:
+    """One side-by-side line."""
+    print(f"{name:<34} {ours:9.3f} s   {base_name:<28} {base:9.3f} s   ratio {ours / base:6.2f}")
+
+
+def main() -> None:
+    """Print the timings."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--radius", type=float, default=5000.0, help="halo radius, metres")
+    ap.add_argument("--repeat", type=int, default=2)
+    args = ap.parse_args()
+    be = backend_mod.select("auto")
+    print(f"backend {be.name} {getattr(be, 'device', '')}; halo {args.radius:.0f} m")
+    with tempfile.TemporaryDirectory() as d:
+        store = TileStore(Path(d) / "s.sqlite")
+        t0 = time.perf_counter()
+        ingest(demo_dem(), store, "sierra", zooms=(10, 12))
+        n = len(store.dem_tiles("sierra"))
+        print(f"ingest of the demo DEM, z10-12 ({n} tiles): {time.perf_counter() - t0:.2f} s")
+        z, x0, y0 = BLOCK
+        job = tilejobs.TileJob("svf", TerrainParams(directions=16), radius_m=args.radius)
+
+        def tiles() -> None:
+            for j in range(3):
+                for i in range(3):
+                    w = tilejobs.window(store, "sierra", z, x0 + i, y0 + j, job)
+                    tilejobs.shade_window(w, job, be)
+
+        def mosaic() -> None:
+            size, r = tilejobs.halo_radius(store, "sierra", z, y0 + 1, job)
+            w = halo.assemble(store.fetcher("sierra"), z, x0, y0, size=size, radius_px=r, nx=3, ny=3)
+            tilejobs.shade_window(w, job, be)
+
+        size, r = tilejobs.halo_radius(store, "sierra", z, y0 + 1, job)
+        print(f"halo {r} px per side around 256-px tiles; far field from z{z - halo.far_zoom_step(r, size)}"
+              if halo.far_zoom_step(r, size) else f"halo {r} px per side around 256-px tiles (one ring)")
+        row("9 tiles one by one (svf)", best(tiles, args.repeat), best(mosaic, args.repeat), "one 3x3 mosaic window")
+
+        t = (z, x0 + 1, y0 + 1)
+        fresh = best(lambda: tilejobs.render_tile(store, "sierra", *t, job, be, use_cache=False), args.repeat)
+        tilejobs.render_tile(store, "sierra", *t, job, be)
+        hit = best(lambda: tilejobs.render_tile(store, "sierra", *t, job, be), args.repeat)
+        row("cached tile (svf PNG)", hit, fresh, "shading it (window + encode)")
+
+        vjob = tilejobs.TileJob("vis", TerrainParams(directions=16, vis_domain="log"), radius_m=args.radius, fmt="npy")
+        f = grid.TileFrame.for_tile(*t)
+        lon, lat = f.lonlat(np.array([100.0, 160.0]), np.array([120.0, 90.0]))
+        hmax = float(np.nanmax(store.dem_heights("sierra", *t)))
+        spheres = [{"lon": float(a), "lat": float(b), "height_m": hmax + 80.0, "radius_m": 30.0} for a, b in
+                   zip(lon, lat, strict=True)]
+        tilejobs.hf_logsh(store, "sierra", *t, vjob, be)  # fill the HF cache
+        cached = best(lambda: tilejobs.blocker_pass(store, "sierra", *t, vjob, spheres, be), args.repeat)
+
+        def full() -> None:
+            w = tilejobs.window(store, "sierra", *t, vjob)
+            tilejobs.shade_window(w, vjob, be, tilejobs.spheres_in_frame(w.frame, spheres))
+
+        row("blocker change on cached HF log-SH", cached, best(full, args.repeat), "full pipeline with spheres")
+
+    fuji = ROOT.parent / "shared" / "data" / "martini" / "fuji.png"
+    if fuji.exists():
+        h = codecs.decode(fuji.read_bytes(), "mapbox")
+        src = "fuji.png"
+    else:
+        from tiles.raster import read_dem
+
+        h = np.nan_to_num(read_dem(demo_dem()).height[:512, :512], nan=1000.0)
+        src = "demo DEM"
+    print(f"codecs, one 512² tile ({src}), best of {max(args.repeat, 3)}:")
+    for enc, fmt in [("mapbox", "png"), ("mapbox", "webp"), ("terrarium", "png"), ("gray16", None),
+                     ("float32", None), ("exr", None)]:
+        data = codecs.encode(h, enc, fmt=fmt)
+        te = best(lambda e=enc, f=fmt: codecs.encode(h, e, fmt=f), max(args.repeat, 3))
+        td = best(lambda b=data, e=enc: codecs.decode(b, e), max(args.repeat, 3))
+        print(f"  {enc:<10} {fmt or '':<5} {len(data) / 1024:7.0f} KiB   encode {te * 1e3:7.1f} ms   "
+              f"decode {td * 1e3:6.1f} ms")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,107 @@
+"""``terrashade ingest | export | tiles`` end to end, and their errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import OpenImageIO as oiio
+import pytest
+
+from tests.clirun import run
+from tests.rasters import write_tif
+from tiles import archives, codecs
+from tiles.store import TileStore
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cli")
+    from service import cli
+
+    assert cli.main(["ingest", "--demo", "--store", str(d / "s.sqlite"), "--layer", "sierra", "--zooms", "11-12"]) == 0
+    return d / "s.sqlite"
+
+
+def _png_pixels(data: bytes, tmp_path) -> np.ndarray:
+    p = tmp_path / "t.png"
+    p.write_bytes(data)
+    i = oiio.ImageInput.open(str(p))
+    a = i.read_image("uint8")
+    i.close()
+    return a
+
+
+def test_ingest_reports_and_re_ingest_is_a_no_op(capsys, store) -> None:
+    code, out, err = run(capsys, "ingest", "--demo", "--store", str(store), "--layer", "sierra", "--zooms", "11-12")
+    assert code == 0 and "0 written" in out, err
+
+
+@pytest.mark.parametrize("name,enc,fmt", [("dem.pmtiles", "mapbox", "png"), ("dem.mbtiles", "terrarium", "webp"),
+                                          ("demtree", "float32", None)])
+def test_export_dem_tiles(capsys, tmp_path, store, name, enc, fmt) -> None:
+    out = tmp_path / name
+    argv = ["export", "--store", str(store), "--layer", "sierra", "-o", str(out), "--encoding", enc, "--zooms", "12"]
+    code, stdout, err = run(capsys, *argv, *(["--format", fmt] if fmt else []))
+    assert code == 0, err
+    md = archives.read_metadata(out)
+    assert md["encoding"] == enc and int(md["minzoom"]) == 12
+    s = TileStore(store)
+    h = s.dem_heights("sierra", 12, 691, 1587)
+    got = codecs.decode(archives.read_tile(out, 12, 691, 1587), enc)
+    assert np.nanmax(np.abs(got - codecs.quantize(h, enc))) < 1e-3
+
+
+def test_tiles_shaded_then_cached(capsys, tmp_path, store) -> None:
+    out = tmp_path / "shaded.pmtiles"
+    argv = ["tiles", "--store", str(store), "--layer", "sierra", "-o", str(out), "--datetime",
+            "2026-12-13T10:00-08:00", "--radius", "3000", "--directions", "8", "-q",
+            "--bbox=-119.30,37.40,-119.20,37.47"]
+    code, stdout, err = run(capsys, *argv)
+    assert code == 0, err
+    assert "0 from the cache" in stdout
+    px = _png_pixels(archives.read_tile(out, 12, 691, 1587), tmp_path)
+    assert px.shape == (256, 256, 4) and px[..., 3].min() == 255 and 20 < px[..., :3].mean() < 230
+    code, stdout, err = run(capsys, *argv[:5], "-o", str(tmp_path / "again.mbtiles"), *argv[7:])
+    n = int(stdout.split("(")[1].split()[0])
+    assert code == 0 and f"{n} from the cache" in stdout
+
+
+def test_tiles_svf_to_a_tree(capsys, tmp_path, store) -> None:
+    out = tmp_path / "svf"
+    code, stdout, err = run(capsys, "tiles", "--store", str(store), "--layer", "sierra", "-o", str(out), "--product",
+                            "svf", "--zooms", "11", "--radius", "2000", "--directions", "8", "-q", "--no-cache")
+    assert code == 0, err
+    assert (out / "tilejson.json").exists() and list((out / "11").rglob("*.png"))
+
+
+@pytest.mark.parametrize("argv,code,msg", [
+    (["tiles", "--layer", "nope", "-o", "x.pmtiles"], 3, "no DEM layer"),
+    (["tiles", "--layer", "sierra", "-o", "x.pmtiles", "--zooms", "3-5"], 3, "none in 3-5"),
+    (["tiles", "--layer", "sierra", "-o", "x.pmtiles", "--product", "svf", "--sun-elevation", "20"], 2, "apply to"),
+    (["tiles", "--layer", "sierra", "-o", "x.pmtiles", "--product", "vis", "--format", "png"], 3, "encoded as"),
+    (["tiles", "--layer", "sierra", "-o", "x.pmtiles", "--bbox=10,10,11,11"], 3, "no stored tiles"),
+    (["export", "--layer", "sierra", "-o", "x.mbtiles", "--encoding", "gray16"], 3, "gray16"),
+])
+def test_tile_command_errors(capsys, tmp_path, store, argv, code, msg) -> None:
+    argv = [a if a != "x.pmtiles" and a != "x.mbtiles" else str(tmp_path / a) for a in argv]
+    got, out, err = run(capsys, argv[0], "--store", str(store), *argv[1:])
+    assert got == code and msg in err, err
+    assert "Traceback" not in err and not list(tmp_path.iterdir())
+
+
+def test_ingest_errors(capsys, tmp_path) -> None:
+    bad = write_tif(tmp_path / "bad.tif", np.full((32, 32), 15000.0, np.float32))
+    s = tmp_path / "s.sqlite"
+    code, out, err = run(capsys, "ingest", str(bad), "--store", str(s), "--layer", "x", "--zooms", "10-11")
+    assert code == 3 and "invalid heights" in err
+    assert TileStore(s).layers() == []
+    code, out, err = run(capsys, "ingest", str(tmp_path / "none.tif"), "--store", str(s), "--layer", "x")
+    assert code == 3 and "no such file" in err
+    code, out, err = run(capsys, "ingest", "--demo", "--store", str(s), "--layer", "../x")
+    assert code == 3 and "name" in err
+    junk = tmp_path / "junk.sqlite"
+    junk.write_bytes(b"junk" * 1000)
+    code, out, err = run(capsys, "export", "--store", str(junk), "--layer", "x", "-o", str(tmp_path / "o.pmtiles"))
+    assert code == 3 and "not a terrashade tile store" in err
+    code, out, err = run(capsys, "export", "--store", str(tmp_path / "missing.sqlite"), "--layer", "x",
+                         "-o", str(tmp_path / "o.pmtiles"))
+    assert code == 3 and "no tile store" in err and not (tmp_path / "missing.sqlite").exists()

@@ -1,0 +1,104 @@
+"""Tile jobs: store → halo → compute, the result cache and the cached HF log-SH under blockers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from compute.terrain import TerrainParams
+from service import tilejobs
+from tiles import demo_dem, grid
+from tiles.ingest import ingest
+from tiles.store import TileStore, array_from_bytes
+
+TILE = (12, 691, 1587)
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory) -> TileStore:
+    s = TileStore(tmp_path_factory.mktemp("jobs") / "s.sqlite")
+    ingest(demo_dem(), s, "sierra", zooms=(11, 12))
+    return s
+
+
+def _sphere_over(store, t, d_row=128, d_col=128, above=60.0, r=40.0) -> dict:
+    f = grid.TileFrame.for_tile(*t)
+    lon, lat = f.lonlat(np.array([float(d_row)]), np.array([float(d_col)]))
+    h = store.dem_heights("sierra", *t)[d_row, d_col]
+    return {"id": "a", "lon": float(lon[0]), "lat": float(lat[0]), "height_m": float(h + above), "radius_m": r}
+
+
+class Counting:
+    """A backend wrapper counting the horizon (terrain) passes."""
+
+    def __init__(self, inner) -> None:
+        self.inner, self.terrain_calls = inner, 0
+        self.name = inner.name
+
+    def terrain(self, *a, **k):
+        self.terrain_calls += 1
+        return self.inner.terrain(*a, **k)
+
+    def cast(self, *a, **k):
+        return self.inner.cast(*a, **k)
+
+
+def test_blocker_pass_equals_the_window_route(store, cl_backend) -> None:
+    """Cached HF log-SH + spheres on the tile = the full pipeline with spheres over the window."""
+    job = tilejobs.TileJob("vis", TerrainParams(directions=16, vis_domain="log"), radius_m=3000.0)
+    s = [_sphere_over(store, TILE)]
+    got = tilejobs.blocker_pass(store, "sierra", *TILE, job, s, cl_backend)
+    w = tilejobs.window(store, "sierra", *TILE, job)
+    want = tilejobs.shade_window(w, job, cl_backend, tilejobs.spheres_in_frame(w.frame, s))
+    assert got.shape == want.shape == (16, 256, 256)
+    assert np.nanmax(np.abs(got - want)) < 1e-3
+    clear = tilejobs.shade_window(w, job, cl_backend)
+    assert np.nanmax(np.abs(got[0] - clear[0])) > 0.05  # the sphere does shade the tile
+
+
+def test_a_moved_blocker_reruns_only_blockers_and_exponentiation(store, cl_backend) -> None:
+    be = Counting(cl_backend)
+    job = tilejobs.TileJob("vis", TerrainParams(directions=8, vis_domain="log"), radius_m=2000.0, fmt="npy")
+    s1 = [_sphere_over(store, TILE, 100, 100)]
+    store.put_blockers("air", s1, tilejobs.blocker_footprints(s1))
+    r1 = tilejobs.render_tile(store, "sierra", *TILE, job, be, scene="air")
+    assert be.terrain_calls == 1 and not r1.cached and r1.meta["blockers"] == 1
+    s2 = [_sphere_over(store, TILE, 150, 160)]
+    fp = tilejobs.blocker_footprints(s1) + tilejobs.blocker_footprints(s2)
+    store.put_blockers("air", s2, fp)
+    stale = store.stale_for_blockers("air", fp)
+    assert (TILE[1], TILE[2]) in {(r.x, r.y) for r in stale}
+    r2 = tilejobs.render_tile(store, "sierra", *TILE, job, be, scene="air")
+    assert be.terrain_calls == 1 and not r2.cached  # HF log-SH from the cache, blockers re-run
+    a1, a2 = array_from_bytes(r1.data), array_from_bytes(r2.data)
+    assert np.nanmax(np.abs(a1 - a2)) > 0.05
+    r3 = tilejobs.render_tile(store, "sierra", *TILE, job, be, scene="air")
+    assert r3.cached and r3.data == r2.data
+    # a DEM change inside the window invalidates the HF cache too
+    h = store.dem_heights("sierra", 12, 692, 1587)
+    store.put_dem("sierra", 12, 692, 1587, h + 50.0, allow_nodata=True)
+    assert (TILE[1], TILE[2]) in {(r.x, r.y) for r in store.stale_for_dem("sierra", 12, 692, 1587)}
+    tilejobs.render_tile(store, "sierra", *TILE, job, be, scene="air")
+    assert be.terrain_calls == 2
+    store.put_dem("sierra", 12, 692, 1587, h, allow_nodata=True)
+
+
+def test_result_cache_hits_and_misses(store, cl_backend) -> None:
+    be = Counting(cl_backend)
+    job = tilejobs.TileJob("svf", TerrainParams(directions=8), radius_m=1500.0)
+    a = tilejobs.render_tile(store, "sierra", 12, 690, 1587, job, be)
+    b = tilejobs.render_tile(store, "sierra", 12, 690, 1587, job, be)
+    assert not a.cached and b.cached and a.data == b.data and be.terrain_calls == 1
+    other = tilejobs.TileJob("svf", TerrainParams(directions=16), radius_m=1500.0)
+    assert not tilejobs.render_tile(store, "sierra", 12, 690, 1587, other, be).cached
+
+
+def test_bad_jobs() -> None:
+    with pytest.raises(ValueError, match="product"):
+        tilejobs.TileJob("hillshade")
+    with pytest.raises(ValueError, match="needs lighting"):
+        tilejobs.TileJob("shaded")
+    with pytest.raises(ValueError, match="encoded as"):
+        tilejobs.TileJob("vis", fmt="png")
+    with pytest.raises(ValueError, match="radius"):
+        tilejobs.TileJob("svf", radius_m=-1.0)
