@@ -21,6 +21,10 @@ run: $(STAMP)
 	$(BIN)/terrashade devices
 	$(BIN)/terrashade shade --demo -o $(OUT)/sierra_svf.tif --product svf
 	$(BIN)/terrashade shade --demo -o $(OUT)/sierra_shaded.png --product shaded --datetime 2026-12-13T10:00-08:00
+	$(BIN)/terrashade ingest --demo --store $(OUT)/tiles.sqlite --layer sierra --zooms 10-12
+	$(BIN)/terrashade tiles --store $(OUT)/tiles.sqlite --layer sierra -o $(OUT)/sierra_shaded.pmtiles -q \
+		--datetime 2026-12-13T10:00-08:00
+	$(BIN)/terrashade export --store $(OUT)/tiles.sqlite --layer sierra -o $(OUT)/sierra_dem.pmtiles
 
 test: $(STAMP)
 	$(BIN)/python -m pytest
@@ -28,6 +32,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python tests/benchmarks/bench_sh.py
 	$(BIN)/python tests/benchmarks/bench_shade.py
+	$(BIN)/python tests/benchmarks/bench_tiles.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
