@@ -102,3 +102,17 @@ def test_parse_zooms() -> None:
     for bad in ("12-8", "a", "1-2-3", "30"):
         with pytest.raises(ValueError):
             parse_zooms(bad, 0)
+
+
+def test_512_pixel_tiles_ingest_and_shade(tmp_path, cl_backend) -> None:
+    from compute.terrain import TerrainParams
+    from service import tilejobs
+
+    s = TileStore(tmp_path / "s.sqlite")
+    rep = ingest(demo_dem(), s, "big", zooms=(10, 11), tile_size=512)
+    assert s.layer("big").tile_size == 512 and rep.tiles == len(s.dem_tiles("big"))
+    z, x, y = max(s.dem_tiles("big", 11), key=lambda t: np.isfinite(s.dem_heights("big", *t)).mean())
+    res = tilejobs.render_tile(s, "big", z, x, y, tilejobs.TileJob("svf", TerrainParams(directions=8),
+                                                                    radius_m=3000.0), cl_backend)
+    assert res.media_type == "image/png" and res.data[:4] == b"\x89PNG"
+    assert res.meta["tile_size"] == 512
