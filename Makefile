@@ -1,4 +1,4 @@
-# terrashade: `make run` shades the bundled demo DEM, `make test` runs the test suite.
+# terrashade: `make run` shades the bundled demo DEM and serves it, `make test` runs the test suite.
 # Both create .venv on first use and reinstall when pyproject.toml changes.
 PYTHON ?= python3
 VENV   ?= .venv
@@ -25,6 +25,7 @@ run: $(STAMP)
 	$(BIN)/terrashade tiles --store $(OUT)/tiles.sqlite --layer sierra -o $(OUT)/sierra_shaded.pmtiles -q \
 		--datetime 2026-12-13T10:00-08:00
 	$(BIN)/terrashade export --store $(OUT)/tiles.sqlite --layer sierra -o $(OUT)/sierra_dem.pmtiles
+	$(BIN)/terrashade serve --store $(OUT)/tiles.sqlite
 
 test: $(STAMP)
 	$(BIN)/python -m pytest
@@ -33,6 +34,7 @@ bench: $(STAMP)
 	$(BIN)/python tests/benchmarks/bench_sh.py
 	$(BIN)/python tests/benchmarks/bench_shade.py
 	$(BIN)/python tests/benchmarks/bench_tiles.py
+	$(BIN)/python tests/benchmarks/bench_service.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

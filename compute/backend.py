@@ -57,13 +57,24 @@ class Backend(Protocol):
 
     def render(self, height: np.ndarray, grid: Grid, product: str, params: TerrainParams, lighting: Lighting,
                material: Material, spheres: np.ndarray | None = None,
-               progress: Callable[[int], None] | None = None) -> np.ndarray:
-        """Shaded radiance ``(3, rows, cols)`` or diffuse transfer ``(16, rows, cols)`` (see :mod:`compute.render`)."""
+               progress: Callable[[int], None] | None = None, **given: Any) -> np.ndarray:
+        """Shaded radiance ``(3, rows, cols)`` or diffuse transfer ``(16, rows, cols)`` (see :mod:`compute.render`;
+        ``given``: ``logvis``, ``sun_slopes``, ``nrm`` computed elsewhere)."""
+        ...
+
+    def sun_horizon(self, height: np.ndarray, grid: Grid, azimuth_deg: float, curvature: bool = False,
+                    refraction: float = 0.13) -> np.ndarray:
+        """Exact horizon slopes ``(rows, cols)`` in one compass azimuth (degrees)."""
         ...
 
     def cast(self, height: np.ndarray, grid: Grid, hf_log: np.ndarray, spheres: np.ndarray, output: str = "vis",
              nrm: np.ndarray | None = None) -> np.ndarray:
         """Sphere blockers added to a given terrain log-SH (see :func:`compute.blockers.cast_reference`)."""
+        ...
+
+    def points(self, height: np.ndarray, grid: Grid, points: np.ndarray, normals: np.ndarray,
+               spheres: np.ndarray | None = None, **kw: Any) -> tuple[np.ndarray, np.ndarray]:
+        """``(vis (N, 16), ao (N,))`` of shading points above a height field (see :mod:`compute.points`)."""
         ...
 
 
@@ -92,11 +103,19 @@ class NumpyBackend:
 
     def render(self, height: np.ndarray, grid: Grid, product: str, params: TerrainParams, lighting: Lighting,
                material: Material, spheres: np.ndarray | None = None,
-               progress: Callable[[int], None] | None = None) -> np.ndarray:
+               progress: Callable[[int], None] | None = None, **given: Any) -> np.ndarray:
         """See :func:`compute.render.render_reference`."""
         from . import render
 
-        return render.render_reference(height, grid, product, params, lighting, material, spheres, progress)
+        return render.render_reference(height, grid, product, params, lighting, material, spheres, progress, **given)
+
+    def sun_horizon(self, height: np.ndarray, grid: Grid, azimuth_deg: float, curvature: bool = False,
+                    refraction: float = 0.13) -> np.ndarray:
+        """See :func:`compute.horizon.exact_reference`."""
+        from . import horizon as hz
+
+        return hz.exact_reference(height, grid, azimuths=np.array([azimuth_deg]), curvature=curvature,
+                                  refraction=refraction)[0]
 
     def cast(self, height: np.ndarray, grid: Grid, hf_log: np.ndarray, spheres: np.ndarray, output: str = "vis",
              nrm: np.ndarray | None = None) -> np.ndarray:
@@ -104,6 +123,13 @@ class NumpyBackend:
         from . import blockers
 
         return blockers.cast_reference(height, grid, hf_log, spheres, output, nrm)
+
+    def points(self, height: np.ndarray, grid: Grid, points: np.ndarray, normals: np.ndarray,
+               spheres: np.ndarray | None = None, **kw: Any) -> tuple[np.ndarray, np.ndarray]:
+        """See :func:`compute.points.shade_reference`."""
+        from . import points as pts
+
+        return pts.shade_reference(height, grid, points, normals, spheres, **kw)
 
 
 def _as_f32_rows(a: object, name: str) -> tuple[np.ndarray, tuple[int, ...]]:
@@ -207,13 +233,22 @@ class OpenCLBackend:
 
     def render(self, height: np.ndarray, grid: Grid, product: str, params: TerrainParams, lighting: Lighting,
                material: Material, spheres: np.ndarray | None = None,
-               progress: Callable[[int], None] | None = None) -> np.ndarray:
+               progress: Callable[[int], None] | None = None, **given: Any) -> np.ndarray:
         """See :func:`compute.render.render_opencl`."""
         from . import render
 
         with self._lock:
             return render.render_opencl(self.runtime, height, grid, product, params, lighting, material, spheres,
-                                        progress)
+                                        progress, **given)
+
+    def sun_horizon(self, height: np.ndarray, grid: Grid, azimuth_deg: float, curvature: bool = False,
+                    refraction: float = 0.13) -> np.ndarray:
+        """See :func:`compute.horizon.exact_opencl` (one azimuth)."""
+        from . import horizon as hz
+
+        with self._lock:
+            return hz.exact_opencl(self.runtime, height, grid, azimuths=np.array([azimuth_deg]), curvature=curvature,
+                                   refraction=refraction)[0]
 
     def cast(self, height: np.ndarray, grid: Grid, hf_log: np.ndarray, spheres: np.ndarray, output: str = "vis",
              nrm: np.ndarray | None = None) -> np.ndarray:
@@ -222,6 +257,14 @@ class OpenCLBackend:
 
         with self._lock:
             return blockers.cast_opencl(self.runtime, height, grid, hf_log, spheres, output, nrm=nrm)
+
+    def points(self, height: np.ndarray, grid: Grid, points: np.ndarray, normals: np.ndarray,
+               spheres: np.ndarray | None = None, **kw: Any) -> tuple[np.ndarray, np.ndarray]:
+        """See :func:`compute.points.shade_opencl`."""
+        from . import points as pts
+
+        with self._lock:
+            return pts.shade_opencl(self.runtime, height, grid, points, normals, spheres, **kw)
 
 
 def _env_flag(name: str, default: bool) -> bool:

@@ -39,6 +39,14 @@ def _check(product: str, lighting: Lighting, material: Material) -> None:
         raise ValueError("render needs a compute.lighting.Lighting and a compute.shading.Material")
 
 
+def _check_given(logvis: np.ndarray, sun_slopes: np.ndarray | None, shape: tuple[int, int], light: Lighting,
+                 product: str) -> None:
+    if np.shape(logvis) != (16, *shape):
+        raise ValueError(f"logvis must be (16, {shape[0]}, {shape[1]}), got {np.shape(logvis)}")
+    if product == "shaded" and light.directional_sun and (sun_slopes is None or np.shape(sun_slopes) != shape):
+        raise ValueError("a directional sun needs sun_slopes (the exact horizon in its azimuth) of the raster's shape")
+
+
 def render_reference(
     height: np.ndarray,
     grid: Grid,
@@ -48,13 +56,32 @@ def render_reference(
     material: Material,
     spheres: np.ndarray | None = None,
     progress: Callable[[int], None] | None = None,
+    *,
+    logvis: np.ndarray | None = None,
+    sun_slopes: np.ndarray | None = None,
+    nrm: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Float64 numpy route: ``(3, rows, cols)`` linear radiance (``shaded``) or ``(16, rows, cols)`` (``transfer``)."""
+    """Float64 numpy route: ``(3, rows, cols)`` linear radiance (``shaded``) or ``(16, rows, cols)`` (``transfer``).
+
+    Given ``logvis`` (the log-SH visibility of every pixel, blockers included), the horizons are
+    not computed: V = sh_exp(logvis); ``sun_slopes`` (the exact horizon slope in the sun's
+    azimuth) and ``nrm`` then come from the caller too (a tile cut from a larger window).
+    """
     _check(product, lighting, material)
     h = hz.check_height(height, grid).astype(np.float64)
-    t = _slopes_reference(h, grid, params, progress)
-    nrm = visibility.normals(h, grid)
+    nrm = visibility.normals(h, grid) if nrm is None else np.asarray(nrm, dtype=np.float64)
     light = lighting.resolved()
+    if logvis is not None:
+        _check_given(logvis, sun_slopes, h.shape, light, product)
+        vis = exp_bands(np.asarray(logvis, dtype=np.float64))
+        if product == "transfer":
+            return shading.transfer_reference(vis, nrm)
+        sun_vis = None
+        if light.directional_sun:
+            sun_vis = shading.sun_visibility_reference(np.asarray(sun_slopes, np.float64), light.sun,  # type: ignore[arg-type]
+                                                       shading.pixel_positions(h, grid), spheres)
+        return shading.shade_reference(vis, nrm, light, material, logvis=logvis, sun_vis=sun_vis)
+    t = _slopes_reference(h, grid, params, progress)
     logvis = None
     if spheres is not None:
         from . import blockers
@@ -88,6 +115,10 @@ def render_opencl(
     material: Material,
     spheres: np.ndarray | None = None,
     progress: Callable[[int], None] | None = None,
+    *,
+    logvis: np.ndarray | None = None,
+    sun_slopes: np.ndarray | None = None,
+    nrm: np.ndarray | None = None,
 ) -> np.ndarray:
     """Float32 OpenCL route of :func:`render_reference`; slopes, V and V_log stay on the device."""
     import pyopencl as cl
@@ -95,10 +126,25 @@ def render_opencl(
     _check(product, lighting, material)
     h = hz.check_height(height, grid)
     rows, cols = h.shape
+    nrm = visibility.normals(h, grid) if nrm is None else np.asarray(nrm)
+    light = lighting.resolved()
+    ro = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
+    if logvis is not None:
+        _check_given(logvis, sun_slopes, h.shape, light, product)
+        lv = np.ascontiguousarray(logvis, dtype=np.float32)
+        if product == "transfer":
+            vis = exp_bands(lv.astype(np.float64)).astype(np.float32)
+            d_vis = cl.Buffer(runtime.context, ro, hostbuf=np.ascontiguousarray(vis))  # type: ignore[attr-defined]
+            return shading.transfer_opencl(runtime, d_vis, (rows, cols), nrm)
+        d_logvis = cl.Buffer(runtime.context, ro, hostbuf=lv)  # type: ignore[attr-defined]
+        d_sun = None
+        if light.directional_sun:
+            d_sun = cl.Buffer(runtime.context, ro,  # type: ignore[attr-defined]
+                              hostbuf=np.ascontiguousarray(sun_slopes, dtype=np.float32))
+        return shading.shade_opencl(runtime, None, (rows, cols), nrm, light, material, d_logvis=d_logvis,
+                                    d_sun_slopes=d_sun, height=h, grid=grid, spheres=spheres)
     d = params.directions
     d_t = _slopes_opencl(runtime, h, grid, params, progress)
-    nrm = visibility.normals(h, grid)
-    light = lighting.resolved()
     shape = (d, rows, cols)
     d_vis = d_logvis = None
     if spheres is not None:

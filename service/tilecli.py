@@ -83,6 +83,14 @@ def add_parsers(sub: argparse._SubParsersAction, common: argparse.ArgumentParser
     ti.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     add_render_options(ti)
 
+    sv = sub.add_parser("serve", parents=[common], help="run the HTTP tile service (FastAPI on uvicorn)",
+                        description="Serve shaded and SH transfer tiles, DEM tiles and the blockers REST API; "
+                                    "settings come from TERRASHADE_* environment variables (see README).")
+    sv.add_argument("--host", default=None, help="address to listen on (default 127.0.0.1)")
+    sv.add_argument("--port", type=int, default=None, help="port (default 8000)")
+    sv.add_argument("--store", type=Path, default=None, help="tile store (default terrashade.sqlite)")
+    sv.add_argument("--no-demo", action="store_true", help="do not ingest the demo DEM into an empty store")
+
 
 def _store(path: Path, create: bool):  # noqa: ANN202 - TileStore
     from tiles.store import TileStore
@@ -247,4 +255,31 @@ def cmd_tiles(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"ingest": cmd_ingest, "export": cmd_export, "tiles": cmd_tiles}
+def cmd_serve(args: argparse.Namespace) -> int:
+    """``terrashade serve``."""
+    import uvicorn
+    from pydantic import ValidationError
+
+    from service.app import create_app
+    from service.settings import Settings
+
+    over = {k: v for k, v in (("host", args.host), ("port", args.port), ("store", args.store)) if v is not None}
+    if args.no_demo:
+        over["demo"] = False
+    try:
+        settings = Settings(**over)
+    except ValidationError as exc:
+        raise ValueError(f"settings: {exc.errors()[0]['loc'][0]}: {exc.errors()[0]['msg']}") from None
+    app = create_app(settings)
+    svc = app.state.service
+    host = settings.host if ":" not in settings.host else f"[{settings.host}]"
+    print(f"terrashade: viewer at http://{host}:{settings.port}/ (API docs at /docs); store {settings.store}",
+          flush=True)
+    if svc.generated_token:
+        print(f"terrashade: write token for this run: {svc.write_token} (set TERRASHADE_WRITE_TOKEN to choose one)",
+              flush=True)
+    uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning" if not args.verbose else "info")
+    return 0
+
+
+COMMANDS = {"ingest": cmd_ingest, "export": cmd_export, "tiles": cmd_tiles, "serve": cmd_serve}

@@ -196,16 +196,51 @@ def blocker_pass(store: TileStore, layer: str, z: int, x: int, y: int, job: Tile
     unchanged. Normals come from the tile with a one-pixel halo, so tile borders match."""
     from compute.visibility import normals
 
-    if job.product not in ("vis", "logvis", "ao"):
-        raise ValueError(f"the blocker pass makes vis, logvis or ao, not {job.product}")
+    if job.product not in BLOCKER_PASS_PRODUCTS:
+        raise ValueError(f"the blocker pass makes {', '.join(BLOCKER_PASS_PRODUCTS)}, not {job.product}")
     hf = hf_logsh(store, layer, z, x, y, job, backend)
     size = store.layer(layer).tile_size
     ring = halo.assemble(store.fetcher(layer), z, x, y, size=size, radius_px=1)
     nrm = normals(ring.heights, frame_grid(ring.frame))[:, 1:-1, 1:-1]
     f = grid.TileFrame.for_tile(z, x, y, size)
+    g = frame_grid(f)
     heights = ring.crop(ring.heights)
-    out = backend.cast(heights, frame_grid(f), hf, spheres_in_frame(f, spheres), job.product, nrm)  # type: ignore[attr-defined]
+    local = spheres_in_frame(f, spheres)
+    if job.product not in RENDER_PRODUCTS:
+        return np.asarray(backend.cast(heights, g, hf, local, job.product, nrm), dtype=np.float32)  # type: ignore[attr-defined]
+    logvis = np.asarray(backend.cast(heights, g, hf, local, "logvis", nrm), dtype=np.float32)  # type: ignore[attr-defined]
+    light = job.lighting.resolved()  # type: ignore[attr-defined]
+    sun = None
+    if job.product == "shaded" and light.directional_sun:
+        sun = sun_slopes(store, layer, z, x, y, job, backend, light.sun.azimuth_deg)
+    out = backend.render(heights, g, job.product, job.params, job.lighting, job.material, local,  # type: ignore[attr-defined]
+                         logvis=logvis, sun_slopes=sun, nrm=nrm)
     return np.asarray(out, dtype=np.float32)
+
+
+BLOCKER_PASS_PRODUCTS = ("vis", "logvis", "ao", "shaded", "transfer")
+_SUN_CACHE: dict[tuple, np.ndarray] = {}
+_SUN_CACHE_SIZE = 256
+
+
+def sun_slopes(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJob, backend: object,
+               azimuth_deg: float) -> np.ndarray:
+    """The tile's exact horizon slopes in the sun's azimuth over its halo, ``(size, size)``; kept in
+    memory per DEM version of the window, so a moving blocker does not re-sweep the terrain."""
+    size, r = halo_radius(store, layer, z, y, job)
+    version = store.dem_version(layer, window_box(z, x, y, size, r), max_zoom=z)
+    p = job.params
+    key = (str(store.path), layer, z, x, y, version, job.terrain_hash, round(float(azimuth_deg), 6))
+    hit = _SUN_CACHE.get(key)
+    if hit is not None:
+        return hit
+    h = window(store, layer, z, x, y, job)
+    t = backend.sun_horizon(h.heights, frame_grid(h.frame), azimuth_deg, p.curvature, p.refraction)  # type: ignore[attr-defined]
+    out = np.ascontiguousarray(h.crop(np.asarray(t, dtype=np.float32)))
+    if len(_SUN_CACHE) >= _SUN_CACHE_SIZE:
+        _SUN_CACHE.pop(next(iter(_SUN_CACHE)))
+    _SUN_CACHE[key] = out
+    return out
 
 
 @dataclass(frozen=True)
@@ -219,23 +254,34 @@ class TileResult:
     meta: dict
 
 
+def tile_key(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJob,
+             scene: str | None = None) -> tuple[str, dict, tuple]:
+    """``(cache key, input versions, window box)`` of a tile: store look-ups only, nothing shaded
+    (an HTTP ETag can be answered from it)."""
+    inputs, box = inputs_of(store, layer, z, x, y, job, scene)
+    return result_key(layer, z, x, y, job.product, job.phash, inputs, code_version()), inputs, box
+
+
 def render_tile(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJob, backend: object,
                 *, scene: str | None = None, use_cache: bool = True) -> TileResult:
     """Shade (or fetch from the cache) one tile of a layer, with the blockers of ``scene`` if given.
 
-    With blockers, ``vis``/``logvis``/``ao`` reuse the tile's cached HF log-SH (:func:`blocker_pass`);
-    ``shaded``/``transfer`` shade the window with the spheres placed in it.
+    With blockers, every product reuses the tile's cached HF log-SH (:func:`blocker_pass`): only
+    the blockers, the exponentiation and the shading run again when they move.
     """
     z, x, y = grid.check_tile(z, x, y)
-    inputs, box = inputs_of(store, layer, z, x, y, job, scene)
-    key = result_key(layer, z, x, y, job.product, job.phash, inputs, code_version())
+    key, inputs, box = tile_key(store, layer, z, x, y, job, scene)
     if use_cache:
         hit = store.get_result(key)
         if hit is not None:
             return TileResult(hit[0], hit[1], True, key, {"inputs": inputs})
-    spheres = store.get_blockers(scene)[1] if scene is not None else []
+    spheres: list[dict] = []
+    if scene is not None:
+        from service.blockerset import flatten
+
+        spheres = flatten(store.get_blockers(scene)[1])
     meta: dict = {"inputs": inputs, "blockers": len(spheres)}
-    if spheres and job.product in ("vis", "logvis", "ao"):
+    if spheres and job.product in BLOCKER_PASS_PRODUCTS:
         bands = blocker_pass(store, layer, z, x, y, job, spheres, backend)
     else:
         h = window(store, layer, z, x, y, job)

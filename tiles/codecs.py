@@ -139,6 +139,9 @@ def _read_image(data: bytes, container: str) -> tuple[np.ndarray, object]:
             spec = inp.spec()
             if spec.depth > 1:
                 raise WrongPixelFormat("volume images are not DEM tiles")
+            _check_shape((spec.height, spec.width), None)  # before decoding: no image bombs
+            if spec.nchannels > 4:
+                raise WrongPixelFormat(f"{spec.nchannels} channels; DEM tiles have at most 4")
             px = inp.read_image(0, 0, 0, spec.nchannels, spec.format)
             err = inp.geterror()
         finally:

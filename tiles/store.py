@@ -274,6 +274,14 @@ class TileStore:
         """The newest version handed out."""
         return int(self._conn().execute("SELECT value FROM meta WHERE key = 'clock'").fetchone()[0])
 
+    def ping(self) -> bool:
+        """Whether the store answers a query."""
+        try:
+            self._conn().execute("SELECT value FROM meta WHERE key = 'schema'").fetchone()
+            return True
+        except sqlite3.Error:
+            return False
+
     def integrity_check(self) -> str:
         """SQLite's ``PRAGMA integrity_check`` (``"ok"`` when sound)."""
         return str(self._conn().execute("PRAGMA integrity_check").fetchone()[0])
@@ -412,6 +420,12 @@ class TileStore:
             return None
         return DemTile(z, x, y, int(row[0]), row[1], bytes(row[2]))
 
+    def has_dem(self, layer: str, z: int, x: int, y: int) -> bool:
+        """Whether the newest version of a tile is live (no blob read)."""
+        row = self._conn().execute("SELECT deleted FROM dem_tiles WHERE layer = ? AND z = ? AND x = ? AND y = ? "
+                                   "ORDER BY version DESC LIMIT 1", (layer, z, x, y)).fetchone()
+        return row is not None and not row[0]
+
     def dem_heights(self, layer: str, z: int, x: int, y: int) -> np.ndarray | None:
         """Decoded heights of the newest version of a tile, or None."""
         t = self.get_dem(layer, z, x, y)
@@ -477,6 +491,22 @@ class TileStore:
             con.execute("INSERT INTO blocker_sets VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
                         (scene, v, text, *(box or (None,) * 4), time.time()))
         return v
+
+    def edit_blockers(self, scene: str,
+                      edit: Callable[[list[dict]], tuple[list[dict], list[Box]]]) -> tuple[int, list[dict]]:
+        """Read-modify-write of a scene's blocker set in one transaction (safe across processes):
+        ``edit(current) -> (new set, footprints touched)``; returns ``(new version, new set)``.
+        An exception in ``edit`` writes nothing."""
+        check_name(scene, "scene")
+        with self._tx() as con:
+            row = con.execute("SELECT spheres FROM blocker_sets WHERE scene = ? ORDER BY version DESC LIMIT 1",
+                              (scene,)).fetchone()
+            new, fps = edit(json.loads(row[0]) if row else [])
+            box = _union(fps)
+            v = self._tick(con)
+            con.execute("INSERT INTO blocker_sets VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                        (scene, v, json.dumps(new, sort_keys=True), *(box or (None,) * 4), time.time()))
+        return v, new
 
     def get_blockers(self, scene: str, version: int | None = None) -> tuple[int, list[dict]]:
         """``(version, spheres)`` of a scene's newest (or given) blocker set; ``(0, [])`` when none."""

@@ -353,3 +353,31 @@ def test_transfer_of_a_flat_plane_is_exact() -> None:
 def test_bad_material(kw: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         shading.Material(**kw)
+
+
+@pytest.mark.parametrize("product", ["shaded", "transfer"])
+def test_render_from_a_given_logvis_equals_the_whole_route(rng, backend, product) -> None:
+    """``render(..., logvis=, sun_slopes=, nrm=)`` (the tile service's blocker pass on a cached HF
+    log-SH) gives what the whole route gives with the spheres; kernel vs reference as elsewhere."""
+    from compute import blockers, visibility
+    from compute import horizon as hz
+
+    h = fractal(rng, 48)
+    g = Grid.regular(48, 30.0)
+    params = terrain.TerrainParams(directions=16)
+    sun = SunPosition(140.0, 20.0)
+    light = lighting.Lighting(lighting.cie_sky(12, sun, 0.25), sun, 1.0)
+    mat = shading.Material(0.5, 0.1, 16.0)
+    spheres = np.array([[60.0, -30.0, float(h.max()) + 40.0, 25.0]])
+    t = hz.exact_reference(h, g, 16)
+    lv = blockers.cast_reference(h, g, visibility.sh_visibility_reference(t, domain="log", eps=params.eps), spheres,
+                                 "logvis")
+    st = hz.exact_reference(h, g, azimuths=np.array([sun.azimuth_deg]))[0]
+    want = render.render_reference(h, g, product, params, light, mat, spheres)
+    got = backend.render(h, g, product, params, light, mat, spheres, logvis=lv, sun_slopes=st,
+                         nrm=visibility.normals(h, g))
+    scale = float(np.nanmax(np.abs(want)))
+    tol = 1e-5 if backend.name == "numpy" else F32_SHADE_SUN_SPHERES  # heights pass float32 on the way in
+    assert np.nanmax(np.abs(got - want)) / scale < tol
+    with pytest.raises(ValueError, match="logvis must be"):
+        backend.render(h, g, product, params, light, mat, logvis=lv[:, :10])

@@ -102,3 +102,26 @@ def test_bad_jobs() -> None:
         tilejobs.TileJob("vis", fmt="png")
     with pytest.raises(ValueError, match="radius"):
         tilejobs.TileJob("svf", radius_m=-1.0)
+
+
+@pytest.mark.parametrize("product", ["shaded", "transfer"])
+def test_render_blocker_pass_equals_the_window_route(store, cl_backend, product) -> None:
+    """Shaded and transfer tiles with blockers from the cached HF log-SH and the cached sun sweep
+    equal the whole pipeline over the window with the spheres in it."""
+    from compute.lighting import Lighting, cie_sky
+    from compute.shading import Material
+    from compute.sun import SunPosition
+    from tests.tolerances import F32_SHADE_SUN_SPHERES
+
+    sun = SunPosition(150.0, 25.0)
+    job = tilejobs.TileJob(product, TerrainParams(directions=16), Lighting(cie_sky(12, sun, 0.25), sun, 1.0),
+                           Material(0.5), radius_m=3000.0, fmt="npy")
+    s = [_sphere_over(store, TILE, 120, 140, above=40.0, r=30.0)]
+    got = tilejobs.blocker_pass(store, "sierra", *TILE, job, s, cl_backend)
+    w = tilejobs.window(store, "sierra", *TILE, job)
+    want = tilejobs.shade_window(w, job, cl_backend, tilejobs.spheres_in_frame(w.frame, s))
+    clear = tilejobs.shade_window(w, job, cl_backend)
+    scale = float(np.nanmax(np.abs(want)))
+    assert got.shape == want.shape
+    assert np.nanmax(np.abs(got - want)) / scale < F32_SHADE_SUN_SPHERES
+    assert np.nanmax(np.abs(want - clear)) / scale > 0.02  # the blocker shows

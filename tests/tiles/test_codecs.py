@@ -186,3 +186,18 @@ def test_half_float_exr_is_read(tmp_path) -> None:
     data = _png(tmp_path, h.astype(np.float16)[..., None], "half", "t.exr")
     got = codecs.decode(data, "exr")
     assert np.max(np.abs(got - h)) <= 1.0  # half precision: 1 m steps at 2 km
+
+
+def test_an_image_bomb_is_refused_before_decoding() -> None:
+    """A 100-byte PNG that declares 30 000 x 30 000 pixels: refused from its header."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    ihdr = struct.pack(">IIBBBBB", 30_000, 30_000, 8, 2, 0, 0, 0)  # 2.7 GB if decoded
+    bomb = (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"\0" * 1000))
+            + chunk(b"IEND", b""))
+    with pytest.raises((WrongTileShape, CorruptTile), match="30000 x 30000|malicious"):
+        codecs.decode(bomb, "mapbox")  # OpenImageIO's own header check, or ours before any pixel is read

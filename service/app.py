@@ -1,0 +1,1048 @@
+"""The HTTP service (FastAPI): DEM tiles in, blockers REST API, shaded and SH transfer tiles out.
+
+URL shapes follow TiTiler (``/layers/{layer}/tiles/{tileMatrixSetId}/{z}/{x}/{y}.{format}``,
+``tilejson.json``, ``/tileMatrixSets``); see README.md for the whole surface. The app composes
+:mod:`tiles` (store, codecs, halos) and :mod:`compute` through :mod:`service.tilejobs`; compute
+runs off the event loop in a bounded pool with single flight per tile, and answers 503 with
+``Retry-After`` when the queue is full.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hmac
+import logging
+import secrets
+import tempfile
+import threading
+import time
+import uuid
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import asynccontextmanager
+from functools import lru_cache
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from fastapi import Depends, FastAPI, HTTPException, Query, Request
+from fastapi import Path as PathParam
+from fastapi.exceptions import RequestValidationError
+from fastapi.middleware.cors import CORSMiddleware
+from fastapi.responses import HTMLResponse, JSONResponse, Response
+from fastapi.staticfiles import StaticFiles
+from pydantic import BaseModel, Discriminator, Field, Tag, ValidationError
+
+from service import blockerset, tilejobs
+from service.settings import Settings
+from tiles import codecs, grid
+from tiles.errors import BadTileData, CorruptTile, StoreError, TileError, TileNotFound, TileOutOfGrid
+from tiles.store import TileStore, check_name
+
+log = logging.getLogger("terrashade")
+
+TMS_ID = "WebMercatorQuad"
+TILE_EXTENSIONS = ("png", "webp", "jpg", "exr", "npy", "tif")
+PRODUCT_FORMATS = {**tilejobs.TILE_FORMATS}
+
+
+LayerName = Annotated[str, PathParam(description="DEM layer name: 1-64 letters, digits, '_', '.' or '-'")]
+DemEncoding = Literal["mapbox", "terrarium", "float", "float32", "gray16", "exr"]
+
+
+class QueueFull(Exception):
+    """Too many tile jobs waiting."""
+
+
+# --- compute pool ----------------------------------------------------------------------------
+
+class ComputePool:
+    """Tile jobs off the event loop: a thread pool, a bound on waiting jobs, single flight per key."""
+
+    def __init__(self, threads: int, limit: int) -> None:
+        self.executor = ThreadPoolExecutor(threads, thread_name_prefix="terrashade-compute")
+        self.limit = limit
+        self.pending = 0
+        self._flights: dict[str, asyncio.Future] = {}
+
+    async def run(self, key: str, fn: Any) -> Any:
+        """``fn()`` in the pool; concurrent calls with one key share one run."""
+        flight = self._flights.get(key)
+        if flight is not None:
+            return await asyncio.shield(flight)
+        if self.pending >= self.limit:
+            raise QueueFull
+        loop = asyncio.get_running_loop()
+        self.pending += 1
+        fut = loop.run_in_executor(self.executor, fn)
+        self._flights[key] = fut
+        try:
+            return await asyncio.shield(fut)
+        finally:
+            self.pending -= 1
+            self._flights.pop(key, None)
+
+    def close(self) -> None:
+        """Stop the threads (running jobs finish)."""
+        self.executor.shutdown(wait=True, cancel_futures=True)
+
+
+class Metrics:
+    """Prometheus metrics of one app (own registry, so tests can build many apps)."""
+
+    def __init__(self) -> None:
+        from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
+
+        self.registry = CollectorRegistry()
+        self.latency = Histogram("terrashade_request_seconds", "HTTP request latency", ["method", "route", "status"],
+                                 registry=self.registry,
+                                 buckets=(0.002, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 5, 10))
+        self.compute = Histogram("terrashade_compute_seconds", "tile compute time", ["product"],
+                                 registry=self.registry, buckets=(0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 5, 10))
+        self.cache = Counter("terrashade_tile_cache_total", "tile requests by cache outcome", ["outcome"],
+                             registry=self.registry)
+        self.queue = Gauge("terrashade_queue_depth", "tile jobs waiting or running", registry=self.registry)
+
+
+class HotTiles:
+    """The most recently served tiles in memory, valid while the store's clock stands still: a warm
+    request then costs one clock read instead of the version queries, the key hash and a blob read."""
+
+    def __init__(self, size: int = 2048) -> None:
+        from collections import OrderedDict
+
+        self.size = size
+        self._d: OrderedDict = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, key: tuple, clock: int) -> tuple[str, str, bytes] | None:
+        """``(etag, media type, data)`` when cached at this clock."""
+        with self._lock:
+            hit = self._d.get(key)
+            if hit is None or hit[0] != clock:
+                return None
+            self._d.move_to_end(key)
+            return hit[1:]
+
+    def put(self, key: tuple, clock: int, etag: str, media: str, data: bytes) -> None:
+        """Remember a served tile."""
+        with self._lock:
+            self._d[key] = (clock, etag, media, data)
+            self._d.move_to_end(key)
+            while len(self._d) > self.size:
+                self._d.popitem(last=False)
+
+
+class _TooLarge(Exception):
+    """A request body past the upload limit."""
+
+
+async def _send_json(send: Any, status: int, detail: str) -> None:
+    import json
+
+    body = json.dumps({"detail": detail}).encode()
+    await send({"type": "http.response.start", "status": status,
+                "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]})
+    await send({"type": "http.response.body", "body": body})
+
+
+class HotPathMiddleware:
+    """Pure ASGI: request metrics for every route, the upload limit for every body (413 before the
+    body is read when its length is declared, as soon as it passes the limit when streamed), and
+    warm tiles answered from :class:`HotTiles` before routing (one clock read, nothing else)."""
+
+    def __init__(self, app: Any, service: Service) -> None:
+        self.app = app
+        self.svc = service
+
+    async def __call__(self, scope: dict, receive: Any, send: Any) -> None:
+        """The ASGI entry point."""
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        t0 = time.perf_counter()
+        status = {"code": 500}
+        svc = self.svc
+        path = scope["path"]
+        if (scope["method"] in ("GET", "HEAD") and "/tiles/" in path and svc.store is not None
+                and svc.settings.read_token is None):
+            hot = svc.hot.get((path, scope["query_string"].decode("latin-1")), svc.store.clock)
+            if hot is not None:
+                etag, media, data = hot
+                inm = next((v.decode("latin-1") for k, v in scope["headers"] if k == b"if-none-match"), None)
+                same = inm is not None and any(t.strip() in (etag, f"W/{etag}", "*") for t in inm.split(","))
+                headers = [(b"etag", etag.encode()), (b"cache-control", svc.settings.cache_control.encode()),
+                           (b"vary", b"Accept-Encoding")]
+                if same:
+                    svc.metrics.cache.labels("not_modified").inc()
+                    await send({"type": "http.response.start", "status": 304, "headers": headers})
+                    await send({"type": "http.response.body", "body": b""})
+                    code = 304
+                else:
+                    svc.metrics.cache.labels("hit").inc()
+                    headers += [(b"content-type", media.encode()), (b"content-length", str(len(data)).encode())]
+                    await send({"type": "http.response.start", "status": 200, "headers": headers})
+                    await send({"type": "http.response.body", "body": b"" if scope["method"] == "HEAD" else data})
+                    code = 200
+                svc.metrics.latency.labels(scope["method"], "tile (memory)", str(code)).observe(
+                    time.perf_counter() - t0)
+                return
+
+        limit = svc.settings.max_upload_bytes
+        if scope["method"] in ("POST", "PUT", "PATCH"):
+            cl = next((v for k, v in scope["headers"] if k == b"content-length"), None)
+            if cl is not None and cl.isdigit() and int(cl) > limit:
+                await _send_json(send, 413, f"the body of {int(cl)} bytes exceeds the {limit} byte limit")
+                svc.metrics.latency.labels(scope["method"], "too large", "413").observe(time.perf_counter() - t0)
+                return
+        seen = {"bytes": 0}
+
+        async def receive_limited() -> dict:
+            message = await receive()
+            if message["type"] == "http.request":
+                seen["bytes"] += len(message.get("body", b""))
+                if seen["bytes"] > limit:
+                    raise _TooLarge
+            return message
+
+        async def send_wrapper(message: dict) -> None:
+            if message["type"] == "http.response.start":
+                status["code"] = message["status"]
+            await send(message)
+
+        try:
+            await self.app(scope, receive_limited, send_wrapper)
+        except _TooLarge:
+            if status["code"] == 500:  # nothing sent yet
+                status["code"] = 413
+                await _send_json(send, 413, f"the body exceeds the {limit} byte limit")
+        finally:
+            route = scope.get("route")
+            svc.metrics.latency.labels(scope["method"], getattr(route, "path", "unmatched"),
+                                       str(status["code"])).observe(time.perf_counter() - t0)
+
+
+class Service:
+    """Everything the endpoints share."""
+
+    def __init__(self, settings: Settings) -> None:
+        self.settings = settings
+        self.store: TileStore | None = None
+        self.backend: Any = None
+        self.pool: ComputePool | None = None
+        self.metrics = Metrics()
+        self.jobs: dict[str, dict] = {}
+        self.write_token = settings.write_token or secrets.token_urlsafe(24)
+        self.generated_token = settings.write_token is None
+        self.ready = False
+        self._places: dict[str, tuple[float, float, np.ndarray]] = {}
+        self._place_lock = threading.Lock()
+        self.hot = HotTiles()
+
+    def place(self, layer: str) -> tuple[float, float, np.ndarray]:
+        """Where a layer's sun is computed: the centre of its bounds (one sun for all its tiles, so
+        neighbouring tiles never differ in lighting), with heights near it for the altitude."""
+        with self._place_lock:
+            if layer not in self._places:
+                s = self.store.layer_summary(layer)  # type: ignore[union-attr]
+                if not s["tiles"]:
+                    raise TileNotFound(f"layer {layer!r} has no tiles")
+                w, so, e, n = s["bounds"]
+                lon, lat = (w + e) / 2, (so + n) / 2
+                t = grid.tile_for(lon, max(min(lat, 85.0), -85.0), s["maxzoom"])
+                h = self.store.dem_heights(layer, *t)  # type: ignore[union-attr]
+                if h is None:
+                    h = np.zeros((4, 4), np.float32)
+                self._places[layer] = (lon, lat, h)
+            return self._places[layer]
+
+    def forget_place(self, layer: str) -> None:
+        """Recompute a layer's sun place after its tiles change."""
+        with self._place_lock:
+            self._places.pop(layer, None)
+
+
+# --- request models --------------------------------------------------------------------------
+
+class SphereIn(BaseModel):
+    """A sphere blocker."""
+
+    id: str | None = Field(None, min_length=1, max_length=64, description="identifier (made when absent)")
+    kind: Literal["sphere"] = "sphere"
+    lon: float = Field(..., ge=-180, le=180, description="longitude of the centre, degrees")
+    lat: float = Field(..., ge=-85.05, le=85.05, description="latitude of the centre, degrees")
+    height_m: float = Field(..., ge=-12_000, le=60_000, description="height of the centre, metres (DEM datum)")
+    radius_m: float = Field(..., gt=0, le=5_000, description="radius, metres")
+
+
+class MeshIn(BaseModel):
+    """A mesh blocker as spheres in its own frame (x east, y north, z up at identity orientation)."""
+
+    id: str | None = Field(None, min_length=1, max_length=64, description="identifier (made when absent)")
+    kind: Literal["mesh"] = "mesh"
+    lon: float = Field(..., ge=-180, le=180, description="longitude of the mesh origin, degrees")
+    lat: float = Field(..., ge=-85.05, le=85.05, description="latitude of the mesh origin, degrees")
+    height_m: float = Field(..., ge=-12_000, le=60_000, description="height of the mesh origin, metres")
+    orientation: list[float] = Field([1.0, 0.0, 0.0, 0.0], min_length=4, max_length=4,
+                                     description="rotation quaternion [w, x, y, z] of the mesh frame")
+    scale: float = Field(1.0, gt=0, le=1000, description="uniform scale")
+    spheres: list[list[float]] = Field(..., min_length=1, max_length=256,
+                                       description="spheres [x, y, z, r] in the mesh frame, metres")
+
+
+def _kind(v: Any) -> str:
+    return v.get("kind", "sphere") if isinstance(v, dict) else getattr(v, "kind", "sphere")
+
+
+Blocker = Annotated[Annotated[SphereIn, Tag("sphere")] | Annotated[MeshIn, Tag("mesh")], Discriminator(_kind)]
+"""A sphere (``kind`` may be left out) or a mesh blocker."""
+
+
+class BlockersIn(BaseModel):
+    """A list of blockers."""
+
+    blockers: list[Blocker] = Field(..., max_length=blockerset.MAX_BLOCKERS)
+
+
+class BlockerEdit(BaseModel):
+    """An edit of one blocker: new fields, a translation, or (meshes) per-sphere updates."""
+
+    model_config = {"extra": "forbid"}
+    lon: float | None = Field(None, ge=-180, le=180, description="degrees")
+    lat: float | None = Field(None, ge=-85.05, le=85.05, description="degrees")
+    height_m: float | None = Field(None, ge=-12_000, le=60_000, description="metres")
+    radius_m: float | None = Field(None, gt=0, le=5_000, description="metres (spheres)")
+    orientation: list[float] | None = Field(None, min_length=4, max_length=4, description="quaternion [w, x, y, z]")
+    scale: float | None = Field(None, gt=0, le=1000, description="uniform scale (meshes)")
+    translate_m: list[float] | None = Field(None, min_length=3, max_length=3, description="[east, north, up], metres")
+    sphere_updates: list[dict] | None = Field(None, max_length=256,
+                                              description="meshes: [{index, centre?: [x, y, z], radius?}]")
+
+
+class BatchOp(BaseModel):
+    """One operation of a batch: upsert a blocker, edit one, or delete one."""
+
+    model_config = {"extra": "forbid"}
+    op: Literal["upsert", "patch", "delete"]
+    id: str | None = Field(None, min_length=1, max_length=64)
+    blocker: Blocker | None = None
+    edit: BlockerEdit | None = None
+
+
+class BatchIn(BaseModel):
+    """Many blocker updates in one version (one frame of a simulation)."""
+
+    ops: list[BatchOp] = Field(..., min_length=1, max_length=blockerset.MAX_BLOCKERS)
+
+
+class PointIn(BaseModel):
+    """A shading point on a mesh."""
+
+    lon: float = Field(..., ge=-180, le=180, description="degrees")
+    lat: float = Field(..., ge=-85.05, le=85.05, description="degrees")
+    height_m: float = Field(..., ge=-12_000, le=60_000, description="metres (DEM datum)")
+    normal: list[float] = Field([0.0, 0.0, 1.0], min_length=3, max_length=3, description="[east, north, up]")
+
+
+class PointsIn(BaseModel):
+    """Shading points and options."""
+
+    points: list[PointIn] = Field(..., min_length=1, max_length=100_000)
+    blockers: bool = Field(True, description="include the layer's blockers")
+    radius_m: float = Field(5_000.0, gt=0, le=20_000, description="terrain search radius, metres")
+    directions: int = Field(16, ge=4, le=64, description="horizon directions")
+
+
+# --- helpers ---------------------------------------------------------------------------------
+
+def _binary_body(*media: str) -> dict:
+    """OpenAPI of a raw binary request body (``application/octet-stream`` is accepted as well)."""
+    binary = {"schema": {"type": "string", "format": "binary"}}
+    return {"requestBody": {"required": True, "content": {"application/octet-stream": binary,
+                                                          **{m: binary for m in media}}}}
+
+
+def _error(status: int, detail: str, headers: dict | None = None) -> JSONResponse:
+    return JSONResponse({"detail": detail}, status_code=status, headers=headers)
+
+
+async def read_body(request: Request, limit: int) -> bytes:
+    """The request body, refused with 413 past ``limit`` bytes (before reading it all)."""
+    cl = request.headers.get("content-length")
+    if cl is not None and cl.isdigit() and int(cl) > limit:
+        raise HTTPException(413, f"the body of {int(cl)} bytes exceeds the {limit} byte limit")
+    chunks, size = [], 0
+    async for chunk in request.stream():
+        size += len(chunk)
+        if size > limit:
+            raise HTTPException(413, f"the body exceeds the {limit} byte limit")
+        chunks.append(chunk)
+    return b"".join(chunks)
+
+
+def _bearer(request: Request) -> str | None:
+    h = request.headers.get("authorization", "")
+    return h[7:].strip() if h.lower().startswith("bearer ") else None
+
+
+def _layer_name(layer: str) -> str:
+    try:
+        return check_name(layer, "layer")
+    except ValueError as exc:
+        raise HTTPException(404, str(exc)) from exc
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """The terrashade FastAPI application."""
+    settings = settings or Settings()
+    svc = Service(settings)
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):  # noqa: ANN202 - FastAPI's lifespan protocol
+        from compute import backend as backend_mod
+
+        svc.store = TileStore(settings.store)
+        svc.backend = backend_mod.select(settings.backend, device=settings.device)
+        svc.pool = ComputePool(settings.compute_threads, settings.queue_size)
+        if settings.demo and not svc.store.layers():
+            from tiles import demo_dem
+            from tiles.ingest import ingest
+
+            log.info("ingesting the demo DEM as layer 'sierra'")
+            await asyncio.to_thread(ingest, demo_dem(), svc.store, "sierra", zooms=(10, 12))
+        if svc.generated_token:
+            log.warning("write token (set TERRASHADE_WRITE_TOKEN to choose one): %s", svc.write_token)
+        svc.ready = True
+        yield
+        svc.ready = False
+        svc.pool.close()
+        svc.store.close()
+
+    app = FastAPI(title="terrashade", version=tilejobs.code_version(), lifespan=lifespan,
+                  description="Soft terrain shadows from horizons and log-SH visibility, dynamic sphere blockers, "
+                              "shaded and SH transfer tiles on WebMercatorQuad. Angles in degrees (azimuths clockwise "
+                              "from true north), distances and heights in metres.")
+    app.state.service = svc
+    app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=settings.cors_methods,
+                       allow_headers=["Authorization", "Content-Type", "If-None-Match"], expose_headers=["ETag"])
+
+    app.add_middleware(HotPathMiddleware, service=svc)
+
+    # errors: JSON with a detail, never a traceback
+    @app.exception_handler(TileOutOfGrid)
+    async def _oog(request: Request, exc: Exception) -> JSONResponse:
+        return _error(404, str(exc))
+
+    @app.exception_handler(TileNotFound)
+    async def _nf(request: Request, exc: Exception) -> JSONResponse:
+        return _error(404, str(exc))
+
+    @app.exception_handler(BadTileData)
+    async def _bad(request: Request, exc: Exception) -> JSONResponse:
+        return _error(400 if isinstance(exc, CorruptTile) else 422, str(exc))
+
+    @app.exception_handler(StoreError)
+    async def _store(request: Request, exc: Exception) -> JSONResponse:
+        return _error(503, str(exc), {"Retry-After": str(settings.retry_after_s)})
+
+    @app.exception_handler(TileError)
+    async def _tile(request: Request, exc: Exception) -> JSONResponse:
+        return _error(422, str(exc))
+
+    @app.exception_handler(ValueError)
+    async def _value(request: Request, exc: Exception) -> JSONResponse:
+        return _error(422, str(exc))
+
+    @app.exception_handler(QueueFull)
+    async def _full(request: Request, exc: Exception) -> JSONResponse:
+        return _error(503, "too many tiles in the queue; retry", {"Retry-After": str(settings.retry_after_s)})
+
+    @app.exception_handler(Exception)
+    async def _any(request: Request, exc: Exception) -> JSONResponse:
+        log.exception("unexpected error on %s %s", request.method, request.url.path)
+        return _error(500, f"internal error ({type(exc).__name__})")
+
+    # auth
+    def require_write(request: Request) -> None:
+        tok = _bearer(request)
+        if tok is None:
+            raise HTTPException(401, "this write needs 'Authorization: Bearer <token>'",
+                                headers={"WWW-Authenticate": "Bearer"})
+        if not hmac.compare_digest(tok.encode(), svc.write_token.encode()):
+            raise HTTPException(403, "wrong token")
+
+    def require_read(request: Request) -> None:
+        if settings.read_token is None:
+            return
+        tok = _bearer(request)
+        if tok is None:
+            raise HTTPException(401, "reads need 'Authorization: Bearer <token>'",
+                                headers={"WWW-Authenticate": "Bearer"})
+        if not hmac.compare_digest(tok.encode(), settings.read_token.encode()):
+            raise HTTPException(403, "wrong token")
+
+    Write = Depends(require_write)
+    Read = Depends(require_read)
+
+    def store() -> TileStore:
+        if svc.store is None:
+            raise HTTPException(503, "starting up", headers={"Retry-After": "1"})
+        return svc.store
+
+    # --- operations --------------------------------------------------------------------
+
+    @app.get("/healthz", tags=["operations"], summary="health: versions, OpenCL device, store")
+    def healthz() -> dict:
+        import pyopencl
+
+        ok = svc.store is not None and svc.store.ping()
+        b = svc.backend
+        return {"status": "ok" if ok and b is not None else "degraded", "version": tilejobs.code_version(),
+                "backend": getattr(b, "name", None), "device": getattr(b, "device", None),
+                "pyopencl": pyopencl.VERSION_TEXT, "store": {"path": str(settings.store), "reachable": ok}}
+
+    @app.get("/readyz", tags=["operations"], summary="ready to serve tiles")
+    def readyz() -> JSONResponse:
+        if not svc.ready:
+            return _error(503, "starting up", {"Retry-After": "1"})
+        return JSONResponse({"ready": True, "queue": svc.pool.pending if svc.pool else 0})
+
+    @app.get("/metrics", tags=["operations"], summary="Prometheus metrics")
+    def metrics() -> Response:
+        from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
+
+        svc.metrics.queue.set(svc.pool.pending if svc.pool else 0)
+        return Response(generate_latest(svc.metrics.registry), media_type=CONTENT_TYPE_LATEST)
+
+    @app.get("/tileMatrixSets", tags=["tiles"], summary="tile matrix sets served")
+    def tms_list() -> dict:
+        return {"tileMatrixSets": [{"id": TMS_ID, "title": "Google Maps Compatible for the World",
+                                    "links": [{"rel": "self", "href": f"/tileMatrixSets/{TMS_ID}"}]}]}
+
+    @app.get("/tileMatrixSets/{tms}", tags=["tiles"], summary="a tile matrix set (OGC 2D-TMS JSON)")
+    def tms_one(tms: str) -> Response:
+        if tms != TMS_ID:
+            raise HTTPException(404, f"unknown tile matrix set {tms!r}; this service serves {TMS_ID}")
+        return Response(grid.tms().model_dump_json(exclude_none=True), media_type="application/json")
+
+    @app.get("/sh/convention", tags=["tiles"], summary="SH basis, index and frame of transfer tiles")
+    def sh_convention() -> dict:
+        from tiles.images import SH_BASIS_NOTE, transfer_channel_names
+
+        return {"basis": SH_BASIS_NOTE, "channels": transfer_channel_names(),
+                "frame": "x east, y north, z up (ENU of the tile); azimuths clockwise from true north",
+                "transfer": "T = V * max(n.w, 0): irradiance = <L, T> with L the SH radiance",
+                "units": "relative: a sky by its horizontal irradiance, the sun by its normal irradiance"}
+
+    # --- layers and DEM tiles ------------------------------------------------------------
+
+    def _layer_doc(st: TileStore, name: str) -> dict:
+        lay = st.layer(name)
+        s = st.layer_summary(name)
+        v, _ = st.get_blockers(name)
+        return {"name": name, "tile_size": lay.tile_size, "encoding": lay.encoding, **s, "blockers_version": v,
+                "tilejson": f"/layers/{name}/tilejson.json"}
+
+    @app.get("/layers", tags=["layers"], summary="DEM layers", dependencies=[Read])
+    def layers() -> dict:
+        st = store()
+        return {"layers": [_layer_doc(st, lay.name) for lay in st.layers()]}
+
+    @app.get("/layers/{layer}", tags=["layers"], summary="a layer: bounds, zooms, versions", dependencies=[Read])
+    def layer_info(layer: LayerName) -> dict:
+        return _layer_doc(store(), _layer_name(layer))
+
+    @app.put("/layers/{layer}/dem/{z}/{x}/{y}", tags=["layers"], status_code=201, dependencies=[Write],
+             summary="upload a DEM tile (201 created, 200 replaced)",
+             openapi_extra=_binary_body("image/png", "image/webp", "image/tiff"))
+    async def put_dem(request: Request, layer: LayerName, z: int, x: int, y: int,
+                      encoding: DemEncoding = Query(..., description="how the body encodes heights (float = "
+                                                                       "float32 TIFF)")) -> JSONResponse:
+        st = store()
+        name = _layer_name(layer)
+        grid.check_tile(z, x, y)
+        body = await read_body(request, settings.max_upload_bytes)
+        enc = "float32" if encoding == "float" else encoding
+        heights = codecs.decode(body, enc)  # validate before anything is created
+
+        def write() -> tuple[int, bool]:
+            st.create_layer(name, tile_size=heights.shape[0], exist_ok=True) if _no_layer(st, name) else None
+            existed = st.get_dem(name, z, x, y) is not None
+            return st.put_dem(name, z, x, y, body, enc), existed
+
+        v, existed = await asyncio.to_thread(write)
+        svc.forget_place(name)
+        stale = st.stale_for_dem(name, z, x, y)
+        return JSONResponse({"layer": name, "z": z, "x": x, "y": y, "version": v, "stale_results": len(stale)},
+                            status_code=200 if existed else 201)
+
+    @app.get("/layers/{layer}/dem/{z}/{x}/{y}", tags=["layers"], dependencies=[Read],
+             summary="a DEM tile, re-encoded (MapLibre raster-dem reads mapbox or terrarium)",
+             responses={200: {"content": {"image/png": {}, "image/webp": {}, "image/tiff": {}}}})
+    def get_dem(request: Request, layer: LayerName, z: int, x: int, y: int,
+                encoding: DemEncoding = Query("mapbox", description="tile encoding"),
+                format: Literal["png", "webp"] | None = Query(None, description="container of RGB encodings")
+                ) -> Response:
+        st = store()
+        name = _layer_name(layer)
+        t = st.get_dem(name, *grid.check_tile(z, x, y))
+        if t is None:
+            raise HTTPException(404, f"layer {name!r} has no DEM tile {z}/{x}/{y}")
+        enc = codecs.resolve("float32" if encoding == "float" else encoding, format)
+        etag = f'"dem-{t.version}-{enc.name}-{enc.container}"'
+        headers = {"ETag": etag, "Cache-Control": settings.cache_control}
+        if _etag_match(request, etag):
+            return Response(status_code=304, headers=headers)
+        h = t.heights()
+        nodata = bool(np.isnan(h).any())
+        data = t.data if enc.name == t.encoding and enc.container in ("tiff", "exr") else \
+            codecs.encode(h, enc, allow_nodata=nodata and enc.name != "gray16")
+        return Response(data, media_type=enc.media_type, headers=headers)
+
+    @app.post("/layers/{layer}/dem", tags=["layers"], status_code=202, dependencies=[Write],
+              summary="upload a GeoTIFF/COG for tiled ingest (a job; poll /jobs/{id})",
+              openapi_extra=_binary_body("image/tiff"))
+    async def post_dem(request: Request, layer: LayerName,
+                       zooms: str | None = Query(None, pattern=r"^\d{1,2}(-\d{1,2})?$",
+                                                 description="zoom range, e.g. 8-12 (default: native and 4 coarser)"),
+                       tile_size: Literal[256, 512] = Query(256, description="tile size, pixels")) -> JSONResponse:
+        from tiles.ingest import parse_zooms
+
+        st = store()
+        name = _layer_name(layer)
+        zr = parse_zooms(zooms, 0) if zooms else None
+        body = await read_body(request, settings.max_upload_bytes)
+        if not body:
+            raise HTTPException(422, "the body must be a GeoTIFF")
+        job_id = uuid.uuid4().hex[:16]
+        job = {"id": job_id, "layer": name, "state": "queued", "progress": 0, "total": None, "result": None,
+               "error": None}
+        svc.jobs[job_id] = job
+        threading.Thread(target=_ingest_job, args=(svc, st, job, body, zr, tile_size), daemon=True).start()
+        return JSONResponse(job, status_code=202, headers={"Location": f"/jobs/{job_id}"})
+
+    @app.get("/jobs/{job_id}", tags=["layers"], summary="an ingest job: state, progress, result", dependencies=[Read])
+    def get_job(job_id: str) -> dict:
+        job = svc.jobs.get(job_id)
+        if job is None:
+            raise HTTPException(404, f"no job {job_id!r}")
+        return job
+
+    # --- blockers --------------------------------------------------------------------------
+
+    def _blocker_response(name: str, version: int, blockers: list[dict], stale: int, status: int = 200,
+                          extra: dict | None = None) -> JSONResponse:
+        return JSONResponse({"layer": name, "version": version, "count": len(blockers), "stale_tiles": stale,
+                             **(extra or {})}, status_code=status)
+
+    async def _edit(name: str, fn: Any) -> tuple[int, list[dict], int]:
+        """Read-modify-write of a layer's blockers; the stale tiles counted from the footprints."""
+        st = store()
+        st.layer(name)
+        touched: list = []
+
+        def edit(cur: list[dict]) -> tuple[list[dict], list]:
+            new, fps = fn(cur)
+            touched.extend(fps)
+            return new, fps
+
+        v, new = await asyncio.to_thread(st.edit_blockers, name, edit)
+        stale = st.stale_for_blockers(name, touched) if touched else []
+        return v, new, len(stale)
+
+    def _dump(b: BaseModel) -> dict:
+        return blockerset.check(b.model_dump(exclude_none=True))
+
+    @app.get("/layers/{layer}/blockers", tags=["blockers"], summary="the layer's blockers", dependencies=[Read])
+    def get_blockers(layer: LayerName) -> dict:
+        name = _layer_name(layer)
+        store().layer(name)
+        v, bl = store().get_blockers(name)
+        return {"layer": name, "version": v, "blockers": bl}
+
+    @app.post("/layers/{layer}/blockers", tags=["blockers"], status_code=201, dependencies=[Write],
+              summary="add blockers (JSON), or a mesh upload fitted with sphere_count spheres",
+              openapi_extra={"requestBody": {"content": {
+                  "application/json": {"schema": BlockersIn.model_json_schema(ref_template="#/components/schemas/"
+                                                                                             "{model}")},
+                  "application/octet-stream": {"schema": {"type": "string", "format": "binary"}}}}})
+    async def post_blockers(request: Request, layer: LayerName,
+                            sphere_count: int = Query(32, ge=1, le=256, description="mesh upload: spheres to fit"),
+                            mesh_format: Literal["obj", "ply", "stl", "glb", "gltf"] | None = Query(
+                                None, description="mesh upload: file format (the body is the file)"),
+                            lon: float | None = Query(None, ge=-180, le=180, description="mesh upload: degrees"),
+                            lat: float | None = Query(None, ge=-85.05, le=85.05, description="mesh upload: degrees"),
+                            height_m: float | None = Query(None, ge=-12_000, le=60_000,
+                                                           description="mesh upload: origin height, metres"),
+                            id: str | None = Query(None, min_length=1, max_length=64,
+                                                   description="mesh upload: identifier")) -> JSONResponse:
+        name = _layer_name(layer)
+        body = await read_body(request, settings.max_upload_bytes)
+        if mesh_format is not None:
+            if lon is None or lat is None or height_m is None:
+                raise HTTPException(422, "a mesh upload needs lon, lat and height_m")
+            with tempfile.TemporaryDirectory() as d:
+                p = Path(d) / f"mesh.{mesh_format}"
+                p.write_bytes(body)
+                spheres = await asyncio.to_thread(blockerset.fit_mesh, str(p), sphere_count)
+            new_items = [blockerset.check({"id": id, "kind": "mesh", "lon": lon, "lat": lat, "height_m": height_m,
+                                           "spheres": spheres})]
+        else:
+            try:
+                doc = BlockersIn.model_validate_json(body)
+            except ValidationError as exc:
+                raise RequestValidationError(exc.errors(include_url=False, include_context=False)) from None
+            new_items = [_dump(b) for b in doc.blockers]
+
+        def fn(cur: list[dict]) -> tuple[list[dict], list]:
+            ids = {b["id"] for b in cur}
+            dup = [b["id"] for b in new_items if b["id"] in ids]
+            if dup or len({b["id"] for b in new_items}) != len(new_items):
+                raise blockerset.BlockerError(f"blocker id(s) already exist: {sorted(set(dup))}; use PUT or PATCH")
+            if len(cur) + len(new_items) > blockerset.MAX_BLOCKERS:
+                raise blockerset.BlockerError(f"a layer holds at most {blockerset.MAX_BLOCKERS} blockers")
+            return cur + new_items, blockerset.footprints(new_items)
+
+        v, bl, stale = await _edit(name, fn)
+        return _blocker_response(name, v, bl, stale, 201, {"ids": [b["id"] for b in new_items]})
+
+    @app.put("/layers/{layer}/blockers", tags=["blockers"], dependencies=[Write], summary="replace every blocker")
+    async def put_blockers(layer: LayerName, doc: BlockersIn) -> JSONResponse:
+        name = _layer_name(layer)
+        items = [_dump(b) for b in doc.blockers]
+        if len({b["id"] for b in items}) != len(items):
+            raise HTTPException(422, "blocker ids must be unique")
+
+        def fn(cur: list[dict]) -> tuple[list[dict], list]:
+            return items, blockerset.footprints(cur) + blockerset.footprints(items)
+
+        v, bl, stale = await _edit(name, fn)
+        return _blocker_response(name, v, bl, stale)
+
+    @app.patch("/layers/{layer}/blockers/{blocker_id}", tags=["blockers"], dependencies=[Write],
+               summary="move or change one blocker (fields, translate_m, per-sphere updates)")
+    async def patch_blocker(layer: LayerName, blocker_id: str, edit: BlockerEdit) -> JSONResponse:
+        name = _layer_name(layer)
+
+        def fn(cur: list[dict]) -> tuple[list[dict], list]:
+            return _apply(cur, [BatchOp(op="patch", id=blocker_id, edit=edit)])
+
+        v, bl, stale = await _edit(name, fn)
+        return _blocker_response(name, v, bl, stale)
+
+    @app.delete("/layers/{layer}/blockers/{blocker_id}", tags=["blockers"], dependencies=[Write],
+                summary="remove one blocker")
+    async def delete_blocker(layer: LayerName, blocker_id: str) -> JSONResponse:
+        name = _layer_name(layer)
+
+        def fn(cur: list[dict]) -> tuple[list[dict], list]:
+            return _apply(cur, [BatchOp(op="delete", id=blocker_id)])
+
+        v, bl, stale = await _edit(name, fn)
+        return _blocker_response(name, v, bl, stale)
+
+    @app.post("/layers/{layer}/blockers:batch", tags=["blockers"], dependencies=[Write],
+              summary="many blocker updates as one version (a frame)")
+    async def batch_blockers(layer: LayerName, doc: BatchIn) -> JSONResponse:
+        name = _layer_name(layer)
+        v, bl, stale = await _edit(name, lambda cur: _apply(cur, doc.ops))
+        return _blocker_response(name, v, bl, stale, extra={"ops": len(doc.ops)})
+
+    # --- tiles -------------------------------------------------------------------------------
+
+    @app.get("/layers/{layer}/tiles/{tileMatrixSetId}/{z}/{x}/{y}.{fmt}", tags=["tiles"], dependencies=[Read],
+             summary="a shaded, transfer, svf or ao tile (ETag; If-None-Match gives 304)",
+             responses={200: {"content": {"image/png": {}, "image/webp": {}, "image/x-exr": {},
+                                          "application/x-npy": {}}}, 304: {"description": "not modified"}})
+    async def tile(request: Request, layer: LayerName,
+                   tileMatrixSetId: Annotated[str, PathParam(description="tile matrix set; WebMercatorQuad")],  # noqa: N803
+                   z: Annotated[int, PathParam(ge=0, le=24, description="zoom")],
+                   x: Annotated[int, PathParam(ge=0, description="column")],
+                   y: Annotated[int, PathParam(ge=0, description="row (XYZ, from the north)")],
+                   fmt: Annotated[Literal["png", "webp", "jpg", "exr", "npy", "tif"], PathParam(
+                       description="png/webp: shaded, svf, ao; exr/npy/tif: transfer, vis (half-float channels)")],
+                   q: Annotated[TileQuery, Depends()]) -> Response:
+        st = store()
+        name = _layer_name(layer)
+        clock = st.clock
+        hot_key = (request.url.path, request.url.query)
+        if tileMatrixSetId != TMS_ID:
+            raise HTTPException(404, f"unknown tile matrix set {tileMatrixSetId!r}; this service serves {TMS_ID}")
+        grid.check_tile(z, x, y)
+        lay = st.layer(name)
+        if q.tilesize is not None and q.tilesize != lay.tile_size:
+            raise HTTPException(422, f"tilesize: layer {name!r} has {lay.tile_size}-px tiles, not {q.tilesize}")
+        if fmt == "jpg":
+            raise HTTPException(422, "format: jpg is lossy; shaded tiles come as png or webp")
+        if fmt not in PRODUCT_FORMATS[q.product]:
+            raise HTTPException(422, f"format: {q.product} tiles are {', '.join(PRODUCT_FORMATS[q.product])}, "
+                                     f"not {fmt}")
+        if not st.has_dem(name, z, x, y):
+            raise HTTPException(404, f"layer {name!r} has no DEM tile {z}/{x}/{y}")
+        job = _job(svc, name, q, fmt)
+        scene = name if q.blockers else None
+        key, _, _ = tilejobs.tile_key(st, name, z, x, y, job, scene)
+        etag = f'"{key[:40]}"'
+        headers = {"ETag": etag, "Cache-Control": settings.cache_control, "Vary": "Accept-Encoding"}
+        if _etag_match(request, etag):
+            svc.metrics.cache.labels("not_modified").inc()
+            return Response(status_code=304, headers=headers)
+        hit = st.get_result(key)
+        if hit is not None:
+            svc.metrics.cache.labels("hit").inc()
+            svc.hot.put(hot_key, clock, etag, hit[0], hit[1])
+            return Response(hit[1], media_type=hit[0], headers=headers)
+        svc.metrics.cache.labels("miss").inc()
+
+        def work() -> tilejobs.TileResult:
+            t0 = time.perf_counter()
+            r = tilejobs.render_tile(st, name, z, x, y, job, svc.backend, scene=scene)
+            svc.metrics.compute.labels(q.product).observe(time.perf_counter() - t0)
+            return r
+
+        res = await svc.pool.run(key, work)  # type: ignore[union-attr]
+        if not res.meta.get("complete", True):
+            headers["X-Terrashade-Halo"] = "incomplete"
+        else:
+            svc.hot.put(hot_key, clock, etag, res.media_type, res.data)
+        return Response(res.data, media_type=res.media_type, headers=headers)
+
+    @app.get("/layers/{layer}/tilejson.json", tags=["tiles"], summary="TileJSON 3.0 of a layer's tiles",
+             dependencies=[Read])
+    def tilejson(request: Request, layer: LayerName, fmt: Literal["png", "webp", "exr", "npy"] = Query(
+            "png", alias="format", description="tile format in the template")) -> dict:
+        st = store()
+        name = _layer_name(layer)
+        lay = st.layer(name)
+        s = st.layer_summary(name)
+        if not s["tiles"]:
+            raise HTTPException(404, f"layer {name!r} has no tiles")
+        qs = "&".join(f"{k}={v}" for k, v in request.query_params.items() if k != "format")
+        base = str(request.base_url).rstrip("/")
+        w, so, e, n = s["bounds"]
+        return {"tilejson": "3.0.0", "name": name, "scheme": "xyz", "tileSize": lay.tile_size,
+                "tiles": [f"{base}/layers/{name}/tiles/{TMS_ID}/{{z}}/{{x}}/{{y}}.{fmt}" + (f"?{qs}" if qs else "")],
+                "minzoom": s["minzoom"], "maxzoom": s["maxzoom"], "bounds": [w, so, e, n],
+                "center": [(w + e) / 2, (so + n) / 2, s["maxzoom"]], "attribution": "terrashade",
+                "dem": {"tiles": [f"{base}/layers/{name}/dem/{{z}}/{{x}}/{{y}}?encoding=mapbox"], "encoding": "mapbox"}}
+
+    @app.post("/layers/{layer}/points", tags=["tiles"], dependencies=[Read],
+              summary="SH visibility and ao of shading points on meshes (terrain and blockers)")
+    async def points(layer: LayerName, doc: PointsIn) -> dict:
+        name = _layer_name(layer)
+        st = store()
+        st.layer(name)
+        res = await asyncio.to_thread(_shade_points, svc, st, name, doc)
+        return res
+
+    # --- viewer ------------------------------------------------------------------------------
+
+    import xstatic.pkg.leaflet as xleaflet
+
+    app.mount("/static/leaflet", StaticFiles(directory=xleaflet.BASE_DIR), name="leaflet")
+
+    @app.get("/", response_class=HTMLResponse, include_in_schema=False)
+    def viewer() -> HTMLResponse:
+        html = (Path(__file__).with_name("viewer.html")).read_text()
+        return HTMLResponse(html)
+
+    return app
+
+
+# --- tile query ------------------------------------------------------------------------------
+
+class TileQuery:
+    """Query parameters of a tile (units in every description)."""
+
+    def __init__(
+        self,
+        product: Literal["shaded", "transfer", "svf", "ao", "vis", "logvis"] = Query(
+            "shaded", description="shaded: sRGB picture (or linear EXR); transfer: 16 SH channels; svf; ao; vis"),
+        datetime: str | None = Query(None, max_length=40, description="ISO-8601 with UTC offset: place the sun "
+                                                                      "(SPA at the layer's centre)"),
+        sun_azimuth: float | None = Query(None, ge=0, le=360, description="degrees clockwise from true north"),
+        sun_elevation: float | None = Query(None, ge=-90, le=90, description="degrees above the horizon"),
+        sky: str = Query("cie:12", pattern=r"^(none|uniform|cie:([1-9]|1[0-5]))$",
+                         description="none, uniform or the CIE standard general sky cie:1..15"),
+        sky_irradiance: float = Query(0.25, ge=0, le=100, description="horizontal irradiance of the sky (relative)"),
+        sun_irradiance: float = Query(1.0, ge=0, le=100, description="sun irradiance at normal incidence (relative)"),
+        albedo: float = Query(0.5, ge=0, le=1, description="diffuse albedo"),
+        exposure: float = Query(0.0, ge=-20, le=20, description="stops, for 8-bit formats"),
+        blockers: bool = Query(True, description="include the layer's blockers"),
+        tilesize: Literal[256, 512] | None = Query(None, description="pixels; must be the layer's"),
+        radius_m: float | None = Query(None, gt=0, le=50_000, description="halo, metres (default from settings)"),
+        directions: int | None = Query(None, ge=4, le=64, description="horizon directions (default from settings)"),
+    ) -> None:
+        self.product = product
+        self.datetime = datetime
+        self.sun_azimuth = sun_azimuth
+        self.sun_elevation = sun_elevation
+        self.sky = sky
+        self.sky_irradiance = sky_irradiance
+        self.sun_irradiance = sun_irradiance
+        self.albedo = albedo
+        self.exposure = exposure
+        self.blockers = blockers
+        self.tilesize = tilesize
+        self.radius_m = radius_m
+        self.directions = directions
+        if datetime is not None and (sun_azimuth is not None or sun_elevation is not None):
+            raise HTTPException(422, "give either datetime or sun_azimuth/sun_elevation, not both")
+        if datetime is not None:
+            from compute.sun import parse_datetime
+
+            try:
+                parse_datetime(datetime)
+            except ValueError as exc:
+                raise HTTPException(422, f"datetime: {exc}") from exc
+
+
+@lru_cache(maxsize=256)
+def _lighting(light_key: tuple, place: tuple[float, float, float]) -> tuple[Any, Any]:
+    from service import lights
+    from service.tilecli import TilePlace
+
+    (az, el, dt, sky, sky_e, sun_e, albedo) = light_key
+    opts = lights.LightOptions(sun_azimuth=az, sun_elevation=el, datetime=dt, sun_irradiance=np.full(3, sun_e),
+                               sky=sky, sky_irradiance=np.full(3, sky_e))
+    lon, lat, alt = place
+    lighting = lights.build_lighting(opts, TilePlace(lon, lat, np.full((4, 4), alt, np.float32)))
+    material = lights.build_material(str(albedo), None, 32.0, None, "log")
+    return lighting, material
+
+
+def _job(svc: Service, layer: str, q: TileQuery, fmt: str) -> tilejobs.TileJob:
+    from compute.terrain import TerrainParams
+
+    s = svc.settings
+    params = TerrainParams(directions=q.directions or s.directions,
+                           vis_domain="log" if q.product in ("vis", "logvis") else "primal")
+    radius = q.radius_m or s.radius_m
+    lighting = material = None
+    describe: dict = {}
+    if q.product in tilejobs.RENDER_PRODUCTS:
+        lon, lat, h = svc.place(layer)
+        alt = float(np.nanmean(h)) if np.isfinite(h).any() else 0.0
+        place = (round(lon, 6), round(lat, 6), round(alt, 1))
+        key = (q.sun_azimuth, q.sun_elevation, q.datetime, q.sky, q.sky_irradiance, q.sun_irradiance, q.albedo)
+        lighting, material = _lighting(key, place)
+        describe = {"light": list(key), "place": list(place)}
+    return tilejobs.TileJob(q.product, params, lighting, material, radius_m=radius, fmt=fmt, exposure=q.exposure,
+                            describe=describe)
+
+
+def _etag_match(request: Request, etag: str) -> bool:
+    inm = request.headers.get("if-none-match")
+    if not inm:
+        return False
+    tags = [t.strip() for t in inm.split(",")]
+    return "*" in tags or etag in tags or f"W/{etag}" in tags
+
+
+def _no_layer(st: TileStore, name: str) -> bool:
+    try:
+        st.layer(name)
+        return False
+    except TileNotFound:
+        return True
+
+
+def _apply(cur: list[dict], ops: list[Any]) -> tuple[list[dict], list]:
+    """Apply batch operations to a blocker list; returns the new list and the footprints touched."""
+    by_id = {b["id"]: b for b in cur}
+    order = [b["id"] for b in cur]
+    touched: list[dict] = []
+    for op in ops:
+        if op.op == "upsert":
+            if op.blocker is None:
+                raise blockerset.BlockerError("upsert needs a blocker")
+            b = blockerset.check(op.blocker.model_dump(exclude_none=True))
+            if b["id"] in by_id:
+                touched.append(by_id[b["id"]])
+            else:
+                order.append(b["id"])
+            by_id[b["id"]] = b
+            touched.append(b)
+            continue
+        if op.id is None or op.id not in by_id:
+            raise TileNotFound(f"no blocker {op.id!r}")
+        old = by_id[op.id]
+        touched.append(old)
+        if op.op == "delete":
+            del by_id[op.id]
+            order.remove(op.id)
+        else:
+            if op.edit is None:
+                raise blockerset.BlockerError("patch needs an edit")
+            new = blockerset.patch(old, op.edit.model_dump(exclude_none=True))
+            by_id[op.id] = new
+            touched.append(new)
+    if len(by_id) > blockerset.MAX_BLOCKERS:
+        raise blockerset.BlockerError(f"a layer holds at most {blockerset.MAX_BLOCKERS} blockers")
+    return [by_id[i] for i in order], blockerset.footprints(touched)
+
+
+def _ingest_job(svc: Service, st: TileStore, job: dict, body: bytes, zooms: tuple[int, int] | None,
+                tile_size: int) -> None:
+    from tiles.ingest import ingest
+
+    job["state"] = "running"
+    try:
+        with tempfile.TemporaryDirectory() as d:
+            p = Path(d) / "upload.tif"
+            p.write_bytes(body)
+
+            def progress(n: int) -> None:
+                job["progress"] += n
+
+            rep = ingest(p, st, job["layer"], zooms=zooms, tile_size=tile_size, progress=progress)
+        job["total"] = job["progress"]
+        job["result"] = {"minzoom": rep.minzoom, "maxzoom": rep.maxzoom, "tiles": rep.tiles, "written": rep.written,
+                         "unchanged": rep.unchanged, "bounds": list(rep.bounds)}
+        job["state"] = "done"
+        svc.forget_place(job["layer"])
+    except (TileError, ValueError, OSError) as exc:
+        job["state"] = "failed"
+        job["error"] = str(exc)
+    except Exception as exc:  # noqa: BLE001 - a job reports, never crashes the server
+        log.exception("ingest job %s failed", job["id"])
+        job["state"] = "failed"
+        job["error"] = f"internal error ({type(exc).__name__})"
+
+
+MAX_POINT_TILES = 16
+
+
+def _shade_points(svc: Service, st: TileStore, name: str, doc: PointsIn) -> dict:
+    from tiles import halo
+
+    lay = st.layer(name)
+    s = st.layer_summary(name)
+    if not s["tiles"]:
+        raise TileNotFound(f"layer {name!r} has no tiles")
+    z = s["maxzoom"]
+    lon = np.array([p.lon for p in doc.points])
+    lat = np.array([p.lat for p in doc.points])
+    ts = [grid.tile_for(a, b, z) for a, b in zip(lon, lat, strict=True)]
+    xs, ys = [t[1] for t in ts], [t[2] for t in ts]
+    nx, ny = max(xs) - min(xs) + 1, max(ys) - min(ys) + 1
+    if nx * ny > MAX_POINT_TILES:
+        raise ValueError(f"points: they spread over {nx} x {ny} zoom-{z} tiles; at most {MAX_POINT_TILES} per request")
+    r = halo.halo_pixels(doc.radius_m, z, min(ys), lay.tile_size)
+    w = halo.assemble(st.fetcher(name), z, min(xs), min(ys), size=lay.tile_size, radius_px=r, nx=nx, ny=ny)
+    g = tilejobs.frame_grid(w.frame)
+    pts = w.frame.to_local(lon, lat, np.array([p.height_m for p in doc.points]))
+    nrm = np.array([p.normal for p in doc.points], dtype=np.float64)
+    version = 0
+    spheres = None
+    if doc.blockers:
+        version, bl = st.get_blockers(name)
+        flat = blockerset.flatten(bl)
+        spheres = tilejobs.spheres_in_frame(w.frame, flat) if flat else None
+    vis, ao = svc.backend.points(w.heights, g, pts, nrm, spheres, directions=doc.directions, radius_m=doc.radius_m)
+    return {"layer": name, "zoom": z, "blockers_version": version,
+            "conventions": "vis: order-4 real SH (16, index l(l+1)+m, no Condon-Shortley phase, x east, y north, "
+                           "z up); ao: cosine-weighted visible fraction about the normal",
+            "points": [{"vis": [round(float(v), 7) for v in a], "ao": round(float(b), 7)}
+                       for a, b in zip(vis, ao, strict=True)],
+            "halo": {"complete": w.meta["complete"], "missing": w.meta["missing"]}}
+

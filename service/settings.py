@@ -1,0 +1,42 @@
+"""Settings of ``terrashade serve``: environment variables with the prefix ``TERRASHADE_`` (or a
+``.env`` file), overridden by the command line's ``--host``, ``--port`` and ``--store``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """Every knob of the HTTP service (env ``TERRASHADE_<NAME>``)."""
+
+    model_config = SettingsConfigDict(env_prefix="TERRASHADE_", env_file=".env", extra="ignore")
+
+    host: str = Field("127.0.0.1", description="address to listen on")
+    port: int = Field(8000, ge=0, le=65535, description="port to listen on (0: any free port)")
+    store: Path = Field(Path("terrashade.sqlite"), description="tile store (SQLite file; created if absent)")
+    demo: bool = Field(True, description="ingest the bundled demo DEM as layer 'sierra' when the store has no layer")
+    write_token: str | None = Field(None, description="bearer token every write needs; a random one is made and "
+                                                      "printed at start when unset")
+    read_token: str | None = Field(None, description="bearer token reads need (reads are public when unset)")
+    cors_origins: list[str] = Field(["*"], description="allowed CORS origins (JSON list)")
+    cors_methods: list[str] = Field(["GET", "HEAD", "PUT", "POST", "PATCH", "DELETE"],
+                                    description="allowed CORS methods")
+    cache_control: str = Field("public, max-age=60, must-revalidate",
+                               description="Cache-Control of tiles (they also carry an ETag; revalidation gets 304)")
+    max_upload_mb: float = Field(64.0, gt=0, description="largest request body accepted, MiB")
+    compute_threads: int = Field(2, ge=1, le=64, description="threads running tile jobs (one OpenCL context)")
+    queue_size: int = Field(64, ge=1, description="tile jobs waiting or running before requests get 503")
+    retry_after_s: int = Field(2, ge=1, description="Retry-After of a 503 when the queue is full")
+    backend: str | None = Field(None, description="compute backend: auto, opencl or numpy")
+    device: str | None = Field(None, description="OpenCL device ('P:D' or a name substring)")
+    radius_m: float = Field(5000.0, gt=0, le=50_000, description="default halo (horizon range across tile "
+                                                               "borders), metres")
+    directions: int = Field(16, ge=4, le=64, description="horizon directions of the tile pipeline")
+
+    @property
+    def max_upload_bytes(self) -> int:
+        """The upload limit in bytes."""
+        return int(self.max_upload_mb * (1 << 20))

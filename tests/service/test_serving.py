@@ -1,0 +1,136 @@
+"""The compute pool (bounded queue, single flight), a real uvicorn on loopback, and the viewer in a
+headless browser."""
+
+from __future__ import annotations
+
+import asyncio
+import shutil
+import socket
+import threading
+import time
+
+import httpx
+import pytest
+
+from service.app import ComputePool, QueueFull, create_app
+from service.settings import Settings
+from tests.service.conftest import TOKEN
+
+
+def test_single_flight_and_bounded_queue() -> None:
+    calls = []
+    gate = threading.Event()
+
+    def slow(tag: str):
+        def fn():
+            calls.append(tag)
+            gate.wait(5)
+            return tag
+        return fn
+
+    async def main():
+        pool = ComputePool(threads=2, limit=2)
+        a1 = asyncio.create_task(pool.run("a", slow("a")))
+        a2 = asyncio.create_task(pool.run("a", slow("a-again")))  # joins the flight of "a"
+        b = asyncio.create_task(pool.run("b", slow("b")))
+        await asyncio.sleep(0.2)
+        with pytest.raises(QueueFull):
+            await pool.run("c", slow("c"))
+        gate.set()
+        res = await asyncio.gather(a1, a2, b)
+        pool.close()
+        return res
+
+    assert asyncio.run(main()) == ["a", "a", "b"]
+    assert sorted(calls) == ["a", "b"]
+
+
+def test_full_queue_answers_503_with_retry_after(tmp_path) -> None:
+    from fastapi.testclient import TestClient
+
+    app = create_app(Settings(store=tmp_path / "s.sqlite", write_token=TOKEN, queue_size=1, directions=8,
+                              radius_m=1000.0))
+    with TestClient(app) as c:
+        svc = app.state.service
+        svc.pool.pending = 1  # as if one job were running
+        r = c.get("/layers/sierra/tiles/WebMercatorQuad/12/691/1587.png", params={"product": "svf"})
+        assert r.status_code == 503 and r.headers["retry-after"] == "2" and "queue" in r.json()["detail"]
+        svc.pool.pending = 0
+        assert c.get("/layers/sierra/tiles/WebMercatorQuad/12/691/1587.png", params={"product": "svf"}).status_code \
+            == 200
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    """A real uvicorn on 127.0.0.1 with the demo layer."""
+    import uvicorn
+
+    port = _free_port()
+    settings = Settings(store=tmp_path_factory.mktemp("srv") / "s.sqlite", write_token=TOKEN, directions=8,
+                        radius_m=2000.0, port=port)
+    srv = uvicorn.Server(uvicorn.Config(create_app(settings), host="127.0.0.1", port=port, log_level="warning"))
+    t = threading.Thread(target=srv.run, daemon=True)
+    t.start()
+    for _ in range(300):
+        if srv.started:
+            break
+        time.sleep(0.1)
+    assert srv.started, "uvicorn did not start"
+    yield f"http://127.0.0.1:{port}"
+    srv.should_exit = True
+    t.join(10)
+
+
+def test_real_uvicorn_serves_concurrent_clients(server) -> None:
+    url = f"{server}/layers/sierra/tiles/WebMercatorQuad/12/690/1587.png"
+
+    async def main():
+        async with httpx.AsyncClient(timeout=60) as c:
+            rs = await asyncio.gather(*(c.get(url, params={"product": "svf"}) for _ in range(8)))
+            return rs
+
+    rs = asyncio.run(main())
+    assert all(r.status_code == 200 for r in rs) and len({r.content for r in rs}) == 1
+    assert len({r.headers["etag"] for r in rs}) == 1
+    assert httpx.get(f"{server}/healthz").json()["status"] == "ok"
+
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+CHROMEDRIVER = shutil.which("chromedriver")
+
+
+@pytest.mark.skipif(not (CHROMIUM and CHROMEDRIVER), reason="Debian chromium and chromium-driver are not installed")
+def test_viewer_loads_tiles_in_headless_chromium(server) -> None:
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service as ChromeService
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = CHROMIUM
+    for a in ("--headless=new", "--no-sandbox", "--disable-gpu", "--window-size=900,700", "--disable-dev-shm-usage"):
+        opts.add_argument(a)
+    opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+    driver = webdriver.Chrome(service=ChromeService(CHROMEDRIVER), options=opts)
+    try:
+        driver.set_page_load_timeout(60)
+        driver.get(f"{server}/")
+        wait = WebDriverWait(driver, 120, poll_frequency=0.25)
+        wait.until(lambda d: d.execute_script("return window.terrashade && window.terrashade.loadEvents > 0"))
+        state = driver.execute_script("return window.terrashade")
+        assert state["tilesLoaded"] > 0 and state["tileErrors"] == 0, state
+        n = len(driver.find_elements("css selector", "img.leaflet-tile-loaded"))
+        assert n >= state["tilesLoaded"] > 0
+        # the product switch and the time slider reload the layer
+        driver.execute_script("document.getElementById('product').value = 'svf';"
+                              "document.getElementById('product').dispatchEvent(new Event('change'));")
+        wait.until(lambda d: d.execute_script("return window.terrashade.loadEvents > 1"))
+        errors = [e for e in driver.get_log("browser") if e["level"] == "SEVERE"]
+        assert not errors, errors
+    finally:
+        driver.quit()
