@@ -410,7 +410,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             log.info("ingesting the demo DEM as layer 'sierra'")
             await asyncio.to_thread(ingest, demo_dem(), svc.store, "sierra", zooms=(10, 12))
         if svc.generated_token:
-            log.warning("write token (set TERRASHADE_WRITE_TOKEN to choose one): %s", svc.write_token)
+            log.info("write token (set TERRASHADE_WRITE_TOKEN to choose one): %s", svc.write_token)
         svc.ready = True
         yield
         svc.ready = False
