@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sqlite3
 import sys
 import time
 from pathlib import Path
@@ -61,17 +62,33 @@ def add_parsers(sub: argparse._SubParsersAction, common: argparse.ArgumentParser
     ex.add_argument("--format", choices=("png", "webp"), default=None, help="container of RGB encodings (png)")
     ex.add_argument("--zooms", default=None, help="zoom range (default: all of the layer's)")
 
-    ti = sub.add_parser("tiles", parents=[common], help="shade a layer's tiles into PMTiles, MBTiles or z/x/y",
-                        description="Shade every stored tile of a zoom range (optionally inside a bbox) with "
-                                    "its halo, so shadows cross tile borders without seams.")
-    ti.add_argument("--store", type=Path, required=True, help="tile store")
-    ti.add_argument("--layer", required=True, help="layer name")
+    ti = sub.add_parser("tiles", parents=[common], help="shade a tile pyramid into PMTiles, MBTiles or z/x/y",
+                        description="Shade the tile pyramid of a georeferenced raster (on Dask: a local cluster "
+                                    "by default, or --scheduler tcp://HOST:8786), or the stored tiles of a layer "
+                                    "(--store, --layer), with halos so that shadows cross tile borders without "
+                                    "seams.")
+    tsrc = ti.add_mutually_exclusive_group(required=True)
+    tsrc.add_argument("dem", nargs="?", type=Path, help="input DEM raster (GeoTIFF, COG, any GDAL raster)")
+    tsrc.add_argument("--demo", action="store_true", help="the bundled demo DEM")
+    tsrc.add_argument("--store", type=Path, help="shade a tile store's layer instead of a raster")
+    ti.add_argument("--layer", default=None, help="layer name (with --store)")
     ti.add_argument("-o", "--output", type=Path, required=True, help="NAME.pmtiles, NAME.mbtiles or a folder")
+    ti.add_argument("--scheduler", default=None,
+                    help="raster batches: local (a LocalCluster, the default; or $DASK_SCHEDULER_ADDRESS), "
+                         "sync (this process) or tcp://HOST:8786")
+    ti.add_argument("--workers", type=_positive_int, default=None, help="local cluster workers (default: cores)")
+    ti.add_argument("--metatile", type=_positive_int, default=4,
+                    help="tiles per side of a task sharing one halo read (default 4)")
+    ti.add_argument("--resume", action="store_true", help="go on from an interrupted run (its journal)")
+    ti.add_argument("--overwrite", action="store_true", help="replace an output that terrashade did not write")
+    ti.add_argument("--tile-size", type=int, choices=(256, 512), default=256, help="raster batches: tile size")
+    ti.add_argument("--band", type=_positive_int, default=1, help="raster band holding heights (default 1)")
     ti.add_argument("--product", choices=("svf", "ao", "vis", "logvis", "shaded", "transfer"), default="shaded",
                     help="tile product (default shaded)")
     ti.add_argument("--format", default=None,
                     help="tile format: png/webp (svf, ao, shaded), exr/npy/tif (vis, logvis, transfer; default exr)")
-    ti.add_argument("--zooms", default=None, help="zoom range (default: the layer's finest zoom)")
+    ti.add_argument("--zooms", "--zoom", default=None,
+                    help="zoom range, e.g. 8-13 (default: the layer's finest zoom; a raster's native zoom)")
     ti.add_argument("--bbox", type=_bbox, default=None, metavar="W,S,E,N",
                     help="only tiles meeting this box (degrees; write --bbox=-119.3,37.4,... for negative values)")
     ti.add_argument("--radius", type=_float, default=5000.0, metavar="M",
@@ -184,7 +201,121 @@ class TilePlace:
 
 
 def cmd_tiles(args: argparse.Namespace) -> int:
-    """``terrashade tiles``."""
+    """``terrashade tiles``: a raster's pyramid on Dask, or a store's layer."""
+    if args.store is None:
+        return cmd_tiles_raster(args)
+    if args.layer is None:
+        from service.cli import EXIT_USAGE, CLIError
+
+        raise CLIError("--store needs --layer", EXIT_USAGE)
+    return cmd_tiles_store(args)
+
+
+def _job_from_args(args: argparse.Namespace, lon: float, lat: float, heights: np.ndarray,
+                   render: bool) -> object:
+    from compute.terrain import TerrainParams
+    from service import lights, tilejobs
+    from service.cli import EXIT_USAGE, CLIError, _render_options, _render_setup
+
+    if not render:
+        given = [f"--{k.replace('_', '-')}" for k, v in _render_options(args).items() if v]
+        if given:
+            raise CLIError(f"{', '.join(given)} apply to the shaded and transfer products only", EXIT_USAGE)
+    elif lights.is_raster_path(args.albedo):
+        raise CLIError("--albedo rasters are not supported for tiles; give a number or R,G,B", EXIT_USAGE)
+    lighting = material = None
+    describe: dict = {}
+    if render:
+        lighting, material, _ = _render_setup(args, TilePlace(lon, lat, heights))
+        describe = {k: str(getattr(args, k)) for k in sorted(args.render_defaults)}
+        describe["sun_place"] = [round(lon, 6), round(lat, 6)]
+    return tilejobs.TileJob(args.product, TerrainParams(directions=args.directions), lighting, material,
+                            radius_m=args.radius, fmt=args.format, exposure=args.exposure, describe=describe)
+
+
+def cmd_tiles_raster(args: argparse.Namespace) -> int:
+    """``terrashade tiles DEM``: the pyramid of a raster, on Dask or in this process."""
+    import hashlib
+    import os
+
+    from service import batch, tilejobs
+    from service.cli import EXIT_FAILURE, EXIT_USAGE, CLIError, _progress
+    from tiles import archives, demo_dem
+    from tiles.ingest import _open, lonlat_bounds, native_zoom, parse_zooms
+
+    src = Path(demo_dem() if args.demo else args.dem)
+    if args.layer is not None or args.no_cache:
+        raise CLIError("--layer and --no-cache apply with --store", EXIT_USAGE)
+    with _open(src) as ds:
+        native = native_zoom(ds, args.tile_size)
+        w, s, e, n = lonlat_bounds(ds)
+        lon, lat = (w + e) / 2, (s + n) / 2
+        r, c = ds.index(*_to_crs(ds, lon, lat))
+        win = ((max(r - 2, 0), max(r - 2, 0) + 5), (max(c - 2, 0), max(c - 2, 0) + 5))
+        patch = ds.read(args.band, window=win, masked=True).astype(np.float32).filled(np.nan)
+    zooms = parse_zooms(args.zooms, native) if args.zooms else (native, native)
+    if zooms[1] > native + 1:
+        print(f"terrashade: warning: zoom {zooms[1]} is finer than the data (its native zoom is {native}): those "
+              "tiles interpolate the raster", file=sys.stderr)
+    out = args.output
+    if out.exists() and not archives.is_ours(out) and not args.overwrite and not args.resume:
+        raise CLIError(f"{out} exists and was not written by terrashade; use --overwrite to replace it", EXIT_USAGE)
+    job = _job_from_args(args, lon, lat, patch if np.isfinite(patch).any() else np.zeros((4, 4), np.float32),
+                         args.product in tilejobs.RENDER_PRODUCTS)
+    tasks = batch.plan(src, zooms, args.tile_size, args.metatile, args.bbox)
+    total = sum(len(t.tiles) for t in tasks)
+    if not total:
+        raise ValueError("no tiles in the requested zooms and bbox")
+    st = src.stat()
+    signature = hashlib.sha256(repr((str(src.resolve()), st.st_size, st.st_mtime, job.phash, zooms, args.bbox,
+                                     args.metatile, args.tile_size, args.band)).encode()).hexdigest()
+    bj = batch.BatchJob(str(src.resolve()), job, args.tile_size, args.band, args.device, args.backend)
+    scheduler = args.scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS") or "local"
+    journal = archives.Journal(out, signature, resume=args.resume)
+    md = {"name": f"{src.stem} {args.product}", "type": "overlay", "tileSize": args.tile_size,
+          "description": f"terrashade {args.product} of {src.name}", "product": args.product}
+    bar = _progress(total, args.quiet)
+    if bar is not None:
+        bar.unit = "tile"
+    t0 = time.perf_counter()
+    try:
+        with batch.Engine(scheduler, args.workers) as eng:
+            where = eng.name
+            rep = batch.run(bj, tasks, journal, eng, progress=bar.update if bar is not None else None)
+    except batch.BatchError as exc:
+        journal.close()
+        raise CLIError(str(exc), EXIT_FAILURE) from None
+    except KeyboardInterrupt:
+        journal.close()
+        raise CLIError(f"interrupted; {journal.path.name} keeps the finished tiles: rerun with --resume", 130) from None
+    except (OSError, sqlite3.OperationalError) as exc:
+        journal.close()
+        if "full" in str(exc) or getattr(exc, "errno", None) == 28:
+            raise CLIError(f"the disk is full ({exc}); free space and rerun with --resume", EXIT_FAILURE) from None
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+    try:
+        n = journal.finish(archives.open_writer(out, job.fmt, md))  # type: ignore[arg-type]
+    except (OSError, sqlite3.OperationalError) as exc:
+        raise CLIError(f"writing {out} failed ({exc}); the journal is kept: rerun with --resume", EXIT_FAILURE) \
+            from None
+    dt = time.perf_counter() - t0
+    print(f"wrote {out} ({n} {args.product} tiles, zooms {zooms[0]}-{zooms[1]}, {rep['tiles_skipped']} resumed, "
+          f"{rep['tasks']} tasks on {where}, {dt:.1f} s, {rep['tiles_written'] / max(dt, 1e-9):.1f} tiles/s)")
+    return 0
+
+
+def _to_crs(ds: object, lon: float, lat: float) -> tuple[float, float]:
+    from rasterio.warp import transform
+
+    xs, ys = transform("EPSG:4326", ds.crs, [lon], [lat])  # type: ignore[attr-defined]
+    return xs[0], ys[0]
+
+
+def cmd_tiles_store(args: argparse.Namespace) -> int:
+    """``terrashade tiles --store S --layer L``."""
     from compute import backend as backend_mod
     from compute.terrain import TerrainParams
     from service import lights, tilejobs

@@ -25,6 +25,8 @@ from . import grid
 from .errors import TileError
 
 KINDS = ("pmtiles", "mbtiles", "dir")
+GENERATOR = "terrashade"
+"""The ``generator`` metadata of every output, by which a rerun knows an output is its own."""
 FORMATS = ("png", "webp", "jpg", "tif", "exr", "npy")
 
 
@@ -59,7 +61,7 @@ class _Base:
 
     def tilejson(self) -> dict:
         """TileJSON-style metadata of what was written."""
-        md: dict[str, Any] = {"tilejson": "3.0.0", "format": self.fmt, **self.metadata}
+        md: dict[str, Any] = {"tilejson": "3.0.0", "format": self.fmt, "generator": GENERATOR, **self.metadata}
         if self.boxes:
             w = min(b[0] for b in self.boxes)
             s = min(b[1] for b in self.boxes)
@@ -230,7 +232,8 @@ class DirWriter(_Base):
     def close(self) -> None:
         """Write ``tilejson.json`` (tiles template relative to the tree)."""
         self.path.mkdir(parents=True, exist_ok=True)
-        md = self.tilejson() if self.count else {"tilejson": "3.0.0", "format": self.fmt, **self.metadata}
+        md = self.tilejson() if self.count else {"tilejson": "3.0.0", "format": self.fmt, "generator": GENERATOR,
+                                                 **self.metadata}
         md.setdefault("tiles", [f"{{z}}/{{x}}/{{y}}.{self.fmt}"])
         tmp = _temp_beside(self.path / "tilejson.json", ".part")
         tmp.write_text(json.dumps(md, indent=1))
@@ -287,3 +290,87 @@ def read_metadata(path: str | Path) -> dict:
         finally:
             con.close()
     return json.loads((p / "tilejson.json").read_text())
+
+
+def is_ours(path: str | Path) -> bool:
+    """Whether an existing output was written by terrashade (an empty folder counts as ours)."""
+    p = Path(path)
+    if kind_of(p) == "dir":
+        if not p.is_dir():
+            return False
+        if not any(p.iterdir()):
+            return True
+    try:
+        return read_metadata(p).get("generator") == GENERATOR
+    except Exception:  # noqa: BLE001 - anything unreadable is not ours
+        return False
+
+
+class Journal:
+    """The tiles of a batch staged beside its output (SQLite, WAL): what is done survives an
+    interruption, and the output is built from it once, at the end.
+
+    ``signature`` names the job (source, parameters, zooms); a resumed journal must match it.
+    Tiles are inserted, never replaced, so no tile can be written twice.
+    """
+
+    def __init__(self, output: str | Path, signature: str, *, resume: bool) -> None:
+        out = Path(output)
+        self.path = out.with_name(out.name + ".journal")
+        if self.path.exists() and not resume:
+            self._remove()
+        self._con = sqlite3.connect(self.path, isolation_level=None)
+        self._con.execute("PRAGMA journal_mode=WAL")
+        self._con.execute("PRAGMA synchronous=NORMAL")
+        self._con.executescript(
+            "CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT);"
+            "CREATE TABLE IF NOT EXISTS tiles (z INTEGER, x INTEGER, y INTEGER, data BLOB, PRIMARY KEY (z, x, y));"
+            "CREATE TABLE IF NOT EXISTS empty (z INTEGER, x INTEGER, y INTEGER, PRIMARY KEY (z, x, y));")
+        row = self._con.execute("SELECT value FROM meta WHERE key = 'signature'").fetchone()
+        if row is None:
+            self._con.execute("INSERT INTO meta VALUES ('signature', ?)", (signature,))
+        elif row[0] != signature:
+            self._con.close()
+            raise ArchiveError(f"{self.path} belongs to a different job (other source, parameters or zooms); "
+                               "run without --resume to start over")
+        self.empty = {tuple(r) for r in self._con.execute("SELECT z, x, y FROM empty")}
+
+    def _remove(self) -> None:
+        for suffix in ("", "-wal", "-shm"):
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(f"{self.path}{suffix}")
+
+    def done(self) -> set[tuple[int, int, int]]:
+        """Tiles already journalled."""
+        return {tuple(r) for r in self._con.execute("SELECT z, x, y FROM tiles")}  # type: ignore[misc]
+
+    def count(self) -> int:
+        """How many tiles hold data."""
+        return int(self._con.execute("SELECT COUNT(*) FROM tiles").fetchone()[0])
+
+    def put(self, _task: object, tiles: list[tuple[int, int, int, bytes]], empty: list[tuple[int, int, int]]) -> None:
+        """Journal a task's tiles (and the ones without data) in one transaction."""
+        self._con.execute("BEGIN IMMEDIATE")
+        try:
+            self._con.executemany("INSERT INTO tiles VALUES (?, ?, ?, ?)", tiles)
+            self._con.executemany("INSERT OR IGNORE INTO empty VALUES (?, ?, ?)", empty)
+        except BaseException:
+            self._con.execute("ROLLBACK")
+            raise
+        self._con.execute("COMMIT")
+        self.empty.update(empty)
+
+    def finish(self, writer: _Base) -> int:
+        """Write every journalled tile to ``writer`` (closed here), then drop the journal."""
+        n = 0
+        with writer:
+            for z, x, y, data in self._con.execute("SELECT z, x, y, data FROM tiles ORDER BY z, y, x"):
+                writer.write(z, x, y, bytes(data))
+                n += 1
+        self.close()
+        self._remove()
+        return n
+
+    def close(self) -> None:
+        """Close the journal (it stays on disk for --resume)."""
+        self._con.close()

@@ -1,0 +1,292 @@
+"""Batch shading of a raster's tile pyramid on Dask distributed (or in this process).
+
+A job is a list of **metatiles** (``m`` × ``m`` tiles of one zoom sharing one halo read): each task
+reprojects the source raster onto the metatile's window (the block plus the halo of the march
+radius, at the zoom's full resolution, NaN outside the data), shades it, crops and encodes each
+tile. Tasks are pure functions of the source path, the metatile and the job, so a cluster gives
+byte-identical tiles to a single process and a lost worker's task simply runs again (``retries``).
+
+Results stream to one writer through a **journal** (:class:`tiles.archives.Journal`, SQLite beside
+the output): a tile is journalled once, ``--resume`` skips what the journal holds, and the
+PMTiles/MBTiles/z-x-y output is built from the journal at the end, atomically. A full disk stops
+the run cleanly with the journal intact.
+
+Engines: ``sync`` (this process), ``local`` (a ``LocalCluster``, one single-threaded worker
+process per core, one OpenCL context per worker held by :class:`OpenCLPlugin`), or the address of
+an existing scheduler (``tcp://host:8786``; ``DASK_SCHEDULER_ADDRESS`` works too).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from distributed import WorkerPlugin
+
+from service import tilejobs
+from tiles import grid, halo
+
+log = logging.getLogger("terrashade")
+
+DEFAULT_METATILE = 4
+CONNECT_TIMEOUT_S = 5.0
+
+
+class BatchError(Exception):
+    """A batch that cannot start or go on (the message says why and what to do)."""
+
+
+@dataclass(frozen=True)
+class Metatile:
+    """``nx`` × ``ny`` tiles of zoom ``z`` from ``(x0, y0)``; ``tiles`` are the ones to write."""
+
+    z: int
+    x0: int
+    y0: int
+    nx: int
+    ny: int
+    tiles: tuple[tuple[int, int, int], ...]
+
+    @property
+    def key(self) -> str:
+        """A stable task key."""
+        return f"metatile-{self.z}-{self.x0}-{self.y0}-{self.nx}x{self.ny}"
+
+
+@dataclass(frozen=True)
+class BatchJob:
+    """What every task needs: the source raster, the tile job, the tile size, the band."""
+
+    source: str
+    job: tilejobs.TileJob
+    tile_size: int = 256
+    band: int = 1
+    device: str | None = None
+    backend: str | None = None
+    meta: dict = field(default_factory=dict)
+
+
+def plan(source: str | Path, zooms: tuple[int, int], tile_size: int = 256, metatile: int = DEFAULT_METATILE,
+         bbox: tuple[float, float, float, float] | None = None) -> list[Metatile]:
+    """Metatiles covering every tile of the zooms that meets the raster (and ``bbox``)."""
+    from tiles.ingest import _open, lonlat_bounds
+
+    if not 1 <= metatile <= 16:
+        raise ValueError(f"metatile must be 1..16 tiles, got {metatile}")
+    with _open(source) as ds:
+        w, s, e, n = lonlat_bounds(ds)
+    if bbox is not None:
+        w, s, e, n = max(w, bbox[0]), max(s, bbox[1]), min(e, bbox[2]), min(n, bbox[3])
+        if not (w < e and s < n):
+            raise ValueError("the bbox does not meet the raster")
+    out: list[Metatile] = []
+    for z in range(zooms[0], zooms[1] + 1):
+        groups: dict[tuple[int, int], list[tuple[int, int, int]]] = {}
+        for t in grid.tiles_in_bbox(w, s, e, n, z):
+            groups.setdefault((t[1] // metatile, t[2] // metatile), []).append(t)
+        nmax = 1 << z
+        for (gx, gy), ts in sorted(groups.items(), key=lambda kv: (kv[0][1], kv[0][0])):
+            x0, y0 = gx * metatile, gy * metatile
+            out.append(Metatile(z, x0, y0, min(metatile, nmax - x0), min(metatile, nmax - y0), tuple(sorted(ts))))
+    return out
+
+
+def read_window(ds: object, frame: grid.TileFrame, band: int = 1) -> np.ndarray:
+    """The source reprojected onto a frame of Web Mercator global pixels (NaN outside the data)."""
+    import warnings
+
+    import rasterio
+    from affine import Affine
+    from rasterio.warp import Resampling, reproject
+
+    res = grid.pixel_size_m(frame.z, frame.size)
+    minx = frame.col0 * res - grid.ORIGIN_SHIFT
+    maxy = grid.ORIGIN_SHIFT - frame.row0 * res
+    dst = np.full((frame.rows, frame.cols), np.nan, dtype=np.float32)
+    src_res = min(abs(ds.transform.a), abs(ds.transform.e))  # type: ignore[attr-defined]
+    lat = math.radians(frame.centre_lonlat[1])
+    if ds.crs.is_projected:  # type: ignore[attr-defined]
+        coarser = res * math.cos(lat) > 1.5 * src_res * ds.crs.linear_units_factor[1]  # type: ignore[attr-defined]
+    else:
+        coarser = res / 111_320.0 > 1.5 * src_res
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        reproject(source=rasterio.band(ds, band), destination=dst, src_nodata=ds.nodata,  # type: ignore[attr-defined]
+                  dst_nodata=np.nan, dst_transform=Affine(res, 0.0, minx, 0.0, -res, maxy), dst_crs="EPSG:3857",
+                  resampling=Resampling.average if coarser else Resampling.bilinear)
+    dst[~np.isfinite(dst)] = np.nan
+    return dst
+
+
+_BACKENDS: dict[tuple, object] = {}
+
+
+def process_backend(name: str | None, device: str | None) -> object:
+    """This process's backend (one OpenCL context per process)."""
+    key = (name, device)
+    if key not in _BACKENDS:
+        from compute import backend as backend_mod
+
+        _BACKENDS[key] = backend_mod.select(name, device=device)
+    return _BACKENDS[key]
+
+
+class OpenCLPlugin(WorkerPlugin):
+    """A Dask worker plugin that builds the worker's OpenCL context once, at worker start."""
+
+    name = "terrashade-opencl"
+
+    def __init__(self, backend: str | None = None, device: str | None = None) -> None:
+        self.backend, self.device = backend, device
+
+    def setup(self, worker: object) -> None:
+        """Build the context (and its programs on first use) on this worker."""
+        worker.terrashade_backend = process_backend(self.backend, self.device)  # type: ignore[attr-defined]
+
+    def teardown(self, worker: object) -> None:
+        """Nothing to free explicitly: the context goes with the process."""
+
+
+def _backend_here(b: BatchJob) -> object:
+    try:
+        from distributed import get_worker
+
+        w = get_worker()
+        be = getattr(w, "terrashade_backend", None)
+        if be is not None:
+            return be
+    except (ImportError, ValueError):
+        pass
+    return process_backend(b.backend, b.device)
+
+
+def shade_metatile(b: BatchJob, mt: Metatile) -> list[tuple[int, int, int, bytes]]:
+    """Shade one metatile: ``[(z, x, y, encoded tile)]`` of its tiles that hold data."""
+    from tiles.ingest import _open
+
+    size = b.tile_size
+    r = halo.halo_pixels(b.job.radius_m, mt.z, mt.y0, size)
+    frame = grid.TileFrame(mt.z, mt.y0 * size - r, mt.x0 * size - r, mt.ny * size + 2 * r, mt.nx * size + 2 * r,
+                           size)
+    with _open(b.source) as ds:
+        heights = read_window(ds, frame, b.band)
+    inner = heights[r:r + mt.ny * size, r:r + mt.nx * size]
+    if not np.isfinite(inner).any():
+        return []
+    h = halo.Halo(heights, frame, (slice(r, r + mt.ny * size), slice(r, r + mt.nx * size)), {})
+    bands = tilejobs.shade_window(h, b.job, _backend_here(b))
+    out = []
+    for z, x, y in mt.tiles:
+        j, i = y - mt.y0, x - mt.x0
+        tile = bands[:, j * size:(j + 1) * size, i * size:(i + 1) * size]
+        if not np.isfinite(tile).any():
+            continue
+        out.append((z, x, y, tilejobs.encode(np.ascontiguousarray(tile), b.job)[1]))
+    return out
+
+
+@dataclass
+class Engine:
+    """Where tasks run: ``sync``, ``local`` (LocalCluster) or a scheduler address."""
+
+    scheduler: str = "local"
+    workers: int | None = None
+    client: object = None
+    _cluster: object = None
+
+    def __enter__(self) -> Engine:
+        if self.client is not None or self.scheduler == "sync":
+            return self
+        from distributed import Client, LocalCluster
+
+        for name in ("distributed", "tornado", "bokeh"):
+            logging.getLogger(name).setLevel(logging.ERROR)
+        try:
+            if self.scheduler == "local":
+                n = self.workers or os.cpu_count() or 1
+                self._cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                             dashboard_address=":0", host="127.0.0.1", silence_logs=logging.ERROR)
+                self.client = Client(self._cluster)
+            else:
+                self.client = Client(self.scheduler, timeout=f"{CONNECT_TIMEOUT_S}s")
+        except (OSError, TimeoutError) as exc:
+            raise BatchError(f"cannot reach the Dask scheduler at {self.scheduler} within {CONNECT_TIMEOUT_S:.0f} s "
+                             f"({type(exc).__name__}); start one (`dask scheduler`) or use --scheduler local") from None
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._cluster is not None:
+            self.client.close()  # type: ignore[attr-defined]
+            self._cluster.close()  # type: ignore[attr-defined]
+        elif self.client is not None and self.scheduler not in ("sync", "local"):
+            self.client.close()  # type: ignore[attr-defined]
+
+    @property
+    def name(self) -> str:
+        """For the report."""
+        if self.client is None:
+            return "this process"
+        n = len(self.client.scheduler_info().get("workers", {}))  # type: ignore[attr-defined]
+        return f"Dask, {n} worker{'s' if n != 1 else ''}"
+
+    def map(self, b: BatchJob, tasks: list[Metatile], in_flight: int | None = None
+            ) -> Iterator[tuple[Metatile, list[tuple[int, int, int, bytes]]]]:
+        """Results as they complete, at most ``in_flight`` tasks submitted at once."""
+        if self.client is None:
+            for mt in tasks:
+                yield mt, shade_metatile(b, mt)
+            return
+        from distributed import as_completed
+
+        c = self.client
+        c.register_plugin(OpenCLPlugin(b.backend, b.device), name=OpenCLPlugin.name)  # type: ignore[attr-defined]
+        n = len(c.scheduler_info().get("workers", {})) or 1  # type: ignore[attr-defined]
+        limit = in_flight or 2 * n
+        it = iter(tasks)
+        bj = c.scatter(b, broadcast=True)  # type: ignore[attr-defined]
+        by_key: dict[str, Metatile] = {}
+
+        def submit(mt: Metatile) -> object:
+            by_key[mt.key] = mt
+            return c.submit(shade_metatile, bj, mt, key=mt.key, retries=3, pure=False)  # type: ignore[attr-defined]
+
+        first = [submit(mt) for _, mt in zip(range(limit), it, strict=False)]
+        ac = as_completed(first)
+        for fut in ac:
+            mt = by_key.pop(fut.key)
+            res = fut.result()
+            fut.release()
+            nxt = next(it, None)
+            if nxt is not None:
+                ac.add(submit(nxt))
+            yield mt, res
+
+
+def run(b: BatchJob, tasks: list[Metatile], journal: object, engine: Engine, *,
+        progress: Callable[[int], None] | None = None,
+        on_result: Callable[[int], None] | None = None) -> dict:
+    """Run the tasks not yet journalled; each result goes to the journal as it arrives."""
+    done = journal.done()  # type: ignore[attr-defined]
+    todo = [mt for mt in tasks if not all((t in done) or (t in journal.empty) for t in mt.tiles)]  # type: ignore[attr-defined]
+    skipped = sum(len(mt.tiles) for mt in tasks) - sum(len(mt.tiles) for mt in todo)
+    if progress is not None and skipped:
+        progress(skipped)
+    written = 0
+    t0 = time.perf_counter()
+    for k, (mt, res) in enumerate(engine.map(b, todo)):
+        got = {(z, x, y) for z, x, y, _ in res}
+        journal.put(mt, [r for r in res if r[:3] not in done],  # type: ignore[attr-defined]
+                    [t for t in mt.tiles if t not in got])
+        written += sum(1 for r in res if r[:3] not in done)
+        if progress is not None:
+            progress(len(mt.tiles))
+        if on_result is not None:
+            on_result(k)
+    return {"tasks": len(todo), "tiles_written": written, "tiles_skipped": skipped,
+            "seconds": time.perf_counter() - t0}

@@ -1,0 +1,128 @@
+"""Batch pyramids on Dask: identical to one process, worker loss, resume, bad input."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import pytest
+
+from compute.terrain import TerrainParams
+from service import batch, tilejobs
+from tests.clirun import run
+from tiles import archives, demo_dem
+
+ZOOMS = (11, 12)
+ARGS = ["--zoom", "11-12", "--product", "svf", "--radius", "2000", "--directions", "8", "-q"]
+
+
+def _job() -> batch.BatchJob:
+    return batch.BatchJob(str(demo_dem()), tilejobs.TileJob("svf", TerrainParams(directions=8), radius_m=2000.0))
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """The pyramid shaded in this process."""
+    out = tmp_path_factory.mktemp("ref") / "ref.pmtiles"
+    from service import cli
+
+    assert cli.main(["tiles", "--demo", "-o", str(out), "--scheduler", "sync", *ARGS]) == 0
+    return out
+
+
+def test_local_cluster_is_byte_identical_to_one_process(capsys, tmp_path, reference) -> None:
+    out = tmp_path / "dask.pmtiles"
+    code, stdout, err = run(capsys, "tiles", "--demo", "-o", str(out), "--workers", "2", *ARGS)
+    assert code == 0, err
+    assert "Dask, 2 workers" in stdout and "tiles/s" in stdout
+    assert out.read_bytes() == reference.read_bytes()
+    assert not (tmp_path / "dask.pmtiles.journal").exists()
+
+
+def test_a_killed_worker_does_not_lose_tiles(tmp_path, reference) -> None:
+    from distributed import Client, LocalCluster
+
+    tasks = batch.plan(demo_dem(), ZOOMS, metatile=2)
+    assert len(tasks) >= 6
+    out = tmp_path / "k.pmtiles"
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
+                      host="127.0.0.1") as cluster, Client(cluster) as client:
+        pids = list(client.run(os.getpid).values())
+        killed = []
+
+        def kill_one(k: int) -> None:
+            if k == 0 and not killed:
+                os.kill(pids[0], signal.SIGKILL)
+                killed.append(pids[0])
+
+        journal = archives.Journal(out, "sig", resume=False)
+        rep = batch.run(_job(), tasks, journal, batch.Engine(client=client), on_result=kill_one)
+        assert killed and rep["tasks"] == len(tasks)
+        journal.finish(archives.open_writer(out, "png", {"name": "k"}))
+    ref_journal = archives.Journal(tmp_path / "r.pmtiles", "sig", resume=False)
+    batch.run(_job(), tasks, ref_journal, batch.Engine("sync"))
+    ref = {(z, x, y): d for z, x, y, d in ref_journal._con.execute("SELECT z, x, y, data FROM tiles")}
+    ref_journal.close()
+    for key, data in ref.items():
+        assert archives.read_tile(out, *key) == data, key
+
+
+def test_resume_after_an_interrupt_writes_each_tile_once(tmp_path) -> None:
+    tasks = batch.plan(demo_dem(), ZOOMS, metatile=2)
+    out = tmp_path / "r.mbtiles"
+    journal = archives.Journal(out, "sig", resume=False)
+
+    def stop(k: int) -> None:
+        if k == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        batch.run(_job(), tasks, journal, batch.Engine("sync"), on_result=stop)
+    staged = journal.count()
+    journal.close()
+    assert staged > 0 and not out.exists()
+    with pytest.raises(archives.ArchiveError, match="different job"):
+        archives.Journal(out, "other", resume=True)
+    journal = archives.Journal(out, "sig", resume=True)
+    rep = batch.run(_job(), tasks, journal, batch.Engine("sync"))
+    assert rep["tiles_skipped"] >= staged and rep["tasks"] < len(tasks)
+    n = journal.finish(archives.open_writer(out, "png", {"name": "r"}))
+    assert n == staged + rep["tiles_written"]  # journal rows are inserted once: a second write would fail
+    import sqlite3
+
+    con = sqlite3.connect(out)
+    assert con.execute("SELECT COUNT(*) FROM tiles").fetchone()[0] == n
+    con.close()
+
+
+def test_resume_from_the_cli_and_idempotent_reruns(capsys, tmp_path, reference) -> None:
+    out = tmp_path / "tree"
+    code, stdout, err = run(capsys, "tiles", "--demo", "-o", str(out), "--scheduler", "sync", *ARGS)
+    assert code == 0, err
+    first = {p.relative_to(out): p.read_bytes() for p in out.rglob("*.png")}
+    code, stdout, err = run(capsys, "tiles", "--demo", "-o", str(out), "--scheduler", "sync", "--resume", *ARGS)
+    assert code == 0 and {p.relative_to(out): p.read_bytes() for p in out.rglob("*.png")} == first
+    assert len(first) == len(_pm(reference))
+
+
+def _pm(path) -> list:
+    from pmtiles.reader import MmapSource, all_tiles
+
+    with open(path, "rb") as f:
+        return list(all_tiles(MmapSource(f)))
+
+
+def test_bad_batches(capsys, tmp_path) -> None:
+    t0 = time.perf_counter()
+    code, out, err = run(capsys, "tiles", "--demo", "-o", str(tmp_path / "a.pmtiles"), "--scheduler",
+                         "tcp://127.0.0.1:9", *ARGS)
+    assert code == 1 and "cannot reach the Dask scheduler" in err and time.perf_counter() - t0 < 30
+    foreign = tmp_path / "foreign.mbtiles"
+    foreign.write_bytes(b"someone else's data")
+    code, out, err = run(capsys, "tiles", "--demo", "-o", str(foreign), "--scheduler", "sync", *ARGS)
+    assert code == 2 and "--overwrite" in err and foreign.read_bytes() == b"someone else's data"
+    code, out, err = run(capsys, "tiles", "--demo", "-o", str(tmp_path / "z.pmtiles"), "--scheduler", "sync",
+                         "--zoom", "15", "--bbox=-119.25,37.44,-119.245,37.445", "--product", "svf", "-q",
+                         "--directions", "8", "--radius", "500")
+    assert code == 0 and "finer than the data" in err
