@@ -22,7 +22,9 @@ import numpy as np
 
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE, EXIT_INPUT, EXIT_DEVICE = 0, 1, 2, 3, 4
 MEMORY_ENV = "TERRASHADE_MEMORY_MB"
-DEFAULT_MEMORY_MB = 4096
+DEFAULT_MEMORY_MB = 640
+GDAL_CACHEMAX_MB = "256"
+"""GDAL's raster block cache (MB) unless ``GDAL_CACHEMAX`` is set."""
 WINDOW_RADIUS_M = 10_000.0
 """Horizon range kept across window seams when a raster is too large for one pass and no
 ``--radius`` is given."""
@@ -147,6 +149,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="pixel size in metres (required for rasters without georeference)")
     sh.add_argument("--band", type=_positive_int, default=1, help="raster band holding heights (default 1)")
     sh.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    sh.add_argument("--scheduler", default=None,
+                    help="shade the windows of a large raster on Dask: local (a LocalCluster), tcp://HOST:8786, "
+                         "or sync (this process, the default; $DASK_SCHEDULER_ADDRESS is honoured)")
+    sh.add_argument("--workers", type=_positive_int, default=None, help="local cluster workers (implies local)")
     add_render_options(sh)
 
     pt = sub.add_parser("points", help="shade 3-D points on meshes above a DEM", parents=[common],
@@ -219,6 +225,131 @@ def multires_alignment(radius_px: float) -> int:
     return 1 << (int(math.ceil(level)) + 2)
 
 
+@dataclass(frozen=True)
+class ShadeContext:
+    """Everything a window of ``terrashade shade`` needs, picklable for Dask workers."""
+
+    dem: str
+    pixel_size: float | None
+    band: int
+    product: str
+    params: object
+    render: bool
+    lighting: object
+    material: object
+    albedo_path: str | None
+    scene: np.ndarray | None
+    line_spacing: tuple[float, float]
+    bands: int
+    backend: str | None
+    device: str | None
+
+
+_READERS: dict[tuple, object] = {}
+
+
+def _reader(ctx: ShadeContext) -> object:
+    """This process's open DEM (opened once per worker)."""
+    from tiles.raster import DemReader
+
+    key = (ctx.dem, ctx.pixel_size, ctx.band)
+    if key not in _READERS:
+        _READERS[key] = DemReader(ctx.dem, pixel_size=ctx.pixel_size, band=ctx.band)
+    return _READERS[key]
+
+
+def shade_window_task(ctx: ShadeContext, w: Window, reader: object = None, backend: object = None,
+                      progress: object = None) -> np.ndarray | None:
+    """The core of one window (``None`` when its padded window holds no data)."""
+    from compute.horizon import Grid
+    from service import lights
+    from tiles.scene import spheres_local
+
+    reader = reader or _reader(ctx)
+    if backend is None:
+        from service.batch import _backend_here
+
+        backend = _backend_here(ctx)
+    pr0, pr1, pc0, pc1 = w.padded
+    h = reader.read((pr0, pr1), (pc0, pc1))  # type: ignore[attr-defined]
+    r0, r1, c0, c1 = w.core
+    if not np.isfinite(h).any():
+        if progress is not None:
+            progress(ctx.params.directions)  # type: ignore[attr-defined, operator]
+        return None
+    grid = Grid.from_spacing(reader.dx[pr0:pr1], reader.dy[pr0:pr1], origin=(pr0, pc0),  # type: ignore[attr-defined]
+                             line_spacing=ctx.line_spacing)
+    spheres = None if ctx.scene is None else spheres_local(ctx.scene, grid, (pr0, pc0), h.shape)
+    if ctx.render:
+        mat = ctx.material
+        if ctx.albedo_path is not None:
+            mat = mat.with_albedo(lights.read_albedo_window(Path(ctx.albedo_path), reader.shape,  # type: ignore[attr-defined]
+                                                            (pr0, pr1), (pc0, pc1)))
+        res = backend.render(h, grid, ctx.product, ctx.params, ctx.lighting, mat, spheres, progress)  # type: ignore[attr-defined]
+    else:
+        res = backend.terrain(h, grid, ctx.product, ctx.params, progress, spheres)  # type: ignore[attr-defined]
+    return np.ascontiguousarray(res[:, r0 - pr0 : r1 - pr0, c0 - pc0 : c1 - pc0], dtype=np.float32)
+
+
+class _ShadeEngine:
+    """Windows of ``terrashade shade`` on Dask, results in order of completion, bounded in flight."""
+
+    def __init__(self, scheduler: str, workers: int | None) -> None:
+        from service.batch import Engine
+
+        self._engine = Engine(scheduler, workers).__enter__()
+
+    def workers_hint(self) -> int:
+        """How many workers share the memory budget."""
+        return max(1, len(self._engine.client.scheduler_info().get("workers", {})))  # type: ignore[attr-defined]
+
+    def map_windows(self, ctx: ShadeContext, windows: list[Window], bar: object):  # noqa: ANN201 - generator
+        """``(window, core)`` as they complete."""
+        from distributed import as_completed
+
+        from service.batch import OpenCLPlugin
+
+        c = self._engine.client
+        c.register_plugin(OpenCLPlugin(ctx.backend, ctx.device), name=OpenCLPlugin.name)  # type: ignore[attr-defined]
+        limit = self.workers_hint()
+        it = iter(windows)
+        shared = c.scatter(ctx, broadcast=True)  # type: ignore[attr-defined]
+        by_key: dict[str, Window] = {}
+
+        def submit(w: Window) -> object:
+            key = f"window-{w.core[0]}-{w.core[2]}"
+            by_key[key] = w
+            return c.submit(shade_window_task, shared, w, key=key, retries=3, pure=False)  # type: ignore[attr-defined]
+
+        ac = as_completed([submit(w) for _, w in zip(range(limit), it, strict=False)])
+        for fut in ac:
+            w = by_key.pop(fut.key)
+            res = fut.result()
+            fut.release()
+            nxt = next(it, None)
+            if nxt is not None:
+                ac.add(submit(nxt))
+            if bar is not None:
+                bar.update(ctx.params.directions)  # type: ignore[attr-defined]
+            yield w, res
+
+    def close(self) -> None:
+        """Stop the local cluster (if ours)."""
+        self._engine.__exit__(None, None, None)
+
+
+def _shade_engine(args: argparse.Namespace) -> _ShadeEngine | None:
+    from service.batch import BatchError
+
+    sched = args.scheduler or ("local" if args.workers else None) or os.environ.get("DASK_SCHEDULER_ADDRESS")
+    if sched in (None, "sync"):
+        return None
+    try:
+        return _ShadeEngine(sched, args.workers)
+    except BatchError as exc:
+        raise CLIError(str(exc), EXIT_FAILURE) from None
+
+
 def cmd_shade(args: argparse.Namespace) -> int:
     """``terrashade shade``."""
     from compute import backend as backend_mod
@@ -226,12 +357,10 @@ def cmd_shade(args: argparse.Namespace) -> int:
     from compute.horizon import LINE_SCHEDULE, PIXEL_SCHEDULE, Grid, MarchSchedule
     from compute.terrain import TerrainParams, band_names, resolve_mode
     from compute.visibility import EPS_HF
-    from service import lights
     from service.scene import scene_spheres
     from tiles import demo_dem
     from tiles.images import ImageSink, check_output
     from tiles.raster import DemReader, RasterWriter
-    from tiles.scene import spheres_local
 
     dem = demo_dem() if args.demo else args.dem
     render = args.product in render_mod.RENDER_PRODUCTS
@@ -291,12 +420,18 @@ def cmd_shade(args: argparse.Namespace) -> int:
         if resolve_mode(params, backend.name) == "multires" and params.march == "pixels":
             align = multires_alignment(radius / spacing)  # texels of the 2-D pyramid match the whole raster's
             halo += align  # bilinear taps of the coarsest texel reach past the sample
+        engine = _shade_engine(args)
+        # the same windows on every engine, so results do not depend on it; the budget is per worker
         windows = plan_windows(reader.shape, bpp, budget, halo, align)
         if len(windows) > 1:
             log.info("%d windows with a %.0f m halo", len(windows), radius)
         mode = resolve_mode(params, backend.name)
         log.info("horizons: %s, %d directions", mode, params.directions)
         whole = Grid.from_spacing(reader.dx, reader.dy)
+        ctx = ShadeContext(str(Path(dem).resolve()), args.pixel_size, args.band, args.product, params, render,
+                           lighting if render else None, material if render else None,
+                           None if albedo_path is None else str(albedo_path), scene, whole.nominal_spacing,
+                           len(names), args.backend, args.device)
         bar = _progress(len(windows) * params.directions, args.quiet)
         seen_data = False
         t0 = time.perf_counter()
@@ -304,34 +439,25 @@ def cmd_shade(args: argparse.Namespace) -> int:
             sink = (ImageSink(out, args.product, reader, names, args.exposure) if render
                     else RasterWriter(out, reader, len(names), names))
             with sink as writer:
-                for w in windows:
-                    pr0, pr1, pc0, pc1 = w.padded
-                    h = reader.read((pr0, pr1), (pc0, pc1))
-                    r0, r1, c0, c1 = w.core
-                    if not np.isfinite(h).any():
-                        writer.write(np.full((len(names), r1 - r0, c1 - c0), np.nan, np.float32), r0, c0)
-                        if bar is not None:
-                            bar.update(params.directions)
-                        continue
-                    seen_data = True
-                    grid = Grid.from_spacing(reader.dx[pr0:pr1], reader.dy[pr0:pr1], origin=(pr0, pc0),
-                                             line_spacing=whole.nominal_spacing)
-                    spheres = None if scene is None else spheres_local(scene, grid, (pr0, pc0), h.shape)
+                if engine is None:
                     step = bar.update if bar is not None else None
-                    if render:
-                        mat = material
-                        if albedo_path is not None:
-                            mat = material.with_albedo(lights.read_albedo_window(albedo_path, reader.shape,
-                                                                                 (pr0, pr1), (pc0, pc1)))
-                        res = backend.render(h, grid, args.product, params, lighting, mat, spheres, step)
+                    results = ((w, shade_window_task(ctx, w, reader, backend, step)) for w in windows)
+                else:
+                    results = engine.map_windows(ctx, windows, bar)
+                for w, res in results:
+                    r0, r1, c0, c1 = w.core
+                    if res is None:
+                        res = np.full((len(names), r1 - r0, c1 - c0), np.nan, np.float32)
                     else:
-                        res = backend.terrain(h, grid, args.product, params, step, spheres)
-                    writer.write(res[:, r0 - pr0 : r1 - pr0, c0 - pc0 : c1 - pc0], r0, c0)
+                        seen_data = True
+                    writer.write(res, r0, c0)
                 if not seen_data:
                     raise CLIError(f"{dem}: every pixel is nodata", EXIT_INPUT)
         finally:
             if bar is not None:
                 bar.close()
+            if engine is not None:
+                engine.close()
     log.info("done in %.2f s", time.perf_counter() - t0)
     print(f"wrote {out} ({args.product}, {len(names)} band{'s' if len(names) > 1 else ''}, "
           f"{reader.shape[1]} x {reader.shape[0]}, {mode} horizons, {params.directions} directions, "
@@ -480,6 +606,8 @@ def main(argv: list[str] | None = None) -> int:
     from compute.errors import DeviceUnavailable, KernelBuildError
     from tiles.errors import TileError
 
+    # GDAL's block cache defaults to 5 % of RAM (1.2 GB on 24 GB), outside any budget of ours
+    os.environ.setdefault("GDAL_CACHEMAX", GDAL_CACHEMAX_MB)
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="terrashade: %(message)s")

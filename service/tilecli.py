@@ -277,6 +277,7 @@ def cmd_tiles_raster(args: argparse.Namespace) -> int:
     bar = _progress(total, args.quiet)
     if bar is not None:
         bar.unit = "tile"
+        bar.set_description("tiles")
     t0 = time.perf_counter()
     try:
         with batch.Engine(scheduler, args.workers) as eng:

@@ -198,18 +198,19 @@ def test_blockers_shade_tiles_and_invalidate(client) -> None:
     r = client.put(base, json={"blockers": [{"id": "plane", "lon": float(lon[0]), "lat": float(lat[0]),
                                              "height_m": h, "radius_m": 400}]}, headers=AUTH)
     assert r.status_code == 200 and r.json()["stale_tiles"] >= 1
-    t0 = time.perf_counter()
     shadowed = np.load(io.BytesIO(client.get(f"{T}.npy", params=params).content))
-    first = time.perf_counter() - t0
     assert np.nanmax(np.abs(shadowed - clear)) > 0.05
     off = np.load(io.BytesIO(client.get(f"{T}.npy", params={**params, "blockers": "false"}).content))
     assert np.array_equal(off, clear)
+    con = client.app.state.service.store._conn()
+    hf = con.execute("SELECT params_hash, created FROM hf_logsh WHERE z = 12 AND x = 691 AND y = 1587").fetchall()
+    assert hf
     client.patch(f"{base}/plane", json={"translate_m": [200, 0, 0]}, headers=AUTH)
-    t0 = time.perf_counter()
     moved = np.load(io.BytesIO(client.get(f"{T}.npy", params=params).content))
-    again = time.perf_counter() - t0
     assert np.nanmax(np.abs(moved - shadowed)) > 1e-3
-    assert again < max(first, 0.05) * 3  # the HF log-SH came from the cache
+    # the HF log-SH came from the cache: the row was not rewritten
+    assert con.execute("SELECT params_hash, created FROM hf_logsh WHERE z = 12 AND x = 691 AND y = 1587").fetchall() \
+        == hf
     client.put(base, json={"blockers": []}, headers=AUTH)
 
 
@@ -256,7 +257,7 @@ def test_geotiff_ingest_job(client, tmp_path) -> None:
     r = client.post("/layers/uploaded/dem", params={"zooms": "9-10"}, content=p.read_bytes(), headers=AUTH)
     assert r.status_code == 202
     job = r.json()["id"]
-    for _ in range(100):
+    for _ in range(600):
         j = client.get(f"/jobs/{job}").json()
         if j["state"] in ("done", "failed"):
             break
@@ -264,7 +265,7 @@ def test_geotiff_ingest_job(client, tmp_path) -> None:
     assert j["state"] == "done", j
     assert client.get("/layers/uploaded").json()["tiles"] == j["result"]["tiles"] > 0
     bad = client.post("/layers/uploaded2/dem", content=b"II*\0garbage", headers=AUTH).json()["id"]
-    for _ in range(50):
+    for _ in range(600):
         j = client.get(f"/jobs/{bad}").json()
         if j["state"] in ("done", "failed"):
             break

@@ -126,3 +126,44 @@ def test_bad_batches(capsys, tmp_path) -> None:
                          "--zoom", "15", "--bbox=-119.25,37.44,-119.245,37.445", "--product", "svf", "-q",
                          "--directions", "8", "--radius", "500")
     assert code == 0 and "finer than the data" in err
+
+
+def test_shade_windows_on_a_local_cluster_equal_one_process(capsys, tmp_path, monkeypatch) -> None:
+    """A raster too large for the memory budget: its windows (with halos) shaded on 2 workers give the
+    same raster as in this process."""
+    import numpy as np
+    import rasterio
+
+    monkeypatch.setenv("TERRASHADE_MEMORY_MB", "12")  # 1100² x 68 B/px = 82 MB: 16 windows
+    outs = []
+    for extra in ([], ["--workers", "2"]):
+        out = tmp_path / f"svf{len(extra)}.tif"
+        code, stdout, err = run(capsys, "shade", "--demo", "-o", str(out), "--radius", "1500", "--directions", "8",
+                                "-q", *extra)
+        assert code == 0, err
+        with rasterio.open(out) as ds:
+            outs.append(ds.read(1))
+    assert np.array_equal(outs[0], outs[1], equal_nan=True)
+
+
+def test_a_full_disk_stops_cleanly_and_resumes(capsys, tmp_path, monkeypatch, reference) -> None:
+    import sqlite3
+
+    calls = {"n": 0}
+    real_put = archives.Journal.put
+
+    def put(self, task, tiles, empty):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise sqlite3.OperationalError("database or disk is full")
+        return real_put(self, task, tiles, empty)
+
+    monkeypatch.setattr(archives.Journal, "put", put)
+    out = tmp_path / "full.pmtiles"
+    code, stdout, err = run(capsys, "tiles", "--demo", "-o", str(out), "--scheduler", "sync", *ARGS)
+    assert code == 1 and "disk is full" in err and "--resume" in err and "Traceback" not in err
+    assert not out.exists() and (tmp_path / "full.pmtiles.journal").exists()
+    monkeypatch.setattr(archives.Journal, "put", real_put)
+    code, stdout, err = run(capsys, "tiles", "--demo", "-o", str(out), "--scheduler", "sync", "--resume", *ARGS)
+    assert code == 0, err
+    assert out.read_bytes() == reference.read_bytes()
