@@ -759,7 +759,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                    x: Annotated[int, PathParam(ge=0, description="column")],
                    y: Annotated[int, PathParam(ge=0, description="row (XYZ, from the north)")],
                    fmt: Annotated[Literal["png", "webp", "jpg", "exr", "npy", "tif"], PathParam(
-                       description="png/webp: shaded, svf, ao; exr/npy/tif: transfer, vis (half-float channels)")],
+                       description="png/webp: shaded, svf, ao; jpg: shaded (lossy, no alpha); exr/npy/tif: "
+                                   "transfer, vis (half-float channels)")],
                    q: Annotated[TileQuery, Depends()]) -> Response:
         st = store()
         name = _layer_name(layer)
@@ -771,8 +772,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         lay = st.layer(name)
         if q.tilesize is not None and q.tilesize != lay.tile_size:
             raise HTTPException(422, f"tilesize: layer {name!r} has {lay.tile_size}-px tiles, not {q.tilesize}")
-        if fmt == "jpg":
-            raise HTTPException(422, "format: jpg is lossy; shaded tiles come as png or webp")
+        if fmt == "jpg" and q.product != "shaded":
+            raise HTTPException(422, f"format: jpg is lossy and for shaded pictures only, not {q.product}")
         if fmt not in PRODUCT_FORMATS[q.product]:
             raise HTTPException(422, f"format: {q.product} tiles are {', '.join(PRODUCT_FORMATS[q.product])}, "
                                      f"not {fmt}")

@@ -27,7 +27,7 @@ PRODUCTS = TERRAIN_PRODUCTS + RENDER_PRODUCTS
 TILE_FORMATS = {
     "svf": ("png", "webp", "tif", "npy"), "ao": ("png", "webp", "tif", "npy"),
     "vis": ("exr", "npy", "tif"), "logvis": ("exr", "npy", "tif"),
-    "shaded": ("png", "webp", "exr", "npy"), "transfer": ("exr", "npy", "tif"),
+    "shaded": ("png", "webp", "jpg", "exr", "npy"), "transfer": ("exr", "npy", "tif"),
 }
 """Formats each product's tiles can be encoded as (the first is the default)."""
 DEFAULT_RADIUS_M = 5_000.0
@@ -133,6 +133,9 @@ def encode(bands: np.ndarray, job: TileJob) -> tuple[str, bytes]:
         return "application/x-npy", array_to_bytes(bands.astype(np.float32))
     if job.product == "shaded" and job.fmt in ("png", "webp"):
         return images.encode_image(images.to_8bit(bands, job.exposure), job.fmt, ["R", "G", "B", "A"])
+    if job.product == "shaded" and job.fmt == "jpg":  # lossy, no alpha: no data is black
+        return images.encode_image(images.to_8bit(bands, job.exposure)[:3], "jpg", ["R", "G", "B"],
+                                   attributes={"Compression": "jpeg:90"})
     if job.product in ("svf", "ao") and job.fmt in ("png", "webp"):
         ok = np.isfinite(bands[0])
         grey = np.where(ok, np.round(np.clip(np.nan_to_num(bands[0]), 0.0, 1.0) * 255.0), 0).astype(np.uint8)

@@ -125,7 +125,7 @@ def encode_image(pixels: np.ndarray, fmt: str, channel_names: list[str], *, half
                  attributes: dict[str, str] | None = None) -> tuple[str, bytes]:
     """``(media type, bytes)`` of ``pixels (channels, rows, cols)`` as a ``png``, ``webp`` (lossless),
     ``exr`` or ``tif`` image in memory."""
-    media = {"png": "image/png", "webp": "image/webp", "exr": "image/x-exr", "tif": "image/tiff"}
+    media = {"png": "image/png", "webp": "image/webp", "jpg": "image/jpeg", "exr": "image/x-exr", "tif": "image/tiff"}
     if fmt not in media:
         raise ImageError(f"cannot encode an image as {fmt!r}; use {', '.join(media)}")
     attrs = dict(attributes or {})

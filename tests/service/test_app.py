@@ -68,6 +68,11 @@ def test_products_and_formats(client, tmp_path) -> None:
     assert npy.shape == (16, 256, 256)
     assert client.get(f"{T}.webp", params={"sun_azimuth": 90, "sun_elevation": 20}).headers["content-type"] == \
         "image/webp"
+    jpg = client.get(f"{T}.jpg", params={"sun_azimuth": 90, "sun_elevation": 20})
+    assert jpg.headers["content-type"] == "image/jpeg" and jpg.content[:2] == b"\xff\xd8"
+    rgb, _ = _read(jpg.content, "jpg", tmp_path)
+    png, _ = _read(client.get(f"{T}.png", params={"sun_azimuth": 90, "sun_elevation": 20}).content, "png", tmp_path)
+    assert rgb.shape == (256, 256, 3) and np.mean(np.abs(rgb - png[..., :3])) < 0.02
 
 
 @pytest.mark.parametrize("path,params,code,field", [
@@ -80,7 +85,7 @@ def test_products_and_formats(client, tmp_path) -> None:
     (f"{T}.png", {"datetime": "yesterday"}, 422, "datetime"),
     (f"{T}.png", {"datetime": "2026-12-13T18:00Z", "sun_azimuth": 3}, 422, "either"),
     (f"{T}.png", {"product": "transfer"}, 422, "format"),
-    (f"{T}.jpg", {}, 422, "lossy"),
+    (f"{T}.jpg", {"product": "svf"}, 422, "lossy"),
     (f"{T}.gif", {}, 422, "fmt"),
     (f"{T}.png", {"tilesize": 512}, 422, "tilesize"),
     (f"{T}.png", {"sky": "hosek"}, 422, "sky"),
