@@ -101,6 +101,11 @@ class Metrics:
         self.cache = Counter("terrashade_tile_cache_total", "tile requests by cache outcome", ["outcome"],
                              registry=self.registry)
         self.queue = Gauge("terrashade_queue_depth", "tile jobs waiting or running", registry=self.registry)
+        # the hot path's series, bound once (a labels() look-up per request costs more than the rest)
+        self.hot_hit = self.cache.labels("hit")
+        self.hot_304 = self.cache.labels("not_modified")
+        self.hot_200_s = self.latency.labels("GET", "tile (memory)", "200")
+        self.hot_304_s = self.latency.labels("GET", "tile (memory)", "304")
 
 
 class HotTiles:
@@ -172,19 +177,18 @@ class HotPathMiddleware:
                 same = inm is not None and any(t.strip() in (etag, f"W/{etag}", "*") for t in inm.split(","))
                 headers = [(b"etag", etag.encode()), (b"cache-control", svc.settings.cache_control.encode()),
                            (b"vary", b"Accept-Encoding")]
+                m = svc.metrics
                 if same:
-                    svc.metrics.cache.labels("not_modified").inc()
+                    m.hot_304.inc()
                     await send({"type": "http.response.start", "status": 304, "headers": headers})
                     await send({"type": "http.response.body", "body": b""})
-                    code = 304
+                    m.hot_304_s.observe(time.perf_counter() - t0)
                 else:
-                    svc.metrics.cache.labels("hit").inc()
+                    m.hot_hit.inc()
                     headers += [(b"content-type", media.encode()), (b"content-length", str(len(data)).encode())]
                     await send({"type": "http.response.start", "status": 200, "headers": headers})
                     await send({"type": "http.response.body", "body": b"" if scope["method"] == "HEAD" else data})
-                    code = 200
-                svc.metrics.latency.labels(scope["method"], "tile (memory)", str(code)).observe(
-                    time.perf_counter() - t0)
+                    m.hot_200_s.observe(time.perf_counter() - t0)
                 return
 
         limit = svc.settings.max_upload_bytes
