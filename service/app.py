@@ -234,7 +234,6 @@ class Service:
         self.backend: Any = None
         self.pool: ComputePool | None = None
         self.metrics = Metrics()
-        self.jobs: dict[str, dict] = {}
         self.write_token = settings.write_token or secrets.token_urlsafe(24)
         self.generated_token = settings.write_token is None
         self.ready = False
@@ -416,6 +415,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if svc.generated_token:
             log.info("write token (set TERRASHADE_WRITE_TOKEN to choose one): %s", svc.write_token)
         svc.ready = True
+        import gc
+
+        gc.freeze()  # the start-up objects (modules, kernels, tables) leave the collector's scans
         yield
         svc.ready = False
         svc.pool.close()
@@ -620,13 +622,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         job_id = uuid.uuid4().hex[:16]
         job = {"id": job_id, "layer": name, "state": "queued", "progress": 0, "total": None, "result": None,
                "error": None}
-        svc.jobs[job_id] = job
+        st.put_job(job_id, job)
         threading.Thread(target=_ingest_job, args=(svc, st, job, body, zr, tile_size), daemon=True).start()
         return JSONResponse(job, status_code=202, headers={"Location": f"/jobs/{job_id}"})
 
     @app.get("/jobs/{job_id}", tags=["layers"], summary="an ingest job: state, progress, result", dependencies=[Read])
     def get_job(job_id: str) -> dict:
-        job = svc.jobs.get(job_id)
+        job = store().get_job(job_id) if len(job_id) <= 64 else None
         if job is None:
             raise HTTPException(404, f"no job {job_id!r}")
         return job
@@ -853,6 +855,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     return app
 
 
+def app_from_env() -> FastAPI:
+    """The app with settings from the environment (the factory of ``terrashade serve`` workers)."""
+    return create_app(Settings())
+
+
 # --- tile query ------------------------------------------------------------------------------
 
 class TileQuery:
@@ -991,6 +998,8 @@ def _ingest_job(svc: Service, st: TileStore, job: dict, body: bytes, zooms: tupl
     from tiles.ingest import ingest
 
     job["state"] = "running"
+    st.put_job(job["id"], job)
+    last = [time.monotonic()]
     try:
         with tempfile.TemporaryDirectory() as d:
             p = Path(d) / "upload.tif"
@@ -998,6 +1007,9 @@ def _ingest_job(svc: Service, st: TileStore, job: dict, body: bytes, zooms: tupl
 
             def progress(n: int) -> None:
                 job["progress"] += n
+                if time.monotonic() - last[0] > 0.5:
+                    last[0] = time.monotonic()
+                    st.put_job(job["id"], job)
 
             rep = ingest(p, st, job["layer"], zooms=zooms, tile_size=tile_size, progress=progress)
         job["total"] = job["progress"]
@@ -1012,6 +1024,8 @@ def _ingest_job(svc: Service, st: TileStore, job: dict, body: bytes, zooms: tupl
         log.exception("ingest job %s failed", job["id"])
         job["state"] = "failed"
         job["error"] = f"internal error ({type(exc).__name__})"
+    finally:
+        st.put_job(job["id"], job)
 
 
 MAX_POINT_TILES = 16

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sqlite3
 import sys
 import time
@@ -107,6 +108,9 @@ def add_parsers(sub: argparse._SubParsersAction, common: argparse.ArgumentParser
     sv.add_argument("--port", type=int, default=None, help="port (default 8000)")
     sv.add_argument("--store", type=Path, default=None, help="tile store (default terrashade.sqlite)")
     sv.add_argument("--no-demo", action="store_true", help="do not ingest the demo DEM into an empty store")
+    sv.add_argument("--workers", type=_positive_int, default=int(os.environ.get("WEB_CONCURRENCY", "1")),
+                    help="worker processes, each with its own OpenCL context and hot-tile cache, sharing the "
+                         "store (default $WEB_CONCURRENCY or 1)")
 
 
 def _store(path: Path, create: bool):  # noqa: ANN202 - TileStore
@@ -389,10 +393,11 @@ def cmd_tiles_store(args: argparse.Namespace) -> int:
 
 def cmd_serve(args: argparse.Namespace) -> int:
     """``terrashade serve``."""
+    import secrets
+
     import uvicorn
     from pydantic import ValidationError
 
-    from service.app import create_app
     from service.settings import Settings
 
     over = {k: v for k, v in (("host", args.host), ("port", args.port), ("store", args.store)) if v is not None}
@@ -402,16 +407,33 @@ def cmd_serve(args: argparse.Namespace) -> int:
         settings = Settings(**over)
     except ValidationError as exc:
         raise ValueError(f"settings: {exc.errors()[0]['loc'][0]}: {exc.errors()[0]['msg']}") from None
-    app = create_app(settings)
-    svc = app.state.service
+    generated = settings.write_token is None
+    token = settings.write_token or secrets.token_urlsafe(24)
+    # every worker process builds its app from the environment: pass the command line and the token on
+    os.environ.update({"TERRASHADE_HOST": settings.host, "TERRASHADE_PORT": str(settings.port),
+                       "TERRASHADE_STORE": str(settings.store), "TERRASHADE_DEMO": str(settings.demo).lower(),
+                       "TERRASHADE_WRITE_TOKEN": token})
+    if settings.demo and args.workers > 1:
+        _prepare_demo(settings)  # once, before the workers race for it
     host = settings.host if ":" not in settings.host else f"[{settings.host}]"
-    print(f"terrashade: viewer at http://{host}:{settings.port}/ (API docs at /docs); store {settings.store}",
-          flush=True)
-    if svc.generated_token:
-        print(f"terrashade: write token for this run: {svc.write_token} (set TERRASHADE_WRITE_TOKEN to choose one)",
-              flush=True)
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning" if not args.verbose else "info")
+    print(f"terrashade: viewer at http://{host}:{settings.port}/ (API docs at /docs); store {settings.store}; "
+          f"{args.workers} worker process{'es' if args.workers > 1 else ''}", flush=True)
+    if generated:
+        print(f"terrashade: write token for this run: {token} (set TERRASHADE_WRITE_TOKEN to choose one)", flush=True)
+    uvicorn.run("service.app:app_from_env", factory=True, host=settings.host, port=settings.port,
+                workers=args.workers, log_level="warning" if not args.verbose else "info")
     return 0
+
+
+def _prepare_demo(settings: object) -> None:
+    from tiles import demo_dem
+    from tiles.ingest import ingest
+    from tiles.store import TileStore
+
+    st = TileStore(settings.store)  # type: ignore[attr-defined]
+    if not st.layers():
+        ingest(demo_dem(), st, "sierra", zooms=(10, 12))
+    st.close()
 
 
 COMMANDS = {"ingest": cmd_ingest, "export": cmd_export, "tiles": cmd_tiles, "serve": cmd_serve}

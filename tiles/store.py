@@ -71,6 +71,7 @@ CREATE TABLE IF NOT EXISTS results (
     media_type TEXT NOT NULL, data BLOB NOT NULL, created REAL NOT NULL);
 CREATE INDEX IF NOT EXISTS results_tile ON results (layer, z, x, y);
 CREATE VIRTUAL TABLE IF NOT EXISTS results_box USING rtree(id, minx, maxx, miny, maxy);
+CREATE TABLE IF NOT EXISTS jobs (id TEXT PRIMARY KEY, doc TEXT NOT NULL, updated REAL NOT NULL);
 CREATE TABLE IF NOT EXISTS hf_logsh (
     layer TEXT NOT NULL, z INTEGER NOT NULL, x INTEGER NOT NULL, y INTEGER NOT NULL,
     params_hash TEXT NOT NULL, dem_version INTEGER NOT NULL, data BLOB NOT NULL, created REAL NOT NULL,
@@ -219,6 +220,11 @@ class TileStore:
             elif int(version[0]) > SCHEMA_VERSION:
                 raise StoreError(f"{self.path} has store schema {version[0]}; this terrashade reads up to "
                                  f"{SCHEMA_VERSION}")
+            elif con.execute("SELECT 1 FROM sqlite_master WHERE name = 'jobs'").fetchone() is None:
+                with self._tx() as c:  # a store from before the jobs table: add what is missing
+                    for stmt in _SCHEMA.split(";"):
+                        if stmt.strip():
+                            c.execute(stmt)
         except sqlite3.DatabaseError as exc:
             raise StoreError(f"{self.path} is not a terrashade tile store ({exc})") from exc
 
@@ -602,6 +608,18 @@ class TileStore:
     def result_count(self) -> int:
         """Number of cached results."""
         return int(self._conn().execute("SELECT COUNT(*) FROM results").fetchone()[0])
+
+    # --- jobs -------------------------------------------------------------------------------
+
+    def put_job(self, job_id: str, doc: dict) -> None:
+        """Record a background job's state (JSON), so every process serving the store sees it."""
+        with self._tx() as con:
+            con.execute("INSERT OR REPLACE INTO jobs VALUES (?, ?, ?)", (job_id, json.dumps(doc), time.time()))
+
+    def get_job(self, job_id: str) -> dict | None:
+        """A job's last recorded state, or None."""
+        row = self._conn().execute("SELECT doc FROM jobs WHERE id = ?", (job_id,)).fetchone()
+        return None if row is None else json.loads(row[0])
 
     # --- HF log-SH ------------------------------------------------------------------------
 

@@ -103,13 +103,15 @@ def main() -> None:
     ap.add_argument("--clients", type=int, default=64)
     ap.add_argument("--requests", type=int, default=3000)
     ap.add_argument("--limit-s", type=float, default=60.0, help="time limit of the warm load")
+    ap.add_argument("--server-workers", type=int, default=1, help="terrashade serve --workers")
     args = ap.parse_args()
     port = free_port()
     base = f"http://127.0.0.1:{port}"
     with tempfile.TemporaryDirectory() as d:
         env = {**os.environ, "TERRASHADE_WRITE_TOKEN": TOKEN, "PYTHONPATH": str(ROOT)}
         proc = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1", "--port",
-                                 str(port), "--store", str(Path(d) / "s.sqlite")], env=env, cwd=ROOT,
+                                 str(port), "--store", str(Path(d) / "s.sqlite"), "--workers",
+                                 str(args.server_workers)], env=env, cwd=ROOT,
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         try:
             for _ in range(600):
@@ -128,8 +130,11 @@ def main() -> None:
                     t0 = time.perf_counter()
                     assert c.get(TILE.format(x=x, y=y, fmt="png"), params=DT).status_code == 200
                     cold.append(1e3 * (time.perf_counter() - t0))
+                c.get(TILE.format(x=691, y=1587, fmt="png"), params=DT)  # the warm tile
+                runs = [wrk(base, args.clients, 5) for _ in range(3)]
                 lat = asyncio.run(warm(base, args.clients, args.requests, args.limit_s))
-                w = wrk(base, args.clients, 10)
+                w = None if runs[0] is None else {k: statistics.median(r[k] for r in runs) for k in runs[0]}
+                w_all = [] if w is None else [r["p99"] for r in runs]
                 r = c.post("/layers/sierra/blockers", headers=AUTH, json={"blockers": [
                     {"id": "plane", "lon": -119.262, "lat": 37.437, "height_m": 3200, "radius_m": 60}]})
                 assert r.status_code == 201, r.text
@@ -148,13 +153,15 @@ def main() -> None:
         finally:
             proc.terminate()
             proc.wait(10)
-    print(f"terrashade serve on loopback, 2 compute threads; {len(lat)} warm requests from {args.clients} clients")
+    print(f"terrashade serve on loopback, {args.server_workers} worker process(es), 2 compute threads each; "
+          f"{len(lat)} warm requests from {args.clients} clients")
     print(f"{'measure':<42} {'measured':>10} {'target':>10}")
     rows = []
     if w is not None:
-        rows += [("warm, wrk 1 thread: p50 (ms)", w["p50"], None),
-                 ("warm, wrk 1 thread: p99 (ms)", w["p99"], TARGETS["warm_p99_ms"]),
-                 ("warm, wrk 1 thread: requests/s", w["rps"], None)]
+        print("wrk p99 of three 5-s runs (ms): " + ", ".join(f"{v:.1f}" for v in w_all))
+        rows += [("warm, wrk 1 thread: p50 (ms), median", w["p50"], None),
+                 ("warm, wrk 1 thread: p99 (ms), median", w["p99"], TARGETS["warm_p99_ms"]),
+                 ("warm, wrk 1 thread: requests/s, median", w["rps"], None)]
     rows += [
         ("warm, httpx clients: p50 (ms)", statistics.median(lat), None),
         ("warm, httpx clients: p99 (ms)", pct(lat, 0.99), TARGETS["warm_p99_ms"]),
