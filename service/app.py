@@ -403,7 +403,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI):  # noqa: ANN202 - FastAPI's lifespan protocol
         from compute import backend as backend_mod
 
-        svc.store = TileStore(settings.store)
+        svc.store = TileStore(settings.store, cache_mb=settings.cache_mb)
         svc.backend = backend_mod.select(settings.backend, device=settings.device)
         svc.pool = ComputePool(settings.compute_threads, settings.queue_size)
         if settings.demo and not svc.store.layers():

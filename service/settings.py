@@ -27,6 +27,8 @@ class Settings(BaseSettings):
     cache_control: str = Field("public, max-age=60, must-revalidate",
                                description="Cache-Control of tiles (they also carry an ETag; revalidation gets 304)")
     max_upload_mb: float = Field(64.0, gt=0, description="largest request body accepted, MiB")
+    cache_mb: float = Field(4096.0, gt=0, description="MiB the store's tile and HF log-SH caches may hold; "
+                                                      "the oldest entries go first")
     compute_threads: int = Field(2, ge=1, le=64, description="threads running tile jobs (one OpenCL context)")
     queue_size: int = Field(64, ge=1, description="tile jobs waiting or running before requests get 503")
     retry_after_s: int = Field(2, ge=1, description="Retry-After of a 503 when the queue is full")

@@ -30,6 +30,7 @@ import contextlib
 import hashlib
 import io
 import json
+import math
 import re
 import sqlite3
 import threading
@@ -199,9 +200,16 @@ def array_from_bytes(b: bytes) -> np.ndarray:
 class TileStore:
     """A tile store in one SQLite file; safe to share between threads (a connection per thread)."""
 
-    def __init__(self, path: str | Path, *, create: bool = True, timeout_s: float = 30.0) -> None:
+    def __init__(self, path: str | Path, *, create: bool = True, timeout_s: float = 30.0,
+                 cache_mb: float | None = None) -> None:
         self.path = Path(path)
         self.timeout_s = timeout_s
+        if cache_mb is not None and not (math.isfinite(cache_mb) and cache_mb > 0):
+            raise ValueError(f"cache size must be a positive number of MiB, got {cache_mb}")
+        self.cache_limit = None if cache_mb is None else int(cache_mb * (1 << 20))
+        """Bytes the result and HF log-SH caches may hold together (None: unbounded); oldest go first."""
+        self._since_check = 0
+        self._evict_lock = threading.Lock()
         self._local = threading.local()
         if not self.path.exists() and not create:
             raise StoreError(f"no tile store at {self.path}")
@@ -558,6 +566,47 @@ class TileStore:
                  int(inputs.get("dem", 0)), int(inputs.get("blockers", 0)), media_type, bytes(data), time.time()))
             con.execute("INSERT INTO results_box VALUES (?, ?, ?, ?, ?)",
                         (cur.lastrowid, window[0], window[2], window[1], window[3]))
+        self._maybe_evict(len(data))
+
+    def cache_bytes(self) -> int:
+        """Bytes held by cached results and HF log-SH arrays."""
+        con = self._conn()
+        a = con.execute("SELECT COALESCE(SUM(length(data)), 0) FROM results").fetchone()[0]
+        b = con.execute("SELECT COALESCE(SUM(length(data)), 0) FROM hf_logsh").fetchone()[0]
+        return int(a) + int(b)
+
+    def _maybe_evict(self, added: int) -> None:
+        if self.cache_limit is None:
+            return
+        self._since_check += added
+        if self._since_check < self.cache_limit // 20:
+            return
+        with self._evict_lock:
+            self._since_check = 0
+            self.evict(self.cache_limit)
+
+    def evict(self, limit_bytes: int, keep: float = 0.8) -> int:
+        """Drop the oldest cached results and HF log-SH arrays until the caches hold at most
+        ``keep · limit_bytes`` (when they hold more than ``limit_bytes``); returns rows dropped.
+        Evicted entries are recomputed on demand: nothing but time is lost."""
+        total = self.cache_bytes()
+        if total <= limit_bytes:
+            return 0
+        target = int(keep * limit_bytes)
+        rows = self._conn().execute(
+            "SELECT 'r', id, length(data), created FROM results UNION ALL "
+            "SELECT 'h', rowid, length(data), created FROM hf_logsh ORDER BY 4").fetchall()
+        drop_r, drop_h = [], []
+        for kind, rid, size, _ in rows:
+            if total <= target:
+                break
+            (drop_r if kind == "r" else drop_h).append((rid,))
+            total -= int(size)
+        with self._tx() as con:
+            con.executemany("DELETE FROM results WHERE id = ?", drop_r)
+            con.executemany("DELETE FROM results_box WHERE id = ?", drop_r)
+            con.executemany("DELETE FROM hf_logsh WHERE rowid = ?", drop_h)
+        return len(drop_r) + len(drop_h)
 
     def get_result(self, key: str) -> tuple[str, bytes] | None:
         """``(media_type, data)`` of a cached result, or None."""
@@ -636,6 +685,7 @@ class TileStore:
         with self._tx() as con:
             con.execute("INSERT OR REPLACE INTO hf_logsh VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
                         (layer, z, x, y, phash, int(dem_version), blob, time.time()))
+        self._maybe_evict(len(blob))
 
     def get_hf_logsh(self, layer: str, z: int, x: int, y: int, phash: str, dem_version: int) -> np.ndarray | None:
         """The cached log-SH if it was computed from ``dem_version``, else None."""

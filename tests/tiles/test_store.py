@@ -252,3 +252,24 @@ def test_layer_summary(store) -> None:
     assert json.dumps(s)  # JSON-ready for the service
     assert os.path.exists(store.path)
     assert isinstance(Path(store.path), Path)
+
+
+def test_the_caches_are_bounded_oldest_first(tmp_path) -> None:
+    s = TileStore(tmp_path / "c.sqlite", cache_mb=1.0)  # 1 MiB
+    s.create_layer("dem")
+    keys = []
+    for i in range(40):
+        box = window_box(8, 20 + i % 5, 20, 256, 10)
+        k = result_key("dem", 8, 20 + i, 20, "svf", "p", {"dem": 0, "blockers": 0, "i": i}, "c")
+        s.put_result(k, layer="dem", z=8, x=20 + i % 5, y=20, product="svf", phash="p", inputs={"dem": 0},
+                     code_version="c", media_type="image/png", data=bytes([i]) * 60_000, window=box)
+        keys.append(k)
+    assert s.cache_bytes() <= 1 << 20
+    assert s.get_result(keys[-1]) is not None and s.get_result(keys[0]) is None  # the oldest went first
+    a = np.zeros((16, 256, 256), np.float32)
+    s.put_hf_logsh("dem", 8, 20, 20, "p", 1, a)  # 4 MiB, more than the whole cache: everything goes
+    assert s.cache_bytes() <= 1 << 20 and s.get_hf_logsh("dem", 8, 20, 20, "p", 1) is None
+    assert s.evict(1 << 20) == 0
+    assert s.integrity_check() == "ok"
+    with pytest.raises(ValueError, match="cache size"):
+        TileStore(tmp_path / "d.sqlite", cache_mb=-1)
