@@ -433,30 +433,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     app.add_middleware(HotPathMiddleware, service=svc)
 
-    # errors: JSON with a detail, never a traceback
-    @app.exception_handler(TileOutOfGrid)
-    async def _oog(request: Request, exc: Exception) -> JSONResponse:
-        return _error(404, str(exc))
+    # errors: JSON with a detail, never a traceback; the first matching class decides the status
+    statuses = ((CorruptTile, 400, False), (TileOutOfGrid, 404, False), (TileNotFound, 404, False),
+                (BadTileData, 422, False), (StoreError, 503, True), (TileError, 422, False), (ValueError, 422, False))
 
-    @app.exception_handler(TileNotFound)
-    async def _nf(request: Request, exc: Exception) -> JSONResponse:
-        return _error(404, str(exc))
+    async def _known(request: Request, exc: Exception) -> JSONResponse:
+        status, retry = next((st, r) for cls, st, r in statuses if isinstance(exc, cls))
+        return _error(status, str(exc), {"Retry-After": str(settings.retry_after_s)} if retry else None)
 
-    @app.exception_handler(BadTileData)
-    async def _bad(request: Request, exc: Exception) -> JSONResponse:
-        return _error(400 if isinstance(exc, CorruptTile) else 422, str(exc))
-
-    @app.exception_handler(StoreError)
-    async def _store(request: Request, exc: Exception) -> JSONResponse:
-        return _error(503, str(exc), {"Retry-After": str(settings.retry_after_s)})
-
-    @app.exception_handler(TileError)
-    async def _tile(request: Request, exc: Exception) -> JSONResponse:
-        return _error(422, str(exc))
-
-    @app.exception_handler(ValueError)
-    async def _value(request: Request, exc: Exception) -> JSONResponse:
-        return _error(422, str(exc))
+    for cls, _, _ in statuses:
+        app.add_exception_handler(cls, _known)
 
     @app.exception_handler(QueueFull)
     async def _full(request: Request, exc: Exception) -> JSONResponse:

@@ -19,7 +19,6 @@ an existing scheduler (``tcp://host:8786``; ``DASK_SCHEDULER_ADDRESS`` works too
 from __future__ import annotations
 
 import logging
-import math
 import os
 import time
 from collections.abc import Callable, Iterator
@@ -75,11 +74,11 @@ class BatchJob:
 def plan(source: str | Path, zooms: tuple[int, int], tile_size: int = 256, metatile: int = DEFAULT_METATILE,
          bbox: tuple[float, float, float, float] | None = None) -> list[Metatile]:
     """Metatiles covering every tile of the zooms that meets the raster (and ``bbox``)."""
-    from tiles.ingest import _open, lonlat_bounds
+    from tiles.ingest import lonlat_bounds, open_raster
 
     if not 1 <= metatile <= 16:
         raise ValueError(f"metatile must be 1..16 tiles, got {metatile}")
-    with _open(source) as ds:
+    with open_raster(source) as ds:
         w, s, e, n = lonlat_bounds(ds)
     if bbox is not None:
         w, s, e, n = max(w, bbox[0]), max(s, bbox[1]), min(e, bbox[2]), min(n, bbox[3])
@@ -95,33 +94,6 @@ def plan(source: str | Path, zooms: tuple[int, int], tile_size: int = 256, metat
             x0, y0 = gx * metatile, gy * metatile
             out.append(Metatile(z, x0, y0, min(metatile, nmax - x0), min(metatile, nmax - y0), tuple(sorted(ts))))
     return out
-
-
-def read_window(ds: object, frame: grid.TileFrame, band: int = 1) -> np.ndarray:
-    """The source reprojected onto a frame of Web Mercator global pixels (NaN outside the data)."""
-    import warnings
-
-    import rasterio
-    from affine import Affine
-    from rasterio.warp import Resampling, reproject
-
-    res = grid.pixel_size_m(frame.z, frame.size)
-    minx = frame.col0 * res - grid.ORIGIN_SHIFT
-    maxy = grid.ORIGIN_SHIFT - frame.row0 * res
-    dst = np.full((frame.rows, frame.cols), np.nan, dtype=np.float32)
-    src_res = min(abs(ds.transform.a), abs(ds.transform.e))  # type: ignore[attr-defined]
-    lat = math.radians(frame.centre_lonlat[1])
-    if ds.crs.is_projected:  # type: ignore[attr-defined]
-        coarser = res * math.cos(lat) > 1.5 * src_res * ds.crs.linear_units_factor[1]  # type: ignore[attr-defined]
-    else:
-        coarser = res / 111_320.0 > 1.5 * src_res
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        reproject(source=rasterio.band(ds, band), destination=dst, src_nodata=ds.nodata,  # type: ignore[attr-defined]
-                  dst_nodata=np.nan, dst_transform=Affine(res, 0.0, minx, 0.0, -res, maxy), dst_crs="EPSG:3857",
-                  resampling=Resampling.average if coarser else Resampling.bilinear)
-    dst[~np.isfinite(dst)] = np.nan
-    return dst
 
 
 _BACKENDS: dict[tuple, object] = {}
@@ -168,14 +140,15 @@ def _backend_here(b: BatchJob) -> object:
 
 def shade_metatile(b: BatchJob, mt: Metatile) -> list[tuple[int, int, int, bytes]]:
     """Shade one metatile: ``[(z, x, y, encoded tile)]`` of its tiles that hold data."""
-    from tiles.ingest import _open
+    from tiles.ingest import open_raster, reproject_window
 
     size = b.tile_size
     r = halo.halo_pixels(b.job.radius_m, mt.z, mt.y0, size)
     frame = grid.TileFrame(mt.z, mt.y0 * size - r, mt.x0 * size - r, mt.ny * size + 2 * r, mt.nx * size + 2 * r,
                            size)
-    with _open(b.source) as ds:
-        heights = read_window(ds, frame, b.band)
+    with open_raster(b.source) as ds:
+        heights = reproject_window(ds, frame, b.band)
+    heights[~np.isfinite(heights)] = np.nan
     inner = heights[r:r + mt.ny * size, r:r + mt.nx * size]
     if not np.isfinite(inner).any():
         return []
@@ -232,40 +205,53 @@ class Engine:
         """For the report."""
         if self.client is None:
             return "this process"
-        n = len(self.client.scheduler_info().get("workers", {}))  # type: ignore[attr-defined]
+        n = self.n_workers()
         return f"Dask, {n} worker{'s' if n != 1 else ''}"
 
     def map(self, b: BatchJob, tasks: list[Metatile], in_flight: int | None = None
             ) -> Iterator[tuple[Metatile, list[tuple[int, int, int, bytes]]]]:
-        """Results as they complete, at most ``in_flight`` tasks submitted at once."""
+        """Metatile results as they complete, at most ``in_flight`` tasks submitted at once."""
         if self.client is None:
             for mt in tasks:
                 yield mt, shade_metatile(b, mt)
             return
+        yield from self.stream(shade_metatile, b, tasks, lambda mt: mt.key, OpenCLPlugin(b.backend, b.device),
+                               in_flight)
+
+    def n_workers(self) -> int:
+        """Workers of the cluster (1 in this process)."""
+        if self.client is None:
+            return 1
+        return max(1, len(self.client.scheduler_info().get("workers", {})))  # type: ignore[attr-defined]
+
+    def stream(self, fn: Callable, shared: object, items: list, key: Callable[[object], str],
+               plugin: OpenCLPlugin, in_flight: int | None = None) -> Iterator[tuple[object, object]]:
+        """``(item, fn(shared, item))`` as they complete on the cluster: ``shared`` is sent to every
+        worker once, at most ``in_flight`` (default two per worker) tasks are out, each retried when
+        its worker is lost."""
         from distributed import as_completed
 
         c = self.client
-        c.register_plugin(OpenCLPlugin(b.backend, b.device), name=OpenCLPlugin.name)  # type: ignore[attr-defined]
-        n = len(c.scheduler_info().get("workers", {})) or 1  # type: ignore[attr-defined]
-        limit = in_flight or 2 * n
-        it = iter(tasks)
-        bj = c.scatter(b, broadcast=True)  # type: ignore[attr-defined]
-        by_key: dict[str, Metatile] = {}
+        c.register_plugin(plugin, name=OpenCLPlugin.name)  # type: ignore[attr-defined]
+        limit = in_flight or 2 * self.n_workers()
+        it = iter(items)
+        remote = c.scatter(shared, broadcast=True)  # type: ignore[attr-defined]
+        by_key: dict[str, object] = {}
 
-        def submit(mt: Metatile) -> object:
-            by_key[mt.key] = mt
-            return c.submit(shade_metatile, bj, mt, key=mt.key, retries=3, pure=False)  # type: ignore[attr-defined]
+        def submit(item: object) -> object:
+            k = key(item)
+            by_key[k] = item
+            return c.submit(fn, remote, item, key=k, retries=3, pure=False)  # type: ignore[attr-defined]
 
-        first = [submit(mt) for _, mt in zip(range(limit), it, strict=False)]
-        ac = as_completed(first)
+        ac = as_completed([submit(item) for _, item in zip(range(limit), it, strict=False)])
         for fut in ac:
-            mt = by_key.pop(fut.key)
+            item = by_key.pop(fut.key)
             res = fut.result()
             fut.release()
             nxt = next(it, None)
             if nxt is not None:
                 ac.add(submit(nxt))
-            yield mt, res
+            yield item, res
 
 
 def run(b: BatchJob, tasks: list[Metatile], journal: object, engine: Engine, *,

@@ -292,43 +292,19 @@ def shade_window_task(ctx: ShadeContext, w: Window, reader: object = None, backe
 
 
 class _ShadeEngine:
-    """Windows of ``terrashade shade`` on Dask, results in order of completion, bounded in flight."""
+    """Windows of ``terrashade shade`` on Dask (:meth:`service.batch.Engine.stream`)."""
 
     def __init__(self, scheduler: str, workers: int | None) -> None:
         from service.batch import Engine
 
         self._engine = Engine(scheduler, workers).__enter__()
 
-    def workers_hint(self) -> int:
-        """How many workers share the memory budget."""
-        return max(1, len(self._engine.client.scheduler_info().get("workers", {})))  # type: ignore[attr-defined]
-
     def map_windows(self, ctx: ShadeContext, windows: list[Window], bar: object):  # noqa: ANN201 - generator
-        """``(window, core)`` as they complete."""
-        from distributed import as_completed
-
+        """``(window, core)`` as they complete, one worker's worth in flight."""
         from service.batch import OpenCLPlugin
 
-        c = self._engine.client
-        c.register_plugin(OpenCLPlugin(ctx.backend, ctx.device), name=OpenCLPlugin.name)  # type: ignore[attr-defined]
-        limit = self.workers_hint()
-        it = iter(windows)
-        shared = c.scatter(ctx, broadcast=True)  # type: ignore[attr-defined]
-        by_key: dict[str, Window] = {}
-
-        def submit(w: Window) -> object:
-            key = f"window-{w.core[0]}-{w.core[2]}"
-            by_key[key] = w
-            return c.submit(shade_window_task, shared, w, key=key, retries=3, pure=False)  # type: ignore[attr-defined]
-
-        ac = as_completed([submit(w) for _, w in zip(range(limit), it, strict=False)])
-        for fut in ac:
-            w = by_key.pop(fut.key)
-            res = fut.result()
-            fut.release()
-            nxt = next(it, None)
-            if nxt is not None:
-                ac.add(submit(nxt))
+        for w, res in self._engine.stream(shade_window_task, ctx, windows, lambda w: f"window-{w.core[0]}-{w.core[2]}",
+                                          OpenCLPlugin(ctx.backend, ctx.device), self._engine.n_workers()):
             if bar is not None:
                 bar.update(ctx.params.directions)  # type: ignore[attr-defined]
             yield w, res

@@ -215,18 +215,28 @@ def cmd_tiles(args: argparse.Namespace) -> int:
     return cmd_tiles_store(args)
 
 
-def _job_from_args(args: argparse.Namespace, lon: float, lat: float, heights: np.ndarray,
-                   render: bool) -> object:
-    from compute.terrain import TerrainParams
+def _check_render_args(args: argparse.Namespace) -> bool:
+    """Whether the product is rendered; a usage error for lighting options on other products."""
     from service import lights, tilejobs
-    from service.cli import EXIT_USAGE, CLIError, _render_options, _render_setup
+    from service.cli import EXIT_USAGE, CLIError, _render_options
 
+    render = args.product in tilejobs.RENDER_PRODUCTS
     if not render:
         given = [f"--{k.replace('_', '-')}" for k, v in _render_options(args).items() if v]
         if given:
             raise CLIError(f"{', '.join(given)} apply to the shaded and transfer products only", EXIT_USAGE)
     elif lights.is_raster_path(args.albedo):
         raise CLIError("--albedo rasters are not supported for tiles; give a number or R,G,B", EXIT_USAGE)
+    return render
+
+
+def _job_from_args(args: argparse.Namespace, lon: float, lat: float, heights: np.ndarray,
+                   render: bool) -> object:
+    """The tile job of the command line; the sun (render products) placed at ``lon, lat``."""
+    from compute.terrain import TerrainParams
+    from service import tilejobs
+    from service.cli import _render_setup
+
     lighting = material = None
     describe: dict = {}
     if render:
@@ -242,15 +252,15 @@ def cmd_tiles_raster(args: argparse.Namespace) -> int:
     import hashlib
     import os
 
-    from service import batch, tilejobs
+    from service import batch
     from service.cli import EXIT_FAILURE, EXIT_USAGE, CLIError, _progress
     from tiles import archives, demo_dem
-    from tiles.ingest import _open, lonlat_bounds, native_zoom, parse_zooms
+    from tiles.ingest import lonlat_bounds, native_zoom, open_raster, parse_zooms
 
     src = Path(demo_dem() if args.demo else args.dem)
     if args.layer is not None or args.no_cache:
         raise CLIError("--layer and --no-cache apply with --store", EXIT_USAGE)
-    with _open(src) as ds:
+    with open_raster(src) as ds:
         native = native_zoom(ds, args.tile_size)
         w, s, e, n = lonlat_bounds(ds)
         lon, lat = (w + e) / 2, (s + n) / 2
@@ -265,7 +275,7 @@ def cmd_tiles_raster(args: argparse.Namespace) -> int:
     if out.exists() and not archives.is_ours(out) and not args.overwrite and not args.resume:
         raise CLIError(f"{out} exists and was not written by terrashade; use --overwrite to replace it", EXIT_USAGE)
     job = _job_from_args(args, lon, lat, patch if np.isfinite(patch).any() else np.zeros((4, 4), np.float32),
-                         args.product in tilejobs.RENDER_PRODUCTS)
+                         _check_render_args(args))
     tasks = batch.plan(src, zooms, args.tile_size, args.metatile, args.bbox)
     total = sum(len(t.tiles) for t in tasks)
     if not total:
@@ -322,20 +332,13 @@ def _to_crs(ds: object, lon: float, lat: float) -> tuple[float, float]:
 def cmd_tiles_store(args: argparse.Namespace) -> int:
     """``terrashade tiles --store S --layer L``."""
     from compute import backend as backend_mod
-    from compute.terrain import TerrainParams
-    from service import lights, tilejobs
-    from service.cli import EXIT_USAGE, CLIError, _progress, _render_options, _render_setup
+    from service import tilejobs
+    from service.cli import _progress
     from tiles import archives, grid
 
     store = _store(args.store, False)
     lay = store.layer(args.layer)
-    render = args.product in tilejobs.RENDER_PRODUCTS
-    if not render:
-        given = [f"--{k.replace('_', '-')}" for k, v in _render_options(args).items() if v]
-        if given:
-            raise CLIError(f"{', '.join(given)} apply to the shaded and transfer products only", EXIT_USAGE)
-    elif lights.is_raster_path(args.albedo):
-        raise CLIError("--albedo rasters are not supported for tiles; give a number or R,G,B", EXIT_USAGE)
+    render = _check_render_args(args)
     all_tiles = store.dem_tiles(args.layer)
     zooms = _zoom_range(args.zooms, sorted({t[0] for t in all_tiles}), "max")
     todo = [t for t in all_tiles if t[0] in zooms]
@@ -347,23 +350,16 @@ def cmd_tiles_store(args: argparse.Namespace) -> int:
         todo = [t for t in todo if t in keep]
     if not todo:
         raise ValueError("no stored tiles in the requested zooms and bbox")
-    params = TerrainParams(directions=args.directions)
-    lighting = material = None
-    describe: dict = {}
-    if render:
+    lon = lat = 0.0
+    h = np.zeros((4, 4), np.float32)
+    if render:  # one sun at the centre of the area
         boxes = np.array([grid.bounds(*t) for t in todo])
         lon = float((boxes[:, 0].min() + boxes[:, 2].max()) / 2)
         lat = float((boxes[:, 1].min() + boxes[:, 3].max()) / 2)
-        zc = max(zooms)
-        centre = grid.tile_for(lon, lat, zc)
-        h = store.dem_heights(args.layer, *centre)
+        h = store.dem_heights(args.layer, *grid.tile_for(lon, lat, max(zooms)))
         if h is None:
             h = store.dem_heights(args.layer, *todo[len(todo) // 2])
-        lighting, material, _ = _render_setup(args, TilePlace(lon, lat, h))
-        describe = {k: str(getattr(args, k)) for k in sorted(args.render_defaults)}
-        describe["sun_place"] = [round(lon, 6), round(lat, 6)]
-    job = tilejobs.TileJob(args.product, params, lighting, material, radius_m=args.radius, fmt=args.format,
-                           exposure=args.exposure, describe=describe)
+    job = _job_from_args(args, lon, lat, h, render)
     backend = backend_mod.select(args.backend, device=args.device)
     md = {"name": f"{args.layer} {args.product}", "type": "overlay", "tileSize": lay.tile_size,
           "description": f"terrashade {args.product} of layer {args.layer}", "product": args.product}

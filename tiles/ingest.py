@@ -38,7 +38,8 @@ class IngestReport:
     bounds: tuple[float, float, float, float]
 
 
-def _open(path: str | Path):  # noqa: ANN202 - rasterio dataset
+def open_raster(path: str | Path):  # noqa: ANN202 - rasterio dataset
+    """An open georeferenced raster, or :class:`UnreadableDEM` / :class:`UnsupportedDEM`."""
     import rasterio
     from rasterio.errors import RasterioIOError
 
@@ -92,18 +93,22 @@ def parse_zooms(text: str | None, default_max: int) -> tuple[int, int]:
     return (lo, hi)
 
 
-def _cut(ds: object, z: int, x: int, y: int, size: int, band: int) -> np.ndarray:
+def reproject_window(ds: object, frame: grid.TileFrame, band: int = 1) -> np.ndarray:
+    """The source reprojected onto a frame of Web Mercator global pixels, float32, NaN where there
+    is no data: ``bilinear`` where the frame is finer than the source, ``average`` where coarser."""
     import rasterio
     from affine import Affine
     from rasterio.warp import Resampling, reproject
 
-    minx, miny, maxx, maxy = grid.xy_bounds(z, x, y)
-    res = (maxx - minx) / size
-    dst = np.full((size, size), np.nan, dtype=np.float32)
+    res = grid.pixel_size_m(frame.z, frame.size)
+    minx = frame.col0 * res - grid.ORIGIN_SHIFT
+    maxy = grid.ORIGIN_SHIFT - frame.row0 * res
+    dst = np.full((frame.rows, frame.cols), np.nan, dtype=np.float32)
     src_res = min(abs(ds.transform.a), abs(ds.transform.e))  # type: ignore[attr-defined]
-    coarser = False
     if ds.crs.is_projected:  # type: ignore[attr-defined]
-        lat = math.radians(0.5 * (grid.bounds(z, x, y)[1] + grid.bounds(z, x, y)[3]))
+        edges = grid.row_latitude(frame.z, np.array([frame.row0, frame.row0 + frame.rows], dtype=np.float64),
+                                  frame.size)
+        lat = math.radians(0.5 * float(edges[0] + edges[1]))
         coarser = res * math.cos(lat) > 1.5 * src_res * ds.crs.linear_units_factor[1]  # type: ignore[attr-defined]
     else:
         coarser = res / 111_320.0 > 1.5 * src_res
@@ -137,7 +142,7 @@ def ingest(path: str | Path, store: TileStore, layer: str, *, zooms: tuple[int, 
     """Cut ``path`` into tiles of ``layer`` for ``zooms`` (default: the raster's native zoom and
     four coarser ones); one transaction."""
     size = grid.check_size(tile_size)
-    with _open(path) as ds:
+    with open_raster(path) as ds:
         if ds.count < band:
             raise UnsupportedDEM(f"{path}: has {ds.count} band(s), band {band} requested")
         zmin, zmax = zooms if zooms is not None else parse_zooms(None, native_zoom(ds, size))
@@ -151,7 +156,7 @@ def ingest(path: str | Path, store: TileStore, layer: str, *, zooms: tuple[int, 
         attrs = {"source": str(Path(path).name), "crs": str(ds.crs)}
         level: dict[tuple[int, int], np.ndarray] = {}
         for _, x, y in base:
-            a = _cut(ds, zmax, x, y, size, band)
+            a = reproject_window(ds, grid.TileFrame.for_tile(zmax, x, y, size), band)
             if np.any(np.isfinite(a)):
                 level[(x, y)] = a
             if progress is not None:
