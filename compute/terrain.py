@@ -129,16 +129,36 @@ def shade_terrain_reference(
     return _finish_reference(_slopes_reference(height, grid, params, progress), height, grid, product, params)
 
 
-def blocker_ao(terrain_ao: np.ndarray, shaded: np.ndarray, clear: np.ndarray) -> np.ndarray:
-    """ao with blockers: the terrain's exact ao times the SH ratio of the blockers' shadow.
+COMPOSE_MODES = ("ratio", "difference")
 
-    ``shaded`` and ``clear`` are the SH-route ao with and without the spheres; their ratio (at
-    most 1) carries the blockers' darkening onto the exact per-azimuth ao, so that pixels out of
-    the blockers' reach keep the ao of the terrain alone and no pixel gets brighter.
+
+def compose_blockers(terrain: np.ndarray, shaded: np.ndarray, clear: np.ndarray, mode: str = "ratio") -> np.ndarray:
+    """A product with blockers, by the one rule every product follows: the terrain's own result
+    (the route it takes without blockers) carries the blockers' shadow measured on the log route.
+
+    ``shaded`` and ``clear`` are the log-route results with and without the spheres (the same
+    inputs but the spheres' log-SH). ``ratio`` (scalar pictures: svf, ao, shaded radiance per
+    channel) multiplies by ``clear``'s share left by the blockers, clamped to [0, 1]; ``difference``
+    (SH vectors: transfer) subtracts what the blockers remove. Pixels out of every blocker's reach
+    have ``shaded == clear`` bit for bit and keep the terrain's value exactly, and with ``ratio`` no
+    pixel gets brighter.
     """
+    if mode not in COMPOSE_MODES:
+        raise ValueError(f"compose mode must be one of {', '.join(COMPOSE_MODES)}, got {mode!r}")
+    if np.shape(shaded) != np.shape(clear) or np.shape(terrain) != np.shape(clear):
+        raise ValueError(f"terrain, shaded and clear must have one shape, got {np.shape(terrain)}, "
+                         f"{np.shape(shaded)}, {np.shape(clear)}")
+    if mode == "difference":
+        return (terrain + (shaded - clear)).astype(terrain.dtype, copy=False)
     with np.errstate(invalid="ignore", divide="ignore"):
         ratio = np.where(clear > 1e-6, np.clip(shaded / clear, 0.0, 1.0), 1.0)
-    return (terrain_ao * ratio).astype(terrain_ao.dtype, copy=False)
+    return (terrain * ratio).astype(terrain.dtype, copy=False)
+
+
+def blocker_ao(terrain_ao: np.ndarray, shaded: np.ndarray, clear: np.ndarray) -> np.ndarray:
+    """ao with blockers: the terrain's exact ao times the SH ratio of the blockers' shadow
+    (:func:`compose_blockers`, ``ratio``)."""
+    return compose_blockers(terrain_ao, shaded, clear, "ratio")
 
 
 def _slopes_reference(height: np.ndarray, grid: Grid, params: TerrainParams,

@@ -41,7 +41,8 @@ from tiles.store import TileStore, check_name
 log = logging.getLogger("terrashade")
 
 TMS_ID = "WebMercatorQuad"
-TILE_EXTENSIONS = ("png", "webp", "jpg", "exr", "npy", "tif")
+EXPOSED = ["ETag", "Retry-After", "X-Terrashade-Halo", "Content-Length"]
+"""Response headers a cross-origin page may read."""
 PRODUCT_FORMATS = {**tilejobs.TILE_FORMATS}
 
 
@@ -50,39 +51,105 @@ DemEncoding = Literal["mapbox", "terrarium", "float", "float32", "gray16", "exr"
 
 
 class QueueFull(Exception):
-    """Too many tile jobs waiting."""
+    """Too many jobs waiting, or the queue's expected wait is past the bound: answer 503 now."""
 
 
-# --- compute pool ----------------------------------------------------------------------------
+class Abandoned(Exception):
+    """A queued job that was dropped before it ran: every client asking for it had gone, or it
+    waited past the bound."""
+
+
+class _Flight:
+    """One job in the pool and the requests waiting for it."""
+
+    def __init__(self, future: asyncio.Future, deadline: float) -> None:
+        self.future = future
+        self.waiters = 0
+        self.deadline = deadline
+        self.abandoned = False
+
 
 class ComputePool:
-    """Tile jobs off the event loop: a thread pool, a bound on waiting jobs, single flight per key."""
+    """Jobs off the event loop: a thread pool, a bound on waiting jobs and on their wait, single
+    flight per key, and queued jobs dropped when every client asking for them has gone.
 
-    def __init__(self, threads: int, limit: int) -> None:
+    A request is refused at once (:class:`QueueFull`) when ``limit`` jobs are waiting or running,
+    or when the expected wait (jobs ahead × the mean job time / threads) passes ``max_wait_s``; a
+    job that has not started ``max_wait_s`` after it was queued is dropped (:class:`Abandoned`).
+    """
+
+    def __init__(self, threads: int, limit: int, max_wait_s: float = 30.0) -> None:
         self.executor = ThreadPoolExecutor(threads, thread_name_prefix="terrashade-compute")
+        self.threads = threads
         self.limit = limit
+        self.max_wait_s = max_wait_s
         self.pending = 0
-        self._flights: dict[str, asyncio.Future] = {}
+        self.mean_s = 0.2
+        """Moving mean of a job's run time, seconds (for the expected wait)."""
+        self.dropped = 0
+        self._flights: dict[str, _Flight] = {}
 
-    async def run(self, key: str, fn: Any) -> Any:
-        """``fn()`` in the pool; concurrent calls with one key share one run."""
-        flight = self._flights.get(key)
-        if flight is not None:
-            return await asyncio.shield(flight)
-        if self.pending >= self.limit:
+    @property
+    def expected_wait_s(self) -> float:
+        """Seconds a job queued now would wait before it starts (an estimate)."""
+        return max(self.pending - self.threads + 1, 0) * self.mean_s / self.threads
+
+    def check(self) -> None:
+        """:class:`QueueFull` when a new job would not be admitted."""
+        if self.pending >= self.limit or self.expected_wait_s > self.max_wait_s:
             raise QueueFull
-        loop = asyncio.get_running_loop()
-        self.pending += 1
-        fut = loop.run_in_executor(self.executor, fn)
-        self._flights[key] = fut
+
+    async def run(self, key: str, fn: Any, gone: Any = None, poll_s: float = 0.25) -> Any:
+        """``fn()`` in the pool; concurrent calls with one key share one run. ``gone`` is an async
+        callable telling whether this caller's client has disconnected: a job whose callers have all
+        gone before it starts is not run."""
+        flight = self._flights.get(key)
+        if flight is None or flight.abandoned:
+            self.check()
+            flight = self._submit(key, fn)
+        flight.waiters += 1
         try:
-            return await asyncio.shield(fut)
+            while True:
+                done, _ = await asyncio.wait({flight.future}, timeout=poll_s if gone is not None else None)
+                if done:
+                    return flight.future.result()
+                if await gone():
+                    if flight.waiters == 1:
+                        flight.abandoned = True  # a job not started yet is dropped when a thread takes it
+                    raise Abandoned("the client went away")
         finally:
+            flight.waiters -= 1
+
+    def _submit(self, key: str, fn: Any) -> _Flight:
+        loop = asyncio.get_running_loop()
+        holder: dict = {}
+
+        def job() -> Any:
+            f = holder["flight"]
+            if f.abandoned or time.monotonic() > f.deadline:
+                self.dropped += 1
+                raise Abandoned(f"waited more than {self.max_wait_s:g} s in the queue")
+            t0 = time.perf_counter()
+            try:
+                return fn()
+            finally:
+                self.mean_s = 0.8 * self.mean_s + 0.2 * (time.perf_counter() - t0)
+
+        self.pending += 1
+        flight = holder["flight"] = _Flight(None, time.monotonic() + self.max_wait_s)  # type: ignore[arg-type]
+        fut = flight.future = loop.run_in_executor(self.executor, job)
+        self._flights[key] = flight
+
+        def finished(_: asyncio.Future) -> None:
             self.pending -= 1
-            self._flights.pop(key, None)
+            if self._flights.get(key) is flight:
+                del self._flights[key]
+
+        fut.add_done_callback(finished)
+        return flight
 
     def close(self) -> None:
-        """Stop the threads (running jobs finish)."""
+        """Stop the threads (running jobs finish, queued ones are dropped)."""
         self.executor.shutdown(wait=True, cancel_futures=True)
 
 
@@ -141,12 +208,14 @@ class _TooLarge(Exception):
     """A request body past the upload limit."""
 
 
-async def _send_json(send: Any, status: int, detail: str) -> None:
+async def _send_json(send: Any, status: int, detail: str, no_store: bool = True) -> None:
     import json
 
     body = json.dumps({"detail": detail}).encode()
-    await send({"type": "http.response.start", "status": status,
-                "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]})
+    headers = [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]
+    if no_store:
+        headers.append((b"cache-control", b"no-store"))
+    await send({"type": "http.response.start", "status": status, "headers": headers})
     await send({"type": "http.response.body", "body": body})
 
 
@@ -168,9 +237,11 @@ class HotPathMiddleware:
         status = {"code": 500}
         svc = self.svc
         path = scope["path"]
-        if (scope["method"] in ("GET", "HEAD") and "/tiles/" in path and svc.store is not None
-                and svc.settings.read_token is None):
-            hot = svc.hot.get((path, scope["query_string"].decode("latin-1")), svc.store.clock)
+        if scope["method"] in ("GET", "HEAD") and "/tiles/" in path and svc.store is not None:
+            query = scope["query_string"].decode("latin-1")
+            hot = svc.hot.get((path, _strip_token(query)), svc.store.clock)
+            if hot is not None and svc.settings.read_token is not None and not svc.may_read(_scope_token(scope, query)):
+                hot = None  # the route answers 401/403
             if hot is not None:
                 etag, media, data = hot
                 inm = next((v.decode("latin-1") for k, v in scope["headers"] if k == b"if-none-match"), None)
@@ -211,6 +282,8 @@ class HotPathMiddleware:
         async def send_wrapper(message: dict) -> None:
             if message["type"] == "http.response.start":
                 status["code"] = message["status"]
+                if message["status"] >= 400 and not any(k == b"cache-control" for k, _ in message["headers"]):
+                    message["headers"] = [*message["headers"], (b"cache-control", b"no-store")]
             await send(message)
 
         try:
@@ -219,6 +292,10 @@ class HotPathMiddleware:
             if status["code"] == 500:  # nothing sent yet
                 status["code"] = 413
                 await _send_json(send, 413, f"the body exceeds the {limit} byte limit")
+        except Exception:  # noqa: BLE001 - answered here, inside CORS (Starlette's 500 answers outside it)
+            log.exception("unexpected error on %s %s", scope["method"], path)
+            if status["code"] == 500:
+                await _send_json(send, 500, "internal error", no_store=True)
         finally:
             route = scope.get("route")
             svc.metrics.latency.labels(scope["method"], getattr(route, "path", "unmatched"),
@@ -257,6 +334,16 @@ class Service:
                     h = np.zeros((4, 4), np.float32)
                 self._places[layer] = (lon, lat, h)
             return self._places[layer]
+
+    def may_read(self, token: str | None) -> bool:
+        """Whether a token may read: anyone when no read token is set, else the read or the write token."""
+        rt = self.settings.read_token
+        if rt is None:
+            return True
+        if token is None:
+            return False
+        t = token.encode()
+        return hmac.compare_digest(t, rt.encode()) | hmac.compare_digest(t, self.write_token.encode())
 
     def forget_place(self, layer: str) -> None:
         """Recompute a layer's sun place after its tiles change."""
@@ -403,7 +490,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI):  # noqa: ANN202 - FastAPI's lifespan protocol
         from compute import backend as backend_mod
 
-        svc.store = TileStore(settings.store, cache_mb=settings.cache_mb)
+        svc.store = TileStore(settings.store, cache_mb=settings.cache_mb,
+                              keep_blocker_versions=settings.keep_blocker_versions)
         svc.backend = backend_mod.select(settings.backend, device=settings.device)
         svc.pool = ComputePool(settings.compute_threads, settings.queue_size)
         if settings.demo and not svc.store.layers():
@@ -428,10 +516,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                               "shaded and SH transfer tiles on WebMercatorQuad. Angles in degrees (azimuths clockwise "
                               "from true north), distances and heights in metres.")
     app.state.service = svc
-    app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=settings.cors_methods,
-                       allow_headers=["Authorization", "Content-Type", "If-None-Match"], expose_headers=["ETag"])
-
+    # the hot path sits inside CORS (the last middleware added is the outermost), so every answer,
+    # warm tiles, 304s, 413s and 500s included, carries the CORS headers
     app.add_middleware(HotPathMiddleware, service=svc)
+    app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=settings.cors_methods,
+                       allow_headers=["Authorization", "Content-Type", "If-None-Match"], expose_headers=EXPOSED)
 
     # errors: JSON with a detail, never a traceback; the first matching class decides the status
     statuses = ((CorruptTile, 400, False), (TileOutOfGrid, 404, False), (TileNotFound, 404, False),
@@ -465,11 +554,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     def require_read(request: Request) -> None:
         if settings.read_token is None:
             return
-        tok = _bearer(request)
+        tok = _bearer(request) or request.query_params.get("access_token")
         if tok is None:
-            raise HTTPException(401, "reads need 'Authorization: Bearer <token>'",
+            raise HTTPException(401, "reads need 'Authorization: Bearer <token>' or ?access_token=<token>",
                                 headers={"WWW-Authenticate": "Bearer"})
-        if not hmac.compare_digest(tok.encode(), settings.read_token.encode()):
+        if not svc.may_read(tok):
             raise HTTPException(403, "wrong token")
 
     Write = Depends(require_write)
@@ -627,19 +716,26 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                              **(extra or {})}, status_code=status)
 
     async def _edit(name: str, fn: Any) -> tuple[int, list[dict], int]:
-        """Read-modify-write of a layer's blockers; the stale tiles counted from the footprints."""
+        """Read-modify-write of a layer's blockers (``fn(current) -> (new, blockers touched)``); the
+        stale tiles counted from the touched blockers' sky footprints and sun shadows."""
         st = store()
         st.layer(name)
         touched: list = []
 
         def edit(cur: list[dict]) -> tuple[list[dict], list]:
-            new, fps = fn(cur)
-            touched.extend(fps)
-            return new, fps
+            new, changed = fn(cur)
+            touched.extend(blockerset.flatten(changed))
+            return new, tilejobs.blocker_footprints(touched)
 
-        v, new = await asyncio.to_thread(st.edit_blockers, name, edit)
-        stale = st.stale_for_blockers(name, touched) if touched else []
-        return v, new, len(stale)
+        def run() -> tuple[int, list[dict], int]:
+            v, new = st.edit_blockers(name, edit)
+            if not touched:
+                return v, new, 0
+            stale = st.stale_for_blockers(name, tilejobs.blocker_footprints(touched),
+                                          lambda az, el: tilejobs.shadow_boxes(touched, az, el))
+            return v, new, len(stale)
+
+        return await asyncio.to_thread(run)
 
     def _dump(b: BaseModel) -> dict:
         return blockerset.check(b.model_dump(exclude_none=True))
@@ -692,7 +788,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 raise blockerset.BlockerError(f"blocker id(s) already exist: {sorted(set(dup))}; use PUT or PATCH")
             if len(cur) + len(new_items) > blockerset.MAX_BLOCKERS:
                 raise blockerset.BlockerError(f"a layer holds at most {blockerset.MAX_BLOCKERS} blockers")
-            return cur + new_items, blockerset.footprints(new_items)
+            return cur + new_items, new_items
 
         v, bl, stale = await _edit(name, fn)
         return _blocker_response(name, v, bl, stale, 201, {"ids": [b["id"] for b in new_items]})
@@ -705,7 +801,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             raise HTTPException(422, "blocker ids must be unique")
 
         def fn(cur: list[dict]) -> tuple[list[dict], list]:
-            return items, blockerset.footprints(cur) + blockerset.footprints(items)
+            return items, cur + items
 
         v, bl, stale = await _edit(name, fn)
         return _blocker_response(name, v, bl, stale)
@@ -741,8 +837,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     # --- tiles -------------------------------------------------------------------------------
 
-    @app.get("/layers/{layer}/tiles/{tileMatrixSetId}/{z}/{x}/{y}.{fmt}", tags=["tiles"], dependencies=[Read],
-             summary="a shaded, transfer, svf or ao tile (ETag; If-None-Match gives 304)",
+    tile_path = "/layers/{layer}/tiles/{tileMatrixSetId}/{z}/{x}/{y}.{fmt}"
+
+    @app.get(tile_path, tags=["tiles"], dependencies=[Read],
+             summary="a shaded, transfer, svf or ao tile (ETag; If-None-Match gives 304; HEAD renders nothing)",
              responses={200: {"content": {"image/png": {}, "image/webp": {}, "image/x-exr": {},
                                           "application/x-npy": {}}}, 304: {"description": "not modified"}})
     async def tile(request: Request, layer: LayerName,
@@ -755,49 +853,71 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                                    "transfer, vis (half-float channels)")],
                    q: Annotated[TileQuery, Depends()]) -> Response:
         st = store()
-        name = _layer_name(layer)
-        clock = st.clock
-        hot_key = (request.url.path, request.url.query)
-        if tileMatrixSetId != TMS_ID:
-            raise HTTPException(404, f"unknown tile matrix set {tileMatrixSetId!r}; this service serves {TMS_ID}")
-        grid.check_tile(z, x, y)
-        lay = st.layer(name)
-        if q.tilesize is not None and q.tilesize != lay.tile_size:
-            raise HTTPException(422, f"tilesize: layer {name!r} has {lay.tile_size}-px tiles, not {q.tilesize}")
+        missing = {"Cache-Control": settings.missing_cache_control}  # 404s outside the data are cacheable
+        try:
+            name = check_name(layer, "layer")
+            if tileMatrixSetId != TMS_ID:
+                raise TileNotFound(f"unknown tile matrix set {tileMatrixSetId!r}; this service serves {TMS_ID}")
+            grid.check_tile(z, x, y)
+        except (ValueError, TileError) as exc:
+            raise HTTPException(404, str(exc), headers=missing) from None
         if fmt == "jpg" and q.product != "shaded":
             raise HTTPException(422, f"format: jpg is lossy and for shaded pictures only, not {q.product}")
         if fmt not in PRODUCT_FORMATS[q.product]:
             raise HTTPException(422, f"format: {q.product} tiles are {', '.join(PRODUCT_FORMATS[q.product])}, "
                                      f"not {fmt}")
-        if not st.has_dem(name, z, x, y):
-            raise HTTPException(404, f"layer {name!r} has no DEM tile {z}/{x}/{y}")
-        job = _job(svc, name, q, fmt)
+        pool = svc.pool
+        if pool is not None and pool.pending >= pool.limit:
+            raise QueueFull  # refused before any look-up: overload answers fast
+        hot_key = (request.url.path, _public_query(request))
         scene = name if q.blockers else None
-        key, _, _ = tilejobs.tile_key(st, name, z, x, y, job, scene)
+
+        def lookup() -> tuple[int, tilejobs.TileJob, str] | None:
+            clock = st.clock
+            try:
+                lay = st.layer(name)
+            except TileNotFound as exc:
+                raise HTTPException(404, str(exc), headers=missing) from None
+            if q.tilesize is not None and q.tilesize != lay.tile_size:
+                raise HTTPException(422, f"tilesize: layer {name!r} has {lay.tile_size}-px tiles, not {q.tilesize}")
+            if not st.has_dem(name, z, x, y):
+                return None
+            job = _job(svc, name, q, fmt)
+            return clock, job, tilejobs.keyed(st, name, z, x, y, job, scene)
+
+        found = await asyncio.to_thread(lookup)
+        if found is None:
+            raise HTTPException(404, f"layer {name!r} has no DEM tile {z}/{x}/{y}", headers=missing)
+        clock, job, keyed = found
+        key = keyed.key
         etag = f'"{key[:40]}"'
         headers = {"ETag": etag, "Cache-Control": settings.cache_control, "Vary": "Accept-Encoding"}
         if _etag_match(request, etag):
             svc.metrics.cache.labels("not_modified").inc()
             return Response(status_code=304, headers=headers)
-        hit = st.get_result(key)
+        hit = await asyncio.to_thread(st.get_result, key)
         if hit is not None:
             svc.metrics.cache.labels("hit").inc()
             svc.hot.put(hot_key, clock, etag, hit[0], hit[1])
-            return Response(hit[1], media_type=hit[0], headers=headers)
+            return Response(b"" if request.method == "HEAD" else hit[1], media_type=hit[0], headers=headers)
+        if request.method == "HEAD":  # the headers a GET would have; nothing is rendered for a HEAD
+            return Response(b"", media_type=MEDIA_TYPES[fmt], headers=headers)
         svc.metrics.cache.labels("miss").inc()
 
         def work() -> tilejobs.TileResult:
             t0 = time.perf_counter()
-            r = tilejobs.render_tile(st, name, z, x, y, job, svc.backend, scene=scene)
+            r = tilejobs.render_tile(st, name, z, x, y, job, svc.backend, scene=scene, key=keyed)
             svc.metrics.compute.labels(q.product).observe(time.perf_counter() - t0)
             return r
 
-        res = await svc.pool.run(key, work)  # type: ignore[union-attr]
+        res = await _pooled(svc, key, work, request)
         if not res.meta.get("complete", True):
             headers["X-Terrashade-Halo"] = "incomplete"
         else:
             svc.hot.put(hot_key, clock, etag, res.media_type, res.data)
         return Response(res.data, media_type=res.media_type, headers=headers)
+
+    app.add_api_route(tile_path, tile, methods=["HEAD"], dependencies=[Read], include_in_schema=False)
 
     @app.get("/layers/{layer}/tilejson.json", tags=["tiles"], summary="TileJSON 3.0 of a layer's tiles",
              dependencies=[Read])
@@ -928,6 +1048,41 @@ def _job(svc: Service, layer: str, q: TileQuery, fmt: str) -> tilejobs.TileJob:
                             describe=describe)
 
 
+MEDIA_TYPES = {"png": "image/png", "webp": "image/webp", "jpg": "image/jpeg", "exr": "image/x-exr",
+               "npy": "application/x-npy", "tif": "image/tiff"}
+
+
+def _strip_token(query: str) -> str:
+    """A query string without the access token (the hot cache's key: one entry whatever the token)."""
+    if "access_token" not in query:
+        return query
+    return "&".join(p for p in query.split("&") if not p.startswith("access_token="))
+
+
+def _public_query(request: Request) -> str:
+    return _strip_token(request.url.query)
+
+
+def _scope_token(scope: dict, query: str) -> str | None:
+    """The bearer token of a raw ASGI request, else its ``access_token`` query parameter."""
+    from urllib.parse import parse_qs
+
+    for k, v in scope["headers"]:
+        if k == b"authorization" and v[:7].lower() == b"bearer ":
+            return v[7:].decode("latin-1").strip()
+    got = parse_qs(query).get("access_token")
+    return got[0] if got else None
+
+
+async def _pooled(svc: Service, key: str, fn: Any, request: Request) -> Any:
+    """``fn()`` in the compute pool, dropped while queued if the client disconnects."""
+    try:
+        return await svc.pool.run(key, fn, gone=request.is_disconnected)  # type: ignore[union-attr]
+    except Abandoned as exc:
+        raise HTTPException(503, f"not computed: {exc}; retry",
+                            headers={"Retry-After": str(svc.settings.retry_after_s)}) from None
+
+
 def _etag_match(request: Request, etag: str) -> bool:
     inm = request.headers.get("if-none-match")
     if not inm:
@@ -945,7 +1100,7 @@ def _no_layer(st: TileStore, name: str) -> bool:
 
 
 def _apply(cur: list[dict], ops: list[Any]) -> tuple[list[dict], list]:
-    """Apply batch operations to a blocker list; returns the new list and the footprints touched."""
+    """Apply batch operations to a blocker list; returns the new list and the blockers touched (old and new)."""
     by_id = {b["id"]: b for b in cur}
     order = [b["id"] for b in cur]
     touched: list[dict] = []
@@ -976,7 +1131,7 @@ def _apply(cur: list[dict], ops: list[Any]) -> tuple[list[dict], list]:
             touched.append(new)
     if len(by_id) > blockerset.MAX_BLOCKERS:
         raise blockerset.BlockerError(f"a layer holds at most {blockerset.MAX_BLOCKERS} blockers")
-    return [by_id[i] for i in order], blockerset.footprints(touched)
+    return [by_id[i] for i in order], touched
 
 
 def _ingest_job(svc: Service, st: TileStore, job: dict, body: bytes, zooms: tuple[int, int] | None,

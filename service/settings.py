@@ -26,7 +26,27 @@ class Settings(BaseSettings):
                                     description="allowed CORS methods")
     cache_control: str = Field("public, max-age=60, must-revalidate",
                                description="Cache-Control of tiles (they also carry an ETag; revalidation gets 304)")
+    missing_cache_control: str = Field("public, max-age=300",
+                                       description="Cache-Control of 404s for tiles outside the data (other errors: "
+                                                   "no-store)")
+    public_url: str | None = Field(None, pattern=r"^https?://[^\s/?#]+(/[^\s?#]*)?$",
+                                   description="the service's public base URL, e.g. https://tiles.example.com "
+                                               "(TileJSON's tile URLs); unset: the request's Host when it is one of "
+                                               "allowed_hosts")
+    allowed_hosts: list[str] = Field(["localhost", "127.0.0.1", "[::1]"],
+                                     description="Host headers TileJSON may build URLs from when public_url is unset "
+                                                 "(JSON list; '*' trusts any, for use behind a proxy that checks "
+                                                 "Host); the listen address is added when it is not a wildcard")
     max_upload_mb: float = Field(64.0, gt=0, description="largest request body accepted, MiB")
+    max_ingest_tiles: int = Field(4096, ge=1, description="most DEM tiles one GeoTIFF upload may make (all zooms); "
+                                                          "larger ingests are refused before they start (413)")
+    max_mesh_faces: int = Field(100_000, ge=4, description="most triangles of an uploaded mesh")
+    max_point_work: int = Field(262_144, ge=1, description="most points x directions of one points request")
+    max_wait_s: float = Field(20.0, gt=0, description="longest a job may wait in the queue: requests that would "
+                                                      "wait longer get 503 at once, and a job not started by then "
+                                                      "is dropped")
+    keep_blocker_versions: int = Field(16, ge=1, description="blocker sets kept per layer (the newest; older "
+                                                             "versions keep only their footprints)")
     cache_mb: float = Field(4096.0, gt=0, description="MiB the store's tile and HF log-SH caches may hold; "
                                                       "the oldest entries go first")
     compute_threads: int = Field(2, ge=1, le=64, description="threads running tile jobs (one OpenCL context)")

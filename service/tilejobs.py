@@ -33,9 +33,16 @@ TILE_FORMATS = {
 DEFAULT_RADIUS_M = 5_000.0
 
 
+RESULT_SOURCES = (("compute", ("*.py", "kernels/*", "tables/*")), ("tiles", ("*.py",)),
+                  ("service", ("tilejobs.py", "lights.py", "blockerset.py")))
+"""Every file whose change can change a shaded tile: the compute core (Python stages, kernels,
+fitted tables), the tile side (halos, frames, codecs, images) and the job modules here."""
+
+
 @lru_cache(maxsize=1)
 def code_version() -> str:
-    """terrashade's version plus a hash of the kernel sources: part of every cache key."""
+    """terrashade's version plus a hash of every source that can change a result
+    (:data:`RESULT_SOURCES`): part of every cache key and ETag."""
     import hashlib
     from importlib import metadata
     from pathlib import Path
@@ -44,11 +51,13 @@ def code_version() -> str:
         v = metadata.version("terrashade")
     except metadata.PackageNotFoundError:
         v = "dev"
-    kdir = Path(__file__).resolve().parent.parent / "compute" / "kernels"
+    root = Path(__file__).resolve().parent.parent
     h = hashlib.sha256()
-    for p in sorted(kdir.glob("*")):
-        h.update(p.name.encode())
-        h.update(p.read_bytes())
+    for pkg, patterns in RESULT_SOURCES:
+        files = sorted({p for pat in patterns for p in (root / pkg).glob(pat) if p.is_file()})
+        for p in files:
+            h.update(str(p.relative_to(root)).encode())
+            h.update(p.read_bytes())
     return f"{v}+{h.hexdigest()[:12]}"
 
 
@@ -88,10 +97,24 @@ class TileJob:
                                         p.march]})
 
     @property
+    def bands_hash(self) -> str:
+        """Hash of what decides the tile's float bands without blockers (before encoding)."""
+        return params_hash({"product": self.product, "terrain": self.terrain_hash,
+                            "vis_domain": self.params.vis_domain, **self.describe})
+
+    @property
     def phash(self) -> str:
         """Hash of everything but the inputs that decides the result."""
         return params_hash({"product": self.product, "fmt": self.fmt, "exposure": self.exposure,
                             "terrain": self.terrain_hash, "vis_domain": self.params.vis_domain, **self.describe})
+
+    @property
+    def sun(self) -> object:
+        """The directional sun whose blocker shadows this job shades (a ``SunPosition``), or None."""
+        if self.product != "shaded" or self.lighting is None:
+            return None
+        light = self.lighting.resolved()  # type: ignore[attr-defined]
+        return light.sun if light.directional_sun else None
 
 
 def halo_radius(store: TileStore, layer: str, z: int, y: int, job: TileJob) -> tuple[int, int]:
@@ -150,23 +173,192 @@ def encode(bands: np.ndarray, job: TileJob) -> tuple[str, bytes]:
 def inputs_of(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJob,
               scene: str | None = None) -> tuple[dict, tuple]:
     """The effective input versions of a tile's window and the window's EPSG:3857 box."""
-    size, r = halo_radius(store, layer, z, y, job)
-    box = window_box(z, x, y, size, r)
-    return ({"dem": store.dem_version(layer, box, max_zoom=z), "blockers": store.blockers_version(scene, box)}, box)
+    k = keyed(store, layer, z, x, y, job, scene)
+    return k.inputs, k.box
 
 
 def blocker_reach_m(radius_m: float) -> float:
-    """How far from its centre a sphere of ``radius_m`` can shade (``compute.blockers.SIN_MIN``)."""
+    """How far from its centre a sphere of ``radius_m`` darkens the sky (``compute.blockers.SIN_MIN``)."""
     from compute.blockers import SIN_MIN
 
     return float(radius_m) / SIN_MIN
 
 
 def blocker_footprints(spheres: list[dict]) -> list[tuple[float, float, float, float]]:
-    """EPSG:3857 boxes of the ground each sphere ``{lon, lat, height_m, radius_m}`` can shade."""
+    """EPSG:3857 boxes of the ground each sphere ``{lon, lat, height_m, radius_m}`` darkens the sky of."""
     from tiles.store import sphere_box
 
     return [sphere_box(float(b["lon"]), float(b["lat"]), blocker_reach_m(b["radius_m"])) for b in spheres]
+
+
+@dataclass(frozen=True)
+class SceneSpheres:
+    """Every sphere of one version of a scene, placed: ``(N, 4)`` lon, lat, height_m, radius_m and
+    the EPSG:3857 centres."""
+
+    version: int
+    lonlat: np.ndarray
+    mx: np.ndarray
+    my: np.ndarray
+
+    def dicts(self, mask: np.ndarray) -> list[dict]:
+        """The selected spheres as ``{lon, lat, height_m, radius_m}``."""
+        return [{"lon": a, "lat": b, "height_m": c, "radius_m": d} for a, b, c, d in self.lonlat[mask].tolist()]
+
+
+_SCENES: dict[tuple, SceneSpheres] = {}
+
+
+def scene_spheres(store: TileStore, scene: str | None) -> SceneSpheres | None:
+    """The newest blocker set of a scene, flattened to spheres (memoised per version), or None."""
+    if scene is None:
+        return None
+    v = store.blockers_head(scene)
+    if v == 0:
+        return None
+    k = (store.identity, str(store.path), scene, v)
+    hit = _SCENES.get(k)
+    if hit is not None:
+        return hit
+    from service.blockerset import flatten
+
+    flat = flatten(store.get_blockers(scene, v)[1])
+    a = np.array([[b["lon"], b["lat"], b["height_m"], b["radius_m"]] for b in flat], dtype=np.float64).reshape(-1, 4)
+    mx = grid.EARTH_A * np.radians(a[:, 0])
+    my = grid.EARTH_A * np.log(np.tan(0.25 * math.pi + 0.5 * np.radians(np.clip(a[:, 1], -89.9, 89.9))))
+    out = SceneSpheres(v, a, mx, my)
+    if len(_SCENES) >= 64:
+        _SCENES.pop(next(iter(_SCENES)))
+    _SCENES[k] = out
+    return out
+
+
+def _segment_hits_box(x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np.ndarray,
+                      box: tuple[np.ndarray, ...]) -> np.ndarray:
+    """Whether each segment (x0, y0)–(x1, y1) meets its box ``(minx, miny, maxx, maxy)`` (Liang–Barsky)."""
+    dx, dy = x1 - x0, y1 - y0
+    lo, hi = np.zeros_like(x0), np.ones_like(x0)
+    ok = np.ones(x0.shape, dtype=bool)
+    for p, q in ((-dx, x0 - box[0]), (dx, box[2] - x0), (-dy, y0 - box[1]), (dy, box[3] - y0)):
+        par = p == 0
+        ok &= ~(par & (q < 0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = np.where(par, 0.0, q / np.where(par, 1.0, p))
+        lo = np.where(~par & (p < 0), np.maximum(lo, r), lo)
+        hi = np.where(~par & (p > 0), np.minimum(hi, r), hi)
+    return ok & (lo <= hi)
+
+
+def _shadow_segments(ss: SceneSpheres, tile_lat: float | None, ground: tuple[float, float],
+                     sun: object) -> tuple[np.ndarray, ...]:
+    """``(x0, y0, x1, y1, pad, casts)``: per sphere, the EPSG:3857 segment its shadow centres sweep
+    over ground heights ``ground`` and the sun's disc, the distance around it the shadow can reach,
+    and whether it casts onto that ground at all."""
+    az = math.radians(sun.azimuth_deg)  # type: ignore[attr-defined]
+    rs = sun.angular_radius_deg  # type: ignore[attr-defined]
+    el_lo = math.radians(max(sun.elevation_deg - rs, 0.01))  # type: ignore[attr-defined]
+    el_hi = math.radians(min(sun.elevation_deg + rs, 89.9))  # type: ignore[attr-defined]
+    gmin, gmax = ground
+    h, r = ss.lonlat[:, 2], ss.lonlat[:, 3]
+    d0 = np.maximum(h - r - gmax, 0.0) / math.tan(el_hi)
+    d1 = np.maximum(h + r - gmin, 0.0) / math.tan(el_lo)
+    rho = r / math.sin(el_lo) + d1 * (math.tan(math.radians(1.1 * rs)) + 0.02) + 50.0
+    lat = np.abs(ss.lonlat[:, 1])
+    far = np.maximum(lat, tile_lat) if tile_lat is not None else lat + np.degrees(d1 / 6.3e6)
+    near = np.minimum(lat, tile_lat) if tile_lat is not None else np.maximum(lat - np.degrees(d1 / 6.3e6), 0.0)
+    k_far = 1.0 / np.cos(np.radians(np.minimum(far + 1.0, 89.0)))
+    k_near = 1.0 / np.cos(np.radians(np.minimum(near, 89.0)))
+    ux, uy = -math.sin(az), -math.cos(az)  # away from the sun
+    return (ss.mx + ux * d0 * k_near, ss.my + uy * d0 * k_near, ss.mx + ux * d1 * k_far, ss.my + uy * d1 * k_far,
+            rho * k_far, h + r > gmin)
+
+
+def sun_shadow_reaches(ss: SceneSpheres, tile: tuple, ground: tuple[float, float], sun: object) -> np.ndarray:
+    """Which spheres can throw a sun shadow onto a tile (EPSG:3857 box) whose heights lie in
+    ``ground`` (min, max metres), for a sun (azimuth, elevation, disc radius): conservative, so a
+    cached tile never misses a shadow.
+
+    A sphere's shadow on ground of height g is centred ``(h − g) / tan e`` away from it, opposite
+    the sun; over the tile's heights and the sun's disc the centres sweep a segment, and the
+    shadow lies within ``r / sin e`` (plus the disc's spread and 2 % for the projection) of it.
+    Ground metres become Mercator ones by the larger scale of the sphere's and the tile's latitude.
+    """
+    tile_lat = abs(float(np.degrees(2.0 * np.arctan(np.exp(0.5 * (tile[1] + tile[3]) / grid.EARTH_A)) - 0.5 * math.pi)))
+    x0, y0, x1, y1, pad, casts = _shadow_segments(ss, tile_lat, ground, sun)
+    box = (tile[0] - pad, tile[1] - pad, tile[2] + pad, tile[3] + pad)
+    return casts & _segment_hits_box(x0, y0, x1, y1, box)
+
+
+def shadow_boxes(spheres: list[dict], azimuth_deg: float, elevation_deg: float,
+                 ground: tuple[float, float] = (-500.0, 9000.0)) -> list[tuple[float, float, float, float]]:
+    """EPSG:3857 boxes where the sun shadows of spheres ``{lon, lat, height_m, radius_m}`` can fall
+    on ground of heights ``ground`` (conservative, as :func:`sun_shadow_reaches`)."""
+    from compute.sun import SunPosition
+
+    if not spheres or elevation_deg <= -1.0:
+        return []
+    sun = SunPosition(azimuth_deg, max(min(elevation_deg, 90.0), -90.0))
+    a = np.array([[b["lon"], b["lat"], b["height_m"], b["radius_m"]] for b in spheres], dtype=np.float64)
+    ss = SceneSpheres(0, a, grid.EARTH_A * np.radians(a[:, 0]),
+                      grid.EARTH_A * np.log(np.tan(0.25 * math.pi + 0.5 * np.radians(np.clip(a[:, 1], -89.9, 89.9)))))
+    x0, y0, x1, y1, pad, above = _shadow_segments(ss, None, ground, sun)
+    return [(min(p, q) - d, min(u, v) - d, max(p, q) + d, max(u, v) + d)
+            for p, u, q, v, d, ok in zip(x0, y0, x1, y1, pad, above, strict=True) if ok]
+
+
+def relevant_spheres(ss: SceneSpheres, window_box_: tuple, tile: tuple, ground: tuple[float, float],
+                     sun: object = None) -> np.ndarray:
+    """Which spheres can change a tile: those whose sky reach meets the tile's window, and (with a
+    directional sun) those whose sun shadow can fall on the tile."""
+    lat = np.radians(ss.lonlat[:, 1])
+    pad = ss.lonlat[:, 3] / _sin_min() / np.maximum(np.cos(lat), 1e-6) * 1.01
+    sky = ((ss.mx - pad < window_box_[2]) & (ss.mx + pad > window_box_[0]) & (ss.my - pad < window_box_[3])
+           & (ss.my + pad > window_box_[1]))
+    if sun is None:
+        return sky
+    return sky | sun_shadow_reaches(ss, tile, ground, sun)
+
+
+def _sin_min() -> float:
+    from compute.blockers import SIN_MIN
+
+    return SIN_MIN
+
+
+@dataclass(frozen=True)
+class KeyedTile:
+    """A tile's cache key and what it was computed from: input versions, window box, the spheres
+    that can change it (exactly those the render uses) and the scene version they came from."""
+
+    key: str
+    inputs: dict
+    box: tuple
+    spheres: list[dict]
+    scene_version: int
+
+
+def keyed(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJob,
+          scene: str | None = None) -> KeyedTile:
+    """The cache key of a tile: store look-ups only, nothing shaded (an HTTP ETag is answered from
+    it). Blockers enter by content: a digest of the spheres that can change this tile (sky reach
+    over the window, sun shadow for the job's sun), so an edit anywhere else keeps the key, and a
+    tile no sphere reaches has the key it has without blockers."""
+    size, r = halo_radius(store, layer, z, y, job)
+    box = window_box(z, x, y, size, r)
+    inputs: dict = {"dem": store.dem_version(layer, box, max_zoom=z), "blockers": 0}
+    ss = scene_spheres(store, scene)
+    spheres: list[dict] = []
+    if ss is not None and len(ss.lonlat):
+        sun = job.sun
+        ground = store.dem_range(layer, z, x, y) if sun is not None else (0.0, 0.0)
+        mask = relevant_spheres(ss, box, grid.xy_bounds(z, x, y), ground, sun)
+        if mask.any():
+            import hashlib
+
+            inputs["blockers"] = hashlib.sha256(np.ascontiguousarray(ss.lonlat[mask]).tobytes()).hexdigest()[:32]
+            spheres = ss.dicts(mask)
+    key = result_key(layer, z, x, y, job.product, job.phash, {**inputs, "store": store.identity}, code_version())
+    return KeyedTile(key, inputs, box, spheres, 0 if ss is None else ss.version)
 
 
 def spheres_in_frame(f: grid.TileFrame, spheres: list[dict]) -> np.ndarray:
@@ -192,11 +384,29 @@ def hf_logsh(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJob,
     return lv
 
 
+def terrain_bands(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJob, backend: object) -> np.ndarray:
+    """The tile's float bands without blockers (exactly what the tile is without them), cached in
+    the store per DEM version of the window."""
+    size, r = halo_radius(store, layer, z, y, job)
+    version = store.dem_version(layer, window_box(z, x, y, size, r), max_zoom=z)
+    tag = "bands:" + job.bands_hash
+    got = store.get_hf_logsh(layer, z, x, y, tag, version)
+    if got is not None:
+        return got
+    bands = shade_window(window(store, layer, z, x, y, job), job, backend)
+    store.put_hf_logsh(layer, z, x, y, tag, version, bands)
+    return bands
+
+
 def blocker_pass(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJob, spheres: list[dict],
                  backend: object) -> np.ndarray:
-    """``vis``, ``logvis`` or ``ao`` of a tile with sphere blockers: the cached HF log-SH plus the
-    spheres' log-SH, exponentiated; only the blockers and the exponentiation run when the DEM is
-    unchanged. Normals come from the tile with a one-pixel halo, so tile borders match."""
+    """A tile with sphere blockers, by the rule every product follows
+    (:func:`compute.terrain.compose_blockers`): the tile without blockers (cached) carries the
+    blockers' shadow measured on the log route, from the cached HF log-SH with and without the
+    spheres (only the blockers, the exponentiation and the shading run when the DEM is unchanged).
+    ``vis``/``logvis`` are the log route itself. Normals come from the tile with a one-pixel halo,
+    so tile borders match."""
+    from compute.terrain import compose_blockers
     from compute.visibility import normals
 
     if job.product not in BLOCKER_PASS_PRODUCTS:
@@ -209,19 +419,32 @@ def blocker_pass(store: TileStore, layer: str, z: int, x: int, y: int, job: Tile
     g = frame_grid(f)
     heights = ring.crop(ring.heights)
     local = spheres_in_frame(f, spheres)
-    if job.product not in RENDER_PRODUCTS:
-        return np.asarray(backend.cast(heights, g, hf, local, job.product, nrm), dtype=np.float32)  # type: ignore[attr-defined]
-    logvis = np.asarray(backend.cast(heights, g, hf, local, "logvis", nrm), dtype=np.float32)  # type: ignore[attr-defined]
-    light = job.lighting.resolved()  # type: ignore[attr-defined]
+    none = np.zeros((0, 4))
+    be = backend
+
+    def cast(sph: np.ndarray, output: str) -> np.ndarray:
+        return np.asarray(be.cast(heights, g, hf, sph, output, nrm), dtype=np.float32)  # type: ignore[attr-defined]
+
+    if job.product in ("vis", "logvis"):
+        return cast(local, job.product)
+    base = terrain_bands(store, layer, z, x, y, job, backend)
+    if job.product in ("ao", "svf"):  # ao: the cosine-weighted SH ao; svf: the visible share of the sky (DC)
+        out = "ao" if job.product == "ao" else "vis"
+        shaded, clear = cast(local, out)[:1], cast(none, out)[:1]
+        return compose_blockers(base, shaded, clear, "ratio")
     sun = None
-    if job.product == "shaded" and light.directional_sun:
-        sun = sun_slopes(store, layer, z, x, y, job, backend, light.sun.azimuth_deg)
-    out = backend.render(heights, g, job.product, job.params, job.lighting, job.material, local,  # type: ignore[attr-defined]
-                         logvis=logvis, sun_slopes=sun, nrm=nrm)
-    return np.asarray(out, dtype=np.float32)
+    if job.sun is not None:
+        sun = sun_slopes(store, layer, z, x, y, job, backend, job.sun.azimuth_deg)  # type: ignore[attr-defined]
+
+    def render(sph: np.ndarray | None, logvis: np.ndarray) -> np.ndarray:
+        return np.asarray(be.render(heights, g, job.product, job.params, job.lighting,  # type: ignore[attr-defined]
+                                    job.material, sph, logvis=logvis, sun_slopes=sun, nrm=nrm), dtype=np.float32)
+
+    shaded, clear = render(local, cast(local, "logvis")), render(None, hf)
+    return compose_blockers(base, shaded, clear, "ratio" if job.product == "shaded" else "difference")
 
 
-BLOCKER_PASS_PRODUCTS = ("vis", "logvis", "ao", "shaded", "transfer")
+BLOCKER_PASS_PRODUCTS = PRODUCTS
 _SUN_CACHE: dict[tuple, np.ndarray] = {}
 _SUN_CACHE_SIZE = 256
 
@@ -259,39 +482,38 @@ class TileResult:
 
 def tile_key(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJob,
              scene: str | None = None) -> tuple[str, dict, tuple]:
-    """``(cache key, input versions, window box)`` of a tile: store look-ups only, nothing shaded
-    (an HTTP ETag can be answered from it)."""
-    inputs, box = inputs_of(store, layer, z, x, y, job, scene)
-    return result_key(layer, z, x, y, job.product, job.phash, inputs, code_version()), inputs, box
+    """``(cache key, input versions, window box)`` of a tile (:func:`keyed`)."""
+    k = keyed(store, layer, z, x, y, job, scene)
+    return k.key, k.inputs, k.box
 
 
 def render_tile(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJob, backend: object,
-                *, scene: str | None = None, use_cache: bool = True) -> TileResult:
-    """Shade (or fetch from the cache) one tile of a layer, with the blockers of ``scene`` if given.
+                *, scene: str | None = None, use_cache: bool = True, key: KeyedTile | None = None) -> TileResult:
+    """Shade (or fetch from the cache) one tile of a layer, with the blockers of ``scene`` if given
+    (``key``: the :func:`keyed` tile already looked up, rendered exactly as keyed).
 
-    With blockers, every product reuses the tile's cached HF log-SH (:func:`blocker_pass`): only
-    the blockers, the exponentiation and the shading run again when they move.
+    With blockers that reach the tile, every product reuses the tile's cached HF log-SH and its
+    bands without blockers (:func:`blocker_pass`): only the blockers, the exponentiation and the
+    shading run again when they move. A tile no blocker reaches is the tile without blockers.
     """
     z, x, y = grid.check_tile(z, x, y)
-    key, inputs, box = tile_key(store, layer, z, x, y, job, scene)
+    k = key or keyed(store, layer, z, x, y, job, scene)
     if use_cache:
-        hit = store.get_result(key)
+        hit = store.get_result(k.key)
         if hit is not None:
-            return TileResult(hit[0], hit[1], True, key, {"inputs": inputs})
-    spheres: list[dict] = []
-    if scene is not None:
-        from service.blockerset import flatten
-
-        spheres = flatten(store.get_blockers(scene)[1])
-    meta: dict = {"inputs": inputs, "blockers": len(spheres)}
-    if spheres and job.product in BLOCKER_PASS_PRODUCTS:
-        bands = blocker_pass(store, layer, z, x, y, job, spheres, backend)
+            return TileResult(hit[0], hit[1], True, k.key, {"inputs": k.inputs})
+    meta: dict = {"inputs": k.inputs, "blockers": len(k.spheres)}
+    if k.spheres:
+        bands = blocker_pass(store, layer, z, x, y, job, k.spheres, backend)
     else:
         h = window(store, layer, z, x, y, job)
         meta.update(h.meta)
-        bands = shade_window(h, job, backend, spheres_in_frame(h.frame, spheres) if spheres else None)
+        bands = shade_window(h, job, backend)
     media, data = encode(bands, job)
     if use_cache:
-        store.put_result(key, layer=layer, z=z, x=x, y=y, product=job.product, phash=job.phash, inputs=inputs,
-                         code_version=code_version(), media_type=media, data=data, window=box, scene=scene)
-    return TileResult(media, data, False, key, meta)
+        sun = job.sun
+        store.put_result(k.key, layer=layer, z=z, x=x, y=y, product=job.product, phash=job.phash, inputs=k.inputs,
+                         code_version=code_version(), media_type=media, data=data, window=k.box, scene=scene,
+                         scene_version=k.scene_version,
+                         sun=None if sun is None else (sun.azimuth_deg, sun.elevation_deg))  # type: ignore[attr-defined]
+    return TileResult(media, data, False, k.key, meta)

@@ -35,6 +35,7 @@ import re
 import sqlite3
 import threading
 import time
+import uuid
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -78,6 +79,13 @@ CREATE TABLE IF NOT EXISTS hf_logsh (
     params_hash TEXT NOT NULL, dem_version INTEGER NOT NULL, data BLOB NOT NULL, created REAL NOT NULL,
     PRIMARY KEY (layer, z, x, y, params_hash));
 """
+
+_ADDED_COLUMNS = (("dem_tiles", "hmin", "REAL"), ("dem_tiles", "hmax", "REAL"),
+                  ("results", "sun_az", "REAL"), ("results", "sun_el", "REAL"))
+"""Columns added after schema 1's first release (``ALTER TABLE`` on open): a DEM tile's height
+range, the sun a cached result was shaded with (for blocker sun-shadow invalidation)."""
+
+_DEM_COLUMNS = "layer, z, x, y, version, encoding, data, sha256, deleted, minx, miny, maxx, maxy, created, hmin, hmax"
 
 Box = tuple[float, float, float, float]
 """``(minx, miny, maxx, maxy)`` in EPSG:3857 metres."""
@@ -201,9 +209,13 @@ class TileStore:
     """A tile store in one SQLite file; safe to share between threads (a connection per thread)."""
 
     def __init__(self, path: str | Path, *, create: bool = True, timeout_s: float = 30.0,
-                 cache_mb: float | None = None) -> None:
+                 cache_mb: float | None = None, keep_blocker_versions: int = 16) -> None:
         self.path = Path(path)
         self.timeout_s = timeout_s
+        if keep_blocker_versions < 1:
+            raise ValueError("keep at least one blocker version")
+        self.keep_blocker_versions = int(keep_blocker_versions)
+        """Blocker sets kept per scene (the newest); older ones are deleted with each change."""
         if cache_mb is not None and not (math.isfinite(cache_mb) and cache_mb > 0):
             raise ValueError(f"cache size must be a positive number of MiB, got {cache_mb}")
         self.cache_limit = None if cache_mb is None else int(cache_mb * (1 << 20))
@@ -225,6 +237,7 @@ class TileStore:
                         if stmt.strip():
                             c.execute(stmt)
                     c.execute("INSERT OR IGNORE INTO meta VALUES ('schema', ?), ('clock', '0')", (str(SCHEMA_VERSION),))
+                    c.execute("INSERT OR IGNORE INTO meta VALUES ('identity', ?)", (uuid.uuid4().hex,))
             elif int(version[0]) > SCHEMA_VERSION:
                 raise StoreError(f"{self.path} has store schema {version[0]}; this terrashade reads up to "
                                  f"{SCHEMA_VERSION}")
@@ -233,8 +246,25 @@ class TileStore:
                     for stmt in _SCHEMA.split(";"):
                         if stmt.strip():
                             c.execute(stmt)
+            self._migrate()
         except sqlite3.DatabaseError as exc:
             raise StoreError(f"{self.path} is not a terrashade tile store ({exc})") from exc
+        self.identity = self._conn().execute("SELECT value FROM meta WHERE key = 'identity'").fetchone()[0]
+        """A random id made with the store: part of every cache key and ETag, so a rebuilt store or
+        another store never answers 304 for a tile it did not serve."""
+
+    def _migrate(self) -> None:
+        """Add what stores made by older terrashade versions lack (columns, the identity)."""
+        con = self._conn()
+        cols = {t: {r[1] for r in con.execute(f"PRAGMA table_info({t})")} for t in ("dem_tiles", "results")}
+        todo = [f"ALTER TABLE {t} ADD COLUMN {c} {kind}" for t, c, kind in _ADDED_COLUMNS if c not in cols[t]]
+        has_id = con.execute("SELECT 1 FROM meta WHERE key = 'identity'").fetchone() is not None
+        if not todo and has_id:
+            return
+        with self._tx() as c:
+            for stmt in todo:
+                c.execute(stmt)
+            c.execute("INSERT OR IGNORE INTO meta VALUES ('identity', ?)", (uuid.uuid4().hex,))
 
     @staticmethod
     def _has_meta(con: sqlite3.Connection) -> bool:
@@ -356,7 +386,7 @@ class TileStore:
     # --- DEM tiles ------------------------------------------------------------------------
 
     def _prepare_dem(self, lay: Layer, data: bytes | np.ndarray, encoding: str | None,
-                     allow_nodata: bool) -> tuple[bytes, str]:
+                     allow_nodata: bool) -> tuple[bytes, str, tuple]:
         """Validate a tile; its bytes in the layer's encoding and the hash of the heights they hold
         (nothing is written yet)."""
         if isinstance(data, np.ndarray):
@@ -375,18 +405,20 @@ class TileStore:
             else:
                 blob = codecs.encode(heights, lay.encoding, allow_nodata=allow_nodata)
                 heights = codecs.quantize(heights, lay.encoding).astype(np.float32)
-        return blob, content_hash(heights)
+        ok = heights[np.isfinite(heights)]
+        rng = (float(ok.min()), float(ok.max())) if ok.size else (None, None)
+        return blob, content_hash(heights), rng
 
     def _insert_dem(self, con: sqlite3.Connection, layer: str, z: int, x: int, y: int, blob: bytes, digest: str,
-                    encoding: str, skip_unchanged: bool) -> int | None:
+                    encoding: str, skip_unchanged: bool, rng: tuple = (None, None)) -> int | None:
         if skip_unchanged:
             row = con.execute("SELECT sha256 FROM dem_tiles WHERE layer = ? AND z = ? AND x = ? AND y = ? "
                               "ORDER BY version DESC LIMIT 1", (layer, z, x, y)).fetchone()
             if row is not None and row[0] == digest:
                 return None
         v = self._tick(con)
-        con.execute("INSERT INTO dem_tiles VALUES (?, ?, ?, ?, ?, ?, ?, ?, 0, ?, ?, ?, ?, ?)",
-                    (layer, z, x, y, v, encoding, blob, digest, *tile_box(z, x, y), time.time()))
+        con.execute(f"INSERT INTO dem_tiles ({_DEM_COLUMNS}) VALUES (?, ?, ?, ?, ?, ?, ?, ?, 0, ?, ?, ?, ?, ?, ?, ?)",
+                    (layer, z, x, y, v, encoding, blob, digest, *tile_box(z, x, y), time.time(), *rng))
         return v
 
     def put_dem(self, layer: str, z: int, x: int, y: int, data: bytes | np.ndarray, encoding: str | None = None,
@@ -399,9 +431,9 @@ class TileStore:
         """
         z, x, y = grid.check_tile(z, x, y)
         lay = self.layer(layer)
-        blob, digest = self._prepare_dem(lay, data, encoding, allow_nodata)
+        blob, digest, rng = self._prepare_dem(lay, data, encoding, allow_nodata)
         with self._tx() as con:
-            return self._insert_dem(con, layer, z, x, y, blob, digest, lay.encoding, skip_unchanged)
+            return self._insert_dem(con, layer, z, x, y, blob, digest, lay.encoding, skip_unchanged, rng)
 
     @contextlib.contextmanager
     def bulk(self) -> Iterator[_Bulk]:
@@ -417,8 +449,8 @@ class TileStore:
             raise TileNotFound(f"layer {layer!r} has no tile {z}/{x}/{y}")
         with self._tx() as con:
             v = self._tick(con)
-            con.execute("INSERT INTO dem_tiles VALUES (?, ?, ?, ?, ?, NULL, NULL, NULL, 1, ?, ?, ?, ?, ?)",
-                        (layer, z, x, y, v, *tile_box(z, x, y), time.time()))
+            con.execute(f"INSERT INTO dem_tiles ({_DEM_COLUMNS}) VALUES (?, ?, ?, ?, ?, NULL, NULL, NULL, 1, ?, ?, ?, "
+                        "?, ?, NULL, NULL)", (layer, z, x, y, v, *tile_box(z, x, y), time.time()))
         return v
 
     def get_dem(self, layer: str, z: int, x: int, y: int, version: int | None = None) -> DemTile | None:
@@ -433,6 +465,19 @@ class TileStore:
         if row is None or row[3]:
             return None
         return DemTile(z, x, y, int(row[0]), row[1], bytes(row[2]))
+
+    def dem_range(self, layer: str, z: int, x: int, y: int) -> tuple[float, float]:
+        """``(min, max)`` height of the newest version of a tile, metres (``(0, 0)`` when it is absent
+        or holds no data)."""
+        row = self._conn().execute("SELECT hmin, hmax, deleted FROM dem_tiles WHERE layer = ? AND z = ? AND x = ? "
+                                   "AND y = ? ORDER BY version DESC LIMIT 1", (layer, z, x, y)).fetchone()
+        if row is None or row[2]:
+            return (0.0, 0.0)
+        if row[0] is None:  # written before heights ranges were kept
+            h = self.dem_heights(layer, z, x, y)
+            ok = h[np.isfinite(h)] if h is not None else np.zeros(0)
+            return (float(ok.min()), float(ok.max())) if ok.size else (0.0, 0.0)
+        return (float(row[0]), float(row[1]))
 
     def has_dem(self, layer: str, z: int, x: int, y: int) -> bool:
         """Whether the newest version of a tile is live (no blob read)."""
@@ -497,33 +542,30 @@ class TileStore:
     def put_blockers(self, scene: str, spheres: list[dict], footprints: Iterable[Box]) -> int:
         """Store a scene's new blocker set; ``footprints`` are the boxes the change touched (old and
         new footprints of every sphere that moved, appeared or went). Returns the new version."""
-        check_name(scene, "scene")
-        text = json.dumps(spheres, sort_keys=True)
-        box = _union(footprints)
-        with self._tx() as con:
-            v = self._tick(con)
-            con.execute("INSERT INTO blocker_sets VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-                        (scene, v, text, *(box or (None,) * 4), time.time()))
-        return v
+        return self.edit_blockers(scene, lambda cur: (spheres, list(footprints)))[0]
 
     def edit_blockers(self, scene: str,
                       edit: Callable[[list[dict]], tuple[list[dict], list[Box]]]) -> tuple[int, list[dict]]:
         """Read-modify-write of a scene's blocker set in one transaction (safe across processes):
         ``edit(current) -> (new set, footprints touched)``; returns ``(new version, new set)``.
-        An exception in ``edit`` writes nothing."""
+        An exception in ``edit`` writes nothing. Versions older than the newest
+        ``keep_blocker_versions`` are deleted (renders in flight read the version they were keyed at)."""
         check_name(scene, "scene")
         with self._tx() as con:
             row = con.execute("SELECT spheres FROM blocker_sets WHERE scene = ? ORDER BY version DESC LIMIT 1",
                               (scene,)).fetchone()
             new, fps = edit(json.loads(row[0]) if row else [])
-            box = _union(fps)
+            box = _union(tuple(f[:4]) for f in fps)
             v = self._tick(con)
             con.execute("INSERT INTO blocker_sets VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
                         (scene, v, json.dumps(new, sort_keys=True), *(box or (None,) * 4), time.time()))
+            con.execute("DELETE FROM blocker_sets WHERE scene = ? AND version < (SELECT MIN(version) FROM "
+                        "(SELECT version FROM blocker_sets WHERE scene = ? ORDER BY version DESC LIMIT ?))",
+                        (scene, scene, self.keep_blocker_versions))
         return v, new
 
     def get_blockers(self, scene: str, version: int | None = None) -> tuple[int, list[dict]]:
-        """``(version, spheres)`` of a scene's newest (or given) blocker set; ``(0, [])`` when none."""
+        """``(version, spheres)`` of a scene's newest (or given, while kept) blocker set; ``(0, [])`` when none."""
         q = "SELECT version, spheres FROM blocker_sets WHERE scene = ?"
         args: tuple = (scene,)
         if version is not None:
@@ -532,25 +574,27 @@ class TileStore:
         row = self._conn().execute(q + " ORDER BY version DESC LIMIT 1", args).fetchone()
         if row is None:
             if version is not None:
-                raise TileNotFound(f"scene {scene!r} has no blocker version {version}")
+                raise TileNotFound(f"scene {scene!r} has no blocker version {version} (or no longer keeps it)")
             return 0, []
         return int(row[0]), json.loads(row[1])
 
-    def blockers_version(self, scene: str | None, box: Box) -> int:
-        """Effective blocker version of a window: the newest change of ``scene`` touching ``box``."""
-        if scene is None:
-            return 0
-        (v,) = self._conn().execute(
-            "SELECT MAX(version) FROM blocker_sets WHERE scene = ? AND minx < ? AND maxx > ? AND miny < ? "
-            "AND maxy > ?", (scene, box[2], box[0], box[3], box[1])).fetchone()
+    def blockers_head(self, scene: str) -> int:
+        """The newest blocker version of a scene (0: none); no set is read."""
+        (v,) = self._conn().execute("SELECT MAX(version) FROM blocker_sets WHERE scene = ?", (scene,)).fetchone()
         return int(v or 0)
+
+    def blocker_versions(self, scene: str) -> int:
+        """How many blocker sets of a scene are kept."""
+        return int(self._conn().execute("SELECT COUNT(*) FROM blocker_sets WHERE scene = ?", (scene,)).fetchone()[0])
 
     # --- results --------------------------------------------------------------------------
 
     def put_result(self, key: str, *, layer: str, z: int, x: int, y: int, product: str, phash: str,
                    inputs: dict, code_version: str, media_type: str, data: bytes, window: Box,
-                   scene: str | None = None) -> None:
-        """Cache an encoded result under ``key`` (from :func:`result_key`)."""
+                   scene: str | None = None, scene_version: int = 0,
+                   sun: tuple[float, float] | None = None) -> None:
+        """Cache an encoded result under ``key`` (from :func:`result_key`), shaded from version
+        ``scene_version`` of ``scene``'s blockers and with the sun ``(azimuth, elevation)`` if any."""
         if not isinstance(data, bytes | bytearray) or not data:
             raise ValueError("a result is a non-empty byte string")
         with self._tx() as con:
@@ -560,10 +604,11 @@ class TileStore:
                 con.execute("DELETE FROM results_box WHERE id = ?", old)
             cur = con.execute(
                 "INSERT INTO results (key, layer, z, x, y, product, params_hash, inputs, code_version, scene, "
-                "dem_version, blockers_version, media_type, data, created) VALUES "
-                "(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                "dem_version, blockers_version, media_type, data, created, sun_az, sun_el) VALUES "
+                "(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 (key, layer, z, x, y, product, phash, json.dumps(inputs, sort_keys=True), code_version, scene,
-                 int(inputs.get("dem", 0)), int(inputs.get("blockers", 0)), media_type, bytes(data), time.time()))
+                 int(inputs.get("dem", 0)), int(scene_version), media_type, bytes(data), time.time(),
+                 *(sun if sun is not None else (None, None))))
             con.execute("INSERT INTO results_box VALUES (?, ?, ?, ?, ?)",
                         (cur.lastrowid, window[0], window[2], window[1], window[3]))
         self._maybe_evict(len(data))
@@ -632,14 +677,24 @@ class TileStore:
             return []
         return self._stale("r.layer = ? AND r.z >= ? AND r.dem_version < ?", (layer, z, int(v)), tile_box(z, x, y))
 
-    def stale_for_blockers(self, scene: str, footprints: Iterable[Box]) -> list[StaleResult]:
-        """Cached results of ``scene`` whose windows a blocker change (old and new footprints) touches
-        and that were shaded with an older blocker version."""
-        v, _ = self.get_blockers(scene)
+    def stale_for_blockers(self, scene: str, footprints: Iterable[Box],
+                           shadows: Callable[[float, float], Iterable[Box]] | None = None) -> list[StaleResult]:
+        """Cached results of ``scene`` shaded with an older blocker version whose windows a blocker
+        change touches: its sky footprints (old and new), and for results shaded with a sun the
+        boxes ``shadows(azimuth, elevation)`` where the changed spheres' shadows can fall."""
+        v = self.blockers_head(scene)
         out: dict[str, StaleResult] = {}
         for box in footprints:
             for r in self._stale("r.scene = ? AND r.blockers_version < ?", (scene, v), box):
                 out[r.key] = r
+        if shadows is not None:
+            suns = self._conn().execute("SELECT DISTINCT sun_az, sun_el FROM results WHERE scene = ? AND "
+                                        "sun_az IS NOT NULL", (scene,)).fetchall()
+            for az, el in suns:
+                for box in shadows(float(az), float(el)):
+                    for r in self._stale("r.scene = ? AND r.blockers_version < ? AND r.sun_az = ? AND r.sun_el = ?",
+                                         (scene, v, az, el), box):
+                        out[r.key] = r
         return sorted(out.values(), key=lambda r: (r.z, r.y, r.x, r.key))
 
     def purge(self, keys: Iterable[str]) -> int:
@@ -677,8 +732,8 @@ class TileStore:
         """Cache a tile's terrain log-SH (band-major ``(16, size, size)``) at the DEM version it used."""
         z, x, y = grid.check_tile(z, x, y)
         a = np.asarray(logsh, dtype=np.float32)
-        if a.ndim != 3 or a.shape[0] != 16:
-            raise ValueError(f"HF log-SH must be (16, rows, cols), got {a.shape}")
+        if a.ndim != 3:
+            raise ValueError(f"a cached tile array is (bands, rows, cols), got {a.shape}")
         blob = array_to_bytes(a)
         if len(blob) > MAX_ARRAY_BYTES:
             raise ValueError(f"HF log-SH of {len(blob)} bytes exceeds {MAX_ARRAY_BYTES >> 20} MiB")
@@ -727,8 +782,8 @@ class _Bulk:
         if layer not in self._layers:
             self._layers[layer] = self._store.layer(layer)
         lay = self._layers[layer]
-        blob, digest = self._store._prepare_dem(lay, data, encoding, allow_nodata)
-        return self._store._insert_dem(self._con, layer, z, x, y, blob, digest, lay.encoding, skip_unchanged)
+        blob, digest, rng = self._store._prepare_dem(lay, data, encoding, allow_nodata)
+        return self._store._insert_dem(self._con, layer, z, x, y, blob, digest, lay.encoding, skip_unchanged, rng)
 
 
 def _lonlat_of(mx: float, my: float) -> tuple[float, float]:

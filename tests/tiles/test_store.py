@@ -157,10 +157,11 @@ def test_killed_writer_loses_no_acknowledged_write(tmp_path) -> None:
 
 def _cache(store, layer, z, x, y, halo_px, *, scene=None, product="svf") -> str:
     box = window_box(z, x, y, 256, halo_px)
-    inputs = {"dem": store.dem_version(layer, box, max_zoom=z), "blockers": store.blockers_version(scene, box)}
+    inputs = {"dem": store.dem_version(layer, box, max_zoom=z), "blockers": 0}
     key = result_key(layer, z, x, y, product, params_hash({"p": 1}), inputs, "test")
     store.put_result(key, layer=layer, z=z, x=x, y=y, product=product, phash="p", inputs=inputs,
-                     code_version="test", media_type="image/png", data=b"tile", window=box, scene=scene)
+                     code_version="test", media_type="image/png", data=b"tile", window=box, scene=scene,
+                     scene_version=store.blockers_head(scene) if scene else 0)
     return key
 
 
@@ -226,8 +227,8 @@ def test_hf_logsh_cache_is_tied_to_the_dem_version(store) -> None:
     assert np.array_equal(store.get_hf_logsh("dem", 5, 3, 4, "p", v), a)
     assert store.get_hf_logsh("dem", 5, 3, 4, "p", v + 1) is None
     assert store.get_hf_logsh("dem", 5, 3, 4, "q", v) is None
-    with pytest.raises(ValueError, match="16"):
-        store.put_hf_logsh("dem", 5, 3, 4, "p", v, a[:9])
+    with pytest.raises(ValueError, match="bands, rows, cols"):
+        store.put_hf_logsh("dem", 5, 3, 4, "p", v, a[0])
 
 
 def test_threads_share_a_store(store) -> None:
