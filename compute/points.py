@@ -53,6 +53,19 @@ def _pixel_coords(points: np.ndarray, grid: hz.Grid, shape: tuple[int, int]) -> 
     return col, row
 
 
+def terrain_height_at(height: np.ndarray, grid: hz.Grid, points: np.ndarray) -> np.ndarray:
+    """The terrain's height (bilinear, metres) under each local point ``(N, 3)``; NaN off the raster."""
+    h = np.asarray(height, dtype=np.float64)
+    col, row = _pixel_coords(np.asarray(points, dtype=np.float64), grid, h.shape)
+    return hz._bilinear_nan(h, col, row)
+
+
+def below_terrain(height: np.ndarray, grid: hz.Grid, points: np.ndarray) -> np.ndarray:
+    """How far each local point ``(N, 3)`` lies under the terrain surface, metres (negative above,
+    NaN off the raster): a shading point under the ground sees almost nothing, which is rarely meant."""
+    return terrain_height_at(height, grid, points) - np.asarray(points, dtype=np.float64)[:, 2]
+
+
 def default_radius(grid: hz.Grid, shape: tuple[int, int]) -> float:
     """The raster's diagonal in metres: every point sees the whole raster."""
     return math.hypot(shape[0] * abs(grid.mean_dy), shape[1] * float(np.max(grid.dx)))

@@ -13,7 +13,6 @@ import asyncio
 import hmac
 import logging
 import secrets
-import tempfile
 import threading
 import time
 import uuid
@@ -35,7 +34,8 @@ from pydantic import BaseModel, Discriminator, Field, Tag, ValidationError
 from service import blockerset, tilejobs
 from service.settings import Settings
 from tiles import codecs, grid
-from tiles.errors import BadTileData, CorruptTile, StoreError, TileError, TileNotFound, TileOutOfGrid
+from tiles.errors import BadTileData, CorruptTile, IngestTooLarge, StoreError, TileError, TileNotFound, TileOutOfGrid
+from tiles.meshes import MeshTooCostly
 from tiles.store import TileStore, check_name
 
 log = logging.getLogger("terrashade")
@@ -500,8 +500,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
             log.info("ingesting the demo DEM as layer 'sierra'")
             await asyncio.to_thread(ingest, demo_dem(), svc.store, "sierra", zooms=(10, 12))
-        if svc.generated_token:
-            log.info("write token (set TERRASHADE_WRITE_TOKEN to choose one): %s", svc.write_token)
+        n = await asyncio.to_thread(_fail_orphans, svc.store)
+        if n:
+            log.warning("%d ingest job(s) left unfinished by a stopped process are marked failed", n)
         svc.ready = True
         import gc
 
@@ -523,7 +524,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                        allow_headers=["Authorization", "Content-Type", "If-None-Match"], expose_headers=EXPOSED)
 
     # errors: JSON with a detail, never a traceback; the first matching class decides the status
-    statuses = ((CorruptTile, 400, False), (TileOutOfGrid, 404, False), (TileNotFound, 404, False),
+    statuses = ((IngestTooLarge, 413, False), (MeshTooCostly, 413, False),
+                (CorruptTile, 400, False), (TileOutOfGrid, 404, False), (TileNotFound, 404, False),
                 (BadTileData, 422, False), (StoreError, 503, True), (TileError, 422, False), (ValueError, 422, False))
 
     async def _known(request: Request, exc: Exception) -> JSONResponse:
@@ -645,16 +647,19 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         enc = "float32" if encoding == "float" else encoding
         heights = codecs.decode(body, enc)  # validate before anything is created
 
-        def write() -> tuple[int, bool]:
+        def write() -> tuple[int, bool, bool, int]:
             st.create_layer(name, tile_size=heights.shape[0], exist_ok=True) if _no_layer(st, name) else None
-            existed = st.get_dem(name, z, x, y) is not None
-            return st.put_dem(name, z, x, y, body, enc), existed
+            old = st.get_dem(name, z, x, y)
+            v = st.put_dem(name, z, x, y, body, enc, skip_unchanged=True)
+            if v is None:  # the same heights: no new version, nothing goes stale
+                return old.version, True, True, 0  # type: ignore[union-attr]
+            return v, old is not None, False, len(st.stale_for_dem(name, z, x, y))
 
-        v, existed = await asyncio.to_thread(write)
-        svc.forget_place(name)
-        stale = st.stale_for_dem(name, z, x, y)
-        return JSONResponse({"layer": name, "z": z, "x": x, "y": y, "version": v, "stale_results": len(stale)},
-                            status_code=200 if existed else 201)
+        v, existed, same, stale = await asyncio.to_thread(write)
+        if not same:
+            svc.forget_place(name)
+        return JSONResponse({"layer": name, "z": z, "x": x, "y": y, "version": v, "unchanged": same,
+                             "stale_results": stale}, status_code=200 if existed else 201)
 
     @app.get("/layers/{layer}/dem/{z}/{x}/{y}", tags=["layers"], dependencies=[Read],
              summary="a DEM tile, re-encoded (MapLibre raster-dem reads mapbox or terrarium)",
@@ -694,18 +699,22 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         body = await read_body(request, settings.max_upload_bytes)
         if not body:
             raise HTTPException(422, "the body must be a GeoTIFF")
+        planned = await asyncio.to_thread(_plan_upload, body, zr, tile_size, settings.max_ingest_tiles)
         job_id = uuid.uuid4().hex[:16]
-        job = {"id": job_id, "layer": name, "state": "queued", "progress": 0, "total": None, "result": None,
-               "error": None}
+        job = {"id": job_id, "layer": name, "state": "queued", "progress": 0, "total": planned, "result": None,
+               "error": None, **_job_owner()}
         st.put_job(job_id, job)
         threading.Thread(target=_ingest_job, args=(svc, st, job, body, zr, tile_size), daemon=True).start()
         return JSONResponse(job, status_code=202, headers={"Location": f"/jobs/{job_id}"})
 
     @app.get("/jobs/{job_id}", tags=["layers"], summary="an ingest job: state, progress, result", dependencies=[Read])
     def get_job(job_id: str) -> dict:
-        job = store().get_job(job_id) if len(job_id) <= 64 else None
+        st = store()
+        job = st.get_job(job_id) if len(job_id) <= 64 else None
         if job is None:
             raise HTTPException(404, f"no job {job_id!r}")
+        if _orphaned(job):
+            job = _fail_orphan(st, job)
         return job
 
     # --- blockers --------------------------------------------------------------------------
@@ -768,10 +777,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if mesh_format is not None:
             if lon is None or lat is None or height_m is None:
                 raise HTTPException(422, "a mesh upload needs lon, lat and height_m")
-            with tempfile.TemporaryDirectory() as d:
-                p = Path(d) / f"mesh.{mesh_format}"
-                p.write_bytes(body)
-                spheres = await asyncio.to_thread(blockerset.fit_mesh, str(p), sphere_count)
+            spheres = await _pooled(svc, f"mesh:{uuid.uuid4().hex}", lambda: blockerset.fit_mesh_bytes(
+                body, mesh_format, sphere_count, settings.max_mesh_faces), request)
             new_items = [blockerset.check({"id": id, "kind": "mesh", "lon": lon, "lat": lat, "height_m": height_m,
                                            "spheres": spheres})]
         else:
@@ -930,7 +937,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if not s["tiles"]:
             raise HTTPException(404, f"layer {name!r} has no tiles")
         qs = "&".join(f"{k}={v}" for k, v in request.query_params.items() if k != "format")
-        base = str(request.base_url).rstrip("/")
+        base = _public_base(request, settings)
         w, so, e, n = s["bounds"]
         return {"tilejson": "3.0.0", "name": name, "scheme": "xyz", "tileSize": lay.tile_size,
                 "tiles": [f"{base}/layers/{name}/tiles/{TMS_ID}/{{z}}/{{x}}/{{y}}.{fmt}" + (f"?{qs}" if qs else "")],
@@ -940,12 +947,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @app.post("/layers/{layer}/points", tags=["tiles"], dependencies=[Read],
               summary="SH visibility and ao of shading points on meshes (terrain and blockers)")
-    async def points(layer: LayerName, doc: PointsIn) -> dict:
+    async def points(request: Request, layer: LayerName, doc: PointsIn) -> dict:
         name = _layer_name(layer)
         st = store()
-        st.layer(name)
-        res = await asyncio.to_thread(_shade_points, svc, st, name, doc)
-        return res
+        work = len(doc.points) * doc.directions
+        if work > settings.max_point_work:
+            raise HTTPException(413, f"{len(doc.points)} points x {doc.directions} directions = {work} is more than "
+                                     f"the {settings.max_point_work} one request may ask for "
+                                     "(TERRASHADE_MAX_POINT_WORK); split the request")
+        await asyncio.to_thread(st.layer, name)
+        return await _pooled(svc, f"points:{uuid.uuid4().hex}", lambda: _shade_points(svc, st, name, doc), request)
 
     # --- viewer ------------------------------------------------------------------------------
 
@@ -1052,6 +1063,22 @@ MEDIA_TYPES = {"png": "image/png", "webp": "image/webp", "jpg": "image/jpeg", "e
                "npy": "application/x-npy", "tif": "image/tiff"}
 
 
+def _public_base(request: Request, settings: Settings) -> str:
+    """The base URL of links the service hands out: ``public_url``, else the request's own when its
+    Host is allowed (400 otherwise: a forged Host never reaches a TileJSON a cache may keep)."""
+    if settings.public_url:
+        return settings.public_url.rstrip("/")
+    host = request.headers.get("host", "")
+    name = host.rsplit(":", 1)[0] if not host.endswith("]") else host
+    allowed = set(settings.allowed_hosts)
+    if settings.host not in ("0.0.0.0", "::", ""):
+        allowed.add(settings.host if ":" not in settings.host else f"[{settings.host}]")
+    if "*" not in allowed and name not in allowed:
+        raise HTTPException(400, f"Host {host!r} is not among the allowed hosts; set TERRASHADE_PUBLIC_URL (or "
+                                 "TERRASHADE_ALLOWED_HOSTS) to the name clients use")
+    return str(request.base_url).rstrip("/")
+
+
 def _strip_token(query: str) -> str:
     """A query string without the access token (the hot cache's key: one entry whatever the token)."""
     if "access_token" not in query:
@@ -1134,25 +1161,95 @@ def _apply(cur: list[dict], ops: list[Any]) -> tuple[list[dict], list]:
     return [by_id[i] for i in order], touched
 
 
+JOB_STALE_S = 120.0
+"""A queued or running job whose heartbeat is older than this is reported failed (its process died)."""
+HEARTBEAT_S = 5.0
+
+
+def _job_owner() -> dict:
+    import os
+    import socket
+
+    return {"owner": f"{socket.gethostname()}:{os.getpid()}", "heartbeat": time.time()}
+
+
+def _orphaned(job: dict, at_start: bool = False) -> bool:
+    """Whether a queued or running job has lost its process: a dead pid on this host, or no heartbeat."""
+    import os
+    import socket
+
+    if job.get("state") not in ("queued", "running"):
+        return False
+    host, _, pid = str(job.get("owner", "")).rpartition(":")
+    if at_start and host == socket.gethostname() and pid.isdigit() and int(pid) != os.getpid():
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            return True
+        except PermissionError:
+            pass
+    return time.time() - float(job.get("heartbeat", 0.0)) > JOB_STALE_S
+
+
+def _fail_orphan(st: TileStore, job: dict) -> dict:
+    job = {**job, "state": "failed", "error": "interrupted: the process running it stopped (a restart?); "
+                                               "upload again"}
+    st.put_job(job["id"], job)
+    return job
+
+
+def _fail_orphans(st: TileStore) -> int:
+    """Mark failed every queued or running job whose process is gone; returns how many."""
+    n = 0
+    for job in st.jobs(states=("queued", "running")):
+        if _orphaned(job, at_start=True):
+            _fail_orphan(st, job)
+            n += 1
+    return n
+
+
+def _plan_upload(body: bytes, zooms: tuple[int, int] | None, tile_size: int, max_tiles: int) -> int:
+    """Check an upload before its job starts: a GeoTIFF (GTiff driver only) within the tile budget."""
+    from tiles.ingest import native_zoom, open_upload, parse_zooms, plan_tiles
+
+    with open_upload(body) as ds:
+        zr = zooms if zooms is not None else parse_zooms(None, native_zoom(ds, tile_size))
+        n = plan_tiles(ds, zr)
+    if n > max_tiles:
+        raise IngestTooLarge(f"zooms {zr[0]}-{zr[1]} of this raster would make up to {n} tiles, more than the limit "
+                             f"of {max_tiles} (TERRASHADE_MAX_INGEST_TILES); ingest fewer or coarser zooms")
+    return n
+
+
 def _ingest_job(svc: Service, st: TileStore, job: dict, body: bytes, zooms: tuple[int, int] | None,
                 tile_size: int) -> None:
-    from tiles.ingest import ingest
+    from tiles.ingest import ingest, open_upload
 
     job["state"] = "running"
     st.put_job(job["id"], job)
     last = [time.monotonic()]
-    try:
-        with tempfile.TemporaryDirectory() as d:
-            p = Path(d) / "upload.tif"
-            p.write_bytes(body)
+    lock = threading.Lock()
+    done = threading.Event()
 
-            def progress(n: int) -> None:
-                job["progress"] += n
-                if time.monotonic() - last[0] > 0.5:
-                    last[0] = time.monotonic()
+    def beat() -> None:
+        while not done.wait(HEARTBEAT_S):
+            with lock:
+                job["heartbeat"] = time.time()
+                st.put_job(job["id"], job)
+
+    threading.Thread(target=beat, daemon=True).start()
+    try:
+        def progress(n: int) -> None:
+            job["progress"] += n
+            if time.monotonic() - last[0] > 0.5:
+                last[0] = time.monotonic()
+                with lock:
+                    job["heartbeat"] = time.time()
                     st.put_job(job["id"], job)
 
-            rep = ingest(p, st, job["layer"], zooms=zooms, tile_size=tile_size, progress=progress)
+        with open_upload(body) as ds:
+            rep = ingest(ds, st, job["layer"], zooms=zooms, tile_size=tile_size, progress=progress,
+                         max_tiles=svc.settings.max_ingest_tiles, name="the upload")
         job["total"] = job["progress"]
         job["result"] = {"minzoom": rep.minzoom, "maxzoom": rep.maxzoom, "tiles": rep.tiles, "written": rep.written,
                          "unchanged": rep.unchanged, "bounds": list(rep.bounds)}
@@ -1166,10 +1263,22 @@ def _ingest_job(svc: Service, st: TileStore, job: dict, body: bytes, zooms: tupl
         job["state"] = "failed"
         job["error"] = f"internal error ({type(exc).__name__})"
     finally:
-        st.put_job(job["id"], job)
+        done.set()
+        with lock:
+            job["heartbeat"] = time.time()
+            st.put_job(job["id"], job)
 
 
 MAX_POINT_TILES = 16
+BELOW_TERRAIN_M = 1.0
+"""A shading point deeper than this under the terrain surface gets a warning."""
+
+
+def below_terrain(heights: np.ndarray, g: Any, pts: np.ndarray) -> np.ndarray:
+    """How far each point lies under the terrain, metres (≤ 0 above; 0 off the raster)."""
+    from compute.points import below_terrain as below
+
+    return np.nan_to_num(below(heights, g, pts), nan=0.0)
 
 
 def _shade_points(svc: Service, st: TileStore, name: str, doc: PointsIn) -> dict:
@@ -1199,10 +1308,17 @@ def _shade_points(svc: Service, st: TileStore, name: str, doc: PointsIn) -> dict
         flat = blockerset.flatten(bl)
         spheres = tilejobs.spheres_in_frame(w.frame, flat) if flat else None
     vis, ao = svc.backend.points(w.heights, g, pts, nrm, spheres, directions=doc.directions, radius_m=doc.radius_m)
-    return {"layer": name, "zoom": z, "blockers_version": version,
+    below = below_terrain(w.heights, g, pts)
+    warnings = []
+    if np.any(below > BELOW_TERRAIN_M):
+        n = int(np.sum(below > BELOW_TERRAIN_M))
+        warnings.append(f"{n} point(s) lie more than {BELOW_TERRAIN_M:g} m under the terrain (up to "
+                        f"{float(np.nanmax(below)):.1f} m): their vis and ao are those of a buried point")
+    return {"layer": name, "zoom": z, "blockers_version": version, "warnings": warnings,
             "conventions": "vis: order-4 real SH (16, index l(l+1)+m, no Condon-Shortley phase, x east, y north, "
                            "z up); ao: cosine-weighted visible fraction about the normal",
-            "points": [{"vis": [round(float(v), 7) for v in a], "ao": round(float(b), 7)}
-                       for a, b in zip(vis, ao, strict=True)],
+            "points": [{"vis": [round(float(v), 7) for v in a], "ao": round(float(b), 7),
+                        **({"below_terrain_m": round(float(d), 2)} if d > BELOW_TERRAIN_M else {})}
+                       for a, b, d in zip(vis, ao, below, strict=True)],
             "halo": {"complete": w.meta["complete"], "missing": w.meta["missing"]}}
 

@@ -16,6 +16,7 @@ the tiles under the old and the new positions.
 from __future__ import annotations
 
 import math
+import re
 import uuid
 from collections.abc import Iterable
 
@@ -26,6 +27,10 @@ from service.tilejobs import blocker_footprints
 
 MAX_BLOCKERS = 10_000
 MAX_RADIUS_M = 5_000.0
+MAX_MESH_EXTENT_M = 20_000.0
+"""How far a mesh blocker's spheres may reach from its origin, once scaled."""
+ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.~-]{0,63}$")
+"""Blocker ids: 1-64 URL-safe characters (they appear in URL paths)."""
 HEIGHT_RANGE = (-12_000.0, 60_000.0)
 """Sphere centres from the deepest trench to the stratosphere (aircraft), metres."""
 
@@ -47,8 +52,9 @@ def check(b: dict) -> dict:
         raise BlockerError("a blocker is a JSON object")
     kind = b.get("kind", "sphere")
     out: dict = {"id": str(b.get("id") or uuid.uuid4().hex[:12]), "kind": kind}
-    if not 1 <= len(out["id"]) <= 64:
-        raise BlockerError("id must be 1-64 characters")
+    if not ID_RE.match(out["id"]):
+        raise BlockerError(f"id must be 1-64 letters, digits, '_', '.', '~' or '-' (starting with a letter or "
+                           f"digit), got {out['id']!r}")
     out["lon"] = _num(b, "lon", -180.0, 180.0)
     out["lat"] = _num(b, "lat", -85.05, 85.05)
     out["height_m"] = _num(b, "height_m", *HEIGHT_RANGE)
@@ -69,6 +75,14 @@ def check(b: dict) -> dict:
         arr = np.asarray(s, dtype=np.float64) if all(isinstance(v, list) and len(v) == 4 for v in s) else None
         if arr is None or not np.all(np.isfinite(arr)) or np.any(arr[:, 3] <= 0) or np.any(np.abs(arr) > 1e5):
             raise BlockerError("mesh spheres must be [x, y, z, r] in metres with r > 0")
+        world = arr * out["scale"]
+        if np.any(world[:, 3] > MAX_RADIUS_M):
+            raise BlockerError(f"mesh spheres may be at most {MAX_RADIUS_M:g} m in radius once scaled, got "
+                               f"{float(world[:, 3].max()):.6g} m")
+        reach = float(np.max(np.linalg.norm(world[:, :3], axis=1) + world[:, 3]))
+        if reach > MAX_MESH_EXTENT_M:
+            raise BlockerError(f"a mesh may reach at most {MAX_MESH_EXTENT_M:g} m from its origin once scaled, "
+                               f"got {reach:.6g} m")
         out["spheres"] = arr.tolist()
         extra = set(b) - {"id", "kind", "lon", "lat", "height_m", "orientation", "scale", "spheres"}
     else:
@@ -154,6 +168,19 @@ def patch(b: dict, edit: dict) -> dict:
                 raise BlockerError(str(exc)) from exc
         new["spheres"] = np.hstack([ss.centres, ss.radii[:, None]]).tolist()
     return check(new)
+
+
+def fit_mesh_bytes(data: bytes, fmt: str, spheres: int, max_faces: int | None = None) -> list[list[float]]:
+    """Spheres ``[x, y, z, r]`` fitted to an uploaded closed mesh of a declared format, read from
+    memory only (:func:`tiles.meshes.mesh_from_bytes`), within the fill budget."""
+    from tiles.meshes import MAX_FACES, interior_of, mesh_from_bytes
+
+    if not 1 <= spheres <= MAX_SPHERES_PER_MESH:
+        raise BlockerError(f"sphere_count must be in 1..{MAX_SPHERES_PER_MESH}")
+    mesh = mesh_from_bytes(data, fmt, max_faces or MAX_FACES)
+    interior, pitch = interior_of(mesh, "solid", f"the {fmt} upload")
+    c, r = fit_spheres(interior, spheres, pitch)
+    return np.hstack([c, r[:, None]]).tolist()
 
 
 def fit_mesh(path: str, spheres: int) -> list[list[float]]:

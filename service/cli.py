@@ -500,6 +500,10 @@ def _warn_below(spheres: np.ndarray, reader: object, height: np.ndarray | None =
               f"(sphere index {shown}; listed spheres first, then each mesh's)", file=sys.stderr)
 
 
+BELOW_TERRAIN_M = 1.0
+"""A shading point deeper than this under the terrain gets a warning (as over HTTP)."""
+
+
 def cmd_points(args: argparse.Namespace) -> int:
     """``terrashade points``."""
     import json
@@ -539,11 +543,18 @@ def cmd_points(args: argparse.Namespace) -> int:
     else:
         vis, ao = pts_mod.shade_reference(h, grid, local, normals, spheres, **kw)
     log.info("%d points in %.3f s", len(local), time.perf_counter() - t0)
+    below = np.nan_to_num(pts_mod.below_terrain(h, grid, local), nan=0.0)
+    deep = below > BELOW_TERRAIN_M
+    if deep.any():
+        print(f"terrashade: warning: {int(deep.sum())} point(s) lie more than {BELOW_TERRAIN_M:g} m under the "
+              f"terrain (up to {float(below.max()):.1f} m, first: point {int(np.argmax(deep))}); their vis and ao are "
+              "those of a buried point", file=sys.stderr)
     doc = {
         "conventions": "vis: order-4 real SH (16, index l(l+1)+m, no Condon-Shortley phase, x east, y north, z up); "
                        "ao: cosine-weighted visible fraction about the normal",
-        "points": [{"position": g, "vis": [round(float(x), 7) for x in v], "ao": round(float(a), 7)}
-                   for g, v, a in zip(given, vis, ao, strict=True)],
+        "points": [{"position": g, "vis": [round(float(x), 7) for x in v], "ao": round(float(a), 7),
+                    **({"below_terrain_m": round(float(d), 2)} if d > BELOW_TERRAIN_M else {})}
+                   for g, v, a, d in zip(given, vis, ao, below, strict=True)],
     }
     out = args.output
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -403,8 +403,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
         settings = Settings(**over)
     except ValidationError as exc:
         raise ValueError(f"settings: {exc.errors()[0]['loc'][0]}: {exc.errors()[0]['msg']}") from None
-    generated = settings.write_token is None
-    token = settings.write_token or secrets.token_urlsafe(24)
+    token, generated, token_file = settings.write_token, False, None
+    if token is None:
+        token_file = Path(f"{settings.store}.token")
+        token, generated = _write_token(token_file, secrets.token_urlsafe(24))
     # every worker process builds its app from the environment: pass the command line and the token on
     os.environ.update({"TERRASHADE_HOST": settings.host, "TERRASHADE_PORT": str(settings.port),
                        "TERRASHADE_STORE": str(settings.store), "TERRASHADE_DEMO": str(settings.demo).lower(),
@@ -414,11 +416,26 @@ def cmd_serve(args: argparse.Namespace) -> int:
     host = settings.host if ":" not in settings.host else f"[{settings.host}]"
     print(f"terrashade: viewer at http://{host}:{settings.port}/ (API docs at /docs); store {settings.store}; "
           f"{args.workers} worker process{'es' if args.workers > 1 else ''}", flush=True)
-    if generated:
-        print(f"terrashade: write token for this run: {token} (set TERRASHADE_WRITE_TOKEN to choose one)", flush=True)
+    if generated:  # shown once, when made; never logged
+        print(f"terrashade: write token (made now, kept in {token_file}, set TERRASHADE_WRITE_TOKEN to choose one): "
+              f"{token}", flush=True)
+    elif token_file is not None:
+        print(f"terrashade: write token in {token_file}", flush=True)
     uvicorn.run("service.app:app_from_env", factory=True, host=settings.host, port=settings.port,
                 workers=args.workers, log_level="warning" if not args.verbose else "info")
     return 0
+
+
+def _write_token(path: Path, fresh: str) -> tuple[str, bool]:
+    """The write token kept in ``path`` (owner-only), made from ``fresh`` when absent; and whether it was made."""
+    try:
+        return path.read_text().strip(), False
+    except FileNotFoundError:
+        pass
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(fresh + "\n")
+    return fresh, True
 
 
 def _prepare_demo(settings: object) -> None:

@@ -20,6 +20,10 @@ class UnsupportedDEM(TileError):
     """A readable raster that cannot serve as a DEM (no georeference, all nodata, empty, ...)."""
 
 
+class IngestTooLarge(UnsupportedDEM):
+    """An ingest past its budget (tiles or declared pixels), refused before the work starts."""
+
+
 class TileOutOfGrid(TileError, ValueError):
     """A z/x/y (or tile size) outside the WebMercatorQuad grid."""
 

@@ -10,16 +10,17 @@ where the DEM did. The whole ingest is one store transaction: it lands completel
 
 from __future__ import annotations
 
+import contextlib
 import math
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from . import grid
-from .errors import UnreadableDEM, UnsupportedDEM
+from .errors import IngestTooLarge, UnreadableDEM, UnsupportedDEM
 from .store import TileStore
 
 MAX_INGEST_TILES = 200_000
@@ -56,6 +57,59 @@ def open_raster(path: str | Path):  # noqa: ANN202 - rasterio dataset
         ds.close()
         raise UnsupportedDEM(f"{p}: has no georeference; tiles need one")
     return ds
+
+
+TIFF_MAGIC = (b"II*\x00", b"MM\x00*", b"II+\x00", b"MM\x00+")
+"""Classic and Big TIFF, either byte order: what a GeoTIFF or COG upload must start with."""
+UPLOAD_GDAL_ENV = {"GDAL_DISABLE_READDIR_ON_OPEN": "EMPTY_DIR", "GDAL_PAM_ENABLED": "NO",
+                   "CPL_VSIL_CURL_ALLOWED_EXTENSIONS": ".none", "GDAL_HTTP_MAX_RETRY": "0",
+                   "GTIFF_IGNORE_READ_ERRORS": "NO"}
+"""GDAL settings while an upload is read: no sibling files (world files, .aux.xml, .ovr, .msk),
+no network."""
+MAX_UPLOAD_PIXELS = 1 << 28
+"""Pixels an uploaded raster may declare (its header is read before any pixel)."""
+
+
+@contextlib.contextmanager
+def open_upload(data: bytes) -> Iterator[object]:
+    """An uploaded GeoTIFF/COG, read from memory with GDAL's GTiff driver only (no other format,
+    no sibling or network file a format could refer to), or :class:`UnsupportedDEM`."""
+    import rasterio
+    from rasterio.errors import RasterioError
+    from rasterio.io import MemoryFile
+
+    if not isinstance(data, bytes | bytearray) or data[:4] not in TIFF_MAGIC:
+        raise UnsupportedDEM("the upload is not a GeoTIFF: uploads must be GeoTIFF or COG (a TIFF file, "
+                             "starting with II*, MM*, II+ or MM+); other raster formats are refused")
+    with rasterio.Env(**UPLOAD_GDAL_ENV), MemoryFile(bytes(data), ext=".tif") as mem:
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", rasterio.errors.NotGeoreferencedWarning)
+                ds = mem.open(driver="GTiff")
+        except RasterioError as exc:
+            raise UnreadableDEM("the upload", "not a readable GeoTIFF (" + str(exc).split("\n")[0].replace(
+                mem.name, "upload") + ")") from None
+        with ds:
+            if ds.driver != "GTiff":
+                raise UnsupportedDEM(f"the upload was read as {ds.driver}, not GeoTIFF")
+            if ds.crs is None or ds.transform.is_identity:
+                raise UnsupportedDEM("the upload has no georeference; tiles need one")
+            if ds.width * ds.height > MAX_UPLOAD_PIXELS:
+                raise IngestTooLarge(f"the upload declares {ds.width} x {ds.height} pixels; at most "
+                                     f"{MAX_UPLOAD_PIXELS} are read")
+            yield ds
+
+
+def plan_tiles(ds: object, zooms: tuple[int, int]) -> int:
+    """How many tiles an ingest of ``zooms`` makes at most (every zoom's cover of the raster's
+    bounds), counted before any pixel is read."""
+    w, s, e, n = lonlat_bounds(ds)
+    total = 0
+    for z in range(zooms[0], zooms[1] + 1):
+        x0, y0 = grid.tile_for(w, n, z)[1:]
+        x1, y1 = grid.tile_for(min(e, 180.0 - 1e-9), s, z)[1:]
+        total += (abs(x1 - x0) + 1) * (abs(y1 - y0) + 1)
+    return total
 
 
 def lonlat_bounds(ds: object) -> tuple[float, float, float, float]:
@@ -136,24 +190,30 @@ def _downsample(children: dict[tuple[int, int], np.ndarray], size: int) -> np.nd
     return out
 
 
-def ingest(path: str | Path, store: TileStore, layer: str, *, zooms: tuple[int, int] | None = None,
+def ingest(path: str | Path | object, store: TileStore, layer: str, *, zooms: tuple[int, int] | None = None,
            tile_size: int = 256, encoding: str = "float32", band: int = 1,
-           progress: Callable[[int], None] | None = None) -> IngestReport:
-    """Cut ``path`` into tiles of ``layer`` for ``zooms`` (default: the raster's native zoom and
-    four coarser ones); one transaction."""
+           progress: Callable[[int], None] | None = None, max_tiles: int = MAX_INGEST_TILES,
+           name: str | None = None) -> IngestReport:
+    """Cut ``path`` (a file, or a dataset already open, e.g. :func:`open_upload`) into tiles of
+    ``layer`` for ``zooms`` (default: the raster's native zoom and four coarser ones); one
+    transaction. More than ``max_tiles`` tiles (all zooms, counted from the bounds before any
+    pixel is read) is :class:`IngestTooLarge`."""
     size = grid.check_size(tile_size)
-    with open_raster(path) as ds:
+    opened = isinstance(path, str | Path)
+    with open_raster(path) if opened else contextlib.nullcontext(path) as ds:  # type: ignore[arg-type]
+        label = str(path) if opened else (name or "the upload")
         if ds.count < band:
-            raise UnsupportedDEM(f"{path}: has {ds.count} band(s), band {band} requested")
+            raise UnsupportedDEM(f"{label}: has {ds.count} band(s), band {band} requested")
         zmin, zmax = zooms if zooms is not None else parse_zooms(None, native_zoom(ds, size))
         for zz in (zmin, zmax):
             grid.check_tile(zz, 0, 0)
+        planned = plan_tiles(ds, (zmin, zmax))
+        if planned > max_tiles:
+            raise IngestTooLarge(f"{label}: zooms {zmin}-{zmax} would make up to {planned} tiles, more than the "
+                                 f"limit of {max_tiles}; ingest fewer or coarser zooms")
         bounds = lonlat_bounds(ds)
         base = grid.tiles_in_bbox(*bounds, zmax)
-        if len(base) > MAX_INGEST_TILES:
-            raise UnsupportedDEM(f"{path}: {len(base)} tiles at zoom {zmax} exceed the limit of {MAX_INGEST_TILES}; "
-                                 "ingest a lower zoom")
-        attrs = {"source": str(Path(path).name), "crs": str(ds.crs)}
+        attrs = {"source": Path(path).name if opened else label, "crs": str(ds.crs)}  # type: ignore[arg-type]
         level: dict[tuple[int, int], np.ndarray] = {}
         for _, x, y in base:
             a = reproject_window(ds, grid.TileFrame.for_tile(zmax, x, y, size), band)
@@ -162,7 +222,7 @@ def ingest(path: str | Path, store: TileStore, layer: str, *, zooms: tuple[int, 
             if progress is not None:
                 progress(1)
     if not level:
-        raise UnsupportedDEM(f"{path}: every pixel is nodata")
+        raise UnsupportedDEM(f"{label}: every pixel is nodata")
     pyramid = {zmax: level}
     for z in range(zmax - 1, zmin - 1, -1):
         parents: dict[tuple[int, int], dict[tuple[int, int], np.ndarray]] = {}

@@ -24,6 +24,130 @@ class UnsupportedMesh(TileError):
     """A mesh that does not load, is empty, or is not closed (without the hull fallback)."""
 
 
+MAX_FILL_FACES = 600_000
+"""Triangles the voxel fill may subdivide a mesh into (each face is split until its edges are
+under half a voxel): the fill's memory and time grow with this, so a mesh past it is refused."""
+MAX_FACES = 100_000
+"""Triangles a mesh may have."""
+
+
+class MeshTooCostly(UnsupportedMesh):
+    """A mesh whose fill would pass the budget (:data:`MAX_FACES`, :data:`MAX_FILL_FACES`)."""
+
+
+def check_mesh_bytes(data: bytes, fmt: str) -> None:
+    """Refuse bytes that are not the declared mesh format, and meshes that refer to other files
+    (glTF buffers or images by URI, OBJ material libraries): uploads are read from memory alone."""
+    import json
+    import struct
+
+    fmt = fmt.lower().lstrip(".")
+    head = bytes(data[:512]).lstrip()
+    if fmt == "stl":
+        binary = len(data) >= 84 and 84 + 50 * struct.unpack("<I", bytes(data[80:84]))[0] == len(data)
+        if not binary and not head.lower().startswith(b"solid"):
+            raise UnsupportedMesh("the upload is not an STL file (binary STL with a matching triangle count, or "
+                                  "ASCII STL starting with 'solid')")
+        return
+    if fmt == "ply":
+        if not bytes(data[:3]) == b"ply":
+            raise UnsupportedMesh("the upload is not a PLY file (it must start with 'ply')")
+        return
+    if fmt == "obj":
+        try:
+            text = bytes(data).decode("utf-8")
+        except UnicodeDecodeError:
+            raise UnsupportedMesh("the upload is not an OBJ file (OBJ is UTF-8 text)") from None
+        for line in text.splitlines():
+            if line.lstrip().startswith(("mtllib", "call ", "csh ")):
+                raise UnsupportedMesh("OBJ uploads may not refer to other files (mtllib, call, csh): "
+                                      "remove those lines; materials play no part in the fit")
+        return
+    if fmt in ("gltf", "glb"):
+        if fmt == "glb":
+            if len(data) < 20 or bytes(data[:4]) != b"glTF":
+                raise UnsupportedMesh("the upload is not a GLB file (it must start with 'glTF')")
+            n, kind = struct.unpack("<II", bytes(data[12:20]))
+            if kind != 0x4E4F534A:
+                raise UnsupportedMesh("the GLB file's first chunk is not its JSON")
+            raw = bytes(data[20:20 + n])
+        else:
+            raw = bytes(data)
+        try:
+            doc = json.loads(raw)
+        except (UnicodeDecodeError, json.JSONDecodeError):
+            raise UnsupportedMesh(f"the upload is not a {fmt} file (its JSON does not parse)") from None
+        if not isinstance(doc, dict):
+            raise UnsupportedMesh(f"the upload is not a {fmt} file")
+        for what in ("buffers", "images"):
+            for item in doc.get(what) or []:
+                uri = item.get("uri") if isinstance(item, dict) else None
+                if uri is not None and not str(uri).startswith("data:"):
+                    raise UnsupportedMesh(f"glTF uploads may not refer to other files ({what} uri {str(uri)[:60]!r});"
+                                          " embed them (GLB, or data: URIs)")
+        return
+    raise UnsupportedMesh(f"unsupported mesh format {fmt!r}; expected one of {', '.join(f[1:] for f in FORMATS)}")
+
+
+def mesh_from_bytes(data: bytes, fmt: str, max_faces: int = MAX_FACES):  # noqa: ANN201 - trimesh.Trimesh
+    """A mesh from uploaded bytes of a declared format (:func:`check_mesh_bytes`), never touching
+    the file system."""
+    import io
+
+    import trimesh
+
+    check_mesh_bytes(data, fmt)
+    try:
+        mesh = trimesh.load(io.BytesIO(bytes(data)), file_type=fmt.lower().lstrip("."), force="mesh")
+    except UnsupportedMesh:
+        raise
+    except Exception as exc:  # noqa: BLE001 - trimesh raises many kinds; all mean "cannot load"
+        raise UnsupportedMesh(f"the {fmt} upload does not load ({type(exc).__name__})") from None
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise UnsupportedMesh(f"the {fmt} upload has no triangles")
+    if len(mesh.faces) > max_faces:
+        raise MeshTooCostly(f"the mesh has {len(mesh.faces)} triangles; at most {max_faces} are fitted")
+    return mesh
+
+
+def fill_cost(mesh: object, pitch: float) -> int:
+    """Triangles the voxel fill subdivides ``mesh`` into at ``pitch`` (trimesh splits a face in four
+    until every edge is under ``pitch / 2``)."""
+    v = np.asarray(mesh.vertices, dtype=np.float64)  # type: ignore[attr-defined]
+    f = np.asarray(mesh.faces)  # type: ignore[attr-defined]
+    tri = v[f]
+    edge = np.max(np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2), axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        k = np.ceil(np.log2(np.maximum(edge / (pitch / 2.0), 1.0)))
+    k = np.minimum(np.nan_to_num(k, nan=30.0), 30.0)
+    return int(np.sum(4.0 ** k))
+
+
+def interior_of(mesh: object, fill: str = "solid", name: str = "the mesh") -> tuple[np.ndarray, float]:
+    """Voxel centres filling a closed mesh (its own frame) and the voxel pitch, within the fill budget."""
+    import trimesh
+
+    if not mesh.is_watertight:  # type: ignore[attr-defined]
+        if fill != "hull":
+            raise UnsupportedMesh(f"{name}: not closed (not watertight), so it has no inside; "
+                                  'set "fill": "hull" to use its convex hull')
+        mesh = mesh.convex_hull  # type: ignore[attr-defined]
+    if not isinstance(mesh, trimesh.Trimesh):
+        raise UnsupportedMesh(f"{name}: not a triangle mesh")
+    extent = float(np.max(mesh.extents))
+    if not np.isfinite(extent) or extent <= 0:
+        raise UnsupportedMesh(f"{name}: degenerate extents {mesh.extents}")
+    pitch = extent / VOXELS_ALONG_LONGEST_SIDE
+    cost = fill_cost(mesh, pitch)
+    if cost > MAX_FILL_FACES:
+        raise MeshTooCostly(f"{name}: filling it would take {cost} subdivided triangles, more than the budget of "
+                            f"{MAX_FILL_FACES}; use a mesh with smaller triangles relative to its size")
+    pts = mesh.voxelized(pitch=pitch).fill().points
+    if len(pts) == 0:
+        raise UnsupportedMesh(f"{name}: the fill found no interior")
+    return np.asarray(pts, dtype=np.float64), pitch
+
+
 @lru_cache(maxsize=64)
 def _interior_cached(path: str, size: int, mtime: float, fill: str) -> tuple[np.ndarray, float]:
     import trimesh
@@ -34,19 +158,9 @@ def _interior_cached(path: str, size: int, mtime: float, fill: str) -> tuple[np.
         raise UnsupportedMesh(f"mesh {path}: cannot load ({type(exc).__name__}: {exc})") from exc
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise UnsupportedMesh(f"mesh {path}: no triangles")
-    if not mesh.is_watertight:
-        if fill != "hull":
-            raise UnsupportedMesh(f"mesh {path}: not closed (not watertight), so it has no inside; "
-                                  'set "fill": "hull" to use its convex hull')
-        mesh = mesh.convex_hull
-    extent = float(np.max(mesh.extents))
-    if not np.isfinite(extent) or extent <= 0:
-        raise UnsupportedMesh(f"mesh {path}: degenerate extents {mesh.extents}")
-    pitch = extent / VOXELS_ALONG_LONGEST_SIDE
-    pts = mesh.voxelized(pitch=pitch).fill().points
-    if len(pts) == 0:
-        raise UnsupportedMesh(f"mesh {path}: the fill found no interior")
-    return np.asarray(pts, dtype=np.float64), pitch
+    if len(mesh.faces) > MAX_FACES:
+        raise MeshTooCostly(f"mesh {path}: {len(mesh.faces)} triangles; at most {MAX_FACES} are fitted")
+    return interior_of(mesh, fill, f"mesh {path}")
 
 
 def mesh_interior(path: str | os.PathLike[str], fill: str = "solid") -> tuple[np.ndarray, float]:

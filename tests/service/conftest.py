@@ -13,6 +13,7 @@ AUTH = {"Authorization": f"Bearer {TOKEN}"}
 
 
 def make_client(tmp_path, **kw) -> TestClient:
+    kw.setdefault("allowed_hosts", ["testserver", "127.0.0.1", "localhost"])  # TestClient's Host is "testserver"
     s = Settings(store=tmp_path / "s.sqlite", write_token=TOKEN, directions=8, radius_m=2000.0, **kw)
     return TestClient(create_app(s))
 

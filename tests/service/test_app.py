@@ -269,13 +269,9 @@ def test_geotiff_ingest_job(client, tmp_path) -> None:
         time.sleep(0.1)
     assert j["state"] == "done", j
     assert client.get("/layers/uploaded").json()["tiles"] == j["result"]["tiles"] > 0
-    bad = client.post("/layers/uploaded2/dem", content=b"II*\0garbage", headers=AUTH).json()["id"]
-    for _ in range(600):
-        j = client.get(f"/jobs/{bad}").json()
-        if j["state"] in ("done", "failed"):
-            break
-        time.sleep(0.1)
-    assert j["state"] == "failed" and "cannot read" in j["error"]
+    bad = client.post("/layers/uploaded2/dem", content=b"II*\0garbage", headers=AUTH)  # refused before any job
+    assert bad.status_code == 422 and "cannot read" in bad.json()["detail"], bad.text
+    assert "/tmp" not in bad.json()["detail"] and "vsimem" not in bad.json()["detail"]
     assert client.get("/layers/uploaded2").status_code == 404
 
 
