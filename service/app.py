@@ -168,6 +168,8 @@ class Metrics:
         self.cache = Counter("terrashade_tile_cache_total", "tile requests by cache outcome", ["outcome"],
                              registry=self.registry)
         self.queue = Gauge("terrashade_queue_depth", "tile jobs waiting or running", registry=self.registry)
+        self.dropped = Gauge("terrashade_jobs_dropped", "queued jobs dropped unrun (clients gone, or waited too long)",
+                             registry=self.registry)
         # the hot path's series, bound once (a labels() look-up per request costs more than the rest)
         self.hot_hit = self.cache.labels("hit")
         self.hot_304 = self.cache.labels("not_modified")
@@ -594,6 +596,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
         svc.metrics.queue.set(svc.pool.pending if svc.pool else 0)
+        svc.metrics.dropped.set(svc.pool.dropped if svc.pool else 0)
         return Response(generate_latest(svc.metrics.registry), media_type=CONTENT_TYPE_LATEST)
 
     @app.get("/tileMatrixSets", tags=["tiles"], summary="tile matrix sets served")
@@ -741,7 +744,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             if not touched:
                 return v, new, 0
             stale = st.stale_for_blockers(name, tilejobs.blocker_footprints(touched),
-                                          lambda az, el: tilejobs.shadow_boxes(touched, az, el))
+                                          lambda az, el: _union_box(tilejobs.shadow_boxes(touched, az, el)))
             return v, new, len(stale)
 
         return await asyncio.to_thread(run)
@@ -1077,6 +1080,14 @@ def _public_base(request: Request, settings: Settings) -> str:
         raise HTTPException(400, f"Host {host!r} is not among the allowed hosts; set TERRASHADE_PUBLIC_URL (or "
                                  "TERRASHADE_ALLOWED_HOSTS) to the name clients use")
     return str(request.base_url).rstrip("/")
+
+
+def _union_box(boxes: list) -> list:
+    """One box around ``boxes`` (none when empty): one stale query per sun."""
+    if not boxes:
+        return []
+    a = np.asarray(boxes, dtype=np.float64)
+    return [(a[:, 0].min(), a[:, 1].min(), a[:, 2].max(), a[:, 3].max())]
 
 
 def _strip_token(query: str) -> str:

@@ -145,6 +145,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="vis product: primal (no exponentiation) or log (sh_exp of logvis)")
     sh.add_argument("--blockers", type=Path, default=None, metavar="SCENE.json",
                     help="sphere blockers (JSON scene, see README) casting soft shadows; for logvis, vis, ao")
+    sh.add_argument("--allow-external-meshes", action="store_true",
+                      help="read scene mesh files outside the scene's folder (refused by default)")
     sh.add_argument("--pixel-size", type=_float, default=None, metavar="M",
                     help="pixel size in metres (required for rasters without georeference)")
     sh.add_argument("--band", type=_positive_int, default=1, help="raster band holding heights (default 1)")
@@ -161,6 +163,8 @@ def build_parser() -> argparse.ArgumentParser:
     pt.add_argument("dem", type=Path, help="input DEM raster")
     pt.add_argument("--points", type=Path, required=True, help="points JSON (see README)")
     pt.add_argument("--blockers", type=Path, default=None, help="sphere blockers scene JSON")
+    pt.add_argument("--allow-external-meshes", action="store_true",
+                      help="read scene mesh files outside the scene's folder (refused by default)")
     pt.add_argument("-o", "--output", type=Path, required=True, help="output JSON")
     pt.add_argument("--directions", type=_positive_int, default=16, help="number of azimuths (default 16)")
     pt.add_argument("--radius", type=_float, default=None, metavar="M",
@@ -379,7 +383,7 @@ def cmd_shade(args: argparse.Namespace) -> int:
             if args.product not in ("logvis", "vis", "ao", *render_mod.RENDER_PRODUCTS):
                 raise CLIError(f"--blockers applies to the logvis, vis, ao, shaded and transfer products, not "
                                f"{args.product}", EXIT_USAGE)
-            scene = scene_spheres(args.blockers, reader)
+            scene = scene_spheres(args.blockers, reader, args.allow_external_meshes)
             log.info("%d sphere blockers", len(scene))
             _warn_below(scene, reader)
         albedo_path = None
@@ -532,7 +536,7 @@ def cmd_points(args: argparse.Namespace) -> int:
         pix, normals, given = load_points(args.points, reader)
         spheres = None
         if args.blockers is not None:
-            pix_s = scene_spheres(args.blockers, reader)
+            pix_s = scene_spheres(args.blockers, reader, args.allow_external_meshes)
             _warn_below(pix_s, reader, h)
             spheres = spheres_local(pix_s, grid, (0, 0), h.shape)
     local = spheres_local(pix, grid, (0, 0), h.shape)[:, :3]

@@ -43,12 +43,13 @@ def below_terrain(spheres: np.ndarray, height: np.ndarray) -> list[int]:
     return out
 
 
-def scene_spheres(path: Path, dem: Any) -> np.ndarray:
+def scene_spheres(path: Path, dem: Any, allow_external: bool = False) -> np.ndarray:
     """All spheres of a scene as ``(M, 4)`` [row, col, z, r] in the DEM's pixels (z, r in metres).
 
-    Listed spheres come first, in file order, then each mesh's spheres.
+    Listed spheres come first, in file order, then each mesh's spheres. Mesh files outside the
+    scene's folder are refused unless ``allow_external``.
     """
-    spheres, meshes = load_scene_full(path, dem)
+    spheres, meshes = load_scene_full(path, dem, allow_external=allow_external)
     rows = [spheres]
     for m in meshes:
         world = mesh_sphere_set(m).placed((0.0, 0.0, 0.0), m.orientation, m.scale)  # offsets in metres

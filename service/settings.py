@@ -38,7 +38,8 @@ class Settings(BaseSettings):
                                                  "(JSON list; '*' trusts any, for use behind a proxy that checks "
                                                  "Host); the listen address is added when it is not a wildcard")
     max_upload_mb: float = Field(64.0, gt=0, description="largest request body accepted, MiB")
-    max_ingest_tiles: int = Field(4096, ge=1, description="most DEM tiles one GeoTIFF upload may make (all zooms); "
+    max_ingest_tiles: int = Field(1024, ge=1, description="most DEM tiles one GeoTIFF upload may make (all zooms, "
+                                                          "256 KiB of memory each while it runs); "
                                                           "larger ingests are refused before they start (413)")
     max_mesh_faces: int = Field(100_000, ge=4, description="most triangles of an uploaded mesh")
     max_point_work: int = Field(262_144, ge=1, description="most points x directions of one points request")

@@ -144,8 +144,12 @@ def write_npy(path: str | os.PathLike[str], array: np.ndarray) -> None:
         np.save(f, np.asarray(array, dtype=np.float32))
 
 
+ENVMAP_FORMATS = {".hdr": ("hdr", b"#?"), ".exr": ("openexr", b"\x76\x2f\x31\x01")}
+"""The environment-map formats read: extension → (OpenImageIO format, magic bytes)."""
+
+
 def read_envmap(path: str | os.PathLike[str]) -> np.ndarray:
-    """A lat-long HDR environment map (``.hdr``, ``.exr``, any format OpenImageIO reads) as float32
+    """A lat-long HDR environment map (Radiance ``.hdr`` or OpenEXR ``.exr``, checked by content) as float32
     ``(rows, cols, channels)`` linear radiance. Raises :class:`ImageError` when it is unreadable
     or not lat-long (width = 2 × height)."""
     import OpenImageIO as oiio
@@ -153,6 +157,11 @@ def read_envmap(path: str | os.PathLike[str]) -> np.ndarray:
     p = Path(path)
     if not p.is_file():
         raise ImageError(f"{p}: no such environment map")
+    with open(p, "rb") as f:
+        head = f.read(4)
+    kind = ENVMAP_FORMATS.get(p.suffix.lower())
+    if kind is None or not head.startswith(kind[1]):
+        raise ImageError(f"{p}: environment maps are Radiance .hdr or OpenEXR .exr files (by name and content)")
     inp = oiio.ImageInput.open(str(p))
     if inp is None:
         raise ImageError(f"{p}: not a readable image ({oiio.geterror().strip() or 'unknown format'})")

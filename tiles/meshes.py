@@ -24,7 +24,7 @@ class UnsupportedMesh(TileError):
     """A mesh that does not load, is empty, or is not closed (without the hull fallback)."""
 
 
-MAX_FILL_FACES = 600_000
+MAX_FILL_FACES = 1_000_000
 """Triangles the voxel fill may subdivide a mesh into (each face is split until its edges are
 under half a voxel): the fill's memory and time grow with this, so a mesh past it is refused."""
 MAX_FACES = 100_000

@@ -99,8 +99,10 @@ def load_scene(path: str | os.PathLike[str], dem: Any) -> np.ndarray:
     return spheres
 
 
-def load_scene_full(path: str | os.PathLike[str], dem: Any) -> tuple[np.ndarray, list[MeshEntry]]:
-    """Read a scene for ``dem``: ``(spheres (M, 4) [row, col, z, r], meshes)``."""
+def load_scene_full(path: str | os.PathLike[str], dem: Any, *,
+                    allow_external: bool = False) -> tuple[np.ndarray, list[MeshEntry]]:
+    """Read a scene for ``dem``: ``(spheres (M, 4) [row, col, z, r], meshes)``. Mesh paths must
+    stay inside the scene file's folder unless ``allow_external``."""
     p = Path(path)
     doc = _read_json(p, "scene", KEYS, "spheres")
     spheres = doc.get("spheres", [])
@@ -123,7 +125,7 @@ def load_scene_full(path: str | os.PathLike[str], dem: Any) -> tuple[np.ndarray,
             raise UnsupportedScene(f"{where}: centre and radius must be finite and the radius positive, got {s}")
         rows.append(vals)
     arr = np.array(rows, dtype=np.float64).reshape(-1, 4)
-    meshes = _meshes(doc.get("meshes", []), doc.get("crs"), dem, p)
+    meshes = _meshes(doc.get("meshes", []), doc.get("crs"), dem, p, allow_external)
     return _to_pixels(arr, doc.get("crs"), dem, p), meshes
 
 
@@ -131,7 +133,7 @@ def _number(v: object) -> bool:
     return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(float(v))
 
 
-def _meshes(entries: object, crs: str | None, dem: Any, p: Path) -> list[MeshEntry]:
+def _meshes(entries: object, crs: str | None, dem: Any, p: Path, allow_external: bool = False) -> list[MeshEntry]:
     if not isinstance(entries, list):
         raise UnsupportedScene(f"scene {p}: 'meshes' must be a list")
     out = []
@@ -175,6 +177,9 @@ def _meshes(entries: object, crs: str | None, dem: Any, p: Path) -> list[MeshEnt
             ups.append((u["sphere"], centre, None if r is None else float(r)))
         mp = Path(m["path"])
         mp = mp if mp.is_absolute() else p.parent / mp
+        if not allow_external and not mp.resolve().is_relative_to(p.parent.resolve()):
+            raise UnsupportedScene(f"{where}: path {m['path']!r} leaves the scene's folder; move the mesh beside "
+                                   "the scene or pass --allow-external-meshes")
         pos = _to_pixels(np.array([[*map(float, m["position"]), 1.0]]), crs, dem, p)[0]
         out.append(MeshEntry(mp, (float(pos[0]), float(pos[1]), float(pos[2])), tuple(map(float, q)),
                              float(scale), n, fill, tuple(ups)))

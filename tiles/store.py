@@ -688,8 +688,9 @@ class TileStore:
             for r in self._stale("r.scene = ? AND r.blockers_version < ?", (scene, v), box):
                 out[r.key] = r
         if shadows is not None:
-            suns = self._conn().execute("SELECT DISTINCT sun_az, sun_el FROM results WHERE scene = ? AND "
-                                        "sun_az IS NOT NULL", (scene,)).fetchall()
+            suns = self._conn().execute("SELECT sun_az, sun_el FROM results WHERE scene = ? AND sun_az IS NOT NULL "
+                                        "GROUP BY sun_az, sun_el ORDER BY MAX(created) DESC LIMIT 256",
+                                        (scene,)).fetchall()
             for az, el in suns:
                 for box in shadows(float(az), float(el)):
                     for r in self._stale("r.scene = ? AND r.blockers_version < ? AND r.sun_az = ? AND r.sun_el = ?",

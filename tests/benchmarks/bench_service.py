@@ -7,7 +7,10 @@ this process (bounded in count and time):
 * **warm**: one cached 256-px shaded tile fetched by ``--clients`` concurrent clients, p50 / p99;
 * **cold**: distinct tiles never shaded before, one at a time (halo, horizons, sun, shading, PNG);
 * **blocker → tile**: a blocker ``PATCH`` followed by the re-shaded tile (``vis`` through the cached
-  HF log-SH, and ``shaded``, which re-runs the window), wall time of the pair.
+  HF log-SH, and ``shaded``, which re-runs the window), wall time of the pair;
+* **overload**: ``--overload`` concurrent requests for distinct cold tiles from clients that give up
+  after 2 s: the 503s' latency, the slowest admitted answer, and the tiles still shaded in the 15 s
+  after every client left (work for nobody).
 
 Targets on the 2-core machine: warm p99 ≤ 10 ms, cold ≤ 300 ms, blocker-to-tile ≤ 150 ms. The warm
 load runs twice: from Python (httpx, asyncio clients; the client's own CPU competes with the
@@ -73,6 +76,39 @@ async def warm(base: str, clients: int, total: int, limit_s: float) -> list[floa
     return lat
 
 
+def _compute_count(base: str) -> float:
+    """Tiles the server has shaded so far (the compute histogram's count over all products)."""
+    import re
+
+    text = httpx.get(f"{base}/metrics", timeout=30).text
+    return sum(float(m) for m in re.findall(r"^terrashade_compute_seconds_count\{[^}]*\} ([\d.e+]+)$", text, re.M))
+
+
+async def overload(base: str, n: int, client_timeout_s: float) -> dict:
+    """``n`` concurrent requests for distinct cold tiles from clients that give up after
+    ``client_timeout_s``: how fast the refused ones are answered, how long admitted ones wait, and
+    how many tiles the server still shades after every client has gone."""
+    url = base + TILE.format(x=691, y=1587, fmt="png")
+    refused, served, gave_up = [], [], 0
+    limits = httpx.Limits(max_connections=n, max_keepalive_connections=n)
+    async with httpx.AsyncClient(timeout=client_timeout_s, limits=limits) as c:
+        async def one(i: int) -> None:
+            nonlocal gave_up
+            t0 = time.perf_counter()
+            try:
+                r = await c.get(url, params={**DT, "exposure": round(0.001 * (i + 1), 3)})
+            except httpx.TimeoutException:
+                gave_up += 1
+                return
+            (refused if r.status_code == 503 else served).append(1e3 * (time.perf_counter() - t0))
+
+        await asyncio.gather(*(one(i) for i in range(n)))
+    after = _compute_count(base)
+    await asyncio.sleep(15.0)  # what the server does for clients that have left
+    return {"refused": refused, "served": served, "gave_up": gave_up,
+            "shaded_after": _compute_count(base) - after}
+
+
 def wrk(base: str, clients: int, seconds: int) -> dict | None:
     """p50 / p99 (ms) and requests/s of the cached tile under ``wrk`` (a C load generator, Debian's
     ``wrk``), or None when it is not installed."""
@@ -104,6 +140,7 @@ def main() -> None:
     ap.add_argument("--requests", type=int, default=3000)
     ap.add_argument("--limit-s", type=float, default=60.0, help="time limit of the warm load")
     ap.add_argument("--server-workers", type=int, default=1, help="terrashade serve --workers")
+    ap.add_argument("--overload", type=int, default=128, help="concurrent cold requests of the overload burst")
     args = ap.parse_args()
     port = free_port()
     base = f"http://127.0.0.1:{port}"
@@ -150,6 +187,7 @@ def main() -> None:
                         assert c.get(TILE.format(x=691, y=1587, fmt=fmt), params=params).status_code == 200
                         times.append(1e3 * (time.perf_counter() - t0))
                     res[product] = times
+                ov = asyncio.run(overload(base, args.overload, 2.0))
         finally:
             proc.terminate()
             proc.wait(10)
@@ -169,6 +207,14 @@ def main() -> None:
         ("cold 256-px shaded tile, worst (ms)", max(cold), None),
         ("blocker PATCH -> vis tile, median (ms)", statistics.median(res["vis"]), TARGETS["blocker_ms"]),
         ("blocker PATCH -> shaded tile, median (ms)", statistics.median(res["shaded"]), TARGETS["blocker_ms"]),
+    ]
+    rows += [
+        (f"overload {args.overload} cold: refused 503s", len(ov["refused"]), None),
+        ("overload: 503 latency p50 (ms)", statistics.median(ov["refused"]) if ov["refused"] else float("nan"), None),
+        ("overload: 503 latency p99 (ms)", pct(ov["refused"], 0.99) if ov["refused"] else float("nan"), None),
+        ("overload: served, slowest (ms)", max(ov["served"]) if ov["served"] else float("nan"), None),
+        ("overload: clients gave up after 2 s", ov["gave_up"], None),
+        ("overload: tiles shaded after they left", ov["shaded_after"], None),
     ]
     for name, v, t in rows:
         verdict = "" if t is None else ("  met" if v <= t else "  missed")

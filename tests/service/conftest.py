@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
+import socket
+import threading
+import time
+
 import pytest
 from fastapi.testclient import TestClient
 
@@ -22,3 +27,33 @@ def make_client(tmp_path, **kw) -> TestClient:
 def client(tmp_path_factory):
     with make_client(tmp_path_factory.mktemp("app")) as c:
         yield c
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextlib.contextmanager
+def running_server(tmp_path, **kw):
+    """A real uvicorn on 127.0.0.1 with the demo layer: ``(base URL, app)``."""
+    import uvicorn
+
+    port = free_port()
+    settings = Settings(store=tmp_path / "s.sqlite", write_token=TOKEN, directions=8, radius_m=2000.0, port=port,
+                        **kw)
+    app = create_app(settings)
+    srv = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    t = threading.Thread(target=srv.run, daemon=True)
+    t.start()
+    for _ in range(600):
+        if srv.started:
+            break
+        time.sleep(0.1)
+    assert srv.started, "uvicorn did not start"
+    try:
+        yield f"http://127.0.0.1:{port}", app
+    finally:
+        srv.should_exit = True
+        t.join(10)

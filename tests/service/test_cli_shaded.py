@@ -118,7 +118,7 @@ def test_bad_envmap_is_named(capsys, tmp_path, dem) -> None:
     images.write_oiio(env, np.ones((3, 16, 16), np.float32), ["R", "G", "B"], half=True)
     junk = tmp_path / "junk.hdr"
     junk.write_bytes(b"not an image")
-    for path, match in ((env, "lat-long"), (junk, "not a readable image")):
+    for path, match in ((env, "lat-long"), (junk, "Radiance .hdr or OpenEXR .exr")):
         code, _, err = run(capsys, "shade", str(dem), "-o", str(tmp_path / "x.png"), "--product", "shaded",
                            "--backend", "numpy", "--envmap", str(path), "-q")
         assert code == 3 and match in err and str(path) in err

@@ -105,6 +105,38 @@ CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 CHROMEDRIVER = shutil.which("chromedriver")
 
 
+def _chromium():  # noqa: ANN202 - a selenium driver
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service as ChromeService
+
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = CHROMIUM
+    for a in ("--headless=new", "--no-sandbox", "--disable-gpu", "--window-size=900,700", "--disable-dev-shm-usage"):
+        opts.add_argument(a)
+    opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+    return webdriver.Chrome(service=ChromeService(CHROMEDRIVER), options=opts)
+
+
+@pytest.mark.skipif(not (CHROMIUM and CHROMEDRIVER), reason="Debian chromium and chromium-driver are not installed")
+def test_viewer_works_with_a_read_token(tmp_path) -> None:
+    """With TERRASHADE_READ_TOKEN set, the viewer opened as /?access_token=… loads its tiles."""
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    from tests.service.conftest import running_server
+
+    with running_server(tmp_path, read_token="reader") as (base, _):
+        driver = _chromium()
+        try:
+            driver.set_page_load_timeout(60)
+            driver.get(f"{base}/?access_token=reader")
+            wait = WebDriverWait(driver, 120, poll_frequency=0.25)
+            wait.until(lambda d: d.execute_script("return window.terrashade && window.terrashade.loadEvents > 0"))
+            state = driver.execute_script("return window.terrashade")
+            assert state["tilesLoaded"] > 0 and state["tileErrors"] == 0, state
+        finally:
+            driver.quit()
+
+
 @pytest.mark.skipif(not (CHROMIUM and CHROMEDRIVER), reason="Debian chromium and chromium-driver are not installed")
 def test_viewer_loads_tiles_in_headless_chromium(server) -> None:
     from selenium import webdriver
