@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import asyncio
 import hmac
+import inspect
 import logging
 import secrets
+import sys
 import threading
 import time
 import uuid
@@ -59,6 +61,36 @@ class Abandoned(Exception):
     waited past the bound."""
 
 
+COMPUTE_NICE = 10
+"""CPU priority (nice) of compute threads: below the event loop's, so that under load refusals and
+warm tiles are answered in milliseconds while tiles shade on every cycle the loop leaves."""
+
+
+def _lower_priority(tids: list[int] | None = None) -> None:
+    """Lower the CPU priority of the calling thread (or of threads ``tids``) to :data:`COMPUTE_NICE`
+    (Linux, where nice is per thread); elsewhere nothing."""
+    import os
+
+    for tid in tids or [threading.get_native_id()]:
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid, max(os.getpriority(os.PRIO_PROCESS, tid), COMPUTE_NICE))
+        except (AttributeError, OSError):
+            return
+
+
+def _lower_other_threads() -> None:
+    """Lower every thread of the process but the event loop's (the OpenCL driver's workers, made at
+    start-up, included); threads made later by compute threads inherit the lower priority."""
+    import os
+
+    me = threading.get_native_id()
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task") if int(t) != me]
+    except OSError:
+        return
+    _lower_priority(tids)
+
+
 class _Flight:
     """One job in the pool and the requests waiting for it."""
 
@@ -79,11 +111,13 @@ class ComputePool:
     """
 
     def __init__(self, threads: int, limit: int, max_wait_s: float = 30.0) -> None:
-        self.executor = ThreadPoolExecutor(threads, thread_name_prefix="terrashade-compute")
+        self.executor = ThreadPoolExecutor(threads, thread_name_prefix="terrashade-compute",
+                                           initializer=_lower_priority)
         self.threads = threads
         self.limit = limit
         self.max_wait_s = max_wait_s
         self.pending = 0
+        self.reserved = 0
         self.mean_s = 0.2
         """Moving mean of a job's run time, seconds (for the expected wait)."""
         self.dropped = 0
@@ -94,10 +128,26 @@ class ComputePool:
         """Seconds a job queued now would wait before it starts (an estimate)."""
         return max(self.pending - self.threads + 1, 0) * self.mean_s / self.threads
 
+    @property
+    def full(self) -> bool:
+        """Whether the jobs queued plus the requests still looking up their tile fill the queue."""
+        return self.pending + self.reserved >= self.limit
+
     def check(self) -> None:
         """:class:`QueueFull` when a new job would not be admitted."""
         if self.pending >= self.limit or self.expected_wait_s > self.max_wait_s:
             raise QueueFull
+
+    def reserve(self) -> None:
+        """Hold a place for a request that may need a job once its look-ups are done (:meth:`release`
+        it before :meth:`run`): a burst is refused at its first step, not after its look-ups."""
+        if self.full or self.expected_wait_s > self.max_wait_s:
+            raise QueueFull
+        self.reserved += 1
+
+    def release(self) -> None:
+        """Give back a place held by :meth:`reserve`."""
+        self.reserved -= 1
 
     async def run(self, key: str, fn: Any, gone: Any = None, poll_s: float = 0.25) -> Any:
         """``fn()`` in the pool; concurrent calls with one key share one run. ``gone`` is an async
@@ -210,11 +260,11 @@ class _TooLarge(Exception):
     """A request body past the upload limit."""
 
 
-async def _send_json(send: Any, status: int, detail: str, no_store: bool = True) -> None:
+async def _send_json(send: Any, status: int, detail: str, no_store: bool = True, extra: list | None = None) -> None:
     import json
 
     body = json.dumps({"detail": detail}).encode()
-    headers = [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]
+    headers = [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()), *(extra or [])]
     if no_store:
         headers.append((b"cache-control", b"no-store"))
     await send({"type": "http.response.start", "status": status, "headers": headers})
@@ -226,9 +276,26 @@ class HotPathMiddleware:
     body is read when its length is declared, as soon as it passes the limit when streamed), and
     warm tiles answered from :class:`HotTiles` before routing (one clock read, nothing else)."""
 
-    def __init__(self, app: Any, service: Service) -> None:
+    def __init__(self, app: Any, service: Service, cors: CORSMiddleware | None = None) -> None:
         self.app = app
         self.svc = service
+        self.cors = cors
+        simple = {} if cors is None else cors.simple_headers
+        self._simple = [(k.lower().encode(), v.encode()) for k, v in simple.items()]
+
+    def cors_headers(self, scope: dict) -> list[tuple[bytes, bytes]]:
+        """The CORS headers the CORS middleware (inside) would add, for answers made here: the same
+        configuration, without its per-request wrapping (the hot path answers in microseconds)."""
+        cors = self.cors
+        if cors is None:
+            return []
+        origin = next((v for k, v in scope["headers"] if k == b"origin"), None)
+        if origin is None:
+            return [(b"vary", b"Origin")]
+        out = list(self._simple)
+        if not cors.allow_all_origins and cors.is_allowed_origin(origin.decode("latin-1")):
+            out += [(b"access-control-allow-origin", origin)]
+        return [*out, (b"vary", b"Origin")]
 
     async def __call__(self, scope: dict, receive: Any, send: Any) -> None:
         """The ASGI entry point."""
@@ -249,7 +316,7 @@ class HotPathMiddleware:
                 inm = next((v.decode("latin-1") for k, v in scope["headers"] if k == b"if-none-match"), None)
                 same = inm is not None and any(t.strip() in (etag, f"W/{etag}", "*") for t in inm.split(","))
                 headers = [(b"etag", etag.encode()), (b"cache-control", svc.settings.cache_control.encode()),
-                           (b"vary", b"Accept-Encoding")]
+                           (b"vary", b"Accept-Encoding"), *self.cors_headers(scope)]
                 m = svc.metrics
                 if same:
                     m.hot_304.inc()
@@ -263,12 +330,21 @@ class HotPathMiddleware:
                     await send({"type": "http.response.body", "body": b"" if scope["method"] == "HEAD" else data})
                     m.hot_200_s.observe(time.perf_counter() - t0)
                 return
+            pool = svc.pool
+            if pool is not None and pool.full and scope["method"] == "GET":
+                # a full queue refuses a tile that is not in memory before any routing or look-up
+                retry = str(svc.settings.retry_after_s).encode()
+                await _send_json(send, 503, "too many tiles in the queue; retry",
+                                 extra=[(b"retry-after", retry), *self.cors_headers(scope)])
+                svc.metrics.latency.labels("GET", "refused (queue full)", "503").observe(time.perf_counter() - t0)
+                return
 
         limit = svc.settings.max_upload_bytes
         if scope["method"] in ("POST", "PUT", "PATCH"):
             cl = next((v for k, v in scope["headers"] if k == b"content-length"), None)
             if cl is not None and cl.isdigit() and int(cl) > limit:
-                await _send_json(send, 413, f"the body of {int(cl)} bytes exceeds the {limit} byte limit")
+                await _send_json(send, 413, f"the body of {int(cl)} bytes exceeds the {limit} byte limit",
+                                 extra=self.cors_headers(scope))
                 svc.metrics.latency.labels(scope["method"], "too large", "413").observe(time.perf_counter() - t0)
                 return
         seen = {"bytes": 0}
@@ -293,11 +369,11 @@ class HotPathMiddleware:
         except _TooLarge:
             if status["code"] == 500:  # nothing sent yet
                 status["code"] = 413
-                await _send_json(send, 413, f"the body exceeds the {limit} byte limit")
+                await _send_json(send, 413, f"the body exceeds the {limit} byte limit", extra=self.cors_headers(scope))
         except Exception:  # noqa: BLE001 - answered here, inside CORS (Starlette's 500 answers outside it)
             log.exception("unexpected error on %s %s", scope["method"], path)
             if status["code"] == 500:
-                await _send_json(send, 500, "internal error", no_store=True)
+                await _send_json(send, 500, "internal error", extra=self.cors_headers(scope))
         finally:
             route = scope.get("route")
             svc.metrics.latency.labels(scope["method"], getattr(route, "path", "unmatched"),
@@ -509,6 +585,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         import gc
 
         gc.freeze()  # the start-up objects (modules, kernels, tables) leave the collector's scans
+        # the event loop waits for the GIL behind compute threads at most this long (default 5 ms):
+        # refusals and warm tiles under load answer in milliseconds, not seconds
+        sys.setswitchinterval(0.0005)
+        _lower_other_threads()
         yield
         svc.ready = False
         svc.pool.close()
@@ -519,11 +599,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                               "shaded and SH transfer tiles on WebMercatorQuad. Angles in degrees (azimuths clockwise "
                               "from true north), distances and heights in metres.")
     app.state.service = svc
-    # the hot path sits inside CORS (the last middleware added is the outermost), so every answer,
-    # warm tiles, 304s, 413s and 500s included, carries the CORS headers
-    app.add_middleware(HotPathMiddleware, service=svc)
-    app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=settings.cors_methods,
-                       allow_headers=["Authorization", "Content-Type", "If-None-Match"], expose_headers=EXPOSED)
+    # CORS on every answer: the routes' through the CORS middleware, and those the outer hot path makes
+    # itself (warm tiles, their 304s, early 503s, 413s, 500s) with the same configuration
+    cors = {"allow_origins": settings.cors_origins, "allow_methods": settings.cors_methods,
+            "allow_headers": ["Authorization", "Content-Type", "If-None-Match"], "expose_headers": EXPOSED}
+    app.add_middleware(CORSMiddleware, **cors)
+    app.add_middleware(HotPathMiddleware, service=svc, cors=CORSMiddleware(None, **cors))  # type: ignore[arg-type]
 
     # errors: JSON with a detail, never a traceback; the first matching class decides the status
     statuses = ((IngestTooLarge, 413, False), (MeshTooCostly, 413, False),
@@ -547,7 +628,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         return _error(500, f"internal error ({type(exc).__name__})")
 
     # auth
-    def require_write(request: Request) -> None:
+    async def require_write(request: Request) -> None:
         tok = _bearer(request)
         if tok is None:
             raise HTTPException(401, "this write needs 'Authorization: Bearer <token>'",
@@ -555,7 +636,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if not hmac.compare_digest(tok.encode(), svc.write_token.encode()):
             raise HTTPException(403, "wrong token")
 
-    def require_read(request: Request) -> None:
+    async def require_read(request: Request) -> None:
         if settings.read_token is None:
             return
         tok = _bearer(request) or request.query_params.get("access_token")
@@ -861,7 +942,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                    fmt: Annotated[Literal["png", "webp", "jpg", "exr", "npy", "tif"], PathParam(
                        description="png/webp: shaded, svf, ao; jpg: shaded (lossy, no alpha); exr/npy/tif: "
                                    "transfer, vis (half-float channels)")],
-                   q: Annotated[TileQuery, Depends()]) -> Response:
+                   q: Annotated[TileQuery, Depends(tile_query)]) -> Response:
         st = store()
         missing = {"Cache-Control": settings.missing_cache_control}  # 404s outside the data are cacheable
         try:
@@ -876,9 +957,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if fmt not in PRODUCT_FORMATS[q.product]:
             raise HTTPException(422, f"format: {q.product} tiles are {', '.join(PRODUCT_FORMATS[q.product])}, "
                                      f"not {fmt}")
-        pool = svc.pool
-        if pool is not None and pool.pending >= pool.limit:
-            raise QueueFull  # refused before any look-up: overload answers fast
         hot_key = (request.url.path, _public_query(request))
         scene = name if q.blockers else None
 
@@ -895,7 +973,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             job = _job(svc, name, q, fmt)
             return clock, job, tilejobs.keyed(st, name, z, x, y, job, scene)
 
-        found = await asyncio.to_thread(lookup)
+        pool = svc.pool
+        pool.reserve()  # type: ignore[union-attr]  # refused before any look-up: overload answers fast
+        try:
+            found = await asyncio.to_thread(lookup)
+            hit = None
+            if found is not None and not _etag_match(request, f'"{found[2].key[:40]}"'):
+                hit = await asyncio.to_thread(st.get_result, found[2].key)
+        finally:
+            pool.release()  # type: ignore[union-attr]
         if found is None:
             raise HTTPException(404, f"layer {name!r} has no DEM tile {z}/{x}/{y}", headers=missing)
         clock, job, keyed = found
@@ -905,7 +991,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if _etag_match(request, etag):
             svc.metrics.cache.labels("not_modified").inc()
             return Response(status_code=304, headers=headers)
-        hit = await asyncio.to_thread(st.get_result, key)
         if hit is not None:
             svc.metrics.cache.labels("hit").inc()
             svc.hot.put(hot_key, clock, etag, hit[0], hit[1])
@@ -1026,6 +1111,15 @@ class TileQuery:
                 parse_datetime(datetime)
             except ValueError as exc:
                 raise HTTPException(422, f"datetime: {exc}") from exc
+
+
+async def tile_query(**kw: Any) -> TileQuery:
+    """:class:`TileQuery` as an async dependency: built on the event loop (a sync dependency would
+    hop to a worker thread on every tile request, which under load queues the refusals too)."""
+    return TileQuery(**kw)
+
+
+tile_query.__signature__ = inspect.signature(TileQuery).replace(return_annotation=TileQuery)  # type: ignore[attr-defined]
 
 
 @lru_cache(maxsize=256)

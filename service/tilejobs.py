@@ -11,6 +11,7 @@ effective input versions, so an unchanged neighbourhood is never shaded twice.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -384,18 +385,24 @@ def hf_logsh(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJob,
     return lv
 
 
-def terrain_bands(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJob, backend: object) -> np.ndarray:
-    """The tile's float bands without blockers (exactly what the tile is without them), cached in
-    the store per DEM version of the window."""
+def _cached_array(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJob, tag: str,
+                  make: Callable[[], np.ndarray]) -> np.ndarray:
+    """A per-tile float array cached in the store under ``tag`` per DEM version of the window."""
     size, r = halo_radius(store, layer, z, y, job)
     version = store.dem_version(layer, window_box(z, x, y, size, r), max_zoom=z)
-    tag = "bands:" + job.bands_hash
     got = store.get_hf_logsh(layer, z, x, y, tag, version)
     if got is not None:
         return got
-    bands = shade_window(window(store, layer, z, x, y, job), job, backend)
-    store.put_hf_logsh(layer, z, x, y, tag, version, bands)
-    return bands
+    a = np.ascontiguousarray(make(), dtype=np.float32)
+    store.put_hf_logsh(layer, z, x, y, tag, version, a)
+    return a
+
+
+def terrain_bands(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJob, backend: object) -> np.ndarray:
+    """The tile's float bands without blockers (exactly what the tile is without them), cached in
+    the store per DEM version of the window."""
+    return _cached_array(store, layer, z, x, y, job, "bands:" + job.bands_hash,
+                         lambda: shade_window(window(store, layer, z, x, y, job), job, backend))
 
 
 def blocker_pass(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJob, spheres: list[dict],
@@ -440,7 +447,8 @@ def blocker_pass(store: TileStore, layer: str, z: int, x: int, y: int, job: Tile
         return np.asarray(be.render(heights, g, job.product, job.params, job.lighting,  # type: ignore[attr-defined]
                                     job.material, sph, logvis=logvis, sun_slopes=sun, nrm=nrm), dtype=np.float32)
 
-    shaded, clear = render(local, cast(local, "logvis")), render(None, hf)
+    clear = _cached_array(store, layer, z, x, y, job, "clear:" + job.bands_hash, lambda: render(None, hf))
+    shaded = render(local, cast(local, "logvis"))
     return compose_blockers(base, shaded, clear, "ratio" if job.product == "shaded" else "difference")
 
 

@@ -106,7 +106,34 @@ async def overload(base: str, n: int, client_timeout_s: float) -> dict:
     after = _compute_count(base)
     await asyncio.sleep(15.0)  # what the server does for clients that have left
     return {"refused": refused, "served": served, "gave_up": gave_up,
-            "shaded_after": _compute_count(base) - after}
+            "shaded_after": _compute_count(base) - after, "server_503": _server_quantiles(base, "503")}
+
+
+def _server_quantiles(base: str, status: str) -> tuple[float, float, int]:
+    """(p50, p99 upper bucket bounds in ms, count) of the server's own latency of answers with ``status``
+    (the request histogram; the refusals made before routing when the server labels them so, else
+    every route): what the server spent, without the client's share."""
+    import re
+
+    text = httpx.get(f"{base}/metrics", timeout=30).text
+    buckets: dict[float, float] = {}
+    lines = [ln for ln in text.splitlines() if ln.startswith("terrashade_request_seconds_bucket{")
+             and f'status="{status}"' in ln]
+    if any('route="refused (queue full)"' in ln for ln in lines):  # refusals answered before routing
+        lines = [ln for ln in lines if 'route="refused (queue full)"' in ln]
+    for line in lines:
+        le = re.search(r'le="([^"]+)"', line).group(1)  # type: ignore[union-attr]
+        key = float("inf") if le == "+Inf" else float(le)
+        buckets[key] = buckets.get(key, 0.0) + float(line.rsplit(" ", 1)[1])
+    if not buckets:
+        return (float("nan"), float("nan"), 0)
+    edges = sorted(buckets)
+    total = buckets[edges[-1]]
+
+    def q(p: float) -> float:
+        return next(1e3 * e for e in edges if buckets[e] >= p * total)
+
+    return (q(0.5), q(0.99), int(total))
 
 
 def wrk(base: str, clients: int, seconds: int) -> dict | None:
@@ -212,6 +239,8 @@ def main() -> None:
         (f"overload {args.overload} cold: refused 503s", len(ov["refused"]), None),
         ("overload: 503 latency p50 (ms)", statistics.median(ov["refused"]) if ov["refused"] else float("nan"), None),
         ("overload: 503 latency p99 (ms)", pct(ov["refused"], 0.99) if ov["refused"] else float("nan"), None),
+        ("overload: 503 server-side p50, bucket (ms)", ov["server_503"][0], None),
+        ("overload: 503 server-side p99, bucket (ms)", ov["server_503"][1], None),
         ("overload: served, slowest (ms)", max(ov["served"]) if ov["served"] else float("nan"), None),
         ("overload: clients gave up after 2 s", ov["gave_up"], None),
         ("overload: tiles shaded after they left", ov["shaded_after"], None),
