@@ -758,7 +758,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if t is None:
             raise HTTPException(404, f"layer {name!r} has no DEM tile {z}/{x}/{y}")
         enc = codecs.resolve("float32" if encoding == "float" else encoding, format)
-        etag = f'"dem-{t.version}-{enc.name}-{enc.container}"'
+        etag = f'"dem-{st.identity[:12]}-{t.version}-{enc.name}-{enc.container}"'
         headers = {"ETag": etag, "Cache-Control": settings.cache_control}
         if _etag_match(request, etag):
             return Response(status_code=304, headers=headers)

@@ -464,7 +464,7 @@ def sun_slopes(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJo
     size, r = halo_radius(store, layer, z, y, job)
     version = store.dem_version(layer, window_box(z, x, y, size, r), max_zoom=z)
     p = job.params
-    key = (str(store.path), layer, z, x, y, version, job.terrain_hash, round(float(azimuth_deg), 6))
+    key = (store.identity, layer, z, x, y, version, job.terrain_hash, round(float(azimuth_deg), 6))
     hit = _SUN_CACHE.get(key)
     if hit is not None:
         return hit

@@ -227,6 +227,22 @@ def test_points_command(capsys, tmp_path, dem) -> None:
         assert np.abs(res["numpy"] - res["opencl"]).max() < 1e-4
 
 
+def test_points_under_the_terrain_warn(capsys, tmp_path, dem) -> None:
+    with rasterio.open(dem) as ds:
+        x, y = ds.xy(30, 60)
+        h = float(ds.read(1)[30, 60])
+    pts = tmp_path / "pts.json"
+    pts.write_text(json.dumps({"points": [{"position": [x, y, h - 389.0], "normal": [0, 0, 1]},
+                                          {"position": [x, y, h + 2.0], "normal": [0, 0, 1]}]}))
+    out = tmp_path / "o.json"
+    code, _, err = run(capsys, "points", str(dem), "--points", str(pts), "-o", str(out), "--backend", "numpy",
+                       "--directions", "8")
+    assert code == 0 and "1 point(s) lie more than 1 m under the terrain" in err, err
+    doc = json.loads(out.read_text())
+    assert doc["points"][0]["below_terrain_m"] == pytest.approx(389.0, abs=1.0)
+    assert "below_terrain_m" not in doc["points"][1]
+
+
 def test_points_bad_input(capsys, tmp_path, dem) -> None:
     pts = tmp_path / "pts.json"
     pts.write_text(json.dumps({"points": [{"position": [0, 0, 0], "normal": [0, 0, 0]}]}))

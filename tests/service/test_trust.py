@@ -348,6 +348,19 @@ def test_etags_differ_across_stores(tmp_path) -> None:
     assert keys[0] != keys[1]
 
 
+def test_dem_tile_etags_differ_across_stores(tmp_path) -> None:
+    from tiles import codecs
+
+    tags = []
+    for i, name in enumerate(("a", "b")):
+        (tmp_path / name).mkdir()
+        with make_client(tmp_path / name, demo=False) as c:
+            body = codecs.encode(np.full((256, 256), 100.0 + i, np.float32), "float32")
+            assert c.put("/layers/l/dem/10/1/1", content=body, headers=AUTH, params={"encoding": "float"}).is_success
+            tags.append(c.get("/layers/l/dem/10/1/1").headers["etag"])
+    assert tags[0] != tags[1]
+
+
 def test_the_code_version_covers_every_result_source() -> None:
     from pathlib import Path
 
