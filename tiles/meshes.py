@@ -89,25 +89,29 @@ def check_mesh_bytes(data: bytes, fmt: str) -> None:
     raise UnsupportedMesh(f"unsupported mesh format {fmt!r}; expected one of {', '.join(f[1:] for f in FORMATS)}")
 
 
+def _load(source: object, file_type: str | None, name: str, max_faces: int):  # noqa: ANN202 - trimesh.Trimesh
+    """A triangle mesh from a path or a file object, with trimesh's errors as :class:`UnsupportedMesh`
+    and the face budget checked."""
+    import trimesh
+
+    try:
+        mesh = trimesh.load(source, file_type=file_type, force="mesh")
+    except Exception as exc:  # noqa: BLE001 - trimesh raises many kinds; all mean "cannot load"
+        raise UnsupportedMesh(f"{name}: cannot load ({type(exc).__name__})") from None
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise UnsupportedMesh(f"{name}: no triangles")
+    if len(mesh.faces) > max_faces:
+        raise MeshTooCostly(f"{name}: {len(mesh.faces)} triangles; at most {max_faces} are fitted")
+    return mesh
+
+
 def mesh_from_bytes(data: bytes, fmt: str, max_faces: int = MAX_FACES):  # noqa: ANN201 - trimesh.Trimesh
     """A mesh from uploaded bytes of a declared format (:func:`check_mesh_bytes`), never touching
     the file system."""
     import io
 
-    import trimesh
-
     check_mesh_bytes(data, fmt)
-    try:
-        mesh = trimesh.load(io.BytesIO(bytes(data)), file_type=fmt.lower().lstrip("."), force="mesh")
-    except UnsupportedMesh:
-        raise
-    except Exception as exc:  # noqa: BLE001 - trimesh raises many kinds; all mean "cannot load"
-        raise UnsupportedMesh(f"the {fmt} upload does not load ({type(exc).__name__})") from None
-    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-        raise UnsupportedMesh(f"the {fmt} upload has no triangles")
-    if len(mesh.faces) > max_faces:
-        raise MeshTooCostly(f"the mesh has {len(mesh.faces)} triangles; at most {max_faces} are fitted")
-    return mesh
+    return _load(io.BytesIO(bytes(data)), fmt.lower().lstrip("."), f"the {fmt} upload", max_faces)
 
 
 def fill_cost(mesh: object, pitch: float) -> int:
@@ -150,17 +154,7 @@ def interior_of(mesh: object, fill: str = "solid", name: str = "the mesh") -> tu
 
 @lru_cache(maxsize=64)
 def _interior_cached(path: str, size: int, mtime: float, fill: str) -> tuple[np.ndarray, float]:
-    import trimesh
-
-    try:
-        mesh = trimesh.load(path, force="mesh")
-    except Exception as exc:  # noqa: BLE001 - trimesh raises many kinds; all mean "cannot load"
-        raise UnsupportedMesh(f"mesh {path}: cannot load ({type(exc).__name__}: {exc})") from exc
-    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-        raise UnsupportedMesh(f"mesh {path}: no triangles")
-    if len(mesh.faces) > MAX_FACES:
-        raise MeshTooCostly(f"mesh {path}: {len(mesh.faces)} triangles; at most {MAX_FACES} are fitted")
-    return interior_of(mesh, fill, f"mesh {path}")
+    return interior_of(_load(path, None, f"mesh {path}", MAX_FACES), fill, f"mesh {path}")
 
 
 def mesh_interior(path: str | os.PathLike[str], fill: str = "solid") -> tuple[np.ndarray, float]:

@@ -5,16 +5,14 @@ from __future__ import annotations
 
 import asyncio
 import shutil
-import socket
 import threading
-import time
 
 import httpx
 import pytest
 
 from service.app import ComputePool, QueueFull, create_app
 from service.settings import Settings
-from tests.service.conftest import TOKEN
+from tests.service.conftest import TOKEN, running_server
 
 
 def test_single_flight_and_bounded_queue() -> None:
@@ -60,31 +58,11 @@ def test_full_queue_answers_503_with_retry_after(tmp_path) -> None:
             == 200
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
     """A real uvicorn on 127.0.0.1 with the demo layer."""
-    import uvicorn
-
-    port = _free_port()
-    settings = Settings(store=tmp_path_factory.mktemp("srv") / "s.sqlite", write_token=TOKEN, directions=8,
-                        radius_m=2000.0, port=port)
-    srv = uvicorn.Server(uvicorn.Config(create_app(settings), host="127.0.0.1", port=port, log_level="warning"))
-    t = threading.Thread(target=srv.run, daemon=True)
-    t.start()
-    for _ in range(300):
-        if srv.started:
-            break
-        time.sleep(0.1)
-    assert srv.started, "uvicorn did not start"
-    yield f"http://127.0.0.1:{port}"
-    srv.should_exit = True
-    t.join(10)
+    with running_server(tmp_path_factory.mktemp("srv")) as (url, _):
+        yield url
 
 
 def test_real_uvicorn_serves_concurrent_clients(server) -> None:
@@ -122,8 +100,6 @@ def test_viewer_works_with_a_read_token(tmp_path) -> None:
     """With TERRASHADE_READ_TOKEN set, the viewer opened as /?access_token=… loads its tiles."""
     from selenium.webdriver.support.ui import WebDriverWait
 
-    from tests.service.conftest import running_server
-
     with running_server(tmp_path, read_token="reader") as (base, _):
         driver = _chromium()
         try:
@@ -139,16 +115,9 @@ def test_viewer_works_with_a_read_token(tmp_path) -> None:
 
 @pytest.mark.skipif(not (CHROMIUM and CHROMEDRIVER), reason="Debian chromium and chromium-driver are not installed")
 def test_viewer_loads_tiles_in_headless_chromium(server) -> None:
-    from selenium import webdriver
-    from selenium.webdriver.chrome.service import Service as ChromeService
     from selenium.webdriver.support.ui import WebDriverWait
 
-    opts = webdriver.ChromeOptions()
-    opts.binary_location = CHROMIUM
-    for a in ("--headless=new", "--no-sandbox", "--disable-gpu", "--window-size=900,700", "--disable-dev-shm-usage"):
-        opts.add_argument(a)
-    opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
-    driver = webdriver.Chrome(service=ChromeService(CHROMEDRIVER), options=opts)
+    driver = _chromium()
     try:
         driver.set_page_load_timeout(60)
         driver.get(f"{server}/")
