@@ -92,13 +92,16 @@ def _lower_other_threads() -> None:
 
 
 class _Flight:
-    """One job in the pool and the requests waiting for it."""
+    """One job in the pool and the requests waiting for it. ``counted``: the job holds a place in
+    the queue (given back when it ends, or at once when it is abandoned before it starts)."""
 
-    def __init__(self, future: asyncio.Future, deadline: float) -> None:
-        self.future = future
+    def __init__(self, deadline: float) -> None:
+        self.future: asyncio.Future | None = None
         self.waiters = 0
         self.deadline = deadline
         self.abandoned = False
+        self.started = False
+        self.counted = True
 
 
 class ComputePool:
@@ -122,6 +125,7 @@ class ComputePool:
         """Moving mean of a job's run time, seconds (for the expected wait)."""
         self.dropped = 0
         self._flights: dict[str, _Flight] = {}
+        self._lock = threading.Lock()
 
     @property
     def expected_wait_s(self) -> float:
@@ -152,33 +156,58 @@ class ComputePool:
     async def run(self, key: str, fn: Any, gone: Any = None, poll_s: float = 0.25) -> Any:
         """``fn()`` in the pool; concurrent calls with one key share one run. ``gone`` is an async
         callable telling whether this caller's client has disconnected: a job whose callers have all
-        gone before it starts is not run."""
+        gone before it starts is not run (and gives its queue place back at once)."""
         flight = self._flights.get(key)
-        if flight is None or flight.abandoned:
+        if flight is not None and flight.abandoned and not self._revive(flight):
+            flight = None
+        if flight is None:
             self.check()
             flight = self._submit(key, fn)
         flight.waiters += 1
         try:
             while True:
+                assert flight.future is not None
                 done, _ = await asyncio.wait({flight.future}, timeout=poll_s if gone is not None else None)
                 if done:
                     return flight.future.result()
                 if await gone():
                     if flight.waiters == 1:
-                        flight.abandoned = True  # a job not started yet is dropped when a thread takes it
+                        self._abandon(flight)
                     raise Abandoned("the client went away")
         finally:
             flight.waiters -= 1
 
+    def _abandon(self, flight: _Flight) -> None:
+        """Drop a flight nobody waits for: unstarted, it never runs and frees its place now."""
+        with self._lock:
+            flight.abandoned = True
+            if not flight.started and flight.counted:
+                flight.counted = False
+                self.pending -= 1
+
+    def _revive(self, flight: _Flight) -> bool:
+        """Take back an abandoned flight that has not started (a client asks for it again)."""
+        with self._lock:
+            if flight.started or self.pending >= self.limit:
+                return False
+            flight.abandoned = False
+            if not flight.counted:
+                flight.counted = True
+                self.pending += 1
+            return True
+
     def _submit(self, key: str, fn: Any) -> _Flight:
         loop = asyncio.get_running_loop()
-        holder: dict = {}
+        flight = _Flight(time.monotonic() + self.max_wait_s)
 
         def job() -> Any:
-            f = holder["flight"]
-            if f.abandoned or time.monotonic() > f.deadline:
-                self.dropped += 1
-                raise Abandoned(f"waited more than {self.max_wait_s:g} s in the queue")
+            with self._lock:
+                late = time.monotonic() > flight.deadline
+                if flight.abandoned or late:
+                    self.dropped += 1
+                    raise Abandoned(f"waited more than {self.max_wait_s:g} s in the queue" if late and
+                                    not flight.abandoned else "every client asking for it went away")
+                flight.started = True
             t0 = time.perf_counter()
             try:
                 return fn()
@@ -186,14 +215,18 @@ class ComputePool:
                 self.mean_s = 0.8 * self.mean_s + 0.2 * (time.perf_counter() - t0)
 
         self.pending += 1
-        flight = holder["flight"] = _Flight(None, time.monotonic() + self.max_wait_s)  # type: ignore[arg-type]
         fut = flight.future = loop.run_in_executor(self.executor, job)
         self._flights[key] = flight
 
-        def finished(_: asyncio.Future) -> None:
-            self.pending -= 1
+        def finished(f: asyncio.Future) -> None:
+            with self._lock:
+                if flight.counted:
+                    flight.counted = False
+                    self.pending -= 1
             if self._flights.get(key) is flight:
                 del self._flights[key]
+            if not f.cancelled():
+                f.exception()  # retrieved: a dropped job is no "exception never retrieved"
 
         fut.add_done_callback(finished)
         return flight
@@ -308,14 +341,17 @@ class HotPathMiddleware:
         path = scope["path"]
         if scope["method"] in ("GET", "HEAD") and "/tiles/" in path and svc.store is not None:
             query = scope["query_string"].decode("latin-1")
-            hot = svc.hot.get((path, _strip_token(query)), svc.store.clock)
+            try:
+                hot = svc.hot.get((path, _strip_token(query)), svc.store.clock)
+            except Exception:  # noqa: BLE001 - a store that does not answer: the route answers (503)
+                hot = None
             if hot is not None and svc.settings.read_token is not None and not svc.may_read(_scope_token(scope, query)):
                 hot = None  # the route answers 401/403
             if hot is not None:
                 etag, media, data = hot
                 inm = next((v.decode("latin-1") for k, v in scope["headers"] if k == b"if-none-match"), None)
                 same = inm is not None and any(t.strip() in (etag, f"W/{etag}", "*") for t in inm.split(","))
-                headers = [(b"etag", etag.encode()), (b"cache-control", svc.settings.cache_control.encode()),
+                headers = [(b"etag", etag.encode()), (b"cache-control", svc.cache_control.encode()),
                            (b"vary", b"Accept-Encoding"), *self.cors_headers(scope)]
                 m = svc.metrics
                 if same:
@@ -380,6 +416,13 @@ class HotPathMiddleware:
                                        str(status["code"])).observe(time.perf_counter() - t0)
 
 
+def _private_if(cache_control: str, private: bool) -> str:
+    if not private:
+        return cache_control
+    parts = [p.strip() for p in cache_control.split(",") if p.strip().lower() != "public"]
+    return ", ".join(["private", *[p for p in parts if p.lower() != "private"]])
+
+
 class Service:
     """Everything the endpoints share."""
 
@@ -395,6 +438,10 @@ class Service:
         self._places: dict[str, tuple[float, float, np.ndarray]] = {}
         self._place_lock = threading.Lock()
         self.hot = HotTiles()
+        self.cache_control = _private_if(settings.cache_control, settings.read_token is not None)
+        """Cache-Control of tiles: ``public`` becomes ``private`` when reads need a token (a shared
+        cache must not hand a token-protected tile to anyone)."""
+        self.missing_cache_control = _private_if(settings.missing_cache_control, settings.read_token is not None)
 
     def place(self, layer: str) -> tuple[float, float, np.ndarray]:
         """Where a layer's sun is computed: the centre of its bounds (one sun for all its tiles, so
@@ -514,7 +561,7 @@ class PointIn(BaseModel):
 class PointsIn(BaseModel):
     """Shading points and options."""
 
-    points: list[PointIn] = Field(..., min_length=1, max_length=100_000)
+    points: list[PointIn] = Field(..., min_length=1, max_length=65_536)
     blockers: bool = Field(True, description="include the layer's blockers")
     radius_m: float = Field(5_000.0, gt=0, le=20_000, description="terrain search radius, metres")
     directions: int = Field(16, ge=4, le=64, description="horizon directions")
@@ -571,7 +618,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         svc.store = TileStore(settings.store, cache_mb=settings.cache_mb,
                               keep_blocker_versions=settings.keep_blocker_versions)
         svc.backend = backend_mod.select(settings.backend, device=settings.device)
-        svc.pool = ComputePool(settings.compute_threads, settings.queue_size)
+        svc.pool = ComputePool(settings.compute_threads, settings.queue_size, settings.max_wait_s)
         if settings.demo and not svc.store.layers():
             from tiles import demo_dem
             from tiles.ingest import ingest
@@ -756,10 +803,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         name = _layer_name(layer)
         t = st.get_dem(name, *grid.check_tile(z, x, y))
         if t is None:
-            raise HTTPException(404, f"layer {name!r} has no DEM tile {z}/{x}/{y}")
+            raise HTTPException(404, f"layer {name!r} has no DEM tile {z}/{x}/{y}",
+                                headers={"Cache-Control": svc.missing_cache_control})
         enc = codecs.resolve("float32" if encoding == "float" else encoding, format)
         etag = f'"dem-{st.identity[:12]}-{t.version}-{enc.name}-{enc.container}"'
-        headers = {"ETag": etag, "Cache-Control": settings.cache_control}
+        headers = {"ETag": etag, "Cache-Control": svc.cache_control}
         if _etag_match(request, etag):
             return Response(status_code=304, headers=headers)
         h = t.heights()
@@ -944,7 +992,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                                    "transfer, vis (half-float channels)")],
                    q: Annotated[TileQuery, Depends(tile_query)]) -> Response:
         st = store()
-        missing = {"Cache-Control": settings.missing_cache_control}  # 404s outside the data are cacheable
+        missing = {"Cache-Control": svc.missing_cache_control}  # 404s outside the data are cacheable
         try:
             name = check_name(layer, "layer")
             if tileMatrixSetId != TMS_ID:
@@ -971,6 +1019,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             if not st.has_dem(name, z, x, y):
                 return None
             job = _job(svc, name, q, fmt)
+            size, halo_px = tilejobs.halo_radius(st, name, z, y, job)
+            work = (size + 2 * halo_px) ** 2 * job.params.directions
+            if work > settings.max_tile_work:
+                raise HTTPException(422, f"radius_m/directions: a {job.radius_m:g} m halo at zoom {z} with "
+                                         f"{job.params.directions} directions is {work} pixel-directions, more than "
+                                         f"the {settings.max_tile_work} a tile may shade (TERRASHADE_MAX_TILE_WORK)")
             return clock, job, tilejobs.keyed(st, name, z, x, y, job, scene)
 
         pool = svc.pool
@@ -987,7 +1041,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         clock, job, keyed = found
         key = keyed.key
         etag = f'"{key[:40]}"'
-        headers = {"ETag": etag, "Cache-Control": settings.cache_control, "Vary": "Accept-Encoding"}
+        headers = {"ETag": etag, "Cache-Control": svc.cache_control, "Vary": "Accept-Encoding"}
         if _etag_match(request, etag):
             svc.metrics.cache.labels("not_modified").inc()
             return Response(status_code=304, headers=headers)
@@ -996,7 +1050,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             svc.hot.put(hot_key, clock, etag, hit[0], hit[1])
             return Response(b"" if request.method == "HEAD" else hit[1], media_type=hit[0], headers=headers)
         if request.method == "HEAD":  # the headers a GET would have; nothing is rendered for a HEAD
-            return Response(b"", media_type=MEDIA_TYPES[fmt], headers=headers)
+            r = Response(b"", media_type=MEDIA_TYPES[fmt], headers=headers)
+            del r.headers["content-length"]  # unknown until rendered
+            return r
         svc.metrics.cache.labels("miss").inc()
 
         def work() -> tilejobs.TileResult:
@@ -1034,10 +1090,17 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 "dem": {"tiles": [f"{base}/layers/{name}/dem/{{z}}/{{x}}/{{y}}?encoding=mapbox"], "encoding": "mapbox"}}
 
     @app.post("/layers/{layer}/points", tags=["tiles"], dependencies=[Read],
-              summary="SH visibility and ao of shading points on meshes (terrain and blockers)")
-    async def points(request: Request, layer: LayerName, doc: PointsIn) -> dict:
+              summary="SH visibility and ao of shading points on meshes (terrain and blockers)",
+              openapi_extra={"requestBody": {"required": True, "content": {"application/json": {
+                  "schema": PointsIn.model_json_schema()}}}})
+    async def points(request: Request, layer: LayerName) -> dict:
         name = _layer_name(layer)
         st = store()
+        body = await read_body(request, min(settings.max_upload_bytes, POINTS_BODY_BYTES))
+        try:  # parsed off the event loop: a large body never stalls warm tiles
+            doc = await asyncio.to_thread(PointsIn.model_validate_json, body)
+        except ValidationError as exc:
+            raise RequestValidationError(exc.errors(include_url=False, include_context=False)) from None
         work = len(doc.points) * doc.directions
         if work > settings.max_point_work:
             raise HTTPException(413, f"{len(doc.points)} points x {doc.directions} directions = {work} is more than "
@@ -1152,6 +1215,7 @@ def _job(svc: Service, layer: str, q: TileQuery, fmt: str) -> tilejobs.TileJob:
         key = (q.sun_azimuth, q.sun_elevation, q.datetime, q.sky, q.sky_irradiance, q.sun_irradiance, q.albedo)
         lighting, material = _lighting(key, place)
         describe = {"light": list(key), "place": list(place)}
+    describe["backend"] = f"{getattr(svc.backend, 'name', None)}:{getattr(svc.backend, 'device', None)}"
     return tilejobs.TileJob(q.product, params, lighting, material, radius_m=radius, fmt=fmt, exposure=q.exposure,
                             describe=describe)
 
@@ -1320,9 +1384,11 @@ def _plan_upload(body: bytes, zooms: tuple[int, int] | None, tile_size: int, max
     with open_upload(body) as ds:
         zr = zooms if zooms is not None else parse_zooms(None, native_zoom(ds, tile_size))
         n = plan_tiles(ds, zr)
-    if n > max_tiles:
-        raise IngestTooLarge(f"zooms {zr[0]}-{zr[1]} of this raster would make up to {n} tiles, more than the limit "
-                             f"of {max_tiles} (TERRASHADE_MAX_INGEST_TILES); ingest fewer or coarser zooms")
+    eq = n * (tile_size // 256) ** 2
+    if eq > max_tiles:
+        raise IngestTooLarge(f"zooms {zr[0]}-{zr[1]} of this raster would make up to {n} tiles ({eq} of 256 px), "
+                             f"more than the limit of {max_tiles} (TERRASHADE_MAX_INGEST_TILES); ingest fewer or "
+                             "coarser zooms")
     return n
 
 
@@ -1375,6 +1441,8 @@ def _ingest_job(svc: Service, st: TileStore, job: dict, body: bytes, zooms: tupl
 
 
 MAX_POINT_TILES = 16
+POINTS_BODY_BYTES = 8 << 20
+"""Largest body of a points request (65 536 points fit in about 5 MiB of JSON)."""
 BELOW_TERRAIN_M = 1.0
 """A shading point deeper than this under the terrain surface gets a warning."""
 

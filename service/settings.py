@@ -43,11 +43,14 @@ class Settings(BaseSettings):
                                                           "larger ingests are refused before they start (413)")
     max_mesh_faces: int = Field(100_000, ge=4, description="most triangles of an uploaded mesh")
     max_point_work: int = Field(262_144, ge=1, description="most points x directions of one points request")
+    max_tile_work: int = Field(1 << 28, ge=1, description="most window pixels x directions one tile request may "
+                                                        "shade (4 bytes each of horizon slopes); larger radius_m or "
+                                                        "directions for the zoom get 422")
     max_wait_s: float = Field(20.0, gt=0, description="longest a job may wait in the queue: requests that would "
                                                       "wait longer get 503 at once, and a job not started by then "
                                                       "is dropped")
     keep_blocker_versions: int = Field(16, ge=1, description="blocker sets kept per layer (the newest; older "
-                                                             "versions keep only their footprints)")
+                                                             "ones are deleted)")
     cache_mb: float = Field(4096.0, gt=0, description="MiB the store's tile and HF log-SH caches may hold; "
                                                       "the oldest entries go first")
     compute_threads: int = Field(2, ge=1, le=64, description="threads running tile jobs (one OpenCL context)")

@@ -10,6 +10,7 @@ effective input versions, so an unchanged neighbourhood is never shaded twice.
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -35,9 +36,10 @@ DEFAULT_RADIUS_M = 5_000.0
 
 
 RESULT_SOURCES = (("compute", ("*.py", "kernels/*", "tables/*")), ("tiles", ("*.py",)),
-                  ("service", ("tilejobs.py", "lights.py", "blockerset.py")))
+                  ("service", ("tilejobs.py", "lights.py", "blockerset.py", "app.py", "tilecli.py")))
 """Every file whose change can change a shaded tile: the compute core (Python stages, kernels,
-fitted tables), the tile side (halos, frames, codecs, images) and the job modules here."""
+fitted tables), the tile side (halos, frames, codecs, images), the job modules and the edges that
+build jobs (parameters, materials, sun places)."""
 
 
 @lru_cache(maxsize=1)
@@ -93,9 +95,9 @@ class TileJob:
     def terrain_hash(self) -> str:
         """Hash of what decides the height-field log-SH of a tile (the HF cache key)."""
         p = self.params
-        return params_hash({"radius_m": self.radius_m, "near_rings": self.near_rings,
+        return params_hash({"radius_m": self.radius_m, "near_rings": self.near_rings, "code": code_version(),
                             "terrain": [p.directions, p.horizon, p.radius_m, p.curvature, p.refraction, p.eps,
-                                        p.march]})
+                                        p.march], "backend": self.describe.get("backend")})
 
     @property
     def bands_hash(self) -> str:
@@ -223,13 +225,16 @@ def scene_spheres(store: TileStore, scene: str | None) -> SceneSpheres | None:
         return hit
     from service.blockerset import flatten
 
-    flat = flatten(store.get_blockers(scene, v)[1])
+    v, bl = store.get_blockers(scene)  # the newest set in one read (version v may be pruned by now)
+    k = (store.identity, str(store.path), scene, v)
+    flat = flatten(bl)
     a = np.array([[b["lon"], b["lat"], b["height_m"], b["radius_m"]] for b in flat], dtype=np.float64).reshape(-1, 4)
     mx = grid.EARTH_A * np.radians(a[:, 0])
     my = grid.EARTH_A * np.log(np.tan(0.25 * math.pi + 0.5 * np.radians(np.clip(a[:, 1], -89.9, 89.9))))
     out = SceneSpheres(v, a, mx, my)
     if len(_SCENES) >= 64:
-        _SCENES.pop(next(iter(_SCENES)))
+        with contextlib.suppress(StopIteration, KeyError, RuntimeError):  # another thread evicted first
+            _SCENES.pop(next(iter(_SCENES)))
     _SCENES[k] = out
     return out
 
@@ -251,7 +256,7 @@ def _segment_hits_box(x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np.nda
 
 
 def _shadow_segments(ss: SceneSpheres, tile_lat: float | None, ground: tuple[float, float],
-                     sun: object) -> tuple[np.ndarray, ...]:
+                     sun: object, mx: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
     """``(x0, y0, x1, y1, pad, casts)``: per sphere, the EPSG:3857 segment its shadow centres sweep
     over ground heights ``ground`` and the sun's disc, the distance around it the shadow can reach,
     and whether it casts onto that ground at all."""
@@ -270,8 +275,11 @@ def _shadow_segments(ss: SceneSpheres, tile_lat: float | None, ground: tuple[flo
     k_far = 1.0 / np.cos(np.radians(np.minimum(far + 1.0, 89.0)))
     k_near = 1.0 / np.cos(np.radians(np.minimum(near, 89.0)))
     ux, uy = -math.sin(az), -math.cos(az)  # away from the sun
-    return (ss.mx + ux * d0 * k_near, ss.my + uy * d0 * k_near, ss.mx + ux * d1 * k_far, ss.my + uy * d1 * k_far,
-            rho * k_far, h + r > gmin)
+    x = ss.mx if mx is None else mx
+    # below the horizon a ray can rise from low ground to a sphere under the lowest tile ground
+    casts = h + r > gmin if sun.elevation_deg - rs > 0 else np.ones(h.shape, dtype=bool)  # type: ignore[attr-defined]
+    return (x + ux * d0 * k_near, ss.my + uy * d0 * k_near, x + ux * d1 * k_far, ss.my + uy * d1 * k_far,
+            rho * k_far, casts)
 
 
 def sun_shadow_reaches(ss: SceneSpheres, tile: tuple, ground: tuple[float, float], sun: object) -> np.ndarray:
@@ -285,7 +293,7 @@ def sun_shadow_reaches(ss: SceneSpheres, tile: tuple, ground: tuple[float, float
     Ground metres become Mercator ones by the larger scale of the sphere's and the tile's latitude.
     """
     tile_lat = abs(float(np.degrees(2.0 * np.arctan(np.exp(0.5 * (tile[1] + tile[3]) / grid.EARTH_A)) - 0.5 * math.pi)))
-    x0, y0, x1, y1, pad, casts = _shadow_segments(ss, tile_lat, ground, sun)
+    x0, y0, x1, y1, pad, casts = _shadow_segments(ss, tile_lat, ground, sun, _wrapped_x(ss.mx, tile))
     box = (tile[0] - pad, tile[1] - pad, tile[2] + pad, tile[3] + pad)
     return casts & _segment_hits_box(x0, y0, x1, y1, box)
 
@@ -313,11 +321,20 @@ def relevant_spheres(ss: SceneSpheres, window_box_: tuple, tile: tuple, ground: 
     directional sun) those whose sun shadow can fall on the tile."""
     lat = np.radians(ss.lonlat[:, 1])
     pad = ss.lonlat[:, 3] / _sin_min() / np.maximum(np.cos(lat), 1e-6) * 1.01
-    sky = ((ss.mx - pad < window_box_[2]) & (ss.mx + pad > window_box_[0]) & (ss.my - pad < window_box_[3])
+    mx = _wrapped_x(ss.mx, tile)
+    sky = ((mx - pad < window_box_[2]) & (mx + pad > window_box_[0]) & (ss.my - pad < window_box_[3])
            & (ss.my + pad > window_box_[1]))
     if sun is None:
         return sky
     return sky | sun_shadow_reaches(ss, tile, ground, sun)
+
+
+def _wrapped_x(mx: np.ndarray, tile: tuple) -> np.ndarray:
+    """Mercator x of sphere centres taken across the antimeridian to the tile's side (within half the
+    world of the tile's centre), as the tile frames place them."""
+    c = 0.5 * (tile[0] + tile[2])
+    w = 2.0 * grid.ORIGIN_SHIFT
+    return c + np.mod(mx - c + 0.5 * w, w) - 0.5 * w
 
 
 def _sin_min() -> float:
@@ -472,7 +489,8 @@ def sun_slopes(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJo
     t = backend.sun_horizon(h.heights, frame_grid(h.frame), azimuth_deg, p.curvature, p.refraction)  # type: ignore[attr-defined]
     out = np.ascontiguousarray(h.crop(np.asarray(t, dtype=np.float32)))
     if len(_SUN_CACHE) >= _SUN_CACHE_SIZE:
-        _SUN_CACHE.pop(next(iter(_SUN_CACHE)))
+        with contextlib.suppress(StopIteration, KeyError, RuntimeError):  # another thread evicted first
+            _SUN_CACHE.pop(next(iter(_SUN_CACHE)))
     _SUN_CACHE[key] = out
     return out
 

@@ -133,7 +133,7 @@ def _read_image(data: bytes, container: str) -> tuple[np.ndarray, object]:
         cfg.attribute("oiio:UnassociatedAlpha", 1)  # raw RGB under alpha: no premultiplication
         inp = oiio.ImageInput.open(path, cfg)
         if inp is None:
-            why = " ".join((oiio.geterror() or "unknown error").split("\n")[0].split())
+            why = " ".join((oiio.geterror() or "unknown error").split("\n")[0].split()).replace(str(path), "the tile")
             raise CorruptTile(f"not a readable {container.upper()} image ({why})")
         try:
             spec = inp.spec()
@@ -143,7 +143,7 @@ def _read_image(data: bytes, container: str) -> tuple[np.ndarray, object]:
             if spec.nchannels > 4:
                 raise WrongPixelFormat(f"{spec.nchannels} channels; DEM tiles have at most 4")
             px = inp.read_image(0, 0, 0, spec.nchannels, spec.format)
-            err = inp.geterror()
+            err = (inp.geterror() or "").replace(str(path), "the tile")
         finally:
             inp.close()
     if px is None or err:

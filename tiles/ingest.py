@@ -197,7 +197,7 @@ def ingest(path: str | Path | object, store: TileStore, layer: str, *, zooms: tu
     """Cut ``path`` (a file, or a dataset already open, e.g. :func:`open_upload`) into tiles of
     ``layer`` for ``zooms`` (default: the raster's native zoom and four coarser ones); one
     transaction. More than ``max_tiles`` tiles (all zooms, counted from the bounds before any
-    pixel is read) is :class:`IngestTooLarge`."""
+    pixel is read, a 512-px tile counting four) is :class:`IngestTooLarge`."""
     size = grid.check_size(tile_size)
     opened = isinstance(path, str | Path)
     with open_raster(path) if opened else contextlib.nullcontext(path) as ds:  # type: ignore[arg-type]
@@ -207,9 +207,9 @@ def ingest(path: str | Path | object, store: TileStore, layer: str, *, zooms: tu
         zmin, zmax = zooms if zooms is not None else parse_zooms(None, native_zoom(ds, size))
         for zz in (zmin, zmax):
             grid.check_tile(zz, 0, 0)
-        planned = plan_tiles(ds, (zmin, zmax))
+        planned = plan_tiles(ds, (zmin, zmax)) * (size // 256) ** 2  # in 256-px tiles
         if planned > max_tiles:
-            raise IngestTooLarge(f"{label}: zooms {zmin}-{zmax} would make up to {planned} tiles, more than the "
+            raise IngestTooLarge(f"{label}: zooms {zmin}-{zmax} would make up to {planned} 256-px tiles, more than the "
                                  f"limit of {max_tiles}; ingest fewer or coarser zooms")
         bounds = lonlat_bounds(ds)
         base = grid.tiles_in_bbox(*bounds, zmax)

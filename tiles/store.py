@@ -177,6 +177,21 @@ def sphere_box(lon: float, lat: float, reach_m: float) -> Box:
     return (x - pad, y - pad, x + pad, y + pad)
 
 
+def _shift(box: Box, dx: float) -> Box:
+    return (box[0] + dx, box[1], box[2] + dx, box[3])
+
+
+def wrapped_boxes(box: Box) -> list[Box]:
+    """A box and, where it passes ±180°, its copy shifted by the world's width (Mercator x wraps)."""
+    w = 2.0 * grid.ORIGIN_SHIFT
+    out = [box]
+    if box[0] < -grid.ORIGIN_SHIFT:
+        out.append(_shift(box, w))
+    if box[2] > grid.ORIGIN_SHIFT:
+        out.append(_shift(box, -w))
+    return out
+
+
 def _union(boxes: Iterable[Box]) -> Box | None:
     b = list(boxes)
     if not b:
@@ -517,12 +532,14 @@ class TileStore:
         ``<= max_zoom`` whose box intersects ``box`` (0 when none)."""
         q = ("SELECT MAX(version) FROM dem_tiles WHERE layer = ? AND minx < ? AND maxx > ? AND miny < ? "
              "AND maxy > ?")
-        args: tuple = (layer, box[2], box[0], box[3], box[1])
         if max_zoom is not None:
             q += " AND z <= ?"
-            args += (int(max_zoom),)
-        (v,) = self._conn().execute(q, args).fetchone()
-        return int(v or 0)
+        best = 0
+        for b in wrapped_boxes(box):  # a window across the antimeridian meets tiles on the other side
+            args: tuple = (layer, b[2], b[0], b[3], b[1]) + (() if max_zoom is None else (int(max_zoom),))
+            (v,) = self._conn().execute(q, args).fetchone()
+            best = max(best, int(v or 0))
+        return best
 
     def prune(self, layer: str, keep: int = 1) -> int:
         """Drop all but the newest ``keep`` versions of each tile (tombstones stay); returns rows deleted.
@@ -675,7 +692,12 @@ class TileStore:
         ).fetchone()
         if v is None:
             return []
-        return self._stale("r.layer = ? AND r.z >= ? AND r.dem_version < ?", (layer, z, int(v)), tile_box(z, x, y))
+        out: dict[str, StaleResult] = {}
+        tb = tile_box(z, x, y)
+        for b in (tb, _shift(tb, 2.0 * grid.ORIGIN_SHIFT), _shift(tb, -2.0 * grid.ORIGIN_SHIFT)):
+            for r in self._stale("r.layer = ? AND r.z >= ? AND r.dem_version < ?", (layer, z, int(v)), b):
+                out[r.key] = r  # windows stored past ±180° meet the tile's copy there
+        return sorted(out.values(), key=lambda r: (r.z, r.y, r.x, r.key))
 
     def stale_for_blockers(self, scene: str, footprints: Iterable[Box],
                            shadows: Callable[[float, float], Iterable[Box]] | None = None) -> list[StaleResult]:
@@ -685,17 +707,19 @@ class TileStore:
         v = self.blockers_head(scene)
         out: dict[str, StaleResult] = {}
         for box in footprints:
-            for r in self._stale("r.scene = ? AND r.blockers_version < ?", (scene, v), box):
-                out[r.key] = r
+            for b in wrapped_boxes(box):
+                for r in self._stale("r.scene = ? AND r.blockers_version < ?", (scene, v), b):
+                    out[r.key] = r
         if shadows is not None:
             suns = self._conn().execute("SELECT sun_az, sun_el FROM results WHERE scene = ? AND sun_az IS NOT NULL "
                                         "GROUP BY sun_az, sun_el ORDER BY MAX(created) DESC LIMIT 256",
                                         (scene,)).fetchall()
             for az, el in suns:
                 for box in shadows(float(az), float(el)):
-                    for r in self._stale("r.scene = ? AND r.blockers_version < ? AND r.sun_az = ? AND r.sun_el = ?",
-                                         (scene, v, az, el), box):
-                        out[r.key] = r
+                    for b in wrapped_boxes(box):
+                        for r in self._stale("r.scene = ? AND r.blockers_version < ? AND r.sun_az = ? AND "
+                                             "r.sun_el = ?", (scene, v, az, el), b):
+                            out[r.key] = r
         return sorted(out.values(), key=lambda r: (r.z, r.y, r.x, r.key))
 
     def purge(self, keys: Iterable[str]) -> int:

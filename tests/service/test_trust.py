@@ -240,6 +240,33 @@ def test_queued_work_of_a_gone_client_is_dropped_and_waits_are_bounded() -> None
     assert quick < 1.0 and ran == ["busy"] and dropped == 1  # "left" never ran
 
 
+def test_an_abandoned_job_frees_its_queue_place_at_once() -> None:
+    gate = threading.Event()
+
+    async def gone():
+        return True
+
+    async def main():
+        pool = ComputePool(threads=1, limit=3, max_wait_s=30.0)
+        busy = asyncio.create_task(pool.run("busy", lambda: gate.wait(5)))
+        await asyncio.sleep(0.1)
+        for i in range(5):  # more abandoned clients than the queue holds
+            with pytest.raises(Abandoned):
+                await pool.run(f"left{i}", lambda: None, gone=gone, poll_s=0.01)
+        assert pool.pending == 1 and not pool.full  # only the running job holds a place
+        gate.set()
+        await busy
+        await asyncio.sleep(0.2)
+        pool.close()
+
+    asyncio.run(main())
+
+
+def test_the_app_uses_the_wait_bound_it_is_given(tmp_path) -> None:
+    with make_client(tmp_path, demo=False, max_wait_s=7.5) as c:
+        assert c.app.state.service.pool.max_wait_s == 7.5
+
+
 def test_blocker_history_is_pruned(tmp_path) -> None:
     from tiles.store import TileStore
 
@@ -332,6 +359,44 @@ def test_tiles_no_blocker_reaches_are_the_tiles_without_blockers(tmp_path) -> No
             out = np.hypot(yy - 20, xx - 20) > 15.0 / 0.02 / float(f.dx.mean()) + 2  # past the sphere's reach
             assert np.abs(a - b)[out].max() <= 1, p
             assert (b[..., :3] <= a[..., :3] + 1).all(), p  # blockers only darken
+
+
+def test_blockers_across_the_antimeridian_reach_the_tile(tmp_path) -> None:
+    from compute.sun import SunPosition
+    from compute.terrain import TerrainParams
+    from service import tilejobs
+    from tiles.store import TileStore, wrapped_boxes
+
+    st = TileStore(tmp_path / "s.sqlite")
+    st.create_layer("fiji")
+    t = (10, 1023, 561)  # its east edge is the antimeridian
+    st.put_dem("fiji", *t, np.full((256, 256), 10.0, np.float32))
+    st.put_blockers("air", [{"id": "a", "lon": -179.98, "lat": grid.bounds(*t)[1] + 0.1, "height_m": 300.0,
+                             "radius_m": 500.0}], [])
+    job = tilejobs.TileJob("svf", TerrainParams(directions=8), radius_m=3000.0)
+    assert tilejobs.keyed(st, "fiji", *t, job, "air").spheres  # 21 km east across 180°, inside its reach
+    ss = tilejobs.scene_spheres(st, "air")
+    box = grid.xy_bounds(*t)
+    assert tilejobs.sun_shadow_reaches(ss, box, (10.0, 10.0), SunPosition(90.0, 10.0)).all()  # sun in the east
+    # a DEM change just across 180° re-keys the tile whose window reaches there
+    st.put_dem("fiji", 10, 0, 561, np.full((256, 256), 10.0, np.float32))
+    before = tilejobs.keyed(st, "fiji", *t, job).key
+    st.put_dem("fiji", 10, 0, 561, np.full((256, 256), 900.0, np.float32))
+    assert tilejobs.keyed(st, "fiji", *t, job).key != before
+    assert len(wrapped_boxes((-2.1e7, 0.0, -1.9e7, 1.0))) == 2
+
+
+def test_corrupt_dem_tiles_name_no_server_path(srv) -> None:
+    base, _ = srv
+    for enc, body in (("float32", b"II*\0" + bytes(64)), ("exr", b"\x76\x2f\x31\x01" + bytes(64))):
+        r = httpx.put(f"{base}/layers/sierra/dem/10/1/1", content=body, headers=AUTH, params={"encoding": enc})
+        assert 400 <= r.status_code < 500 and "/tmp" not in r.text and "terrashade-tile" not in r.text, r.text
+
+
+def test_a_tile_past_the_work_budget_is_refused(srv) -> None:
+    base, _ = srv
+    r = httpx.get(_tile_url(base), params={"product": "svf", "radius_m": 50_000, "directions": 64})
+    assert r.status_code == 422 and "TERRASHADE_MAX_TILE_WORK" in r.json()["detail"], r.text
 
 
 def test_etags_differ_across_stores(tmp_path) -> None:
@@ -465,6 +530,8 @@ def test_with_a_read_token_the_write_token_and_access_token_read(tmp_path) -> No
         assert httpx.get(url, params={**q, "access_token": "reader"}).status_code == 200  # as the viewer does
         assert httpx.get(url, params=q).status_code == 401  # warm, still not public
         assert httpx.get(url, params={**q, "access_token": "wrong"}).status_code == 403
+        cc = httpx.get(url, params={**q, "access_token": "reader"}).headers["cache-control"]
+        assert cc.startswith("private") and "public" not in cc  # no shared cache hands it to anyone
 
 
 def test_tilejson_urls_come_from_the_setting_or_an_allowed_host(tmp_path) -> None:
