@@ -88,8 +88,10 @@ def resolve_mode(params: TerrainParams, backend_name: str) -> str:
     return "exact"
 
 
-BLOCKER_PRODUCTS = ("logvis", "vis", "ao")
-"""Products that sphere blockers change (svf and horizon are properties of the terrain alone)."""
+BLOCKER_PRODUCTS = ("logvis", "vis", "ao", "svf")
+"""Products that sphere blockers change (horizon is a property of the terrain alone). ``ao`` and
+``svf`` follow the one rule (:func:`compose_blockers`): the exact terrain value times the blockers'
+share of it on the log route (for svf, of the visible sky: the DC of V)."""
 
 
 def _check_blockers(product: str, spheres: np.ndarray | None) -> bool:
@@ -118,12 +120,13 @@ def shade_terrain_reference(
 
         t = _slopes_reference(height, grid, params, progress)
         hf = _finish_reference(t, height, grid, "logvis", params)
-        if product != "ao":
+        if product not in ("ao", "svf"):
             return blockers.cast_reference(height, grid, hf, spheres, product)  # type: ignore[arg-type]
         nrm = visibility.normals(height, grid)
-        shaded = blockers.cast_reference(height, grid, hf, spheres, "ao", nrm)  # type: ignore[arg-type]
-        clear = blockers.cast_reference(height, grid, hf, np.zeros((0, 4)), "ao", nrm)
-        return blocker_ao(_finish_reference(t, height, grid, "ao", params), shaded, clear)
+        out = "ao" if product == "ao" else "vis"
+        shaded = blockers.cast_reference(height, grid, hf, spheres, out, nrm)[:1]  # type: ignore[arg-type]
+        clear = blockers.cast_reference(height, grid, hf, np.zeros((0, 4)), out, nrm)[:1]
+        return compose_blockers(_finish_reference(t, height, grid, product, params), shaded, clear)
     if product not in PRODUCTS:
         raise ValueError(f"unknown product {product!r}; expected one of {', '.join(PRODUCTS)}")
     return _finish_reference(_slopes_reference(height, grid, params, progress), height, grid, product, params)
@@ -241,12 +244,14 @@ def shade_terrain_opencl(
         d_t = _slopes_opencl(runtime, h, grid, params, progress)
         nrm = visibility.normals(h, grid)
         kw = {"slopes": d_t, "directions": params.directions, "eps": params.eps, "nrm": nrm}
-        if product != "ao":
+        if product not in ("ao", "svf"):
             return blockers.cast_opencl(runtime, h, grid, None, spheres, product, **kw)  # type: ignore[arg-type]
-        shaded = blockers.cast_opencl(runtime, h, grid, None, spheres, "ao", **kw)  # type: ignore[arg-type]
-        clear = blockers.cast_opencl(runtime, h, grid, None, np.zeros((0, 4)), "ao", **kw)
-        exact = visibility.products_opencl(runtime, d_t, (params.directions, *h.shape), "ao", nrm=nrm)
-        return blocker_ao(exact, shaded, clear)
+        out = "ao" if product == "ao" else "vis"
+        shaded = blockers.cast_opencl(runtime, h, grid, None, spheres, out, **kw)[:1]  # type: ignore[arg-type]
+        clear = blockers.cast_opencl(runtime, h, grid, None, np.zeros((0, 4)), out, **kw)[:1]
+        exact = visibility.products_opencl(runtime, d_t, (params.directions, *h.shape), product,
+                                           nrm=nrm if product == "ao" else None)
+        return compose_blockers(np.asarray(exact), shaded, clear)
 
     if product not in PRODUCTS:
         raise ValueError(f"unknown product {product!r}; expected one of {', '.join(PRODUCTS)}")

@@ -380,8 +380,11 @@ def cmd_shade(args: argparse.Namespace) -> int:
     with DemReader(dem, pixel_size=args.pixel_size, band=args.band) as reader:
         scene = None
         if args.blockers is not None:
-            if args.product not in ("logvis", "vis", "ao", *render_mod.RENDER_PRODUCTS):
-                raise CLIError(f"--blockers applies to the logvis, vis, ao, shaded and transfer products, not "
+            from compute.terrain import BLOCKER_PRODUCTS
+
+            allowed = (*BLOCKER_PRODUCTS, *render_mod.RENDER_PRODUCTS)
+            if args.product not in allowed:
+                raise CLIError(f"--blockers applies to the {', '.join(allowed[:-1])} and {allowed[-1]} products, not "
                                f"{args.product}", EXIT_USAGE)
             scene = scene_spheres(args.blockers, reader, args.allow_external_meshes)
             log.info("%d sphere blockers", len(scene))

@@ -322,8 +322,32 @@ def test_kernel_matches_reference_with_spheres(cl_backend, hill) -> None:
     ref = render.render_reference(h, grid, "shaded", p, light, mat, sph)
     got = cl_backend.render(h, grid, "shaded", p, light, mat, sph)
     assert np.abs(got - ref).max() <= F32_SHADE_SUN_SPHERES * np.abs(ref).max()
-    clear = render.render_reference(h, grid, "shaded", terrain.TerrainParams(vis_domain="log"), light, mat)
+    clear = render.render_reference(h, grid, "shaded", p, light, mat)  # the picture without blockers
     assert (ref <= clear + 1e-9).all() and (ref < 0.9 * clear).any()  # blockers only darken, and do darken
+
+
+@pytest.mark.parametrize("product", ["shaded", "transfer"])
+def test_pixels_no_sphere_reaches_are_the_picture_without_blockers(backend, hill, product) -> None:
+    """The one rule for blockers: out of every sphere's reach (r / SIN_MIN) the picture with blockers
+    is the picture without them, exactly; inside, shaded only darkens."""
+    from compute.blockers import SIN_MIN
+
+    h, grid = hill
+    top = float(h.max())
+    sph = np.array([[-600.0, 600.0, top + 10.0, 4.0]])  # a small sphere near one corner
+    sun = SunPosition(200.0, 35.0)
+    light = lighting.Lighting(lighting.cie_sky(12, sun, 0.3), sun, 1.0)
+    mat = shading.Material(0.6)
+    p = terrain.TerrainParams()
+    with_ = np.asarray(backend.render(h, grid, product, p, light, mat, sph))
+    clear = np.asarray(backend.render(h, grid, product, p, light, mat))
+    x, y, _ = shading.pixel_positions(h, grid)
+    far = np.hypot(x - sph[0, 0], y - sph[0, 1]) > sph[0, 3] / SIN_MIN + 1.0
+    assert far.any() and (~far).any()
+    assert np.array_equal(with_[:, far], clear[:, far])
+    assert not np.allclose(with_, clear)
+    if product == "shaded":
+        assert (with_ <= clear + 1e-6).all()
 
 
 def test_transfer_kernel_and_irradiance(cl_backend, hill) -> None:
@@ -358,7 +382,7 @@ def test_bad_material(kw: dict, match: str) -> None:
 @pytest.mark.parametrize("product", ["shaded", "transfer"])
 def test_render_from_a_given_logvis_equals_the_whole_route(rng, backend, product) -> None:
     """``render(..., logvis=, sun_slopes=, nrm=)`` (the tile service's blocker pass on a cached HF
-    log-SH) gives what the whole route gives with the spheres; kernel vs reference as elsewhere."""
+    log-SH) gives what the whole log route gives with the spheres; kernel vs reference as elsewhere."""
     from compute import blockers, visibility
     from compute import horizon as hz
 
@@ -373,7 +397,10 @@ def test_render_from_a_given_logvis_equals_the_whole_route(rng, backend, product
     lv = blockers.cast_reference(h, g, visibility.sh_visibility_reference(t, domain="log", eps=params.eps), spheres,
                                  "logvis")
     st = hz.exact_reference(h, g, azimuths=np.array([sun.azimuth_deg]))[0]
-    want = render.render_reference(h, g, product, params, light, mat, spheres)
+    # the given log-SH is the log route itself: the whole route on the log domain, where the one
+    # rule for blockers reduces to it (the terrain's own picture is the log route's clear one)
+    logp = terrain.TerrainParams(directions=16, vis_domain="log")
+    want = render.render_reference(h, g, product, logp, light, mat, spheres)
     got = backend.render(h, g, product, params, light, mat, spheres, logvis=lv, sun_slopes=st,
                          nrm=visibility.normals(h, g))
     scale = float(np.nanmax(np.abs(want)))

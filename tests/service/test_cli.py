@@ -201,8 +201,9 @@ def test_blockers_errors(capsys, tmp_path, dem) -> None:
     s.write_text(json.dumps({"spheres": [{"center": [0, 0, 0], "radius": 0}]}))
     c, _, err = run(capsys, "shade", str(dem), "-o", str(tmp_path / "o.tif"), "--product", "ao", "--blockers", str(s))
     assert c == 3 and "spheres[0]" in err and not (tmp_path / "o.tif").exists()
-    c, _, err = run(capsys, "shade", str(dem), "-o", str(tmp_path / "o.tif"), "--blockers", str(s))
-    assert c == 2 and "applies to the logvis, vis, ao, shaded and transfer" in err
+    c, _, err = run(capsys, "shade", str(dem), "-o", str(tmp_path / "o.tif"), "--product", "horizon",
+                    "--blockers", str(s))
+    assert c == 2 and "applies to the logvis, vis, ao, svf, shaded and transfer" in err
 
 
 def test_points_command(capsys, tmp_path, dem) -> None:

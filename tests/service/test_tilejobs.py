@@ -107,14 +107,11 @@ def test_bad_jobs() -> None:
 @pytest.mark.parametrize("product", ["shaded", "transfer"])
 def test_render_blocker_pass_equals_the_window_route(store, cl_backend, product) -> None:
     """Shaded and transfer tiles with blockers from the cached HF log-SH, the cached sun sweep and
-    the cached tile without blockers equal the one rule applied to whole-window routes: the
-    primal tile carrying the log route's shadow (with spheres against without)."""
-    import dataclasses
-
+    the cached tile without blockers equal the whole pipeline over the window with the spheres in
+    it, which follows the same rule (the primal picture carrying the log route's shadow)."""
     from compute.lighting import Lighting, cie_sky
     from compute.shading import Material
     from compute.sun import SunPosition
-    from compute.terrain import compose_blockers
     from tests.tolerances import F32_SHADE_SUN_SPHERES
 
     sun = SunPosition(150.0, 25.0)
@@ -123,11 +120,8 @@ def test_render_blocker_pass_equals_the_window_route(store, cl_backend, product)
     s = [_sphere_over(store, TILE, 120, 140, above=40.0, r=30.0)]
     got = tilejobs.blocker_pass(store, "sierra", *TILE, job, s, cl_backend)
     w = tilejobs.window(store, "sierra", *TILE, job)
-    logjob = dataclasses.replace(job, params=TerrainParams(directions=16, vis_domain="log"))
-    with_spheres = tilejobs.shade_window(w, job, cl_backend, tilejobs.spheres_in_frame(w.frame, s))
+    want = tilejobs.shade_window(w, job, cl_backend, tilejobs.spheres_in_frame(w.frame, s))  # the rule, whole
     clear = tilejobs.shade_window(w, job, cl_backend)
-    want = compose_blockers(clear, with_spheres, tilejobs.shade_window(w, logjob, cl_backend),
-                            "ratio" if product == "shaded" else "difference")
     scale = float(np.nanmax(np.abs(want)))
     assert got.shape == want.shape
     assert np.nanmax(np.abs(got - want)) / scale < F32_SHADE_SUN_SPHERES
