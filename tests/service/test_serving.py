@@ -135,3 +135,51 @@ def test_viewer_loads_tiles_in_headless_chromium(server) -> None:
         assert not errors, errors
     finally:
         driver.quit()
+
+
+@pytest.mark.skipif(not (CHROMIUM and CHROMEDRIVER), reason="Debian chromium and chromium-driver are not installed")
+def test_a_cross_origin_page_reads_every_tile_in_chromium(server) -> None:
+    """A page from another origin fetches one tile cold, warm (the in-memory hot path), revalidated
+    (304) and a missing one (404): the browser lets it read every answer (CORS on every path)."""
+    import http.server
+
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    from tests.service.conftest import free_port
+
+    tile = f"{server}/layers/sierra/tiles/WebMercatorQuad/12/691/1588.png?product=ao"
+    page = f"""<!doctype html><script>
+    window.result = null;
+    (async () => {{
+      const out = [];
+      for (const [url, cache] of [["{tile}", "no-store"], ["{tile}", "no-store"], ["{tile}", "no-store"],
+                                  ["{tile}", "no-cache"], ["{tile}", "no-cache"],
+                                  ["{server}/layers/sierra/tiles/WebMercatorQuad/12/0/0.png", "no-store"]]) {{
+        try {{ const r = await fetch(url, {{cache}}); out.push(r.status); }} catch (e) {{ out.push("blocked"); }}
+      }}
+      window.result = out;
+    }})();
+    </script>""".encode()
+
+    class Page(http.server.BaseHTTPRequestHandler):
+        def do_GET(self) -> None:  # noqa: N802 - http.server's naming
+            self.send_response(200)
+            self.send_header("Content-Type", "text/html")
+            self.end_headers()
+            self.wfile.write(page)
+
+        def log_message(self, *a) -> None:
+            pass
+
+    port = free_port()
+    origin = http.server.ThreadingHTTPServer(("127.0.0.1", port), Page)
+    threading.Thread(target=origin.serve_forever, daemon=True).start()
+    driver = _chromium()
+    try:
+        driver.set_page_load_timeout(60)
+        driver.get(f"http://localhost:{port}/")  # another origin than 127.0.0.1:<server port>
+        got = WebDriverWait(driver, 120, poll_frequency=0.25).until(lambda d: d.execute_script("return window.result"))
+        assert got == [200, 200, 200, 200, 200, 404], got
+    finally:
+        driver.quit()
+        origin.shutdown()
