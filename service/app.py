@@ -38,7 +38,7 @@ from service.settings import Settings
 from tiles import codecs, grid
 from tiles.errors import BadTileData, CorruptTile, IngestTooLarge, StoreError, TileError, TileNotFound, TileOutOfGrid
 from tiles.meshes import MeshTooCostly
-from tiles.store import TileStore, check_name
+from tiles.store import TileStore, check_name, union_box
 
 log = logging.getLogger("terrashade")
 
@@ -293,13 +293,12 @@ class _TooLarge(Exception):
     """A request body past the upload limit."""
 
 
-async def _send_json(send: Any, status: int, detail: str, no_store: bool = True, extra: list | None = None) -> None:
+async def _send_json(send: Any, status: int, detail: str, extra: list | None = None) -> None:
     import json
 
     body = json.dumps({"detail": detail}).encode()
-    headers = [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()), *(extra or [])]
-    if no_store:
-        headers.append((b"cache-control", b"no-store"))
+    headers = [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()), *(extra or []),
+               (b"cache-control", b"no-store")]
     await send({"type": "http.response.start", "status": status, "headers": headers})
     await send({"type": "http.response.body", "body": body})
 
@@ -872,8 +871,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             v, new = st.edit_blockers(name, edit)
             if not touched:
                 return v, new, 0
-            stale = st.stale_for_blockers(name, tilejobs.blocker_footprints(touched),
-                                          lambda az, el: _union_box(tilejobs.shadow_boxes(touched, az, el)))
+            def shadows(az: float, el: float) -> list:  # one box per sun: one stale query each
+                b = union_box(tilejobs.shadow_boxes(touched, az, el))
+                return [] if b is None else [b]
+
+            stale = st.stale_for_blockers(name, tilejobs.blocker_footprints(touched), shadows)
             return v, new, len(stale)
 
         return await asyncio.to_thread(run)
@@ -1008,7 +1010,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         hot_key = (request.url.path, _public_query(request))
         scene = name if q.blockers else None
 
-        def lookup() -> tuple[int, tilejobs.TileJob, str] | None:
+        def lookup() -> tuple[int, tilejobs.TileJob, tilejobs.KeyedTile, str, tuple[str, bytes] | None] | None:
+            """Store look-ups, in one worker thread: the job, its key and ETag, the cached result."""
             clock = st.clock
             try:
                 lay = st.layer(name)
@@ -1025,30 +1028,28 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 raise HTTPException(422, f"radius_m/directions: a {job.radius_m:g} m halo at zoom {z} with "
                                          f"{job.params.directions} directions is {work} pixel-directions, more than "
                                          f"the {settings.max_tile_work} a tile may shade (TERRASHADE_MAX_TILE_WORK)")
-            return clock, job, tilejobs.keyed(st, name, z, x, y, job, scene)
+            keyed = tilejobs.keyed(st, name, z, x, y, job, scene)
+            etag = f'"{keyed.key[:40]}"'
+            return clock, job, keyed, etag, None if _etag_match(request, etag) else st.get_result(keyed.key)
 
         pool = svc.pool
         pool.reserve()  # type: ignore[union-attr]  # refused before any look-up: overload answers fast
         try:
             found = await asyncio.to_thread(lookup)
-            hit = None
-            if found is not None and not _etag_match(request, f'"{found[2].key[:40]}"'):
-                hit = await asyncio.to_thread(st.get_result, found[2].key)
         finally:
             pool.release()  # type: ignore[union-attr]
         if found is None:
             raise HTTPException(404, f"layer {name!r} has no DEM tile {z}/{x}/{y}", headers=missing)
-        clock, job, keyed = found
+        clock, job, keyed, etag, hit = found
         key = keyed.key
-        etag = f'"{key[:40]}"'
         headers = {"ETag": etag, "Cache-Control": svc.cache_control, "Vary": "Accept-Encoding"}
         if _etag_match(request, etag):
             svc.metrics.cache.labels("not_modified").inc()
             return Response(status_code=304, headers=headers)
-        if hit is not None:
+        if hit is not None:  # (the server sends no body for a HEAD, but its true Content-Length)
             svc.metrics.cache.labels("hit").inc()
             svc.hot.put(hot_key, clock, etag, hit[0], hit[1])
-            return Response(b"" if request.method == "HEAD" else hit[1], media_type=hit[0], headers=headers)
+            return Response(hit[1], media_type=hit[0], headers=headers)
         if request.method == "HEAD":  # the headers a GET would have; nothing is rendered for a HEAD
             r = Response(b"", media_type=MEDIA_TYPES[fmt], headers=headers)
             del r.headers["content-length"]  # unknown until rendered
@@ -1238,14 +1239,6 @@ def _public_base(request: Request, settings: Settings) -> str:
         raise HTTPException(400, f"Host {host!r} is not among the allowed hosts; set TERRASHADE_PUBLIC_URL (or "
                                  "TERRASHADE_ALLOWED_HOSTS) to the name clients use")
     return str(request.base_url).rstrip("/")
-
-
-def _union_box(boxes: list) -> list:
-    """One box around ``boxes`` (none when empty): one stale query per sun."""
-    if not boxes:
-        return []
-    a = np.asarray(boxes, dtype=np.float64)
-    return [(a[:, 0].min(), a[:, 1].min(), a[:, 2].max(), a[:, 3].max())]
 
 
 def _strip_token(query: str) -> str:

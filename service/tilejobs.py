@@ -173,13 +173,6 @@ def encode(bands: np.ndarray, job: TileJob) -> tuple[str, bytes]:
                                attributes={"terrashade:basis": images.SH_BASIS_NOTE} if bands.shape[0] == 16 else None)
 
 
-def inputs_of(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJob,
-              scene: str | None = None) -> tuple[dict, tuple]:
-    """The effective input versions of a tile's window and the window's EPSG:3857 box."""
-    k = keyed(store, layer, z, x, y, job, scene)
-    return k.inputs, k.box
-
-
 def blocker_reach_m(radius_m: float) -> float:
     """How far from its centre a sphere of ``radius_m`` darkens the sky (``compute.blockers.SIN_MIN``)."""
     from compute.blockers import SIN_MIN
@@ -204,6 +197,14 @@ class SceneSpheres:
     mx: np.ndarray
     my: np.ndarray
 
+    @classmethod
+    def of(cls, version: int, spheres: list[dict]) -> SceneSpheres:
+        """Placed spheres ``{lon, lat, height_m, radius_m}`` with their Mercator centres."""
+        a = np.array([[b["lon"], b["lat"], b["height_m"], b["radius_m"]] for b in spheres],
+                     dtype=np.float64).reshape(-1, 4)
+        my = grid.EARTH_A * np.log(np.tan(0.25 * math.pi + 0.5 * np.radians(np.clip(a[:, 1], -89.9, 89.9))))
+        return cls(version, a, grid.EARTH_A * np.radians(a[:, 0]), my)
+
     def dicts(self, mask: np.ndarray) -> list[dict]:
         """The selected spheres as ``{lon, lat, height_m, radius_m}``."""
         return [{"lon": a, "lat": b, "height_m": c, "radius_m": d} for a, b, c, d in self.lonlat[mask].tolist()]
@@ -227,11 +228,7 @@ def scene_spheres(store: TileStore, scene: str | None) -> SceneSpheres | None:
 
     v, bl = store.get_blockers(scene)  # the newest set in one read (version v may be pruned by now)
     k = (store.identity, str(store.path), scene, v)
-    flat = flatten(bl)
-    a = np.array([[b["lon"], b["lat"], b["height_m"], b["radius_m"]] for b in flat], dtype=np.float64).reshape(-1, 4)
-    mx = grid.EARTH_A * np.radians(a[:, 0])
-    my = grid.EARTH_A * np.log(np.tan(0.25 * math.pi + 0.5 * np.radians(np.clip(a[:, 1], -89.9, 89.9))))
-    out = SceneSpheres(v, a, mx, my)
+    out = SceneSpheres.of(v, flatten(bl))
     if len(_SCENES) >= 64:
         with contextlib.suppress(StopIteration, KeyError, RuntimeError):  # another thread evicted first
             _SCENES.pop(next(iter(_SCENES)))
@@ -307,10 +304,7 @@ def shadow_boxes(spheres: list[dict], azimuth_deg: float, elevation_deg: float,
     if not spheres or elevation_deg <= -1.0:
         return []
     sun = SunPosition(azimuth_deg, max(min(elevation_deg, 90.0), -90.0))
-    a = np.array([[b["lon"], b["lat"], b["height_m"], b["radius_m"]] for b in spheres], dtype=np.float64)
-    ss = SceneSpheres(0, a, grid.EARTH_A * np.radians(a[:, 0]),
-                      grid.EARTH_A * np.log(np.tan(0.25 * math.pi + 0.5 * np.radians(np.clip(a[:, 1], -89.9, 89.9)))))
-    x0, y0, x1, y1, pad, above = _shadow_segments(ss, None, ground, sun)
+    x0, y0, x1, y1, pad, above = _shadow_segments(SceneSpheres.of(0, spheres), None, ground, sun)
     return [(min(p, q) - d, min(u, v) - d, max(p, q) + d, max(u, v) + d)
             for p, u, q, v, d, ok in zip(x0, y0, x1, y1, pad, above, strict=True) if ok]
 
@@ -504,13 +498,6 @@ class TileResult:
     cached: bool
     key: str
     meta: dict
-
-
-def tile_key(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJob,
-             scene: str | None = None) -> tuple[str, dict, tuple]:
-    """``(cache key, input versions, window box)`` of a tile (:func:`keyed`)."""
-    k = keyed(store, layer, z, x, y, job, scene)
-    return k.key, k.inputs, k.box
 
 
 def render_tile(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJob, backend: object,

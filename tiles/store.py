@@ -192,7 +192,8 @@ def wrapped_boxes(box: Box) -> list[Box]:
     return out
 
 
-def _union(boxes: Iterable[Box]) -> Box | None:
+def union_box(boxes: Iterable[Box]) -> Box | None:
+    """The box around ``boxes`` (None when there are none)."""
     b = list(boxes)
     if not b:
         return None
@@ -389,7 +390,7 @@ class TileStore:
             f"({self._LIVE}) GROUP BY z", (name,)).fetchall()
         if not rows:
             return {"tiles": 0, "minzoom": None, "maxzoom": None, "bounds": None, "version": 0}
-        box = _union((r[1], r[2], r[3], r[4]) for r in rows)
+        box = union_box((r[1], r[2], r[3], r[4]) for r in rows)
         w, s = _lonlat_of(box[0], box[1])
         e, n = _lonlat_of(box[2], box[3])
         return {"tiles": sum(r[5] for r in rows), "minzoom": min(r[0] for r in rows),
@@ -572,7 +573,7 @@ class TileStore:
             row = con.execute("SELECT spheres FROM blocker_sets WHERE scene = ? ORDER BY version DESC LIMIT 1",
                               (scene,)).fetchone()
             new, fps = edit(json.loads(row[0]) if row else [])
-            box = _union(tuple(f[:4]) for f in fps)
+            box = union_box(tuple(f[:4]) for f in fps)
             v = self._tick(con)
             con.execute("INSERT INTO blocker_sets VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
                         (scene, v, json.dumps(new, sort_keys=True), *(box or (None,) * 4), time.time()))

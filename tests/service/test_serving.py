@@ -95,36 +95,35 @@ def _chromium():  # noqa: ANN202 - a selenium driver
     return webdriver.Chrome(service=ChromeService(CHROMEDRIVER), options=opts)
 
 
+def _open_viewer(driver, url: str):  # noqa: ANN202 - (WebDriverWait, the viewer's state)
+    """Open the viewer at ``url`` and wait for its first tiles; ``(wait, state)``."""
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    driver.set_page_load_timeout(60)
+    driver.get(url)
+    wait = WebDriverWait(driver, 120, poll_frequency=0.25)
+    wait.until(lambda d: d.execute_script("return window.terrashade && window.terrashade.loadEvents > 0"))
+    state = driver.execute_script("return window.terrashade")
+    assert state["tilesLoaded"] > 0 and state["tileErrors"] == 0, state
+    return wait, state
+
+
 @pytest.mark.skipif(not (CHROMIUM and CHROMEDRIVER), reason="Debian chromium and chromium-driver are not installed")
 def test_viewer_works_with_a_read_token(tmp_path) -> None:
     """With TERRASHADE_READ_TOKEN set, the viewer opened as /?access_token=… loads its tiles."""
-    from selenium.webdriver.support.ui import WebDriverWait
-
     with running_server(tmp_path, read_token="reader") as (base, _):
         driver = _chromium()
         try:
-            driver.set_page_load_timeout(60)
-            driver.get(f"{base}/?access_token=reader")
-            wait = WebDriverWait(driver, 120, poll_frequency=0.25)
-            wait.until(lambda d: d.execute_script("return window.terrashade && window.terrashade.loadEvents > 0"))
-            state = driver.execute_script("return window.terrashade")
-            assert state["tilesLoaded"] > 0 and state["tileErrors"] == 0, state
+            _open_viewer(driver, f"{base}/?access_token=reader")
         finally:
             driver.quit()
 
 
 @pytest.mark.skipif(not (CHROMIUM and CHROMEDRIVER), reason="Debian chromium and chromium-driver are not installed")
 def test_viewer_loads_tiles_in_headless_chromium(server) -> None:
-    from selenium.webdriver.support.ui import WebDriverWait
-
     driver = _chromium()
     try:
-        driver.set_page_load_timeout(60)
-        driver.get(f"{server}/")
-        wait = WebDriverWait(driver, 120, poll_frequency=0.25)
-        wait.until(lambda d: d.execute_script("return window.terrashade && window.terrashade.loadEvents > 0"))
-        state = driver.execute_script("return window.terrashade")
-        assert state["tilesLoaded"] > 0 and state["tileErrors"] == 0, state
+        wait, state = _open_viewer(driver, f"{server}/")
         n = len(driver.find_elements("css selector", "img.leaflet-tile-loaded"))
         assert n >= state["tilesLoaded"] > 0
         # the product switch and the time slider reload the layer
