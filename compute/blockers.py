@@ -26,17 +26,28 @@ import argparse
 import math
 from functools import lru_cache
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import exp as _exp
-from . import sh
+from . import layouts, sh
+from .errors import InvalidParameter
+from .geometry import Grid
+from .layouts import CastOutput, ExpMethod
+from .visibility import normals, tent_matrices
+
+if TYPE_CHECKING:
+    import pyopencl as cl
+
+    from .cl_runtime import CLRuntime
 
 TABLE = Path(__file__).with_name("tables") / "sphere_log_zh.npz"
 TABLE_ENTRIES = 361
 """θ_b from 0° to 90° in steps of 0.25°."""
-SIN_MIN = 0.02
-"""Spheres with r/d below this (θ_b < 1.15°, a shadow of < 0.01 % of the sky) are skipped."""
+SIN_MIN = layouts.SIN_MIN
+"""Spheres with r/d below this (θ_b < 1.15°, a shadow of < 0.01 % of the sky) are skipped
+(:data:`compute.layouts.SIN_MIN`, shared with the kernels)."""
 MODELS = ("fitted", "talk")
 _UNIT_ZH = np.array([sh.SQRT_4PI, 0.0, 0.0, 0.0])
 
@@ -70,7 +81,7 @@ def _fit_one(theta: float, z0: np.ndarray) -> tuple[np.ndarray, float]:
         r = resid(z)
         jac = (np.stack([resid(z + 1e-6 * e) for e in np.eye(4)], axis=1) - r[:, None]) / 1e-6
         step = np.linalg.lstsq(jac, -r, rcond=None)[0]
-        step *= min(1.0, (0.5 + np.linalg.norm(z)) / max(np.linalg.norm(step), 1e-30))
+        step *= min(1.0, (0.5 + float(np.linalg.norm(z))) / max(float(np.linalg.norm(step)), 1e-30))
         lam, r0 = 1.0, float(np.linalg.norm(r))
         while lam > 1e-4 and float(np.linalg.norm(resid(z + lam * step))) >= r0:
             lam /= 2
@@ -119,10 +130,10 @@ def log_zh(sin_theta: np.ndarray, model: str = "fitted", eps: float = 1e-3) -> n
     theta = np.arcsin(s)
     if model == "talk":
         if not 0.0 < eps < 1.0:
-            raise ValueError(f"eps must be in (0, 1), got {eps}")
+            raise InvalidParameter(f"eps must be in (0, 1), got {eps}")
         return math.log(eps) * sh.cap_zh(theta)
     if model != "fitted":
-        raise ValueError(f"unknown blocker model {model!r}; expected one of {', '.join(MODELS)}")
+        raise InvalidParameter(f"unknown blocker model {model!r}; expected one of {', '.join(MODELS)}")
     deg, zs, _ = table()
     d = np.degrees(theta)
     return np.stack([np.interp(d, deg, zs[:, k]) for k in range(4)], axis=-1)
@@ -132,11 +143,11 @@ def check_spheres(spheres: object) -> np.ndarray:
     """Validate ``(M, 4)`` rows ``[cx, cy, cz, r]`` (finite, r > 0); returns float64."""
     s = np.asarray(spheres, dtype=np.float64)
     if s.ndim != 2 or s.shape[1] != 4:
-        raise ValueError(f"spheres must have shape (M, 4) rows [x, y, z, radius], got {s.shape}")
+        raise InvalidParameter(f"spheres must have shape (M, 4) rows [x, y, z, radius], got {s.shape}")
     bad = np.nonzero(~np.all(np.isfinite(s), axis=1) | ~(s[:, 3] > 0))[0]
     if len(bad):
         i = int(bad[0])
-        raise ValueError(f"sphere {i} {s[i].tolist()}: centre and radius must be finite and the radius positive")
+        raise InvalidParameter(f"sphere {i} {s[i].tolist()}: centre and radius must be finite and the radius positive")
     return s
 
 
@@ -161,7 +172,7 @@ def log_visibility_reference(
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     s = check_spheres(spheres)
     if inside not in ("clamp", "skip"):
-        raise ValueError(f"inside must be 'clamp' or 'skip', got {inside!r}")
+        raise InvalidParameter(f"inside must be 'clamp' or 'skip', got {inside!r}")
     n = None if normals is None else np.asarray(normals, dtype=np.float64).reshape(-1, 3)
     out = np.zeros((len(p), sh.N_COEFFS))
     omega = np.zeros(len(p))
@@ -213,43 +224,41 @@ if __name__ == "__main__":
 
 # --- cast onto the terrain ------------------------------------------------------------------------
 
-CAST_OUTPUTS = ("logvis", "vis", "ao")
+CAST_OUTPUTS = CastOutput.labels()
+"""``("logvis", "vis", "ao")``, the names of :class:`compute.layouts.CastOutput`."""
 BIN_SIZE = 16
 """Pixels per side of a blocker bin."""
 MAX_SPHERES = 100_000
 """More spheres than this in one scene is refused (memory and time grow with them)."""
 
 
-def terrain_points(height: np.ndarray, grid: object) -> np.ndarray:
+def terrain_points(height: np.ndarray, grid: Grid) -> np.ndarray:
     """Local 3-D positions ``(rows, cols, 3)`` of the pixel centres: x east, y north, z the height."""
-    x, y = grid.positions(height.shape[1])  # type: ignore[attr-defined]
+    x, y = grid.positions(height.shape[1])
     return np.stack([x, y, np.asarray(height, dtype=np.float64)], axis=-1)
 
 
 def cast_reference(
-    height: np.ndarray, grid: object, hf_log: np.ndarray, spheres: np.ndarray, output: str = "vis",
+    height: np.ndarray, grid: Grid, hf_log: np.ndarray, spheres: np.ndarray, output: str = "vis",
     nrm: np.ndarray | None = None,
 ) -> np.ndarray:
     """Add the spheres' log-SH to the terrain's ``hf_log (16, rows, cols)``; return ``output``:
     ``logvis`` and ``vis`` (16 bands) or ``ao`` (1 band, ⟨V, clamped cosine about n⟩/π)."""
-    from .visibility import normals as _normals
-
-    if output not in CAST_OUTPUTS:
-        raise ValueError(f"output must be one of {', '.join(CAST_OUTPUTS)}, got {output!r}")
+    mode = CastOutput.parse(output, "output")
     s = check_spheres(spheres)
     h = np.asarray(height, dtype=np.float64)
     ok = np.isfinite(h)
-    nrm = _normals(h, grid) if nrm is None else nrm  # type: ignore[arg-type]
+    nrm = normals(h, grid) if nrm is None else nrm
     pts = terrain_points(h, grid)[ok]
     logv = np.moveaxis(np.asarray(hf_log, dtype=np.float64), 0, -1)[ok]
     logv = logv + log_visibility_reference(pts, np.moveaxis(nrm, 0, -1)[ok], s, inside="clamp")
-    bands = 1 if output == "ao" else sh.N_COEFFS
+    bands = 1 if mode == CastOutput.AO else sh.N_COEFFS
     out = np.full((bands,) + h.shape, np.nan)
-    if output == "logvis":
+    if mode == CastOutput.LOGVIS:
         out[:, ok] = logv.T
         return out
     vis = _exp.sh_exp(logv)
-    if output == "vis":
+    if mode == CastOutput.VIS:
         out[:, ok] = vis.T
         return out
     hn = sh.rotate_zh(sh.clamped_cosine_zh() / math.pi, np.moveaxis(nrm, 0, -1)[ok])
@@ -257,7 +266,7 @@ def cast_reference(
     return out
 
 
-def bin_spheres(spheres: np.ndarray, grid: object, shape: tuple[int, int], bin_size: int = BIN_SIZE) -> tuple[
+def bin_spheres(spheres: np.ndarray, grid: Grid, shape: tuple[int, int], bin_size: int = BIN_SIZE) -> tuple[
     np.ndarray, np.ndarray, int
 ]:
     """CSR lists of the spheres that can reach each bin of ``bin_size``² pixels.
@@ -268,8 +277,8 @@ def bin_spheres(spheres: np.ndarray, grid: object, shape: tuple[int, int], bin_s
     """
     rows, cols = shape
     bx, by = (cols + bin_size - 1) // bin_size, (rows + bin_size - 1) // bin_size
-    dxs = np.asarray(grid.dx)  # type: ignore[attr-defined]
-    ys = np.asarray(grid.ys)  # type: ignore[attr-defined]
+    dxs = np.asarray(grid.dx)
+    ys = np.asarray(grid.ys)
     dy = abs(float(ys[0] - ys[-1]) / max(rows - 1, 1)) if rows > 1 else float(dxs[0])
     dxm = float(np.min(dxs))
     lists: list[list[int]] = [[] for _ in range(bx * by)]
@@ -291,8 +300,8 @@ def bin_spheres(spheres: np.ndarray, grid: object, shape: tuple[int, int], bin_s
 
 
 def cast_opencl(
-    runtime: object, height: np.ndarray, grid: object, hf_log: np.ndarray | None, spheres: np.ndarray,
-    output: str = "vis", *, slopes: object = None, directions: int = 0, eps: float = 0.4,
+    runtime: CLRuntime, height: np.ndarray, grid: Grid, hf_log: np.ndarray | None, spheres: np.ndarray,
+    output: str = "vis", *, slopes: cl.Buffer | None = None, directions: int = 0, eps: float = 0.4,
     nrm: np.ndarray | None = None,
 ) -> np.ndarray:
     """:func:`cast_reference` on the device (``kernels/blockers.cl:cast_blockers``), spheres binned.
@@ -302,25 +311,21 @@ def cast_opencl(
     """
     import pyopencl as cl
 
-    from .visibility import normals as _normals
-
-    if output not in CAST_OUTPUTS:
-        raise ValueError(f"output must be one of {', '.join(CAST_OUTPUTS)}, got {output!r}")
+    mode = CastOutput.parse(output, "output")
     s = check_spheres(spheres)
     h = np.ascontiguousarray(height, dtype=np.float32)
     rows, cols = h.shape
     rt = runtime
-    ctx, q = rt.context, rt.queue  # type: ignore[attr-defined]
+    ctx, q = rt.context, rt.queue
     mf = cl.mem_flags
     start, items, bins_x = bin_spheres(s, grid, h.shape)
     deg, zs, _ = table()
-    nrm = _normals(h, grid) if nrm is None else nrm  # type: ignore[arg-type]
+    nrm = normals(h, grid) if nrm is None else nrm
     arrays = [h, np.ascontiguousarray(nrm, dtype=np.float32),
-              np.asarray(grid.dx, np.float32), np.asarray(grid.ys, np.float32),  # type: ignore[attr-defined]
+              np.asarray(grid.dx, np.float32), np.asarray(grid.ys, np.float32),
               np.ascontiguousarray(s if len(s) else np.zeros((1, 4)), dtype=np.float32), start, items]
     bufs = [cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=a) for a in arrays]
-    from .visibility import tent_matrices
-
+    hf_args: list[cl.Buffer | np.generic]
     if slopes is not None:
         tent = tent_matrices(directions)
         hf_args = [slopes, cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=tent.astype(np.float32)),
@@ -330,14 +335,14 @@ def cast_opencl(
         hf_args = [cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(hf_log, np.float32)),
                    dummy, np.int32(0), np.float32(0.0)]
     d_table = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=zs.astype(np.float32))
-    bands = 1 if output == "ao" else sh.N_COEFFS
+    bands = 1 if mode == CastOutput.AO else sh.N_COEFFS
     out = np.empty((bands, rows, cols), np.float32)
     d_out = cl.Buffer(ctx, mf.WRITE_ONLY, out.nbytes)
     gsize = (((cols + 7) // 8) * 8, ((rows + 7) // 8) * 8)
-    rt.kernel("blockers", "cast_blockers")(  # type: ignore[attr-defined]
+    rt.kernel("blockers", "cast_blockers")(
         q, gsize, (8, 8), *hf_args, *bufs, np.int32(bins_x), np.int32(BIN_SIZE), d_table,
         np.int32(len(deg)), np.float32(1.0 / (deg[1] - deg[0])), d_out, np.int32(rows), np.int32(cols),
-        np.int32(CAST_OUTPUTS.index(output)), np.float32(_exp.THRESHOLDS["ps2"]), np.int32(_exp.MAX_SQUARINGS),
+        np.int32(mode), np.float32(_exp.THRESHOLDS[ExpMethod.PS2.label]), np.int32(_exp.MAX_SQUARINGS),
     )
     cl.enqueue_copy(q, out, d_out)
     return out

@@ -14,11 +14,13 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from functools import lru_cache
 
 import numpy as np
 
 from . import sh
+from .errors import InvalidParameter
 
 EPS_BRDF = 1e-3
 """ε of the log-BRDF clamp: the best of the technique's scan for diffuse (§6.2: 7.2 % rel. L2)."""
@@ -29,10 +31,11 @@ MAX_PHONG_EXPONENT = 10_000.0
 _H_BANDS = 7  # H_n up to l = 6 makes the table exact for order-4 V and L
 
 
-def _check_alpha(alpha: float) -> float:
+def check_alpha(alpha: float) -> float:
+    """The Phong exponent as a float; :class:`~compute.errors.InvalidParameter` outside [1, MAX_PHONG_EXPONENT]."""
     a = float(alpha)
     if not (math.isfinite(a) and 1.0 <= a <= MAX_PHONG_EXPONENT):
-        raise ValueError(f"the Phong exponent must be within [1, {MAX_PHONG_EXPONENT:g}], got {alpha}")
+        raise InvalidParameter(f"the Phong exponent must be within [1, {MAX_PHONG_EXPONENT:g}], got {alpha}")
     return a
 
 
@@ -40,12 +43,13 @@ def _legendre_norm(l: int) -> float:
     return math.sqrt((2 * l + 1) / (4 * math.pi))
 
 
-def _zh_integral(fn: object, a: float, b: float, bands: int, nodes: int = 256) -> np.ndarray:
+def _zh_integral(fn: Callable[[np.ndarray], np.ndarray], a: float, b: float, bands: int,
+                 nodes: int = 256) -> np.ndarray:
     """``2π ∫_a^b fn(x) N_l P_l(x) dx`` for l < bands, Gauss–Legendre on [a, b]."""
     x, w = np.polynomial.legendre.leggauss(nodes)
     xs = 0.5 * (b - a) * x + 0.5 * (b + a)
     ws = 0.5 * (b - a) * w
-    f = np.asarray(fn(xs), dtype=np.float64)  # type: ignore[operator]
+    f = np.asarray(fn(xs), dtype=np.float64)
     return np.array([2 * math.pi * _legendre_norm(l) * np.sum(ws * f * np.polynomial.legendre.Legendre.basis(l)(xs))
                      for l in range(bands)])
 
@@ -61,7 +65,7 @@ def clamped_cosine_bands(bands: int = _H_BANDS) -> np.ndarray:
 
 def phong_zh(alpha: float) -> np.ndarray:
     """ZH projection (order 4) of the normalized lobe ``(α+1)/(2π) max(cos θ, 0)^α`` about +z."""
-    a = _check_alpha(alpha)
+    a = check_alpha(alpha)
     return _zh_integral(lambda x: (a + 1) / (2 * math.pi) * x**a, 0.0, 1.0, sh.ORDER, 512)
 
 
@@ -70,9 +74,9 @@ def log_phong_zh(alpha: float, eps: float = EPS_BRDF) -> np.ndarray:
 
     The integral is split at x_ε = ε^{1/α}, where the clamp takes over.
     """
-    a = _check_alpha(alpha)
+    a = check_alpha(alpha)
     if not 0.0 < eps < 1.0:
-        raise ValueError(f"the log-BRDF eps must be in (0, 1), got {eps}")
+        raise InvalidParameter(f"the log-BRDF eps must be in (0, 1), got {eps}")
     lc, le = math.log((a + 1) / (2 * math.pi)), math.log(eps)
     xe = eps ** (1.0 / a)
     z = _zh_integral(lambda x: np.full_like(x, le), -1.0, 0.0, sh.ORDER, 16)
@@ -135,7 +139,7 @@ def lh_table(light: np.ndarray, size: int = LH_TABLE_SIZE) -> np.ndarray:
     Cached per light (a tile server shades many tiles under one light); the result is read-only.
     """
     if size < 2:
-        raise ValueError(f"the LH table needs at least 2 nodes per side, got {size}")
+        raise InvalidParameter(f"the LH table needs at least 2 nodes per side, got {size}")
     c = np.ascontiguousarray(light, dtype=np.float64)
     return _lh_table_cached(c.tobytes(), c.shape, size)
 

@@ -20,9 +20,12 @@ import threading
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .errors import DeviceUnavailable, KernelBuildError
+
+if TYPE_CHECKING:
+    import pyopencl as cl
 
 DEVICE_ENV = "TERRASHADE_OPENCL_DEVICE"
 INSTALL_HINT = (
@@ -49,7 +52,7 @@ def _cl() -> Any:
     return cl
 
 
-def list_devices() -> list[tuple[str, str, Any]]:
+def list_devices() -> list[tuple[str, str, cl.Device]]:
     """``[(key "P:D", "platform / device", device), ...]`` for every OpenCL device found."""
     cl = _cl()
     try:
@@ -67,7 +70,7 @@ def list_devices() -> list[tuple[str, str, Any]]:
     return out
 
 
-def choose_device(spec: str | None = None) -> Any:
+def choose_device(spec: str | None = None) -> cl.Device:
     """Return the ``pyopencl.Device`` named by ``spec`` (or the environment), else the default."""
     spec = spec if spec is not None else os.environ.get(DEVICE_ENV) or None
     devices = list_devices()
@@ -88,11 +91,12 @@ def choose_device(spec: str | None = None) -> Any:
 class CLRuntime:
     """A context and an in-order queue on one device, plus the programs built for it."""
 
-    device: Any
-    context: Any = field(init=False)
-    queue: Any = field(init=False)
-    _programs: dict[tuple[str, tuple[str, ...]], Any] = field(default_factory=dict, init=False, repr=False)
-    _kernels: dict[tuple[str, tuple[str, ...], str], Any] = field(default_factory=dict, init=False, repr=False)
+    device: cl.Device
+    context: cl.Context = field(init=False)
+    queue: cl.CommandQueue = field(init=False)
+    _programs: dict[tuple[str, tuple[str, ...]], cl.Program] = field(default_factory=dict, init=False, repr=False)
+    _kernels: dict[tuple[str, tuple[str, ...], str], cl.Kernel] = field(default_factory=dict, init=False,
+                                                                       repr=False)
     _lock: threading.Lock = field(default_factory=threading.Lock, init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -116,7 +120,7 @@ class CLRuntime:
         d = self.device
         return f"{d.platform.name.strip()} / {d.name.strip()} (driver {d.driver_version.strip()})"
 
-    def program(self, name: str, defines: dict[str, object] | None = None) -> Any:
+    def program(self, name: str, defines: dict[str, object] | None = None) -> cl.Program:
         """Build (once per context and defines) ``kernels/<name>.cl``."""
         opts = tuple(BUILD_OPTIONS) + tuple(f"-D{k}={v}" for k, v in sorted((defines or {}).items()))
         key = (name, opts)
@@ -127,17 +131,17 @@ class CLRuntime:
                 self._programs[key] = prg
         return prg
 
-    def kernel(self, program: str, name: str, defines: dict[str, object] | None = None) -> Any:
+    def kernel(self, program: str, name: str, defines: dict[str, object] | None = None) -> cl.Kernel:
         """The kernel ``name`` of :meth:`program`, fetched once per runtime (pyopencl warns on refetch)."""
         prg = self.program(program, defines)
-        key = (program, tuple(sorted((defines or {}).items())), name)
+        key = (program, tuple(f"{k}={v}" for k, v in sorted((defines or {}).items())), name)
         with self._lock:
             k = self._kernels.get(key)
             if k is None:
                 k = self._kernels[key] = getattr(prg, name)
         return k
 
-    def _build(self, name: str, opts: list[str]) -> Any:
+    def _build(self, name: str, opts: list[str]) -> cl.Program:
         cl = _cl()
         path = kernel_dir() / f"{name}.cl"
         if not path.is_file():

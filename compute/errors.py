@@ -23,3 +23,11 @@ class KernelBuildError(ComputeError):
             f"OpenCL program {program!r} failed to build on {device or 'the device'} "
             f"with options {' '.join(self.options)!r}:\n{log.strip()}"
         )
+
+
+class InvalidParameter(ComputeError, ValueError):
+    """A caller's parameter or input is out of range or malformed (the message names it).
+
+    Raised by every parameter check in :mod:`compute`; a ``ValueError`` too, so callers that caught
+    ``ValueError`` keep working, while the edges can tell bad input from internal errors.
+    """

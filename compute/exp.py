@@ -18,6 +18,7 @@ import math
 import numpy as np
 
 from . import sh
+from .errors import InvalidParameter
 
 METHODS = ("ps2", "ol", "exact")
 THRESHOLDS = {"ps2": 0.5, "ol": 0.25}
@@ -40,7 +41,7 @@ def _check(f: object, name: str = "f") -> np.ndarray:
     a = sh.as_sh(f, name)
     if not np.all(np.isfinite(a)):
         bad = int(np.count_nonzero(~np.all(np.isfinite(a), axis=-1)))
-        raise ValueError(f"sh_exp: {name} holds non-finite values in {bad} vector(s); log vectors must be finite")
+        raise InvalidParameter(f"sh_exp: {name} holds non-finite values in {bad} vector(s); log vectors must be finite")
     return a
 
 
@@ -53,15 +54,15 @@ def sh_exp(
 ) -> np.ndarray:
     """Exponentiate a batch of log SH vectors ``(..., 16)``; returns float64 ``(..., 16)``."""
     if method not in METHODS:
-        raise ValueError(f"sh_exp: unknown method {method!r}; expected one of {', '.join(METHODS)}")
+        raise InvalidParameter(f"sh_exp: unknown method {method!r}; expected one of {', '.join(METHODS)}")
     if not 0 <= int(max_squarings) <= 30:
-        raise ValueError(f"sh_exp: max_squarings must be in 0..30, got {max_squarings}")
+        raise InvalidParameter(f"sh_exp: max_squarings must be in 0..30, got {max_squarings}")
     a = _check(f)
     if method == "exact":
         return exp_exact(a)
     thr = THRESHOLDS[method] if threshold is None else float(threshold)
     if not thr > 0.0 or not math.isfinite(thr):
-        raise ValueError(f"sh_exp: threshold must be a positive number, got {threshold}")
+        raise InvalidParameter(f"sh_exp: threshold must be a positive number, got {threshold}")
     shape = a.shape
     a = a.reshape(-1, sh.N_COEFFS)
     with np.errstate(over="ignore"):
@@ -83,7 +84,7 @@ def sh_exp(
         e *= scale[:, None]
     np.maximum(e[:, 0], 0.0, out=e[:, 0])
     if not np.all(np.isfinite(e)):
-        raise ValueError("sh_exp: the result overflowed; the log vectors are too large (DC or norm)")
+        raise InvalidParameter("sh_exp: the result overflowed; the log vectors are too large (DC or norm)")
     return e.reshape(shape)
 
 
@@ -113,3 +114,11 @@ def exp_series_limit(f: object, terms: int = 40) -> np.ndarray:
         term = sh.product(term, g) / n
         total += term
     return total * dc[..., None]
+
+
+def exp_bands(logvis: np.ndarray) -> np.ndarray:
+    """``sh_exp`` of band-major log vectors ``(16, rows, cols)``; NaN pixels stay NaN."""
+    out = np.full_like(logvis, np.nan)
+    ok = np.all(np.isfinite(logvis), axis=0)
+    out[:, ok] = np.moveaxis(sh_exp(np.moveaxis(logvis[:, ok], 0, -1)), -1, 0)
+    return out

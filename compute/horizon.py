@@ -1,114 +1,74 @@
 """Horizons of a height field for D azimuths: exact hull sweep and SN08 multi-resolution marching.
 
-Geometry (conventions in ``compute/README.md``): heights in metres, row 0 north, column 0 west.
-Pixel centre (r, c) sits at east ``x = (c − (W−1)/2)·dx[r]`` and north ``y = ys[r]`` metres,
-with ``dx`` the per-row east–west spacing and ``ys`` the per-row northing (relative to the
-centre row), so geographic rasters with per-row geodesic spacing are handled exactly.
-Direction k looks towards compass azimuth ``A_k = 360°·k/D`` clockwise from north, i.e. the
-unit vector ``(east, north) = (sin A_k, cos A_k)`` and SH azimuth ``φ_k = 90° − A_k``.
+Three algorithms, each a float64 numpy reference and its float32 kernel in ``kernels/horizon.cl``:
+``exact_*`` (the hull sweep along lines at the azimuth), ``multires_*`` (SN08's per-pixel march over
+a 2-D pyramid) and ``multires_lines_*`` (the march along the sweep lines, 1-D pyramids). The raster
+geometry and the direction convention are :mod:`compute.geometry`'s.
 
 The result is the horizon slope ``t = tan σ`` per direction and pixel, ``(D, rows, cols)``
 float32; σ is the elevation angle of the horizon, negative when the terrain ahead falls away.
 Pixels with nothing ahead inside the raster get t = 0 (the world beyond the edge is taken as a
 horizontal plane); nodata pixels get NaN and never occlude.
 
-Earth curvature: the height of a point at distance d drops by ``d²/(2 R_eff)`` with
-``R_eff = R_earth / (1 − k)`` (k the refraction coefficient). In the hull sweep this is exact:
-sweep the heights ``h − s²/(2R)`` (s along the line) and add ``s_p/R`` to the slope of p.
+Earth curvature is exact in the hull sweep: sweep the heights ``h − s²/(2R)`` (s along the line)
+and add ``s_p/R`` to the slope of p (:func:`compute.geometry.curvature_inv2r`).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-EARTH_RADIUS_M = 6_371_008.8
-"""Mean Earth radius (IUGG), metres."""
-REFRACTION_COEFFICIENT = 0.13
-"""Default atmospheric refraction coefficient k (the geodetic standard for visible light)."""
-MAX_DIRECTIONS = 1024
+from . import layouts
+from .errors import InvalidParameter
+from .geometry import (
+    MAX_DIRECTIONS,
+    REFRACTION_COEFFICIENT,
+    Grid,
+    base_spacing,
+    check_directions,
+    check_height,
+    compass_azimuths,
+    curvature_inv2r,
+    inside_raster,
+)
+from .pyramid import KINDS as PYRAMID_KINDS
+from .pyramid import build_opencl, build_reference, layout_table, n_levels, trilinear
 
+if TYPE_CHECKING:
+    import pyopencl as cl
 
-def effective_radius(refraction: float = REFRACTION_COEFFICIENT) -> float:
-    """``R_earth / (1 − k)``: the radius of the curvature that light rays see."""
-    if not 0.0 <= refraction < 1.0:
-        raise ValueError(f"refraction coefficient must be in [0, 1), got {refraction}")
-    return EARTH_RADIUS_M / (1.0 - refraction)
+    from .cl_runtime import CLRuntime
 
+__all__ = [
+    "LINE_SCHEDULE",
+    "MARCHES",
+    "PIXEL_SCHEDULE",
+    "Grid",  # re-exported for code outside compute that still imports it from here
+    "MarchSchedule",
+    "SweepLines",
+    "check_directions",  # re-exported likewise
+    "exact_opencl",
+    "exact_opencl_buffer",
+    "exact_reference",
+    "gather_lines",
+    "line_points",
+    "line_pyramid_reference",
+    "line_step_m",
+    "multires_lines_opencl_buffer",
+    "multires_lines_reference",
+    "multires_opencl_buffer",
+    "multires_reference",
+    "sweep_lines",
+]
 
-def compass_azimuths(directions: int) -> np.ndarray:
-    """Compass azimuths ``2πk/D`` in radians, clockwise from north."""
-    check_directions(directions)
-    return 2.0 * math.pi * np.arange(directions) / directions
+Progress = Callable[[int], None]
+"""Called with the number of azimuths finished since the last call."""
 
-
-def sh_azimuths(directions: int) -> np.ndarray:
-    """SH azimuths φ_k = π/2 − A_k (counter-clockwise from east) of the same directions."""
-    return 0.5 * math.pi - compass_azimuths(directions)
-
-
-def check_directions(directions: int) -> None:
-    """Raise ``ValueError`` unless 1 <= directions <= MAX_DIRECTIONS."""
-    if not isinstance(directions, int | np.integer) or not 1 <= directions <= MAX_DIRECTIONS:
-        raise ValueError(f"directions must be an integer in 1..{MAX_DIRECTIONS}, got {directions!r}")
-
-
-@dataclass(frozen=True)
-class Grid:
-    """Metric geometry of a raster: per-row east–west spacing and northing, metres.
-
-    A window of a larger raster carries its ``origin`` (first row, first column) and the whole
-    raster's ``line_spacing`` (mean dx, mean dy): the sweep lines are then the whole raster's
-    lines, so windows agree with the whole raster wherever the horizon lies within the halo.
-    """
-
-    dx: np.ndarray
-    ys: np.ndarray
-    origin: tuple[int, int] = (0, 0)
-    line_spacing: tuple[float, float] | None = None
-
-    @classmethod
-    def regular(cls, rows: int, dx: float, dy: float | None = None) -> Grid:
-        """A grid of constant spacing (dy defaults to dx)."""
-        dy = dx if dy is None else dy
-        return cls(np.full(rows, float(dx)), ((rows - 1) / 2.0 - np.arange(rows)) * float(dy))
-
-    @classmethod
-    def from_spacing(cls, dx: np.ndarray, dy: np.ndarray, *, origin: tuple[int, int] = (0, 0),
-                     line_spacing: tuple[float, float] | None = None) -> Grid:
-        """From per-row ``dx`` and row-to-row ``dy`` (as :class:`tiles.raster.HeightField` holds them)."""
-        dx = np.asarray(dx, dtype=np.float64)
-        dy = np.asarray(dy, dtype=np.float64)
-        y = -np.concatenate([[0.0], np.cumsum(dy[:-1])])
-        return cls(dx, y - 0.5 * (y[0] + y[-1]), origin, line_spacing)
-
-    @property
-    def nominal_spacing(self) -> tuple[float, float]:
-        """(dx, dy) that define the sweep lines' slope: the whole raster's for a window."""
-        return self.line_spacing or (float(np.mean(self.dx)), abs(self.mean_dy))
-
-    def check(self, shape: tuple[int, int]) -> None:
-        """Raise ``ValueError`` unless the grid matches ``shape`` and is sane."""
-        rows = shape[0]
-        if self.dx.shape != (rows,) or self.ys.shape != (rows,):
-            raise ValueError(f"grid has {self.dx.shape} spacings for a raster of {rows} rows")
-        if not (np.all(np.isfinite(self.dx)) and np.all(self.dx > 0) and np.all(np.isfinite(self.ys))):
-            raise ValueError("grid spacing must be finite and positive")
-
-    @property
-    def mean_dy(self) -> float:
-        """Mean north–south spacing, metres."""
-        n = len(self.ys)
-        return float((self.ys[0] - self.ys[-1]) / (n - 1)) if n > 1 else float(self.dx[0])
-
-    def positions(self, cols: int) -> tuple[np.ndarray, np.ndarray]:
-        """(x, y) of every pixel centre, metres, shape (rows, cols) each."""
-        c = np.arange(cols) - (cols - 1) / 2.0
-        x = c[None, :] * self.dx[:, None]
-        y = np.broadcast_to(self.ys[:, None], (len(self.ys), cols))
-        return x, y
 
 
 @dataclass(frozen=True)
@@ -155,7 +115,7 @@ def sweep_lines(azimuth: float, shape: tuple[int, int], grid: Grid) -> SweepLine
     return SweepLines(major_is_col, ioff, frac, base, n_lines, 1 if fwd > 0 else -1, de, dn)
 
 
-def _line_points(h: np.ndarray, grid: Grid, sl: SweepLines) -> tuple[np.ndarray, np.ndarray]:
+def line_points(h: np.ndarray, grid: Grid, sl: SweepLines) -> tuple[np.ndarray, np.ndarray]:
     """Heights and along-azimuth positions ``s`` of every line point, ``(n_lines, Lm)`` each, float64.
 
     NaN height where the point's taps leave the raster or touch nodata.
@@ -183,7 +143,7 @@ def _line_points(h: np.ndarray, grid: Grid, sl: SweepLines) -> tuple[np.ndarray,
     return hl, x * sl.de + y * sl.dn
 
 
-def _gather(tl: np.ndarray, sl: SweepLines, shape: tuple[int, int], h: np.ndarray) -> np.ndarray:
+def gather_lines(tl: np.ndarray, sl: SweepLines, shape: tuple[int, int], h: np.ndarray) -> np.ndarray:
     """Pixel horizons from line-point horizons ``tl (n_lines, Lm)``: linear across the two lines."""
     rows, cols = shape
     lm, ln = (cols, rows) if sl.major_is_col else (rows, cols)
@@ -199,23 +159,6 @@ def _gather(tl: np.ndarray, sl: SweepLines, shape: tuple[int, int], h: np.ndarra
         out = np.where(w > 0, (wa * np.nan_to_num(ta) + wb * np.nan_to_num(tb)) / w, 0.0)
     out = out if sl.major_is_col else out.T
     return np.where(np.isfinite(h), out, np.nan)
-
-
-def _curvature_inv2r(curvature: bool, refraction: float) -> float:
-    return 0.5 / effective_radius(refraction) if curvature else 0.0
-
-
-def check_height(height: np.ndarray, grid: Grid) -> np.ndarray:
-    """Validate a height raster (2-D, real, some finite values) and its grid; returns float32."""
-    h = np.asarray(height)
-    if h.ndim != 2 or h.shape[0] < 1 or h.shape[1] < 1:
-        raise ValueError(f"height must be a non-empty 2-D raster (rows, cols), got shape {h.shape}")
-    if not np.issubdtype(h.dtype, np.number) or np.iscomplexobj(h):
-        raise ValueError(f"height must hold real numbers, got dtype {h.dtype}")
-    grid.check(h.shape)
-    h32 = np.ascontiguousarray(h, dtype=np.float32)
-    h32[~np.isfinite(h32)] = np.nan
-    return h32
 
 
 def exact_reference(
@@ -236,11 +179,11 @@ def exact_reference(
     """
     azs = _azimuth_list(directions, azimuths)
     h = check_height(height, grid).astype(np.float64)
-    inv2r = _curvature_inv2r(curvature, refraction)
+    inv2r = curvature_inv2r(curvature, refraction)
     out = np.empty((len(azs),) + h.shape)
     for k, az in enumerate(azs):
         sl = sweep_lines(float(az), h.shape, grid)
-        hl, s_all = _line_points(h, grid, sl)
+        hl, s_all = line_points(h, grid, sl)
         lm = hl.shape[1]
         lines = np.arange(sl.n_lines)
         tl = np.full(hl.shape, np.nan)
@@ -274,7 +217,7 @@ def exact_reference(
             st_s[li, sp[li]] = s
             st_h[li, sp[li]] = hh
             sp[li] += 1
-        out[k] = _gather(tl, sl, h.shape, h)
+        out[k] = gather_lines(tl, sl, h.shape, h)
     return out
 
 
@@ -284,32 +227,33 @@ def _azimuth_list(directions: int, azimuths: np.ndarray | None) -> np.ndarray:
         return compass_azimuths(directions)
     a = np.atleast_1d(np.asarray(azimuths, dtype=np.float64))
     if a.ndim != 1 or a.size < 1 or a.size > MAX_DIRECTIONS or not np.all(np.isfinite(a)):
-        raise ValueError(f"azimuths must be 1 to {MAX_DIRECTIONS} finite compass degrees")
+        raise InvalidParameter(f"azimuths must be 1 to {MAX_DIRECTIONS} finite compass degrees")
     return np.radians(a % 360.0)
 
 
-def _upload_raster(ctx: object, h: np.ndarray, grid: Grid) -> tuple[object, object, object]:
+def _upload_raster(ctx: cl.Context, h: np.ndarray, grid: Grid) -> tuple[cl.Buffer, cl.Buffer, cl.Buffer]:
     """Device copies of the heights and the grid's per-row dx and northing (float32)."""
     import pyopencl as cl
 
     mf = cl.mem_flags
-    return tuple(  # type: ignore[return-value]
-        cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(a, dtype=np.float32))
-        for a in (h, grid.dx, grid.ys)
-    )
+
+    def up(a: np.ndarray) -> cl.Buffer:
+        return cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(a, dtype=np.float32))
+
+    return up(h), up(grid.dx), up(grid.ys)
 
 
 def exact_opencl_buffer(
-    runtime: object,
+    runtime: CLRuntime,
     height: np.ndarray,
     grid: Grid,
     directions: int = 16,
     *,
     curvature: bool = False,
     refraction: float = REFRACTION_COEFFICIENT,
-    progress: object = None,
+    progress: Progress | None = None,
     azimuths: np.ndarray | None = None,
-) -> object:
+) -> cl.Buffer:
     """Run ``kernels/horizon.cl:horizon_exact`` for every azimuth; returns the device buffer of
     slopes, ``(directions, rows, cols)`` float32, left on the device for the products.
 
@@ -323,13 +267,13 @@ def exact_opencl_buffer(
     h = check_height(height, grid)
     rows, cols = h.shape
     rt = runtime
-    ctx, q = rt.context, rt.queue  # type: ignore[attr-defined]
-    kern = rt.kernel("horizon", "horizon_exact")  # type: ignore[attr-defined]
+    ctx, q = rt.context, rt.queue
+    kern = rt.kernel("horizon", "horizon_exact")
     mf = cl.mem_flags
     d_h, d_dx, d_ys = _upload_raster(ctx, h, grid)
     d_out = cl.Buffer(ctx, mf.READ_WRITE, directions * rows * cols * 4)
-    inv2r = np.float32(_curvature_inv2r(curvature, refraction))
-    gather = rt.kernel("horizon", "horizon_gather")  # type: ignore[attr-defined]
+    inv2r = np.float32(curvature_inv2r(curvature, refraction))
+    gather = rt.kernel("horizon", "horizon_gather")
     lines = [sweep_lines(float(az), (rows, cols), grid) for az in azs]
     scratch = max(sl.n_lines * (cols if sl.major_is_col else rows) for sl in lines)
     d_stack = cl.Buffer(ctx, mf.READ_WRITE, scratch * 8)
@@ -339,7 +283,7 @@ def exact_opencl_buffer(
         d_ioff = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=sl.ioff)
         d_frac = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=sl.frac)
         kern(
-            q, (sl.n_lines,), rt.serial_local_size(), d_h, d_dx, d_ys, d_ioff, d_frac, d_stack,  # type: ignore[attr-defined]
+            q, (sl.n_lines,), rt.serial_local_size(), d_h, d_dx, d_ys, d_ioff, d_frac, d_stack,
             d_line_t, np.int32(rows), np.int32(cols), np.int32(sl.major_is_col), np.int32(sl.base),
             np.int32(sl.n_lines), np.int32(sl.forward), np.float32(sl.de), np.float32(sl.dn), inv2r,
         )
@@ -347,26 +291,30 @@ def exact_opencl_buffer(
                      np.int32(cols), np.int32(sl.major_is_col), np.int32(sl.base))
         if progress is not None:
             evt.wait()
-            progress(1)  # type: ignore[operator]
+            progress(1)
     return d_out
 
 
 def exact_opencl(
-    runtime: object,
+    runtime: CLRuntime,
     height: np.ndarray,
     grid: Grid,
     directions: int = 16,
-    **kwargs: object,
+    *,
+    curvature: bool = False,
+    refraction: float = REFRACTION_COEFFICIENT,
+    progress: Progress | None = None,
+    azimuths: np.ndarray | None = None,
 ) -> np.ndarray:
     """:func:`exact_reference` on an OpenCL device, float32 ``(directions, rows, cols)``."""
     import pyopencl as cl
 
     rows, cols = np.shape(height)
-    d_out = exact_opencl_buffer(runtime, height, grid, directions, **kwargs)  # type: ignore[arg-type]
-    azs = kwargs.get("azimuths")
-    n = directions if azs is None else len(np.atleast_1d(azs))  # type: ignore[arg-type]
+    d_out = exact_opencl_buffer(runtime, height, grid, directions, curvature=curvature, refraction=refraction,
+                                progress=progress, azimuths=azimuths)
+    n = len(_azimuth_list(directions, azimuths))
     out = np.empty((n, rows, cols), dtype=np.float32)
-    cl.enqueue_copy(runtime.queue, out, d_out)  # type: ignore[attr-defined]
+    cl.enqueue_copy(runtime.queue, out, d_out)
     return out
 
 
@@ -389,18 +337,18 @@ class MarchSchedule:
 
     def __post_init__(self) -> None:
         if not 1 <= self.samples_per_octave <= 16:
-            raise ValueError(f"samples per octave must be in 1..16, got {self.samples_per_octave}")
+            raise InvalidParameter(f"samples per octave must be in 1..16, got {self.samples_per_octave}")
         if not 0.0 <= self.level_offset <= 8.0:
-            raise ValueError(f"level offset must be in [0, 8], got {self.level_offset}")
-        if self.pyramid not in ("max", "mean", "blend"):
-            raise ValueError(f"pyramid kind must be one of max, mean, blend, got {self.pyramid!r}")
+            raise InvalidParameter(f"level offset must be in [0, 8], got {self.level_offset}")
+        if self.pyramid not in PYRAMID_KINDS:
+            raise InvalidParameter(f"pyramid kind must be one of max, mean, blend, got {self.pyramid!r}")
         if not 0.0 <= self.blend_weight <= 1.0:
-            raise ValueError(f"blend weight must be in [0, 1], got {self.blend_weight}")
+            raise InvalidParameter(f"blend weight must be in [0, 1], got {self.blend_weight}")
 
     def taus(self, radius_px: float) -> np.ndarray:
         """Sample distances in level-0 texels, 1 .. radius_px."""
         if not radius_px >= 1.0:
-            raise ValueError(f"the march radius must cover at least one pixel, got {radius_px:.3g} px")
+            raise InvalidParameter(f"the march radius must cover at least one pixel, got {radius_px:.3g} px")
         k = np.arange(int(math.floor(self.samples_per_octave * math.log2(radius_px) + 1e-9)) + 1)
         return np.exp2(k / self.samples_per_octave)
 
@@ -414,46 +362,6 @@ LINE_SCHEDULE = MarchSchedule(2, 2.0, "max")
 PIXEL_SCHEDULE = MarchSchedule(2, 3.0, "max")
 """Default for :func:`multires_reference` (sierra 0.42° / +0.09°, bigtujunga 0.56° / −0.02°)."""
 MARCHES = ("lines", "pixels")
-
-_EDGE = 1e-3
-"""Samples count as inside the raster when more than this many pixels within its outer edge, so
-that float32 and float64 agree on samples that land exactly on the edge (e.g. 60° at τ = 1)."""
-
-
-def _base_spacing(grid: Grid) -> float:
-    return float(min(np.mean(grid.dx), abs(grid.mean_dy)))
-
-
-def _bilinear_nan(level: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """NaN-aware bilinear sample of ``level`` at (col u, row v) texel coordinates; NaN where no tap."""
-    rows, cols = level.shape
-    c0 = np.floor(u).astype(np.int64)
-    r0 = np.floor(v).astype(np.int64)
-    fu, fv = u - c0, v - r0
-    acc = np.zeros(u.shape)
-    wsum = np.zeros(u.shape)
-    for dr, wr in ((0, 1 - fv), (1, fv)):
-        for dc, wc in ((0, 1 - fu), (1, fu)):
-            rr, cc = r0 + dr, c0 + dc
-            inside = (rr >= 0) & (rr < rows) & (cc >= 0) & (cc < cols)
-            val = np.where(inside, level[np.clip(rr, 0, rows - 1), np.clip(cc, 0, cols - 1)], np.nan)
-            w = wr * wc * np.isfinite(val)
-            acc += np.where(w > 0, w * np.nan_to_num(val), 0.0)
-            wsum += w
-    return np.where(wsum > 0, acc / np.maximum(wsum, 1e-30), np.nan)
-
-
-def _trilinear(pyr: list[np.ndarray], col: np.ndarray, row: np.ndarray, lev: float) -> np.ndarray:
-    l0 = int(math.floor(lev))
-    f = lev - l0
-    vals = []
-    for li in (l0, min(l0 + 1, len(pyr) - 1)):
-        s = 2.0**li
-        vals.append(_bilinear_nan(pyr[li], (col + 0.5) / s - 0.5, (row + 0.5) / s - 0.5))
-    a, b = vals
-    if f == 0.0:
-        return a
-    return np.where(np.isnan(a), b, np.where(np.isnan(b), a, (1 - f) * a + f * b))
 
 
 def multires_reference(
@@ -472,17 +380,15 @@ def multires_reference(
     bilinear within one); the slope is ``(f_ℓ(x + τ d) − f_0(x) − τ²/(2R)) / τ`` and the horizon
     its maximum over k (negative values kept; 0 when no sample lies inside the raster).
     """
-    from .pyramid import build_reference
-
     check_directions(directions)
     sched = schedule or PIXEL_SCHEDULE
     h = check_height(height, grid).astype(np.float64)
     rows, cols = h.shape
-    s0 = _base_spacing(grid)
+    s0 = base_spacing(grid)
     taus = sched.taus(radius_m / s0)
     pyr = build_reference(h, sched.pyramid, sched.blend_weight)
     levs = sched.levels(taus, len(pyr))
-    inv2r = _curvature_inv2r(curvature, refraction)
+    inv2r = curvature_inv2r(curvature, refraction)
     rr, cc = np.meshgrid(np.arange(rows, dtype=np.float64), np.arange(cols, dtype=np.float64), indexing="ij")
     dx_row = grid.dx[:, None]
     dy = abs(grid.mean_dy)
@@ -494,9 +400,8 @@ def multires_reference(
             dist = tau * s0
             col = cc + de * dist / dx_row
             row = rr - dn * dist / dy
-            e = _EDGE
-            inside = (col > -0.5 + e) & (col < cols - 0.5 - e) & (row > -0.5 + e) & (row < rows - 0.5 - e)
-            val = _trilinear(pyr, col, row, float(lev))
+            inside = inside_raster(col, row, (rows, cols))
+            val = trilinear(pyr, col, row, float(lev))
             slope = (val - h - dist * dist * inv2r) / dist
             ok = inside & np.isfinite(slope)
             best = np.where(ok, np.maximum(best, slope), best)
@@ -507,7 +412,7 @@ def multires_reference(
 
 
 def multires_opencl_buffer(
-    runtime: object,
+    runtime: CLRuntime,
     height: np.ndarray,
     grid: Grid,
     directions: int = 16,
@@ -516,89 +421,43 @@ def multires_opencl_buffer(
     schedule: MarchSchedule | None = None,
     curvature: bool = False,
     refraction: float = REFRACTION_COEFFICIENT,
-    progress: object = None,
-) -> object:
+    progress: Progress | None = None,
+) -> cl.Buffer:
     """:func:`multires_reference` on the device (``kernels/horizon.cl:horizon_multires``).
 
     Returns the device buffer of slopes ``(directions, rows, cols)`` float32.
     """
     import pyopencl as cl
 
-    from .pyramid import build_opencl, n_levels
-
     check_directions(directions)
     sched = schedule or PIXEL_SCHEDULE
     h = check_height(height, grid)
     rows, cols = h.shape
     rt = runtime
-    ctx, q = rt.context, rt.queue  # type: ignore[attr-defined]
+    ctx, q = rt.context, rt.queue
     mf = cl.mem_flags
-    s0 = _base_spacing(grid)
+    s0 = base_spacing(grid)
     taus = sched.taus(radius_m / s0)
     nl = n_levels(h.shape)
     levs = sched.levels(taus, nl)
     d_h = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=h)
     d_pyr, lay = build_opencl(rt, d_h, h.shape, nl, sched.pyramid, sched.blend_weight)
-    lay_arr = np.array(lay, dtype=np.int32).reshape(-1)
-    sample = np.stack([taus * s0, levs]).T.astype(np.float32).reshape(-1)  # (dist_m, level) per sample
+    samples = layouts.pack(layouts.MARCH_SAMPLE, dist=taus * s0, level=levs)
     bufs = [cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=a) for a in
-            (lay_arr, sample, grid.dx.astype(np.float32))]
+            (layout_table(lay), samples, grid.dx.astype(np.float32))]
     d_out = cl.Buffer(ctx, mf.READ_WRITE, directions * rows * cols * 4)
     dense = bool(np.all(np.isfinite(h)))
-    kern = rt.kernel("horizon", "horizon_multires", {"HAS_NODATA": 0 if dense else 1})  # type: ignore[attr-defined]
-    local = (16, 4) if rt.is_cpu else None  # type: ignore[attr-defined]  # measured best on PoCL
+    kern = rt.kernel("horizon", "horizon_multires", {"HAS_NODATA": 0 if dense else 1})
+    local = (16, 4) if rt.is_cpu else None  # measured best on PoCL
     gsize = (((cols + 15) // 16) * 16, ((rows + 3) // 4) * 4)
     for j, az in enumerate(compass_azimuths(directions)):
         evt = kern(q, gsize, local, d_pyr, *bufs, d_out, np.int32(j), np.int32(rows), np.int32(cols), np.int32(nl),
                    np.int32(len(taus)), np.float32(math.sin(az)), np.float32(math.cos(az)),
-                   np.float32(abs(grid.mean_dy)), np.float32(_curvature_inv2r(curvature, refraction)))
+                   np.float32(abs(grid.mean_dy)), np.float32(curvature_inv2r(curvature, refraction)))
         if progress is not None:
             evt.wait()
-            progress(1)  # type: ignore[operator]
+            progress(1)
     return d_out
-
-
-def lines_brute_force(
-    height: np.ndarray,
-    grid: Grid,
-    directions: int = 16,
-    *,
-    radius_m: float | None = None,
-    curvature: bool = False,
-    refraction: float = REFRACTION_COEFFICIENT,
-) -> np.ndarray:
-    """Ground truth: max slope to *every* point ahead on the same sweep line within ``radius_m``.
-
-    O(N · line length) per direction (vectorised over lines). With ``radius_m=None`` it equals
-    :func:`exact_reference` (the hull sweep only skips points that cannot be the maximum); with
-    a radius it is the exact horizon at that range, the reference for ``multires``.
-    """
-    check_directions(directions)
-    h = check_height(height, grid).astype(np.float64)
-    inv2r = _curvature_inv2r(curvature, refraction)
-    rmax = np.inf if radius_m is None else float(radius_m) * (1 + 1e-9)
-    out = np.empty((directions,) + h.shape)
-    for k, az in enumerate(compass_azimuths(directions)):
-        sl = sweep_lines(float(az), h.shape, grid)
-        hl, sline = _line_points(h, grid, sl)
-        if sl.forward < 0:  # make "ahead" the +j side
-            hl, sline = hl[:, ::-1], sline[:, ::-1]
-        lm = hl.shape[1]
-        best = np.full(hl.shape, -np.inf)
-        for step in range(1, lm):
-            ds = sline[:, step:] - sline[:, :-step]
-            dh = hl[:, step:] - hl[:, :-step] - ds * ds * inv2r
-            with np.errstate(invalid="ignore"):
-                slope = np.where(np.isfinite(dh) & (ds <= rmax), dh / ds, -np.inf)
-            best[:, :-step] = np.maximum(best[:, :-step], slope)
-            if not np.any(ds <= rmax):
-                break
-        best[np.isinf(best)] = 0.0
-        best[~np.isfinite(hl)] = np.nan
-        if sl.forward < 0:
-            best = best[:, ::-1]
-        out[k] = _gather(best, sl, h.shape, h)
-    return out
 
 
 def line_pyramid_reference(hl: np.ndarray, levels: int) -> list[np.ndarray]:
@@ -657,13 +516,13 @@ def multires_lines_reference(
     check_directions(directions)
     sched = schedule or LINE_SCHEDULE
     if sched.pyramid != "max":
-        raise ValueError("the line march uses 1-D max pyramids; mean and blend are for the pixel march")
+        raise InvalidParameter("the line march uses 1-D max pyramids; mean and blend are for the pixel march")
     h = check_height(height, grid).astype(np.float64)
-    inv2r = _curvature_inv2r(curvature, refraction)
+    inv2r = curvature_inv2r(curvature, refraction)
     out = np.empty((directions,) + h.shape)
     for k, az in enumerate(compass_azimuths(directions)):
         sl = sweep_lines(float(az), h.shape, grid)
-        hl, _ = _line_points(h, grid, sl)
+        hl, _ = line_points(h, grid, sl)
         if sl.forward < 0:  # make "ahead" the +j side
             hl = hl[:, ::-1]
         lm = hl.shape[1]
@@ -692,7 +551,7 @@ def multires_lines_reference(
         best[~np.isfinite(hl)] = np.nan
         if sl.forward < 0:
             best = best[:, ::-1]
-        out[k] = _gather(best, sl, h.shape, h)
+        out[k] = gather_lines(best, sl, h.shape, h)
     return out
 
 
@@ -707,19 +566,17 @@ def _level_layout_1d(n: int, levels: int) -> list[tuple[int, int]]:
 
 
 def _line_sample_table(taus: np.ndarray, levs: np.ndarray, step: float, lm: int) -> np.ndarray:
-    """Per sample: tau (steps), distance (m), level fraction, 1/2^l0, (offset, length) of levels l0 and
-    l1 = l0 + 1 (capped), l0, l1: the ``SAMPLE_STRIDE`` = 10 floats the line-march kernel reads."""
-    lay = _level_layout_1d(lm, max(1, int(math.ceil(math.log2(lm))) + 1))
-    rows = []
-    for tau, lev in zip(taus, levs, strict=True):
-        l0 = int(math.floor(lev))
-        l1 = min(l0 + 1, len(lay) - 1)
-        rows.append([tau, tau * step, lev - l0, 2.0**-l0, *lay[l0], *lay[l1], l0, l1])
-    return np.asarray(rows, dtype=np.float32).reshape(-1)
+    """The line-march kernel's samples: :data:`compute.layouts.LINE_SAMPLE` records."""
+    lay = np.array(_level_layout_1d(lm, max(1, int(math.ceil(math.log2(lm))) + 1)), dtype=np.int64)
+    l0 = np.floor(levs).astype(np.int64)
+    l1 = np.minimum(l0 + 1, len(lay) - 1)
+    return layouts.pack(layouts.LINE_SAMPLE, tau=taus, dist=taus * step, frac=levs - l0,
+                        scale=2.0 ** -l0.astype(np.float64), off0=lay[l0, 0], len0=lay[l0, 1],
+                        off1=lay[l1, 0], len1=lay[l1, 1], l0=l0, l1=l1)
 
 
 def multires_lines_opencl_buffer(
-    runtime: object,
+    runtime: CLRuntime,
     height: np.ndarray,
     grid: Grid,
     directions: int = 16,
@@ -728,8 +585,8 @@ def multires_lines_opencl_buffer(
     schedule: MarchSchedule | None = None,
     curvature: bool = False,
     refraction: float = REFRACTION_COEFFICIENT,
-    progress: object = None,
-) -> object:
+    progress: Progress | None = None,
+) -> cl.Buffer:
     """:func:`multires_lines_reference` on the device (``horizon_multires_lines`` + ``horizon_gather``).
 
     Returns the device buffer of slopes ``(directions, rows, cols)`` float32.
@@ -739,18 +596,18 @@ def multires_lines_opencl_buffer(
     check_directions(directions)
     sched = schedule or LINE_SCHEDULE
     if sched.pyramid != "max":
-        raise ValueError("the line march uses 1-D max pyramids; mean and blend are for the pixel march")
+        raise InvalidParameter("the line march uses 1-D max pyramids; mean and blend are for the pixel march")
     h = check_height(height, grid)
     rows, cols = h.shape
     rt = runtime
-    ctx, q = rt.context, rt.queue  # type: ignore[attr-defined]
+    ctx, q = rt.context, rt.queue
     mf = cl.mem_flags
     dense = bool(np.all(np.isfinite(h)))
-    march = rt.kernel("horizon", "horizon_multires_lines", {"HAS_NODATA": 0 if dense else 1})  # type: ignore[attr-defined]
-    gather = rt.kernel("horizon", "horizon_gather")  # type: ignore[attr-defined]
+    march = rt.kernel("horizon", "horizon_multires_lines", {"HAS_NODATA": 0 if dense else 1})
+    gather = rt.kernel("horizon", "horizon_gather")
     d_h, d_dx, d_ys = _upload_raster(ctx, h, grid)
     d_out = cl.Buffer(ctx, mf.READ_WRITE, directions * rows * cols * 4)
-    inv2r = np.float32(_curvature_inv2r(curvature, refraction))
+    inv2r = np.float32(curvature_inv2r(curvature, refraction))
     lines = [sweep_lines(float(az), (rows, cols), grid) for az in compass_azimuths(directions)]
     max_lm = max(rows, cols)
     n_lev = max(1, int(math.ceil(math.log2(max_lm))) + 1)
@@ -767,12 +624,12 @@ def multires_lines_opencl_buffer(
         d_ioff = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=sl.ioff)
         d_frac = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=sl.frac)
         d_tab = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=table)
-        march(q, (sl.n_lines,), rt.serial_local_size(), d_h, d_dx, d_ys, d_ioff, d_frac, d_scratch, d_line_t,  # type: ignore[attr-defined]
+        march(q, (sl.n_lines,), rt.serial_local_size(), d_h, d_dx, d_ys, d_ioff, d_frac, d_scratch, d_line_t,
               d_tab, np.int32(len(taus)), np.int32(levels_k), np.int32(rows), np.int32(cols),
               np.int32(sl.major_is_col), np.int32(sl.base), np.int32(sl.n_lines), np.int32(sl.forward), inv2r)
         evt = gather(q, gsize, (8, 8), d_h, d_line_t, d_ioff, d_frac, d_out, np.int32(k), np.int32(rows),
                      np.int32(cols), np.int32(sl.major_is_col), np.int32(sl.base))
         if progress is not None:
             evt.wait()
-            progress(1)  # type: ignore[operator]
+            progress(1)
     return d_out

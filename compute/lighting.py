@@ -15,11 +15,13 @@ radiance images) and :func:`raw_sh` (coefficients from the user).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from . import sh
+from .errors import InvalidParameter
 from .sun import SunPosition
 
 CIE_GRADATION = {1: (4.0, -0.70), 2: (1.1, -0.8), 3: (0.0, -1.0), 4: (-1.0, -0.55), 5: (-1.0, -0.32), 6: (-1.0, -0.15)}
@@ -44,9 +46,9 @@ def check_rgb(value: object, name: str) -> np.ndarray:
     if a.size == 1:
         a = np.repeat(a, 3)
     if a.size != 3:
-        raise ValueError(f"{name} must be one number or three (R, G, B), got {a.size}")
+        raise InvalidParameter(f"{name} must be one number or three (R, G, B), got {a.size}")
     if not np.all(np.isfinite(a)) or np.any(a < 0):
-        raise ValueError(f"{name} must be finite and non-negative, got {', '.join(f'{x:g}' for x in a)}")
+        raise InvalidParameter(f"{name} must be finite and non-negative, got {', '.join(f'{x:g}' for x in a)}")
     return a
 
 
@@ -66,19 +68,24 @@ class Lighting:
     def __post_init__(self) -> None:
         c = np.asarray(self.sh, dtype=np.float64)
         if c.shape != (3, sh.N_COEFFS):
-            raise ValueError(f"SH light must have shape (3, 16), got {c.shape}")
+            raise InvalidParameter(f"SH light must have shape (3, 16), got {c.shape}")
         if not np.all(np.isfinite(c)):
-            raise ValueError("SH light coefficients must be finite")
+            raise InvalidParameter("SH light coefficients must be finite")
         object.__setattr__(self, "sh", c)
         object.__setattr__(self, "sun_irradiance", check_rgb(self.sun_irradiance, "sun irradiance"))
         if self.sun_mode not in ("directional", "sh"):
-            raise ValueError(f"sun mode must be 'directional' or 'sh', got {self.sun_mode!r}")
+            raise InvalidParameter(f"sun mode must be 'directional' or 'sh', got {self.sun_mode!r}")
 
     @property
     def directional_sun(self) -> bool:
         """True when a directional sun term is to be shaded (a sun above the horizon, not in SH)."""
         return (self.sun is not None and self.sun_mode == "directional" and not self.sun.below_horizon
                 and bool(np.any(self.sun_irradiance > 0)))
+
+    @property
+    def directional(self) -> SunPosition | None:
+        """The sun shaded as a directional term (when :attr:`directional_sun`), else None."""
+        return self.sun if self.directional_sun else None
 
     def resolved(self) -> Lighting:
         """The lighting the shader uses: with ``sun_mode="sh"`` the sun is added to the SH light."""
@@ -108,15 +115,15 @@ def parse_sky(name: str) -> tuple[str, int | None]:
             n = -1
         if n in CIE_TYPES:
             return "cie", n
-        raise ValueError(f"unknown CIE sky type {name[4:]!r}: expected 1..15 (1-5 overcast, 6-10 partly "
+        raise InvalidParameter(f"unknown CIE sky type {name[4:]!r}: expected 1..15 (1-5 overcast, 6-10 partly "
                          "cloudy, 11-15 clear; 12 is the standard clear sky)")
-    raise ValueError(f"unknown sky {name!r}: expected one of none, uniform, cie:N (N = 1..15)")
+    raise InvalidParameter(f"unknown sky {name!r}: expected one of none, uniform, cie:N (N = 1..15)")
 
 
 def cie_relative_luminance(sky_type: int, dirs: np.ndarray, sun: SunPosition) -> np.ndarray:
     """L(ω)/L_zenith of CIE sky ``sky_type`` for unit directions ``(..., 3)`` (upper hemisphere)."""
     if sky_type not in CIE_TYPES:
-        raise ValueError(f"CIE sky type must be 1..15, got {sky_type}")
+        raise InvalidParameter(f"CIE sky type must be 1..15, got {sky_type}")
     ga, ia = CIE_TYPES[sky_type]
     a, b = CIE_GRADATION[ga]
     c, d, e = CIE_INDICATRIX[ia]
@@ -137,7 +144,7 @@ def cie_relative_luminance(sky_type: int, dirs: np.ndarray, sun: SunPosition) ->
     return indic(chi) * grad(cosz) / (indic(np.array(zs)) * grad(np.array(1.0)))
 
 
-def _hemisphere_continued(radiance: object) -> np.ndarray:
+def _hemisphere_continued(radiance: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
     """Project a sky radiance function (defined for z ≥ 0) continued below the horizon by its
     horizon value in the same azimuth, with the z-Gauss–Legendre × φ quadrature."""
     dirs, w = sh.sphere_quadrature(*_QUAD)
@@ -146,7 +153,7 @@ def _hemisphere_continued(radiance: object) -> np.ndarray:
     horiz = up[below, :2]
     up[below, :2] = horiz / np.maximum(np.linalg.norm(horiz, axis=1, keepdims=True), 1e-12)
     up[below, 2] = 0.0
-    vals = np.asarray(radiance(up), dtype=np.float64)  # type: ignore[operator]
+    vals = np.asarray(radiance(up), dtype=np.float64)
     return (sh.eval_basis(dirs) * (w * vals)[:, None]).sum(axis=0)
 
 
@@ -197,9 +204,9 @@ def raw_sh(coeffs: object) -> np.ndarray:
     if c.shape == (sh.N_COEFFS, 3):
         c = c.T
     if c.shape != (3, sh.N_COEFFS):
-        raise ValueError(f"SH light coefficients must be 16 or 3 x 16 numbers, got shape {c.shape}")
+        raise InvalidParameter(f"SH light coefficients must be 16 or 3 x 16 numbers, got shape {c.shape}")
     if not np.all(np.isfinite(c)):
-        raise ValueError("SH light coefficients must be finite")
+        raise InvalidParameter("SH light coefficients must be finite")
     return c.copy()
 
 
@@ -227,25 +234,26 @@ def envmap_sh(image: np.ndarray, scale: float = 1.0, rotation_deg: float = 0.0) 
     if img.ndim == 2:
         img = img[:, :, None]
     if img.ndim != 3:
-        raise ValueError(f"an environment map must be a 2-D image, got shape {img.shape}")
+        raise InvalidParameter(f"an environment map must be a 2-D image, got shape {img.shape}")
     rows, cols, ch = img.shape
     if cols != 2 * rows:
-        raise ValueError(f"an environment map must be lat-long (width = 2 x height), got {cols} x {rows}")
+        raise InvalidParameter(f"an environment map must be lat-long (width = 2 x height), got {cols} x {rows}")
     if rows < 4:
-        raise ValueError(f"an environment map needs at least 4 rows, got {rows}")
+        raise InvalidParameter(f"an environment map needs at least 4 rows, got {rows}")
     if not (math.isfinite(scale) and scale >= 0):
-        raise ValueError(f"environment map scale must be finite and non-negative, got {scale}")
+        raise InvalidParameter(f"environment map scale must be finite and non-negative, got {scale}")
     if not math.isfinite(rotation_deg):
-        raise ValueError(f"environment map rotation must be finite, got {rotation_deg}")
+        raise InvalidParameter(f"environment map rotation must be finite, got {rotation_deg}")
     rgb = img[:, :, :3] if ch >= 3 else np.repeat(img[:, :, :1], 3, axis=2)
     rgb = rgb.astype(np.float64)
     bad = ~np.isfinite(rgb)
     if bad.any():
         r, c, _ = np.argwhere(bad)[0]
-        raise ValueError(f"the environment map has {int(bad.sum())} non-finite values (first at row {r}, column {c})")
+        raise InvalidParameter(f"the environment map has {int(bad.sum())} non-finite values "
+                               f"(first at row {r}, column {c})")
     if (rgb < 0).any():
         r, c, _ = np.argwhere(rgb < 0)[0]
-        raise ValueError(f"the environment map has negative radiance (first {rgb[r, c].min():g} at row {r}, "
+        raise InvalidParameter(f"the environment map has negative radiance (first {rgb[r, c].min():g} at row {r}, "
                          f"column {c})")
     out = np.zeros((3, sh.N_COEFFS))
     for r0 in range(0, rows, 256):  # bounded memory for large maps

@@ -15,12 +15,28 @@ For 3-D points with normals (local metres: x east, y north, z the height in the 
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from . import blockers, sh, visibility
+from . import blockers, layouts, sh, visibility
 from . import exp as _exp
-from . import horizon as hz
+from .errors import InvalidParameter
+from .geometry import (
+    REFRACTION_COEFFICIENT,
+    Grid,
+    base_spacing,
+    check_directions,
+    check_height,
+    compass_azimuths,
+    curvature_inv2r,
+    inside_raster,
+)
+from .horizon import PIXEL_SCHEDULE, MarchSchedule
+from .pyramid import bilinear, build_opencl, build_reference, layout_table, n_levels, trilinear
+
+if TYPE_CHECKING:
+    from .cl_runtime import CLRuntime
 
 MAX_POINTS = 10_000_000
 
@@ -30,19 +46,19 @@ def check_points(points: object, normals: object) -> tuple[np.ndarray, np.ndarra
     p = np.asarray(points, dtype=np.float64)
     n = np.asarray(normals, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3 or n.shape != p.shape:
-        raise ValueError(f"points and normals must both have shape (N, 3), got {p.shape} and {n.shape}")
+        raise InvalidParameter(f"points and normals must both have shape (N, 3), got {p.shape} and {n.shape}")
     if len(p) > MAX_POINTS:
-        raise ValueError(f"{len(p)} points exceed the limit of {MAX_POINTS}")
+        raise InvalidParameter(f"{len(p)} points exceed the limit of {MAX_POINTS}")
     bad = np.nonzero(~np.all(np.isfinite(p), axis=1) | ~np.all(np.isfinite(n), axis=1))[0]
     if len(bad):
-        raise ValueError(f"point {int(bad[0])}: position and normal must be finite")
+        raise InvalidParameter(f"point {int(bad[0])}: position and normal must be finite")
     ln = np.linalg.norm(n, axis=1)
     if np.any(ln == 0):
-        raise ValueError(f"point {int(np.nonzero(ln == 0)[0][0])}: the normal has zero length")
+        raise InvalidParameter(f"point {int(np.nonzero(ln == 0)[0][0])}: the normal has zero length")
     return p, n / ln[:, None]
 
 
-def _pixel_coords(points: np.ndarray, grid: hz.Grid, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+def _pixel_coords(points: np.ndarray, grid: Grid, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """Fractional (col, row) of local points: the inverse of Grid.positions."""
     rows, cols = shape
     ys = grid.ys
@@ -53,63 +69,60 @@ def _pixel_coords(points: np.ndarray, grid: hz.Grid, shape: tuple[int, int]) -> 
     return col, row
 
 
-def terrain_height_at(height: np.ndarray, grid: hz.Grid, points: np.ndarray) -> np.ndarray:
+def terrain_height_at(height: np.ndarray, grid: Grid, points: np.ndarray) -> np.ndarray:
     """The terrain's height (bilinear, metres) under each local point ``(N, 3)``; NaN off the raster."""
     h = np.asarray(height, dtype=np.float64)
     col, row = _pixel_coords(np.asarray(points, dtype=np.float64), grid, h.shape)
-    return hz._bilinear_nan(h, col, row)
+    return bilinear(h, col, row)
 
 
-def below_terrain(height: np.ndarray, grid: hz.Grid, points: np.ndarray) -> np.ndarray:
+def below_terrain(height: np.ndarray, grid: Grid, points: np.ndarray) -> np.ndarray:
     """How far each local point ``(N, 3)`` lies under the terrain surface, metres (negative above,
     NaN off the raster): a shading point under the ground sees almost nothing, which is rarely meant."""
     return terrain_height_at(height, grid, points) - np.asarray(points, dtype=np.float64)[:, 2]
 
 
-def default_radius(grid: hz.Grid, shape: tuple[int, int]) -> float:
+def default_radius(grid: Grid, shape: tuple[int, int]) -> float:
     """The raster's diagonal in metres: every point sees the whole raster."""
     return math.hypot(shape[0] * abs(grid.mean_dy), shape[1] * float(np.max(grid.dx)))
 
 
 def slopes_reference(
     height: np.ndarray,
-    grid: hz.Grid,
+    grid: Grid,
     points: np.ndarray,
     directions: int = 16,
     *,
     radius_m: float | None = None,
-    schedule: hz.MarchSchedule | None = None,
+    schedule: MarchSchedule | None = None,
     curvature: bool = False,
-    refraction: float = hz.REFRACTION_COEFFICIENT,
+    refraction: float = REFRACTION_COEFFICIENT,
 ) -> np.ndarray:
     """Horizon slopes ``(D, N)`` seen from the points, σ ≥ 0 (numpy float64)."""
-    from .pyramid import build_reference
-
-    hz.check_directions(directions)
-    sched = schedule or hz.PIXEL_SCHEDULE
-    h = hz.check_height(height, grid).astype(np.float64)
+    check_directions(directions)
+    sched = schedule or PIXEL_SCHEDULE
+    h = check_height(height, grid).astype(np.float64)
     shape = h.shape
     rows, cols = shape
     p = np.asarray(points, dtype=np.float64)
     col0, row0 = _pixel_coords(p, grid, shape)
-    s0 = hz._base_spacing(grid)
+    s0 = base_spacing(grid)
     taus = sched.taus((radius_m or default_radius(grid, shape)) / s0)
     pyr = build_reference(h, sched.pyramid, sched.blend_weight)
     levs = sched.levels(taus, len(pyr))
-    inv2r = hz._curvature_inv2r(curvature, refraction)
+    inv2r = curvature_inv2r(curvature, refraction)
     dx = np.interp(row0, np.arange(rows, dtype=np.float64), grid.dx)
     dy = abs(grid.mean_dy)
     out = np.zeros((directions, len(p)))
-    e = hz._EDGE
-    for j, az in enumerate(hz.compass_azimuths(directions)):
+    for j, az in enumerate(compass_azimuths(directions)):
         de, dn = math.sin(az), math.cos(az)
         best = np.zeros(len(p))  # σ ≥ 0
         for tau, lev in zip(taus, levs, strict=True):
             dist = tau * s0
             col = col0 + de * dist / dx
             row = row0 - dn * dist / dy
-            inside = (col > -0.5 + e) & (col < cols - 0.5 - e) & (row > -0.5 + e) & (row < rows - 0.5 - e)
-            val = hz._trilinear(pyr, col, row, float(lev))
+            inside = inside_raster(col, row, shape)
+            val = trilinear(pyr, col, row, float(lev))
             slope = (val - p[:, 2] - dist * dist * inv2r) / dist
             best = np.where(inside & np.isfinite(slope), np.maximum(best, slope), best)
         out[j] = best
@@ -118,7 +131,7 @@ def slopes_reference(
 
 def shade_reference(
     height: np.ndarray,
-    grid: hz.Grid,
+    grid: Grid,
     points: np.ndarray,
     normals: np.ndarray,
     spheres: np.ndarray | None = None,
@@ -140,9 +153,9 @@ def shade_reference(
 
 
 def shade_opencl(
-    runtime: object,
+    runtime: CLRuntime,
     height: np.ndarray,
-    grid: hz.Grid,
+    grid: Grid,
     points: np.ndarray,
     normals: np.ndarray,
     spheres: np.ndarray | None = None,
@@ -155,17 +168,15 @@ def shade_opencl(
     """:func:`shade_reference` on the device (``kernels/points.cl:shade_points``), float32."""
     import pyopencl as cl
 
-    from .pyramid import build_opencl, n_levels
-
     p, n = check_points(points, normals)
-    hz.check_directions(directions)
-    sched = hz.PIXEL_SCHEDULE
-    h = hz.check_height(height, grid)
+    check_directions(directions)
+    sched = PIXEL_SCHEDULE
+    h = check_height(height, grid)
     rows, cols = h.shape
     rt = runtime
-    ctx, q = rt.context, rt.queue  # type: ignore[attr-defined]
+    ctx, q = rt.context, rt.queue
     mf = cl.mem_flags
-    s0 = hz._base_spacing(grid)
+    s0 = base_spacing(grid)
     taus = sched.taus((radius_m or default_radius(grid, h.shape)) / s0)
     nl = n_levels(h.shape)
     levs = sched.levels(taus, nl)
@@ -173,17 +184,18 @@ def shade_opencl(
     d_pyr, lay = build_opencl(rt, d_h, h.shape, nl, sched.pyramid, sched.blend_weight)
     col, row = _pixel_coords(p, grid, h.shape)
     dxp = np.interp(row, np.arange(rows, dtype=np.float64), grid.dx)
-    az = hz.compass_azimuths(directions)
+    az = compass_azimuths(directions)
     sph = blockers.check_spheres(spheres if spheres is not None else np.zeros((0, 4)))
     deg, zs, _ = blockers.table()
     host = [
-        np.array(lay, np.int32).reshape(-1), p, n, np.stack([col, row, dxp], axis=1),
-        np.stack([taus * s0, levs], axis=1), np.stack([np.sin(az), np.cos(az)], axis=1),
-        visibility.tent_matrices(directions), sph if len(sph) else np.zeros((1, 4)), zs,
+        layout_table(lay), *(np.ascontiguousarray(a, dtype=np.float32) for a in (p, n)),
+        layouts.pack(layouts.POINT_PIXEL, col=col, row=row, dx=dxp),
+        layouts.pack(layouts.MARCH_SAMPLE, dist=taus * s0, level=levs),
+        *(np.ascontiguousarray(a, dtype=np.float32) for a in (
+            np.stack([np.sin(az), np.cos(az)], axis=1), visibility.tent_matrices(directions),
+            sph if len(sph) else np.zeros((1, 4)), zs)),
     ]
-    d = [cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR,
-                   hostbuf=np.ascontiguousarray(a, dtype=np.int32 if k == 0 else np.float32))
-         for k, a in enumerate(host)]
+    d = [cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=a) for a in host]
     vis = np.empty((len(p), sh.N_COEFFS), np.float32)
     ao = np.empty(len(p), np.float32)
     if len(p) == 0:
@@ -191,11 +203,11 @@ def shade_opencl(
     d_vis = cl.Buffer(ctx, mf.WRITE_ONLY, vis.nbytes)
     d_ao = cl.Buffer(ctx, mf.WRITE_ONLY, ao.nbytes)
     gsize = ((len(p) + 63) // 64) * 64
-    rt.kernel("points", "shade_points")(  # type: ignore[attr-defined]
+    rt.kernel("points", "shade_points")(
         q, (gsize,), (64,), d_pyr, d[0], d[1], d[2], d[3], d[4], d[5], d[6], d[7], np.int32(len(sph)), d[8],
         np.int32(len(deg)), np.float32(1.0 / (deg[1] - deg[0])), d_vis, d_ao, np.int32(len(p)), np.int32(directions),
         np.int32(len(taus)), np.int32(rows), np.int32(cols), np.int32(nl), np.float32(abs(grid.mean_dy)),
-        np.float32(hz._curvature_inv2r(curvature, hz.REFRACTION_COEFFICIENT)), np.float32(math.log(eps)),
+        np.float32(curvature_inv2r(curvature, REFRACTION_COEFFICIENT)), np.float32(math.log(eps)),
         np.float32(_exp.THRESHOLDS["ps2"]), np.int32(_exp.MAX_SQUARINGS),
     )
     cl.enqueue_copy(q, vis, d_vis)

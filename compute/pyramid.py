@@ -9,11 +9,23 @@ texel whose four children are all NaN is NaN. Level ℓ's texel i covers level-0
 
 from __future__ import annotations
 
+import math
 import warnings
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-KINDS = ("max", "mean", "blend")
+from . import layouts
+from .errors import InvalidParameter
+from .layouts import PyramidKind
+
+if TYPE_CHECKING:
+    import pyopencl as cl
+
+    from .cl_runtime import CLRuntime
+
+KINDS = PyramidKind.labels()
+"""``("max", "mean", "blend")``, the names of :class:`compute.layouts.PyramidKind`."""
 
 
 def n_levels(shape: tuple[int, int]) -> int:
@@ -46,9 +58,9 @@ def build_reference(height: np.ndarray, kind: str = "max", weight: float = 0.5, 
     not carried separately), which the kernel mirrors.
     """
     if kind not in KINDS:
-        raise ValueError(f"pyramid kind must be one of {', '.join(KINDS)}, got {kind!r}")
+        raise InvalidParameter(f"pyramid kind must be one of {', '.join(KINDS)}, got {kind!r}")
     if not 0.0 <= weight <= 1.0:
-        raise ValueError(f"blend weight must be in [0, 1], got {weight}")
+        raise InvalidParameter(f"blend weight must be in [0, 1], got {weight}")
     h = np.asarray(height, dtype=np.float64)
     n = n_levels(h.shape) if levels is None else max(1, min(levels, n_levels(h.shape)))
     out = [h]
@@ -69,25 +81,64 @@ def layout(shape: tuple[int, int], levels: int) -> list[tuple[int, int, int]]:
     return out
 
 
-def build_opencl(runtime: object, d_height: object, shape: tuple[int, int], levels: int, kind: str = "max",
-                 weight: float = 0.5) -> tuple[object, list[tuple[int, int, int]]]:
+def build_opencl(runtime: CLRuntime, d_height: cl.Buffer, shape: tuple[int, int], levels: int, kind: str = "max",
+                 weight: float = 0.5) -> tuple[cl.Buffer, list[tuple[int, int, int]]]:
     """Build the pyramid on the device (``kernels/pyramid.cl:reduce_level``) from a device raster.
 
     Returns the flat device buffer of all levels and its :func:`layout`.
     """
     import pyopencl as cl
 
-    if kind not in KINDS:
-        raise ValueError(f"pyramid kind must be one of {', '.join(KINDS)}, got {kind!r}")
-    rt = runtime
-    ctx, q = rt.context, rt.queue  # type: ignore[attr-defined]
+    code = PyramidKind.parse(kind, "pyramid kind")
+    ctx, q = runtime.context, runtime.queue
     lay = layout(shape, levels)
     total = lay[-1][0] + lay[-1][1] * lay[-1][2]
     d_pyr = cl.Buffer(ctx, cl.mem_flags.READ_WRITE, total * 4)
     cl.enqueue_copy(q, d_pyr, d_height, byte_count=shape[0] * shape[1] * 4)
-    kern = rt.kernel("pyramid", "reduce_level")  # type: ignore[attr-defined]
-    code = KINDS.index(kind)
+    kern = runtime.kernel("pyramid", "reduce_level")
     for (o0, r0, c0), (o1, r1, c1) in zip(lay[:-1], lay[1:], strict=True):
         kern(q, (c1, r1), None, d_pyr, np.int32(o0), np.int32(r0), np.int32(c0), np.int32(o1), np.int32(r1),
              np.int32(c1), np.int32(code), np.float32(weight))
     return d_pyr, lay
+
+
+def layout_table(lay: list[tuple[int, int, int]]) -> np.ndarray:
+    """The :func:`layout` as the kernels read it (:data:`compute.layouts.PYRAMID_LEVEL` records)."""
+    return np.array(lay, dtype=layouts.PYRAMID_LEVEL)
+
+
+# --- sampling (numpy; the kernels' twin is kernels/pyramid_sample.h) -----------------------------
+
+
+def bilinear(level: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """NaN-aware bilinear sample of ``level`` at (col u, row v) texel coordinates; NaN where no tap."""
+    rows, cols = level.shape
+    c0 = np.floor(u).astype(np.int64)
+    r0 = np.floor(v).astype(np.int64)
+    fu, fv = u - c0, v - r0
+    acc = np.zeros(u.shape)
+    wsum = np.zeros(u.shape)
+    for dr, wr in ((0, 1 - fv), (1, fv)):
+        for dc, wc in ((0, 1 - fu), (1, fu)):
+            rr, cc = r0 + dr, c0 + dc
+            inside = (rr >= 0) & (rr < rows) & (cc >= 0) & (cc < cols)
+            val = np.where(inside, level[np.clip(rr, 0, rows - 1), np.clip(cc, 0, cols - 1)], np.nan)
+            w = wr * wc * np.isfinite(val)
+            acc += np.where(w > 0, w * np.nan_to_num(val), 0.0)
+            wsum += w
+    return np.where(wsum > 0, acc / np.maximum(wsum, 1e-30), np.nan)
+
+
+def trilinear(pyr: list[np.ndarray], col: np.ndarray, row: np.ndarray, lev: float) -> np.ndarray:
+    """NaN-aware sample of a pyramid at fractional level ``lev`` of the level-0 position (col, row):
+    :func:`bilinear` within levels l0 and l0 + 1, linear between them (either alone where the other is NaN)."""
+    l0 = int(math.floor(lev))
+    f = lev - l0
+    vals = []
+    for li in (l0, min(l0 + 1, len(pyr) - 1)):
+        s = 2.0**li
+        vals.append(bilinear(pyr[li], (col + 0.5) / s - 0.5, (row + 0.5) / s - 0.5))
+    a, b = vals
+    if f == 0.0:
+        return a
+    return np.where(np.isnan(a), b, np.where(np.isnan(b), a, (1 - f) * a + f * b))

@@ -21,6 +21,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from .errors import InvalidParameter
+
 ORDER = 4
 """Number of bands (l = 0..ORDER-1)."""
 N_COEFFS = ORDER * ORDER
@@ -36,14 +38,14 @@ _CHUNK = 1 << 15
 def index(l: int, m: int) -> int:
     """Flat index of coefficient (l, m): ``l(l+1) + m``."""
     if not 0 <= l < ORDER or not -l <= m <= l:
-        raise ValueError(f"(l, m) = ({l}, {m}) is outside order {ORDER} (0 <= l < {ORDER}, |m| <= l)")
+        raise InvalidParameter(f"(l, m) = ({l}, {m}) is outside order {ORDER} (0 <= l < {ORDER}, |m| <= l)")
     return l * (l + 1) + m
 
 
 def band_of(i: int) -> tuple[int, int]:
     """Inverse of :func:`index`: ``(l, m)`` of flat index ``i``."""
     if not 0 <= i < N_COEFFS:
-        raise ValueError(f"SH index {i} outside 0..{N_COEFFS - 1}")
+        raise InvalidParameter(f"SH index {i} outside 0..{N_COEFFS - 1}")
     l = math.isqrt(i)
     return l, i - l * (l + 1)
 
@@ -58,18 +60,18 @@ def as_sh(f: object, name: str = "f", *, copy: bool = False) -> np.ndarray:
     """Validate an SH batch ``(..., 16)`` of real numbers and return it as float64."""
     a = np.asarray(f)
     if a.ndim < 1 or a.shape[-1] != N_COEFFS:
-        raise ValueError(f"{name} must have shape (..., {N_COEFFS}) (order-{ORDER} SH), got {a.shape}")
+        raise InvalidParameter(f"{name} must have shape (..., {N_COEFFS}) (order-{ORDER} SH), got {a.shape}")
     if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
-        raise ValueError(f"{name} must hold real numbers, got dtype {a.dtype}")
+        raise InvalidParameter(f"{name} must hold real numbers, got dtype {a.dtype}")
     return np.array(a, dtype=np.float64, copy=True) if copy else a.astype(np.float64, copy=False)
 
 
 def _as_dirs(dirs: object, name: str = "dirs") -> np.ndarray:
     d = np.asarray(dirs)
     if d.ndim < 1 or d.shape[-1] != 3:
-        raise ValueError(f"{name} must have shape (..., 3) (unit vectors), got {d.shape}")
+        raise InvalidParameter(f"{name} must have shape (..., 3) (unit vectors), got {d.shape}")
     if not np.issubdtype(d.dtype, np.number) or np.iscomplexobj(d):
-        raise ValueError(f"{name} must hold real numbers, got dtype {d.dtype}")
+        raise InvalidParameter(f"{name} must hold real numbers, got dtype {d.dtype}")
     return d.astype(np.float64, copy=False)
 
 
@@ -138,7 +140,7 @@ def sphere_quadrature(n_z: int = 32, n_phi: int = 64) -> tuple[np.ndarray, np.nd
     Exact for integrands of z-degree < 2·n_z and φ-frequency < n_phi over the whole sphere.
     """
     if n_z < 1 or n_phi < 1:
-        raise ValueError(f"quadrature sizes must be positive, got n_z={n_z}, n_phi={n_phi}")
+        raise InvalidParameter(f"quadrature sizes must be positive, got n_z={n_z}, n_phi={n_phi}")
     zs, wz = np.polynomial.legendre.leggauss(n_z)
     phis = (np.arange(n_phi) + 0.5) * (2.0 * math.pi / n_phi)
     zz, pp = np.meshgrid(zs, phis, indexing="ij")
@@ -156,7 +158,7 @@ def project(func: Callable[[np.ndarray], np.ndarray], n_z: int = 64, n_phi: int 
     dirs, w = sphere_quadrature(n_z, n_phi)
     vals = np.asarray(func(dirs), dtype=np.float64)
     if vals.shape[0] != len(w):
-        raise ValueError(f"func must return one value per direction ({len(w)}), got shape {vals.shape}")
+        raise InvalidParameter(f"func must return one value per direction ({len(w)}), got shape {vals.shape}")
     y = eval_basis(dirs) * w[:, None]
     return np.moveaxis(np.tensordot(vals, y, axes=([0], [0])), 0, -1) if vals.ndim > 1 else vals @ y
 
@@ -184,7 +186,7 @@ def tripling_tensor() -> np.ndarray:
 
 
 @lru_cache(maxsize=1)
-def _pair_tables() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def pair_tables() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(I, J, G_prod, G_sq) for the distinct pairs i ≤ j that meet in some nonzero Γ_ijk.
 
     ``product(f, g) = (f_I g_J + f_J g_I [i<j]) @ G_prod`` and ``square(f) = (f_I f_J) @ G_sq``.
@@ -203,7 +205,7 @@ def _pair_tables() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
 def product(f: object, g: object) -> np.ndarray:
     """SH product ``(f*g)_k = Σ_ij Γ_ijk f_i g_j`` truncated to order 4, batched over leading axes."""
     a, b = np.broadcast_arrays(as_sh(f, "f"), as_sh(g, "g"))
-    ii, jj, g_prod, _ = _pair_tables()
+    ii, jj, g_prod, _ = pair_tables()
     shape = a.shape
     a2, b2 = a.reshape(-1, N_COEFFS), b.reshape(-1, N_COEFFS)
     out = np.empty_like(a2)
@@ -219,7 +221,7 @@ def product(f: object, g: object) -> np.ndarray:
 def square(f: object) -> np.ndarray:
     """SH square ``f*f`` (125 pair products and the 194 nonzero tensor terms), batched."""
     a = as_sh(f)
-    ii, jj, _, g_sq = _pair_tables()
+    ii, jj, _, g_sq = pair_tables()
     a2 = a.reshape(-1, N_COEFFS)
     out = np.empty_like(a2)
     for s in range(0, len(a2), _CHUNK):
@@ -244,7 +246,7 @@ ZH_ROTATION_FACTOR = np.array([math.sqrt(4.0 * math.pi / (2 * l + 1)) for l in r
 def _as_zh(zh: object) -> np.ndarray:
     z = np.asarray(zh)
     if z.ndim < 1 or z.shape[-1] != ORDER:
-        raise ValueError(f"zh must have shape (..., {ORDER}) (one coefficient per band), got {z.shape}")
+        raise InvalidParameter(f"zh must have shape (..., {ORDER}) (one coefficient per band), got {z.shape}")
     return z.astype(np.float64, copy=False)
 
 
@@ -265,7 +267,7 @@ def rotate_zh(zh: object, axis: object) -> np.ndarray:
     d = _as_dirs(axis, "axis")
     n = np.linalg.norm(d, axis=-1, keepdims=True)
     if np.any(~np.isfinite(n)) or np.any(n == 0.0):
-        raise ValueError("rotate_zh: axis must be finite and non-zero")
+        raise InvalidParameter("rotate_zh: axis must be finite and non-zero")
     y = eval_basis(d / n)
     return y * (z * ZH_ROTATION_FACTOR)[..., BAND]
 
@@ -291,7 +293,7 @@ def cap_zh(theta: float | np.ndarray) -> np.ndarray:
     """
     t = np.asarray(theta, dtype=np.float64)
     if np.any(~np.isfinite(t)) or np.any((t < 0.0) | (t > math.pi)):
-        raise ValueError("cap_zh: theta must be in [0, π] radians")
+        raise InvalidParameter("cap_zh: theta must be in [0, π] radians")
     c = np.cos(t)
     s2 = np.sin(t) ** 2
     sp = math.sqrt(math.pi)

@@ -19,13 +19,22 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from . import brdf, sh
+from . import brdf, layouts, sh
+from .errors import InvalidParameter
 from .exp import sh_exp
+from .geometry import Grid
+from .layouts import ShadeFlag
 from .lighting import Lighting, check_rgb
 from .sun import SunPosition, disc_fraction_above, disc_overlap_fraction
+
+if TYPE_CHECKING:
+    import pyopencl as cl
+
+    from .cl_runtime import CLRuntime
 
 GLOSSY_METHODS = ("log", "triple")
 
@@ -47,31 +56,31 @@ class Material:
             if a.shape[0] == 1:
                 a = np.repeat(a, 3, axis=0)
             if a.shape[0] != 3:
-                raise ValueError(f"an albedo raster must have 1 or 3 bands, got {a.shape[0]}")
+                raise InvalidParameter(f"an albedo raster must have 1 or 3 bands, got {a.shape[0]}")
             ok = np.isfinite(a)
             if np.any(ok & ((a < 0) | (a > 1))):
-                raise ValueError(f"albedo values must be within [0, 1], found {float(a[ok].min()):g} to "
+                raise InvalidParameter(f"albedo values must be within [0, 1], found {float(a[ok].min()):g} to "
                                  f"{float(a[ok].max()):g}")
         else:
             a = check_rgb(a, "albedo")
             if np.any(a > 1):
-                raise ValueError(f"albedo must be within [0, 1], got {', '.join(f'{x:g}' for x in a)}")
+                raise InvalidParameter(f"albedo must be within [0, 1], got {', '.join(f'{x:g}' for x in a)}")
         object.__setattr__(self, "albedo", a)
         k = check_rgb(self.specular, "specular colour")
         if np.any(k > 1):
-            raise ValueError(f"specular colour must be within [0, 1], got {', '.join(f'{x:g}' for x in k)}")
+            raise InvalidParameter(f"specular colour must be within [0, 1], got {', '.join(f'{x:g}' for x in k)}")
         object.__setattr__(self, "specular", k)
         if k.any():
-            brdf._check_alpha(self.phong_exponent)
+            brdf.check_alpha(self.phong_exponent)
         v = np.asarray(self.view, dtype=np.float64).reshape(-1)
         if v.shape != (3,) or not np.all(np.isfinite(v)) or np.linalg.norm(v) == 0:
-            raise ValueError("the view direction must be three finite numbers, not all zero")
+            raise InvalidParameter("the view direction must be three finite numbers, not all zero")
         v = v / np.linalg.norm(v)
         if v[2] <= 0:
-            raise ValueError("the view direction must point up (towards a viewer above the terrain)")
+            raise InvalidParameter("the view direction must point up (towards a viewer above the terrain)")
         object.__setattr__(self, "view", v)
         if self.glossy not in GLOSSY_METHODS:
-            raise ValueError(f"glossy method must be one of {', '.join(GLOSSY_METHODS)}, got {self.glossy!r}")
+            raise InvalidParameter(f"glossy method must be one of {', '.join(GLOSSY_METHODS)}, got {self.glossy!r}")
 
     @property
     def has_specular(self) -> bool:
@@ -82,7 +91,7 @@ class Material:
         """Albedo ``(3, rows, cols)`` (a raster must match the tile)."""
         if self.albedo.ndim == 3:
             if self.albedo.shape[1:] != tuple(shape):
-                raise ValueError(f"the albedo raster is {self.albedo.shape[2]} x {self.albedo.shape[1]}, the DEM "
+                raise InvalidParameter(f"the albedo raster is {self.albedo.shape[2]} x {self.albedo.shape[1]}, the DEM "
                                  f"{shape[1]} x {shape[0]}")
             return self.albedo
         return np.broadcast_to(self.albedo[:, None, None], (3, *shape))
@@ -95,16 +104,16 @@ class Material:
 def view_direction(azimuth_deg: float, elevation_deg: float) -> np.ndarray:
     """Unit vector towards a viewer at compass azimuth and elevation (degrees)."""
     if not (math.isfinite(azimuth_deg) and math.isfinite(elevation_deg) and 0.0 < elevation_deg <= 90.0):
-        raise ValueError(f"the view elevation must be in (0, 90] degrees, got {elevation_deg}")
+        raise InvalidParameter(f"the view elevation must be in (0, 90] degrees, got {elevation_deg}")
     a, e = math.radians(azimuth_deg), math.radians(elevation_deg)
     return np.array([math.sin(a) * math.cos(e), math.cos(a) * math.cos(e), math.sin(e)])
 
 
-def pixel_positions(height: np.ndarray, grid: object) -> np.ndarray:
+def pixel_positions(height: np.ndarray, grid: Grid) -> np.ndarray:
     """Local metres ``(3, rows, cols)`` of the pixel centres on the surface."""
     rows, cols = height.shape
-    x = (np.arange(cols)[None, :] - 0.5 * (cols - 1)) * np.asarray(grid.dx)[:, None]  # type: ignore[attr-defined]
-    y = np.broadcast_to(np.asarray(grid.ys)[:, None], (rows, cols))  # type: ignore[attr-defined]
+    x = (np.arange(cols)[None, :] - 0.5 * (cols - 1)) * np.asarray(grid.dx)[:, None]
+    y = np.broadcast_to(np.asarray(grid.ys)[:, None], (rows, cols))
     return np.stack([x, y, np.asarray(height, dtype=np.float64)])
 
 
@@ -184,10 +193,11 @@ def shade_reference(
     if material.has_specular:
         g = glossy_vectors(vis, logvis, refl, material)
         out = out + material.specular[:, None, None] * _dot_light(light.sh, g)
-    if light.directional_sun:
+    sun = light.directional
+    if sun is not None:
         if sun_vis is None:
             raise ValueError("a directional sun needs the sun's visible fraction")
-        s = light.sun.direction  # type: ignore[union-attr]
+        s = sun.direction
         nds = np.einsum("k...,k->...", nrm, s)
         e = light.sun_irradiance[:, None, None] * sun_vis
         term = alb / math.pi * np.maximum(nds, 0.0)
@@ -211,48 +221,46 @@ def transfer_reference(vis: np.ndarray, nrm: np.ndarray) -> np.ndarray:
 
 # --- OpenCL ---------------------------------------------------------------------------------------
 
-_SPECULAR, _GLOSSY_LOG, _SUN, _ALBEDO_RASTER, _VIS_FROM_LOG = 1, 2, 4, 8, 16
 
-
-def _shade_params(light: Lighting, material: Material) -> tuple[np.ndarray, int]:
-    """The kernel's parameter block and flags (``kernels/shade.cl``, ``P_*``)."""
-    p = np.zeros(20, np.float32)
-    flags = 0
-    p[0:3] = material.view
-    p[3:6] = material.specular
+def _shade_params(light: Lighting, material: Material) -> tuple[np.ndarray, ShadeFlag]:
+    """The kernel's parameter block (:data:`compute.layouts.SHADE_PARAMS`) and flags (``kernels/shade.cl``)."""
+    p = np.zeros((), layouts.SHADE_PARAMS)
+    flags = ShadeFlag(0)
+    p["view"] = material.view
+    p["spec"] = material.specular
     if material.has_specular:
-        flags |= _SPECULAR
+        flags |= ShadeFlag.SPECULAR
         if material.glossy == "log":
-            flags |= _GLOSSY_LOG
-            p[6:10] = brdf.log_phong_renormalized(material.phong_exponent)
+            flags |= ShadeFlag.GLOSSY_LOG
+            p["lobe"] = brdf.log_phong_renormalized(material.phong_exponent)
         else:
-            p[6:10] = brdf.phong_zh(material.phong_exponent)
-        p[10] = material.phong_exponent
-    if light.directional_sun:
-        sun = light.sun
-        flags |= _SUN
-        p[11:14] = sun.direction  # type: ignore[union-attr]
-        p[14:17] = light.sun_irradiance
-        p[17] = math.radians(sun.angular_radius_deg)  # type: ignore[union-attr]
-        p[18] = sun.elevation_deg  # type: ignore[union-attr]
-        p[19] = sun.angular_radius_deg  # type: ignore[union-attr]
+            p["lobe"] = brdf.phong_zh(material.phong_exponent)
+        p["alpha"] = material.phong_exponent
+    sun = light.directional
+    if sun is not None:
+        flags |= ShadeFlag.SUN
+        p["sun_dir"] = sun.direction
+        p["sun_irr"] = light.sun_irradiance
+        p["sun_rad"] = math.radians(sun.angular_radius_deg)
+        p["sun_elev_deg"] = sun.elevation_deg
+        p["sun_rad_deg"] = sun.angular_radius_deg
     if material.albedo.ndim == 3:
-        flags |= _ALBEDO_RASTER
-    return p, flags
+        flags |= ShadeFlag.ALBEDO_RASTER
+    return p.reshape(1).view(np.float32), flags
 
 
 def shade_opencl(
-    runtime: object,
-    d_vis: object,
+    runtime: CLRuntime,
+    d_vis: cl.Buffer | None,
     shape: tuple[int, int],
     nrm: np.ndarray,
     lighting: Lighting,
     material: Material,
     *,
-    d_logvis: object | None = None,
-    d_sun_slopes: object | None = None,
+    d_logvis: cl.Buffer | None = None,
+    d_sun_slopes: cl.Buffer | None = None,
     height: np.ndarray | None = None,
-    grid: object | None = None,
+    grid: Grid | None = None,
     spheres: np.ndarray | None = None,
     lh_size: int = brdf.LH_TABLE_SIZE,
 ) -> np.ndarray:
@@ -266,37 +274,37 @@ def shade_opencl(
     rows, cols = shape
     npix = rows * cols
     light = lighting.resolved()
-    ctx, q = runtime.context, runtime.queue  # type: ignore[attr-defined]
+    ctx, q = runtime.context, runtime.queue
     mf = cl.mem_flags
 
-    def buf(a: np.ndarray) -> object:
+    def buf(a: np.ndarray) -> cl.Buffer:
         return cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(a, dtype=np.float32))
 
     prm, flags = _shade_params(light, material)
     if d_vis is None:
-        flags |= _VIS_FROM_LOG
-        d_vis = d_logvis
-    if (flags & (_GLOSSY_LOG | _VIS_FROM_LOG)) and d_logvis is None:
+        flags |= ShadeFlag.VIS_FROM_LOG
+    if (flags & (ShadeFlag.GLOSSY_LOG | ShadeFlag.VIS_FROM_LOG)) and d_logvis is None:
         raise ValueError("the log-BRDF route needs the log-visibility")
     dummy = buf(np.zeros(4))
-    if flags & _SUN:
+    if flags & ShadeFlag.SUN:
         if d_sun_slopes is None or height is None or grid is None:
             raise ValueError("a directional sun needs the sun's horizon slopes, the heights and the grid")
         sph = np.zeros((0, 4)) if spheres is None else np.asarray(spheres, dtype=np.float64)
-        d_h, d_dx, d_ys = buf(height), buf(grid.dx), buf(grid.ys)  # type: ignore[attr-defined]
+        d_sun, d_h, d_dx, d_ys = d_sun_slopes, buf(height), buf(grid.dx), buf(grid.ys)
         d_sph = buf(sph.reshape(-1, 4)) if len(sph) else dummy
         n_sph = len(sph)
     else:
-        d_sun_slopes = d_h = d_dx = d_ys = d_sph = dummy
+        d_sun = d_h = d_dx = d_ys = d_sph = dummy
         n_sph = 0
+    d_lv = d_logvis if d_logvis is not None else dummy
     alb = material.albedo
     table = brdf.lh_table(light.sh, lh_size)
     out = np.empty((3, rows, cols), np.float32)
     d_out = cl.Buffer(ctx, mf.WRITE_ONLY, out.nbytes)
     gsize = ((npix + 63) // 64) * 64
-    runtime.kernel("shade", "shade")(  # type: ignore[attr-defined]
-        q, (gsize,), (64,), d_vis, d_logvis if d_logvis is not None else dummy, buf(nrm), buf(alb),
-        buf(table), np.int32(lh_size), buf(light.sh), buf(prm), d_sun_slopes, d_h, d_dx, d_ys, d_sph,
+    runtime.kernel("shade", "shade")(
+        q, (gsize,), (64,), d_vis if d_vis is not None else d_lv, d_lv, buf(nrm), buf(alb),
+        buf(table), np.int32(lh_size), buf(light.sh), buf(prm), d_sun, d_h, d_dx, d_ys, d_sph,
         np.int32(n_sph), d_out, np.int32(rows), np.int32(cols), np.int32(flags),
         np.float32(_exp.THRESHOLDS["ps2"]), np.int32(_exp.MAX_SQUARINGS),
     )
@@ -304,18 +312,18 @@ def shade_opencl(
     return out
 
 
-def transfer_opencl(runtime: object, d_vis: object, shape: tuple[int, int], nrm: np.ndarray) -> np.ndarray:
+def transfer_opencl(runtime: CLRuntime, d_vis: cl.Buffer, shape: tuple[int, int], nrm: np.ndarray) -> np.ndarray:
     """:func:`transfer_reference` on the device; float32 ``(16, rows, cols)``."""
     import pyopencl as cl
 
     rows, cols = shape
     npix = rows * cols
-    ctx, q = runtime.context, runtime.queue  # type: ignore[attr-defined]
+    ctx, q = runtime.context, runtime.queue
     mf = cl.mem_flags
     d_n = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(nrm, dtype=np.float32))
     out = np.empty((sh.N_COEFFS, rows, cols), np.float32)
     d_out = cl.Buffer(ctx, mf.WRITE_ONLY, out.nbytes)
     gsize = ((npix + 63) // 64) * 64
-    runtime.kernel("shade", "transfer")(q, (gsize,), (64,), d_vis, d_n, d_out, np.uint32(npix))  # type: ignore[attr-defined]
+    runtime.kernel("shade", "transfer")(q, (gsize,), (64,), d_vis, d_n, d_out, np.uint32(npix))
     cl.enqueue_copy(q, out, d_out)
     return out

@@ -18,6 +18,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .errors import InvalidParameter
+
 MAX_SPHERES_PER_MESH = 1024
 
 
@@ -59,9 +61,9 @@ def fit_spheres(interior: np.ndarray, n: int = 32, pitch: float = 0.0, seed: int
     """
     pts = np.asarray(interior, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
-        raise ValueError(f"interior points must be a non-empty (M, 3) array, got {pts.shape}")
+        raise InvalidParameter(f"interior points must be a non-empty (M, 3) array, got {pts.shape}")
     if not 1 <= n <= MAX_SPHERES_PER_MESH:
-        raise ValueError(f"spheres per mesh must be in 1..{MAX_SPHERES_PER_MESH}, got {n}")
+        raise InvalidParameter(f"spheres per mesh must be in 1..{MAX_SPHERES_PER_MESH}, got {n}")
     k = min(n, len(pts))
     labels = _kmeans(pts, k, np.random.default_rng(seed))
     centres, radii = [], []
@@ -81,7 +83,7 @@ def quaternion_matrix(q: object) -> np.ndarray:
     w, x, y, z = (float(v) for v in np.asarray(q, dtype=np.float64).reshape(4))
     n = np.sqrt(w * w + x * x + y * y + z * z)
     if not np.isfinite(n) or n == 0:
-        raise ValueError(f"orientation must be a non-zero quaternion [w, x, y, z], got {q}")
+        raise InvalidParameter(f"orientation must be a non-zero quaternion [w, x, y, z], got {q}")
     w, x, y, z = w / n, x / n, y / n, z / n
     return np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
@@ -100,16 +102,16 @@ class SphereSet:
     def updated(self, index: int, centre: object | None = None, radius: float | None = None) -> SphereSet:
         """A copy with sphere ``index`` moved (skinned meshes); centre in the mesh's frame."""
         if not 0 <= index < len(self.radii):
-            raise ValueError(f"sphere index {index} outside 0..{len(self.radii) - 1}")
+            raise InvalidParameter(f"sphere index {index} outside 0..{len(self.radii) - 1}")
         c, r = self.centres.copy(), self.radii.copy()
         if centre is not None:
             cc = np.asarray(centre, dtype=np.float64).reshape(3)
             if not np.all(np.isfinite(cc)):
-                raise ValueError(f"sphere {index}: the centre must be finite")
+                raise InvalidParameter(f"sphere {index}: the centre must be finite")
             c[index] = cc
         if radius is not None:
             if not (np.isfinite(radius) and radius > 0):
-                raise ValueError(f"sphere {index}: the radius must be positive, got {radius}")
+                raise InvalidParameter(f"sphere {index}: the radius must be positive, got {radius}")
             r[index] = radius
         return replace(self, centres=c, radii=r)
 
@@ -117,9 +119,9 @@ class SphereSet:
                scale: float = 1.0) -> np.ndarray:
         """World spheres ``(n, 4)`` [x, y, z, r]: scale, then rotate, then translate."""
         if not (np.isfinite(scale) and scale > 0):
-            raise ValueError(f"scale must be a positive number, got {scale}")
+            raise InvalidParameter(f"scale must be a positive number, got {scale}")
         pos = np.asarray(position, dtype=np.float64).reshape(3)
         if not np.all(np.isfinite(pos)):
-            raise ValueError(f"position must be finite, got {position}")
+            raise InvalidParameter(f"position must be finite, got {position}")
         world = (self.centres * scale) @ quaternion_matrix(orientation).T + pos
         return np.hstack([world, (self.radii * scale)[:, None]])

@@ -13,6 +13,8 @@ from datetime import datetime
 
 import numpy as np
 
+from .errors import InvalidParameter
+
 SUN_SEMIDIAMETER_1AU_DEG = 959.63 / 3600.0
 """Apparent angular radius of the solar disc at 1 AU (959.63″, IAU nominal solar radius)."""
 
@@ -30,11 +32,11 @@ class SunPosition:
 
     def __post_init__(self) -> None:
         if not math.isfinite(self.azimuth_deg):
-            raise ValueError(f"sun azimuth must be a finite number of degrees, got {self.azimuth_deg}")
+            raise InvalidParameter(f"sun azimuth must be a finite number of degrees, got {self.azimuth_deg}")
         if not (math.isfinite(self.elevation_deg) and -90.0 <= self.elevation_deg <= 90.0):
-            raise ValueError(f"sun elevation must be within [-90, 90] degrees, got {self.elevation_deg}")
+            raise InvalidParameter(f"sun elevation must be within [-90, 90] degrees, got {self.elevation_deg}")
         if not (math.isfinite(self.angular_radius_deg) and 0.0 < self.angular_radius_deg < 10.0):
-            raise ValueError(f"sun angular radius must be in (0, 10) degrees, got {self.angular_radius_deg}")
+            raise InvalidParameter(f"sun angular radius must be in (0, 10) degrees, got {self.angular_radius_deg}")
         object.__setattr__(self, "azimuth_deg", float(self.azimuth_deg) % 360.0)
 
     @property
@@ -61,9 +63,9 @@ def parse_datetime(text: str) -> datetime:
     try:
         when = datetime.fromisoformat(s)
     except ValueError:
-        raise ValueError(f"not an ISO-8601 date and time: {text!r} (e.g. 2026-06-21T14:30:00+02:00)") from None
+        raise InvalidParameter(f"not an ISO-8601 date and time: {text!r} (e.g. 2026-06-21T14:30:00+02:00)") from None
     if when.tzinfo is None or when.utcoffset() is None:
-        raise ValueError(f"the date and time {text!r} needs a UTC offset, e.g. {text}Z or {text}+02:00")
+        raise InvalidParameter(f"the date and time {text!r} needs a UTC offset, e.g. {text}Z or {text}+02:00")
     return when
 
 
@@ -85,15 +87,15 @@ def solar_position(
     from pvlib import solarposition
 
     if when.tzinfo is None or when.utcoffset() is None:
-        raise ValueError("the date and time needs a UTC offset")
+        raise InvalidParameter("the date and time needs a UTC offset")
     if not (math.isfinite(latitude) and -90.0 <= latitude <= 90.0):
-        raise ValueError(f"latitude must be within [-90, 90] degrees, got {latitude}")
+        raise InvalidParameter(f"latitude must be within [-90, 90] degrees, got {latitude}")
     if not (math.isfinite(longitude) and -180.0 <= longitude <= 360.0):
-        raise ValueError(f"longitude must be within [-180, 360] degrees, got {longitude}")
+        raise InvalidParameter(f"longitude must be within [-180, 360] degrees, got {longitude}")
     if not (math.isfinite(altitude_m) and -1000.0 <= altitude_m <= 12_000.0):
-        raise ValueError(f"altitude must be within [-1000, 12000] m, got {altitude_m}")
+        raise InvalidParameter(f"altitude must be within [-1000, 12000] m, got {altitude_m}")
     if not (1900 <= when.year <= 2200):
-        raise ValueError(f"the date {when.isoformat()} is outside the years 1900-2200 this model is valid for")
+        raise InvalidParameter(f"the date {when.isoformat()} is outside the years 1900-2200 this model is valid for")
     if pressure_pa is None:
         from pvlib.atmosphere import alt2pres
 

@@ -17,11 +17,19 @@ from __future__ import annotations
 
 import math
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import sh
-from .horizon import Grid, sh_azimuths
+from .errors import InvalidParameter
+from .geometry import Grid, sh_azimuths
+from .layouts import ExpMethod, VisDomain
+
+if TYPE_CHECKING:
+    import pyopencl as cl
+
+    from .cl_runtime import CLRuntime
 
 EPS_HF = 0.4
 """Default ε of the height-field log-visibility: calibrated on the real DEMs (compute/README.md), where
@@ -85,8 +93,14 @@ def tent_matrices(directions: int) -> np.ndarray:
 def _check_slopes(t: np.ndarray) -> np.ndarray:
     t = np.asarray(t)
     if t.ndim != 3 or t.shape[0] < 1:
-        raise ValueError(f"slopes must have shape (directions, rows, cols), got {t.shape}")
+        raise InvalidParameter(f"slopes must have shape (directions, rows, cols), got {t.shape}")
     return t.astype(np.float64, copy=False)
+
+
+def check_eps(eps: float) -> None:
+    """Raise :class:`~compute.errors.InvalidParameter` unless the log-visibility's ε is in (0, 1)."""
+    if not 0.0 < eps < 1.0:
+        raise InvalidParameter(f"eps must be in (0, 1), got {eps}")
 
 
 def svf_reference(t: np.ndarray) -> np.ndarray:
@@ -150,9 +164,8 @@ def ao_reference(t: np.ndarray, nrm: np.ndarray) -> np.ndarray:
 def sh_visibility_reference(t: np.ndarray, *, domain: str = "log", eps: float = EPS_HF) -> np.ndarray:
     """``(16, rows, cols)``: ``log ε Σ_j A_j p(σ_j)`` (``"log"``) or ``UNIT − Σ_j A_j p(σ_j)`` (``"primal"``)."""
     if domain not in ("log", "primal"):
-        raise ValueError(f"domain must be 'log' or 'primal', got {domain!r}")
-    if not 0.0 < eps < 1.0:
-        raise ValueError(f"eps must be in (0, 1), got {eps}")
+        raise InvalidParameter(f"domain must be 'log' or 'primal', got {domain!r}")
+    check_eps(eps)
     t = _check_slopes(t)
     a = tent_matrices(t.shape[0])
     acc = np.zeros((sh.N_COEFFS,) + t.shape[1:])
@@ -165,68 +178,68 @@ def sh_visibility_reference(t: np.ndarray, *, domain: str = "log", eps: float = 
 
 
 # --- OpenCL ---------------------------------------------------------------------------------------
+# One work-item per pixel; ``d_slopes`` is the device buffer of horizons (D, rows, cols), float32.
 
-_DOMAINS = {"log": 0, "primal": 1, "exp": 2}
+_LOCAL = 64
 
 
-def products_opencl(
-    runtime: object,
-    d_slopes: object,
-    shape: tuple[int, int, int],
-    product: str,
-    *,
-    nrm: np.ndarray | None = None,
-    domain: str = "log",
-    eps: float = EPS_HF,
-    on_device: bool = False,
-) -> np.ndarray:
-    """Run one product kernel of ``kernels/visibility.cl`` on device slopes ``(D, rows, cols)``.
+def _global_size(npix: int) -> tuple[int]:
+    return (((npix + _LOCAL - 1) // _LOCAL) * _LOCAL,)
 
-    ``product`` is ``"svf"``, ``"ao"`` (needs ``nrm``) or ``"sh"`` (``domain`` log, primal or exp).
-    Returns float32 ``(bands, rows, cols)``, or with ``on_device`` the device buffer holding it.
-    """
+
+def svf_opencl(runtime: CLRuntime, d_slopes: cl.Buffer, shape: tuple[int, int, int]) -> np.ndarray:
+    """:func:`svf_reference` on the device (``kernels/visibility.cl:svf``): float32 ``(1, rows, cols)``."""
+    import pyopencl as cl
+
+    d, rows, cols = shape
+    npix = rows * cols
+    out = np.empty((1, rows, cols), np.float32)
+    d_out = cl.Buffer(runtime.context, cl.mem_flags.WRITE_ONLY, out.nbytes)
+    runtime.kernel("visibility", "svf")(runtime.queue, _global_size(npix), (_LOCAL,), d_slopes, d_out,
+                                        np.uint32(npix), np.int32(d))
+    cl.enqueue_copy(runtime.queue, out, d_out)
+    return out
+
+
+def ao_opencl(runtime: CLRuntime, d_slopes: cl.Buffer, shape: tuple[int, int, int], nrm: np.ndarray) -> np.ndarray:
+    """:func:`ao_reference` on the device (``kernels/visibility.cl:ao``): float32 ``(1, rows, cols)``."""
+    import pyopencl as cl
+
+    d, rows, cols = shape
+    npix = rows * cols
+    ctx, mf = runtime.context, cl.mem_flags
+    phi = sh_azimuths(d)
+    bufs = [
+        cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(a, dtype=np.float32))
+        for a in (nrm, np.cos(phi), np.sin(phi))
+    ]
+    out = np.empty((1, rows, cols), np.float32)
+    d_out = cl.Buffer(ctx, mf.WRITE_ONLY, out.nbytes)
+    runtime.kernel("visibility", "ao")(runtime.queue, _global_size(npix), (_LOCAL,), d_slopes, *bufs, d_out,
+                                       np.uint32(npix), np.int32(d))
+    cl.enqueue_copy(runtime.queue, out, d_out)
+    return out
+
+
+def sh_visibility_opencl_buffer(runtime: CLRuntime, d_slopes: cl.Buffer, shape: tuple[int, int, int],
+                                domain: VisDomain, eps: float = EPS_HF) -> cl.Buffer:
+    """:func:`sh_visibility_reference` on the device (``kernels/visibility.cl:sh_visibility``), plus the
+    :data:`~compute.layouts.VisDomain.EXP` domain (``sh_exp`` of the log-visibility, ps2): the device
+    buffer of float32 ``(16, rows, cols)``."""
     import pyopencl as cl
 
     from . import exp as _exp
 
+    check_eps(eps)
     d, rows, cols = shape
     npix = rows * cols
-    rt = runtime
-    ctx, q = rt.context, rt.queue  # type: ignore[attr-defined]
-    mf = cl.mem_flags
-    gsize = ((npix + 63) // 64) * 64
-    if product == "svf":
-        out = np.empty((1, rows, cols), np.float32)
-        d_out = cl.Buffer(ctx, mf.WRITE_ONLY, out.nbytes)
-        rt.kernel("visibility", "svf")(q, (gsize,), (64,), d_slopes, d_out, np.uint32(npix), np.int32(d))  # type: ignore[attr-defined]
-    elif product == "ao":
-        if nrm is None:
-            raise ValueError("the ao product needs normals")
-        phi = sh_azimuths(d)
-        bufs = [
-            cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(a, dtype=np.float32))
-            for a in (nrm, np.cos(phi), np.sin(phi))
-        ]
-        out = np.empty((1, rows, cols), np.float32)
-        d_out = cl.Buffer(ctx, mf.WRITE_ONLY, out.nbytes)
-        rt.kernel("visibility", "ao")(q, (gsize,), (64,), d_slopes, *bufs, d_out, np.uint32(npix), np.int32(d))  # type: ignore[attr-defined]
-    elif product == "sh":
-        if domain not in _DOMAINS:
-            raise ValueError(f"domain must be one of {', '.join(_DOMAINS)}, got {domain!r}")
-        if not 0.0 < eps < 1.0:
-            raise ValueError(f"eps must be in (0, 1), got {eps}")
-        tent = np.ascontiguousarray(tent_matrices(d), dtype=np.float32)
-        d_tent = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=tent)
-        out = np.empty((sh.N_COEFFS, rows, cols), np.float32)
-        d_out = cl.Buffer(ctx, mf.WRITE_ONLY, out.nbytes)
-        rt.kernel("visibility", "sh_visibility")(  # type: ignore[attr-defined]
-            q, (gsize,), (64,), d_slopes, d_tent, d_out, np.uint32(npix), np.int32(d),
-            np.int32(_DOMAINS[domain]), np.float32(math.log(eps)),
-            np.float32(_exp.THRESHOLDS["ps2"]), np.int32(_exp.MAX_SQUARINGS), np.int32(0),
-        )
-    else:
-        raise ValueError(f"unknown product kernel {product!r}")
-    if on_device:
-        return d_out  # type: ignore[return-value]
-    cl.enqueue_copy(q, out, d_out)
-    return out
+    ctx, mf = runtime.context, cl.mem_flags
+    tent = np.ascontiguousarray(tent_matrices(d), dtype=np.float32)
+    d_tent = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=tent)
+    d_out = cl.Buffer(ctx, mf.WRITE_ONLY, sh.N_COEFFS * npix * 4)
+    runtime.kernel("visibility", "sh_visibility")(
+        runtime.queue, _global_size(npix), (_LOCAL,), d_slopes, d_tent, d_out, np.uint32(npix), np.int32(d),
+        np.int32(VisDomain(domain)), np.float32(math.log(eps)),
+        np.float32(_exp.THRESHOLDS["ps2"]), np.int32(_exp.MAX_SQUARINGS), np.int32(ExpMethod.PS2),
+    )
+    return d_out

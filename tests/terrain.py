@@ -6,7 +6,8 @@ import math
 
 import numpy as np
 
-from compute import horizon as hz
+from compute import geometry as hz
+from compute.pyramid import bilinear
 
 
 def fractal(
@@ -42,7 +43,7 @@ def bilinear_ray_horizons(height: np.ndarray, grid: hz.Grid, directions: int, st
             inside = (col >= 0) & (col <= cols - 1) & (row >= 0) & (row <= rows - 1)
             if not inside.any():
                 break
-            val = hz._bilinear_nan(h, col, row)
+            val = bilinear(h, col, row)
             best = np.where(inside & np.isfinite(val), np.maximum(best, (val - h) / dist), best)
         best[np.isinf(best)] = 0.0
         out[j] = best

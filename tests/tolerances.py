@@ -89,3 +89,25 @@ TILE_SEAM_SVF_MEAN = 0.002
 (316 px: one ring at z12, the rest from z11): measured max 0.0122, mean 0.0011, border jumps
 within 0.0066 of the mosaic's; the difference is the far field's coarser zoom (a 16 km halo,
 z12 + z10: max 0.0034, mean 0.0003)."""
+
+SWEEP_EQUALS_BRUTE_FORCE = 1e-12
+"""The hull sweep against the every-point oracle (tests/truth.py:lines_brute_force) on synthetic
+fields: the same maximum slope in float64, so round-off only."""
+
+SWEEP_EQUALS_BRUTE_FORCE_REAL_DEM = 1e-9
+"""The same on the real DEMs with curvature: heights of ~1e3 m and the drop s²/2R evaluated in two
+orders differ by more round-off than on the synthetic fields."""
+
+WINDOW_EQUALS_WHOLE = 1e-9
+"""A window sweeping the whole raster's lines against the whole raster, where the horizon lies
+inside the window: positions relative to a different centre round differently (float64)."""
+
+MULTIRES_F32_HOLE_PIXELS = 0.999
+"""Share of pixels where the float32 pixel march must match the reference within F32_SLOPE when the
+raster has nodata: beside a hole a float32 sample can land on the other side of its edge (0.1 %)."""
+
+WHITE_FURNACE_F64 = 1e-12
+"""Issue 5 white furnace in float64: the LH table's zenith node is exact (compute/README.md)."""
+
+WHITE_FURNACE_F32 = 2e-6
+"""The same in the float32 kernel: ~10 ulp of float32 through the table lookup and the dot products."""

@@ -1,4 +1,5 @@
-"""Ground truth for shading: binary visibility above exact horizons, integrated by quadrature."""
+"""Ground truth: brute-force horizons along the sweep lines, and shading by binary visibility above
+exact horizons, integrated by quadrature (oracles for the tests only; production never ships them)."""
 
 from __future__ import annotations
 
@@ -6,13 +7,57 @@ import math
 
 import numpy as np
 
+from compute import geometry as geo
 from compute import horizon as hz
 from compute import sh
 
 
+def lines_brute_force(
+    height: np.ndarray,
+    grid: geo.Grid,
+    directions: int = 16,
+    *,
+    radius_m: float | None = None,
+    curvature: bool = False,
+    refraction: float = geo.REFRACTION_COEFFICIENT,
+) -> np.ndarray:
+    """Ground truth for the horizons: max slope to *every* point ahead on the same sweep line within ``radius_m``.
+
+    O(N · line length) per direction (vectorised over lines). With ``radius_m=None`` it equals
+    :func:`compute.horizon.exact_reference` (the hull sweep only skips points that cannot be the maximum); with
+    a radius it is the exact horizon at that range, the reference for ``multires``.
+    """
+    geo.check_directions(directions)
+    h = geo.check_height(height, grid).astype(np.float64)
+    inv2r = geo.curvature_inv2r(curvature, refraction)
+    rmax = np.inf if radius_m is None else float(radius_m) * (1 + 1e-9)
+    out = np.empty((directions,) + h.shape)
+    for k, az in enumerate(geo.compass_azimuths(directions)):
+        sl = hz.sweep_lines(float(az), h.shape, grid)
+        hl, sline = hz.line_points(h, grid, sl)
+        if sl.forward < 0:  # make "ahead" the +j side
+            hl, sline = hl[:, ::-1], sline[:, ::-1]
+        lm = hl.shape[1]
+        best = np.full(hl.shape, -np.inf)
+        for step in range(1, lm):
+            ds = sline[:, step:] - sline[:, :-step]
+            dh = hl[:, step:] - hl[:, :-step] - ds * ds * inv2r
+            with np.errstate(invalid="ignore"):
+                slope = np.where(np.isfinite(dh) & (ds <= rmax), dh / ds, -np.inf)
+            best[:, :-step] = np.maximum(best[:, :-step], slope)
+            if not np.any(ds <= rmax):
+                break
+        best[np.isinf(best)] = 0.0
+        best[~np.isfinite(hl)] = np.nan
+        if sl.forward < 0:
+            best = best[:, ::-1]
+        out[k] = hz.gather_lines(best, sl, h.shape, h)
+    return out
+
+
 def _elevation_nodes(t_ref: np.ndarray, nodes: int = 24) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     d = t_ref.shape[0]
-    phi = hz.sh_azimuths(d)
+    phi = geo.sh_azimuths(d)
     x, w = np.polynomial.legendre.leggauss(nodes)
     sig = np.arctan(t_ref)  # (d, n)
     e = sig[..., None] + 0.5 * (math.pi / 2 - sig)[..., None] * (x + 1)  # (d, n, q)
@@ -39,7 +84,7 @@ def oracle_visibility(t_ref: np.ndarray) -> np.ndarray:
     return np.einsum("dnqi,dnq->ni", sh.eval_basis(dirs), np.cos(e) * we) * (2 * math.pi / d)
 
 
-def shading_errors(h: np.ndarray, grid: hz.Grid, sky_type: int = 12, sun_elev: float = 30.0,
+def shading_errors(h: np.ndarray, grid: geo.Grid, sky_type: int = 12, sun_elev: float = 30.0,
                    directions: int = 16, border: int = 16, backend: object = None) -> np.ndarray:
     """Relative error of the shaded product (sky + directional sun, albedo 1) per interior pixel.
 

@@ -2,13 +2,10 @@
  * cast_reference. One work-item per pixel: the pixel's height-field log-SH plus the log-ZH of
  * every sphere in its bin (fitted table, ZH-rotated to the sphere), then sh_exp and, for ao,
  * the dot product with the clamped cosine about the normal. */
+#include "layouts.h" /* CAST_OUT_*: compute/layouts.py:CastOutput */
 #include "sh_exp.h"
 #include "sphere_log.h"
 #include "hf_log.h"
-
-#define OUT_LOG 0
-#define OUT_VIS 1
-#define OUT_AO 2
 
 /* The terrain's log-SH comes either ready (logvis, 16 x npix; ndir = 0) or as horizon slopes
  * (ndir x npix, with the tent matrices and log eps), built here in the same pass. */
@@ -28,7 +25,7 @@ __kernel void cast_blockers(__global const float *restrict logvis,  /* 16 x npix
     if (c >= cols || r >= rows) return;
     const size_t npix = (size_t)rows * (size_t)cols;
     const size_t idx = (size_t)r * (size_t)cols + (size_t)c;
-    const int nbands = mode == OUT_AO ? 1 : SH_N;
+    const int nbands = mode == CAST_OUT_AO ? 1 : SH_N;
     const float h = height[idx];
     if (isnan(h)) {
         for (int i = 0; i < nbands; ++i) out[i * npix + idx] = NAN;
@@ -54,12 +51,12 @@ __kernel void cast_blockers(__global const float *restrict logvis,  /* 16 x npix
         if (sin_t < SIN_MIN || vx * nx + vy * ny + vz * nz < -s.w) continue;
         sphere_add_log(table, n_table, inv_step_deg, sin_t, ax, ay, az, v);
     }
-    if (mode == OUT_LOG) {
+    if (mode == CAST_OUT_LOGVIS) {
         for (int i = 0; i < SH_N; ++i) out[i * npix + idx] = v[i];
         return;
     }
     sh_exp_vec(v, threshold, max_k, SH_EXP_PS2);
-    if (mode == OUT_VIS) {
+    if (mode == CAST_OUT_VIS) {
         for (int i = 0; i < SH_N; ++i) out[i * npix + idx] = v[i];
         return;
     }

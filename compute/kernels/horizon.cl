@@ -3,6 +3,7 @@
  * same arithmetic). One work-item per line of one azimuth; the hull stack lives in global
  * scratch, n_lines x major_len float2 (s, h). The horizon of each line point goes to
  * line_t (n_lines x major_len); horizon_gather then interpolates it to the pixels. */
+#include "layouts.h" /* NO_SLOPE, EDGE_PX and the sample layouts: compute/layouts.py */
 
 __kernel void horizon_exact(__global const float *height, /* rows x cols, NaN = nodata */
                             __global const float *dx,     /* per-row east-west spacing, m */
@@ -108,7 +109,7 @@ inline float level_bilinear(__global const float *restrict p, const int rows, co
 }
 
 /* SN08 multi-resolution march for one azimuth (numpy reference: horizon.py:multires_reference).
- * samples: (distance m, fractional level) per sample. One work-item per pixel. Built with
+ * samples: MARCH_SAMPLE records (distance m, fractional level). One work-item per pixel. Built with
  * HAS_NODATA=0 for rasters without nodata: uniform control flow, no NaN tests. */
 #ifndef N_SAMPLES
 #define N_SAMPLES n_samples
@@ -129,12 +130,13 @@ __kernel void horizon_multires(__global const float *restrict pyr, __constant co
     if (isnan(hp)) { out[idx] = NAN; return; }
 #endif
     const float sx = de / dx[r], sy = -dn / dy;
-    const float none = -3.0e38f;
+    const float none = NO_SLOPE;
     float best = none;
     for (int k = 0; k < N_SAMPLES; ++k) {
-        const float dist = samples[2 * k], lev = samples[2 * k + 1];
+        __constant const float *sk = samples + MARCH_SAMPLE_STRIDE * k;
+        const float dist = sk[MARCH_SAMPLE_DIST], lev = sk[MARCH_SAMPLE_LEVEL];
         const float col = (float)c + sx * dist, row = (float)r + sy * dist;
-        const float e = 0.5f - 1e-3f; /* horizon.py:_EDGE */
+        const float e = 0.5f - EDGE_PX; /* geometry.py:inside_raster */
         const int inside = col > -e && col < (float)cols - 1.0f + e && row > -e && row < (float)rows - 1.0f + e;
         const int l0 = (int)floor(lev);
         const int l1 = min(l0 + 1, n_levels - 1);
@@ -145,10 +147,12 @@ __kernel void horizon_multires(__global const float *restrict pyr, __constant co
         const float val = pyr_trilinear(pyr, lay, n_levels, lev, col, row);
         if (isnan(val)) continue;
 #else
-        float val = level_bilinear(pyr + lay[3 * l0], lay[3 * l0 + 1], lay[3 * l0 + 2],
+        __constant const int *la = lay + PYRAMID_LEVEL_STRIDE * l0, *lb = lay + PYRAMID_LEVEL_STRIDE * l1;
+        float val = level_bilinear(pyr + la[PYRAMID_LEVEL_OFFSET], la[PYRAMID_LEVEL_ROWS], la[PYRAMID_LEVEL_COLS],
                                    (col + 0.5f) * s0 - 0.5f, (row + 0.5f) * s0 - 0.5f);
         if (f > 0.0f) /* uniform across work-items: the same sample k */
-            val = mix(val, level_bilinear(pyr + lay[3 * l1], lay[3 * l1 + 1], lay[3 * l1 + 2],
+            val = mix(val, level_bilinear(pyr + lb[PYRAMID_LEVEL_OFFSET], lb[PYRAMID_LEVEL_ROWS],
+                                          lb[PYRAMID_LEVEL_COLS],
                                           (col + 0.5f) * s1 - 0.5f, (row + 0.5f) * s1 - 0.5f), f);
 #endif
         const float slope = (val - hp - dist * dist * inv2r) / dist;
@@ -156,8 +160,6 @@ __kernel void horizon_multires(__global const float *restrict pyr, __constant co
     }
     out[idx] = best == none ? 0.0f : best;
 }
-
-#define SAMPLE_STRIDE 10
 
 /* NaN-aware linear sample of a 1-D profile p[0..n) at texel coordinate q. */
 inline float profile_sample(__global const float *restrict p, const int n, const float q)
@@ -175,8 +177,8 @@ inline float profile_sample(__global const float *restrict p, const int n, const
 
 /* SN08 marching along one sweep line (numpy reference: horizon.py:multires_lines_reference).
  * One work-item per line: the line's profile (the bilinear surface at every major step, in
- * "ahead" order) and its 1-D max pyramid go to scratch (2 lm + n_levels floats per line);
- * every point then marches ahead. samples: (tau in steps, fractional level, distance m). */
+ * "ahead" order), its 1-D max pyramid and the points' running maxima go to scratch (at most
+ * 3 lm + n_levels floats per line); every point then marches ahead. samples: LINE_SAMPLE records. */
 __kernel void horizon_multires_lines(__global const float *restrict height, __global const float *restrict dx,
                                      __global const float *restrict ys, __global const int *restrict ioff,
                                      __global const float *restrict frac, __global float *restrict scratch,
@@ -218,19 +220,21 @@ __kernel void horizon_multires_lines(__global const float *restrict height, __gl
         n = n2;
     }
     /* march, sample-major: for one sample k every point shares level, offsets and fraction, so
-     * the inner loop is a stream over the line. Per sample k (host table, SAMPLE_STRIDE floats):
+     * the inner loop is a stream over the line. Per sample k (a LINE_SAMPLE record of the host table):
      * tau (steps), dist (m), level fraction, 1/2^l0, (offset, length) of levels l0 and l0+1, l0, l1. */
     __global float *best = p + off + n; /* after the pyramid: lm floats */
     int qa = lm, qb = -1; /* the line's valid points, qa..qb */
     for (int q = 0; q < lm; ++q) {
-        best[q] = -3.0e38f;
+        best[q] = NO_SLOPE;
         if (!isnan(p[q])) { qa = min(qa, q); qb = q; }
     }
     for (int k = 0; k < n_samples; ++k) {
-        __constant const float *sk = samples + SAMPLE_STRIDE * k;
-        const float tau = sk[0], dist = sk[1], fl = sk[2], s0 = sk[3];
-        const int o0 = (int)sk[4], n0 = (int)sk[5], o1 = (int)sk[6], n1 = (int)sk[7];
-        const int l0 = (int)sk[8], l1 = (int)sk[9];
+        __constant const float *sk = samples + LINE_SAMPLE_STRIDE * k;
+        const float tau = sk[LINE_SAMPLE_TAU], dist = sk[LINE_SAMPLE_DIST], fl = sk[LINE_SAMPLE_FRAC];
+        const float s0 = sk[LINE_SAMPLE_SCALE];
+        const int o0 = (int)sk[LINE_SAMPLE_OFF0], n0 = (int)sk[LINE_SAMPLE_LEN0];
+        const int o1 = (int)sk[LINE_SAMPLE_OFF1], n1 = (int)sk[LINE_SAMPLE_LEN1];
+        const int l0 = (int)sk[LINE_SAMPLE_L0], l1 = (int)sk[LINE_SAMPLE_L1];
         const float inv_d = 1.0f / dist, drop = dist * dist * inv2r;
         const int qmax = min(qb, (int)floor((float)(lm - 1) + 1e-6f - tau)); /* sample still on the line */
 #if !HAS_NODATA
@@ -339,6 +343,6 @@ __kernel void horizon_multires_lines(__global const float *restrict height, __gl
     for (int q = 0; q < lm; ++q) {
         const int j = forward > 0 ? q : lm - 1 - q;
         const float b = best[q];
-        lt[j] = isnan(p[q]) ? NAN : (b == -3.0e38f ? 0.0f : b);
+        lt[j] = isnan(p[q]) ? NAN : (b == NO_SLOPE ? 0.0f : b);
     }
 }

@@ -1,16 +1,17 @@
 /* Shading points on meshes: terrain cast visibility by offset marching plus sphere blockers;
  * numpy reference: compute/points.py:shade_reference. One work-item per point. */
+#include "layouts.h" /* EDGE_PX, MARCH_SAMPLE, POINT_PIXEL: compute/layouts.py */
 #include "sh_exp.h"
 #include "sphere_log.h"
 #include "pyramid_sample.h"
 
-#define EDGE (0.5f - 1e-3f) /* horizon.py:_EDGE */
+#define EDGE (0.5f - EDGE_PX) /* geometry.py:inside_raster */
 
 __kernel void shade_points(__global const float *restrict pyr, __constant const int *lay,
                            __global const float *restrict pts,   /* N x 3 local metres */
                            __global const float *restrict nrm,   /* N x 3 unit normals */
-                           __global const float *restrict pix,   /* N x 3: fractional col, row; dx there */
-                           __constant const float *samples,      /* (dist m, level) per sample */
+                           __global const float *restrict pix,   /* N POINT_PIXEL records: col, row, dx there */
+                           __constant const float *samples,      /* MARCH_SAMPLE records (dist m, level) */
                            __global const float *restrict dirs,  /* D x 2 (de, dn) */
                            __global const float *restrict tent,  /* D x 16 x 4 */
                            __global const float4 *restrict spheres, const int n_spheres,
@@ -25,14 +26,16 @@ __kernel void shade_points(__global const float *restrict pyr, __constant const 
     if (i >= n_points) return;
     const float px = pts[3 * i], py = pts[3 * i + 1], pz = pts[3 * i + 2];
     const float nx = nrm[3 * i], ny = nrm[3 * i + 1], nz = nrm[3 * i + 2];
-    const float col0 = pix[3 * i], row0 = pix[3 * i + 1], dxp = pix[3 * i + 2];
+    __global const float *px_i = pix + POINT_PIXEL_STRIDE * i;
+    const float col0 = px_i[POINT_PIXEL_COL], row0 = px_i[POINT_PIXEL_ROW], dxp = px_i[POINT_PIXEL_DX];
     float v[SH_N];
     for (int k = 0; k < SH_N; ++k) v[k] = 0.0f;
     for (int j = 0; j < ndir; ++j) {
         const float sx = dirs[2 * j] / dxp, sy = -dirs[2 * j + 1] / dy;
         float best = 0.0f; /* sigma >= 0: an infinite base plane */
         for (int k = 0; k < n_samples; ++k) {
-            const float dist = samples[2 * k], lev = samples[2 * k + 1];
+            __constant const float *sk = samples + MARCH_SAMPLE_STRIDE * k;
+            const float dist = sk[MARCH_SAMPLE_DIST], lev = sk[MARCH_SAMPLE_LEVEL];
             const float col = col0 + sx * dist, row = row0 + sy * dist;
             if (!(col > -EDGE && col < (float)cols - 1.0f + EDGE && row > -EDGE && row < (float)rows - 1.0f + EDGE))
                 continue;

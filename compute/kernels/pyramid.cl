@@ -1,5 +1,7 @@
 /* One pyramid reduction, level L -> L+1, within one flat buffer; numpy reference:
- * compute/pyramid.py:build_reference. kind: 0 max, 1 mean, 2 blend (w max + (1-w) mean). */
+ * compute/pyramid.py:build_reference. kind: PYRAMID_KIND_MAX, _MEAN or _BLEND (w max + (1-w) mean),
+ * compute/layouts.py:PyramidKind. */
+#include "layouts.h"
 
 __kernel void reduce_level(__global float *pyr, const int src_off, const int src_rows, const int src_cols,
                            const int dst_off, const int dst_rows, const int dst_cols,
@@ -22,7 +24,7 @@ __kernel void reduce_level(__global float *pyr, const int src_off, const int src
     float out = NAN;
     if (n > 0) {
         const float mean = sum / (float)n;
-        out = kind == 0 ? mx : (kind == 1 ? mean : weight * mx + (1.0f - weight) * mean);
+        out = kind == PYRAMID_KIND_MAX ? mx : (kind == PYRAMID_KIND_MEAN ? mean : weight * mx + (1.0f - weight) * mean);
     }
     pyr[dst_off + r * dst_cols + c] = out;
 }

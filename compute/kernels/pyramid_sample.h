@@ -2,12 +2,15 @@
 #ifndef TERRASHADE_PYRAMID_SAMPLE_H
 #define TERRASHADE_PYRAMID_SAMPLE_H
 
+#include "layouts.h" /* PYRAMID_LEVEL_*: compute/layouts.py:PYRAMID_LEVEL */
+
 /* NaN-aware bilinear sample of pyramid level `lev` at texel coordinates (u, v);
- * returns NAN when no tap is valid. lay: (offset, rows, cols) per level. */
+ * returns NAN when no tap is valid. lay: PYRAMID_LEVEL records (offset, rows, cols), one per level. */
 inline float pyr_bilinear(__global const float *pyr, __constant const int *lay, const int lev,
                           const float u, const float v)
 {
-    const int off = lay[3 * lev], rows = lay[3 * lev + 1], cols = lay[3 * lev + 2];
+    __constant const int *l = lay + PYRAMID_LEVEL_STRIDE * lev;
+    const int off = l[PYRAMID_LEVEL_OFFSET], rows = l[PYRAMID_LEVEL_ROWS], cols = l[PYRAMID_LEVEL_COLS];
     const float fu0 = floor(u), fv0 = floor(v);
     const int c0 = (int)fu0, r0 = (int)fv0;
     const float fu = u - fu0, fv = v - fv0;

@@ -2,10 +2,8 @@
 #ifndef TERRASHADE_SH_EXP_H
 #define TERRASHADE_SH_EXP_H
 
+#include "layouts.h" /* SH_EXP_PS2, SH_EXP_OL: compute/layouts.py:ExpMethod */
 #include "sh_common.h"
-
-#define SH_EXP_PS2 0
-#define SH_EXP_OL 1
 
 /* exp of one log vector in place (technique 3.7); returns nothing, never fails:
  * the caller validates finiteness before the enqueue. */

@@ -1,25 +1,9 @@
 /* Per-pixel shading and diffuse transfer; numpy references: compute/shading.py
  * (shade_reference, sun_visibility_reference, transfer_reference) and compute/brdf.py (lh_lookup).
  * One work-item per pixel; every per-pixel array is band-major (band x npix). */
+#include "layouts.h" /* SHADE_* flags (compute/layouts.py:ShadeFlag) and the SHADE_P_* parameter block
+                       * (compute/layouts.py:SHADE_PARAMS, filled by compute/shading.py:_shade_params) */
 #include "sh_exp.h"
-
-#define SHADE_SPECULAR 1
-#define SHADE_GLOSSY_LOG 2
-#define SHADE_SUN 4
-#define SHADE_ALBEDO_RASTER 8
-#define SHADE_VIS_FROM_LOG 16 /* V = sh_exp(V_log): the log route (with blockers) */
-
-/* Parameter block (compute/shading.py:_shade_params). */
-#define P_VIEW 0
-#define P_SPEC 3
-#define P_LOBE 6
-#define P_ALPHA 10
-#define P_SUN_DIR 11
-#define P_SUN_IRR 14
-#define P_SUN_RAD 17
-#define P_SUN_ELEV_DEG 18
-#define P_SUN_RAD_DEG 19
-#define P_SIZE 20
 
 /* Visible fraction of a disc whose centre is gap / radius radii above a straight edge. */
 inline float disc_fraction_above(const float gap_over_r)
@@ -65,7 +49,7 @@ __kernel void shade(__global const float *restrict vis,      /* 16 x npix */
                     __global const float *restrict albedo,   /* 3 x npix, or 3 */
                     __global const float *restrict table, const int table_size,
                     __global const float *restrict light,    /* 3 x 16 SH radiance */
-                    __global const float *restrict prm,      /* P_SIZE floats */
+                    __global const float *restrict prm,      /* SHADE_P_STRIDE floats */
                     __global const float *restrict sun_slopes, /* npix: horizon slope in the sun's azimuth */
                     __global const float *restrict height, __global const float *restrict dx,
                     __global const float *restrict ys,
@@ -102,14 +86,14 @@ __kernel void shade(__global const float *restrict vis,      /* 16 x npix */
     }
 
     /* mirror direction of the view about the normal */
-    const float vx = prm[P_VIEW], vy = prm[P_VIEW + 1], vz = prm[P_VIEW + 2];
+    const float vx = prm[SHADE_P_VIEW], vy = prm[SHADE_P_VIEW + 1], vz = prm[SHADE_P_VIEW + 2];
     const float ndv = nx * vx + ny * vy + nz * vz;
     float rx = 2.0f * ndv * nx - vx, ry = 2.0f * ndv * ny - vy, rz = 2.0f * ndv * nz - vz;
     const float rn = rsqrt(rx * rx + ry * ry + rz * rz);
     rx *= rn; ry *= rn; rz *= rn;
 
     if (flags & SHADE_SPECULAR) {
-        const float lobe[4] = {prm[P_LOBE], prm[P_LOBE + 1], prm[P_LOBE + 2], prm[P_LOBE + 3]};
+        const float lobe[4] = {prm[SHADE_P_LOBE], prm[SHADE_P_LOBE + 1], prm[SHADE_P_LOBE + 2], prm[SHADE_P_LOBE + 3]};
         float f[SH_N], g[SH_N];
         for (int i = 0; i < SH_N; ++i) f[i] = 0.0f;
         sh_add_rotated_zh(lobe, rx, ry, rz, f);
@@ -122,18 +106,18 @@ __kernel void shade(__global const float *restrict vis,      /* 16 x npix */
         for (int c = 0; c < 3; ++c) {
             float e = 0.0f;
             for (int i = 0; i < SH_N; ++i) e += light[c * SH_N + i] * g[i];
-            rgb[c] += prm[P_SPEC + c] * e;
+            rgb[c] += prm[SHADE_P_SPEC + c] * e;
         }
     }
 
     if (flags & SHADE_SUN) {
-        const float sx = prm[P_SUN_DIR], sy = prm[P_SUN_DIR + 1], sz = prm[P_SUN_DIR + 2];
+        const float sx = prm[SHADE_P_SUN_DIR], sy = prm[SHADE_P_SUN_DIR + 1], sz = prm[SHADE_P_SUN_DIR + 2];
         const float sigma = degrees(atan(sun_slopes[p]));
-        float sv = disc_fraction_above((prm[P_SUN_ELEV_DEG] - sigma) / prm[P_SUN_RAD_DEG]);
+        float sv = disc_fraction_above((prm[SHADE_P_SUN_ELEV_DEG] - sigma) / prm[SHADE_P_SUN_RAD_DEG]);
         if (n_spheres > 0 && sv > 0.0f) {
             const int r = (int)(p / (size_t)cols), c = (int)(p % (size_t)cols);
             const float px = ((float)c - 0.5f * (float)(cols - 1)) * dx[r], py = ys[r], pz = height[p];
-            const float rs = prm[P_SUN_RAD];
+            const float rs = prm[SHADE_P_SUN_RAD];
             for (int k = 0; k < n_spheres && sv > 0.0f; ++k) {
                 const float4 sp = spheres[k];
                 const float ddx = sp.x - px, ddy = sp.y - py, ddz = sp.z - pz;
@@ -147,12 +131,12 @@ __kernel void shade(__global const float *restrict vis,      /* 16 x npix */
         const float nds = nx * sx + ny * sy + nz * sz;
         float spec = 0.0f;
         if ((flags & SHADE_SPECULAR) && nds > 0.0f) {
-            const float a = prm[P_ALPHA];
+            const float a = prm[SHADE_P_ALPHA];
             const float rds = fmax(rx * sx + ry * sy + rz * sz, 0.0f);
             spec = (a + 1.0f) / (2.0f * SH_PI) * pow(rds, a);
         }
         for (int c = 0; c < 3; ++c)
-            rgb[c] += prm[P_SUN_IRR + c] * sv * (alb[c] / SH_PI * fmax(nds, 0.0f) + prm[P_SPEC + c] * spec);
+            rgb[c] += prm[SHADE_P_SUN_IRR + c] * sv * (alb[c] / SH_PI * fmax(nds, 0.0f) + prm[SHADE_P_SPEC + c] * spec);
     }
     for (int c = 0; c < 3; ++c) out[c * npix + p] = rgb[c];
 }

@@ -2,9 +2,8 @@
 #ifndef TERRASHADE_SPHERE_LOG_H
 #define TERRASHADE_SPHERE_LOG_H
 
+#include "layouts.h" /* SIN_MIN */
 #include "sh_common.h"
-
-#define SIN_MIN 0.02f /* blockers.py:SIN_MIN */
 
 /* v += the log-SH of a sphere subtending asin(sin_t), ZH-rotated to the unit axis (ax, ay, az);
  * table: n_table rows of 4 ZH coefficients, one every 1 / inv_step_deg degrees from 0. */

@@ -1,11 +1,8 @@
 /* Per-pixel products from horizon slopes; numpy references in compute/visibility.py.
  * slopes: directions x rows x cols (t = tan sigma), NaN for nodata. One work-item per pixel. */
+#include "layouts.h" /* VIS_DOMAIN_*: compute/layouts.py:VisDomain */
 #include "sh_exp.h"
 #include "hf_log.h"
-
-#define DOMAIN_LOG 0
-#define DOMAIN_PRIMAL 1
-#define DOMAIN_EXP 2
 
 __kernel void svf(__global const float *slopes, __global float *out, const uint npix, const int ndir)
 {
@@ -55,12 +52,12 @@ __kernel void sh_visibility(__global const float *slopes, __global const float *
         for (int i = 0; i < SH_N; ++i) out[(size_t)i * npix + p] = NAN;
         return;
     }
-    if (domain == DOMAIN_PRIMAL) {
+    if (domain == VIS_DOMAIN_PRIMAL) {
         for (int i = 0; i < SH_N; ++i) v[i] = -v[i];
         v[0] += SH_SQRT_4PI;
     } else {
         for (int i = 0; i < SH_N; ++i) v[i] *= log_eps;
-        if (domain == DOMAIN_EXP) sh_exp_vec(v, threshold, max_k, method);
+        if (domain == VIS_DOMAIN_EXP) sh_exp_vec(v, threshold, max_k, method);
     }
     for (int i = 0; i < SH_N; ++i) out[(size_t)i * npix + p] = v[i];
 }

@@ -62,7 +62,8 @@ def run_case(case: str, dem: Path, directions: int, radius: float, out: Path) ->
 def equal_radius_reference(dem: Path, directions: int, radius: float) -> tuple[tuple[slice, slice], np.ndarray]:
     """Exact horizons (deg) within ``radius`` on the central 200² pixels, from a crop with a full-radius margin."""
     sys.path.insert(0, str(ROOT))
-    from compute import horizon as hz
+    from compute import geometry as hz
+    from tests.truth import lines_brute_force
     from tiles.raster import read_dem
 
     d = read_dem(dem)
@@ -72,7 +73,7 @@ def equal_radius_reference(dem: Path, directions: int, radius: float) -> tuple[t
     a0, b0 = max(0, r0 - margin), max(0, c0 - margin)
     a1, b1 = min(rows, r0 + 200 + margin), min(cols, c0 + 200 + margin)
     grid = hz.Grid.from_spacing(d.dx[a0:a1], d.dy[a0:a1])
-    t = hz.lines_brute_force(d.height[a0:a1, b0:b1], grid, directions, radius_m=radius)
+    t = lines_brute_force(d.height[a0:a1, b0:b1], grid, directions, radius_m=radius)
     inner = (slice(r0 - a0, r0 - a0 + 200), slice(c0 - b0, c0 - b0 + 200))
     return (slice(r0, r0 + 200), slice(c0, c0 + 200)), np.degrees(np.arctan(t[(slice(None), *inner)]))
 

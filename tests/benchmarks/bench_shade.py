@@ -21,7 +21,7 @@ sys.path.insert(0, str(ROOT))
 
 from compute import backend as backend_mod  # noqa: E402
 from compute import lighting, shading, terrain  # noqa: E402
-from compute.horizon import Grid  # noqa: E402
+from compute.geometry import Grid  # noqa: E402
 from compute.sun import SunPosition  # noqa: E402
 from tiles import demo_dem, images  # noqa: E402
 from tiles.raster import read_dem  # noqa: E402

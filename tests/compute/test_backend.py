@@ -65,7 +65,7 @@ def test_opencl_never_falls_back(no_device: None) -> None:
 def test_device_spec_by_key_and_name(monkeypatch: pytest.MonkeyPatch) -> None:
     key, label, dev = cl_runtime.list_devices()[0]
     assert cl_runtime.choose_device(key) == dev
-    assert cl_runtime.choose_device(label.split(" / ")[1][:6].lower()) is not None
+    assert cl_runtime.choose_device(label.split(" / ")[1][:6].lower()) == dev  # the first match is the first device
     monkeypatch.setenv(cl_runtime.DEVICE_ENV, key)
     assert cl_runtime.choose_device() == dev
     with pytest.raises(DeviceUnavailable, match="not found"):

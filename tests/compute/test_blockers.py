@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from compute import blockers, exp, sh
+from compute.geometry import Grid
 from tests import tolerances as tol
 from tests.shtools import random_unit
 
@@ -149,7 +150,7 @@ from tests.terrain import fractal  # noqa: E402
 def scene():
     h = fractal(np.random.default_rng(1), 96)[:80]
     h[10:12, 10:13] = np.nan
-    grid = hz.Grid.regular(80, 30.0, 25.0)
+    grid = Grid.regular(80, 30.0, 25.0)
     hf = vis.sh_visibility_reference(hz.exact_reference(h, grid, 16), domain="log", eps=0.4)
     pts = blockers.terrain_points(h, grid)
     rng = np.random.default_rng(0)
@@ -208,7 +209,7 @@ def test_ao_with_blockers_never_brightens(scene, backend_name: str) -> None:
 def test_sphere_over_flat_ground_darkens_ao_analytically() -> None:
     """Flat ground, one sphere overhead: ao = 1 − sin² θ_b under it, 1 far away; never brighter."""
     h = np.zeros((41, 41))
-    grid = hz.Grid.regular(41, 10.0)
+    grid = Grid.regular(41, 10.0)
     hf = vis.sh_visibility_reference(hz.exact_reference(h, grid, 16), domain="log", eps=0.4)
     sphere = np.array([[0.0, 0.0, 50.0, 20.0]])
     ao = blockers.cast_reference(h, grid, hf, sphere, "ao")[0]

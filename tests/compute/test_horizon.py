@@ -8,17 +8,20 @@ import numpy as np
 import pyopencl as cl
 import pytest
 
+from compute import geometry as geo
 from compute import horizon as hz
+from compute.geometry import Grid
 from tests import tolerances as tol
 from tests.terrain import bilinear_ray_horizons, fractal
+from tests.truth import lines_brute_force
 
 
 @pytest.fixture(scope="module")
-def field() -> tuple[np.ndarray, hz.Grid]:
+def field() -> tuple[np.ndarray, Grid]:
     """A 64×72 fractal terrain with anisotropic spacing (dx = 30 m, dy = 25 m) and a nodata hole."""
     h = fractal(np.random.default_rng(5), 72)[:64]
     h[20:23, 30:34] = np.nan
-    return h, hz.Grid.regular(64, 30.0, 25.0)
+    return h, Grid.regular(64, 30.0, 25.0)
 
 
 def deg(t: np.ndarray) -> np.ndarray:
@@ -27,18 +30,18 @@ def deg(t: np.ndarray) -> np.ndarray:
 
 def test_azimuth_convention() -> None:
     """Band k looks at compass azimuth 360k/D clockwise from north; φ = 90° − A."""
-    assert np.allclose(np.degrees(hz.compass_azimuths(4)), [0, 90, 180, 270])
-    assert np.allclose(np.degrees(hz.sh_azimuths(4)), [90, 0, -90, -180])
+    assert np.allclose(np.degrees(geo.compass_azimuths(4)), [0, 90, 180, 270])
+    assert np.allclose(np.degrees(geo.sh_azimuths(4)), [90, 0, -90, -180])
 
 
 def test_tilted_plane_is_analytic() -> None:
     """On a plane rising to the east with slope g, the horizon towards azimuth A is atan(g sin A)."""
     g = 0.2
-    grid = hz.Grid.regular(40, 10.0)
+    grid = Grid.regular(40, 10.0)
     x, _ = grid.positions(50)
     h = g * x
     t = hz.exact_reference(h, grid, 8)
-    az = hz.compass_azimuths(8)
+    az = geo.compass_azimuths(8)
     for k in range(8):
         inner = t[k, 5:-5, 5:-5]
         rising = g * math.sin(az[k])
@@ -52,7 +55,7 @@ def test_single_peak_shadow() -> None:
     """A 100 m pillar 10 pixels north of a receiver subtends atan(100/(10·dy)) towards north."""
     h = np.zeros((41, 41))
     h[10, 20] = 100.0
-    grid = hz.Grid.regular(41, 20.0, 20.0)
+    grid = Grid.regular(41, 20.0, 20.0)
     t = hz.exact_reference(h, grid, 4)
     assert t[0, 20, 20] == pytest.approx(100.0 / 200.0)
     assert t[2, 20, 20] == pytest.approx(0.0)  # south: flat
@@ -63,15 +66,15 @@ def test_exact_equals_brute_force_on_lines(field) -> None:
     h, grid = field
     for curvature in (False, True):
         a = hz.exact_reference(h, grid, 12, curvature=curvature)
-        b = hz.lines_brute_force(h, grid, 12, curvature=curvature)
+        b = lines_brute_force(h, grid, 12, curvature=curvature)
         assert np.array_equal(np.isnan(a), np.isnan(b))
-        assert np.nanmax(np.abs(a - b)) < 1e-12
+        assert np.nanmax(np.abs(a - b)) < tol.SWEEP_EQUALS_BRUTE_FORCE
 
 
 @pytest.fixture(scope="module")
-def smooth_field() -> tuple[np.ndarray, hz.Grid]:
+def smooth_field() -> tuple[np.ndarray, Grid]:
     """A 96×96 fractal of rms slope 0.25 on a 30 × 25 m grid."""
-    return fractal(np.random.default_rng(5), 96, rms_slope=0.25), hz.Grid.regular(96, 30.0, 25.0)
+    return fractal(np.random.default_rng(5), 96, rms_slope=0.25), Grid.regular(96, 30.0, 25.0)
 
 
 def test_exact_equals_ray_march_along_the_axes(smooth_field) -> None:
@@ -84,6 +87,7 @@ def test_exact_equals_ray_march_along_the_axes(smooth_field) -> None:
     assert d.mean() < 0.06  # east/west ray steps of 0.25 px miss no sample, catch sub-texel bumps
 
 
+@pytest.mark.slow  # about 19 s on 2 cores
 def test_exact_vs_bilinear_ray_brute_force(smooth_field) -> None:
     """Off the axes the sweep sees the bilinear surface at pixel columns (or rows) only, linear in
     between: identical up to that interpolation. Real DEMs: 0.21° (sierra), 0.26° (bigtujunga);
@@ -100,17 +104,17 @@ def test_curvature_lowers_distant_horizons() -> None:
     """A 500 m ridge 30 km away drops by d²/(2R_eff) = 61 m (k = 0.13): slope (500−61)/30000."""
     h = np.zeros((3, 1201))
     h[:, -1] = 500.0
-    grid = hz.Grid.regular(3, 25.0)
+    grid = Grid.regular(3, 25.0)
     t = hz.exact_reference(h, grid, 4, curvature=True)
     d = 1200 * 25.0
-    expect = (500.0 - d * d / (2 * hz.effective_radius(0.13))) / d
+    expect = (500.0 - d * d / (2 * geo.effective_radius(0.13))) / d
     assert t[1, 1, 0] == pytest.approx(expect, rel=1e-9)
     assert hz.exact_reference(h, grid, 4)[1, 1, 0] == pytest.approx(500.0 / d)
 
 
 def test_negative_horizons_kept() -> None:
     """On a cone's summit every horizon falls below the horizontal."""
-    grid = hz.Grid.regular(41, 10.0)
+    grid = Grid.regular(41, 10.0)
     x, y = grid.positions(41)
     h = -0.3 * np.hypot(x, y)
     t = hz.exact_reference(h, grid, 8)
@@ -128,10 +132,10 @@ def test_nodata_is_nan_and_never_occludes(field) -> None:
 def test_multires_vs_exact_at_equal_radius(march) -> None:
     """Issue 3 bar on a synthetic fractal (the real DEMs are in test_real_dems.py)."""
     h = fractal(np.random.default_rng(9), 128, rms_slope=0.3)
-    grid = hz.Grid.regular(128, 30.0)
+    grid = Grid.regular(128, 30.0)
     radius = 1500.0
     m = deg(march(h, grid, 8, radius_m=radius))
-    e = deg(hz.lines_brute_force(h, grid, 8, radius_m=radius))
+    e = deg(lines_brute_force(h, grid, 8, radius_m=radius))
     d = (m - e)[:, 8:-8, 8:-8]
     assert np.mean(np.abs(d)) <= tol.MULTIRES_MEAN_DEG
     assert abs(np.mean(d)) <= tol.MULTIRES_BIAS_DEG
@@ -150,16 +154,16 @@ def test_multires_schedule() -> None:
 @pytest.mark.parametrize("bad", [0, -3, 5000, 2.5])
 def test_bad_direction_counts(bad) -> None:
     with pytest.raises(ValueError, match="directions must be an integer"):
-        hz.exact_reference(np.zeros((4, 4)), hz.Grid.regular(4, 1.0), bad)
+        hz.exact_reference(np.zeros((4, 4)), Grid.regular(4, 1.0), bad)
 
 
 def test_bad_rasters() -> None:
     with pytest.raises(ValueError, match="2-D"):
-        hz.exact_reference(np.zeros(5), hz.Grid.regular(5, 1.0))
+        hz.exact_reference(np.zeros(5), Grid.regular(5, 1.0))
     with pytest.raises(ValueError, match="spacings"):
-        hz.exact_reference(np.zeros((5, 5)), hz.Grid.regular(4, 1.0))
+        hz.exact_reference(np.zeros((5, 5)), Grid.regular(4, 1.0))
     with pytest.raises(ValueError, match="positive"):
-        hz.Grid.regular(5, -1.0).check((5, 5))
+        Grid.regular(5, -1.0).check((5, 5))
 
 
 def test_window_uses_the_whole_rasters_lines(smooth_field) -> None:
@@ -167,15 +171,15 @@ def test_window_uses_the_whole_rasters_lines(smooth_field) -> None:
     horizon lies within the window's halo, window and whole raster agree exactly."""
     h, grid = smooth_field
     whole = hz.exact_reference(h, grid, 8)
-    near = hz.lines_brute_force(h, grid, 8, radius_m=20 * 25.0)  # horizons within 20 px
+    near = lines_brute_force(h, grid, 8, radius_m=20 * 25.0)  # horizons within 20 px
     r0, r1, c0, c1 = 20, 80, 14, 90
-    win = hz.Grid.from_spacing(grid.dx[r0:r1], np.full(r1 - r0, 25.0), origin=(r0, c0),
-                               line_spacing=grid.nominal_spacing)
+    win = Grid.from_spacing(grid.dx[r0:r1], np.full(r1 - r0, 25.0), origin=(r0, c0),
+                            line_spacing=grid.nominal_spacing)
     part = hz.exact_reference(h[r0:r1, c0:c1], win, 8)
     core = (slice(None), slice(20, -20), slice(20, -20))
-    local = np.abs(whole - near)[:, r0:r1, c0:c1][core] < 1e-12
+    local = np.abs(whole - near)[:, r0:r1, c0:c1][core] < tol.SWEEP_EQUALS_BRUTE_FORCE
     assert local.mean() > 0.3
-    assert np.abs(part[core] - whole[:, r0:r1, c0:c1][core])[local].max() < 1e-9
+    assert np.abs(part[core] - whole[:, r0:r1, c0:c1][core])[local].max() < tol.WINDOW_EQUALS_WHOLE
 
 
 # --- kernels --------------------------------------------------------------------------------------
@@ -216,4 +220,4 @@ def test_multires_kernel_matches_reference(cl_backend, field, with_hole: bool) -
     assert np.array_equal(np.isnan(a), np.isnan(b))
     diff = np.abs(a - b)[np.isfinite(a)]
     # beside nodata a float32 sample can land on the other side of a hole's edge: allow 0.1% of pixels
-    assert np.mean(diff < tol.F32_SLOPE) > (0.999 if with_hole else 1.0 - 1e-12)
+    assert np.mean(diff < tol.F32_SLOPE) > (tol.MULTIRES_F32_HOLE_PIXELS if with_hole else 1.0 - 1e-12)

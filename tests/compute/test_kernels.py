@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pyopencl as cl
 import pytest
@@ -18,8 +20,11 @@ def _rel_max(a: np.ndarray, b: np.ndarray) -> float:
 
 @pytest.mark.parametrize("name", sorted(p.stem for p in kernel_dir().glob("*.cl")))
 def test_every_program_builds(cl_backend, name: str) -> None:
-    """Every .cl file compiles on every device (syntax errors fail CI even without a GPU)."""
-    assert cl_backend.runtime.program(name) is not None
+    """Every .cl file compiles on every device (syntax errors fail CI even without a GPU), and the
+    program holds exactly the kernels its source declares."""
+    declared = set(re.findall(r"__kernel\s+void\s+(\w+)", (kernel_dir() / f"{name}.cl").read_text()))
+    built = {k.function_name for k in cl_backend.runtime.program(name).all_kernels()}
+    assert declared and built == declared
 
 
 def test_product_and_square_match_numpy(cl_backend, rng: np.random.Generator) -> None:

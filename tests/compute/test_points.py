@@ -10,13 +10,14 @@ import pytest
 from compute import horizon as hz
 from compute import points as pt
 from compute import sh
+from compute.geometry import Grid
 from tests.terrain import fractal
 
 
 @pytest.fixture(scope="module")
 def field():
     h = fractal(np.random.default_rng(1), 96)[:80]
-    return h, hz.Grid.regular(80, 30.0, 25.0)
+    return h, Grid.regular(80, 30.0, 25.0)
 
 
 def test_points_on_the_surface_see_the_exact_horizons(field) -> None:

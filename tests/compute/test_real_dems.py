@@ -7,8 +7,10 @@ import pytest
 
 from compute import horizon as hz
 from compute import visibility as vis
+from compute.geometry import Grid
 from tests import tolerances as tol
 from tests.terrain import bilinear_ray_horizons
+from tests.truth import lines_brute_force
 
 DEMS = {
     "sierra": "topocalc/sierra_30m.tif",  # 30 m Albers, high Sierra
@@ -18,13 +20,13 @@ DEMS = {
 }
 
 
-def crop(shared_data, name: str, size: int, r0: int = 100, c0: int = 100) -> tuple[np.ndarray, hz.Grid]:
+def crop(shared_data, name: str, size: int, r0: int = 100, c0: int = 100) -> tuple[np.ndarray, Grid]:
     from tiles.raster import read_dem
 
     d = read_dem(shared_data / DEMS[name])
     r0, c0 = min(r0, d.shape[0] - size), min(c0, d.shape[1] - size)
     h = d.height[r0 : r0 + size, c0 : c0 + size]
-    return h, hz.Grid.from_spacing(d.dx[r0 : r0 + size], d.dy[r0 : r0 + size])
+    return h, Grid.from_spacing(d.dx[r0 : r0 + size], d.dy[r0 : r0 + size])
 
 
 def deg(t: np.ndarray) -> np.ndarray:
@@ -35,7 +37,7 @@ def deg(t: np.ndarray) -> np.ndarray:
 def test_exact_vs_bilinear_ray_march(shared_data, name: str) -> None:
     """The sweep against an O(N²) ray march on the bilinear surface, at a 1.5 km range."""
     h, grid = crop(shared_data, name, 128)
-    a = deg(hz.lines_brute_force(h, grid, 8, radius_m=1500.0))
+    a = deg(lines_brute_force(h, grid, 8, radius_m=1500.0))
     b = deg(bilinear_ray_horizons(h, grid, 8, step_px=0.5, radius_m=1500.0))
     d = (a - b)[:, 4:-4, 4:-4]
     assert np.mean(np.abs(d)) < tol.EXACT_VS_BILINEAR_RAY_DEG
@@ -45,10 +47,11 @@ def test_exact_vs_bilinear_ray_march(shared_data, name: str) -> None:
 def test_exact_sweep_equals_brute_force(shared_data, name: str) -> None:
     h, grid = crop(shared_data, name, 96)
     a = hz.exact_reference(h, grid, 8, curvature=True)
-    b = hz.lines_brute_force(h, grid, 8, curvature=True)
-    assert np.nanmax(np.abs(a - b)) < 1e-9
+    b = lines_brute_force(h, grid, 8, curvature=True)
+    assert np.nanmax(np.abs(a - b)) < tol.SWEEP_EQUALS_BRUTE_FORCE_REAL_DEM
 
 
+@pytest.mark.slow  # an accuracy study: 4 to 7 s a case on 2 cores
 @pytest.mark.parametrize("march", ["lines", "pixels"])
 @pytest.mark.parametrize("name", ["sierra", "bigtujunga"])
 def test_multires_vs_exact_at_equal_radius(shared_data, name: str, march: str) -> None:
@@ -57,22 +60,24 @@ def test_multires_vs_exact_at_equal_radius(shared_data, name: str, march: str) -
     h, grid = crop(shared_data, name, 200)
     fn = hz.multires_lines_reference if march == "lines" else hz.multires_reference
     m = deg(fn(h, grid, 16, radius_m=3000.0))
-    e = deg(hz.lines_brute_force(h, grid, 16, radius_m=3000.0))
+    e = deg(lines_brute_force(h, grid, 16, radius_m=3000.0))
     d = (m - e)[:, 10:-10, 10:-10]
     assert np.mean(np.abs(d)) <= tol.MULTIRES_MEAN_DEG
     assert abs(np.mean(d)) <= tol.MULTIRES_BIAS_DEG
 
 
+@pytest.mark.slow  # an accuracy study: about 4 s a DEM on 2 cores
 @pytest.mark.parametrize("name", ["sierra", "bigtujunga", "pysheds", "sanfrancisco"])
 def test_svf_against_256_azimuth_brute_force(shared_data, name: str) -> None:
     """Issue 3: the default svf (exact, 16 directions) within RMS 0.005 of a 256-azimuth brute force
     (measured 0.0020 sierra, 0.0029 bigtujunga, 0.0005 pysheds, 0.0014 San Francisco on 256² crops)."""
     h, grid = crop(shared_data, name, 72)
     ours = vis.svf_reference(hz.exact_reference(h, grid, 16))
-    ref = vis.svf_reference(hz.lines_brute_force(h, grid, 256))
+    ref = vis.svf_reference(lines_brute_force(h, grid, 256))
     assert np.sqrt(np.nanmean((ours - ref) ** 2)) <= tol.SVF_RMS
 
 
+@pytest.mark.slow  # 16 to 21 s per DEM on 2 cores
 @pytest.mark.parametrize("name", list(DEMS))
 def test_shading_against_exact_horizon_quadrature(shared_data, name: str) -> None:
     """Issue 5: sky plus sun on the real DEMs, mean relative error ≤ 5 % (numbers: compute/README.md)."""

@@ -60,9 +60,9 @@ def test_tripling_tensor_against_gaunt() -> None:
     assert np.count_nonzero(g) == 353
     assert g[0, 0, 0] == pytest.approx(1 / math.sqrt(4 * math.pi), abs=tol.QUAD_EXACT)
     assert np.abs(g - gaunt_real_tensor()).max() < 1e-12
-    ii, jj, _, _ = sh._pair_tables()
+    ii, jj, _, _ = sh.pair_tables()
     assert len(ii) == 125
-    assert [int(np.count_nonzero(sh._pair_tables()[3][:, k])) for k in range(16)] == [
+    assert [int(np.count_nonzero(sh.pair_tables()[3][:, k])) for k in range(16)] == [
         16, 13, 9, 13, 13, 14, 17, 14, 16, 8, 9, 13, 9, 13, 9, 8
     ]
 

@@ -8,10 +8,18 @@ import numpy as np
 import pytest
 
 from compute import brdf, exp, lighting, render, sh, shading, terrain
-from compute.horizon import Grid
+from compute.geometry import Grid
 from compute.sun import SunPosition
 from tests.terrain import fractal
-from tests.tolerances import COS_LAW, F32_SHADE, F32_SHADE_SUN_SPHERES, LH_TABLE_INTERP, QUAD_EXACT
+from tests.tolerances import (
+    COS_LAW,
+    F32_SHADE,
+    F32_SHADE_SUN_SPHERES,
+    LH_TABLE_INTERP,
+    QUAD_EXACT,
+    WHITE_FURNACE_F32,
+    WHITE_FURNACE_F64,
+)
 
 TALK_LOG_BRDF = {  # technique §6.2
     (1e-3, 1): [-16.04334, 8.078692, 1.319127, -2.352373],
@@ -186,8 +194,8 @@ def test_white_furnace(backend) -> None:
     light = lighting.Lighting(lighting.uniform_sky(1.0))
     mat = shading.Material([0.2, 0.5, 0.9])
     out = _render(backend, h, grid, light, mat)
-    tol = 1e-12 if backend.name == "numpy" else 2e-6
-    assert np.allclose(out * math.pi, np.array([0.2, 0.5, 0.9])[:, None, None], atol=tol)
+    atol = WHITE_FURNACE_F64 if backend.name == "numpy" else WHITE_FURNACE_F32
+    assert np.allclose(out * math.pi, np.array([0.2, 0.5, 0.9])[:, None, None], atol=atol)
 
 
 @pytest.mark.parametrize("glossy", ["log", "triple"])

@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 
 from compute import exp, sh, terrain, visibility
+from compute import geometry as geo
 from compute import horizon as hz
+from compute.geometry import Grid
 from tests import tolerances as tol
 from tests.shtools import project_below_horizon
 from tests.terrain import fractal
@@ -55,7 +57,7 @@ def test_primal_close_to_true_visibility() -> None:
         return 0.2 + 0.15 * np.cos(ph - 0.3) + 0.1 * np.sin(2 * ph)
 
     for d in (16, 64):
-        t = np.tan(sigma(hz.sh_azimuths(d)))[:, None, None]
+        t = np.tan(sigma(geo.sh_azimuths(d)))[:, None, None]
         v = visibility.sh_visibility_reference(t, domain="primal")[:, 0, 0]
         truth = sh.UNIT - project_below_horizon(sigma, n_phi=2048)
         assert np.linalg.norm(v - truth) / np.linalg.norm(truth) < 0.021
@@ -77,7 +79,7 @@ def test_svf_definition() -> None:
 
 def test_ao_flat_and_planes() -> None:
     """AO = 1 wherever nothing rises above the tangent plane, for any tilt."""
-    grid = hz.Grid.regular(30, 10.0)
+    grid = Grid.regular(30, 10.0)
     x, y = grid.positions(30)
     for g in ((0.0, 0.0), (0.3, 0.0), (0.2, -0.4)):
         h = g[0] * x + g[1] * y
@@ -106,14 +108,14 @@ def test_ao_closed_form_against_quadrature() -> None:
     truth = np.sum(integrand * we) * (2 * math.pi / 4096) / math.pi
     errs = []
     for d in (16, 64, 256):
-        t = np.tan(sigma(hz.sh_azimuths(d)))[:, None, None]
+        t = np.tan(sigma(geo.sh_azimuths(d)))[:, None, None]
         errs.append(abs(visibility.ao_reference(t, n[:, None, None])[0, 0] - truth))
     assert errs[2] < 1e-5 and errs[1] < errs[0] / 10  # second order in 1/D
 
 
 def test_normals_convention() -> None:
     """A plane rising to the east tilts the normal west; rising north tilts it south."""
-    grid = hz.Grid.regular(5, 10.0)
+    grid = Grid.regular(5, 10.0)
     x, y = grid.positions(5)
     n = visibility.normals(0.5 * x, grid)[:, 2, 2]
     assert n[0] < 0 and abs(n[1]) < 1e-12
@@ -123,10 +125,10 @@ def test_normals_convention() -> None:
 
 
 @pytest.fixture(scope="module")
-def field() -> tuple[np.ndarray, hz.Grid]:
+def field() -> tuple[np.ndarray, Grid]:
     h = fractal(np.random.default_rng(2), 64)[:48]
     h[5:8, 40:44] = np.nan
-    return h, hz.Grid.regular(48, 20.0, 30.0)
+    return h, Grid.regular(48, 20.0, 30.0)
 
 
 @pytest.mark.parametrize("product", terrain.PRODUCTS)

@@ -1,0 +1,172 @@
+"""The routes from heights to products, written once over any backend's :class:`~compute.stages.Stages`.
+
+* :func:`terrain_products`: horizons → svf, ao, horizon, logvis or vis, optionally with sphere blockers;
+* :func:`render`: horizons → visibility V (primal, or ``sh_exp`` of the log-SH) → shaded radiance or
+  diffuse transfer; the sun's shadow always comes from the exact hull-sweep horizon in the sun's
+  azimuth (one more sweep), whatever the mode of the sky's horizons. Given a log-SH (``logvis``)
+  the horizons are not computed: the log route from it (a tile cut from a larger window).
+
+Blockers follow one rule in every route (:func:`compose_blockers`): the product as the terrain alone
+gives it carries the blockers' shadow measured on the log route, with against without the spheres.
+The backend decides how a stage runs (:class:`~compute.stages.NumpyStages`,
+:class:`~compute.stages.OpenCLStages`), never which stages run.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import visibility
+from .errors import InvalidParameter
+from .geometry import Grid
+from .layouts import CastOutput, VisDomain
+from .lighting import Lighting
+from .params import TerrainParams, check_blocker_product, check_product, check_render_product
+from .shading import Material
+from .stages import A, Progress, Stages
+
+COMPOSE_MODES = ("ratio", "difference")
+NO_SPHERES = np.zeros((0, 4))
+
+
+def compose_blockers(terrain: np.ndarray, shaded: np.ndarray, clear: np.ndarray, mode: str = "ratio") -> np.ndarray:
+    """A product with blockers, by the one rule every product follows: the terrain's own result
+    (the route it takes without blockers) carries the blockers' shadow measured on the log route.
+
+    ``shaded`` and ``clear`` are the log-route results with and without the spheres (the same
+    inputs but the spheres' log-SH). ``ratio`` (scalar pictures: svf, ao, shaded radiance per
+    channel) multiplies by ``clear``'s share left by the blockers, clamped to [0, 1]; ``difference``
+    (SH vectors: transfer) subtracts what the blockers remove. Pixels out of every blocker's reach
+    have ``shaded == clear`` bit for bit and keep the terrain's value exactly, and with ``ratio`` no
+    pixel gets brighter.
+    """
+    if mode not in COMPOSE_MODES:
+        raise InvalidParameter(f"compose mode must be one of {', '.join(COMPOSE_MODES)}, got {mode!r}")
+    if np.shape(shaded) != np.shape(clear) or np.shape(terrain) != np.shape(clear):
+        raise InvalidParameter(f"terrain, shaded and clear must have one shape, got {np.shape(terrain)}, "
+                               f"{np.shape(shaded)}, {np.shape(clear)}")
+    if mode == "difference":
+        return (terrain + (shaded - clear)).astype(terrain.dtype, copy=False)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = np.where(clear > 1e-6, np.clip(shaded / clear, 0.0, 1.0), 1.0)
+    return (terrain * ratio).astype(terrain.dtype, copy=False)
+
+
+def blocker_ao(terrain_ao: np.ndarray, shaded: np.ndarray, clear: np.ndarray) -> np.ndarray:
+    """ao with blockers: the terrain's exact ao times the SH ratio of the blockers' shadow
+    (:func:`compose_blockers`, ``ratio``)."""
+    return compose_blockers(terrain_ao, shaded, clear, "ratio")
+
+
+def _vis_domain(params: TerrainParams) -> VisDomain:
+    """How ``vis`` is formed: primal, or the exponentiated log-SH."""
+    return VisDomain.PRIMAL if params.vis_domain == "primal" else VisDomain.EXP
+
+
+# --- terrain products -----------------------------------------------------------------------------
+
+
+def terrain_products(stages: Stages[A], height: np.ndarray, grid: Grid, product: str, params: TerrainParams,
+                     progress: Progress | None = None, spheres: np.ndarray | None = None) -> np.ndarray:
+    """A terrain product ``(bands, rows, cols)`` on the host.
+
+    ``spheres`` (M, 4) ``[x, y, z, r]`` in the grid's local metres add sphere blockers: ``logvis`` and
+    ``vis`` are the log route (the terrain's log-SH plus the spheres' fitted log-ZH, exponentiated for
+    ``vis``); ``ao`` and ``svf`` follow :func:`compose_blockers`.
+    """
+    if spheres is None:
+        check_product(product)
+    else:
+        check_blocker_product(product)
+    h = stages.heights(height, grid)
+    t = stages.slopes(h, grid, params, progress)
+    if spheres is None:
+        return _terrain_product(stages, t, h, grid, product, params)
+    nrm = visibility.normals(h, grid)
+    log = stages.terrain_log(t, params.eps)
+    if product in ("logvis", "vis"):
+        return stages.cast(h, grid, log, spheres, CastOutput.parse(product, "output"), nrm)
+    out = CastOutput.AO if product == "ao" else CastOutput.VIS
+    shaded = stages.cast(h, grid, log, spheres, out, nrm)[:1]
+    clear = stages.cast(h, grid, log, NO_SPHERES, out, nrm)[:1]
+    return compose_blockers(_terrain_product(stages, t, h, grid, product, params, nrm), shaded, clear)
+
+
+def _terrain_product(stages: Stages[A], t: A, h: np.ndarray, grid: Grid, product: str, params: TerrainParams,
+                     nrm: np.ndarray | None = None) -> np.ndarray:
+    """A product of the terrain alone from its horizons ``t``."""
+    if product == "svf":
+        return stages.svf(t)
+    if product == "ao":
+        return stages.ao(t, visibility.normals(h, grid) if nrm is None else nrm)
+    if product == "horizon":
+        return stages.horizon_degrees(t)
+    if product == "logvis":
+        return stages.to_host(stages.visibility(t, VisDomain.LOG, params.eps))
+    return stages.to_host(stages.visibility(t, _vis_domain(params), params.eps))
+
+
+# --- shaded radiance and transfer -----------------------------------------------------------------
+
+
+def _check_given(logvis: np.ndarray, sun_slopes: np.ndarray | None, shape: tuple[int, ...], light: Lighting,
+                 product: str) -> None:
+    if np.shape(logvis) != (16, *shape):
+        raise InvalidParameter(f"logvis must be (16, {shape[0]}, {shape[1]}), got {np.shape(logvis)}")
+    if product == "shaded" and light.directional_sun and (sun_slopes is None or np.shape(sun_slopes) != shape):
+        raise InvalidParameter("a directional sun needs sun_slopes (the exact horizon in its azimuth) "
+                               "of the raster's shape")
+
+
+def render(stages: Stages[A], height: np.ndarray, grid: Grid, product: str, params: TerrainParams,
+           lighting: Lighting, material: Material, spheres: np.ndarray | None = None,
+           progress: Progress | None = None, *, logvis: np.ndarray | None = None,
+           sun_slopes: np.ndarray | None = None, nrm: np.ndarray | None = None) -> np.ndarray:
+    """``(3, rows, cols)`` linear radiance (``shaded``) or ``(16, rows, cols)`` diffuse transfer (``transfer``).
+
+    With ``spheres`` the picture follows the one rule for blockers: the route without them carries
+    the spheres' shadow measured on the log route (with against without the spheres), so pixels
+    out of their reach are exactly the picture without blockers. Given ``logvis`` (the log-SH
+    visibility of every pixel, blockers included), the horizons are not computed and the log route
+    is taken as it is: V = sh_exp(logvis); ``sun_slopes`` (the exact horizon slope in the sun's
+    azimuth) and ``nrm`` then come from the caller too (a tile cut from a larger window).
+    """
+    check_render_product(product)
+    if not isinstance(lighting, Lighting) or not isinstance(material, Material):
+        raise InvalidParameter("render needs a compute.lighting.Lighting and a compute.shading.Material")
+    h = stages.heights(height, grid)
+    nrm = visibility.normals(h, grid) if nrm is None else np.asarray(nrm, dtype=np.float64)
+    light = lighting.resolved()
+    if logvis is not None:
+        _check_given(logvis, sun_slopes, h.shape, light, product)
+        return _log_route(stages, h, grid, product, light, material, logvis, sun_slopes, nrm, spheres)
+    t = stages.slopes(h, grid, params, progress)
+    sun = light.directional
+    st = None if sun is None else stages.sun_slopes(h, grid, sun.azimuth_deg, params.curvature, params.refraction)
+    vis = stages.visibility(t, _vis_domain(params), params.eps)
+    if product == "transfer":
+        out = stages.transfer(vis, nrm)
+    else:
+        glossy_log = material.has_specular and material.glossy == "log"
+        logv = stages.visibility(t, VisDomain.LOG, params.eps) if glossy_log else None
+        out = stages.shade(vis, nrm, light, material, logvis=logv, sun_slopes=st, h=h, grid=grid, spheres=None)
+    if spheres is None:
+        return out
+    hf = stages.to_host(stages.visibility(t, VisDomain.LOG, params.eps))
+    st_host = None if st is None else stages.to_host(st)
+    with_ = _log_route(stages, h, grid, product, light, material,
+                       stages.cast(h, grid, hf, spheres, CastOutput.LOGVIS, nrm), st_host, nrm, spheres)
+    clear = _log_route(stages, h, grid, product, light, material, hf, st_host, nrm, None)
+    return compose_blockers(out, with_, clear, "ratio" if product == "shaded" else "difference")
+
+
+def _log_route(stages: Stages[A], h: np.ndarray, grid: Grid, product: str, light: Lighting, material: Material,
+               logvis: np.ndarray, sun_slopes: np.ndarray | None, nrm: np.ndarray,
+               spheres: np.ndarray | None) -> np.ndarray:
+    """The log route from a given host log-SH visibility (blockers already in it); ``spheres`` only
+    shadow the sun here (their sky shadow is in ``logvis``)."""
+    if product == "transfer":
+        return stages.transfer(stages.exp(logvis), nrm)
+    st = stages.upload(sun_slopes) if light.directional_sun and sun_slopes is not None else None
+    return stages.shade(None, nrm, light, material, logvis=stages.upload(logvis), sun_slopes=st, h=h, grid=grid,
+                        spheres=spheres)
