@@ -9,6 +9,8 @@ tree can be resumed (``exists``) after an interruption. MBTiles rows are TMS (``
 archive is clustered. Metadata follows TileJSON 3.0 (``bounds``, ``center``, ``minzoom``,
 ``maxzoom``, ``attribution``) plus ``encoding`` for DEM tiles (``mapbox``/``terrarium``, what
 MapLibre's ``raster-dem`` source reads) and ``tileSize``.
+
+A write that meets a full disk raises :class:`tiles.errors.DiskFull` naming the output.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from . import grid
-from .errors import TileError
+from .errors import TileError, disk_full_as_error
 
 KINDS = ("pmtiles", "mbtiles", "dir")
 GENERATOR = "terrashade"
@@ -72,6 +74,10 @@ class _Base:
             md.setdefault("center", [(w + e) / 2, (s + n) / 2, min(self.zooms)])
         return md
 
+    def write(self, z: int, x: int, y: int, data: bytes) -> None:  # pragma: no cover - overridden
+        """Add a tile."""
+        raise NotImplementedError
+
     def __enter__(self) -> _Base:
         return self
 
@@ -92,9 +98,12 @@ def _temp_beside(path: Path, suffix: str) -> Path:
     """A temporary file next to ``path`` with the permissions a plain ``open`` would give."""
     from .raster import _umask
 
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
-    os.fchmod(fd, 0o666 & ~_umask())
-    os.close(fd)
+    with disk_full_as_error(path):
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
+    try:
+        os.fchmod(fd, 0o666 & ~_umask())
+    finally:
+        os.close(fd)
     return Path(tmp)
 
 
@@ -103,7 +112,8 @@ class PMTilesWriter(_Base):
 
     def __init__(self, path: Path, fmt: str, metadata: dict) -> None:
         super().__init__(path, fmt, metadata)
-        self._spool = tempfile.TemporaryFile(dir=path.parent)
+        with disk_full_as_error(path):
+            self._spool = tempfile.TemporaryFile(dir=path.parent)
         self._index: list[tuple[int, int, int]] = []  # (tileid, offset, length)
         self._offset = 0
 
@@ -112,7 +122,8 @@ class PMTilesWriter(_Base):
         from pmtiles.tile import zxy_to_tileid
 
         self._note(z, x, y, data)
-        self._spool.write(data)
+        with disk_full_as_error(self.path):
+            self._spool.write(data)
         self._index.append((zxy_to_tileid(z, x, y), self._offset, len(data)))
         self._offset += len(data)
 
@@ -135,7 +146,7 @@ class PMTilesWriter(_Base):
         }
         tmp = _temp_beside(self.path, ".pmtiles")
         try:
-            with open(tmp, "wb") as f:
+            with disk_full_as_error(self.path), open(tmp, "wb") as f:
                 wr = Writer(f)
                 seen: set[int] = set()
                 for tileid, off, length in sorted(self._index, key=lambda t: t[0]):
@@ -165,17 +176,23 @@ class MBTilesWriter(_Base):
         super().__init__(path, fmt, metadata)
         self._tmp = _temp_beside(path, ".mbtiles")
         self._con = sqlite3.connect(self._tmp)
-        self._con.executescript(
-            "CREATE TABLE metadata (name TEXT, value TEXT);"
-            "CREATE TABLE tiles (zoom_level INTEGER, tile_column INTEGER, tile_row INTEGER, tile_data BLOB);"
-            "CREATE UNIQUE INDEX tile_index ON tiles (zoom_level, tile_column, tile_row);"
-            "CREATE UNIQUE INDEX name ON metadata (name);")
+        try:
+            with disk_full_as_error(path):
+                self._con.executescript(
+                    "CREATE TABLE metadata (name TEXT, value TEXT);"
+                    "CREATE TABLE tiles (zoom_level INTEGER, tile_column INTEGER, tile_row INTEGER, tile_data BLOB);"
+                    "CREATE UNIQUE INDEX tile_index ON tiles (zoom_level, tile_column, tile_row);"
+                    "CREATE UNIQUE INDEX name ON metadata (name);")
+        except BaseException:
+            self.abort()
+            raise
 
     def write(self, z: int, x: int, y: int, data: bytes) -> None:
         """Add a tile."""
         self._note(z, x, y, data)
         try:
-            self._con.execute("INSERT INTO tiles VALUES (?, ?, ?, ?)", (z, x, (1 << z) - 1 - y, bytes(data)))
+            with disk_full_as_error(self.path):
+                self._con.execute("INSERT INTO tiles VALUES (?, ?, ?, ?)", (z, x, (1 << z) - 1 - y, bytes(data)))
         except sqlite3.IntegrityError as exc:
             raise ArchiveError(f"{self.path}: tile {z}/{x}/{y} written twice") from exc
 
@@ -192,8 +209,9 @@ class MBTilesWriter(_Base):
         for k, v in md.items():
             if k not in rows and k not in ("tilejson", "center", "bounds"):
                 rows[k] = v if isinstance(v, str) else json.dumps(v)
-        self._con.executemany("INSERT INTO metadata VALUES (?, ?)", sorted(rows.items()))
-        self._con.commit()
+        with disk_full_as_error(self.path):
+            self._con.executemany("INSERT INTO metadata VALUES (?, ?)", sorted(rows.items()))
+            self._con.commit()
         self._con.close()
         os.replace(self._tmp, self.path)
 
@@ -224,10 +242,9 @@ class DirWriter(_Base):
         """Write a tile (replacing one already there)."""
         self._note(z, x, y, data)
         p = self.tile_path(z, x, y)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        tmp = _temp_beside(p, ".part")
-        tmp.write_bytes(bytes(data))
-        os.replace(tmp, p)
+        with disk_full_as_error(p):
+            p.parent.mkdir(parents=True, exist_ok=True)
+        _write_atomically(p, bytes(data))
 
     def close(self) -> None:
         """Write ``tilejson.json`` (tiles template relative to the tree)."""
@@ -235,12 +252,23 @@ class DirWriter(_Base):
         md = self.tilejson() if self.count else {"tilejson": "3.0.0", "format": self.fmt, "generator": GENERATOR,
                                                  **self.metadata}
         md.setdefault("tiles", [f"{{z}}/{{x}}/{{y}}.{self.fmt}"])
-        tmp = _temp_beside(self.path / "tilejson.json", ".part")
-        tmp.write_text(json.dumps(md, indent=1))
-        os.replace(tmp, self.path / "tilejson.json")
+        _write_atomically(self.path / "tilejson.json", json.dumps(md, indent=1).encode())
 
     def abort(self) -> None:
         """Tiles already written stay (each is complete); no tilejson is written."""
+
+
+def _write_atomically(path: Path, data: bytes) -> None:
+    """Write ``path`` through a temporary file beside it (removed when the write fails)."""
+    tmp = _temp_beside(path, ".part")
+    try:
+        with disk_full_as_error(path):
+            tmp.write_bytes(data)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
 
 
 def open_writer(path: str | Path, fmt: str, metadata: dict | None = None, kind: str | None = None) -> _Base:
@@ -311,7 +339,8 @@ class Journal:
     interruption, and the output is built from it once, at the end.
 
     ``signature`` names the job (source, parameters, zooms); a resumed journal must match it.
-    Tiles are inserted, never replaced, so no tile can be written twice.
+    Tiles are inserted, never replaced, so no tile can be written twice. A full disk raises
+    :class:`tiles.errors.DiskFull` naming the journal; what was journalled before stays.
     """
 
     def __init__(self, output: str | Path, signature: str, *, resume: bool) -> None:
@@ -320,20 +349,27 @@ class Journal:
         if self.path.exists() and not resume:
             self._remove()
         self._con = sqlite3.connect(self.path, isolation_level=None)
-        self._con.execute("PRAGMA journal_mode=WAL")
-        self._con.execute("PRAGMA synchronous=NORMAL")
-        self._con.executescript(
-            "CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT);"
-            "CREATE TABLE IF NOT EXISTS tiles (z INTEGER, x INTEGER, y INTEGER, data BLOB, PRIMARY KEY (z, x, y));"
-            "CREATE TABLE IF NOT EXISTS empty (z INTEGER, x INTEGER, y INTEGER, PRIMARY KEY (z, x, y));")
-        row = self._con.execute("SELECT value FROM meta WHERE key = 'signature'").fetchone()
-        if row is None:
-            self._con.execute("INSERT INTO meta VALUES ('signature', ?)", (signature,))
-        elif row[0] != signature:
+        try:
+            with disk_full_as_error(self.path):
+                self._con.execute("PRAGMA journal_mode=WAL")
+                self._con.execute("PRAGMA synchronous=NORMAL")
+                self._con.executescript(
+                    "CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT);"
+                    "CREATE TABLE IF NOT EXISTS tiles (z INTEGER, x INTEGER, y INTEGER, data BLOB, "
+                    "PRIMARY KEY (z, x, y));"
+                    "CREATE TABLE IF NOT EXISTS empty (z INTEGER, x INTEGER, y INTEGER, PRIMARY KEY (z, x, y));")
+                row = self._con.execute("SELECT value FROM meta WHERE key = 'signature'").fetchone()
+                if row is None:
+                    self._con.execute("INSERT INTO meta VALUES ('signature', ?)", (signature,))
+        except BaseException:
+            self._con.close()
+            raise
+        if row is not None and row[0] != signature:
             self._con.close()
             raise ArchiveError(f"{self.path} belongs to a different job (other source, parameters or zooms); "
                                "run without --resume to start over")
-        self.empty = {tuple(r) for r in self._con.execute("SELECT z, x, y FROM empty")}
+        self.empty: set[tuple[int, int, int]] = {(int(z), int(x), int(y)) for z, x, y in
+                                                  self._con.execute("SELECT z, x, y FROM empty")}
 
     def _remove(self) -> None:
         for suffix in ("", "-wal", "-shm"):
@@ -342,23 +378,26 @@ class Journal:
 
     def done(self) -> set[tuple[int, int, int]]:
         """Tiles already journalled."""
-        return {tuple(r) for r in self._con.execute("SELECT z, x, y FROM tiles")}  # type: ignore[misc]
+        return {(int(z), int(x), int(y)) for z, x, y in self._con.execute("SELECT z, x, y FROM tiles")}
 
     def count(self) -> int:
         """How many tiles hold data."""
         return int(self._con.execute("SELECT COUNT(*) FROM tiles").fetchone()[0])
 
-    def put(self, _task: object, tiles: list[tuple[int, int, int, bytes]], empty: list[tuple[int, int, int]]) -> None:
-        """Journal a task's tiles (and the ones without data) in one transaction."""
-        self._con.execute("BEGIN IMMEDIATE")
-        try:
-            self._con.executemany("INSERT INTO tiles VALUES (?, ?, ?, ?)", tiles)
-            self._con.executemany("INSERT OR IGNORE INTO empty VALUES (?, ?, ?)", empty)
-        except BaseException:
-            self._con.execute("ROLLBACK")
-            raise
-        self._con.execute("COMMIT")
+    def record(self, tiles: list[tuple[int, int, int, bytes]], empty: list[tuple[int, int, int]]) -> None:
+        """Journal a task's tiles (and the ones without data) in one transaction: all, or none."""
+        with disk_full_as_error(self.path):
+            self._con.execute("BEGIN IMMEDIATE")
+            try:
+                self._con.executemany("INSERT INTO tiles VALUES (?, ?, ?, ?)", tiles)
+                self._con.executemany("INSERT OR IGNORE INTO empty VALUES (?, ?, ?)", empty)
+                self._con.execute("COMMIT")
+            except BaseException:
+                with contextlib.suppress(sqlite3.Error):  # SQLite may have rolled back already (a full disk)
+                    self._con.rollback()
+                raise
         self.empty.update(empty)
+
 
     def finish(self, writer: _Base) -> int:
         """Write every journalled tile to ``writer`` (closed here), then drop the journal."""

@@ -29,10 +29,11 @@ import os
 import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from .errors import CorruptTile, HeightsOutOfRange, WrongPixelFormat, WrongTileShape
+from .errors import BadParameter, CorruptTile, HeightsOutOfRange, WrongPixelFormat, WrongTileShape
 from .grid import TILE_SIZES
 
 VALID_RANGE = (-12_000.0, 9_000.0)
@@ -85,20 +86,20 @@ def resolve(encoding: str | Encoding, fmt: str | None = None, *, scale: float | 
         return encoding
     name = ALIASES.get(str(encoding).lower(), str(encoding).lower())
     if name not in ENCODINGS:
-        raise ValueError(f"unknown DEM encoding {encoding!r}; expected one of {', '.join(ENCODINGS)}")
+        raise BadParameter(f"unknown DEM encoding {encoding!r}; expected one of {', '.join(ENCODINGS)}")
     allowed = _CONTAINERS[name]
     container = (fmt or allowed[0]).lower()
     container = "tiff" if container in ("tif", "tiff") else container
     if container not in allowed:
-        raise ValueError(f"{name} tiles are stored as {' or '.join(allowed)}, not {fmt!r} (lossless containers only)")
+        raise BadParameter(f"{name} tiles are stored as {' or '.join(allowed)}, not {fmt!r} (lossless containers only)")
     if name == "gray16":
         s = GRAY16_SCALE if scale is None else float(scale)
         o = GRAY16_OFFSET if offset is None else float(offset)
         if not (np.isfinite(s) and s > 0 and np.isfinite(o)):
-            raise ValueError(f"gray16 scale must be a positive number and offset finite, got {scale}, {offset}")
+            raise BadParameter(f"gray16 scale must be a positive number and offset finite, got {scale}, {offset}")
         return Encoding(name, container, s, o)
     if scale is not None or offset is not None:
-        raise ValueError(f"scale and offset apply to gray16 tiles only, not {name}")
+        raise BadParameter(f"scale and offset apply to gray16 tiles only, not {name}")
     return Encoding(name, container)
 
 
@@ -123,7 +124,7 @@ def _scratch(suffix: str) -> Iterator[str]:
             os.unlink(path)
 
 
-def _read_image(data: bytes, container: str) -> tuple[np.ndarray, object]:
+def _read_image(data: bytes, container: str) -> tuple[np.ndarray, Any]:  # (pixels, an oiio.ImageSpec)
     import OpenImageIO as oiio
 
     with _scratch(_EXT[container]) as path:
@@ -197,7 +198,7 @@ def decode(data: bytes, encoding: str | Encoding, *, size: int | None = None, sc
     name = ALIASES.get(str(encoding).lower(), str(encoding).lower()) if not isinstance(encoding, Encoding) \
         else encoding.name
     if name not in ENCODINGS:
-        raise ValueError(f"unknown DEM encoding {encoding!r}; expected one of {', '.join(ENCODINGS)}")
+        raise BadParameter(f"unknown DEM encoding {encoding!r}; expected one of {', '.join(ENCODINGS)}")
     if found is None:
         raise CorruptTile(f"{len(data)} bytes are not a PNG, WebP, TIFF or EXR image")
     if found not in _CONTAINERS[name]:
@@ -241,8 +242,8 @@ def decode(data: bytes, encoding: str | Encoding, *, size: int | None = None, sc
     return h.astype(np.float32)
 
 
-def _float_attr(spec: object, name: str) -> float | None:
-    v = spec.getattribute(name)  # type: ignore[attr-defined]
+def _float_attr(spec: Any, name: str) -> float | None:  # spec: an oiio.ImageSpec (OpenImageIO has no types)
+    v = spec.getattribute(name)
     if v is None:
         return None
     try:
@@ -292,7 +293,7 @@ def encode(heights: np.ndarray, encoding: str | Encoding, *, fmt: str | None = N
         else:
             v = np.round((hh + 32768.0) * 256.0).astype(np.int64)
             rgb = np.stack([v >> 16, (v >> 8) & 255, v & 255], axis=-1)
-        px = rgb.astype(np.uint8)
+        px: np.ndarray = rgb.astype(np.uint8)
         if np.any(nodata):
             px = np.concatenate([px, np.where(nodata, 0, 255).astype(np.uint8)[..., None]], axis=-1)
             px[nodata, :3] = 0
@@ -320,8 +321,8 @@ def encode(heights: np.ndarray, encoding: str | Encoding, *, fmt: str | None = N
     spec.attribute("compression", {"png": "zip:6", "webp": "lossless", "tiff": "zip", "exr": "zip"}[enc.container])
     if enc.container == "tiff":
         spec.attribute("tiff:Predictor", 3)  # floating-point predictor
-    for k, v in attrs.items():
-        spec.attribute(k, str(v))
+    for k, val in attrs.items():
+        spec.attribute(k, str(val))
     with _scratch(_EXT[enc.container]) as path:
         out = oiio.ImageOutput.create(path)
         if out is None or not out.open(path, spec):

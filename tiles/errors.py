@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import sqlite3
+from collections.abc import Iterator
+
 
 class TileError(Exception):
     """Root of every error raised by :mod:`tiles`."""
@@ -67,3 +72,57 @@ class TileNotFound(TileError, LookupError):
 
 class StoreError(TileError):
     """The tile store cannot be opened or written (not a store, newer schema, locked, ...)."""
+
+
+class StoreBusy(StoreError):
+    """The tile store cannot be read or written now: another connection holds its lock past the
+    busy timeout, or the file (or its folder) is read-only. Retrying later may succeed."""
+
+
+class DiskFull(TileError, OSError):
+    """No space is left on the device for a write (``ENOSPC``, SQLite's "database or disk is full").
+
+    ``path`` names the file being written (a tile store, an archive, an image, a journal). An
+    :class:`OSError` with ``errno == ENOSPC`` too, so handlers of full disks that predate it still
+    catch it.
+    """
+
+    def __init__(self, path: object, detail: str = "") -> None:
+        self.path = str(path)
+        self.detail = detail
+        message = f"{self.path}: the disk is full" + (f" ({detail})" if detail else "")
+        super().__init__(errno.ENOSPC, message, self.path)
+
+    def __str__(self) -> str:
+        return str(self.strerror)
+
+    def __reduce__(self) -> tuple[type[DiskFull], tuple[str, str]]:
+        return (type(self), (self.path, self.detail))
+
+
+def is_disk_full(exc: BaseException) -> bool:
+    """Whether ``exc`` says the disk is full: :class:`DiskFull`, an :class:`OSError` with
+    ``errno == ENOSPC``, or SQLite's ``SQLITE_FULL`` ("database or disk is full")."""
+    if isinstance(exc, DiskFull):
+        return True
+    if isinstance(exc, sqlite3.Error):
+        code = getattr(exc, "sqlite_errorcode", None)
+        if isinstance(code, int):
+            return code & 0xFF == sqlite3.SQLITE_FULL
+        return "database or disk is full" in str(exc)
+    return isinstance(exc, OSError) and exc.errno == errno.ENOSPC
+
+
+@contextlib.contextmanager
+def disk_full_as_error(path: object) -> Iterator[None]:
+    """Raise :class:`DiskFull` naming ``path`` for a full disk met in the block (other errors pass)."""
+    try:
+        yield
+    except (OSError, sqlite3.Error) as exc:
+        if isinstance(exc, DiskFull) or not is_disk_full(exc):
+            raise
+        raise DiskFull(path, str(exc)) from exc
+
+
+class BadParameter(TileError, ValueError):
+    """A parameter outside what :mod:`tiles` accepts (a zoom range, an encoding name, a radius, ...)."""

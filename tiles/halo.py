@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import grid
-from .errors import TileNotFound
+from .errors import BadParameter, TileNotFound
 
 Fetch = Callable[[int, int, int], "np.ndarray | None"]
 """``fetch(z, x, y)`` → float32 heights ``(size, size)`` (NaN = no data) or None when absent."""
@@ -61,11 +61,11 @@ def far_zoom_step(radius_px: int, size: int, near_rings: int = 1) -> int:
 def halo_pixels(radius_m: float, z: int, y: int, size: int) -> int:
     """R in pixels for a march radius in metres around tile row y (the finest row spacing rules)."""
     if not (math.isfinite(radius_m) and radius_m > 0):
-        raise ValueError(f"radius must be a positive number of metres, got {radius_m}")
+        raise BadParameter(f"radius must be a positive number of metres, got {radius_m}")
     dx, dy = grid.rows_spacing(z, y * size, size, size)
     r = math.ceil(radius_m / float(min(dx.min(), dy.min())))
     if r > MAX_HALO_PX:
-        raise ValueError(f"a radius of {radius_m:.0f} m is {r} px at zoom {z}, over the {MAX_HALO_PX}-px halo limit; "
+        raise BadParameter(f"a radius of {radius_m:.0f} m is {r} px at zoom {z}, over the {MAX_HALO_PX}-px halo limit; "
                          "shade at a coarser zoom or lower the radius")
     return r
 
@@ -112,7 +112,7 @@ class _Source:
             if a is not None:
                 a = np.asarray(a, dtype=np.float32)
                 if a.shape != (self.size, self.size):
-                    raise ValueError(f"tile {z}/{x}/{y} is {a.shape}, not {self.size} x {self.size}")
+                    raise BadParameter(f"tile {z}/{x}/{y} is {a.shape}, not {self.size} x {self.size}")
             self._memo[key] = a
         return self._memo[key]
 

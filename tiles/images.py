@@ -8,20 +8,27 @@ goes to a temporary file beside the target, renamed into place on success.
 * EXR outputs are linear half floats: ``R, G, B`` (+ ``A``) radiance, or the 16 transfer
   coefficients in channels ``sh00_l0_m0`` … ``sh15_l3_m3`` (names sort in SH index order),
   with the basis written into the header (``terrashade:basis``).
+
+A write that meets a full disk (``ENOSPC``) raises :class:`tiles.errors.DiskFull` naming the file.
 """
 
 from __future__ import annotations
 
+import errno
 import math
 import os
 import tempfile
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .errors import TileError
+from .errors import BadParameter, DiskFull, TileError, disk_full_as_error
+
+if TYPE_CHECKING:
+    from .raster import DemReader, HeightField, RasterWriter
 
 SH_BASIS_NOTE = ("real orthonormal SH, order 4 (16 coefficients), index l(l+1)+m, no Condon-Shortley phase; "
                  "theta from +z (up), phi from +x (east) towards +y (north); coefficients of "
@@ -52,7 +59,7 @@ def srgb_encode(linear: np.ndarray) -> np.ndarray:
 def check_exposure(exposure: float) -> float:
     """An exposure in stops: finite, within ±64."""
     if not math.isfinite(exposure) or abs(exposure) > 64:
-        raise ValueError(f"exposure must be a finite number of stops within ±64, got {exposure}")
+        raise BadParameter(f"exposure must be a finite number of stops within ±64, got {exposure}")
     return float(exposure)
 
 
@@ -69,20 +76,22 @@ def to_8bit(rgb: np.ndarray, exposure: float = 0.0) -> np.ndarray:
 
 @contextmanager
 def atomic_path(path: Path) -> Iterator[str]:
-    """A temporary path beside ``path`` (same suffix) that replaces it when the block succeeds."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".part{path.suffix}", dir=path.parent)
-    os.close(fd)
-    try:
-        yield tmp
-        mask = os.umask(0)
-        os.umask(mask)
-        os.chmod(tmp, 0o666 & ~mask)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    """A temporary path beside ``path`` (same suffix) that replaces it when the block succeeds;
+    a full disk met here or in the block raises :class:`DiskFull` naming ``path``."""
+    with disk_full_as_error(path):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".part{path.suffix}", dir=path.parent)
+        os.close(fd)
+        try:
+            yield tmp
+            mask = os.umask(0)
+            os.umask(mask)
+            os.chmod(tmp, 0o666 & ~mask)
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
 
 
 def write_oiio(path: str | os.PathLike[str], pixels: np.ndarray, channel_names: list[str], *, half: bool,
@@ -131,10 +140,16 @@ def encode_image(pixels: np.ndarray, fmt: str, channel_names: list[str], *, half
     attrs = dict(attributes or {})
     if fmt == "webp":
         attrs["compression"] = "lossless"
-    with tempfile.TemporaryDirectory(prefix="terrashade-img-") as d:
-        p = Path(d) / f"tile.{fmt}"
-        write_oiio(p, pixels, channel_names, half=half, attributes=attrs)
-        return media[fmt], p.read_bytes()
+    try:
+        with tempfile.TemporaryDirectory(prefix="terrashade-img-") as d:
+            p = Path(d) / f"tile.{fmt}"
+            write_oiio(p, pixels, channel_names, half=half, attributes=attrs)
+            return media[fmt], p.read_bytes()
+    except OSError as exc:  # DiskFull too: name the temporary folder, not a scratch file in it
+        if isinstance(exc, DiskFull) or exc.errno == errno.ENOSPC:
+            raise DiskFull(f"the temporary folder {tempfile.gettempdir()}",
+                           exc.detail if isinstance(exc, DiskFull) else str(exc)) from exc
+        raise
 
 
 def write_npy(path: str | os.PathLike[str], array: np.ndarray) -> None:
@@ -215,7 +230,7 @@ def check_output(path: Path, product: str) -> str:
     ext = path.suffix.lower()
     allowed = OUTPUT_FORMATS.get(product, (".tif", ".tiff"))
     if ext not in allowed:
-        raise ValueError(f"cannot write the {product} product as {ext or 'a file without extension'}: "
+        raise BadParameter(f"cannot write the {product} product as {ext or 'a file without extension'}: "
                          f"use {', '.join(allowed)}")
     return ext
 
@@ -228,23 +243,24 @@ class ImageSink:
     Nothing appears at ``path`` unless the block succeeds.
     """
 
-    def __init__(self, path: Path, product: str, like: object, names: list[str], exposure: float = 0.0) -> None:
+    def __init__(self, path: Path, product: str, like: DemReader | HeightField, names: list[str],
+                 exposure: float = 0.0) -> None:
         self.path, self.product, self.like, self.names = Path(path), product, like, names
         self.ext = check_output(self.path, product)
         self.exposure = check_exposure(exposure)
-        self._writer: object = None
+        self._writer: RasterWriter | None = None
         self._full: np.ndarray | None = None
 
     def __enter__(self) -> ImageSink:
         from .raster import RasterWriter
 
-        rows, cols = self.like.shape  # type: ignore[attr-defined]
+        rows, cols = self.like.shape
         if self.ext in (".tif", ".tiff"):
             if self.product == "shaded":
-                self._writer = RasterWriter(self.path, self.like, 4, ["red", "green", "blue", "alpha"], rgb=True)  # type: ignore[arg-type]
+                self._writer = RasterWriter(self.path, self.like, 4, ["red", "green", "blue", "alpha"], rgb=True)
             else:
-                self._writer = RasterWriter(self.path, self.like, len(self.names), self.names)  # type: ignore[arg-type]
-            self._writer.__enter__()  # type: ignore[attr-defined]
+                self._writer = RasterWriter(self.path, self.like, len(self.names), self.names)
+            self._writer.__enter__()
         else:
             self._full = np.full((len(self.names), rows, cols), np.nan, np.float32)
         return self
@@ -253,14 +269,14 @@ class ImageSink:
         """Write linear ``bands (count, rows, cols)`` with its top-left pixel at (row0, col0)."""
         if self._writer is not None:
             data = to_8bit(bands, self.exposure) if self.product == "shaded" else bands
-            self._writer.write(data, row0, col0)  # type: ignore[attr-defined]
+            self._writer.write(data, row0, col0)
         else:
             assert self._full is not None
             self._full[:, row0 : row0 + bands.shape[1], col0 : col0 + bands.shape[2]] = bands
 
     def __exit__(self, exc_type: object, *rest: object) -> None:
         if self._writer is not None:
-            self._writer.__exit__(exc_type, *rest)  # type: ignore[attr-defined]
+            self._writer.__exit__(exc_type, *rest)
             return
         if exc_type is not None:
             return

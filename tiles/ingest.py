@@ -16,12 +16,16 @@ import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from . import grid
-from .errors import IngestTooLarge, UnreadableDEM, UnsupportedDEM
+from .errors import BadParameter, IngestTooLarge, UnreadableDEM, UnsupportedDEM
 from .store import TileStore
+
+Dataset = Any
+"""An open rasterio dataset (``rasterio.io.DatasetReader``; rasterio ships no type information)."""
 
 MAX_INGEST_TILES = 200_000
 
@@ -71,7 +75,7 @@ MAX_UPLOAD_PIXELS = 1 << 28
 
 
 @contextlib.contextmanager
-def open_upload(data: bytes) -> Iterator[object]:
+def open_upload(data: bytes) -> Iterator[Dataset]:
     """An uploaded GeoTIFF/COG, read from memory with GDAL's GTiff driver only (no other format,
     no sibling or network file a format could refer to), or :class:`UnsupportedDEM`."""
     import rasterio
@@ -100,7 +104,7 @@ def open_upload(data: bytes) -> Iterator[object]:
             yield ds
 
 
-def plan_tiles(ds: object, zooms: tuple[int, int]) -> int:
+def plan_tiles(ds: Dataset, zooms: tuple[int, int]) -> int:
     """How many tiles an ingest of ``zooms`` makes at most (every zoom's cover of the raster's
     bounds), counted before any pixel is read."""
     w, s, e, n = lonlat_bounds(ds)
@@ -112,20 +116,20 @@ def plan_tiles(ds: object, zooms: tuple[int, int]) -> int:
     return total
 
 
-def lonlat_bounds(ds: object) -> tuple[float, float, float, float]:
+def lonlat_bounds(ds: Dataset) -> tuple[float, float, float, float]:
     """The raster's (west, south, east, north), clamped to the Web Mercator latitude limit."""
     from rasterio.warp import transform_bounds
 
-    w, s, e, n = transform_bounds(ds.crs, "EPSG:4326", *ds.bounds, densify_pts=21)  # type: ignore[attr-defined]
+    w, s, e, n = transform_bounds(ds.crs, "EPSG:4326", *ds.bounds, densify_pts=21)
     lim = grid.MAX_LATITUDE - 1e-9
     return (max(w, -180.0), max(s, -lim), min(e, 180.0), min(n, lim))
 
 
-def native_zoom(ds: object, size: int) -> int:
+def native_zoom(ds: Dataset, size: int) -> int:
     """The zoom whose ground pixel size is nearest (in log scale) to the raster's own."""
     from .raster import ground_spacing
 
-    dx, dy = ground_spacing(ds.crs, ds.transform, ds.height, ds.width)  # type: ignore[attr-defined]
+    dx, dy = ground_spacing(ds.crs, ds.transform, ds.height, ds.width)
     native = float(np.median(np.concatenate([dx, dy])))
     w, s, e, n = lonlat_bounds(ds)
     lat = math.radians(0.5 * (s + n))
@@ -140,14 +144,14 @@ def parse_zooms(text: str | None, default_max: int) -> tuple[int, int]:
     try:
         parts = [int(p) for p in str(text).split("-")]
     except ValueError as exc:
-        raise ValueError(f"zooms must look like 12 or 8-12, got {text!r}") from exc
-    lo, hi = (parts[0], parts[0]) if len(parts) == 1 else tuple(parts) if len(parts) == 2 else (None, None)
-    if lo is None or not 0 <= lo <= hi <= grid.MAX_ZOOM:
-        raise ValueError(f"zooms must look like 12 or 8-12 within 0..{grid.MAX_ZOOM}, got {text!r}")
+        raise BadParameter(f"zooms must look like 12 or 8-12, got {text!r}") from exc
+    lo, hi = parts[0], parts[-1]
+    if len(parts) > 2 or not 0 <= lo <= hi <= grid.MAX_ZOOM:
+        raise BadParameter(f"zooms must look like 12 or 8-12 within 0..{grid.MAX_ZOOM}, got {text!r}")
     return (lo, hi)
 
 
-def reproject_window(ds: object, frame: grid.TileFrame, band: int = 1) -> np.ndarray:
+def reproject_window(ds: Dataset, frame: grid.TileFrame, band: int = 1) -> np.ndarray:
     """The source reprojected onto a frame of Web Mercator global pixels, float32, NaN where there
     is no data: ``bilinear`` where the frame is finer than the source, ``average`` where coarser."""
     import rasterio
@@ -158,19 +162,19 @@ def reproject_window(ds: object, frame: grid.TileFrame, band: int = 1) -> np.nda
     minx = frame.col0 * res - grid.ORIGIN_SHIFT
     maxy = grid.ORIGIN_SHIFT - frame.row0 * res
     dst = np.full((frame.rows, frame.cols), np.nan, dtype=np.float32)
-    src_res = min(abs(ds.transform.a), abs(ds.transform.e))  # type: ignore[attr-defined]
-    if ds.crs.is_projected:  # type: ignore[attr-defined]
+    src_res = min(abs(ds.transform.a), abs(ds.transform.e))
+    if ds.crs.is_projected:
         edges = grid.row_latitude(frame.z, np.array([frame.row0, frame.row0 + frame.rows], dtype=np.float64),
                                   frame.size)
         lat = math.radians(0.5 * float(edges[0] + edges[1]))
-        coarser = res * math.cos(lat) > 1.5 * src_res * ds.crs.linear_units_factor[1]  # type: ignore[attr-defined]
+        coarser = res * math.cos(lat) > 1.5 * src_res * ds.crs.linear_units_factor[1]
     else:
         coarser = res / 111_320.0 > 1.5 * src_res
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         reproject(
             source=rasterio.band(ds, band), destination=dst,
-            src_nodata=ds.nodata, dst_nodata=np.nan,  # type: ignore[attr-defined]
+            src_nodata=ds.nodata, dst_nodata=np.nan,
             dst_transform=Affine(res, 0.0, minx, 0.0, -res, maxy), dst_crs="EPSG:3857",
             resampling=Resampling.average if coarser else Resampling.bilinear,
         )
@@ -190,7 +194,7 @@ def _downsample(children: dict[tuple[int, int], np.ndarray], size: int) -> np.nd
     return out
 
 
-def ingest(path: str | Path | object, store: TileStore, layer: str, *, zooms: tuple[int, int] | None = None,
+def ingest(path: str | Path | Dataset, store: TileStore, layer: str, *, zooms: tuple[int, int] | None = None,
            tile_size: int = 256, encoding: str = "float32", band: int = 1,
            progress: Callable[[int], None] | None = None, max_tiles: int = MAX_INGEST_TILES,
            name: str | None = None) -> IngestReport:
@@ -199,9 +203,11 @@ def ingest(path: str | Path | object, store: TileStore, layer: str, *, zooms: tu
     transaction. More than ``max_tiles`` tiles (all zooms, counted from the bounds before any
     pixel is read, a 512-px tile counting four) is :class:`IngestTooLarge`."""
     size = grid.check_size(tile_size)
-    opened = isinstance(path, str | Path)
-    with open_raster(path) if opened else contextlib.nullcontext(path) as ds:  # type: ignore[arg-type]
-        label = str(path) if opened else (name or "the upload")
+    local = Path(path) if isinstance(path, str | Path) else None
+    source: contextlib.AbstractContextManager[Any] = contextlib.nullcontext(path) if local is None \
+        else open_raster(local)
+    with source as ds:
+        label = str(path) if local is not None else (name or "the upload")
         if ds.count < band:
             raise UnsupportedDEM(f"{label}: has {ds.count} band(s), band {band} requested")
         zmin, zmax = zooms if zooms is not None else parse_zooms(None, native_zoom(ds, size))
@@ -213,7 +219,7 @@ def ingest(path: str | Path | object, store: TileStore, layer: str, *, zooms: tu
                                  f"limit of {max_tiles}; ingest fewer or coarser zooms")
         bounds = lonlat_bounds(ds)
         base = grid.tiles_in_bbox(*bounds, zmax)
-        attrs = {"source": Path(path).name if opened else label, "crs": str(ds.crs)}  # type: ignore[arg-type]
+        attrs = {"source": local.name if local is not None else label, "crs": str(ds.crs)}
         level: dict[tuple[int, int], np.ndarray] = {}
         for _, x, y in base:
             a = reproject_window(ds, grid.TileFrame.for_tile(zmax, x, y, size), band)

@@ -7,13 +7,18 @@ fill, cached per file (path, size, mtime), so each mesh is filled once per proce
 
 from __future__ import annotations
 
+import io
 import os
 from functools import lru_cache
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .errors import TileError
+
+if TYPE_CHECKING:
+    from trimesh import Trimesh
 
 FORMATS = (".obj", ".ply", ".stl", ".gltf", ".glb")
 VOXELS_ALONG_LONGEST_SIDE = 48
@@ -89,7 +94,7 @@ def check_mesh_bytes(data: bytes, fmt: str) -> None:
     raise UnsupportedMesh(f"unsupported mesh format {fmt!r}; expected one of {', '.join(f[1:] for f in FORMATS)}")
 
 
-def _load(source: object, file_type: str | None, name: str, max_faces: int):  # noqa: ANN202 - trimesh.Trimesh
+def _load(source: str | Path | io.BytesIO, file_type: str | None, name: str, max_faces: int) -> Trimesh:
     """A triangle mesh from a path or a file object, with trimesh's errors as :class:`UnsupportedMesh`
     and the face budget checked."""
     import trimesh
@@ -105,20 +110,18 @@ def _load(source: object, file_type: str | None, name: str, max_faces: int):  # 
     return mesh
 
 
-def mesh_from_bytes(data: bytes, fmt: str, max_faces: int = MAX_FACES):  # noqa: ANN201 - trimesh.Trimesh
+def mesh_from_bytes(data: bytes, fmt: str, max_faces: int = MAX_FACES) -> Trimesh:
     """A mesh from uploaded bytes of a declared format (:func:`check_mesh_bytes`), never touching
     the file system."""
-    import io
-
     check_mesh_bytes(data, fmt)
     return _load(io.BytesIO(bytes(data)), fmt.lower().lstrip("."), f"the {fmt} upload", max_faces)
 
 
-def fill_cost(mesh: object, pitch: float) -> int:
+def fill_cost(mesh: Trimesh, pitch: float) -> int:
     """Triangles the voxel fill subdivides ``mesh`` into at ``pitch`` (trimesh splits a face in four
     until every edge is under ``pitch / 2``)."""
-    v = np.asarray(mesh.vertices, dtype=np.float64)  # type: ignore[attr-defined]
-    f = np.asarray(mesh.faces)  # type: ignore[attr-defined]
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    f = np.asarray(mesh.faces)
     tri = v[f]
     edge = np.max(np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2), axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -127,15 +130,15 @@ def fill_cost(mesh: object, pitch: float) -> int:
     return int(np.sum(4.0 ** k))
 
 
-def interior_of(mesh: object, fill: str = "solid", name: str = "the mesh") -> tuple[np.ndarray, float]:
+def interior_of(mesh: Trimesh, fill: str = "solid", name: str = "the mesh") -> tuple[np.ndarray, float]:
     """Voxel centres filling a closed mesh (its own frame) and the voxel pitch, within the fill budget."""
     import trimesh
 
-    if not mesh.is_watertight:  # type: ignore[attr-defined]
+    if not mesh.is_watertight:
         if fill != "hull":
             raise UnsupportedMesh(f"{name}: not closed (not watertight), so it has no inside; "
                                   'set "fill": "hull" to use its convex hull')
-        mesh = mesh.convex_hull  # type: ignore[attr-defined]
+        mesh = mesh.convex_hull
     if not isinstance(mesh, trimesh.Trimesh):
         raise UnsupportedMesh(f"{name}: not a triangle mesh")
     extent = float(np.max(mesh.extents))

@@ -44,7 +44,8 @@ class HeightField:
     @property
     def shape(self) -> tuple[int, int]:
         """(rows, cols)."""
-        return self.height.shape  # type: ignore[return-value]
+        rows, cols = self.height.shape
+        return rows, cols
 
     def row_y(self) -> np.ndarray:
         """Northing of each row centre in metres, relative to row 0 (decreasing southwards)."""

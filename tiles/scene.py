@@ -126,7 +126,7 @@ def load_scene_full(path: str | os.PathLike[str], dem: Any, *,
         rows.append(vals)
     arr = np.array(rows, dtype=np.float64).reshape(-1, 4)
     meshes = _meshes(doc.get("meshes", []), doc.get("crs"), dem, p, allow_external)
-    return _to_pixels(arr, doc.get("crs"), dem, p), meshes
+    return to_pixels(arr, doc.get("crs"), dem, p), meshes
 
 
 def _number(v: object) -> bool:
@@ -160,7 +160,7 @@ def _meshes(entries: object, crs: str | None, dem: Any, p: Path, allow_external:
         fill = m.get("fill", "solid")
         if fill not in ("solid", "hull"):
             raise UnsupportedScene(f"{where}: 'fill' must be 'solid' or 'hull'")
-        ups = []
+        ups: list[tuple[int, tuple[float, float, float] | None, float | None]] = []
         for k, u in enumerate(m.get("updates", [])):
             uw = f"{where}.updates[{k}]"
             if not isinstance(u, dict) or "sphere" not in u or not set(u) <= {"sphere", "center", "radius"}:
@@ -173,20 +173,23 @@ def _meshes(entries: object, crs: str | None, dem: Any, p: Path, allow_external:
             r = u.get("radius")
             if r is not None and (not _number(r) or r <= 0):
                 raise UnsupportedScene(f"{uw}: 'radius' must be a positive number")
-            centre = None if c is None else tuple(float(v) for v in c)
+            centre = None if c is None else (float(c[0]), float(c[1]), float(c[2]))
             ups.append((u["sphere"], centre, None if r is None else float(r)))
         mp = Path(m["path"])
         mp = mp if mp.is_absolute() else p.parent / mp
         if not allow_external and not mp.resolve().is_relative_to(p.parent.resolve()):
             raise UnsupportedScene(f"{where}: path {m['path']!r} leaves the scene's folder; move the mesh beside "
                                    "the scene or pass --allow-external-meshes")
-        pos = _to_pixels(np.array([[*map(float, m["position"]), 1.0]]), crs, dem, p)[0]
-        out.append(MeshEntry(mp, (float(pos[0]), float(pos[1]), float(pos[2])), tuple(map(float, q)),
+        pos = to_pixels(np.array([[*map(float, m["position"]), 1.0]]), crs, dem, p)[0]
+        out.append(MeshEntry(mp, (float(pos[0]), float(pos[1]), float(pos[2])),
+                             (float(q[0]), float(q[1]), float(q[2]), float(q[3])),
                              float(scale), n, fill, tuple(ups)))
     return out
 
 
-def _to_pixels(xyzr: np.ndarray, crs: str | None, dem: Any, path: Path) -> np.ndarray:
+def to_pixels(xyzr: np.ndarray, crs: str | None, dem: Any, path: Path) -> np.ndarray:
+    """Rows ``[x, y, z, r]`` in ``crs`` (default: the DEM's; ``EPSG:4979``: lon, lat, h) as DEM pixels
+    ``[row, col, z, r]`` (fractional, pixel centres at integers)."""
     if len(xyzr) == 0:
         return np.zeros((0, 4))
     x, y = xyzr[:, 0], xyzr[:, 1]
@@ -241,7 +244,7 @@ def load_points(path: str | os.PathLike[str], dem: Any) -> tuple[np.ndarray, np.
         xyz.append(a + [1.0])
         nrm.append(n)
     arr = np.array(xyz, dtype=np.float64).reshape(-1, 4)
-    pix = _to_pixels(arr, doc.get("crs"), dem, p)
+    pix = to_pixels(arr, doc.get("crs"), dem, p)
     pix[:, 3] = 0.0
     return pix, np.array(nrm, dtype=np.float64).reshape(-1, 3), [q["position"] for q in pts]
 

@@ -39,11 +39,12 @@ import uuid
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from . import codecs, grid
-from .errors import StoreError, TileNotFound, WrongTileShape
+from .errors import BadParameter, DiskFull, StoreBusy, StoreError, TileNotFound, WrongTileShape, is_disk_full
 
 SCHEMA_VERSION = 1
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
@@ -90,6 +91,47 @@ _DEM_COLUMNS = "layer, z, x, y, version, encoding, data, sha256, deleted, minx, 
 Box = tuple[float, float, float, float]
 """``(minx, miny, maxx, maxy)`` in EPSG:3857 metres."""
 
+_BUSY_CODES = (sqlite3.SQLITE_BUSY, sqlite3.SQLITE_LOCKED, sqlite3.SQLITE_READONLY)
+
+
+def _store_error(path: str | Path, exc: sqlite3.Error) -> StoreBusy | DiskFull | None:
+    """The error of ours that a SQLite error on the store at ``path`` means: :class:`DiskFull`
+    for a full disk, :class:`StoreBusy` for a lock held past the busy timeout or a read-only file,
+    None for anything else (a bug, a damaged file: the SQLite error stands)."""
+    if is_disk_full(exc):
+        return DiskFull(path, str(exc))
+    code = getattr(exc, "sqlite_errorcode", None)
+    if isinstance(code, int):
+        busy = code & 0xFF in _BUSY_CODES
+    else:  # raised without a code (by Python code, not SQLite): go by SQLite's wording
+        busy = any(w in str(exc) for w in ("database is locked", "database table is locked", "readonly database"))
+    return StoreBusy(f"tile store {path} is busy or read-only ({exc})") if busy else None
+
+
+class _Connection(sqlite3.Connection):
+    """A store connection: a statement that meets a locked or read-only store raises
+    :class:`StoreBusy`, one that meets a full disk :class:`DiskFull` (reads as well as writes)."""
+
+    store_path: Path = Path()
+
+    def execute(self, sql: str, parameters: Any = (), /) -> sqlite3.Cursor:
+        try:
+            return super().execute(sql, parameters)
+        except sqlite3.OperationalError as exc:
+            err = _store_error(self.store_path, exc)
+            if err is None:
+                raise
+            raise err from exc
+
+    def executemany(self, sql: str, parameters: Any, /) -> sqlite3.Cursor:
+        try:
+            return super().executemany(sql, parameters)
+        except sqlite3.OperationalError as exc:
+            err = _store_error(self.store_path, exc)
+            if err is None:
+                raise
+            raise err from exc
+
 
 @dataclass(frozen=True)
 class Layer:
@@ -133,7 +175,7 @@ class StaleResult:
 def check_name(name: object, what: str) -> str:
     """A layer or scene name: 1–64 of letters, digits, ``_ . -``, starting alphanumeric."""
     if not isinstance(name, str) or not NAME_RE.match(name):
-        raise ValueError(f"{what} name must be 1-64 letters, digits, '_', '.' or '-' (starting with a letter "
+        raise BadParameter(f"{what} name must be 1-64 letters, digits, '_', '.' or '-' (starting with a letter "
                          f"or digit), got {name!r}")
     return name
 
@@ -229,11 +271,11 @@ class TileStore:
         self.path = Path(path)
         self.timeout_s = timeout_s
         if keep_blocker_versions < 1:
-            raise ValueError("keep at least one blocker version")
+            raise BadParameter("keep at least one blocker version")
         self.keep_blocker_versions = int(keep_blocker_versions)
         """Blocker sets kept per scene (the newest); older ones are deleted with each change."""
         if cache_mb is not None and not (math.isfinite(cache_mb) and cache_mb > 0):
-            raise ValueError(f"cache size must be a positive number of MiB, got {cache_mb}")
+            raise BadParameter(f"cache size must be a positive number of MiB, got {cache_mb}")
         self.cache_limit = None if cache_mb is None else int(cache_mb * (1 << 20))
         """Bytes the result and HF log-SH caches may hold together (None: unbounded); oldest go first."""
         self._since_check = 0
@@ -249,9 +291,7 @@ class TileStore:
                 else None
             if version is None:
                 with self._tx() as c:
-                    for stmt in _SCHEMA.split(";"):
-                        if stmt.strip():
-                            c.execute(stmt)
+                    self._create_tables(c)
                     c.execute("INSERT OR IGNORE INTO meta VALUES ('schema', ?), ('clock', '0')", (str(SCHEMA_VERSION),))
                     c.execute("INSERT OR IGNORE INTO meta VALUES ('identity', ?)", (uuid.uuid4().hex,))
             elif int(version[0]) > SCHEMA_VERSION:
@@ -259,9 +299,7 @@ class TileStore:
                                  f"{SCHEMA_VERSION}")
             elif con.execute("SELECT 1 FROM sqlite_master WHERE name = 'jobs'").fetchone() is None:
                 with self._tx() as c:  # a store from before the jobs table: add what is missing
-                    for stmt in _SCHEMA.split(";"):
-                        if stmt.strip():
-                            c.execute(stmt)
+                    self._create_tables(c)
             self._migrate()
         except sqlite3.DatabaseError as exc:
             raise StoreError(f"{self.path} is not a terrashade tile store ({exc})") from exc
@@ -283,16 +321,28 @@ class TileStore:
             c.execute("INSERT OR IGNORE INTO meta VALUES ('identity', ?)", (uuid.uuid4().hex,))
 
     @staticmethod
+    def _create_tables(con: sqlite3.Connection) -> None:
+        """Create what :data:`_SCHEMA` declares and the store lacks (every statement is IF NOT EXISTS)."""
+        for stmt in _SCHEMA.split(";"):
+            if stmt.strip():
+                con.execute(stmt)
+
+    @staticmethod
     def _has_meta(con: sqlite3.Connection) -> bool:
         return con.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'meta'").fetchone() is not None
 
     def _conn(self) -> sqlite3.Connection:
         con = getattr(self._local, "con", None)
         if con is None:
-            con = sqlite3.connect(self.path, timeout=self.timeout_s, isolation_level=None)
-            con.execute("PRAGMA journal_mode=WAL")
-            con.execute("PRAGMA synchronous=FULL")
-            con.execute("PRAGMA foreign_keys=ON")
+            con = sqlite3.connect(self.path, timeout=self.timeout_s, isolation_level=None, factory=_Connection)
+            con.store_path = self.path
+            try:
+                con.execute("PRAGMA journal_mode=WAL")
+                con.execute("PRAGMA synchronous=FULL")
+                con.execute("PRAGMA foreign_keys=ON")
+            except BaseException:
+                con.close()
+                raise
             self._local.con = con
         return con
 
@@ -311,17 +361,21 @@ class TileStore:
 
     @contextlib.contextmanager
     def _tx(self) -> Iterator[sqlite3.Connection]:
+        """One ``BEGIN IMMEDIATE`` transaction: committed when the block succeeds, rolled back when
+        it (or the commit) raises. A store that is locked or read-only raises :class:`StoreBusy`,
+        a full disk :class:`DiskFull`."""
         con = self._conn()
         try:
             con.execute("BEGIN IMMEDIATE")
-        except sqlite3.OperationalError as exc:
+        except sqlite3.OperationalError as exc:  # neither busy nor full (those are raised as such): no write starts
             raise StoreError(f"tile store {self.path} is busy or read-only ({exc})") from exc
         try:
             yield con
+            con.execute("COMMIT")
         except BaseException:
-            con.execute("ROLLBACK")
+            with contextlib.suppress(sqlite3.Error):  # SQLite may have rolled back already (a full disk)
+                con.rollback()
             raise
-        con.execute("COMMIT")
 
     @staticmethod
     def _tick(con: sqlite3.Connection) -> int:
@@ -339,7 +393,7 @@ class TileStore:
         try:
             self._conn().execute("SELECT value FROM meta WHERE key = 'schema'").fetchone()
             return True
-        except sqlite3.Error:
+        except (sqlite3.Error, StoreError):
             return False
 
     def integrity_check(self) -> str:
@@ -362,9 +416,9 @@ class TileStore:
         row = con.execute("SELECT tile_size, encoding FROM layers WHERE name = ?", (name,)).fetchone()
         if row is not None:
             if not exist_ok:
-                raise ValueError(f"layer {name!r} exists")
+                raise BadParameter(f"layer {name!r} exists")
             if (row[0], row[1]) != (size, enc):
-                raise ValueError(f"layer {name!r} exists with {row[0]}-px {row[1]} tiles, not {size}-px {enc}")
+                raise BadParameter(f"layer {name!r} exists with {row[0]}-px {row[1]} tiles, not {size}-px {enc}")
         else:
             con.execute("INSERT INTO layers VALUES (?, ?, ?, ?, ?)", (name, size, enc, json.dumps(attrs or {}),
                                                                       time.time()))
@@ -391,6 +445,7 @@ class TileStore:
         if not rows:
             return {"tiles": 0, "minzoom": None, "maxzoom": None, "bounds": None, "version": 0}
         box = union_box((r[1], r[2], r[3], r[4]) for r in rows)
+        assert box is not None  # rows is not empty
         w, s = _lonlat_of(box[0], box[1])
         e, n = _lonlat_of(box[2], box[3])
         return {"tiles": sum(r[5] for r in rows), "minzoom": min(r[0] for r in rows),
@@ -400,6 +455,16 @@ class TileStore:
              "(SELECT MAX(version) FROM dem_tiles u WHERE u.layer = t.layer AND u.z = t.z AND u.x = t.x AND u.y = t.y)")
 
     # --- DEM tiles ------------------------------------------------------------------------
+
+    def _newest_dem(self, cols: str, layer: str, z: int, x: int, y: int, version: int | None = None,
+                    con: sqlite3.Connection | None = None) -> Any:
+        """Columns ``cols`` of a tile's newest version (or of ``version``), tombstones included; None when none."""
+        q = f"SELECT {cols} FROM dem_tiles WHERE layer = ? AND z = ? AND x = ? AND y = ?"
+        args: tuple = (layer, z, x, y)
+        if version is not None:
+            q += " AND version = ?"
+            args += (int(version),)
+        return (con if con is not None else self._conn()).execute(q + " ORDER BY version DESC LIMIT 1", args).fetchone()
 
     def _prepare_dem(self, lay: Layer, data: bytes | np.ndarray, encoding: str | None,
                      allow_nodata: bool) -> tuple[bytes, str, tuple]:
@@ -428,8 +493,7 @@ class TileStore:
     def _insert_dem(self, con: sqlite3.Connection, layer: str, z: int, x: int, y: int, blob: bytes, digest: str,
                     encoding: str, skip_unchanged: bool, rng: tuple = (None, None)) -> int | None:
         if skip_unchanged:
-            row = con.execute("SELECT sha256 FROM dem_tiles WHERE layer = ? AND z = ? AND x = ? AND y = ? "
-                              "ORDER BY version DESC LIMIT 1", (layer, z, x, y)).fetchone()
+            row = self._newest_dem("sha256", layer, z, x, y, con=con)
             if row is not None and row[0] == digest:
                 return None
         v = self._tick(con)
@@ -472,12 +536,7 @@ class TileStore:
     def get_dem(self, layer: str, z: int, x: int, y: int, version: int | None = None) -> DemTile | None:
         """The newest version of a tile (or the given one), None when absent or deleted."""
         z, x, y = grid.check_tile(z, x, y)
-        q = "SELECT version, encoding, data, deleted FROM dem_tiles WHERE layer = ? AND z = ? AND x = ? AND y = ?"
-        args: tuple = (layer, z, x, y)
-        if version is not None:
-            q += " AND version = ?"
-            args += (int(version),)
-        row = self._conn().execute(q + " ORDER BY version DESC LIMIT 1", args).fetchone()
+        row = self._newest_dem("version, encoding, data, deleted", layer, z, x, y, version)
         if row is None or row[3]:
             return None
         return DemTile(z, x, y, int(row[0]), row[1], bytes(row[2]))
@@ -485,8 +544,7 @@ class TileStore:
     def dem_range(self, layer: str, z: int, x: int, y: int) -> tuple[float, float]:
         """``(min, max)`` height of the newest version of a tile, metres (``(0, 0)`` when it is absent
         or holds no data)."""
-        row = self._conn().execute("SELECT hmin, hmax, deleted FROM dem_tiles WHERE layer = ? AND z = ? AND x = ? "
-                                   "AND y = ? ORDER BY version DESC LIMIT 1", (layer, z, x, y)).fetchone()
+        row = self._newest_dem("hmin, hmax, deleted", layer, z, x, y)
         if row is None or row[2]:
             return (0.0, 0.0)
         if row[0] is None:  # written before heights ranges were kept
@@ -497,8 +555,7 @@ class TileStore:
 
     def has_dem(self, layer: str, z: int, x: int, y: int) -> bool:
         """Whether the newest version of a tile is live (no blob read)."""
-        row = self._conn().execute("SELECT deleted FROM dem_tiles WHERE layer = ? AND z = ? AND x = ? AND y = ? "
-                                   "ORDER BY version DESC LIMIT 1", (layer, z, x, y)).fetchone()
+        row = self._newest_dem("deleted", layer, z, x, y)
         return row is not None and not row[0]
 
     def dem_heights(self, layer: str, z: int, x: int, y: int) -> np.ndarray | None:
@@ -514,7 +571,7 @@ class TileStore:
         if zoom is not None:
             q += " WHERE z = ?"
             args += (int(zoom),)
-        return [tuple(r) for r in self._conn().execute(q + " ORDER BY z, y, x", args)]  # type: ignore[misc]
+        return [(int(z), int(x), int(y)) for z, x, y in self._conn().execute(q + " ORDER BY z, y, x", args)]
 
     def fetcher(self, layer: str) -> Callable[[int, int, int], np.ndarray | None]:
         """A ``fetch(z, x, y) -> heights | None`` for :func:`tiles.halo.assemble`, memoised per call."""
@@ -557,6 +614,16 @@ class TileStore:
 
     # --- blockers -------------------------------------------------------------------------
 
+    def _newest_blockers(self, cols: str, scene: str, version: int | None = None,
+                         con: sqlite3.Connection | None = None) -> Any:
+        """Columns ``cols`` of a scene's newest blocker set (or of ``version``); None when none."""
+        q = f"SELECT {cols} FROM blocker_sets WHERE scene = ?"
+        args: tuple = (scene,)
+        if version is not None:
+            q += " AND version = ?"
+            args += (int(version),)
+        return (con if con is not None else self._conn()).execute(q + " ORDER BY version DESC LIMIT 1", args).fetchone()
+
     def put_blockers(self, scene: str, spheres: list[dict], footprints: Iterable[Box]) -> int:
         """Store a scene's new blocker set; ``footprints`` are the boxes the change touched (old and
         new footprints of every sphere that moved, appeared or went). Returns the new version."""
@@ -570,10 +637,9 @@ class TileStore:
         ``keep_blocker_versions`` are deleted (renders in flight read the version they were keyed at)."""
         check_name(scene, "scene")
         with self._tx() as con:
-            row = con.execute("SELECT spheres FROM blocker_sets WHERE scene = ? ORDER BY version DESC LIMIT 1",
-                              (scene,)).fetchone()
+            row = self._newest_blockers("spheres", scene, con=con)
             new, fps = edit(json.loads(row[0]) if row else [])
-            box = union_box(tuple(f[:4]) for f in fps)
+            box = union_box((f[0], f[1], f[2], f[3]) for f in fps)
             v = self._tick(con)
             con.execute("INSERT INTO blocker_sets VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
                         (scene, v, json.dumps(new, sort_keys=True), *(box or (None,) * 4), time.time()))
@@ -584,12 +650,7 @@ class TileStore:
 
     def get_blockers(self, scene: str, version: int | None = None) -> tuple[int, list[dict]]:
         """``(version, spheres)`` of a scene's newest (or given, while kept) blocker set; ``(0, [])`` when none."""
-        q = "SELECT version, spheres FROM blocker_sets WHERE scene = ?"
-        args: tuple = (scene,)
-        if version is not None:
-            q += " AND version = ?"
-            args += (int(version),)
-        row = self._conn().execute(q + " ORDER BY version DESC LIMIT 1", args).fetchone()
+        row = self._newest_blockers("version, spheres", scene, version)
         if row is None:
             if version is not None:
                 raise TileNotFound(f"scene {scene!r} has no blocker version {version} (or no longer keeps it)")
@@ -598,8 +659,8 @@ class TileStore:
 
     def blockers_head(self, scene: str) -> int:
         """The newest blocker version of a scene (0: none); no set is read."""
-        (v,) = self._conn().execute("SELECT MAX(version) FROM blocker_sets WHERE scene = ?", (scene,)).fetchone()
-        return int(v or 0)
+        row = self._newest_blockers("version", scene)
+        return 0 if row is None else int(row[0])
 
     def blocker_versions(self, scene: str) -> int:
         """How many blocker sets of a scene are kept."""
@@ -659,7 +720,8 @@ class TileStore:
         rows = self._conn().execute(
             "SELECT 'r', id, length(data), created FROM results UNION ALL "
             "SELECT 'h', rowid, length(data), created FROM hf_logsh ORDER BY 4").fetchall()
-        drop_r, drop_h = [], []
+        drop_r: list[tuple[int]] = []
+        drop_h: list[tuple[int]] = []
         for kind, rid, size, _ in rows:
             if total <= target:
                 break
@@ -688,11 +750,10 @@ class TileStore:
         at zooms ``>= z`` whose window (tile plus halo) intersects the tile and that were shaded
         from an older DEM version."""
         z, x, y = grid.check_tile(z, x, y)
-        (v,) = self._conn().execute(
-            "SELECT MAX(version) FROM dem_tiles WHERE layer = ? AND z = ? AND x = ? AND y = ?", (layer, z, x, y)
-        ).fetchone()
-        if v is None:
+        newest = self._newest_dem("version", layer, z, x, y)
+        if newest is None:
             return []
+        v = newest[0]
         out: dict[str, StaleResult] = {}
         tb = tile_box(z, x, y)
         for b in (tb, _shift(tb, 2.0 * grid.ORIGIN_SHIFT), _shift(tb, -2.0 * grid.ORIGIN_SHIFT)):
@@ -788,7 +849,7 @@ def _layer_args(name: str, tile_size: int, encoding: str) -> tuple[int, codecs.E
     size = grid.check_size(tile_size)
     enc = codecs.resolve(encoding)
     if enc.name not in ("float32", "exr", "mapbox", "terrarium"):
-        raise ValueError(f"layers keep tiles as float32, exr, mapbox or terrarium, not {enc.name}")
+        raise BadParameter(f"layers keep tiles as float32, exr, mapbox or terrarium, not {enc.name}")
     return size, enc
 
 

@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import errno
+import os
 import sqlite3
+from pathlib import Path
 
 import pytest
 
 from tiles import archives
+from tiles.errors import DiskFull
 
 TILES = {(3, 1, 2): b"a" * 10, (3, 2, 2): b"bb", (4, 5, 5): b"a" * 10, (2, 0, 1): b"cc"}
 
@@ -85,3 +89,57 @@ def test_directory_tree_is_resumable(tmp_path) -> None:
         assert w2.exists(3, 1, 2) and not w2.exists(3, 1, 3)
         w2.write(3, 1, 3, b"y")
     assert archives.read_metadata(p)["tiles"] == ["{z}/{x}/{y}.png"]
+
+
+def _no_space(*args: object, **kwargs: object) -> None:
+    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+
+def _limit_pages(con: sqlite3.Connection, extra: int) -> None:
+    """Let SQLite grow the file by ``extra`` pages at most: past them it answers SQLITE_FULL, as on a full disk."""
+    (pages,) = con.execute("PRAGMA page_count").fetchone()
+    con.execute(f"PRAGMA max_page_count = {pages + extra}").fetchone()
+
+
+@pytest.mark.parametrize("name", ["out.pmtiles", "out.mbtiles", "tree"])
+def test_a_full_disk_is_disk_full_naming_the_output_and_leaves_nothing(tmp_path, monkeypatch, name) -> None:
+    p = tmp_path / name
+    with pytest.raises(DiskFull, match="disk is full") as info:
+        with archives.open_writer(p, "png", {}) as w:
+            if name.endswith(".pmtiles"):
+                monkeypatch.setattr(os, "fsync", _no_space)  # the archive is written on close
+            elif name.endswith(".mbtiles"):
+                _limit_pages(w._con, 1)
+            else:
+                monkeypatch.setattr(Path, "write_bytes", _no_space)
+            w.write(3, 1, 2, b"x" * 100_000)
+    err = info.value
+    want = p / "3" / "1" / "2.png" if name == "tree" else p
+    assert err.path == str(want) and err.errno == errno.ENOSPC and isinstance(err, OSError)
+    assert [q.name for q in tmp_path.rglob("*") if q.is_file()] == []  # no output, no temporaries
+
+
+def test_other_os_errors_are_not_disk_full(tmp_path, monkeypatch) -> None:
+    def denied(*args: object, **kwargs: object) -> None:
+        raise PermissionError(errno.EACCES, "Permission denied")
+
+    monkeypatch.setattr(Path, "write_bytes", denied)
+    w = archives.open_writer(tmp_path / "tree", "png", {})
+    with pytest.raises(PermissionError) as info:
+        w.write(3, 1, 2, b"x")
+    assert not isinstance(info.value, DiskFull)
+
+
+def test_a_full_disk_stops_the_journal_with_what_was_done_kept(tmp_path) -> None:
+    j = archives.Journal(tmp_path / "o.pmtiles", "sig", resume=False)
+    j.record([(3, 1, 2, b"a")], [(3, 1, 3)])
+    j.record([(3, 2, 2, b"b")], [])
+    _limit_pages(j._con, 0)
+    with pytest.raises(DiskFull, match="disk is full") as info:
+        j.record([(3, 3, 2, b"c" * 100_000)], [(3, 3, 3)])
+    assert info.value.path == str(j.path)
+    assert j.done() == {(3, 1, 2), (3, 2, 2)} and j.empty == {(3, 1, 3)} and j.count() == 2
+    j.close()
+    again = archives.Journal(tmp_path / "o.pmtiles", "sig", resume=True)
+    assert again.done() == {(3, 1, 2), (3, 2, 2)} and again.empty == {(3, 1, 3)}
+    again.close()

@@ -69,7 +69,7 @@ def test_terrain_rgb_formula_by_hand(tmp_path) -> None:
     assert codecs.decode(_png(tmp_path, ter), "terrarium")[5, 5] == pytest.approx(100.5)
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=25, deadline=None, derandomize=True)
 @given(st.sampled_from(["mapbox", "terrarium", "gray16", "float32", "exr"]), st.sampled_from([256, 512]),
        st.floats(-11000, 8000), st.floats(0.0, 900.0), st.integers(0, 2**31))
 def test_round_trips_are_lossless_up_to_the_step(enc, size, base, relief, seed) -> None:

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from compute.horizon import Grid
+from compute.geometry import Grid
 from tests.tolerances import GROUND_SPACING_CLOSED_FORM
 from tiles import grid
 from tiles.errors import TileOutOfGrid
@@ -22,7 +22,7 @@ tiles_st = st.integers(0, 22).flatmap(
     lambda z: st.tuples(st.just(z), st.integers(0, (1 << z) - 1), st.integers(0, (1 << z) - 1)))
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=200, deadline=None, derandomize=True)
 @given(tiles_st)
 def test_parent_children_neighbours_round_trip(t) -> None:
     z, x, y = t
@@ -38,7 +38,7 @@ def test_parent_children_neighbours_round_trip(t) -> None:
             assert grid.neighbour(*nb, -dx, -dy) == (z, x, y)
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=200, deadline=None, derandomize=True)
 @given(tiles_st)
 def test_bounds_centre_maps_back_to_the_tile(t) -> None:
     w, s, e, n = grid.bounds(*t)
@@ -48,7 +48,7 @@ def test_bounds_centre_maps_back_to_the_tile(t) -> None:
     assert maxx - minx == pytest.approx(2 * grid.ORIGIN_SHIFT / (1 << t[0]))
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=200, deadline=None, derandomize=True)
 @given(st.integers(0, 20), st.floats(-179.99, 179.99), st.floats(-85.0, 85.0), st.floats(-500, 9000))
 def test_lonlat_pixel_and_local_round_trips(z, lon, lat, h) -> None:
     _, x, y = grid.tile_for(lon, lat, z)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from compute.terrain import TerrainParams
-from service import tilejobs
+from service.jobs import tiles as tilejobs
 from tests.terrain import fractal
 from tests.tolerances import TILE_SEAM_EXACT, TILE_SEAM_SVF_MAX, TILE_SEAM_SVF_MEAN
 from tiles import demo_dem, grid, halo
@@ -135,6 +135,7 @@ def test_tile_by_tile_equals_the_mosaic_exactly_when_the_halo_holds_everything(t
     assert np.max(np.abs(tiled - mosaic)) < TILE_SEAM_EXACT
 
 
+@pytest.mark.slow  # an accuracy study on real terrain: 10-16 s on 2 cores
 def test_tile_by_tile_matches_the_mosaic_on_the_demo_dem(tmp_path, cl_backend) -> None:
     """Real terrain (the bundled Sierra DEM, z12): seams only from the coarse far field."""
     store = TileStore(tmp_path / "s.sqlite")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sqlite3
 import warnings
 
 import numpy as np
@@ -23,6 +24,17 @@ def sierra(tmp_path_factory) -> TileStore:
     rep = ingest(demo_dem(), s, "sierra", zooms=(10, 12))
     assert (rep.minzoom, rep.maxzoom, rep.written) == (10, 12, rep.tiles)
     return s
+
+
+@pytest.fixture
+def sierra_copy(sierra, tmp_path) -> TileStore:
+    """A copy of the module's store, for a test that writes (the shared one stays as built)."""
+    dst = sqlite3.connect(tmp_path / "copy.sqlite")
+    try:
+        sierra._conn().backup(dst)
+    finally:
+        dst.close()
+    return TileStore(tmp_path / "copy.sqlite")
 
 
 def test_native_zoom_of_the_demo_dem() -> None:
@@ -63,10 +75,10 @@ def test_coarser_zooms_average_their_children(sierra) -> None:
     assert np.allclose(p, m, equal_nan=True, atol=1e-3)
 
 
-def test_re_ingest_writes_nothing_new(sierra) -> None:
-    clock = sierra.clock
-    rep = ingest(demo_dem(), sierra, "sierra", zooms=(10, 12))
-    assert rep.written == 0 and rep.unchanged == rep.tiles and sierra.clock == clock
+def test_re_ingest_writes_nothing_new(sierra_copy) -> None:
+    clock = sierra_copy.clock
+    rep = ingest(demo_dem(), sierra_copy, "sierra", zooms=(10, 12))
+    assert rep.written == 0 and rep.unchanged == rep.tiles and sierra_copy.clock == clock
 
 
 def test_layer_covers_the_raster(sierra) -> None:
@@ -106,7 +118,7 @@ def test_parse_zooms() -> None:
 
 def test_512_pixel_tiles_ingest_and_shade(tmp_path, cl_backend) -> None:
     from compute.terrain import TerrainParams
-    from service import tilejobs
+    from service.jobs import tiles as tilejobs
 
     s = TileStore(tmp_path / "s.sqlite")
     rep = ingest(demo_dem(), s, "big", zooms=(10, 11), tile_size=512)

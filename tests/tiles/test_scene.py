@@ -41,7 +41,7 @@ def test_lonlat_coordinates(tmp_path, dem) -> None:
 
 
 def test_local_frame(tmp_path, dem) -> None:
-    from compute.horizon import Grid
+    from compute.geometry import Grid
 
     with DemReader(dem) as r:
         grid = Grid.from_spacing(r.dx, r.dy)

@@ -2,21 +2,21 @@
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
-import os
 import signal
 import sqlite3
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from tests.conftest import ROOT
 from tiles import codecs, grid
-from tiles.errors import HeightsOutOfRange, StoreError, TileNotFound, WrongTileShape
+from tiles.errors import DiskFull, HeightsOutOfRange, StoreBusy, StoreError, TileError, TileNotFound, WrongTileShape
 from tiles.store import TileStore, params_hash, result_key, sphere_box, tile_box, window_box
 
 
@@ -61,10 +61,17 @@ def test_delete_is_a_tombstone_version_and_prune_keeps_the_newest(store) -> None
 def test_unchanged_heights_are_not_rewritten(store) -> None:
     v = store.put_dem("dem", 5, 3, 4, _tile(7))
     assert store.put_dem("dem", 5, 3, 4, _tile(7), skip_unchanged=True) is None
+    # the same heights in another encoding: _tile(7) is a multiple of 0.5 m, which Terrain-RGB's
+    # 0.1 m steps hold exactly, so the bytes decode to the heights stored and nothing is written
     b = codecs.encode(_tile(7), "mapbox")
-    # same heights in another encoding: the layer's float32 holds the mapbox-quantized heights
-    assert store.put_dem("dem", 5, 3, 4, b, "mapbox", skip_unchanged=True) in (None, v + 1)
-    assert store.clock in (v, v + 1)
+    assert np.array_equal(codecs.decode(b, "mapbox"), _tile(7))
+    assert store.put_dem("dem", 5, 3, 4, b, "mapbox", skip_unchanged=True) is None
+    assert store.clock == v
+    # heights that Terrain-RGB rounds (0.03 m off its steps) are a change: a new version
+    off = _tile(7) + np.float32(0.03)
+    w = store.put_dem("dem", 5, 3, 4, off)
+    assert store.put_dem("dem", 5, 3, 4, codecs.encode(off, "mapbox"), "mapbox", skip_unchanged=True) == w + 1
+    assert store.clock == w + 1 and np.array_equal(store.dem_heights("dem", 5, 3, 4), _tile(7))
 
 
 @pytest.mark.parametrize("bad", [
@@ -244,15 +251,21 @@ def test_threads_share_a_store(store) -> None:
 
 
 def test_layer_summary(store) -> None:
+    assert store.layer_summary("dem") == {"tiles": 0, "minzoom": None, "maxzoom": None, "bounds": None,
+                                          "version": 0}
     store.put_dem("dem", 8, 20, 20, _tile(1))
-    store.put_dem("dem", 9, 40, 41, _tile(1))
+    v = store.put_dem("dem", 9, 40, 41, _tile(1))  # a child of 8/20/20: inside its bounds
     s = store.layer_summary("dem")
-    assert s["tiles"] == 2 and (s["minzoom"], s["maxzoom"]) == (8, 9)
+    assert s["tiles"] == 2 and (s["minzoom"], s["maxzoom"]) == (8, 9) and s["version"] == v
     w, so, e, n = grid.bounds(8, 20, 20)
     assert s["bounds"] == pytest.approx([w, so, e, n], abs=1e-9)
-    assert json.dumps(s)  # JSON-ready for the service
-    assert os.path.exists(store.path)
-    assert isinstance(Path(store.path), Path)
+    assert json.loads(json.dumps(s)) == s  # JSON-ready for the service
+    # deleted tiles leave the summary; the newest live version is reported
+    store.delete_dem("dem", 9, 40, 41)
+    s = store.layer_summary("dem")
+    assert s["tiles"] == 1 and (s["minzoom"], s["maxzoom"]) == (8, 8) and s["version"] == v - 1
+    with pytest.raises(TileNotFound):
+        store.layer_summary("nope")
 
 
 def test_the_caches_are_bounded_oldest_first(tmp_path) -> None:
@@ -274,3 +287,90 @@ def test_the_caches_are_bounded_oldest_first(tmp_path) -> None:
     assert s.integrity_check() == "ok"
     with pytest.raises(ValueError, match="cache size"):
         TileStore(tmp_path / "d.sqlite", cache_mb=-1)
+
+
+@pytest.fixture
+def locker(store):
+    """A second connection to ``store``'s file, closed after the test whatever happens."""
+    con = sqlite3.connect(store.path, isolation_level=None, timeout=0)
+    try:
+        yield con
+    finally:
+        with contextlib.suppress(sqlite3.ProgrammingError):  # the test closed it already
+            if con.in_transaction:
+                con.execute("ROLLBACK")
+        con.close()
+
+
+def test_a_write_lock_held_elsewhere_is_store_busy(tmp_path, store, locker) -> None:
+    """Another writer holds the lock past the busy timeout: every write is StoreBusy (a StoreError,
+    the message as before); reads go on (WAL)."""
+    store.put_dem("dem", 5, 3, 4, _tile(1))
+    quick = TileStore(store.path, timeout_s=0.05)
+    locker.execute("BEGIN IMMEDIATE")
+    writes = [lambda: quick.put_dem("dem", 5, 3, 4, _tile(2)), lambda: quick.create_layer("other"),
+              lambda: quick.put_blockers("airport", [], []), lambda: quick.prune("dem")]
+    for write in writes:
+        with pytest.raises(StoreBusy, match="busy or read-only") as info:
+            write()
+        assert isinstance(info.value, StoreError) and str(store.path) in str(info.value)
+    assert quick.get_dem("dem", 5, 3, 4).version == 1 and quick.clock == 1
+    locker.execute("ROLLBACK")
+    assert quick.put_dem("dem", 5, 3, 4, _tile(2)) == 2  # free again: nothing was left half-done
+
+
+def test_an_exclusive_lock_makes_reads_store_busy_too(tmp_path, store, locker) -> None:
+    """A connection in exclusive locking mode (a maintenance job, a foreign tool) blocks reads: plain
+    SELECTs and opening the store are StoreBusy, not bare sqlite3 errors or "not a tile store"."""
+    store.put_dem("dem", 5, 3, 4, _tile(1))
+    store.close()  # WAL readers hold a shared lock; the next read opens a fresh connection
+    locker.execute("PRAGMA locking_mode=EXCLUSIVE")
+    locker.execute("BEGIN EXCLUSIVE")
+    store.timeout_s = 0.05
+    reads = [lambda: store.clock, store.layers, lambda: store.get_dem("dem", 5, 3, 4),
+             lambda: store.dem_tiles("dem"), lambda: store.get_result("k"), lambda: store.blockers_head("a"),
+             lambda: TileStore(store.path, timeout_s=0.05)]
+    for read in reads:
+        with pytest.raises(StoreBusy, match="busy or read-only"):
+            read()
+    assert store.ping() is False
+    locker.execute("COMMIT")
+    locker.close()  # the exclusive lock goes with the connection
+    assert store.ping() and store.clock == 1 and store.get_dem("dem", 5, 3, 4) is not None
+
+
+def _limit_pages(con: sqlite3.Connection, extra: int) -> None:
+    """Let SQLite grow the file by ``extra`` pages at most: past them it answers SQLITE_FULL, as on a full disk."""
+    (pages,) = con.execute("PRAGMA page_count").fetchone()
+    con.execute(f"PRAGMA max_page_count = {pages + extra}").fetchone()
+
+
+def test_a_full_disk_is_disk_full_and_writes_nothing(store) -> None:
+    v = store.put_dem("dem", 5, 3, 4, _tile(1))
+    _limit_pages(store._conn(), 2)
+    noisy = np.random.default_rng(0).normal(1000.0, 50.0, (256, 256)).astype(np.float32)  # 256 KiB, ~64 pages
+    with pytest.raises(DiskFull, match="disk is full") as info:
+        store.put_dem("dem", 5, 4, 4, noisy)
+    err = info.value
+    assert err.path == str(store.path) and str(store.path) in str(err)
+    assert isinstance(err, TileError) and isinstance(err, OSError) and err.errno == errno.ENOSPC
+    assert isinstance(err.__cause__, sqlite3.OperationalError)
+    with pytest.raises(DiskFull):  # the result cache too
+        store.put_result("k", layer="dem", z=5, x=4, y=4, product="svf", phash="p", inputs={"dem": v},
+                         code_version="t", media_type="image/png", data=noisy.tobytes(),
+                         window=tile_box(5, 4, 4))
+    assert store.clock == v and store.dem_tiles("dem") == [(5, 3, 4)] and store.result_count() == 0
+    store._conn().execute("PRAGMA max_page_count = 1073741823").fetchone()  # space again
+    assert store.put_dem("dem", 5, 4, 4, noisy) == v + 1 and store.integrity_check() == "ok"
+
+
+def test_busy_and_full_are_told_apart_from_other_sqlite_errors(tmp_path) -> None:
+    from tiles.store import _store_error
+
+    assert isinstance(_store_error(tmp_path, sqlite3.OperationalError("database is locked")), StoreBusy)
+    assert isinstance(_store_error(tmp_path, sqlite3.OperationalError("database or disk is full")), DiskFull)
+    assert _store_error(tmp_path, sqlite3.OperationalError("no such table: x")) is None
+    s = TileStore(tmp_path / "s.sqlite")
+    with pytest.raises(sqlite3.OperationalError, match="no such table"):  # a bug stays a bug
+        s._conn().execute("SELECT * FROM no_such_table")
+
