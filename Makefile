@@ -1,4 +1,5 @@
-# terrashade: `make run` shades the bundled demo DEM and serves it, `make test` runs the test suite.
+# terrashade: `make run` shades the bundled demo DEM and serves it, `make test` runs the test suite
+# (in random order, without the long accuracy studies: `make test-slow` runs those).
 # Both create .venv on first use and reinstall when pyproject.toml changes.
 PYTHON ?= python3
 VENV   ?= .venv
@@ -6,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out
 
-.PHONY: all run test bench lint tables clean
+.PHONY: all run test test-slow bench lint tables clean
 
 all: test
 
@@ -30,6 +31,9 @@ run: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest
 
+test-slow: $(STAMP)
+	$(BIN)/python -m pytest -m slow
+
 bench: $(STAMP)
 	$(BIN)/python tests/benchmarks/bench_sh.py
 	$(BIN)/python tests/benchmarks/bench_shade.py
@@ -39,6 +43,7 @@ bench: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
+	$(BIN)/mypy
 	$(BIN)/python -m compute.tables --check
 
 tables: $(STAMP)

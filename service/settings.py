@@ -1,16 +1,21 @@
-"""Settings of ``terrashade serve``: environment variables with the prefix ``TERRASHADE_`` (or a
-``.env`` file), overridden by the command line's ``--host``, ``--port`` and ``--store``."""
+"""The one settings object of terrashade: environment variables with the prefix ``TERRASHADE_``
+(or a ``.env`` file), read by the HTTP service and the CLI alike; the command line's options
+override them (``serve --host/--port/--store``, ``--backend``/``--device`` of every command).
+Defaults and limits come from :mod:`service.facts`."""
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from service import facts
 
 
 class Settings(BaseSettings):
-    """Every knob of the HTTP service (env ``TERRASHADE_<NAME>``)."""
+    """Every knob (env ``TERRASHADE_<NAME>``): compute, the HTTP service, batches."""
 
     model_config = SettingsConfigDict(env_prefix="TERRASHADE_", env_file=".env", extra="ignore")
 
@@ -56,11 +61,23 @@ class Settings(BaseSettings):
     compute_threads: int = Field(2, ge=1, le=64, description="threads running tile jobs (one OpenCL context)")
     queue_size: int = Field(64, ge=1, description="tile jobs waiting or running before requests get 503")
     retry_after_s: int = Field(2, ge=1, description="Retry-After of a 503 when the queue is full")
-    backend: str | None = Field(None, description="compute backend: auto, opencl or numpy")
+    backend: Literal["auto", "opencl", "numpy"] | None = Field(None, description="compute backend: auto, opencl or "
+                                                                                 "numpy (default auto)")
+    allow_numpy_fallback: bool | None = Field(None, description="auto: fall back to numpy without a usable OpenCL "
+                                                                "device (default: yes, with a warning)")
     device: str | None = Field(None, description="OpenCL device ('P:D' or a name substring)")
-    radius_m: float = Field(5000.0, gt=0, le=50_000, description="default halo (horizon range across tile "
-                                                               "borders), metres")
-    directions: int = Field(16, ge=4, le=64, description="horizon directions of the tile pipeline")
+    radius_m: float = Field(facts.RADIUS_M, gt=0, le=facts.MAX_TILE_RADIUS_M,
+                            description="default halo (horizon range across tile borders), metres")
+    directions: int = Field(facts.DIRECTIONS, ge=facts.DIRECTIONS_RANGE[0], le=facts.DIRECTIONS_RANGE[1],
+                            description="horizon directions of the tile pipeline")
+    memory_mb: float = Field(facts.MEMORY_MB, gt=0, description="memory budget of one `terrashade shade` process "
+                                                                "or Dask worker, MiB (larger rasters go in windows)")
+    debug: bool = Field(False, description="CLI: show the traceback of an unexpected error")
+
+    @field_validator("backend", mode="before")
+    @classmethod
+    def _backend(cls, v: object) -> object:
+        return v.strip().lower() or None if isinstance(v, str) else v
 
     @property
     def max_upload_bytes(self) -> int:

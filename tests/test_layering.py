@@ -1,31 +1,135 @@
-"""Pure core, thin edges: compute and tiles never import web code (nor service); compute never
-imports tiles. Checked on the source, so it holds for lazy imports inside functions too."""
+"""Pure core, thin edges, rooms that keep to themselves.
+
+* ``compute`` and ``tiles`` never import web code (nor ``service``); ``compute`` never imports ``tiles``;
+* the job layer (``service.jobs``) imports no web and no CLI code;
+* the HTTP room (``service.http``) and the CLI room (``service.cli``) never import each other;
+* the service's shared modules (facts, errors, settings) import no room;
+* no import cycle anywhere.
+
+Checked on the source, so it holds for lazy imports inside functions too.
+"""
 
 from __future__ import annotations
 
 import ast
+from pathlib import Path
 
 import pytest
 
 from tests.conftest import ROOT
 
 WEB = {"fastapi", "starlette", "uvicorn", "pydantic_settings", "prometheus_client", "xstatic", "httpx"}
-FORBIDDEN = {"compute": WEB | {"service", "tiles", "distributed", "dask"}, "tiles": WEB | {"service", "compute"}}
+PACKAGES = ("compute", "tiles", "service")
+RULES = {
+    "compute": WEB | {"service", "tiles", "distributed", "dask"},
+    "tiles": WEB | {"service", "compute"},
+    "service.jobs": WEB | {"argparse", "service.http", "service.cli"},
+    "service.http": {"service.cli", "argparse"},
+    "service.cli": {"service.http", "fastapi", "starlette"},
+    "service.facts": WEB | {"service.jobs", "service.http", "service.cli"},
+    "service.errors": WEB | {"service.jobs", "service.http", "service.cli"},
+    "service.settings": {"service.jobs", "service.http", "service.cli"},
+}
+"""Module (or package) prefix → what it may not import (top-level names or dotted prefixes)."""
 
 
-def _imports(path) -> set[str]:
+def _module(path: Path) -> str:
+    rel = path.relative_to(ROOT).with_suffix("")
+    parts = list(rel.parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _imports(path: Path) -> set[str]:
+    """Every module a file imports (absolute names; ``from a import b`` counts ``a`` and ``a.b``)."""
     tree = ast.parse(path.read_text(), str(path))
+    me = _module(path)
+    pkg = me if path.name == "__init__.py" else me.rpartition(".")[0]
     out = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
-            out.update(a.name.split(".")[0] for a in node.names)
-        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-            out.add(node.module.split(".")[0])
+            out.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                base = ".".join(pkg.split(".")[: len(pkg.split(".")) - node.level + 1] + ([base] if base else []))
+            out.add(base)
+            out.update(f"{base}.{a.name}" for a in node.names)
     return out
 
 
-@pytest.mark.parametrize("package", sorted(FORBIDDEN))
-def test_core_packages_import_no_edge_code(package: str) -> None:
-    bad = {str(p.relative_to(ROOT)): sorted(_imports(p) & FORBIDDEN[package])
-           for p in (ROOT / package).rglob("*.py")}
+def _files() -> list[Path]:
+    return [p for pkg in PACKAGES for p in sorted((ROOT / pkg).rglob("*.py"))]
+
+
+def _hits(imported: set[str], banned: set[str]) -> list[str]:
+    return sorted(m for m in imported if any(m == b or m.startswith(b + ".") for b in banned))
+
+
+@pytest.mark.parametrize("prefix", sorted(RULES))
+def test_rooms_import_only_what_they_may(prefix: str) -> None:
+    files = [p for p in _files() if _module(p) == prefix or _module(p).startswith(prefix + ".")]
+    assert files, prefix
+    bad = {_module(p): _hits(_imports(p), RULES[prefix]) for p in files}
     assert not {k: v for k, v in bad.items() if v}
+
+
+def test_the_rules_catch_a_crossing() -> None:
+    assert _hits({"service.http.state", "numpy"}, RULES["service.cli"]) == ["service.http.state"]
+    assert _hits({"service.httpx"}, {"service.http"}) == []
+
+
+def _graph() -> dict[str, set[str]]:
+    mods = {_module(p): p for p in _files()}
+    graph: dict[str, set[str]] = {}
+    for name, path in mods.items():
+        deps = set()
+        for m in _imports(path):
+            while m and m not in mods:  # `from a.b import name`: the module is a.b
+                m = m.rpartition(".")[0]
+            if m and m != name and not name.startswith(m + "."):  # a package's own __init__ is no cycle
+                deps.add(m)
+        graph[name] = deps
+    return graph
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Strongly connected components of more than one module (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on: set[str] = set()
+    out: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in graph.get(v, ()):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_no_import_cycle() -> None:
+    assert _cycles(_graph()) == []
+
+
+def test_the_cycle_finder_finds_one() -> None:
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]

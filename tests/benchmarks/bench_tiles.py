@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 
 from compute import backend as backend_mod  # noqa: E402
 from compute.terrain import TerrainParams  # noqa: E402
-from service import tilejobs  # noqa: E402
+from service.jobs import tiles as tilejobs  # noqa: E402
 from tests.benchmarks.bench_sh import best_of as best  # noqa: E402
 from tiles import codecs, demo_dem, grid, halo  # noqa: E402
 from tiles.ingest import ingest  # noqa: E402

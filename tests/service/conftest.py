@@ -10,7 +10,7 @@ import time
 import pytest
 from fastapi.testclient import TestClient
 
-from service.app import create_app
+from service.http import create_app
 from service.settings import Settings
 
 TOKEN = "test-token"

@@ -16,6 +16,13 @@ from tiles import codecs
 T = "/layers/sierra/tiles/WebMercatorQuad/12/691/1587"
 
 
+@pytest.fixture(autouse=True)
+def _no_blockers_left(client):
+    """Each test starts without blockers on the shared layer, whatever ran before (tests run in random order)."""
+    assert client.put("/layers/sierra/blockers", json={"blockers": []}, headers=AUTH).status_code == 200
+    yield
+
+
 def _read(data: bytes, ext: str, tmp_path) -> tuple[np.ndarray, list[str]]:
     p = tmp_path / f"t.{ext}"
     p.write_bytes(data)
@@ -28,7 +35,10 @@ def _read(data: bytes, ext: str, tmp_path) -> tuple[np.ndarray, list[str]]:
 
 def test_operations(client) -> None:
     h = client.get("/healthz").json()
-    assert h["status"] == "ok" and h["store"]["reachable"] and h["backend"] in ("opencl", "numpy")
+    import compute.backend
+
+    want = compute.backend.select().name  # the backend this machine selects, not any of the two
+    assert h["status"] == "ok" and h["store"]["reachable"] and h["backend"] == want
     assert client.get("/readyz").json()["ready"]
     spec = client.get("/openapi.json").json()
     p = spec["paths"]["/layers/{layer}/tiles/{tileMatrixSetId}/{z}/{x}/{y}.{fmt}"]["get"]["parameters"]
@@ -39,8 +49,8 @@ def test_operations(client) -> None:
 
 
 def test_layers(client) -> None:
-    doc = client.get("/layers").json()
-    lay = doc["layers"][0]
+    doc = client.get("/layers").json()  # (other tests add layers to this client's store: find it by name)
+    lay = next(x for x in doc["layers"] if x["name"] == "sierra")
     assert lay["name"] == "sierra" and lay["tiles"] == 42 and (lay["minzoom"], lay["maxzoom"]) == (10, 12)
     assert client.get("/layers/sierra").json()["tile_size"] == 256
     assert client.get("/layers/nope").status_code == 404

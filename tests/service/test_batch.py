@@ -9,7 +9,8 @@ import time
 import pytest
 
 from compute.terrain import TerrainParams
-from service import batch, tilejobs
+from service.jobs import batch
+from service.jobs import tiles as tilejobs
 from tests.clirun import run
 from tiles import archives, demo_dem
 
@@ -31,6 +32,7 @@ def reference(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow  # a LocalCluster: processes, start-up, tens of seconds on 2 cores
 def test_local_cluster_is_byte_identical_to_one_process(capsys, tmp_path, reference) -> None:
     out = tmp_path / "dask.pmtiles"
     code, stdout, err = run(capsys, "tiles", "--demo", "-o", str(out), "--workers", "2", *ARGS)
@@ -40,6 +42,7 @@ def test_local_cluster_is_byte_identical_to_one_process(capsys, tmp_path, refere
     assert not (tmp_path / "dask.pmtiles.journal").exists()
 
 
+@pytest.mark.slow  # a LocalCluster: processes, start-up, tens of seconds on 2 cores
 def test_a_killed_worker_does_not_lose_tiles(tmp_path, reference) -> None:
     from distributed import Client, LocalCluster
 
@@ -128,6 +131,7 @@ def test_bad_batches(capsys, tmp_path) -> None:
     assert code == 0 and "finer than the data" in err
 
 
+@pytest.mark.slow  # a LocalCluster: processes, start-up, tens of seconds on 2 cores
 def test_shade_windows_on_a_local_cluster_equal_one_process(capsys, tmp_path, monkeypatch) -> None:
     """A raster too large for the memory budget: its windows (with halos) shaded on 2 workers give the
     same raster as in this process."""
@@ -147,23 +151,23 @@ def test_shade_windows_on_a_local_cluster_equal_one_process(capsys, tmp_path, mo
 
 
 def test_a_full_disk_stops_cleanly_and_resumes(capsys, tmp_path, monkeypatch, reference) -> None:
-    import sqlite3
+    from tiles.errors import DiskFull
 
     calls = {"n": 0}
-    real_put = archives.Journal.put
+    real_record = archives.Journal.record
 
-    def put(self, task, tiles, empty):
+    def record(self, tiles, empty):
         calls["n"] += 1
         if calls["n"] == 2:
-            raise sqlite3.OperationalError("database or disk is full")
-        return real_put(self, task, tiles, empty)
+            raise DiskFull(self.path, "database or disk is full")
+        return real_record(self, tiles, empty)
 
-    monkeypatch.setattr(archives.Journal, "put", put)
+    monkeypatch.setattr(archives.Journal, "record", record)
     out = tmp_path / "full.pmtiles"
     code, stdout, err = run(capsys, "tiles", "--demo", "-o", str(out), "--scheduler", "sync", *ARGS)
     assert code == 1 and "disk is full" in err and "--resume" in err and "Traceback" not in err
     assert not out.exists() and (tmp_path / "full.pmtiles.journal").exists()
-    monkeypatch.setattr(archives.Journal, "put", real_put)
+    monkeypatch.setattr(archives.Journal, "record", real_record)
     code, stdout, err = run(capsys, "tiles", "--demo", "-o", str(out), "--scheduler", "sync", "--resume", *ARGS)
     assert code == 0, err
     assert out.read_bytes() == reference.read_bytes()

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from geographiclib.geodesic import Geodesic
 
-from service import blockerset as bs
+from service.jobs import blockers as bs
 
 
 def test_a_sphere_is_checked_and_kept() -> None:

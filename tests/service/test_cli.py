@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 import rasterio
 
+from compute.errors import InvalidParameter
 from service import cli
+from service.jobs import windows
 from tests.clirun import run
 from tests.rasters import write_tif
 from tests.terrain import fractal
@@ -56,7 +58,7 @@ def test_windows_have_no_seams(capsys, tmp_path, monkeypatch, caplog) -> None:
             "--directions", "8", "-q"]
     whole = tmp_path / "whole.tif"
     assert run(capsys, "shade", str(dem), "-o", str(whole), *args)[0] == 0
-    monkeypatch.setenv(cli.MEMORY_ENV, "2")  # 2 MiB: windows of ~90 px, a 20 + 16-px halo, aligned to 16 px
+    monkeypatch.setenv("TERRASHADE_MEMORY_MB", "2")  # 2 MiB: windows of ~90 px, a 20 + 16-px halo, aligned to 16 px
     tiled = tmp_path / "tiled.tif"
     with caplog.at_level("INFO", logger="terrashade"):
         assert run(capsys, "shade", str(dem), "-o", str(tiled), *args)[0] == 0
@@ -64,16 +66,16 @@ def test_windows_have_no_seams(capsys, tmp_path, monkeypatch, caplog) -> None:
     assert np.allclose(rasterio.open(whole).read(), rasterio.open(tiled).read(), equal_nan=True, atol=1e-9)
     for extra in (["--horizon", "multires", "--march", "lines"],):
         a = ["--backend", "numpy", "--radius", "600", "--directions", "8", "-q", *extra]
-        monkeypatch.delenv(cli.MEMORY_ENV)
+        monkeypatch.delenv("TERRASHADE_MEMORY_MB")
         assert run(capsys, "shade", str(dem), "-o", str(whole), *a)[0] == 0
-        monkeypatch.setenv(cli.MEMORY_ENV, "2")
+        monkeypatch.setenv("TERRASHADE_MEMORY_MB", "2")
         assert run(capsys, "shade", str(dem), "-o", str(tiled), *a)[0] == 0
         d = np.abs(rasterio.open(whole).read(1) - rasterio.open(tiled).read(1))
         assert d.mean() < 2e-3 and d.max() < 0.03, extra  # svf: invisible at 8 bits (1/255 = 0.004)
 
 
 def test_plan_windows_cover_everything() -> None:
-    ws = cli.plan_windows((250, 130), 100, 100 * 100 * 100, 10)
+    ws = windows.plan_windows((250, 130), 100, 100 * 100 * 100, 10)
     cover = np.zeros((250, 130), int)
     for w in ws:
         r0, r1, c0, c1 = w.core
@@ -81,22 +83,22 @@ def test_plan_windows_cover_everything() -> None:
         p = w.padded
         assert p[0] <= r0 and p[1] >= r1 and p[2] <= c0 and p[3] >= c1
     assert np.all(cover == 1) and len(ws) > 1
-    with pytest.raises(cli.CLIError, match="memory budget"):
-        cli.plan_windows((5000, 5000), 100, 100 * 100 * 100, 200)
+    with pytest.raises(InvalidParameter, match="memory budget"):
+        windows.plan_windows((5000, 5000), 100, 100 * 100 * 100, 200)
 
 
 @pytest.mark.parametrize(
     ("args", "code", "message"),
     [
-        (["--directions", "0"], 3, "directions"),
+        (["--directions", "0"], 2, "directions"),  # a usage error: argparse's positive_int
         (["--directions", "100000"], 3, "directions"),
         (["--radius", "0"], 3, "radius"),
         (["--radius", "-30"], 3, "radius"),
-        (["--radius", "nan"], 3, "radius"),
+        (["--radius", "nan"], 2, "radius"),  # not a finite number: usage
         (["--eps", "2"], 3, "eps"),
         (["--horizon", "multires", "--level-offset", "-1"], 3, "level offset"),
         (["--horizon", "multires", "--samples-per-octave", "99"], 3, "samples per octave"),
-        (["--horizon", "multires", "--pyramid", "mean"], 3, "needs --march pixels"),
+        (["--horizon", "multires", "--pyramid", "mean"], 2, "needs --march pixels"),  # options that do not go together
     ],
 )
 def test_bad_parameters(capsys, tmp_path, dem, args, code: int, message: str) -> None:

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 import rasterio
 
-from service import cli
 from tests.clirun import run
 from tests.rasters import write_tif
 from tests.terrain import fractal
@@ -102,7 +101,7 @@ def test_envmap_and_albedo_raster(capsys, tmp_path, dem) -> None:
     (["--datetime", "2026-06-21T12:00"], 3, "UTC offset"),
     (["--datetime", "2026-06-21T12:00Z", "--sun-elevation", "10"], 3, "not both"),
     (["--envmap", "MISSING.exr"], 3, "no such environment map"),
-    (["--exposure", "inf"], 3, "exposure"),
+    (["--exposure", "inf"], 2, "exposure"),  # not a finite number: usage
     (["--albedo", "nothere.tif"], 3, "neither a number"),
 ])
 def test_bad_light_input(capsys, tmp_path, dem, args: list[str], code: int, match: str) -> None:
@@ -137,7 +136,7 @@ def test_shaded_windows_are_seamless(capsys, tmp_path, monkeypatch) -> None:
     whole, parts = tmp_path / "whole.npy", tmp_path / "parts.npy"
     args = ["--product", "shaded", "--backend", "numpy", "--directions", "8", "--radius", "600", "-q"]
     assert run(capsys, "shade", str(dem), "-o", str(whole), *args)[0] == 0
-    monkeypatch.setenv(cli.MEMORY_ENV, "3")  # 2 x 2 windows of 74 px with a 20-px halo
+    monkeypatch.setenv("TERRASHADE_MEMORY_MB", "3")  # 2 x 2 windows of 74 px with a 20-px halo
     assert run(capsys, "shade", str(dem), "-o", str(parts), *args)[0] == 0
     d = np.abs(np.load(whole) - np.load(parts)) * math.pi  # display units (white = 1)
     # the halo keeps 600 m of horizon: farther occluders differ at a few pixels, unseen at 8 bits

@@ -76,7 +76,8 @@ def test_tiles_svf_to_a_tree(capsys, tmp_path, store) -> None:
 @pytest.mark.parametrize("argv,code,msg", [
     (["tiles", "--layer", "nope", "-o", "x.pmtiles"], 3, "no DEM layer"),
     (["tiles", "--layer", "sierra", "-o", "x.pmtiles", "--zooms", "3-5"], 3, "none in 3-5"),
-    (["tiles", "--layer", "sierra", "-o", "x.pmtiles", "--product", "svf", "--sun-elevation", "20"], 2, "apply to"),
+    (["tiles", "--layer", "sierra", "-o", "x.pmtiles", "--product", "svf", "--sun-elevation", "20"], 2,
+     "applies to the shaded"),
     (["tiles", "--layer", "sierra", "-o", "x.pmtiles", "--product", "vis", "--format", "png"], 3, "encoded as"),
     (["tiles", "--layer", "sierra", "-o", "x.pmtiles", "--bbox=10,10,11,11"], 3, "no stored tiles"),
     (["export", "--layer", "sierra", "-o", "x.mbtiles", "--encoding", "gray16"], 3, "gray16"),

@@ -7,7 +7,7 @@ import schemathesis
 from fastapi.testclient import TestClient
 from hypothesis import HealthCheck, given, settings
 
-from service.app import create_app
+from service.http import create_app
 from service.settings import Settings
 from tests.service.conftest import AUTH, TOKEN
 

@@ -10,7 +10,9 @@ import threading
 import httpx
 import pytest
 
-from service.app import ComputePool, QueueFull, create_app
+from service.errors import QueueFull
+from service.http import create_app
+from service.http.pool import ComputePool
 from service.settings import Settings
 from tests.service.conftest import TOKEN, running_server
 

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from compute.terrain import TerrainParams
-from service import tilejobs
+from service.jobs import shadows
+from service.jobs import tiles as tilejobs
 from tiles import demo_dem, grid
 from tiles.ingest import ingest
 from tiles.store import TileStore, array_from_bytes
@@ -60,11 +61,11 @@ def test_a_moved_blocker_reruns_only_blockers_and_exponentiation(store, cl_backe
     be = Counting(cl_backend)
     job = tilejobs.TileJob("vis", TerrainParams(directions=8, vis_domain="log"), radius_m=2000.0, fmt="npy")
     s1 = [_sphere_over(store, TILE, 100, 100)]
-    store.put_blockers("air", s1, tilejobs.blocker_footprints(s1))
+    store.put_blockers("air", s1, shadows.blocker_footprints(s1))
     r1 = tilejobs.render_tile(store, "sierra", *TILE, job, be, scene="air")
     assert be.terrain_calls == 1 and not r1.cached and r1.meta["blockers"] == 1
     s2 = [_sphere_over(store, TILE, 150, 160)]
-    fp = tilejobs.blocker_footprints(s1) + tilejobs.blocker_footprints(s2)
+    fp = shadows.blocker_footprints(s1) + shadows.blocker_footprints(s2)
     store.put_blockers("air", s2, fp)
     stale = store.stale_for_blockers("air", fp)
     assert (TILE[1], TILE[2]) in {(r.x, r.y) for r in stale}

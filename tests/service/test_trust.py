@@ -16,7 +16,10 @@ import httpx
 import numpy as np
 import pytest
 
-from service.app import Abandoned, ComputePool, QueueFull
+from service.errors import Abandoned, QueueFull
+from service.http.pool import ComputePool
+from service.jobs import shadows
+from service.jobs.blocker_sets import scene_spheres as bs_scene_spheres
 from tests.service.conftest import AUTH, TOKEN, make_client, running_server
 from tiles import grid
 
@@ -200,10 +203,10 @@ def test_mesh_blockers_have_the_sphere_radius_cap(srv) -> None:
     b = {"kind": "mesh", "lon": -119.0, "lat": 37.0, "height_m": 3000.0, "scale": 1000.0,
          "spheres": [[0, 0, 0, 100000.0]]}
     r = httpx.post(f"{base}/layers/sierra/blockers", json={"blockers": [b]}, headers=AUTH)
-    assert r.status_code == 422 and "radius" in r.json()["detail"], r.text
+    assert r.status_code == 422 and "radius" in r.text, r.text
     b["spheres"] = [[1e5, 0, 0, 1.0]]
     r = httpx.post(f"{base}/layers/sierra/blockers", json={"blockers": [b]}, headers=AUTH)
-    assert r.status_code == 422 and "reach" in r.json()["detail"], r.text
+    assert r.status_code == 422 and "reach" in r.text, r.text
 
 
 def test_queued_work_of_a_gone_client_is_dropped_and_waits_are_bounded() -> None:
@@ -364,7 +367,7 @@ def test_tiles_no_blocker_reaches_are_the_tiles_without_blockers(tmp_path) -> No
 def test_blockers_across_the_antimeridian_reach_the_tile(tmp_path) -> None:
     from compute.sun import SunPosition
     from compute.terrain import TerrainParams
-    from service import tilejobs
+    from service.jobs import tiles as tilejobs
     from tiles.store import TileStore, wrapped_boxes
 
     st = TileStore(tmp_path / "s.sqlite")
@@ -375,9 +378,9 @@ def test_blockers_across_the_antimeridian_reach_the_tile(tmp_path) -> None:
                              "radius_m": 500.0}], [])
     job = tilejobs.TileJob("svf", TerrainParams(directions=8), radius_m=3000.0)
     assert tilejobs.keyed(st, "fiji", *t, job, "air").spheres  # 21 km east across 180°, inside its reach
-    ss = tilejobs.scene_spheres(st, "air")
+    ss = bs_scene_spheres(st, "air")
     box = grid.xy_bounds(*t)
-    assert tilejobs.sun_shadow_reaches(ss, box, (10.0, 10.0), SunPosition(90.0, 10.0)).all()  # sun in the east
+    assert shadows.sun_shadow_reaches(ss, box, (10.0, 10.0), SunPosition(90.0, 10.0)).all()  # sun in the east
     # a DEM change just across 180° re-keys the tile whose window reaches there
     st.put_dem("fiji", 10, 0, 561, np.full((256, 256), 10.0, np.float32))
     before = tilejobs.keyed(st, "fiji", *t, job).key
@@ -401,7 +404,7 @@ def test_a_tile_past_the_work_budget_is_refused(srv) -> None:
 
 def test_etags_differ_across_stores(tmp_path) -> None:
     from compute.terrain import TerrainParams
-    from service import tilejobs
+    from service.jobs import tiles as tilejobs
     from tiles.store import TileStore
 
     keys = []
@@ -429,13 +432,14 @@ def test_dem_tile_etags_differ_across_stores(tmp_path) -> None:
 def test_the_code_version_covers_every_result_source() -> None:
     from pathlib import Path
 
-    from service import tilejobs
+    from service import jobs as tilejobs
 
-    root = Path(tilejobs.__file__).resolve().parent.parent
+    root = Path(tilejobs.__file__).resolve().parents[2]
     covered = {str(p.relative_to(root)) for pkg, pats in tilejobs.RESULT_SOURCES for pat in pats
                for p in (root / pkg).glob(pat)}
     for f in ("compute/horizon.py", "compute/shading.py", "compute/tables/sphere_log_zh.npz", "compute/kernels/sh.cl",
-              "tiles/halo.py", "tiles/codecs.py", "tiles/images.py", "service/tilejobs.py", "service/lights.py"):
+              "tiles/halo.py", "tiles/codecs.py", "tiles/images.py", "service/jobs/tiles.py",
+              "service/jobs/lighting.py", "service/jobs/blockers.py", "service/facts.py"):
         assert f in covered, f
 
 
@@ -508,7 +512,7 @@ def test_the_write_token_is_kept_printed_once_and_never_logged(tmp_path, caplog)
     import logging
     import os
 
-    from service.tilecli import _write_token
+    from service.cli.serve import write_token as _write_token
 
     p = tmp_path / "s.sqlite.token"
     tok, made = _write_token(p, "fresh-token")

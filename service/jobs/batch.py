@@ -24,21 +24,22 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from distributed import WorkerPlugin
 
-from service import tilejobs
+from compute.backend import Backend
+from service import facts
+from service.errors import BatchError
+from service.jobs import tiles as tilejobs
 from tiles import grid, halo
+from tiles.archives import Journal
 
 log = logging.getLogger("terrashade")
 
-DEFAULT_METATILE = 4
+DEFAULT_METATILE = facts.METATILE
 CONNECT_TIMEOUT_S = 5.0
-
-
-class BatchError(Exception):
-    """A batch that cannot start or go on (the message says why and what to do)."""
 
 
 @dataclass(frozen=True)
@@ -96,10 +97,10 @@ def plan(source: str | Path, zooms: tuple[int, int], tile_size: int = 256, metat
     return out
 
 
-_BACKENDS: dict[tuple, object] = {}
+_BACKENDS: dict[tuple, Backend] = {}
 
 
-def process_backend(name: str | None, device: str | None) -> object:
+def process_backend(name: str | None, device: str | None) -> Backend:
     """This process's backend (one OpenCL context per process)."""
     key = (name, device)
     if key not in _BACKENDS:
@@ -117,15 +118,16 @@ class OpenCLPlugin(WorkerPlugin):
     def __init__(self, backend: str | None = None, device: str | None = None) -> None:
         self.backend, self.device = backend, device
 
-    def setup(self, worker: object) -> None:
+    def setup(self, worker: Any) -> None:
         """Build the context (and its programs on first use) on this worker."""
-        worker.terrashade_backend = process_backend(self.backend, self.device)  # type: ignore[attr-defined]
+        worker.terrashade_backend = process_backend(self.backend, self.device)
 
-    def teardown(self, worker: object) -> None:
+    def teardown(self, worker: Any) -> None:
         """Nothing to free explicitly: the context goes with the process."""
 
 
-def _backend_here(b: BatchJob) -> object:
+def backend_here(b: BatchJob | Any) -> Backend:
+    """The backend of this Dask worker (built by :class:`OpenCLPlugin`), else of this process."""
     try:
         from distributed import get_worker
 
@@ -153,7 +155,7 @@ def shade_metatile(b: BatchJob, mt: Metatile) -> list[tuple[int, int, int, bytes
     if not np.isfinite(inner).any():
         return []
     h = halo.Halo(heights, frame, (slice(r, r + mt.ny * size), slice(r, r + mt.nx * size)), {})
-    bands = tilejobs.shade_window(h, b.job, _backend_here(b))
+    bands = tilejobs.shade_window(h, b.job, backend_here(b))
     out = []
     for z, x, y in mt.tiles:
         j, i = y - mt.y0, x - mt.x0
@@ -170,8 +172,8 @@ class Engine:
 
     scheduler: str = "local"
     workers: int | None = None
-    client: object = None
-    _cluster: object = None
+    client: Any = None  # distributed.Client
+    _cluster: Any = None
 
     def __enter__(self) -> Engine:
         if self.client is not None or self.scheduler == "sync":
@@ -195,10 +197,10 @@ class Engine:
 
     def __exit__(self, *exc: object) -> None:
         if self._cluster is not None:
-            self.client.close()  # type: ignore[attr-defined]
-            self._cluster.close()  # type: ignore[attr-defined]
+            self.client.close()
+            self._cluster.close()
         elif self.client is not None and self.scheduler not in ("sync", "local"):
-            self.client.close()  # type: ignore[attr-defined]
+            self.client.close()
 
     @property
     def name(self) -> str:
@@ -222,26 +224,26 @@ class Engine:
         """Workers of the cluster (1 in this process)."""
         if self.client is None:
             return 1
-        return max(1, len(self.client.scheduler_info().get("workers", {})))  # type: ignore[attr-defined]
+        return max(1, len(self.client.scheduler_info().get("workers", {})))
 
-    def stream(self, fn: Callable, shared: object, items: list, key: Callable[[object], str],
-               plugin: OpenCLPlugin, in_flight: int | None = None) -> Iterator[tuple[object, object]]:
+    def stream(self, fn: Callable, shared: Any, items: list, key: Callable[[Any], str],
+               plugin: OpenCLPlugin, in_flight: int | None = None) -> Iterator[tuple[Any, Any]]:
         """``(item, fn(shared, item))`` as they complete on the cluster: ``shared`` is sent to every
         worker once, at most ``in_flight`` (default two per worker) tasks are out, each retried when
         its worker is lost."""
         from distributed import as_completed
 
         c = self.client
-        c.register_plugin(plugin, name=OpenCLPlugin.name)  # type: ignore[attr-defined]
+        c.register_plugin(plugin, name=OpenCLPlugin.name)
         limit = in_flight or 2 * self.n_workers()
         it = iter(items)
-        remote = c.scatter(shared, broadcast=True)  # type: ignore[attr-defined]
+        remote = c.scatter(shared, broadcast=True)
         by_key: dict[str, object] = {}
 
         def submit(item: object) -> object:
             k = key(item)
             by_key[k] = item
-            return c.submit(fn, remote, item, key=k, retries=3, pure=False)  # type: ignore[attr-defined]
+            return c.submit(fn, remote, item, key=k, retries=3, pure=False)
 
         ac = as_completed([submit(item) for _, item in zip(range(limit), it, strict=False)])
         for fut in ac:
@@ -254,12 +256,12 @@ class Engine:
             yield item, res
 
 
-def run(b: BatchJob, tasks: list[Metatile], journal: object, engine: Engine, *,
+def run(b: BatchJob, tasks: list[Metatile], journal: Journal, engine: Engine, *,
         progress: Callable[[int], None] | None = None,
         on_result: Callable[[int], None] | None = None) -> dict:
     """Run the tasks not yet journalled; each result goes to the journal as it arrives."""
-    done = journal.done()  # type: ignore[attr-defined]
-    todo = [mt for mt in tasks if not all((t in done) or (t in journal.empty) for t in mt.tiles)]  # type: ignore[attr-defined]
+    done = journal.done()
+    todo = [mt for mt in tasks if not all((t in done) or (t in journal.empty) for t in mt.tiles)]
     skipped = sum(len(mt.tiles) for mt in tasks) - sum(len(mt.tiles) for mt in todo)
     if progress is not None and skipped:
         progress(skipped)
@@ -267,8 +269,7 @@ def run(b: BatchJob, tasks: list[Metatile], journal: object, engine: Engine, *,
     t0 = time.perf_counter()
     for k, (mt, res) in enumerate(engine.map(b, todo)):
         got = {(z, x, y) for z, x, y, _ in res}
-        journal.put(mt, [r for r in res if r[:3] not in done],  # type: ignore[attr-defined]
-                    [t for t in mt.tiles if t not in got])
+        journal.record([r for r in res if r[:3] not in done], [t for t in mt.tiles if t not in got])
         written += sum(1 for r in res if r[:3] not in done)
         if progress is not None:
             progress(len(mt.tiles))

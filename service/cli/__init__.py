@@ -1,0 +1,98 @@
+"""The ``terrashade`` command line: a thin edge over the job layer (:mod:`service.jobs`).
+
+Commands live by topic: :mod:`service.cli.shade` (``shade``, ``points``, ``devices``),
+:mod:`service.cli.tiles` (``ingest``, ``export``, ``tiles``), :mod:`service.cli.serve`
+(``serve``); their shared option groups in :mod:`service.cli.options`. A new command goes into the
+module of its topic (its parser in ``add_parsers``, its function in ``COMMANDS``).
+
+Exit codes come from the one table of :mod:`service.errors`: 0 success, 2 bad usage, 3 bad input
+data (unreadable or unsupported DEM, out-of-range parameter), 4 no usable OpenCL device, 130
+interrupted, 1 anything else (a one-line message; set ``TERRASHADE_DEBUG=1`` for the traceback of
+an unexpected error). Outputs are written atomically: a failed run leaves no file behind.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import sqlite3
+import sys
+
+from pydantic import ValidationError
+
+from service.errors import EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_USAGE, outcome
+
+GDAL_CACHEMAX_MB = "256"
+"""GDAL's raster block cache (MB) unless ``GDAL_CACHEMAX`` is set."""
+
+log = logging.getLogger("terrashade")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser (exposed for the docs and the tests)."""
+    from service.cli import serve, shade, tiles
+
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("-v", "--verbose", action="store_true", help="log progress details")
+    ap = argparse.ArgumentParser(prog="terrashade", description="Soft terrain shadowing with log-SH visibility.",
+                                 parents=[common])
+    sub = ap.add_subparsers(dest="command", required=True)
+    for m in (shade, tiles, serve):
+        m.add_parsers(sub, common)
+    return ap
+
+
+def _commands() -> tuple[dict, dict]:
+    from service.cli import serve, shade, tiles
+
+    return {**shade.COMMANDS, **tiles.COMMANDS, **serve.COMMANDS}, tiles.EXITS
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``terrashade`` console script."""
+    from service.settings import Settings
+
+    # GDAL's block cache defaults to 5 % of RAM (1.2 GB on 24 GB), outside any budget of ours
+    os.environ.setdefault("GDAL_CACHEMAX", GDAL_CACHEMAX_MB)
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="terrashade: %(message)s")
+    logging.getLogger("pyopencl").setLevel(logging.WARNING)
+    try:
+        settings = Settings()
+    except ValidationError as exc:
+        e = exc.errors()[0]
+        print(f"terrashade: error: TERRASHADE_{str(e['loc'][0]).upper()}: {e['msg']}", file=sys.stderr)
+        return EXIT_USAGE
+    commands, exits = _commands()
+    try:
+        return commands[args.command](args, settings)
+    except KeyboardInterrupt:
+        print("terrashade: interrupted; no output written", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except Exception as exc:  # noqa: BLE001 - every failure is a message and an exit code, never a traceback
+        return _fail(exc, exits, settings.debug)
+
+
+def _fail(exc: Exception, exits: dict, debug: bool) -> int:
+    code = next((c for cls, c in exits.items() if isinstance(exc, cls)), None)
+    if code is not None:
+        print(f"terrashade: error: {exc}", file=sys.stderr)
+        return code
+    o = outcome(exc)
+    if o is not None:
+        print(f"terrashade: error: {exc}", file=sys.stderr)
+        return o.exit
+    if debug:
+        raise exc
+    if isinstance(exc, OSError | sqlite3.Error | MemoryError):  # the machine's, not a bug: a message and 1
+        print(f"terrashade: error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
+    log.debug("unexpected error", exc_info=exc)
+    print(f"terrashade: error: internal error ({type(exc).__name__}: {exc}); set TERRASHADE_DEBUG=1 for the "
+          "traceback", file=sys.stderr)
+    return EXIT_FAILURE
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,305 @@
+"""``terrashade ingest``, ``export`` and ``tiles``: DEM tile pyramids in a store, out to archives,
+and shaded pyramids (a raster's on Dask, or a store's layer), through :mod:`service.jobs`.
+
+* ``ingest DEM --store S --layer L [--zooms 8-12]``: cut a georeferenced raster into a DEM tile
+  pyramid in the tile store (one transaction; unchanged tiles are not rewritten).
+* ``export --store S --layer L -o OUT [--encoding mapbox] [--format webp]``: DEM tiles out to
+  PMTiles, MBTiles or a z/x/y tree, in a client encoding (MapLibre ``raster-dem``).
+* ``tiles --store S --layer L -o OUT --product shaded ...``: shade every tile of a zoom range
+  with its halo and write them out; results are cached in the store.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import os
+import sqlite3
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from compute.terrain import TerrainParams
+from service import facts
+from service.cli import options as opt
+from service.errors import EXIT_INTERRUPTED, EXIT_OK, BatchError, UsageError
+from service.jobs import batch
+from service.jobs import tiles as tilejobs
+from service.jobs.lighting import TilePlace, is_raster_path, place_in_raster, place_in_store
+from service.settings import Settings
+from tiles import archives, codecs, grid
+from tiles.errors import BadParameter, DiskFull
+from tiles.ingest import ingest, open_raster, parse_zooms
+from tiles.store import TileStore
+
+
+class Interrupted(Exception):
+    """A batch stopped by the user; its journal keeps the finished tiles."""
+
+
+def add_parsers(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:
+    """``ingest``, ``export`` and ``tiles``."""
+    ig = sub.add_parser("ingest", parents=[common], help="cut a DEM raster into a tile pyramid in a tile store",
+                        description="Reproject a georeferenced raster onto WebMercatorQuad tiles for a zoom "
+                                    "range (coarser zooms by 2x2 averaging) and store them, versioned.")
+    opt.add_source(ig)
+    ig.add_argument("--store", type=Path, required=True, help="tile store (SQLite file; created if absent)")
+    ig.add_argument("--layer", required=True, help="layer name")
+    ig.add_argument("--zooms", default=None, help="zoom range, e.g. 8-12 (default: native zoom and 4 coarser)")
+    ig.add_argument("--tile-size", type=int, choices=facts.TILE_SIZE_CHOICES, default=facts.TILE_SIZE,
+                    help=f"tile size (default {facts.TILE_SIZE})")
+    ig.add_argument("--encoding", choices=facts.STORE_ENCODINGS, default="float32",
+                    help="how the store keeps the tiles (default float32: exact)")
+    ig.add_argument("--band", type=opt.positive_int, default=1, help="raster band holding heights (default 1)")
+
+    ex = sub.add_parser("export", parents=[common], help="write a layer's DEM tiles to PMTiles, MBTiles or z/x/y",
+                        description="DEM tiles in a client encoding (lossless), for MapLibre raster-dem and others.")
+    ex.add_argument("--store", type=Path, required=True, help="tile store")
+    ex.add_argument("--layer", required=True, help="layer name")
+    ex.add_argument("-o", "--output", type=Path, required=True,
+                    help="output: NAME.pmtiles, NAME.mbtiles, or a folder for a z/x/y tree")
+    ex.add_argument("--encoding", choices=facts.EXPORT_ENCODINGS, default="mapbox",
+                    help="tile encoding (default mapbox Terrain-RGB)")
+    ex.add_argument("--format", choices=("png", "webp"), default=None, help="container of RGB encodings (png)")
+    ex.add_argument("--zooms", default=None, help="zoom range (default: all of the layer's)")
+
+    ti = sub.add_parser("tiles", parents=[common], help="shade a tile pyramid into PMTiles, MBTiles or z/x/y",
+                        description="Shade the tile pyramid of a georeferenced raster (on Dask: a local cluster "
+                                    "by default, or --scheduler tcp://HOST:8786), or the stored tiles of a layer "
+                                    "(--store, --layer), with halos so that shadows cross tile borders without "
+                                    "seams.")
+    opt.add_source(ti, store=True)
+    ti.add_argument("--layer", default=None, help="layer name (with --store)")
+    ti.add_argument("-o", "--output", type=Path, required=True, help="NAME.pmtiles, NAME.mbtiles or a folder")
+    ti.add_argument("--scheduler", default=None,
+                    help="raster batches: local (a LocalCluster, the default; or $DASK_SCHEDULER_ADDRESS), "
+                         "sync (this process) or tcp://HOST:8786")
+    ti.add_argument("--workers", type=opt.positive_int, default=None, help="local cluster workers (default: cores)")
+    ti.add_argument("--metatile", type=opt.positive_int, default=facts.METATILE,
+                    help=f"tiles per side of a task sharing one halo read (default {facts.METATILE})")
+    ti.add_argument("--resume", action="store_true", help="go on from an interrupted run (its journal)")
+    ti.add_argument("--overwrite", action="store_true", help="replace an output that terrashade did not write")
+    ti.add_argument("--tile-size", type=int, choices=facts.TILE_SIZE_CHOICES, default=facts.TILE_SIZE,
+                    help="raster batches: tile size")
+    ti.add_argument("--band", type=opt.positive_int, default=1, help="raster band holding heights (default 1)")
+    ti.add_argument("--product", choices=facts.TILE_PRODUCTS, default="shaded", help="tile product (default shaded)")
+    ti.add_argument("--format", default=None,
+                    help="tile format: png/webp (svf, ao, shaded), exr/npy/tif (vis, logvis, transfer; default exr)")
+    ti.add_argument("--zooms", "--zoom", default=None,
+                    help="zoom range, e.g. 8-13 (default: the layer's finest zoom; a raster's native zoom)")
+    ti.add_argument("--bbox", type=opt.bbox, default=None, metavar="W,S,E,N",
+                    help="only tiles meeting this box (degrees; write --bbox=-119.3,37.4,... for negative values)")
+    ti.add_argument("--radius", type=opt.number, default=facts.RADIUS_M, metavar="M",
+                    help=f"halo: the horizon range carried across tile borders, metres (default {facts.RADIUS_M:g})")
+    opt.add_directions(ti)
+    opt.add_backend(ti)
+    ti.add_argument("--no-cache", action="store_true", help="do not read or write the store's result cache")
+    ti.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    opt.add_render_options(ti)
+
+
+def cmd_ingest(args: argparse.Namespace, settings: Settings) -> int:
+    """``terrashade ingest``."""
+    dem = opt.source_path(args)
+    zooms = parse_zooms(args.zooms, 0) if args.zooms else None
+    store = TileStore(args.store, create=True)
+    t0 = time.perf_counter()
+    rep = ingest(dem, store, args.layer, zooms=zooms, tile_size=args.tile_size, encoding=args.encoding, band=args.band)
+    w, s, e, n = rep.bounds
+    print(f"ingested {dem} into {args.store} layer {rep.layer}: zooms {rep.minzoom}-{rep.maxzoom}, {rep.tiles} tiles "
+          f"({rep.written} written, {rep.unchanged} unchanged), bounds {w:.5f},{s:.5f},{e:.5f},{n:.5f} "
+          f"in {time.perf_counter() - t0:.1f} s")
+    return EXIT_OK
+
+
+def _zoom_range(text: str | None, available: list[int], default: str) -> list[int]:
+    if not available:
+        raise BadParameter("the layer holds no tiles")
+    if text is None:
+        return available if default == "all" else [max(available)]
+    lo, hi = parse_zooms(text, 0)
+    zs = [z for z in available if lo <= z <= hi]
+    if not zs:
+        raise BadParameter(f"the layer has zooms {min(available)}-{max(available)}, none in {text}")
+    return zs
+
+
+def cmd_export(args: argparse.Namespace, settings: Settings) -> int:
+    """``terrashade export``."""
+    store = TileStore(args.store, create=False)
+    lay = store.layer(args.layer)
+    enc = codecs.resolve(args.encoding, args.format)
+    tiles_ = store.dem_tiles(args.layer)
+    zooms = _zoom_range(args.zooms, sorted({t[0] for t in tiles_}), "all")
+    fmt = {"tiff": "tif"}.get(enc.container, enc.container)
+    md: dict[str, Any] = {"name": args.layer, "type": "baselayer", "description": f"terrashade DEM layer {args.layer}",
+                          "tileSize": lay.tile_size, "encoding": enc.name}
+    if enc.name == "gray16":
+        md.update(scale=enc.scale, offset=enc.offset)
+    n = 0
+    with archives.open_writer(args.output, fmt, md) as out:
+        for z, x, y in tiles_:
+            if z not in zooms:
+                continue
+            t = store.get_dem(args.layer, z, x, y)
+            assert t is not None
+            h = t.heights(lay.tile_size)
+            nodata = bool(np.isnan(h).any())
+            if nodata and enc.name == "gray16":
+                raise BadParameter(f"tile {z}/{x}/{y} has no-data pixels, which gray16 cannot hold; use another "
+                                   "encoding")
+            data = t.data if enc.name == lay.encoding and (enc.name not in ("mapbox", "terrarium") or fmt == "png") \
+                else codecs.encode(h, enc, allow_nodata=nodata)
+            out.write(z, x, y, data)
+            n += 1
+    print(f"wrote {args.output} ({n} {enc.name} tiles, zooms {min(zooms)}-{max(zooms)})")
+    return EXIT_OK
+
+
+def cmd_tiles(args: argparse.Namespace, settings: Settings) -> int:
+    """``terrashade tiles``: a raster's pyramid on Dask, or a store's layer."""
+    if args.store is None:
+        return _tiles_of_raster(args, settings)
+    if args.layer is None:
+        raise UsageError("--store needs --layer")
+    return _tiles_of_store(args, settings)
+
+
+def _render(args: argparse.Namespace) -> bool:
+    """Whether the product is lit; a usage error for lighting options on other products."""
+    render = args.product in facts.TILE_RENDER_PRODUCTS
+    if not render:
+        opt.refuse_render_options(args, args.product)
+    elif is_raster_path(args.albedo):
+        raise UsageError("--albedo rasters are not supported for tiles; give a number or R,G,B")
+    return render
+
+
+def _job(args: argparse.Namespace, place: TilePlace | None) -> tilejobs.TileJob:
+    """The tile job of the command line; the render products lit with the sun at ``place``."""
+    lighting = material = None
+    describe: dict = {}
+    if place is not None:
+        lighting, material, _ = opt.render_setup(args, place)
+        describe = {k: str(getattr(args, k)) for k in sorted(args.render_defaults)}
+        describe["sun_place"] = [round(v, 6) for v in place.centre_lonlat()]
+    return tilejobs.TileJob(args.product, TerrainParams(directions=args.directions), lighting, material,
+                            radius_m=args.radius, fmt=args.format, exposure=args.exposure, describe=describe)
+
+
+def _tiles_of_raster(args: argparse.Namespace, settings: Settings) -> int:
+    """``terrashade tiles DEM``: the pyramid of a raster, on Dask or in this process."""
+    from tiles.ingest import native_zoom
+
+    src = opt.source_path(args)
+    if args.layer is not None or args.no_cache:
+        raise UsageError("--layer and --no-cache apply with --store")
+    render = _render(args)
+    with open_raster(src) as ds:
+        native = native_zoom(ds, args.tile_size)
+        place = place_in_raster(ds, args.band) if render else None
+    zooms = parse_zooms(args.zooms, native) if args.zooms else (native, native)
+    if zooms[1] > native + 1:
+        print(f"terrashade: warning: zoom {zooms[1]} is finer than the data (its native zoom is {native}): those "
+              "tiles interpolate the raster", file=sys.stderr)
+    out = args.output
+    if out.exists() and not archives.is_ours(out) and not args.overwrite and not args.resume:
+        raise UsageError(f"{out} exists and was not written by terrashade; use --overwrite to replace it")
+    job = _job(args, place)
+    tasks = batch.plan(src, zooms, args.tile_size, args.metatile, args.bbox)
+    total = sum(len(t.tiles) for t in tasks)
+    if not total:
+        raise BadParameter("no tiles in the requested zooms and bbox")
+    st = src.stat()
+    signature = hashlib.sha256(repr((str(src.resolve()), st.st_size, st.st_mtime, job.phash, zooms, args.bbox,
+                                     args.metatile, args.tile_size, args.band)).encode()).hexdigest()
+    bj = batch.BatchJob(str(src.resolve()), job, args.tile_size, args.band, args.device, args.backend)
+    journal = archives.Journal(out, signature, resume=args.resume)
+    bar = opt.progress(total, args.quiet, unit="tile", desc="tiles")
+    t0 = time.perf_counter()
+    try:
+        with batch.Engine(args.scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS") or "local", args.workers) as eng:
+            where = eng.name
+            rep = batch.run(bj, tasks, journal, eng, progress=bar.update if bar is not None else None)
+    except KeyboardInterrupt:
+        journal.close()
+        raise Interrupted(f"interrupted; {journal.path.name} keeps the finished tiles: rerun with --resume") from None
+    except DiskFull as exc:
+        journal.close()
+        raise DiskFull(exc.path, "free space and rerun with --resume") from None
+    except BaseException:
+        journal.close()
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+    md = {"name": f"{src.stem} {args.product}", "type": "overlay", "tileSize": args.tile_size,
+          "description": f"terrashade {args.product} of {src.name}", "product": args.product}
+    try:
+        n = journal.finish(archives.open_writer(out, job.fmt or "", md))
+    except (OSError, sqlite3.Error) as exc:
+        raise BatchError(f"writing {out} failed ({exc}); the journal is kept: rerun with --resume") from None
+    dt = time.perf_counter() - t0
+    print(f"wrote {out} ({n} {args.product} tiles, zooms {zooms[0]}-{zooms[1]}, {rep['tiles_skipped']} resumed, "
+          f"{rep['tasks']} tasks on {where}, {dt:.1f} s, {rep['tiles_written'] / max(dt, 1e-9):.1f} tiles/s)")
+    return EXIT_OK
+
+
+def _todo(store: TileStore, args: argparse.Namespace) -> tuple[list[tuple[int, int, int]], list[int]]:
+    all_tiles = store.dem_tiles(args.layer)
+    zooms = _zoom_range(args.zooms, sorted({t[0] for t in all_tiles}), "max")
+    todo = [t for t in all_tiles if t[0] in zooms]
+    if args.bbox is not None:
+        w, s, e, n = args.bbox
+        keep: set = set()
+        for z in zooms:
+            keep.update(grid.tiles_in_bbox(w, s, e, n, z))
+        todo = [t for t in todo if t in keep]
+    if not todo:
+        raise BadParameter("no stored tiles in the requested zooms and bbox")
+    return todo, zooms
+
+
+def _tiles_of_store(args: argparse.Namespace, settings: Settings) -> int:
+    """``terrashade tiles --store S --layer L``."""
+    store = TileStore(args.store, create=False)
+    lay = store.layer(args.layer)
+    render = _render(args)
+    todo, zooms = _todo(store, args)
+    place = None
+    if render:  # one sun at the centre of the area
+        boxes = np.array([grid.bounds(*t) for t in todo])
+        box = (float(boxes[:, 0].min()), float(boxes[:, 1].min()), float(boxes[:, 2].max()), float(boxes[:, 3].max()))
+        place = place_in_store(store, args.layer, box, max(zooms), fallback=todo[len(todo) // 2])
+    job = _job(args, place)
+    backend = opt.backend(args, settings)
+    md = {"name": f"{args.layer} {args.product}", "type": "overlay", "tileSize": lay.tile_size,
+          "description": f"terrashade {args.product} of layer {args.layer}", "product": args.product}
+    t0 = time.perf_counter()
+    bar = opt.progress(len(todo), args.quiet, unit="tile", desc="tiles")
+    hits = incomplete = 0
+    try:
+        with archives.open_writer(args.output, job.fmt or "", md) as out:
+            for z, x, y in todo:
+                res = tilejobs.render_tile(store, args.layer, z, x, y, job, backend, use_cache=not args.no_cache)
+                hits += res.cached
+                incomplete += not res.meta.get("complete", True)
+                out.write(z, x, y, res.data)
+                if bar is not None:
+                    bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+    if incomplete:
+        print(f"terrashade: note: {incomplete} tile(s) had missing neighbours (filled from coarser zooms or "
+              "treated as no data)", file=sys.stderr)
+    print(f"wrote {args.output} ({len(todo)} {args.product} tiles, zooms {min(zooms)}-{max(zooms)}, {hits} from "
+          f"the cache, {time.perf_counter() - t0:.1f} s, {backend.name})")
+    return EXIT_OK
+
+
+COMMANDS = {"ingest": cmd_ingest, "export": cmd_export, "tiles": cmd_tiles}
+EXITS = {Interrupted: EXIT_INTERRUPTED}

@@ -1,0 +1,102 @@
+"""The one source of the service's facts: products and their formats, defaults and limits.
+
+The argparse options (:mod:`service.cli`), the pydantic fields (:mod:`service.http.models`,
+:mod:`service.jobs.blockers`) and the settings (:mod:`service.settings`) take their values from
+here; a default or a limit changes in this file only. The compute core keeps its own parameter
+defaults (:class:`compute.terrain.TerrainParams`); what the edges offer of them is read off it.
+"""
+
+from __future__ import annotations
+
+from compute.render import RENDER_PRODUCTS
+from compute.spherefit import MAX_SPHERES_PER_MESH
+from compute.terrain import BLOCKER_PRODUCTS
+from compute.terrain import PRODUCTS as TERRAIN_RASTER_PRODUCTS
+from tiles.grid import TILE_SIZES
+
+# --- products and formats -------------------------------------------------------------------
+
+SHADE_PRODUCTS = TERRAIN_RASTER_PRODUCTS + RENDER_PRODUCTS
+"""Products of ``terrashade shade`` (rasters of a whole DEM)."""
+TILE_FORMATS: dict[str, tuple[str, ...]] = {
+    "svf": ("png", "webp", "tif", "npy"), "ao": ("png", "webp", "tif", "npy"),
+    "vis": ("exr", "npy", "tif"), "logvis": ("exr", "npy", "tif"),
+    "shaded": ("png", "webp", "jpg", "exr", "npy"), "transfer": ("exr", "npy", "tif"),
+}
+"""Tile products and the formats each can be encoded as (the first is the default)."""
+TILE_PRODUCTS = tuple(TILE_FORMATS)
+TILE_RENDER_PRODUCTS = tuple(p for p in TILE_PRODUCTS if p in RENDER_PRODUCTS)
+TILE_TERRAIN_PRODUCTS = tuple(p for p in TILE_PRODUCTS if p not in RENDER_PRODUCTS)
+BLOCKER_SHADE_PRODUCTS = (*BLOCKER_PRODUCTS, *RENDER_PRODUCTS)
+"""Products ``terrashade shade --blockers`` makes with blocker shadows."""
+MEDIA_TYPES = {"png": "image/png", "webp": "image/webp", "jpg": "image/jpeg", "exr": "image/x-exr",
+               "npy": "application/x-npy", "tif": "image/tiff"}
+"""Media type of each tile format."""
+TILE_FORMAT_NAMES = tuple(MEDIA_TYPES)
+TILEJSON_FORMATS = ("png", "webp", "exr", "npy")
+DEM_ENCODINGS = ("mapbox", "terrarium", "float", "float32", "gray16", "exr")
+"""DEM tile encodings over HTTP (``float`` is ``float32``)."""
+STORE_ENCODINGS = ("float32", "exr", "mapbox", "terrarium")
+EXPORT_ENCODINGS = ("mapbox", "terrarium", "gray16", "float32", "exr")
+MESH_FORMATS = ("obj", "ply", "stl", "glb", "gltf")
+TMS_ID = "WebMercatorQuad"
+
+# --- defaults -------------------------------------------------------------------------------
+
+RADIUS_M = 5_000.0
+"""Halo of a tile: the horizon range carried across tile borders, metres."""
+DIRECTIONS = 16
+"""Horizon directions (azimuths)."""
+SUN = (315.0, 45.0)
+"""Sun azimuth and elevation without a date (the cartographic north-west light), degrees."""
+SKY = "cie:12"
+SKY_PATTERN = r"^(none|uniform|cie:([1-9]|1[0-5]))$"
+SKY_IRRADIANCE = 0.25
+SUN_IRRADIANCE = 1.0
+ALBEDO = 0.5
+PHONG_EXPONENT = 32.0
+EXPOSURE_EV = 0.0
+SPHERE_COUNT = 32
+"""Spheres fitted to a mesh by default."""
+METATILE = 4
+TILE_SIZE = 256
+WINDOW_RADIUS_M = 10_000.0
+"""Horizon range kept across window seams when a raster is too large for one pass and no
+``--radius`` is given."""
+MEMORY_MB = 640.0
+"""Memory budget of one ``terrashade shade`` process (or Dask worker), MiB."""
+
+# --- limits ---------------------------------------------------------------------------------
+
+LON_RANGE = (-180.0, 180.0)
+LAT_RANGE = (-85.05, 85.05)
+"""Latitudes of blockers and points: WebMercatorQuad's (±85.0511°), rounded in."""
+HEIGHT_RANGE = (-12_000.0, 60_000.0)
+"""Blocker and point heights, from the deepest trench to the stratosphere (aircraft), metres."""
+MAX_SPHERE_RADIUS_M = 5_000.0
+MIN_SPHERE_RADIUS_M = 1e-3
+MAX_MESH_EXTENT_M = 20_000.0
+"""How far a mesh blocker's spheres may reach from its origin, once scaled."""
+MAX_MESH_SCALE = 1_000.0
+SPHERES_PER_MESH = MAX_SPHERES_PER_MESH
+"""Most spheres of one mesh blocker, over HTTP and in scene files alike."""
+MAX_UPLOAD_FIT_SPHERES = 256
+"""Most spheres one mesh upload may be fitted with (a cost bound: the fit takes about a quarter of
+a second per sphere on a 2-core machine, 60 s for 256; the fitted set may then be edited up to
+:data:`SPHERES_PER_MESH`)."""
+MAX_BLOCKERS = 10_000
+"""Most blockers of one layer."""
+DIRECTIONS_RANGE = (4, 64)
+"""Horizon directions a tile or points request may ask for."""
+MAX_TILE_RADIUS_M = 50_000.0
+MAX_POINTS_RADIUS_M = 20_000.0
+MAX_POINTS = 65_536
+"""Most points of one HTTP points request."""
+MAX_POINT_TILES = 16
+"""Most tiles the points of one request may spread over."""
+POINTS_BODY_BYTES = 8 << 20
+"""Largest body of a points request (65 536 points fit in about 5 MiB of JSON)."""
+BELOW_TERRAIN_M = 1.0
+"""A shading point deeper than this under the terrain surface gets a warning."""
+MAX_ZOOM = 24
+TILE_SIZE_CHOICES = TILE_SIZES

@@ -1,0 +1,106 @@
+"""The HTTP room (FastAPI): DEM tiles in, blockers REST API, shaded and SH transfer tiles out.
+
+URL shapes follow TiTiler (``/layers/{layer}/tiles/{tileMatrixSetId}/{z}/{x}/{y}.{format}``,
+``tilejson.json``, ``/tileMatrixSets``); see README.md for the whole surface. The app composes the
+job layer (:mod:`service.jobs`): routes resolve their dependencies (:mod:`service.http.state`),
+make one call into it off the event loop (store look-ups in a worker thread, compute in the
+bounded pool of :mod:`service.http.pool`, single flight per tile, 503 with ``Retry-After`` when
+full) and answer. Failures map through the one table of :mod:`service.errors`.
+
+A new endpoint goes into the router of its resource (:mod:`service.http.routers`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import gc
+import logging
+import sys
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from typing import Any
+
+import xstatic.pkg.leaflet as xleaflet
+from fastapi import FastAPI
+from fastapi.middleware.cors import CORSMiddleware
+from fastapi.staticfiles import StaticFiles
+
+from compute import backend as backend_mod
+from service.http import errors
+from service.http.middleware import HotPathMiddleware
+from service.http.pool import ComputePool, lower_other_threads
+from service.http.routers import blockers, layers, operations, points, tiles
+from service.http.state import Service
+from service.jobs import code_version, ingest
+from service.settings import Settings
+from tiles.store import TileStore
+
+log = logging.getLogger("terrashade")
+
+EXPOSED = ["ETag", "Retry-After", "X-Terrashade-Halo", "Content-Length"]
+"""Response headers a cross-origin page may read."""
+DESCRIPTION = ("Soft terrain shadows from horizons and log-SH visibility, dynamic sphere blockers, shaded and SH "
+               "transfer tiles on WebMercatorQuad. Angles in degrees (azimuths clockwise from true north), distances "
+               "and heights in metres.")
+
+
+def _lifespan(svc: Service):  # noqa: ANN202 - FastAPI's lifespan protocol
+    settings = svc.settings
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        svc.store = TileStore(settings.store, cache_mb=settings.cache_mb,
+                              keep_blocker_versions=settings.keep_blocker_versions)
+        svc.backend = backend_mod.select(settings.backend, device=settings.device,
+                                         allow_fallback=settings.allow_numpy_fallback)
+        svc.pool = ComputePool(settings.compute_threads, settings.queue_size, settings.max_wait_s)
+        if settings.demo and not svc.store.layers():
+            from tiles import demo_dem
+            from tiles.ingest import ingest as ingest_raster
+
+            log.info("ingesting the demo DEM as layer 'sierra'")
+            await asyncio.to_thread(ingest_raster, demo_dem(), svc.store, "sierra", zooms=(10, 12))
+        n = await asyncio.to_thread(ingest.fail_orphans, svc.store)
+        if n:
+            log.warning("%d ingest job(s) left unfinished by a stopped process are marked failed", n)
+        svc.ready = True
+        gc.freeze()  # the start-up objects (modules, kernels, tables) leave the collector's scans
+        # the event loop waits for the GIL behind compute threads at most this long (default 5 ms):
+        # refusals and warm tiles under load answer in milliseconds, not seconds
+        sys.setswitchinterval(0.0005)
+        lower_other_threads()
+        yield
+        svc.ready = False
+        svc.pool.close()
+        svc.store.close()
+
+    return lifespan
+
+
+async def _no_app(scope: Any, receive: Any, send: Any) -> None:
+    """The app behind the CORS configuration the hot path reads (never called)."""
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """The terrashade FastAPI application."""
+    settings = settings or Settings()
+    svc = Service(settings)
+    app = FastAPI(title="terrashade", version=code_version(), lifespan=_lifespan(svc), description=DESCRIPTION)
+    app.state.service = svc
+    # CORS on every answer: the routes' through the CORS middleware, and those the outer hot path makes
+    # itself (warm tiles, their 304s, early 503s, 413s, 500s) with the same configuration
+    cors: dict[str, Any] = {"allow_origins": settings.cors_origins, "allow_methods": settings.cors_methods,
+                            "allow_headers": ["Authorization", "Content-Type", "If-None-Match"],
+                            "expose_headers": EXPOSED}
+    app.add_middleware(CORSMiddleware, **cors)
+    app.add_middleware(HotPathMiddleware, service=svc, cors=CORSMiddleware(_no_app, **cors))
+    errors.install(app, svc)
+    for r in (operations, layers, blockers, tiles, points):
+        app.include_router(r.router)
+    app.mount("/static/leaflet", StaticFiles(directory=xleaflet.BASE_DIR), name="leaflet")
+    return app
+
+
+def app_from_env() -> FastAPI:
+    """The app with settings from the environment (the factory of ``terrashade serve`` workers)."""
+    return create_app(Settings())

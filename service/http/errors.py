@@ -1,0 +1,46 @@
+"""Failures as HTTP answers: the one table (:data:`service.errors.OUTCOMES`) installed on the app.
+
+Every domain error is JSON ``{"detail": message}`` with its table status (``Retry-After`` when a
+retry may succeed; a cacheable ``Cache-Control`` for tiles outside the data). Anything else is a
+bug: the outer middleware (:class:`service.http.middleware.HotPathMiddleware`) answers it with a
+500 and logs its traceback.
+"""
+
+from __future__ import annotations
+
+import logging
+
+from fastapi import FastAPI, Request
+from fastapi.responses import JSONResponse
+
+from service.errors import OUTCOMES, Abandoned, OutsideData, QueueFull, outcome
+from service.http.state import Service
+
+log = logging.getLogger("terrashade")
+
+
+def detail(exc: BaseException) -> str:
+    """The message of a domain error as users see it."""
+    if isinstance(exc, QueueFull):
+        return "too many tiles in the queue; retry"
+    if isinstance(exc, Abandoned):
+        return f"not computed: {exc}; retry"
+    return str(exc)
+
+
+def install(app: FastAPI, svc: Service) -> None:
+    """The exception handlers of every class in the table."""
+
+    async def known(request: Request, exc: Exception) -> JSONResponse:
+        o = outcome(exc)
+        assert o is not None, exc
+        headers = dict(getattr(exc, "headers", None) or {})
+        if o.retry:
+            headers.setdefault("Retry-After", str(svc.settings.retry_after_s))
+        if isinstance(exc, OutsideData):
+            headers["Cache-Control"] = svc.missing_cache_control
+        if o.status >= 500:
+            log.warning("%s %s: %d %s", request.method, request.url.path, o.status, detail(exc))
+        return JSONResponse({"detail": detail(exc)}, status_code=o.status, headers=headers or None)
+    for cls, _ in OUTCOMES:
+        app.add_exception_handler(cls, known)

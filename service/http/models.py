@@ -1,0 +1,93 @@
+"""Request models of the HTTP service. Blockers and points have one model for both edges, in the
+job layer (:mod:`service.jobs.blockers`, :mod:`service.jobs.points`); tile queries are here."""
+
+from __future__ import annotations
+
+import inspect
+from typing import Any, Literal, get_args
+
+from fastapi import Query
+
+from compute.errors import InvalidParameter
+from compute.sun import parse_datetime
+from service import facts
+from service.jobs.blockers import BatchDocument, BlockerDocument, BlockerEdit
+from service.jobs.lighting import TileLight
+from service.jobs.points import PointsIn
+
+__all__ = ["BatchDocument", "BlockerDocument", "BlockerEdit", "PointsIn", "TileQuery", "tile_query", "TileProduct",
+           "TileFormat", "binary_body"]
+
+TileProduct = Literal["shaded", "transfer", "svf", "ao", "vis", "logvis"]
+TileFormat = Literal["png", "webp", "jpg", "exr", "npy", "tif"]
+assert set(get_args(TileProduct)) == set(facts.TILE_PRODUCTS) and set(get_args(TileFormat)) == set(facts.MEDIA_TYPES)
+
+
+def binary_body(*media: str) -> dict:
+    """OpenAPI of a raw binary request body (``application/octet-stream`` is accepted as well)."""
+    binary = {"schema": {"type": "string", "format": "binary"}}
+    return {"requestBody": {"required": True, "content": {"application/octet-stream": binary,
+                                                          **{m: binary for m in media}}}}
+
+
+class TileQuery:
+    """Query parameters of a tile (units in every description)."""
+
+    def __init__(
+        self,
+        product: TileProduct = Query(
+            "shaded", description="shaded: sRGB picture (or linear EXR); transfer: 16 SH channels; svf; ao; vis"),
+        datetime: str | None = Query(None, max_length=40, description="ISO-8601 with UTC offset: place the sun "
+                                                                      "(SPA at the layer's centre)"),
+        sun_azimuth: float | None = Query(None, ge=0, le=360, description="degrees clockwise from true north"),
+        sun_elevation: float | None = Query(None, ge=-90, le=90, description="degrees above the horizon"),
+        sky: str = Query(facts.SKY, pattern=facts.SKY_PATTERN,
+                         description="none, uniform or the CIE standard general sky cie:1..15"),
+        sky_irradiance: float = Query(facts.SKY_IRRADIANCE, ge=0, le=100,
+                                      description="horizontal irradiance of the sky (relative)"),
+        sun_irradiance: float = Query(facts.SUN_IRRADIANCE, ge=0, le=100,
+                                      description="sun irradiance at normal incidence (relative)"),
+        albedo: float = Query(facts.ALBEDO, ge=0, le=1, description="diffuse albedo"),
+        exposure: float = Query(facts.EXPOSURE_EV, ge=-20, le=20, description="stops, for 8-bit formats"),
+        blockers: bool = Query(True, description="include the layer's blockers"),
+        tilesize: Literal[256, 512] | None = Query(None, description="pixels; must be the layer's"),
+        radius_m: float | None = Query(None, gt=0, le=facts.MAX_TILE_RADIUS_M,
+                                        description="halo, metres (default from settings)"),
+        directions: int | None = Query(None, ge=facts.DIRECTIONS_RANGE[0], le=facts.DIRECTIONS_RANGE[1],
+                                        description="horizon directions (default from settings)"),
+    ) -> None:
+        self.product = product
+        self.datetime = datetime
+        self.sun_azimuth = sun_azimuth
+        self.sun_elevation = sun_elevation
+        self.sky = sky
+        self.sky_irradiance = sky_irradiance
+        self.sun_irradiance = sun_irradiance
+        self.albedo = albedo
+        self.exposure = exposure
+        self.blockers = blockers
+        self.tilesize = tilesize
+        self.radius_m = radius_m
+        self.directions = directions
+        if datetime is not None and (sun_azimuth is not None or sun_elevation is not None):
+            raise InvalidParameter("give either datetime or sun_azimuth/sun_elevation, not both")
+        if datetime is not None:
+            try:
+                parse_datetime(datetime)
+            except ValueError as exc:
+                raise InvalidParameter(f"datetime: {exc}") from None
+
+    @property
+    def light(self) -> TileLight:
+        """The lighting options of the query."""
+        return TileLight(self.sun_azimuth, self.sun_elevation, self.datetime, self.sky, self.sky_irradiance,
+                         self.sun_irradiance, self.albedo)
+
+
+async def tile_query(**kw: Any) -> TileQuery:
+    """:class:`TileQuery` as an async dependency: built on the event loop (a sync dependency would
+    hop to a worker thread on every tile request, which under load queues the refusals too)."""
+    return TileQuery(**kw)
+
+
+setattr(tile_query, "__signature__", inspect.signature(TileQuery).replace(return_annotation=TileQuery))  # noqa: B010

@@ -1,0 +1,102 @@
+"""Blockers of a layer: the REST API of dynamic spheres and meshes (one version per write)."""
+
+from __future__ import annotations
+
+import asyncio
+import uuid
+from typing import Literal, get_args
+
+from fastapi import APIRouter, Query, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from pydantic import ValidationError
+
+from service import facts
+from service.http.body import read_body
+from service.http.models import BatchDocument, BlockerDocument, BlockerEdit
+from service.http.state import Layer, Read, Store, Svc, Write, pooled
+from service.jobs import blocker_sets as sets
+from service.jobs import blockers as bl
+from service.jobs.blockers import BatchOp
+
+router = APIRouter(tags=["blockers"])
+MeshFormat = Literal["obj", "ply", "stl", "glb", "gltf"]
+assert set(get_args(MeshFormat)) == set(facts.MESH_FORMATS)
+_SCHEMA = BlockerDocument.model_json_schema(ref_template="#/components/schemas/{model}")
+
+
+async def _edit(st: Store, name: str, fn: sets.EditFn, status: int = 200,
+                extra: dict | None = None) -> JSONResponse:
+    v, blockers, stale = await asyncio.to_thread(sets.edit_layer, st, name, fn)
+    return JSONResponse({"layer": name, "version": v, "count": len(blockers), "stale_tiles": stale, **(extra or {})},
+                        status_code=status)
+
+
+@router.get("/layers/{layer}/blockers", summary="the layer's blockers", dependencies=[Read])
+async def get_blockers(st: Store, layer: Layer) -> dict:
+    """The newest blocker set."""
+    v, items = await asyncio.to_thread(sets.current, st, layer)
+    return {"layer": layer, "version": v, "blockers": items}
+
+
+@router.post("/layers/{layer}/blockers", status_code=201, dependencies=[Write],
+             summary="add blockers (JSON), or a mesh upload fitted with sphere_count spheres",
+             openapi_extra={"requestBody": {"content": {
+                 "application/json": {"schema": _SCHEMA},
+                 "application/octet-stream": {"schema": {"type": "string", "format": "binary"}}}}})
+async def post_blockers(request: Request, svc: Svc, st: Store, layer: Layer,
+                        sphere_count: int = Query(facts.SPHERE_COUNT, ge=1, le=facts.MAX_UPLOAD_FIT_SPHERES,
+                                                  description="mesh upload: spheres to fit"),
+                        mesh_format: MeshFormat | None = Query(
+                            None, description="mesh upload: file format (the body is the file)"),
+                        lon: float | None = Query(None, ge=facts.LON_RANGE[0], le=facts.LON_RANGE[1],
+                                                  description="mesh upload: degrees"),
+                        lat: float | None = Query(None, ge=facts.LAT_RANGE[0], le=facts.LAT_RANGE[1],
+                                                  description="mesh upload: degrees"),
+                        height_m: float | None = Query(None, ge=facts.HEIGHT_RANGE[0], le=facts.HEIGHT_RANGE[1],
+                                                       description="mesh upload: origin height, metres"),
+                        id: str | None = Query(None, min_length=1, max_length=64,
+                                               description="mesh upload: identifier")) -> JSONResponse:
+    """New blockers (their ids must be new)."""
+    body = await read_body(request)
+    if mesh_format is not None:
+        if lon is None or lat is None or height_m is None:
+            raise bl.BlockerError("a mesh upload needs lon, lat and height_m")
+        spheres = await pooled(svc, f"mesh:{uuid.uuid4().hex}", lambda: bl.fit_mesh_bytes(
+            body, mesh_format, sphere_count, svc.settings.max_mesh_faces), request)
+        items = [bl.check({"id": id, "kind": "mesh", "lon": lon, "lat": lat, "height_m": height_m,
+                           "spheres": spheres})]
+    else:
+        try:
+            doc = BlockerDocument.model_validate_json(body)
+        except ValidationError as exc:
+            raise RequestValidationError(exc.errors(include_url=False, include_context=False)) from None
+        items = [bl.stored(b) for b in doc.blockers]
+    return await _edit(st, layer, lambda cur: sets.added(cur, items), 201, {"ids": [b["id"] for b in items]})
+
+
+@router.put("/layers/{layer}/blockers", dependencies=[Write], summary="replace every blocker")
+async def put_blockers(st: Store, layer: Layer, doc: BlockerDocument) -> JSONResponse:
+    """Every blocker replaced."""
+    items = [bl.stored(b) for b in doc.blockers]
+    return await _edit(st, layer, lambda cur: sets.replaced(cur, items))
+
+
+@router.patch("/layers/{layer}/blockers/{blocker_id}", dependencies=[Write],
+              summary="move or change one blocker (fields, translate_m, per-sphere updates)")
+async def patch_blocker(st: Store, layer: Layer, blocker_id: str, edit: BlockerEdit) -> JSONResponse:
+    """One blocker edited."""
+    return await _edit(st, layer, lambda cur: sets.apply_ops(cur, [BatchOp(op="patch", id=blocker_id, edit=edit)]))
+
+
+@router.delete("/layers/{layer}/blockers/{blocker_id}", dependencies=[Write], summary="remove one blocker")
+async def delete_blocker(st: Store, layer: Layer, blocker_id: str) -> JSONResponse:
+    """One blocker removed."""
+    return await _edit(st, layer, lambda cur: sets.apply_ops(cur, [BatchOp(op="delete", id=blocker_id)]))
+
+
+@router.post("/layers/{layer}/blockers:batch", dependencies=[Write],
+             summary="many blocker updates as one version (a frame)")
+async def batch_blockers(st: Store, layer: Layer, doc: BatchDocument) -> JSONResponse:
+    """Many updates, one version."""
+    return await _edit(st, layer, lambda cur: sets.apply_ops(cur, doc.ops), extra={"ops": len(doc.ops)})

@@ -1,0 +1,142 @@
+"""Shaded, transfer, svf, ao and vis tiles (ETag, 304, single flight), and TileJSON."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Depends, Query, Request
+from fastapi import Path as PathParam
+from fastapi.responses import Response
+
+from compute.errors import InvalidParameter
+from service import facts
+from service.errors import OutsideData, UsageError
+from service.http.caching import etag_matches, strip_token
+from service.http.models import TileFormat, TileQuery, tile_query
+from service.http.state import Layer, Read, Service, Store, Svc, pooled
+from service.jobs import layers, requests
+from service.jobs import tiles as jobs
+from tiles import grid
+from tiles.errors import TileOutOfGrid
+from tiles.store import TileStore
+
+router = APIRouter(tags=["tiles"])
+TILE_PATH = "/layers/{layer}/tiles/{tileMatrixSetId}/{z}/{x}/{y}.{fmt}"
+
+
+def _checked(q: TileQuery, tms: str, z: int, x: int, y: int, fmt: str) -> None:
+    if tms != facts.TMS_ID:
+        raise OutsideData(f"unknown tile matrix set {tms!r}; this service serves {facts.TMS_ID}")
+    try:
+        grid.check_tile(z, x, y)
+    except TileOutOfGrid as exc:
+        raise OutsideData(str(exc)) from None
+    if fmt == "jpg" and q.product != "shaded":
+        raise InvalidParameter(f"format: jpg is lossy and for shaded pictures only, not {q.product}")
+    formats = facts.TILE_FORMATS[q.product]
+    if fmt not in formats:
+        raise InvalidParameter(f"format: {q.product} tiles are {', '.join(formats)}, not {fmt}")
+
+
+def _job_of(svc: Service, layer: str, q: TileQuery, fmt: str) -> jobs.TileJob:
+    place = svc.place(layer) if q.product in facts.TILE_RENDER_PRODUCTS else None
+    return requests.request_job(q.product, fmt, light=q.light, place=place, backend_id=svc.backend_id,
+                            directions=q.directions or svc.settings.directions,
+                            radius_m=q.radius_m or svc.settings.radius_m, exposure=q.exposure)
+
+
+async def _look_up(request: Request, svc: Service, st: TileStore, layer: str, z: int, x: int, y: int,
+                   q: TileQuery, fmt: str) -> requests.Found:
+    inm = request.headers.get("if-none-match")
+    pool = svc.pool
+    assert pool is not None
+    pool.reserve()  # refused before any look-up: overload answers fast
+    try:
+        found = await asyncio.to_thread(
+            requests.look_up, st, layer, z, x, y, lambda: _job_of(svc, layer, q, fmt),
+            scene=layer if q.blockers else None, tilesize=q.tilesize, max_work=svc.settings.max_tile_work,
+            fresh=lambda etag: etag_matches(inm, etag))
+    finally:
+        pool.release()
+    if found is None:
+        raise OutsideData(f"layer {layer!r} has no DEM tile {z}/{x}/{y}")
+    return found
+
+
+@router.get(TILE_PATH, dependencies=[Read],
+            summary="a shaded, transfer, svf or ao tile (ETag; If-None-Match gives 304; HEAD renders nothing)",
+            responses={200: {"content": {"image/png": {}, "image/webp": {}, "image/x-exr": {},
+                                         "application/x-npy": {}}}, 304: {"description": "not modified"}})
+async def tile(request: Request, svc: Svc, st: Store, layer: Layer,
+               tileMatrixSetId: Annotated[str, PathParam(description="tile matrix set; WebMercatorQuad")],  # noqa: N803
+               z: Annotated[int, PathParam(ge=0, le=facts.MAX_ZOOM, description="zoom")],
+               x: Annotated[int, PathParam(ge=0, description="column")],
+               y: Annotated[int, PathParam(ge=0, description="row (XYZ, from the north)")],
+               fmt: Annotated[TileFormat, PathParam(
+                   description="png/webp: shaded, svf, ao; jpg: shaded (lossy, no alpha); exr/npy/tif: "
+                               "transfer, vis (half-float channels)")],
+               q: Annotated[TileQuery, Depends(tile_query)]) -> Response:
+    """A tile: 304 when the client's copy is fresh, the cached result, or shaded in the pool."""
+    _checked(q, tileMatrixSetId, z, x, y, fmt)
+    hot_key = (request.url.path, strip_token(request.url.query))
+    found = await _look_up(request, svc, st, layer, z, x, y, q, fmt)
+    headers = {"ETag": found.etag, "Cache-Control": svc.cache_control, "Vary": "Accept-Encoding"}
+    if etag_matches(request.headers.get("if-none-match"), found.etag):
+        svc.metrics.cache.labels("not_modified").inc()
+        return Response(status_code=304, headers=headers)
+    if found.hit is not None:  # (the server sends no body for a HEAD, but its true Content-Length)
+        svc.metrics.cache.labels("hit").inc()
+        svc.hot.put(hot_key, found.clock, found.etag, *found.hit)
+        return Response(found.hit[1], media_type=found.hit[0], headers=headers)
+    if request.method == "HEAD":  # the headers a GET would have; nothing is rendered for a HEAD
+        r = Response(b"", media_type=facts.MEDIA_TYPES[fmt], headers=headers)
+        del r.headers["content-length"]  # unknown until rendered
+        return r
+    svc.metrics.cache.labels("miss").inc()
+    scene = layer if q.blockers else None
+
+    def work() -> jobs.TileResult:
+        assert svc.backend is not None
+        t0 = time.perf_counter()
+        r = jobs.render_tile(st, layer, z, x, y, found.job, svc.backend, scene=scene, key=found.keyed)
+        svc.metrics.compute.labels(q.product).observe(time.perf_counter() - t0)
+        return r
+
+    res = await pooled(svc, found.keyed.key, work, request)
+    if not res.meta.get("complete", True):
+        headers["X-Terrashade-Halo"] = "incomplete"
+    else:
+        svc.hot.put(hot_key, found.clock, found.etag, res.media_type, res.data)
+    return Response(res.data, media_type=res.media_type, headers=headers)
+
+
+router.add_api_route(TILE_PATH, tile, methods=["HEAD"], dependencies=[Read], include_in_schema=False)
+
+
+def public_base(request: Request, svc: Service) -> str:
+    """The base URL of links the service hands out: ``public_url``, else the request's own when its
+    Host is allowed (400 otherwise: a forged Host never reaches a TileJSON a cache may keep)."""
+    settings = svc.settings
+    if settings.public_url:
+        return settings.public_url.rstrip("/")
+    host = request.headers.get("host", "")
+    name = host.rsplit(":", 1)[0] if not host.endswith("]") else host
+    allowed = set(settings.allowed_hosts)
+    if settings.host not in ("0.0.0.0", "::", ""):
+        allowed.add(settings.host if ":" not in settings.host else f"[{settings.host}]")
+    if "*" not in allowed and name not in allowed:
+        raise UsageError(f"Host {host!r} is not among the allowed hosts; set TERRASHADE_PUBLIC_URL (or "
+                         "TERRASHADE_ALLOWED_HOSTS) to the name clients use")
+    return str(request.base_url).rstrip("/")
+
+
+@router.get("/layers/{layer}/tilejson.json", summary="TileJSON 3.0 of a layer's tiles", dependencies=[Read])
+async def tilejson(request: Request, svc: Svc, st: Store, layer: Layer,
+                   fmt: Literal["png", "webp", "exr", "npy"] = Query("png", alias="format",
+                                                                      description="tile format in the template")
+                   ) -> dict:
+    """TileJSON whose tile URLs carry this request's query (but ``format``)."""
+    qs = "&".join(f"{k}={v}" for k, v in request.query_params.items() if k != "format")
+    return await asyncio.to_thread(layers.tilejson, st, layer, public_base(request, svc), fmt, qs)

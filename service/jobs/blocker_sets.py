@@ -1,0 +1,126 @@
+"""A layer's blocker sets: edits as new versions (add, replace, patch, delete, batches) and the
+tiles each edit makes stale (the touched blockers' sky footprints and sun shadows); the newest set
+flattened to spheres for the tile jobs."""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Callable, Iterable
+
+from service import facts
+from service.jobs.blockers import BatchOp, BlockerError, flatten, patch, stored
+from service.jobs.shadows import SceneSpheres, blocker_footprints, shadow_boxes
+from tiles.errors import TileNotFound
+from tiles.store import TileStore, union_box
+
+EditFn = Callable[[list[dict]], tuple[list[dict], list[dict]]]
+"""An edit of a blocker list: ``current -> (new list, blockers touched)``."""
+
+
+def current(store: TileStore, layer: str) -> tuple[int, list[dict]]:
+    """The newest blocker set of a layer: ``(version, blockers)``."""
+    store.layer(layer)
+    return store.get_blockers(layer)
+
+
+def apply_ops(cur: list[dict], ops: Iterable[BatchOp]) -> tuple[list[dict], list[dict]]:
+    """Batch operations on a blocker list: the new list and the blockers touched (old and new)."""
+    by_id = {b["id"]: b for b in cur}
+    order = [b["id"] for b in cur]
+    touched: list[dict] = []
+    for op in ops:
+        if op.op == "upsert":
+            if op.blocker is None:
+                raise BlockerError("upsert needs a blocker")
+            b = stored(op.blocker)
+            if b["id"] in by_id:
+                touched.append(by_id[b["id"]])
+            else:
+                order.append(b["id"])
+            by_id[b["id"]] = b
+            touched.append(b)
+            continue
+        if op.id is None or op.id not in by_id:
+            raise TileNotFound(f"no blocker {op.id!r}")
+        old = by_id[op.id]
+        touched.append(old)
+        if op.op == "delete":
+            del by_id[op.id]
+            order.remove(op.id)
+        else:
+            if op.edit is None:
+                raise BlockerError("patch needs an edit")
+            by_id[op.id] = patch(old, op.edit)
+            touched.append(by_id[op.id])
+    _check_count(len(by_id))
+    return [by_id[i] for i in order], touched
+
+
+def _check_count(n: int) -> None:
+    if n > facts.MAX_BLOCKERS:
+        raise BlockerError(f"a layer holds at most {facts.MAX_BLOCKERS} blockers")
+
+
+def added(cur: list[dict], new_items: list[dict]) -> tuple[list[dict], list[dict]]:
+    """Blockers added to a list (their ids must be new)."""
+    ids = {b["id"] for b in cur}
+    dup = [b["id"] for b in new_items if b["id"] in ids]
+    if dup or len({b["id"] for b in new_items}) != len(new_items):
+        raise BlockerError(f"blocker id(s) already exist: {sorted(set(dup))}; use PUT or PATCH")
+    _check_count(len(cur) + len(new_items))
+    return cur + new_items, new_items
+
+
+def replaced(cur: list[dict], items: list[dict]) -> tuple[list[dict], list[dict]]:
+    """Every blocker replaced (ids must be unique)."""
+    if len({b["id"] for b in items}) != len(items):
+        raise BlockerError("blocker ids must be unique")
+    return items, cur + items
+
+
+def edit_layer(store: TileStore, layer: str, fn: Callable[[list[dict]], tuple[list[dict], list[dict]]]
+               ) -> tuple[int, list[dict], int]:
+    """Read-modify-write of a layer's blockers (``fn(current) -> (new, blockers touched)``):
+    ``(version, blockers, stale tiles)``, the stale tiles counted from the touched blockers' sky
+    footprints and sun shadows."""
+    store.layer(layer)
+    touched: list[dict] = []
+
+    def edit(cur: list[dict]) -> tuple[list[dict], list]:
+        new, changed = fn(cur)
+        touched.extend(flatten(changed))
+        return new, blocker_footprints(touched)
+
+    v, new = store.edit_blockers(layer, edit)
+    if not touched:
+        return v, new, 0
+
+    def shadows(az: float, el: float) -> list:  # one box per sun: one stale query each
+        b = union_box(shadow_boxes(touched, az, el))
+        return [] if b is None else [b]
+
+    return v, new, len(store.stale_for_blockers(layer, blocker_footprints(touched), shadows))
+
+
+_SCENES: dict[tuple, SceneSpheres] = {}
+
+
+def scene_spheres(store: TileStore, scene: str | None) -> SceneSpheres | None:
+    """The newest blocker set of a scene (a layer's), flattened to spheres (memoised per version), or None."""
+    if scene is None:
+        return None
+    v = store.blockers_head(scene)
+    if v == 0:
+        return None
+    k = (store.identity, str(store.path), scene, v)
+    hit = _SCENES.get(k)
+    if hit is not None:
+        return hit
+    v, bl = store.get_blockers(scene)  # the newest set in one read (version v may be pruned by now)
+    k = (store.identity, str(store.path), scene, v)
+    out = SceneSpheres.of(v, flatten(bl))
+    if len(_SCENES) >= 64:
+        with contextlib.suppress(StopIteration, KeyError, RuntimeError):  # another thread evicted first
+            _SCENES.pop(next(iter(_SCENES)))
+    _SCENES[k] = out
+    return out

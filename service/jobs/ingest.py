@@ -1,0 +1,147 @@
+"""DEM ingest jobs of the HTTP service: an uploaded GeoTIFF checked and planned before its job
+starts, then cut into the layer's tile pyramid in a thread, with progress and a heartbeat kept in
+the store (a job whose process stopped is reported failed, not left running forever).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import threading
+import time
+import uuid
+from collections.abc import Callable
+
+from compute.errors import InvalidParameter
+from tiles.errors import IngestTooLarge, TileError
+from tiles.ingest import ingest, native_zoom, open_upload, parse_zooms, plan_tiles
+from tiles.store import TileStore
+
+log = logging.getLogger("terrashade")
+
+JOB_STALE_S = 120.0
+"""A queued or running job whose heartbeat is older than this is reported failed (its process died)."""
+HEARTBEAT_S = 5.0
+
+
+def owner() -> dict:
+    """Who runs a job: host and process, and a first heartbeat."""
+    return {"owner": f"{socket.gethostname()}:{os.getpid()}", "heartbeat": time.time()}
+
+
+def orphaned(job: dict, at_start: bool = False) -> bool:
+    """Whether a queued or running job has lost its process: a dead pid on this host, or no heartbeat."""
+    if job.get("state") not in ("queued", "running"):
+        return False
+    host, _, pid = str(job.get("owner", "")).rpartition(":")
+    if at_start and host == socket.gethostname() and pid.isdigit() and int(pid) != os.getpid():
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            return True
+        except PermissionError:
+            pass
+    return time.time() - float(job.get("heartbeat", 0.0)) > JOB_STALE_S
+
+
+def fail_orphan(st: TileStore, job: dict) -> dict:
+    """Mark a job failed because its process stopped."""
+    job = {**job, "state": "failed", "error": "interrupted: the process running it stopped (a restart?); "
+                                               "upload again"}
+    st.put_job(job["id"], job)
+    return job
+
+
+def fail_orphans(st: TileStore) -> int:
+    """Mark failed every queued or running job whose process is gone; returns how many."""
+    n = 0
+    for job in st.jobs(states=("queued", "running")):
+        if orphaned(job, at_start=True):
+            fail_orphan(st, job)
+            n += 1
+    return n
+
+
+def plan_upload(body: bytes, zooms: tuple[int, int] | None, tile_size: int, max_tiles: int) -> int:
+    """Check an upload before its job starts: a GeoTIFF (GTiff driver only) within the tile budget."""
+    with open_upload(body) as ds:
+        zr = zooms if zooms is not None else parse_zooms(None, native_zoom(ds, tile_size))
+        n = plan_tiles(ds, zr)
+    eq = n * (tile_size // 256) ** 2
+    if eq > max_tiles:
+        raise IngestTooLarge(f"zooms {zr[0]}-{zr[1]} of this raster would make up to {n} tiles ({eq} of 256 px), "
+                             f"more than the limit of {max_tiles} (TERRASHADE_MAX_INGEST_TILES); ingest fewer or "
+                             "coarser zooms")
+    return n
+
+
+def run(st: TileStore, job: dict, body: bytes, zooms: tuple[int, int] | None, tile_size: int, max_tiles: int,
+        done_hook: Callable[[str], None] | None = None) -> None:
+    """Run an ingest job (in its own thread): progress and a heartbeat in the store, the result or
+    the error in the job; ``done_hook(layer)`` when the layer's tiles changed."""
+
+    job["state"] = "running"
+    st.put_job(job["id"], job)
+    last = [time.monotonic()]
+    lock = threading.Lock()
+    done = threading.Event()
+
+    def beat() -> None:
+        while not done.wait(HEARTBEAT_S):
+            with lock:
+                job["heartbeat"] = time.time()
+                st.put_job(job["id"], job)
+
+    threading.Thread(target=beat, daemon=True).start()
+    try:
+        def progress(n: int) -> None:
+            job["progress"] += n
+            if time.monotonic() - last[0] > 0.5:
+                last[0] = time.monotonic()
+                with lock:
+                    job["heartbeat"] = time.time()
+                    st.put_job(job["id"], job)
+
+        with open_upload(body) as ds:
+            rep = ingest(ds, st, job["layer"], zooms=zooms, tile_size=tile_size, progress=progress,
+                         max_tiles=max_tiles, name="the upload")
+        job["total"] = job["progress"]
+        job["result"] = {"minzoom": rep.minzoom, "maxzoom": rep.maxzoom, "tiles": rep.tiles, "written": rep.written,
+                         "unchanged": rep.unchanged, "bounds": list(rep.bounds)}
+        job["state"] = "done"
+        if done_hook is not None:
+            done_hook(job["layer"])
+    except (TileError, InvalidParameter, OSError) as exc:
+        job["state"] = "failed"
+        job["error"] = str(exc)
+    except Exception as exc:  # noqa: BLE001 - a job reports, never crashes the server
+        log.exception("ingest job %s failed", job["id"])
+        job["state"] = "failed"
+        job["error"] = f"internal error ({type(exc).__name__})"
+    finally:
+        done.set()
+        with lock:
+            job["heartbeat"] = time.time()
+            st.put_job(job["id"], job)
+
+
+def start(st: TileStore, layer: str, body: bytes, zooms: tuple[int, int] | None, tile_size: int, max_tiles: int,
+          done_hook: Callable[[str], None] | None = None) -> dict:
+    """Check and plan an upload, record its job and start it: the job as first recorded."""
+    planned = plan_upload(body, zooms, tile_size, max_tiles)
+    job_id = uuid.uuid4().hex[:16]
+    job = {"id": job_id, "layer": layer, "state": "queued", "progress": 0, "total": planned, "result": None,
+           "error": None, **owner()}
+    st.put_job(job_id, job)
+    threading.Thread(target=run, args=(st, dict(job), body, zooms, tile_size, max_tiles, done_hook),
+                     daemon=True).start()
+    return job
+
+
+def status(st: TileStore, job_id: str) -> dict | None:
+    """A job as it stands (an orphan is marked failed first), or None."""
+    job = st.get_job(job_id) if len(job_id) <= 64 else None
+    if job is not None and orphaned(job):
+        job = fail_orphan(st, job)
+    return job

@@ -1,0 +1,72 @@
+"""Tile requests (the HTTP edge's): the job of a request, and every store look-up it needs before
+anything is shaded, in one worker-thread hop."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import astuple, dataclass
+
+from compute.errors import InvalidParameter
+from compute.terrain import TerrainParams
+from service import facts
+from service.errors import OutsideData
+from service.jobs.lighting import TileLight, TilePlace, tile_lighting
+from service.jobs.tiles import KeyedTile, TileJob, halo_radius, keyed
+from tiles.errors import TileNotFound
+from tiles.store import TileStore
+
+
+def request_job(product: str, fmt: str, *, light: TileLight, place: TilePlace | None, backend_id: str,
+                directions: int = facts.DIRECTIONS, radius_m: float = facts.RADIUS_M,
+                exposure: float = facts.EXPOSURE_EV) -> TileJob:
+    """The job of a tile request (HTTP): ``vis``/``logvis`` on the log route, the render products lit
+    by ``light`` with the one sun of the layer at ``place``."""
+    params = TerrainParams(directions=directions, vis_domain="log" if product in ("vis", "logvis") else "primal")
+    lighting = material = None
+    describe: dict = {}
+    if product in facts.TILE_RENDER_PRODUCTS:
+        if place is None:
+            raise InvalidParameter(f"the {product} product needs a sun place")
+        where = place.key()
+        lighting, material = tile_lighting(light, where)
+        describe = {"light": list(astuple(light)), "place": list(where)}
+    describe["backend"] = backend_id
+    return TileJob(product, params, lighting, material, radius_m=radius_m, fmt=fmt, exposure=exposure,
+                   describe=describe)
+
+
+@dataclass(frozen=True)
+class Found:
+    """A tile request looked up: the store clock it was read at, its job, key and ETag, and the
+    cached result (None when not cached, or when the client's copy is fresh)."""
+
+    clock: int
+    job: TileJob
+    keyed: KeyedTile
+    etag: str
+    hit: tuple[str, bytes] | None
+
+
+def look_up(store: TileStore, layer: str, z: int, x: int, y: int, make_job: Callable[[], TileJob], *,
+            scene: str | None, tilesize: int | None, max_work: int, fresh: Callable[[str], bool]) -> Found | None:
+    """Every store look-up of a tile request, nothing shaded (one worker-thread hop): None when the
+    layer has no DEM tile there. A job whose halo × directions passes ``max_work`` is refused."""
+    clock = store.clock
+    try:
+        lay = store.layer(layer)
+    except TileNotFound as exc:
+        raise OutsideData(str(exc)) from None
+    if tilesize is not None and tilesize != lay.tile_size:
+        raise InvalidParameter(f"tilesize: layer {layer!r} has {lay.tile_size}-px tiles, not {tilesize}")
+    if not store.has_dem(layer, z, x, y):
+        return None
+    job = make_job()
+    size, halo_px = halo_radius(store, layer, z, y, job)
+    work = (size + 2 * halo_px) ** 2 * job.params.directions
+    if work > max_work:
+        raise InvalidParameter(f"radius_m/directions: a {job.radius_m:g} m halo at zoom {z} with "
+                               f"{job.params.directions} directions is {work} pixel-directions, more than the "
+                               f"{max_work} a tile may shade (TERRASHADE_MAX_TILE_WORK)")
+    k = keyed(store, layer, z, x, y, job, scene)
+    etag = f'"{k.key[:40]}"'
+    return Found(clock, job, k, etag, None if fresh(etag) else store.get_result(k.key))

@@ -1,0 +1,198 @@
+"""Windows of a large raster (``terrashade shade``): plan them within a memory budget, shade each
+with its halo in this process or on Dask, and stitch the cores.
+
+The memory model of a shade lives here (:func:`bytes_per_pixel`): the same windows on every
+engine, so results do not depend on where they ran.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from compute.backend import Backend
+from compute.errors import InvalidParameter
+from compute.geometry import Grid
+from compute.lighting import Lighting
+from compute.shading import Material
+from compute.terrain import TerrainParams
+from service import facts
+from service.jobs.batch import Engine, OpenCLPlugin, backend_here
+from service.jobs.lighting import read_albedo_window
+from tiles.raster import DemReader
+from tiles.scene import spheres_local
+
+
+@dataclass(frozen=True)
+class Window:
+    """A processing window: core rows/cols written out, and the halo-padded rows/cols read."""
+
+    core: tuple[int, int, int, int]
+    padded: tuple[int, int, int, int]
+
+
+def plan_windows(shape: tuple[int, int], bytes_per_pixel: int, budget: int, halo: int, align: int = 1) -> list[Window]:
+    """Cover the raster with square windows whose padded size fits ``budget`` bytes.
+
+    Padded windows start on multiples of ``align`` pixels, so that a height pyramid built on a
+    window has the same texels as the whole raster's (multires marching is then seamless).
+    """
+    rows, cols = shape
+    if rows * cols * bytes_per_pixel <= budget:
+        return [Window((0, rows, 0, cols), (0, rows, 0, cols))]
+    side = int(math.sqrt(budget / bytes_per_pixel)) - 2 * halo - align
+    if side < 64:
+        raise InvalidParameter(f"the memory budget ({budget / (1 << 20):.1f} MiB, $TERRASHADE_MEMORY_MB) is too small "
+                               f"for a window with a halo of {halo} px; raise it or lower --radius")
+    out = []
+    for r0 in range(0, rows, side):
+        for c0 in range(0, cols, side):
+            r1, c1 = min(rows, r0 + side), min(cols, c0 + side)
+            pr0 = max(0, (r0 - halo) // align * align)
+            pc0 = max(0, (c0 - halo) // align * align)
+            out.append(Window((r0, r1, c0, c1), (pr0, min(rows, r1 + halo), pc0, min(cols, c1 + halo))))
+    return out
+
+
+def multires_alignment(radius_px: float) -> int:
+    """Pixels per texel of the coarsest pyramid level the march reads, times 4 (tap reach)."""
+    from compute.horizon import PIXEL_SCHEDULE as sched
+
+    level = float(sched.levels(sched.taus(max(radius_px, 1.0)), 64).max())
+    return 1 << (int(math.ceil(level)) + 2)
+
+
+@dataclass(frozen=True)
+class ShadeContext:
+    """Everything a window of ``terrashade shade`` needs, picklable for Dask workers."""
+
+    dem: str
+    pixel_size: float | None
+    band: int
+    product: str
+    params: TerrainParams
+    render: bool
+    lighting: Lighting | None
+    material: Material | None
+    albedo_path: str | None
+    scene: np.ndarray | None
+    line_spacing: tuple[float, float]
+    bands: int
+    backend: str | None
+    device: str | None
+
+
+_READERS: dict[tuple, Any] = {}
+
+
+def _reader(ctx: ShadeContext) -> Any:
+    """This process's open DEM (opened once per worker)."""
+    key = (ctx.dem, ctx.pixel_size, ctx.band)
+    if key not in _READERS:
+        _READERS[key] = DemReader(ctx.dem, pixel_size=ctx.pixel_size, band=ctx.band)
+    return _READERS[key]
+
+
+def shade_window_task(ctx: ShadeContext, w: Window, reader: Any = None, backend: Backend | None = None,
+                      progress: Callable[[int], Any] | None = None) -> np.ndarray | None:
+    """The core of one window (``None`` when its padded window holds no data)."""
+    reader = reader or _reader(ctx)
+    if backend is None:
+        backend = backend_here(ctx)
+    pr0, pr1, pc0, pc1 = w.padded
+    h = reader.read((pr0, pr1), (pc0, pc1))
+    r0, r1, c0, c1 = w.core
+    if not np.isfinite(h).any():
+        if progress is not None:
+            progress(ctx.params.directions)
+        return None
+    grid = Grid.from_spacing(reader.dx[pr0:pr1], reader.dy[pr0:pr1], origin=(pr0, pc0),
+                             line_spacing=ctx.line_spacing)
+    spheres = None if ctx.scene is None else spheres_local(ctx.scene, grid, (pr0, pc0), h.shape)
+    if ctx.render:
+        assert ctx.lighting is not None and ctx.material is not None
+        mat = ctx.material
+        if ctx.albedo_path is not None:
+            mat = mat.with_albedo(read_albedo_window(Path(ctx.albedo_path), reader.shape,
+                                                            (pr0, pr1), (pc0, pc1)))
+        res = backend.render(h, grid, ctx.product, ctx.params, ctx.lighting, mat, spheres, progress)
+    else:
+        res = backend.terrain(h, grid, ctx.product, ctx.params, progress, spheres)
+    return np.ascontiguousarray(res[:, r0 - pr0 : r1 - pr0, c0 - pc0 : c1 - pc0], dtype=np.float32)
+
+
+class ShadeEngine:
+    """Windows of ``terrashade shade`` on Dask (:meth:`service.batch.Engine.stream`)."""
+
+    def __init__(self, scheduler: str, workers: int | None) -> None:
+        self._engine = Engine(scheduler, workers).__enter__()
+
+    def map_windows(self, ctx: ShadeContext, windows: list[Window],
+                    bar: Any) -> Iterator[tuple[Window, np.ndarray | None]]:
+        """``(window, core)`` as they complete, one worker's worth in flight."""
+        for w, res in self._engine.stream(shade_window_task, ctx, windows, lambda w: f"window-{w.core[0]}-{w.core[2]}",
+                                          OpenCLPlugin(ctx.backend, ctx.device), self._engine.n_workers()):
+            if bar is not None:
+                bar.update(ctx.params.directions)
+            yield w, res
+
+    def close(self) -> None:
+        """Stop the local cluster (if ours)."""
+        self._engine.__exit__(None, None, None)
+
+
+def bytes_per_pixel(directions: int, bands: int, render: bool) -> int:
+    """Peak bytes per pixel of one window: horizon slopes per direction, output bands, heights,
+    normals and scratch, plus the shading buffers of the render products."""
+    return 4 * (directions + bands + 6) + 8 + (4 * 40 if render else 0)
+
+
+@dataclass(frozen=True)
+class WindowPlan:
+    """Windows of a raster and the halo they carry."""
+
+    windows: list[Window]
+    radius_m: float
+    halo_px: int
+
+
+def plan_shade(shape: tuple[int, int], spacing_m: float, params: TerrainParams, backend_name: str, bands: int,
+               render: bool, memory_mb: float = facts.MEMORY_MB) -> WindowPlan:
+    """The windows of a shade within ``memory_mb`` (per process or worker), with the halo of the
+    horizon radius (:data:`facts.WINDOW_RADIUS_M` when none is given)."""
+    radius = params.radius_m if params.radius_m is not None else facts.WINDOW_RADIUS_M
+    halo, align = int(math.ceil(radius / spacing_m)), 1
+    if params.mode == "multires" and params.march == "pixels":
+        align = multires_alignment(radius / spacing_m)  # texels of the 2-D pyramid match the whole raster's
+        halo += align  # bilinear taps of the coarsest texel reach past the sample
+    budget = int(memory_mb * (1 << 20))
+    windows = plan_windows(shape, bytes_per_pixel(params.directions, bands, render), budget, halo, align)
+    return WindowPlan(windows, radius, halo)
+
+
+def shade_engine(scheduler: str | None, workers: int | None) -> ShadeEngine | None:
+    """The Dask engine of a shade (None: this process): ``--scheduler``, ``--workers`` (implies
+    local) or ``$DASK_SCHEDULER_ADDRESS``."""
+    sched = scheduler or ("local" if workers else None) or os.environ.get("DASK_SCHEDULER_ADDRESS")
+    if sched in (None, "sync"):
+        return None
+    return ShadeEngine(sched, workers)
+
+
+def write_all(results: Iterator[tuple[Window, np.ndarray | None]], writer: Any, bands: int) -> bool:
+    """Write each window's core as it comes (no-data windows as NaN): whether any held data."""
+    seen = False
+    for w, res in results:
+        r0, r1, c0, c1 = w.core
+        if res is None:
+            res = np.full((bands, r1 - r0, c1 - c0), np.nan, np.float32)
+        else:
+            seen = True
+        writer.write(res, r0, c0)
+    return seen
