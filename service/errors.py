@@ -76,6 +76,10 @@ class BatchError(ServiceError):
     """A batch cannot run (no scheduler, workers lost)."""
 
 
+class Interrupted(ServiceError):
+    """A run stopped by the user (Ctrl-C); a batch's journal keeps the finished tiles."""
+
+
 @dataclass(frozen=True)
 class Outcome:
     """What a failure means at the edges."""
@@ -108,6 +112,7 @@ OUTCOMES: tuple[tuple[type[Exception], Outcome], ...] = (
     (DeviceUnavailable, Outcome(503, EXIT_DEVICE, retry=True)),
     (KernelBuildError, Outcome(500, EXIT_FAILURE)),
     (BatchError, Outcome(503, EXIT_FAILURE)),
+    (Interrupted, Outcome(503, EXIT_INTERRUPTED)),
 )
 """Each domain error class: HTTP status, exit code, retryable. Order matters: subclasses first."""
 

@@ -26,13 +26,11 @@ TILE_FORMATS: dict[str, tuple[str, ...]] = {
 """Tile products and the formats each can be encoded as (the first is the default)."""
 TILE_PRODUCTS = tuple(TILE_FORMATS)
 TILE_RENDER_PRODUCTS = tuple(p for p in TILE_PRODUCTS if p in RENDER_PRODUCTS)
-TILE_TERRAIN_PRODUCTS = tuple(p for p in TILE_PRODUCTS if p not in RENDER_PRODUCTS)
 BLOCKER_SHADE_PRODUCTS = (*BLOCKER_PRODUCTS, *RENDER_PRODUCTS)
 """Products ``terrashade shade --blockers`` makes with blocker shadows."""
 MEDIA_TYPES = {"png": "image/png", "webp": "image/webp", "jpg": "image/jpeg", "exr": "image/x-exr",
                "npy": "application/x-npy", "tif": "image/tiff"}
 """Media type of each tile format."""
-TILE_FORMAT_NAMES = tuple(MEDIA_TYPES)
 TILEJSON_FORMATS = ("png", "webp", "exr", "npy")
 DEM_ENCODINGS = ("mapbox", "terrarium", "float", "float32", "gray16", "exr")
 """DEM tile encodings over HTTP (``float`` is ``float32``)."""
@@ -85,7 +83,9 @@ MAX_UPLOAD_FIT_SPHERES = 256
 a second per sphere on a 2-core machine, 60 s for 256; the fitted set may then be edited up to
 :data:`SPHERES_PER_MESH`)."""
 MAX_BLOCKERS = 10_000
-"""Most blockers of one layer."""
+"""Most blockers of one layer (or scene file)."""
+MAX_SCENE_SPHERES = 100_000
+"""Most spheres of one scene file, once its meshes are placed (as the first scene form's)."""
 DIRECTIONS_RANGE = (4, 64)
 """Horizon directions a tile or points request may ask for."""
 MAX_TILE_RADIUS_M = 50_000.0

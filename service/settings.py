@@ -17,7 +17,7 @@ from service import facts
 class Settings(BaseSettings):
     """Every knob (env ``TERRASHADE_<NAME>``): compute, the HTTP service, batches."""
 
-    model_config = SettingsConfigDict(env_prefix="TERRASHADE_", env_file=".env", extra="ignore")
+    model_config = SettingsConfigDict(env_prefix="TERRASHADE_", env_file=".env", extra="ignore", env_ignore_empty=True)
 
     host: str = Field("127.0.0.1", description="address to listen on")
     port: int = Field(8000, ge=0, le=65535, description="port to listen on (0: any free port)")
@@ -73,6 +73,12 @@ class Settings(BaseSettings):
     memory_mb: float = Field(facts.MEMORY_MB, gt=0, description="memory budget of one `terrashade shade` process "
                                                                 "or Dask worker, MiB (larger rasters go in windows)")
     debug: bool = Field(False, description="CLI: show the traceback of an unexpected error")
+
+    @field_validator("allow_numpy_fallback", "debug", mode="before")
+    @classmethod
+    def _flag(cls, v: object) -> object:
+        """Flags read as before: 0, false, no or off are off; any other word is on."""
+        return v.strip().lower() not in ("0", "false", "no", "off") if isinstance(v, str) else v
 
     @field_validator("backend", mode="before")
     @classmethod

@@ -368,7 +368,7 @@ class TileStore:
         try:
             con.execute("BEGIN IMMEDIATE")
         except sqlite3.OperationalError as exc:  # neither busy nor full (those are raised as such): no write starts
-            raise StoreError(f"tile store {self.path} is busy or read-only ({exc})") from exc
+            raise StoreError(f"tile store {self.path}: cannot start a write ({exc})") from exc
         try:
             yield con
             con.execute("COMMIT")

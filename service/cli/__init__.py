@@ -29,24 +29,23 @@ GDAL_CACHEMAX_MB = "256"
 log = logging.getLogger("terrashade")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser (exposed for the docs and the tests)."""
+def _topics() -> tuple:
+    """The command modules, each with ``add_parsers(sub, common)`` and ``COMMANDS``."""
     from service.cli import serve, shade, tiles
 
+    return (shade, tiles, serve)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser (exposed for the docs and the tests)."""
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("-v", "--verbose", action="store_true", help="log progress details")
     ap = argparse.ArgumentParser(prog="terrashade", description="Soft terrain shadowing with log-SH visibility.",
                                  parents=[common])
     sub = ap.add_subparsers(dest="command", required=True)
-    for m in (shade, tiles, serve):
+    for m in _topics():
         m.add_parsers(sub, common)
     return ap
-
-
-def _commands() -> tuple[dict, dict]:
-    from service.cli import serve, shade, tiles
-
-    return {**shade.COMMANDS, **tiles.COMMANDS, **serve.COMMANDS}, tiles.EXITS
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -64,31 +63,32 @@ def main(argv: list[str] | None = None) -> int:
         e = exc.errors()[0]
         print(f"terrashade: error: TERRASHADE_{str(e['loc'][0]).upper()}: {e['msg']}", file=sys.stderr)
         return EXIT_USAGE
-    commands, exits = _commands()
+    commands = {name: fn for m in _topics() for name, fn in m.COMMANDS.items()}
     try:
         return commands[args.command](args, settings)
     except KeyboardInterrupt:
         print("terrashade: interrupted; no output written", file=sys.stderr)
         return EXIT_INTERRUPTED
     except Exception as exc:  # noqa: BLE001 - every failure is a message and an exit code, never a traceback
-        return _fail(exc, exits, settings.debug)
+        return _fail(exc, settings.debug)
 
 
-def _fail(exc: Exception, exits: dict, debug: bool) -> int:
-    code = next((c for cls, c in exits.items() if isinstance(exc, cls)), None)
-    if code is not None:
-        print(f"terrashade: error: {exc}", file=sys.stderr)
-        return code
+def _fail(exc: Exception, debug: bool) -> int:
+    """The exit code of a failure (the one table), with a one-line message."""
     o = outcome(exc)
+    if debug and (o is None or o.status >= 500):  # a bug, a build log, a device: the traceback helps
+        raise exc
     if o is not None:
         print(f"terrashade: error: {exc}", file=sys.stderr)
         return o.exit
-    if debug:
-        raise exc
-    if isinstance(exc, OSError | sqlite3.Error | MemoryError):  # the machine's, not a bug: a message and 1
+    if isinstance(exc, sqlite3.Error):
+        print(f"terrashade: error: tile store: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
+    if isinstance(exc, OSError | MemoryError):  # the machine's, not a bug: a message and 1
         print(f"terrashade: error: {type(exc).__name__}: {exc}", file=sys.stderr)
         return EXIT_FAILURE
-    log.debug("unexpected error", exc_info=exc)
+    if log.isEnabledFor(logging.INFO):  # -v: the traceback too
+        log.error("unexpected %s", type(exc).__name__, exc_info=exc)
     print(f"terrashade: error: internal error ({type(exc).__name__}: {exc}); set TERRASHADE_DEBUG=1 for the "
           "traceback", file=sys.stderr)
     return EXIT_FAILURE

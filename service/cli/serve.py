@@ -23,7 +23,8 @@ def add_parsers(sub: argparse._SubParsersAction, common: argparse.ArgumentParser
     sv.add_argument("--port", type=int, default=None, help="port (default 8000)")
     sv.add_argument("--store", type=Path, default=None, help="tile store (default terrashade.sqlite)")
     sv.add_argument("--no-demo", action="store_true", help="do not ingest the demo DEM into an empty store")
-    sv.add_argument("--workers", type=opt.positive_int, default=int(os.environ.get("WEB_CONCURRENCY", "1")),
+    concurrency = os.environ.get("WEB_CONCURRENCY", "1")
+    sv.add_argument("--workers", type=opt.positive_int, default=int(concurrency) if concurrency.isdigit() else 1,
                     help="worker processes, each with its own OpenCL context and hot-tile cache, sharing the "
                          "store (default $WEB_CONCURRENCY or 1)")
 

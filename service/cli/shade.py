@@ -133,7 +133,7 @@ def _checked(args: argparse.Namespace, dem: Path) -> bool:
     if render:
         try:
             check_output(args.output, args.product)
-        except ValueError as exc:
+        except BadParameter as exc:
             raise UsageError(str(exc)) from None
     else:
         opt.refuse_render_options(args, args.product)
@@ -147,8 +147,8 @@ def _checked(args: argparse.Namespace, dem: Path) -> bool:
     return render
 
 
-def _context(args: argparse.Namespace, dem: Path, reader: DemReader, params: TerrainParams, render: bool
-             ) -> tuple[windows.ShadeContext, list[str]]:
+def _context(args: argparse.Namespace, settings: Settings, dem: Path, reader: DemReader, params: TerrainParams,
+             render: bool) -> tuple[windows.ShadeContext, list[str]]:
     scene = None
     if args.blockers is not None:
         scene = scene_spheres(args.blockers, reader, args.allow_external_meshes)
@@ -165,7 +165,8 @@ def _context(args: argparse.Namespace, dem: Path, reader: DemReader, params: Ter
     whole = Grid.from_spacing(reader.dx, reader.dy)
     ctx = windows.ShadeContext(str(dem.resolve()), args.pixel_size, args.band, args.product, params, render,
                                lighting, material, None if albedo is None else str(albedo), scene,
-                               whole.nominal_spacing, len(names), args.backend, args.device)
+                               whole.nominal_spacing, len(names), args.backend or settings.backend,
+                               args.device or settings.device)
     return ctx, names
 
 
@@ -180,7 +181,7 @@ def cmd_shade(args: argparse.Namespace, settings: Settings) -> int:
     backend = opt.backend(args, settings)
     log.info("backend: %s (%s)", backend.name, getattr(backend, "device", ""))
     with DemReader(dem, pixel_size=args.pixel_size, band=args.band) as reader:
-        ctx, names = _context(args, dem, reader, params, render)
+        ctx, names = _context(args, settings, dem, reader, params, render)
         plan = windows.plan_shade(reader.shape, float(min(reader.dx.min(), reader.dy.min())), params, backend.name,
                                   len(names), render, settings.memory_mb)
         if len(plan.windows) > 1:
@@ -234,9 +235,8 @@ def warn_buried(spheres: np.ndarray, reader: DemReader, height: np.ndarray | Non
 
 
 def cmd_points(args: argparse.Namespace, settings: Settings) -> int:
-    """``terrashade points``: through the backend, as the HTTP route."""
+    """``terrashade points``: through the backend, as the HTTP route (:mod:`service.jobs.points`)."""
     from tiles.images import atomic_path
-    from tiles.scene import load_points, spheres_local
 
     eps = EPS_HF if args.eps is None else args.eps
     if not 0.0 < eps < 1.0:
@@ -245,30 +245,21 @@ def cmd_points(args: argparse.Namespace, settings: Settings) -> int:
         raise BadParameter(f"radius must be a positive number of metres, got {args.radius}")
     check_directions(args.directions)
     backend = opt.backend(args, settings)
-    with DemReader(args.dem, pixel_size=args.pixel_size) as reader:
-        h = reader.read()
-        if not np.isfinite(h).any():
-            raise UnsupportedDEM(f"{args.dem}: every pixel is nodata")
-        g = Grid.from_spacing(reader.dx, reader.dy)
-        pix, normals, given = load_points(args.points, reader)
-        spheres = None
-        if args.blockers is not None:
-            pix_s = scene_spheres(args.blockers, reader, args.allow_external_meshes)
-            warn_buried(pix_s, reader, h)
-            spheres = spheres_local(pix_s, g, (0, 0), h.shape)
-    local = spheres_local(pix, g, (0, 0), h.shape)[:, :3]
     t0 = time.perf_counter()
-    res = point_jobs.shade(backend, h, g, local, normals, spheres, directions=args.directions, eps=eps,
-                           radius_m=args.radius, curvature=args.curvature)
-    log.info("%d points in %.3f s", len(local), time.perf_counter() - t0)
-    warning = res.warning(first=True)
+    with DemReader(args.dem, pixel_size=args.pixel_size) as reader:
+        got = point_jobs.shade_in_raster(backend, reader, args.points, args.blockers, args.allow_external_meshes,
+                                         directions=args.directions, eps=eps, radius_m=args.radius,
+                                         curvature=args.curvature)
+        warn_buried(got.spheres, reader, got.heights)
+    log.info("%d points in %.3f s", len(got.given), time.perf_counter() - t0)
+    warning = got.shaded.warning(first=True)
     if warning:
         print(f"terrashade: warning: {warning}", file=sys.stderr)
     doc = {"conventions": point_jobs.CONVENTIONS,
-           "points": [{"position": p, **row} for p, row in zip(given, res.rows(), strict=True)]}
+           "points": [{"position": p, **row} for p, row in zip(got.given, got.shaded.rows(), strict=True)]}
     with atomic_path(args.output) as tmp:
         Path(tmp).write_text(json.dumps(doc))
-    print(f"wrote {args.output} ({len(local)} points, {backend.name})")
+    print(f"wrote {args.output} ({len(got.given)} points, {backend.name})")
     return EXIT_OK
 
 

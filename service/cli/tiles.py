@@ -25,8 +25,7 @@ import numpy as np
 from compute.terrain import TerrainParams
 from service import facts
 from service.cli import options as opt
-from service.errors import EXIT_INTERRUPTED, EXIT_OK, BatchError, UsageError
-from service.jobs import batch
+from service.errors import EXIT_OK, BatchError, Interrupted, UsageError
 from service.jobs import tiles as tilejobs
 from service.jobs.lighting import TilePlace, is_raster_path, place_in_raster, place_in_store
 from service.settings import Settings
@@ -34,10 +33,6 @@ from tiles import archives, codecs, grid
 from tiles.errors import BadParameter, DiskFull
 from tiles.ingest import ingest, open_raster, parse_zooms
 from tiles.store import TileStore
-
-
-class Interrupted(Exception):
-    """A batch stopped by the user; its journal keeps the finished tiles."""
 
 
 def add_parsers(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:
@@ -192,6 +187,7 @@ def _job(args: argparse.Namespace, place: TilePlace | None) -> tilejobs.TileJob:
 
 def _tiles_of_raster(args: argparse.Namespace, settings: Settings) -> int:
     """``terrashade tiles DEM``: the pyramid of a raster, on Dask or in this process."""
+    from service.jobs import batch  # (Dask: imported for the batch only, not by every command)
     from tiles.ingest import native_zoom
 
     src = opt.source_path(args)
@@ -216,7 +212,8 @@ def _tiles_of_raster(args: argparse.Namespace, settings: Settings) -> int:
     st = src.stat()
     signature = hashlib.sha256(repr((str(src.resolve()), st.st_size, st.st_mtime, job.phash, zooms, args.bbox,
                                      args.metatile, args.tile_size, args.band)).encode()).hexdigest()
-    bj = batch.BatchJob(str(src.resolve()), job, args.tile_size, args.band, args.device, args.backend)
+    bj = batch.BatchJob(str(src.resolve()), job, args.tile_size, args.band, args.device or settings.device,
+                        args.backend or settings.backend)
     journal = archives.Journal(out, signature, resume=args.resume)
     bar = opt.progress(total, args.quiet, unit="tile", desc="tiles")
     t0 = time.perf_counter()
@@ -302,4 +299,3 @@ def _tiles_of_store(args: argparse.Namespace, settings: Settings) -> int:
 
 
 COMMANDS = {"ingest": cmd_ingest, "export": cmd_export, "tiles": cmd_tiles}
-EXITS = {Interrupted: EXIT_INTERRUPTED}

@@ -49,20 +49,21 @@ def _lifespan(svc: Service):  # noqa: ANN202 - FastAPI's lifespan protocol
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        svc.store = TileStore(settings.store, cache_mb=settings.cache_mb,
-                              keep_blocker_versions=settings.keep_blocker_versions)
+        store = TileStore(settings.store, cache_mb=settings.cache_mb,
+                          keep_blocker_versions=settings.keep_blocker_versions)
         svc.backend = backend_mod.select(settings.backend, device=settings.device,
                                          allow_fallback=settings.allow_numpy_fallback)
         svc.pool = ComputePool(settings.compute_threads, settings.queue_size, settings.max_wait_s)
-        if settings.demo and not svc.store.layers():
+        if settings.demo and not store.layers():
             from tiles import demo_dem
             from tiles.ingest import ingest as ingest_raster
 
             log.info("ingesting the demo DEM as layer 'sierra'")
-            await asyncio.to_thread(ingest_raster, demo_dem(), svc.store, "sierra", zooms=(10, 12))
-        n = await asyncio.to_thread(ingest.fail_orphans, svc.store)
+            await asyncio.to_thread(ingest_raster, demo_dem(), store, "sierra", zooms=(10, 12))
+        n = await asyncio.to_thread(ingest.fail_orphans, store)
         if n:
             log.warning("%d ingest job(s) left unfinished by a stopped process are marked failed", n)
+        svc.store = store  # last: until now every route answers 503 "starting up"
         svc.ready = True
         gc.freeze()  # the start-up objects (modules, kernels, tables) leave the collector's scans
         # the event loop waits for the GIL behind compute threads at most this long (default 5 ms):
@@ -72,7 +73,7 @@ def _lifespan(svc: Service):  # noqa: ANN202 - FastAPI's lifespan protocol
         yield
         svc.ready = False
         svc.pool.close()
-        svc.store.close()
+        store.close()
 
     return lifespan
 

@@ -39,7 +39,7 @@ def install(app: FastAPI, svc: Service) -> None:
             headers.setdefault("Retry-After", str(svc.settings.retry_after_s))
         if isinstance(exc, OutsideData):
             headers["Cache-Control"] = svc.missing_cache_control
-        if o.status >= 500:
+        if o.status >= 500 and not o.retry:  # (refusals under load are not worth a log line each)
             log.warning("%s %s: %d %s", request.method, request.url.path, o.status, detail(exc))
         return JSONResponse({"detail": detail(exc)}, status_code=o.status, headers=headers or None)
     for cls, _ in OUTCOMES:

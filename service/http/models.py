@@ -1,5 +1,6 @@
-"""Request models of the HTTP service. Blockers and points have one model for both edges, in the
-job layer (:mod:`service.jobs.blockers`, :mod:`service.jobs.points`); tile queries are here."""
+"""Request models of the HTTP service: tile queries here; blockers (one model for the HTTP body and
+the CLI scene file) and points in the job layer (:mod:`service.jobs.blockers`,
+:mod:`service.jobs.points`)."""
 
 from __future__ import annotations
 

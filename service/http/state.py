@@ -18,7 +18,7 @@ from service.http.caching import HotTiles, private_if
 from service.http.pool import ComputePool
 from service.jobs.lighting import TilePlace, place_in_store
 from service.settings import Settings
-from tiles.errors import TileNotFound
+from tiles.errors import BadParameter, TileNotFound
 from tiles.store import TileStore, check_name
 
 
@@ -136,18 +136,29 @@ async def require_read(request: Request, svc: Annotated[Service, Depends(get_ser
         raise Forbidden("wrong token")
 
 
-async def layer_name(layer: Annotated[str, PathParam(description="DEM layer name: 1-64 letters, digits, '_', '.' "
-                                                                 "or '-'")]) -> str:
+LayerPath = Annotated[str, PathParam(description="DEM layer name: 1-64 letters, digits, '_', '.' or '-'")]
+
+
+async def layer_name(layer: LayerPath) -> str:
     """A layer name from the path (404 for names no layer can have)."""
     try:
         return check_name(layer, "layer")
-    except ValueError as exc:
+    except BadParameter as exc:
+        raise TileNotFound(str(exc)) from None
+
+
+async def tile_layer_name(layer: LayerPath) -> str:
+    """A layer name from a tile's path: its 404 is one a cache may keep (no layer can have it)."""
+    try:
+        return check_name(layer, "layer")
+    except BadParameter as exc:
         raise OutsideData(str(exc)) from None
 
 
 Svc = Annotated[Service, Depends(get_service)]
 Store = Annotated[TileStore, Depends(get_store)]
 Layer = Annotated[str, Depends(layer_name)]
+TileLayer = Annotated[str, Depends(tile_layer_name)]
 Read = Depends(require_read)
 Write = Depends(require_write)
 

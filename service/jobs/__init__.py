@@ -2,7 +2,7 @@
 both edges (:mod:`service.http`, :mod:`service.cli`). No web or argparse code here.
 
 * :mod:`~service.jobs.tiles`: a tile of a store's layer (halo, horizons, blockers, encoding, cache);
-  :mod:`~service.jobs.requests`: a tile request's job and look-ups; :mod:`~service.jobs.shadows`:
+  :mod:`~service.jobs.tile_requests`: a tile request's job and look-ups; :mod:`~service.jobs.shadows`:
   where blockers can change tiles;
 * :mod:`~service.jobs.windows`: the windows of a large raster (``terrashade shade``);
 * :mod:`~service.jobs.batch`: tile pyramids of a raster on Dask;
@@ -25,11 +25,13 @@ from importlib import metadata
 from pathlib import Path
 
 RESULT_SOURCES = (("compute", ("*.py", "kernels/*", "tables/*")), ("tiles", ("*.py",)),
-                  ("service", ("jobs/*.py", "facts.py")))
-"""Every file whose change can change a shaded tile: the compute core (Python stages, kernels,
+                  ("service", ("jobs/*.py", "facts.py", "cli/options.py", "cli/tiles.py")))
+"""Every file whose change can change a cached tile: the compute core (Python stages, kernels,
 fitted tables), the tile side (halos, frames, codecs, images), the job layer (jobs, lighting,
-materials, sun places, blockers) and the facts it takes its defaults from. The edges only pass
-requests on to the job layer."""
+materials, sun places, blockers), the facts it takes its defaults from, and the CLI modules that
+turn options into the jobs ``terrashade tiles --store`` caches (``tests/service/test_trust.py``
+checks that every module building a job is listed). Over-inclusive on purpose (a docstring edit in
+a job module re-keys every tile): a stale tile is worse than a re-render."""
 
 
 @lru_cache(maxsize=1)

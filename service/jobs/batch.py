@@ -35,6 +35,7 @@ from service.errors import BatchError
 from service.jobs import tiles as tilejobs
 from tiles import grid, halo
 from tiles.archives import Journal
+from tiles.errors import BadParameter
 
 log = logging.getLogger("terrashade")
 
@@ -78,13 +79,13 @@ def plan(source: str | Path, zooms: tuple[int, int], tile_size: int = 256, metat
     from tiles.ingest import lonlat_bounds, open_raster
 
     if not 1 <= metatile <= 16:
-        raise ValueError(f"metatile must be 1..16 tiles, got {metatile}")
+        raise BadParameter(f"metatile must be 1..16 tiles, got {metatile}")
     with open_raster(source) as ds:
         w, s, e, n = lonlat_bounds(ds)
     if bbox is not None:
         w, s, e, n = max(w, bbox[0]), max(s, bbox[1]), min(e, bbox[2]), min(n, bbox[3])
         if not (w < e and s < n):
-            raise ValueError("the bbox does not meet the raster")
+            raise BadParameter("the bbox does not meet the raster")
     out: list[Metatile] = []
     for z in range(zooms[0], zooms[1] + 1):
         groups: dict[tuple[int, int], list[tuple[int, int, int]]] = {}

@@ -23,6 +23,7 @@ import math
 import re
 import uuid
 from collections.abc import Iterable
+from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
@@ -68,7 +69,8 @@ class _Placed(BaseModel):
     """Where a blocker is: an id, WGS 84 longitude and latitude, height above the DEM's datum."""
 
     model_config = _STRICT
-    id: str | None = Field(None, description="identifier, 1-64 URL-safe characters (made when absent)")
+    id: str | None = Field(None, min_length=1, max_length=64, json_schema_extra={"pattern": ID_RE.pattern},
+                           description="identifier, 1-64 URL-safe characters (made when absent)")
     lon: float = _lon("longitude, degrees")
     lat: float = _lat("latitude, degrees")
     height_m: float = _height("height, metres (DEM datum)")
@@ -99,6 +101,20 @@ class SphereUpdate(BaseModel):
     radius: float | None = Field(None, gt=0, description="metres")
 
 
+def _check_spheres(spheres: list[list[float]], scale: float) -> None:
+    arr = np.asarray(spheres, dtype=np.float64) if all(len(v) == 4 for v in spheres) else None
+    if arr is None or np.any(arr[:, 3] <= 0) or np.any(np.abs(arr) > 1e5):
+        raise ValueError("mesh spheres must be [x, y, z, r] in metres with r > 0")
+    world = arr * scale
+    if np.any(world[:, 3] > facts.MAX_SPHERE_RADIUS_M):
+        raise ValueError(f"mesh spheres may be at most {facts.MAX_SPHERE_RADIUS_M:g} m in radius once scaled, got "
+                         f"{float(world[:, 3].max()):.6g} m")
+    reach = float(np.max(np.linalg.norm(world[:, :3], axis=1) + world[:, 3]))
+    if reach > facts.MAX_MESH_EXTENT_M:
+        raise ValueError(f"a mesh may reach at most {facts.MAX_MESH_EXTENT_M:g} m from its origin once scaled, got "
+                         f"{reach:.6g} m")
+
+
 class MeshBlocker(_Placed):
     """A mesh blocker as spheres in its own frame (x east, y north, z up at identity orientation)."""
 
@@ -106,39 +122,46 @@ class MeshBlocker(_Placed):
     orientation: list[float] = Field([1.0, 0.0, 0.0, 0.0], min_length=4, max_length=4,
                                      description="rotation quaternion [w, x, y, z] of the mesh frame")
     scale: float = Field(1.0, ge=1e-3, le=facts.MAX_MESH_SCALE, description="uniform scale")
-    spheres: list[list[float]] | None = Field(None, min_length=1, max_length=facts.SPHERES_PER_MESH,
-                                              description="spheres [x, y, z, r] in the mesh frame, metres")
-    mesh_file: str | None = Field(None, description="scene files only: a mesh file (OBJ, PLY, STL, glTF/GLB, "
-                                                    "relative to the scene) fitted with sphere_count spheres")
-    sphere_count: int = Field(facts.SPHERE_COUNT, ge=1, le=facts.SPHERES_PER_MESH,
-                              description="mesh_file: spheres to fit")
-    fill: Literal["solid", "hull"] = Field("solid", description="mesh_file: solid, or the convex hull of a mesh "
-                                                                "that is not closed")
-    sphere_updates: list[SphereUpdate] = Field([], max_length=facts.SPHERES_PER_MESH,
-                                               description="mesh_file: spheres moved after the fit")
+    spheres: list[list[float]] = Field(..., min_length=1, max_length=facts.SPHERES_PER_MESH,
+                                       description="spheres [x, y, z, r] in the mesh frame, metres")
 
     @model_validator(mode="after")
     def _shape(self) -> MeshBlocker:
-        q = self.orientation
-        n = math.sqrt(sum(v * v for v in q))
+        n = math.sqrt(sum(v * v for v in self.orientation))
         if n < 1e-6:
             raise ValueError("orientation must be a non-zero quaternion [w, x, y, z]")
-        self.orientation = [float(v) / n for v in q]
-        if (self.spheres is None) == (self.mesh_file is None):
-            raise ValueError("a mesh blocker has either spheres or (in scene files) a mesh_file")
-        if self.spheres is not None:
-            arr = np.asarray(self.spheres, dtype=np.float64) if all(len(v) == 4 for v in self.spheres) else None
-            if arr is None or np.any(arr[:, 3] <= 0) or np.any(np.abs(arr) > 1e5):
-                raise ValueError("mesh spheres must be [x, y, z, r] in metres with r > 0")
-            world = arr * self.scale
-            if np.any(world[:, 3] > facts.MAX_SPHERE_RADIUS_M):
-                raise ValueError(f"mesh spheres may be at most {facts.MAX_SPHERE_RADIUS_M:g} m in radius once "
-                                 f"scaled, got {float(world[:, 3].max()):.6g} m")
-            reach = float(np.max(np.linalg.norm(world[:, :3], axis=1) + world[:, 3]))
-            if reach > facts.MAX_MESH_EXTENT_M:
-                raise ValueError(f"a mesh may reach at most {facts.MAX_MESH_EXTENT_M:g} m from its origin once "
-                                 f"scaled, got {reach:.6g} m")
+        self.orientation = [float(v) / n for v in self.orientation]
+        _check_spheres(self.spheres, self.scale)
         return self
+
+
+class SceneMeshBlocker(_Placed):
+    """Scene files only: a mesh blocker whose spheres are fitted to a mesh file (or given)."""
+
+    kind: Literal["mesh"]
+    orientation: list[float] = Field([1.0, 0.0, 0.0, 0.0], min_length=4, max_length=4)
+    scale: float = Field(1.0, ge=1e-3, le=facts.MAX_MESH_SCALE)
+    spheres: list[list[float]] | None = Field(None, min_length=1, max_length=facts.SPHERES_PER_MESH)
+    mesh_file: str | None = Field(None, description="a mesh file (OBJ, PLY, STL, glTF/GLB, relative to the scene) "
+                                                    "fitted with sphere_count spheres")
+    sphere_count: int = Field(facts.SPHERE_COUNT, ge=1, le=facts.SPHERES_PER_MESH, description="spheres to fit")
+    fill: Literal["solid", "hull"] = Field("solid", description="solid, or the convex hull of a mesh that is not "
+                                                                "closed")
+    sphere_updates: list[SphereUpdate] = Field([], max_length=facts.SPHERES_PER_MESH,
+                                               description="fitted spheres moved (skinning)")
+
+    @model_validator(mode="after")
+    def _one_source(self) -> SceneMeshBlocker:
+        if (self.spheres is None) == (self.mesh_file is None):
+            raise ValueError("a mesh blocker has either spheres or a mesh_file")
+        if self.spheres is not None and self.sphere_updates:
+            raise ValueError("sphere_updates apply to fitted mesh_file spheres; edit the spheres instead")
+        return self
+
+    def placed(self, spheres: list[list[float]]) -> MeshBlocker:
+        """The mesh blocker with its spheres (fitted), validated as over HTTP."""
+        d = self.model_dump(include={"id", "lon", "lat", "height_m", "orientation", "scale"})
+        return MeshBlocker.model_validate({**d, "kind": "mesh", "spheres": spheres})
 
 
 def _kind(v: Any) -> str:
@@ -149,13 +172,23 @@ Blocker = Annotated[Annotated[SphereBlocker, Tag("sphere")] | Annotated[MeshBloc
                     Discriminator(_kind, custom_error_type="kind",
                                   custom_error_message="kind must be 'sphere' or 'mesh'")]
 """A sphere (``kind`` may be left out) or a mesh blocker."""
+SceneBlocker = Annotated[Annotated[SphereBlocker, Tag("sphere")] | Annotated[SceneMeshBlocker, Tag("mesh")],
+                         Discriminator(_kind, custom_error_type="kind",
+                                       custom_error_message="kind must be 'sphere' or 'mesh'")]
 
 
 class BlockerDocument(BaseModel):
-    """Blockers of a layer (HTTP body) or of a scene (CLI file)."""
+    """Blockers of a layer (the HTTP body; a scene file is the same, see :class:`SceneDocument`)."""
 
     model_config = ConfigDict(extra="forbid")
     blockers: list[Blocker] = Field(..., max_length=facts.MAX_BLOCKERS)
+
+
+class SceneDocument(BaseModel):
+    """A CLI scene file: a :class:`BlockerDocument` whose meshes may name a ``mesh_file`` to fit."""
+
+    model_config = ConfigDict(extra="forbid")
+    blockers: list[SceneBlocker] = Field(..., max_length=facts.MAX_BLOCKERS)
 
 
 class BlockerEdit(BaseModel):
@@ -208,8 +241,6 @@ def message(exc: ValidationError) -> str:
 
 def stored(b: SphereBlocker | MeshBlocker) -> dict:
     """The stored form of a validated blocker (an ``id`` is made when absent)."""
-    if isinstance(b, MeshBlocker) and b.spheres is None:
-        raise BlockerError("mesh_file applies to scene files; upload the mesh as the body instead")
     d = b.model_dump()
     d["id"] = d["id"] or uuid.uuid4().hex[:12]
     return {k: d[k] for k in _KEYS[b.kind]}
@@ -318,11 +349,19 @@ def fit_mesh_bytes(data: bytes, fmt: str, spheres: int, max_faces: int | None = 
     return _fit(interior, pitch, spheres)
 
 
-def fit_mesh(path: str, spheres: int, fill: str = "solid") -> list[list[float]]:
-    """Spheres ``[x, y, z, r]`` fitted to a closed mesh file (OBJ, PLY, STL, glTF/GLB)."""
+_FITS: dict[tuple[str, float, int, str], list[list[float]]] = {}
+
+
+def fit_mesh(path: str | Path, spheres: int, fill: str = "solid") -> list[list[float]]:
+    """Spheres ``[x, y, z, r]`` fitted to a closed mesh file (OBJ, PLY, STL, glTF/GLB), once per
+    file version, count and fill in this process."""
     from tiles.meshes import mesh_interior
 
     if not 1 <= spheres <= facts.SPHERES_PER_MESH:
         raise BlockerError(f"sphere_count must be in 1..{facts.SPHERES_PER_MESH}")
-    interior, pitch = mesh_interior(path, fill)
-    return _fit(interior, pitch, spheres)
+    p = Path(path)
+    key = (str(p.resolve()), p.stat().st_mtime if p.exists() else 0.0, spheres, fill)
+    if key not in _FITS:
+        interior, pitch = mesh_interior(p, fill)
+        _FITS[key] = _fit(interior, pitch, spheres)
+    return [list(s) for s in _FITS[key]]

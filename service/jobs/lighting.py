@@ -26,7 +26,6 @@ from service import facts
 log = logging.getLogger("terrashade")
 
 
-
 class SunPlace(Protocol):
     """Where a sun is placed: a DEM raster (:class:`tiles.raster.DemReader`) or a :class:`TilePlace`."""
 
@@ -79,8 +78,8 @@ def sun_position(opts: LightOptions, reader: SunPlace) -> SunPosition:
             raise InvalidParameter("give either --datetime or --sun-azimuth/--sun-elevation, not both")
         centre = reader.centre_lonlat()
         if centre is None:
-            raise InvalidParameter("--datetime needs a georeferenced DEM (to place the sun); use --sun-azimuth and "
-                             "--sun-elevation instead")
+            raise InvalidParameter("--datetime needs a georeferenced DEM (to place the sun); use --sun-azimuth "
+                                   "and --sun-elevation instead")
         when = parse_datetime(opts.datetime)
         lon, lat = centre
         alt = altitude_m(reader)
@@ -177,7 +176,7 @@ def read_albedo_window(path: Path, shape: tuple[int, int], rows: tuple[int, int]
         with rasterio.open(path) as ds:
             if (ds.height, ds.width) != tuple(shape):
                 raise InvalidParameter(f"{path}: the albedo raster is {ds.width} x {ds.height}, the DEM "
-                                 f"{shape[1]} x {shape[0]}")
+                                       f"{shape[1]} x {shape[0]}")
             if ds.count not in (1, 3, 4):
                 raise InvalidParameter(f"{path}: an albedo raster has 1 or 3 bands (RGB), got {ds.count}")
             bands = [1, 2, 3] if ds.count >= 3 else [1]

@@ -1,13 +1,15 @@
 """Shading points on meshes above a DEM: SH visibility and ao from the terrain (offset marching)
 and sphere blockers, always through :meth:`compute.backend.Backend.points`.
 
-Two sources, one route: a layer of a tile store (HTTP, points in lon/lat/height) and a DEM raster
-(CLI, points in the raster's CRS). Both report buried points the same way.
+Two sources, one route: a layer of a tile store (HTTP, points in lon/lat/height,
+:func:`shade_in_store`) and a DEM raster (CLI, a points file in the raster's CRS,
+:func:`shade_in_raster`). Both report buried points the same way.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -78,6 +80,36 @@ def shade(backend: Backend, heights: np.ndarray, g: Grid, local: np.ndarray, nor
     vis, ao = backend.points(heights, g, local, normals, spheres, **kw)
     below = np.nan_to_num(_below(heights, g, local), nan=0.0)
     return Shaded(np.asarray(vis), np.asarray(ao), below)
+
+
+@dataclass(frozen=True)
+class RasterPoints:
+    """Points of a points file shaded over a DEM raster: as given, and the spheres of the scene in
+    the raster's pixels (for the warnings)."""
+
+    given: list
+    shaded: Shaded
+    spheres: np.ndarray
+    heights: np.ndarray
+
+
+def shade_in_raster(backend: Backend, reader: Any, points_path: Path, scene_path: Path | None,
+                    allow_external: bool = False, **kw: Any) -> RasterPoints:
+    """The points of a points file (its CRS, default the raster's) over a whole DEM raster, with
+    the blockers of a scene file (the CLI's ``terrashade points``)."""
+    from service.jobs.scenes import scene_spheres
+    from tiles.errors import UnsupportedDEM
+    from tiles.scene import load_points, spheres_local
+
+    h = reader.read()
+    if not np.isfinite(h).any():
+        raise UnsupportedDEM(f"{reader.path}: every pixel is nodata")
+    g = Grid.from_spacing(reader.dx, reader.dy)
+    pix, normals, given = load_points(points_path, reader)
+    pix_s = scene_spheres(scene_path, reader, allow_external) if scene_path is not None else np.zeros((0, 4))
+    spheres = spheres_local(pix_s, g, (0, 0), h.shape) if scene_path is not None else None
+    local = spheres_local(pix, g, (0, 0), h.shape)[:, :3]
+    return RasterPoints(given, shade(backend, h, g, local, normals, spheres, **kw), pix_s, h)
 
 
 def shade_in_store(store: TileStore, layer: str, doc: PointsIn, backend: Backend) -> dict:

@@ -16,29 +16,24 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
-from compute.spherefit import SphereSet, fit_spheres
-from service.jobs.blockers import BlockerDocument, BlockerError, MeshBlocker, flatten, message, updated_spheres
-from tiles.meshes import mesh_interior
+from compute.spherefit import SphereSet
+from service import facts
+from service.jobs.blockers import (
+    BlockerError,
+    SceneDocument,
+    SceneMeshBlocker,
+    fit_mesh,
+    flatten,
+    message,
+    updated_spheres,
+)
 from tiles.scene import MAX_SCENE_BYTES, MeshEntry, UnsupportedScene, load_scene_full, to_pixels
 
 log = logging.getLogger("terrashade")
-_FITS: dict[tuple[str, float, int, str], SphereSet] = {}
-
-
-def _fitted(path: Path, spheres: int, fill: str) -> SphereSet:
-    """A mesh file's spheres in its own frame, fitted once per (file, mtime, count, fill) and process."""
-    st = path.stat() if path.exists() else None
-    key = (str(path.resolve()), st.st_mtime if st else 0.0, spheres, fill)
-    if key not in _FITS:
-        interior, pitch = mesh_interior(path, fill)
-        centres, radii = fit_spheres(interior, spheres, pitch)
-        _FITS[key] = SphereSet(centres, radii)
-    return _FITS[key]
-
-
 def mesh_sphere_set(entry: MeshEntry) -> SphereSet:
     """The spheres of a first-form scene's mesh, fitted once, with its updates applied."""
-    s = _fitted(entry.path, entry.spheres, entry.fill)
+    f = np.asarray(fit_mesh(entry.path, entry.spheres, entry.fill), dtype=np.float64)
+    s = SphereSet(f[:, :3], f[:, 3])
     for index, centre, radius in entry.updates:
         s = s.updated(index, centre, radius)
     return s
@@ -55,33 +50,31 @@ def below_terrain(spheres: np.ndarray, height: np.ndarray) -> list[int]:
     return out
 
 
-def _mesh_file(path: Path, m: MeshBlocker, allow_external: bool) -> list[list[float]]:
+def _mesh_file(path: Path, m: SceneMeshBlocker, allow_external: bool) -> list[list[float]]:
     assert m.mesh_file is not None
     mp = Path(m.mesh_file)
     mp = mp if mp.is_absolute() else path.parent / mp
     if not allow_external and not mp.resolve().is_relative_to(path.parent.resolve()):
         raise UnsupportedScene(f"scene {path}: mesh_file {m.mesh_file!r} leaves the scene's folder; move the mesh "
                                "beside the scene or pass --allow-external-meshes")
-    s = _fitted(mp, m.sphere_count, m.fill)
-    return updated_spheres(np.hstack([s.centres, s.radii[:, None]]).tolist(), m.sphere_updates)
+    return updated_spheres(fit_mesh(mp, m.sphere_count, m.fill), m.sphere_updates)
 
 
 def _document(path: Path, doc: dict, dem: Any, allow_external: bool) -> np.ndarray:
     try:
-        d = BlockerDocument.model_validate(doc)
+        d = SceneDocument.model_validate(doc)
+        if d.blockers and dem.crs is None:
+            raise UnsupportedScene(f"scene {path}: blockers are placed in degrees, which needs a georeferenced DEM")
+        placed = [(b.placed(_mesh_file(path, b, allow_external) if b.mesh_file else b.spheres or [])
+                   if isinstance(b, SceneMeshBlocker) else b).model_dump() for b in d.blockers]
     except ValidationError as exc:
         raise BlockerError(f"scene {path}: {message(exc)}") from None
-    placed = []
-    for b in d.blockers:
-        if isinstance(b, MeshBlocker) and b.mesh_file is not None:
-            b = b.model_copy(update={"spheres": _mesh_file(path, b, allow_external), "mesh_file": None})
-        placed.append(b.model_dump())
     spheres = flatten(placed)
+    if len(spheres) > facts.MAX_SCENE_SPHERES:
+        raise UnsupportedScene(f"scene {path}: {len(spheres)} spheres exceed the limit of {facts.MAX_SCENE_SPHERES}")
     if not spheres:
         return np.zeros((0, 4))
     lonlat = np.array([[s["lon"], s["lat"], s["height_m"], s["radius_m"]] for s in spheres], dtype=np.float64)
-    if dem.crs is None:
-        raise UnsupportedScene(f"scene {path}: blockers are placed in degrees, which needs a georeferenced DEM")
     return to_pixels(lonlat, "EPSG:4979", dem, path)
 
 

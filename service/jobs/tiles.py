@@ -56,8 +56,7 @@ class TileJob:
             raise InvalidParameter(f"the {self.product} product needs lighting and a material")
         self.fmt = (self.fmt or formats[0]).lower()
         if self.fmt not in formats:
-            raise InvalidParameter(f"{self.product} tiles are encoded as {', '.join(formats)}, "
-                             f"not {self.fmt}")
+            raise InvalidParameter(f"{self.product} tiles are encoded as {', '.join(formats)}, not {self.fmt}")
         if not (math.isfinite(self.radius_m) and self.radius_m > 0):
             raise InvalidParameter(f"radius must be a positive number of metres, got {self.radius_m}")
 

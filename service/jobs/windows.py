@@ -23,7 +23,6 @@ from compute.lighting import Lighting
 from compute.shading import Material
 from compute.terrain import TerrainParams
 from service import facts
-from service.jobs.batch import Engine, OpenCLPlugin, backend_here
 from service.jobs.lighting import read_albedo_window
 from tiles.raster import DemReader
 from tiles.scene import spheres_local
@@ -104,6 +103,8 @@ def shade_window_task(ctx: ShadeContext, w: Window, reader: Any = None, backend:
     """The core of one window (``None`` when its padded window holds no data)."""
     reader = reader or _reader(ctx)
     if backend is None:
+        from service.jobs.batch import backend_here  # (Dask only when a window runs on it)
+
         backend = backend_here(ctx)
     pr0, pr1, pc0, pc1 = w.padded
     h = reader.read((pr0, pr1), (pc0, pc1))
@@ -119,8 +120,7 @@ def shade_window_task(ctx: ShadeContext, w: Window, reader: Any = None, backend:
         assert ctx.lighting is not None and ctx.material is not None
         mat = ctx.material
         if ctx.albedo_path is not None:
-            mat = mat.with_albedo(read_albedo_window(Path(ctx.albedo_path), reader.shape,
-                                                            (pr0, pr1), (pc0, pc1)))
+            mat = mat.with_albedo(read_albedo_window(Path(ctx.albedo_path), reader.shape, (pr0, pr1), (pc0, pc1)))
         res = backend.render(h, grid, ctx.product, ctx.params, ctx.lighting, mat, spheres, progress)
     else:
         res = backend.terrain(h, grid, ctx.product, ctx.params, progress, spheres)
@@ -131,11 +131,15 @@ class ShadeEngine:
     """Windows of ``terrashade shade`` on Dask (:meth:`service.batch.Engine.stream`)."""
 
     def __init__(self, scheduler: str, workers: int | None) -> None:
+        from service.jobs.batch import Engine  # (Dask is imported only for a shade on it)
+
         self._engine = Engine(scheduler, workers).__enter__()
 
     def map_windows(self, ctx: ShadeContext, windows: list[Window],
                     bar: Any) -> Iterator[tuple[Window, np.ndarray | None]]:
         """``(window, core)`` as they complete, one worker's worth in flight."""
+        from service.jobs.batch import OpenCLPlugin
+
         for w, res in self._engine.stream(shade_window_task, ctx, windows, lambda w: f"window-{w.core[0]}-{w.core[2]}",
                                           OpenCLPlugin(ctx.backend, ctx.device), self._engine.n_workers()):
             if bar is not None:

@@ -35,19 +35,23 @@ def test_ingest_reports_and_re_ingest_is_a_no_op(capsys, store) -> None:
     assert code == 0 and "0 written" in out, err
 
 
-@pytest.mark.parametrize("name,enc,fmt", [("dem.pmtiles", "mapbox", "png"), ("dem.mbtiles", "terrarium", "webp"),
-                                          ("demtree", "float32", None)])
-def test_export_dem_tiles(capsys, tmp_path, store, name, enc, fmt) -> None:
+@pytest.mark.parametrize("name,enc,fmt,z", [("dem.pmtiles", "mapbox", "png", 12),
+                                            ("dem.mbtiles", "terrarium", "webp", 11), ("demtree", "float32", None, 12)])
+def test_export_dem_tiles(capsys, tmp_path, store, name, enc, fmt, z) -> None:
+    """(Lossless WebP of real terrain takes about 0.8 s a tile here: that case exports the coarser zoom.)"""
     out = tmp_path / name
-    argv = ["export", "--store", str(store), "--layer", "sierra", "-o", str(out), "--encoding", enc, "--zooms", "12"]
+    argv = ["export", "--store", str(store), "--layer", "sierra", "-o", str(out), "--encoding", enc, "--zooms", str(z)]
     code, stdout, err = run(capsys, *argv, *(["--format", fmt] if fmt else []))
     assert code == 0, err
     md = archives.read_metadata(out)
-    assert md["encoding"] == enc and int(md["minzoom"]) == 12
+    assert md["encoding"] == enc and int(md["minzoom"]) == z
     s = TileStore(store)
-    h = s.dem_heights("sierra", 12, 691, 1587)
-    got = codecs.decode(archives.read_tile(out, 12, 691, 1587), enc)
-    assert np.nanmax(np.abs(got - codecs.quantize(h, enc))) < 1e-3
+    x, y = 691 >> (12 - z), 1587 >> (12 - z)
+    h = s.dem_heights("sierra", z, x, y)
+    got = codecs.decode(archives.read_tile(out, z, x, y), enc, allow_nodata=True)
+    ok = np.isfinite(h)
+    assert ok.mean() > 0.5 and np.array_equal(np.isfinite(got), ok)
+    assert np.max(np.abs(got[ok] - codecs.quantize(h, enc)[ok])) < 1e-3
 
 
 def test_tiles_shaded_then_cached(capsys, tmp_path, store) -> None:

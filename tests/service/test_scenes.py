@@ -87,7 +87,7 @@ def test_the_http_body_is_the_same_model_and_refuses_mesh_files(client) -> None:
     assert body["$ref"].endswith("/BlockerDocument")
     r = client.put("/layers/sierra/blockers", headers=AUTH, json={"blockers": [
         {"kind": "mesh", "lon": -119.25, "lat": 37.45, "height_m": 3000.0, "mesh_file": "/etc/passwd"}]})
-    assert r.status_code == 422 and "mesh_file applies to scene files" in r.json()["detail"]
+    assert r.status_code == 422 and "mesh_file" in r.text  # a field of scene files only: unknown over HTTP
     r = client.put("/layers/sierra/blockers", headers=AUTH, json={"blockers": [SPHERE]})
     assert r.status_code == 200 and client.get("/layers/sierra/blockers").json()["blockers"] == [
         {"kind": "sphere", **SPHERE}]

@@ -441,6 +441,9 @@ def test_the_code_version_covers_every_result_source() -> None:
               "tiles/halo.py", "tiles/codecs.py", "tiles/images.py", "service/jobs/tiles.py",
               "service/jobs/lighting.py", "service/jobs/blockers.py", "service/facts.py"):
         assert f in covered, f
+    builders = {str(p.relative_to(root)) for p in (root / "service").rglob("*.py")
+                if any(s in p.read_text() for s in ("TileJob(", "LightOptions(", "build_material(", "tile_lighting("))}
+    assert builders and builders <= covered, builders - covered  # every module that builds a job or its light
 
 
 def test_an_identical_dem_put_invalidates_nothing_and_head_renders_nothing(srv) -> None:

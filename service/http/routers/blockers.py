@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import asyncio
 import uuid
-from typing import Literal, get_args
+from typing import Annotated, Literal, get_args
 
 from fastapi import APIRouter, Query, Request
+from fastapi import Path as PathParam
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import ValidationError
@@ -20,6 +21,7 @@ from service.jobs import blockers as bl
 from service.jobs.blockers import BatchOp
 
 router = APIRouter(tags=["blockers"])
+BlockerId = Annotated[str, PathParam(min_length=1, max_length=64, description="blocker id")]
 MeshFormat = Literal["obj", "ply", "stl", "glb", "gltf"]
 assert set(get_args(MeshFormat)) == set(facts.MESH_FORMATS)
 _SCHEMA = BlockerDocument.model_json_schema(ref_template="#/components/schemas/{model}")
@@ -68,7 +70,7 @@ async def post_blockers(request: Request, svc: Svc, st: Store, layer: Layer,
                            "spheres": spheres})]
     else:
         try:
-            doc = BlockerDocument.model_validate_json(body)
+            doc = await asyncio.to_thread(BlockerDocument.model_validate_json, body)  # off the event loop
         except ValidationError as exc:
             raise RequestValidationError(exc.errors(include_url=False, include_context=False)) from None
         items = [bl.stored(b) for b in doc.blockers]
@@ -84,13 +86,13 @@ async def put_blockers(st: Store, layer: Layer, doc: BlockerDocument) -> JSONRes
 
 @router.patch("/layers/{layer}/blockers/{blocker_id}", dependencies=[Write],
               summary="move or change one blocker (fields, translate_m, per-sphere updates)")
-async def patch_blocker(st: Store, layer: Layer, blocker_id: str, edit: BlockerEdit) -> JSONResponse:
+async def patch_blocker(st: Store, layer: Layer, blocker_id: BlockerId, edit: BlockerEdit) -> JSONResponse:
     """One blocker edited."""
     return await _edit(st, layer, lambda cur: sets.apply_ops(cur, [BatchOp(op="patch", id=blocker_id, edit=edit)]))
 
 
 @router.delete("/layers/{layer}/blockers/{blocker_id}", dependencies=[Write], summary="remove one blocker")
-async def delete_blocker(st: Store, layer: Layer, blocker_id: str) -> JSONResponse:
+async def delete_blocker(st: Store, layer: Layer, blocker_id: BlockerId) -> JSONResponse:
     """One blocker removed."""
     return await _edit(st, layer, lambda cur: sets.apply_ops(cur, [BatchOp(op="delete", id=blocker_id)]))
 

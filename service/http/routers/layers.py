@@ -22,7 +22,7 @@ DemEncoding = Literal["mapbox", "terrarium", "float", "float32", "gray16", "exr"
 assert set(get_args(DemEncoding)) == set(facts.DEM_ENCODINGS)
 
 
-@router.get("/layers", summary="DEM layers", dependencies=[Read])
+@router.get("/layers", summary="DEM layers", dependencies=[Read], name="layers")  # (the operationId of before)
 async def list_layers(st: Store) -> dict:
     """Every layer with its summary."""
     return await asyncio.to_thread(layers.describe_all, st)

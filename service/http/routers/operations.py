@@ -11,10 +11,11 @@ from fastapi.responses import HTMLResponse, JSONResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
 from service import facts
-from service.errors import OutsideData, StartingUp
+from service.errors import StartingUp
 from service.http.state import Svc
 from service.jobs import code_version
 from tiles import grid
+from tiles.errors import TileNotFound
 from tiles.images import SH_BASIS_NOTE, transfer_channel_names
 
 router = APIRouter()
@@ -58,7 +59,7 @@ async def tms_list() -> dict:
 async def tms_one(tms: str) -> Response:
     """The OGC 2D-TMS document of WebMercatorQuad."""
     if tms != facts.TMS_ID:
-        raise OutsideData(f"unknown tile matrix set {tms!r}; this service serves {facts.TMS_ID}")
+        raise TileNotFound(f"unknown tile matrix set {tms!r}; this service serves {facts.TMS_ID}")
     return Response(grid.tms().model_dump_json(exclude_none=True), media_type="application/json")
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import time
-from typing import Annotated, Literal
+from typing import Annotated, Literal, get_args
 
 from fastapi import APIRouter, Depends, Query, Request
 from fastapi import Path as PathParam
@@ -15,14 +15,16 @@ from service import facts
 from service.errors import OutsideData, UsageError
 from service.http.caching import etag_matches, strip_token
 from service.http.models import TileFormat, TileQuery, tile_query
-from service.http.state import Layer, Read, Service, Store, Svc, pooled
-from service.jobs import layers, requests
+from service.http.state import Layer, Read, Service, Store, Svc, TileLayer, pooled
+from service.jobs import layers, tile_requests
 from service.jobs import tiles as jobs
 from tiles import grid
 from tiles.errors import TileOutOfGrid
 from tiles.store import TileStore
 
 router = APIRouter(tags=["tiles"])
+TileJSONFormat = Literal["png", "webp", "exr", "npy"]
+assert get_args(TileJSONFormat) == facts.TILEJSON_FORMATS
 TILE_PATH = "/layers/{layer}/tiles/{tileMatrixSetId}/{z}/{x}/{y}.{fmt}"
 
 
@@ -42,20 +44,20 @@ def _checked(q: TileQuery, tms: str, z: int, x: int, y: int, fmt: str) -> None:
 
 def _job_of(svc: Service, layer: str, q: TileQuery, fmt: str) -> jobs.TileJob:
     place = svc.place(layer) if q.product in facts.TILE_RENDER_PRODUCTS else None
-    return requests.request_job(q.product, fmt, light=q.light, place=place, backend_id=svc.backend_id,
+    return tile_requests.request_job(q.product, fmt, light=q.light, place=place, backend_id=svc.backend_id,
                             directions=q.directions or svc.settings.directions,
                             radius_m=q.radius_m or svc.settings.radius_m, exposure=q.exposure)
 
 
 async def _look_up(request: Request, svc: Service, st: TileStore, layer: str, z: int, x: int, y: int,
-                   q: TileQuery, fmt: str) -> requests.Found:
+                   q: TileQuery, fmt: str) -> tile_requests.Found:
     inm = request.headers.get("if-none-match")
     pool = svc.pool
     assert pool is not None
     pool.reserve()  # refused before any look-up: overload answers fast
     try:
         found = await asyncio.to_thread(
-            requests.look_up, st, layer, z, x, y, lambda: _job_of(svc, layer, q, fmt),
+            tile_requests.look_up, st, layer, z, x, y, lambda: _job_of(svc, layer, q, fmt),
             scene=layer if q.blockers else None, tilesize=q.tilesize, max_work=svc.settings.max_tile_work,
             fresh=lambda etag: etag_matches(inm, etag))
     finally:
@@ -69,7 +71,7 @@ async def _look_up(request: Request, svc: Service, st: TileStore, layer: str, z:
             summary="a shaded, transfer, svf or ao tile (ETag; If-None-Match gives 304; HEAD renders nothing)",
             responses={200: {"content": {"image/png": {}, "image/webp": {}, "image/x-exr": {},
                                          "application/x-npy": {}}}, 304: {"description": "not modified"}})
-async def tile(request: Request, svc: Svc, st: Store, layer: Layer,
+async def tile(request: Request, svc: Svc, st: Store, layer: TileLayer,
                tileMatrixSetId: Annotated[str, PathParam(description="tile matrix set; WebMercatorQuad")],  # noqa: N803
                z: Annotated[int, PathParam(ge=0, le=facts.MAX_ZOOM, description="zoom")],
                x: Annotated[int, PathParam(ge=0, description="column")],
@@ -134,7 +136,7 @@ def public_base(request: Request, svc: Service) -> str:
 
 @router.get("/layers/{layer}/tilejson.json", summary="TileJSON 3.0 of a layer's tiles", dependencies=[Read])
 async def tilejson(request: Request, svc: Svc, st: Store, layer: Layer,
-                   fmt: Literal["png", "webp", "exr", "npy"] = Query("png", alias="format",
+                   fmt: TileJSONFormat = Query("png", alias="format",
                                                                       description="tile format in the template")
                    ) -> dict:
     """TileJSON whose tile URLs carry this request's query (but ``format``)."""
