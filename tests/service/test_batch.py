@@ -116,7 +116,8 @@ def _pm(path) -> list:
         return list(all_tiles(MmapSource(f)))
 
 
-def test_bad_batches(capsys, tmp_path) -> None:
+def test_bad_batches(capsys, tmp_path, monkeypatch) -> None:
+    monkeypatch.setattr(batch, "CONNECT_TIMEOUT_S", 1.0)  # (5 s in use; the message is the point here)
     t0 = time.perf_counter()
     code, out, err = run(capsys, "tiles", "--demo", "-o", str(tmp_path / "a.pmtiles"), "--scheduler",
                          "tcp://127.0.0.1:9", *ARGS)
