@@ -49,6 +49,8 @@ SUN = (315.0, 45.0)
 """Sun azimuth and elevation without a date (the cartographic north-west light), degrees."""
 SKY = "cie:12"
 SKY_PATTERN = r"^(none|uniform|cie:([1-9]|1[0-5]))$"
+SUN_MODES = ("directional", "sh", "none")
+"""directional: a sharp sun with horizon penumbra and sphere ray tests; sh: folded into the SH light; none."""
 SKY_IRRADIANCE = 0.25
 SUN_IRRADIANCE = 1.0
 ALBEDO = 0.5

@@ -66,7 +66,9 @@ class MeshEntry:
     updates: tuple[tuple[int, tuple[float, float, float] | None, float | None], ...]
 
 
-def _read_json(p: Path, what: str, keys: set[str], listed: str) -> dict:
+def read_json(p: Path, what: str, listed: str) -> dict:
+    """A JSON object from a file of at most :data:`MAX_SCENE_BYTES` (``what`` names the file in
+    errors, ``listed`` the list it should hold)."""
     if not p.is_file():
         raise UnsupportedScene(f"{what} {p}: no such file")
     if p.stat().st_size > MAX_SCENE_BYTES:
@@ -77,6 +79,11 @@ def _read_json(p: Path, what: str, keys: set[str], listed: str) -> dict:
         raise UnsupportedScene(f"{what} {p}: not valid JSON ({exc})") from exc
     if not isinstance(doc, dict):
         raise UnsupportedScene(f"{what} {p}: the top level must be an object with a '{listed}' list")
+    return doc
+
+
+def _read_json(p: Path, what: str, keys: set[str], listed: str) -> dict:
+    doc = read_json(p, what, listed)
     extra = set(doc) - keys
     if extra:
         raise UnsupportedScene(f"{what} {p}: unknown key(s) {sorted(extra)}; expected {sorted(keys)}")

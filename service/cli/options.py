@@ -96,7 +96,7 @@ def add_render_options(p: argparse.ArgumentParser) -> None:
                          "seen from the DEM's centre (NREL SPA, refraction included)")
     lg.add_argument("--sun-irradiance", default=f"{facts.SUN_IRRADIANCE:g}", metavar="E|R,G,B",
                     help=f"sun irradiance at normal incidence (default {facts.SUN_IRRADIANCE:g})")
-    lg.add_argument("--sun-mode", choices=("directional", "sh", "none"), default="directional",
+    lg.add_argument("--sun-mode", choices=facts.SUN_MODES, default="directional",
                     help="directional: sharp sun with horizon penumbra and sphere ray tests (default); sh: fold "
                          "the sun into the SH light (soft only); none: no sun")
     lg.add_argument("--sky", default=None, metavar="none|uniform|cie:N",

@@ -42,6 +42,11 @@ def tilejson(store: TileStore, name: str, base: str, fmt: str, query: str) -> di
             "dem": {"tiles": [f"{base}/layers/{name}/dem/{{z}}/{{x}}/{{y}}?encoding=mapbox"], "encoding": "mapbox"}}
 
 
+def _alias(encoding: str) -> str:
+    """The HTTP encoding names: ``float`` is ``float32``."""
+    return "float32" if encoding == "float" else encoding
+
+
 def _has_layer(store: TileStore, name: str) -> bool:
     try:
         store.layer(name)
@@ -54,7 +59,7 @@ def put_dem(store: TileStore, name: str, z: int, x: int, y: int, body: bytes, en
     """Store a DEM tile (the layer is made on first upload): the answer and whether the tile is new.
     The same heights again make no new version and nothing goes stale."""
     grid.check_tile(z, x, y)
-    enc = "float32" if encoding == "float" else encoding
+    enc = _alias(encoding)
     heights = codecs.decode(body, enc)  # validated before anything is created
     if not _has_layer(store, name):
         store.create_layer(name, tile_size=heights.shape[0], exist_ok=True)
@@ -93,5 +98,5 @@ def dem_tile(store: TileStore, name: str, z: int, x: int, y: int, encoding: str,
     t = store.get_dem(name, *grid.check_tile(z, x, y))
     if t is None:
         raise OutsideData(f"layer {name!r} has no DEM tile {z}/{x}/{y}")
-    enc = codecs.resolve("float32" if encoding == "float" else encoding, fmt)
+    enc = codecs.resolve(_alias(encoding), fmt)
     return DemTile(f'"dem-{store.identity[:12]}-{t.version}-{enc.name}-{enc.container}"', enc.media_type, t, enc)

@@ -133,8 +133,8 @@ def build_lighting(opts: LightOptions, reader: SunPlace) -> lt.Lighting:
             raise InvalidParameter(f"{opts.envmap}: {exc}") from None
     if opts.sh_light is not None:
         coeffs += load_sh_light(opts.sh_light)
-    if opts.sun_mode not in ("directional", "sh", "none"):
-        raise InvalidParameter(f"sun mode must be directional, sh or none, got {opts.sun_mode!r}")
+    if opts.sun_mode not in facts.SUN_MODES:
+        raise InvalidParameter(f"sun mode must be {', '.join(facts.SUN_MODES)}, got {opts.sun_mode!r}")
     irr = lt.check_rgb(opts.sun_irradiance, "sun irradiance")
     if opts.sun_mode == "none":
         irr = np.zeros(3)

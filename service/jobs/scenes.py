@@ -8,7 +8,6 @@ first form (``{"crs", "spheres": [{"center", "radius"}], "meshes": [...]}``, par
 
 from __future__ import annotations
 
-import json
 import logging
 from pathlib import Path
 from typing import Any
@@ -27,7 +26,7 @@ from service.jobs.blockers import (
     message,
     updated_spheres,
 )
-from tiles.scene import MAX_SCENE_BYTES, MeshEntry, UnsupportedScene, load_scene_full, to_pixels
+from tiles.scene import MeshEntry, UnsupportedScene, load_scene_full, read_json, to_pixels
 
 log = logging.getLogger("terrashade")
 def mesh_sphere_set(entry: MeshEntry) -> SphereSet:
@@ -83,7 +82,7 @@ def scene_spheres(path: Path, dem: Any, allow_external: bool = False) -> np.ndar
     in file order (first-form scenes: listed spheres, then each mesh's). Mesh files outside the
     scene's folder are refused unless ``allow_external``."""
     p = Path(path)
-    doc = _read(p)
+    doc = read_json(p, "scene", "blockers")
     if "blockers" in doc:
         return _document(p, doc, dem, allow_external)
     log.warning("scene %s: the 'spheres'/'meshes'/'crs' form is deprecated; write {\"blockers\": [...]} with lon, "
@@ -97,17 +96,3 @@ def scene_spheres(path: Path, dem: Any, allow_external: bool = False) -> np.ndar
         rows.append(np.stack([row0 - world[:, 1] / dem.dy[r], col0 + world[:, 0] / dem.dx[r],
                               z0 + world[:, 2], world[:, 3]], axis=1))
     return np.concatenate(rows, axis=0)
-
-
-def _read(p: Path) -> dict:
-    if not p.is_file():
-        raise UnsupportedScene(f"scene {p}: no such file")
-    if p.stat().st_size > MAX_SCENE_BYTES:
-        raise UnsupportedScene(f"scene {p}: larger than {MAX_SCENE_BYTES >> 20} MiB")
-    try:
-        doc = json.loads(p.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise UnsupportedScene(f"scene {p}: not valid JSON ({exc})") from None
-    if not isinstance(doc, dict):
-        raise UnsupportedScene(f"scene {p}: the top level must be an object with a 'blockers' list")
-    return doc
