@@ -172,11 +172,16 @@ class OpenCLBackend(StagedBackend[DeviceArray]):
         return self.stages.last_kernel_s
 
 
+def flag(text: str) -> bool:
+    """A yes/no setting as written: 0, false, no or off are off; any other word is on."""
+    return text.strip().lower() not in ("0", "false", "no", "off")
+
+
 def _env_flag(name: str, default: bool) -> bool:
     v = os.environ.get(name)
     if v is None or v == "":
         return default
-    return v.strip().lower() not in ("0", "false", "no", "off")
+    return flag(v)
 
 
 def select(name: str | None = None, *, device: str | None = None, allow_fallback: bool | None = None) -> Backend:

@@ -11,6 +11,7 @@ from typing import Literal
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from compute.backend import flag
 from service import facts
 
 
@@ -77,8 +78,8 @@ class Settings(BaseSettings):
     @field_validator("allow_numpy_fallback", "debug", mode="before")
     @classmethod
     def _flag(cls, v: object) -> object:
-        """Flags read as before: 0, false, no or off are off; any other word is on."""
-        return v.strip().lower() not in ("0", "false", "no", "off") if isinstance(v, str) else v
+        """Flags read as compute reads them (:func:`compute.backend.flag`)."""
+        return flag(v) if isinstance(v, str) else v
 
     @field_validator("backend", mode="before")
     @classmethod
