@@ -19,7 +19,18 @@ naming the problem: bytes that are not a complete image of a known container, wr
 wrong channel counts or bit depths (8-bit where 16-bit is needed), NaN, infinite or transparent
 pixels, and heights outside :data:`VALID_RANGE`. ``allow_nodata=True`` (used for tiles cut
 from a raster's edge) lets NaN through as "no data": float encodings store NaN, RGB encodings
-store transparent pixels.
+store transparent pixels. That is how the tile store keeps them (:func:`encode`), not what
+clients get.
+
+**No data in client tiles** (:func:`encode_for_clients`: the DEM tiles served over HTTP and
+written by ``terrashade export``): ``mapbox``, ``terrarium`` and ``gray16`` tiles have no pixel
+without a height. No-data pixels are filled with the nearest valid height of the tile
+(:func:`fill_nodata`) and the tiles are opaque: a web map reads a transparent pixel as the
+encoding's zero (−10 000 m, −32 768 m: 3-D terrain on walls, a hillshade line along the data
+edge), and browsers premultiply alpha, so the RGB under alpha 0 would not survive anyway.
+``float32`` and ``exr`` tiles keep NaN. ``gray16`` reserves no code value: all 65 536 are
+heights, and decoding a gray16 tile of ours gives back exactly what it encodes (the filled
+heights included).
 """
 
 from __future__ import annotations
@@ -265,11 +276,39 @@ def quantize(heights: np.ndarray, encoding: str | Encoding) -> np.ndarray:
     return h.astype(np.float32).astype(np.float64)
 
 
+def fill_nodata(heights: np.ndarray) -> np.ndarray:
+    """Heights with every NaN replaced by the nearest (Euclidean, in pixels) valid height, float64;
+    unchanged when none or every pixel is NaN."""
+    h = np.array(heights, dtype=np.float64)
+    nodata = np.isnan(h)
+    if nodata.any() and not nodata.all():
+        from scipy.ndimage import distance_transform_edt
+
+        idx = distance_transform_edt(nodata, return_distances=False, return_indices=True)
+        h = h[tuple(idx)]
+    return h
+
+
+def encode_for_clients(heights: np.ndarray, encoding: str | Encoding, *, fmt: str | None = None,
+                       scale: float | None = None, offset: float | None = None) -> bytes:
+    """Tile bytes for web-map clients (:func:`encode`, ``allow_nodata`` implied): ``mapbox``,
+    ``terrarium`` and ``gray16`` tiles with their no-data pixels filled with the nearest valid
+    height (:func:`fill_nodata`), opaque; ``float32`` and ``exr`` tiles with NaN there. A tile
+    without any valid pixel is refused (:class:`HeightsOutOfRange`), as by :func:`encode`."""
+    enc = resolve(encoding, fmt, scale=scale, offset=offset)
+    h = np.asarray(heights, dtype=np.float64)
+    if enc.name in ("mapbox", "terrarium", "gray16"):
+        h = fill_nodata(h)
+    return encode(h, enc, allow_nodata=True)
+
+
 def encode(heights: np.ndarray, encoding: str | Encoding, *, fmt: str | None = None, scale: float | None = None,
            offset: float | None = None, allow_nodata: bool = False) -> bytes:
     """Encoded tile bytes of heights in metres (square 256 or 512 px), losslessly contained.
 
-    ``fmt`` picks the container of RGB encodings (``png``, default, or ``webp``).
+    ``fmt`` picks the container of RGB encodings (``png``, default, or ``webp``). With
+    ``allow_nodata`` NaN is stored as NaN or a transparent pixel (the store's form; clients get
+    :func:`encode_for_clients`).
     """
     import OpenImageIO as oiio
 
@@ -300,7 +339,7 @@ def encode(heights: np.ndarray, encoding: str | Encoding, *, fmt: str | None = N
         fmt_type = "uint8"
     elif enc.name == "gray16":
         if np.any(nodata):
-            raise HeightsOutOfRange("gray16 tiles cannot hold no-data pixels")
+            raise HeightsOutOfRange("gray16 tiles cannot hold no-data pixels (encode_for_clients fills them)")
         v = np.round((h - enc.offset) / enc.scale)
         if v.min() < 0 or v.max() > 65535:
             raise HeightsOutOfRange(f"heights {h.min():.1f} … {h.max():.1f} m do not fit gray16 with scale "

@@ -1,11 +1,18 @@
 """Ingest a georeferenced raster (GeoTIFF, COG, any GDAL raster) into a DEM tile pyramid.
 
 The finest zoom is cut by reprojecting the source onto each WebMercatorQuad tile with rasterio
-(``bilinear`` where the tile is finer than the source, ``average`` where it is coarser, nodata
-kept as NaN); each coarser zoom averages its four children (NaN-aware 2 × 2 means), the way
-overviews are built. Heights are resampled, never encoded RGB. Tiles without any data are
-skipped; a re-ingest writes only the tiles whose bytes change, so caches are invalidated only
-where the DEM did. The whole ingest is one store transaction: it lands completely or not at all.
+(:data:`FINE_RESAMPLING`, ``cubic``, where the tile's pixels are at most 1.5 times the source's,
+``average`` where they are coarser still, nodata kept as NaN); each coarser zoom averages its four
+children (NaN-aware 2 × 2 means), the way overviews are built. Not ``bilinear``: onto a grid
+turned against the source's (a UTM or Albers raster) at nearly its resolution, GDAL's bilinear
+blurs (it widens its kernel for the turned window) and weighs the source pixels unevenly from one
+tile pixel to the next, which shows the source lattice as a diagonal cross-hatch in the slopes of
+lit tiles. On the demo DEM's z12 tiles cubic cuts the RMS slope error from 0.65° to 0.14° and the
+cross-hatch nine-fold, for 12 % more time (``tests/benchmarks/study_resampling.py``).
+
+Heights are resampled, never encoded RGB. Tiles without any data are skipped; a re-ingest writes
+only the tiles whose bytes change, so caches are invalidated only where the DEM did. The whole
+ingest is one store transaction: it lands completely or not at all.
 """
 
 from __future__ import annotations
@@ -28,6 +35,8 @@ Dataset = Any
 """An open rasterio dataset (``rasterio.io.DatasetReader``; rasterio ships no type information)."""
 
 MAX_INGEST_TILES = 200_000
+FINE_RESAMPLING = "cubic"
+"""The kernel (a rasterio ``Resampling`` name) of tiles not much coarser than the source."""
 
 
 @dataclass(frozen=True)
@@ -151,9 +160,11 @@ def parse_zooms(text: str | None, default_max: int) -> tuple[int, int]:
     return (lo, hi)
 
 
-def reproject_window(ds: Dataset, frame: grid.TileFrame, band: int = 1) -> np.ndarray:
+def reproject_window(ds: Dataset, frame: grid.TileFrame, band: int = 1, *,
+                     resampling: str | None = None) -> np.ndarray:
     """The source reprojected onto a frame of Web Mercator global pixels, float32, NaN where there
-    is no data: ``bilinear`` where the frame is finer than the source, ``average`` where coarser."""
+    is no data: :data:`FINE_RESAMPLING` where the frame's pixels are at most 1.5 times the source's,
+    ``average`` where coarser (``resampling``, a rasterio ``Resampling`` name, overrides the choice)."""
     import rasterio
     from affine import Affine
     from rasterio.warp import Resampling, reproject
@@ -176,7 +187,7 @@ def reproject_window(ds: Dataset, frame: grid.TileFrame, band: int = 1) -> np.nd
             source=rasterio.band(ds, band), destination=dst,
             src_nodata=ds.nodata, dst_nodata=np.nan,
             dst_transform=Affine(res, 0.0, minx, 0.0, -res, maxy), dst_crs="EPSG:3857",
-            resampling=Resampling.average if coarser else Resampling.bilinear,
+            resampling=Resampling[resampling or ("average" if coarser else FINE_RESAMPLING)],
         )
     return dst
 

@@ -3,10 +3,11 @@ and shaded pyramids (a raster's on Dask, or a store's layer), through :mod:`serv
 
 * ``ingest DEM --store S --layer L [--zooms 8-12]``: cut a georeferenced raster into a DEM tile
   pyramid in the tile store (one transaction; unchanged tiles are not rewritten).
-* ``export --store S --layer L -o OUT [--encoding mapbox] [--format webp]``: DEM tiles out to
-  PMTiles, MBTiles or a z/x/y tree, in a client encoding (MapLibre ``raster-dem``).
-* ``tiles --store S --layer L -o OUT --product shaded ...``: shade every tile of a zoom range
-  with its halo and write them out; results are cached in the store.
+* ``export --store S --layer L -o OUT [--encoding mapbox] [--format webp]``: DEM tiles of every
+  stored zoom (or ``--zooms``) out to PMTiles, MBTiles or a z/x/y tree, in a client encoding
+  (MapLibre ``raster-dem``; no data filled with the nearest valid height, see :mod:`tiles.codecs`).
+* ``tiles --store S --layer L -o OUT --product shaded ...``: shade every tile of every stored zoom
+  (or ``--zooms``) with its halo and write them out; results are cached in the store.
 """
 
 from __future__ import annotations
@@ -84,7 +85,7 @@ def add_parsers(sub: argparse._SubParsersAction, common: argparse.ArgumentParser
     ti.add_argument("--format", default=None,
                     help="tile format: png/webp (svf, ao, shaded), exr/npy/tif (vis, logvis, transfer; default exr)")
     ti.add_argument("--zooms", "--zoom", default=None,
-                    help="zoom range, e.g. 8-13 (default: the layer's finest zoom; a raster's native zoom)")
+                    help="zoom range, e.g. 8-13 (default: every zoom the layer stores; a raster's native zoom)")
     ti.add_argument("--bbox", type=opt.bbox, default=None, metavar="W,S,E,N",
                     help="only tiles meeting this box (degrees; write --bbox=-119.3,37.4,... for negative values)")
     ti.add_argument("--radius", type=opt.number, default=facts.RADIUS_M, metavar="M",
@@ -110,11 +111,12 @@ def cmd_ingest(args: argparse.Namespace, settings: Settings) -> int:
     return EXIT_OK
 
 
-def _zoom_range(text: str | None, available: list[int], default: str) -> list[int]:
+def _zoom_range(text: str | None, available: list[int]) -> list[int]:
+    """The layer's zooms within ``text`` (``8-12``, ``12``), all of them when None."""
     if not available:
         raise BadParameter("the layer holds no tiles")
     if text is None:
-        return available if default == "all" else [max(available)]
+        return available
     lo, hi = parse_zooms(text, 0)
     zs = [z for z in available if lo <= z <= hi]
     if not zs:
@@ -128,7 +130,7 @@ def cmd_export(args: argparse.Namespace, settings: Settings) -> int:
     lay = store.layer(args.layer)
     enc = codecs.resolve(args.encoding, args.format)
     tiles_ = store.dem_tiles(args.layer)
-    zooms = _zoom_range(args.zooms, sorted({t[0] for t in tiles_}), "all")
+    zooms = _zoom_range(args.zooms, sorted({t[0] for t in tiles_}))
     fmt = {"tiff": "tif"}.get(enc.container, enc.container)
     md: dict[str, Any] = {"name": args.layer, "type": "baselayer", "description": f"terrashade DEM layer {args.layer}",
                           "tileSize": lay.tile_size, "encoding": enc.name}
@@ -142,12 +144,9 @@ def cmd_export(args: argparse.Namespace, settings: Settings) -> int:
             t = store.get_dem(args.layer, z, x, y)
             assert t is not None
             h = t.heights(lay.tile_size)
-            nodata = bool(np.isnan(h).any())
-            if nodata and enc.name == "gray16":
-                raise BadParameter(f"tile {z}/{x}/{y} has no-data pixels, which gray16 cannot hold; use another "
-                                   "encoding")
-            data = t.data if enc.name == lay.encoding and (enc.name not in ("mapbox", "terrarium") or fmt == "png") \
-                else codecs.encode(h, enc, allow_nodata=nodata)
+            same = enc.name == lay.encoding and codecs.sniff(t.data) == enc.container and \
+                (enc.name in ("float32", "exr") or not np.isnan(h).any())
+            data = t.data if same else codecs.encode_for_clients(h, enc)  # no data filled in RGB and gray16
             out.write(z, x, y, data)
             n += 1
     print(f"wrote {args.output} ({n} {enc.name} tiles, zooms {min(zooms)}-{max(zooms)})")
@@ -247,7 +246,7 @@ def _tiles_of_raster(args: argparse.Namespace, settings: Settings) -> int:
 
 def _todo(store: TileStore, args: argparse.Namespace) -> tuple[list[tuple[int, int, int]], list[int]]:
     all_tiles = store.dem_tiles(args.layer)
-    zooms = _zoom_range(args.zooms, sorted({t[0] for t in all_tiles}), "max")
+    zooms = _zoom_range(args.zooms, sorted({t[0] for t in all_tiles}))
     todo = [t for t in all_tiles if t[0] in zooms]
     if args.bbox is not None:
         w, s, e, n = args.bbox

@@ -1,12 +1,10 @@
-"""DEM layers of a tile store as the service offers them: summaries, TileJSON, DEM tiles in and out."""
+"""DEM layers of a tile store as the service offers them: summaries, DEM tiles in and out (their
+TileJSON and styles: :mod:`service.jobs.webmap`)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
-from service import facts
 from service.errors import OutsideData
 from tiles import codecs, grid
 from tiles.errors import TileNotFound
@@ -20,26 +18,13 @@ def describe(store: TileStore, name: str) -> dict:
     s = store.layer_summary(name)
     v, _ = store.get_blockers(name)
     return {"name": name, "tile_size": lay.tile_size, "encoding": lay.encoding, **s, "blockers_version": v,
-            "tilejson": f"/layers/{name}/tilejson.json"}
+            "tilejson": f"/layers/{name}/tilejson.json", "dem_tilejson": f"/layers/{name}/dem/tilejson.json",
+            "style": f"/layers/{name}/style.json"}
 
 
 def describe_all(store: TileStore) -> dict:
     """Every layer."""
     return {"layers": [describe(store, lay.name) for lay in store.layers()]}
-
-
-def tilejson(store: TileStore, name: str, base: str, fmt: str, query: str) -> dict:
-    """TileJSON 3.0 of a layer's tiles (``query``: the tile URLs' query string)."""
-    lay = store.layer(name)
-    s = store.layer_summary(name)
-    if not s["tiles"]:
-        raise TileNotFound(f"layer {name!r} has no tiles")
-    w, so, e, n = s["bounds"]
-    tiles = f"{base}/layers/{name}/tiles/{facts.TMS_ID}/{{z}}/{{x}}/{{y}}.{fmt}" + (f"?{query}" if query else "")
-    return {"tilejson": "3.0.0", "name": name, "scheme": "xyz", "tileSize": lay.tile_size, "tiles": [tiles],
-            "minzoom": s["minzoom"], "maxzoom": s["maxzoom"], "bounds": [w, so, e, n],
-            "center": [(w + e) / 2, (so + n) / 2, s["maxzoom"]], "attribution": "terrashade",
-            "dem": {"tiles": [f"{base}/layers/{name}/dem/{{z}}/{{x}}/{{y}}?encoding=mapbox"], "encoding": "mapbox"}}
 
 
 def _alias(encoding: str) -> str:
@@ -84,19 +69,23 @@ class DemTile:
     encoding: codecs.Encoding
 
     def data(self) -> bytes:
-        """The tile in its encoding (the stored bytes when they already are)."""
+        """The tile in its encoding (the stored bytes when they already are): no data filled with
+        the nearest valid height in mapbox, terrarium and gray16, NaN in float32 and exr."""
         t, enc = self.tile, self.encoding
         if enc.name == t.encoding and enc.container in ("tiff", "exr"):
             return t.data
-        h = t.heights()
-        nodata = bool(np.isnan(h).any())
-        return codecs.encode(h, enc, allow_nodata=nodata and enc.name != "gray16")
+        return codecs.encode_for_clients(t.heights(), enc)
 
 
 def dem_tile(store: TileStore, name: str, z: int, x: int, y: int, encoding: str, fmt: str | None) -> DemTile:
-    """A stored DEM tile in an encoding (404 a cache may keep when the layer has none there)."""
+    """A stored DEM tile in an encoding (404 a cache may keep when the layer has none there); its
+    ETag names the code version too, as the encoding of the same heights can change with it."""
+    from service.jobs import code_version
+
     t = store.get_dem(name, *grid.check_tile(z, x, y))
     if t is None:
         raise OutsideData(f"layer {name!r} has no DEM tile {z}/{x}/{y}")
     enc = codecs.resolve(_alias(encoding), fmt)
-    return DemTile(f'"dem-{store.identity[:12]}-{t.version}-{enc.name}-{enc.container}"', enc.media_type, t, enc)
+    code = code_version().rsplit("+", 1)[-1]
+    return DemTile(f'"dem-{store.identity[:12]}-{t.version}-{code}-{enc.name}-{enc.container}"', enc.media_type, t,
+                   enc)

@@ -50,8 +50,56 @@ def test_export_dem_tiles(capsys, tmp_path, store, name, enc, fmt, z) -> None:
     h = s.dem_heights("sierra", z, x, y)
     got = codecs.decode(archives.read_tile(out, z, x, y), enc, allow_nodata=True)
     ok = np.isfinite(h)
-    assert ok.mean() > 0.5 and np.array_equal(np.isfinite(got), ok)
+    no_data = ~ok if enc == "float32" else np.zeros_like(ok)  # RGB: filled (see the test below)
+    assert ok.mean() > 0.5 and np.array_equal(np.isnan(got), no_data)
     assert np.max(np.abs(got[ok] - codecs.quantize(h, enc)[ok])) < 1e-3
+
+
+@pytest.fixture(scope="module")
+def hill(tmp_path_factory):
+    """A store with a small raster's zooms 9-11 (a few tiles, every one with no data past the raster)."""
+    d = tmp_path_factory.mktemp("hill")
+    r, c = np.meshgrid(np.arange(96.0), np.arange(96.0), indexing="ij")
+    dem = write_tif(d / "hill.tif", (1500.0 + 300.0 * np.exp(-((r - 48) ** 2 + (c - 48) ** 2) / 600.0))
+                    .astype(np.float32))
+    from service import cli
+
+    assert cli.main(["ingest", str(dem), "--store", str(d / "s.sqlite"), "--layer", "hill", "--zooms", "9-11"]) == 0
+    return d / "s.sqlite"
+
+
+@pytest.mark.parametrize("name,enc", [("dem.pmtiles", "mapbox"), ("dem.mbtiles", "terrarium"), ("dem", "gray16")])
+def test_export_writes_every_zoom_and_fills_no_data(capsys, tmp_path, hill, name, enc) -> None:
+    """By default every stored zoom; edge tiles complete and opaque (no data: the nearest valid
+    height), nothing below the valid minimum; gray16 as well (it used to refuse edge tiles)."""
+    out = tmp_path / name
+    code, stdout, err = run(capsys, "export", "--store", str(hill), "--layer", "hill", "-o", str(out),
+                            "--encoding", enc)
+    assert code == 0, err
+    md = archives.read_metadata(out)
+    assert (int(md["minzoom"]), int(md["maxzoom"])) == (9, 11) and "zooms 9-11" in stdout
+    s = TileStore(hill)
+    for z, x, y in s.dem_tiles("hill"):
+        h = s.dem_heights("hill", z, x, y)
+        ok = np.isfinite(h)
+        assert 0 < ok.mean() < 1
+        got = codecs.decode(archives.read_tile(out, z, x, y), enc)  # strict: no transparent pixel
+        assert got.min() >= h[ok].min() - 0.5 and got.max() <= h[ok].max() + 0.5
+        assert np.max(np.abs(got[ok] - codecs.quantize(h, codecs.resolve(enc))[ok])) < 1e-3
+
+
+def test_tiles_shades_every_stored_zoom_by_default(capsys, tmp_path, hill) -> None:
+    stored = TileStore(hill).dem_tiles("hill")
+    out = tmp_path / "svf.pmtiles"
+    argv = ["--store", str(hill), "--layer", "hill", "--product", "svf", "--radius", "500", "--directions", "4", "-q",
+            "--no-cache"]
+    code, stdout, err = run(capsys, "tiles", "-o", str(out), *argv)
+    assert code == 0, err
+    md = archives.read_metadata(out)
+    assert (int(md["minzoom"]), int(md["maxzoom"])) == (9, 11) and f"({len(stored)} svf tiles" in stdout
+    assert all(archives.read_tile(out, *t) is not None for t in stored)
+    code, stdout, err = run(capsys, "tiles", "-o", str(tmp_path / "z10"), *argv, "--zooms", "10")
+    assert code == 0 and [p.name for p in (tmp_path / "z10").iterdir() if p.is_dir()] == ["10"], err
 
 
 def test_tiles_shaded_then_cached(capsys, tmp_path, store) -> None:
@@ -84,7 +132,6 @@ def test_tiles_svf_to_a_tree(capsys, tmp_path, store) -> None:
      "applies to the shaded"),
     (["tiles", "--layer", "sierra", "-o", "x.pmtiles", "--product", "vis", "--format", "png"], 3, "encoded as"),
     (["tiles", "--layer", "sierra", "-o", "x.pmtiles", "--bbox=10,10,11,11"], 3, "no stored tiles"),
-    (["export", "--layer", "sierra", "-o", "x.mbtiles", "--encoding", "gray16"], 3, "gray16"),
 ])
 def test_tile_command_errors(capsys, tmp_path, store, argv, code, msg) -> None:
     argv = [a if a != "x.pmtiles" and a != "x.mbtiles" else str(tmp_path / a) for a in argv]

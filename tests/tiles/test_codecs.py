@@ -96,6 +96,68 @@ def test_nodata_as_transparency_and_nan(tmp_path) -> None:
             codecs.decode(codecs.encode(h, enc, allow_nodata=True), enc)
 
 
+def _edge_tile() -> np.ndarray:
+    """A tile cut from a raster's turned edge: a ramp of 1200 … 1710 m, NaN past a diagonal, and
+    a hole."""
+    r, c = np.meshgrid(np.arange(256.0), np.arange(256.0), indexing="ij")
+    h = 1200.0 + 1.0 * r + 1.0 * c
+    h[c > 40 + 0.8 * r] = np.nan
+    h[100:110, 5:15] = np.nan
+    return h.astype(np.float32)
+
+
+def _channels(data: bytes, tmp_path) -> int:
+    p = tmp_path / "t.png"
+    p.write_bytes(data)
+    i = oiio.ImageInput.open(str(p))
+    n = i.spec().nchannels
+    i.close()
+    return n
+
+
+@pytest.mark.parametrize("enc,fmt", [("mapbox", "png"), ("terrarium", "png"), ("mapbox", "webp"), ("gray16", None)])
+def test_client_tiles_fill_no_data_with_the_nearest_valid_height(enc, fmt, tmp_path) -> None:
+    """No walls: nothing decodes below the valid minimum (transparent Terrain-RGB reads −10 000 m),
+    the tile is opaque and decodes as a complete tile, valid pixels as ever."""
+    h = _edge_tile()
+    ok = np.isfinite(h)
+    b = codecs.encode_for_clients(h, enc, fmt=fmt)
+    got = codecs.decode(b, enc)  # strict: no transparent pixel, no NaN
+    e = codecs.resolve(enc, fmt)
+    lo, hi = float(h[ok].min()), float(h[ok].max())
+    assert got.min() >= lo - e.step and got.max() <= hi + e.step
+    assert np.max(np.abs(got[ok] - codecs.quantize(h, e)[ok])) < 1e-3
+    vr, vc = np.nonzero(ok)
+    for r, c in [(0, 255), (255, 255), (105, 10), (200, 250)]:  # filled from a nearest valid pixel
+        d2 = (vr - r) ** 2 + (vc - c) ** 2
+        near = d2 == d2.min()
+        assert np.min(np.abs(h[vr[near], vc[near]] - got[r, c])) <= e.step, (r, c)
+    if fmt == "png":
+        assert _channels(b, tmp_path) == (1 if enc == "gray16" else 3)
+    if enc == "gray16":
+        assert codecs.encode(got, "gray16") == b  # our gray16 tiles round-trip: no code is reserved
+
+
+def test_fill_nodata() -> None:
+    h = np.array([[np.nan, 1.0, np.nan, np.nan], [np.nan, np.nan, np.nan, 4.0]])
+    assert np.array_equal(codecs.fill_nodata(h), [[1.0, 1.0, 1.0, 4.0], [1.0, 1.0, 4.0, 4.0]])
+    assert np.isnan(codecs.fill_nodata(np.full((3, 3), np.nan))).all()
+    full = np.arange(9.0).reshape(3, 3)
+    assert np.array_equal(codecs.fill_nodata(full), full)
+
+
+def test_float_client_tiles_keep_nan_and_empty_tiles_are_refused() -> None:
+    h = _edge_tile()
+    for enc in ("float32", "exr"):
+        got = codecs.decode(codecs.encode_for_clients(h, enc), enc, allow_nodata=True)
+        assert np.array_equal(np.isnan(got), np.isnan(h))
+    for enc in ("mapbox", "terrarium", "gray16", "float32"):
+        with pytest.raises(HeightsOutOfRange, match="every pixel"):
+            codecs.encode_for_clients(np.full((256, 256), np.nan), enc)
+    with pytest.raises(HeightsOutOfRange, match="infinite"):
+        codecs.encode_for_clients(np.where(np.isnan(h), np.inf, h), "mapbox")
+
+
 @pytest.mark.parametrize("value", [np.nan, np.inf, -12500.0, 9100.0])
 def test_nan_and_absurd_heights_are_refused(value) -> None:
     h = np.zeros((256, 256), np.float32)

@@ -44,7 +44,9 @@ def test_native_zoom_of_the_demo_dem() -> None:
 
 
 def test_finest_zoom_samples_the_source(sierra) -> None:
-    """Tile pixels vs an independent bilinear sample of the source at the pixel centres' lon/lat."""
+    """Tile pixels vs an independent cubic-spline sample of the source at the pixel centres' lon/lat
+    (GDAL's bilinear, blurred on this grid turned 14° from the tiles', misses by a median 0.6 m,
+    p99 5.2 m; its cubic by 0.22 m, p99 2.2 m)."""
     with rasterio.open(demo_dem()) as ds:
         src = ds.read(1).astype(np.float64)
         src[src == ds.nodata] = np.nan
@@ -55,11 +57,73 @@ def test_finest_zoom_samples_the_source(sierra) -> None:
     lon, lat = f.lonlat(r.ravel(), c.ravel())
     x, y = transform("EPSG:4326", crs, lon.tolist(), lat.tolist())
     col, row = inv * (np.array(x), np.array(y))
-    want = map_coordinates(src, [row - 0.5, col - 0.5], order=1, cval=np.nan).reshape(256, 256)
+    want = map_coordinates(src, [row - 0.5, col - 0.5], order=3, cval=np.nan).reshape(256, 256)
     d = np.abs(h - want)
     assert np.isfinite(d).mean() > 0.99
-    # GDAL widens its bilinear kernel slightly when the target is coarser (30.4 m vs 30 m)
-    assert np.nanmedian(d) < 1.0 and np.nanpercentile(d, 99) < 5.0
+    assert np.nanmedian(d) < 0.4 and np.nanpercentile(d, 99) < 3.5
+
+
+def _rotated_waves(tmp_path, turn: float = 14.0):
+    """A GeoTIFF of three smooth waves (5-9 px wavelengths) on an EPSG:3857 grid turned ``turn``
+    degrees, its pixels 0.995 of z12's, around z12 tile (x, y) near 10° E, 5° N; and the heights
+    as a function of Web Mercator metres."""
+    from affine import Affine
+
+    _, x, y = grid.tile_for(10.0, 5.0, 12)
+    res = grid.pixel_size_m(12)
+    cx = (x * 256 + 128) * res - grid.ORIGIN_SHIFT
+    cy = grid.ORIGIN_SHIFT - (y * 256 + 128) * res
+    n = 400
+    t = Affine.translation(cx, cy) * Affine.rotation(turn) * Affine.scale(0.995 * res, -0.995 * res) * \
+        Affine.translation(-n / 2, -n / 2)
+    waves = [(7.0, 20.0, 40.0), (5.0, 110.0, 15.0), (9.0, 65.0, 25.0)]  # wavelength (px), heading (°), amplitude
+
+    def height(mx, my):
+        out = np.full(np.shape(mx), 1000.0)
+        for lam, d, a in waves:
+            k = 2 * np.pi / (lam * res)
+            out += a * np.sin(k * (np.cos(np.radians(d)) * mx + np.sin(np.radians(d)) * my))
+        return out
+
+    c, r = np.meshgrid(np.arange(n) + 0.5, np.arange(n) + 0.5)
+    mx, my = t * (c, r)
+    path = write_tif(tmp_path / "waves.tif", height(mx, my).astype(np.float32), crs="EPSG:3857", transform=t)
+    return path, (x, y), height
+
+
+def _slope_stats(h: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
+    """Relative RMS error of the slope field (central differences, per pixel) and its roughness
+    (energy of second differences along both diagonals) over the truth's."""
+    def slope(a):
+        gy, gx = np.gradient(a.astype(np.float64))
+        return np.hypot(gx, gy)[4:-4, 4:-4]
+
+    def rough(s):
+        c = s[1:-1, 1:-1]
+        return float(np.mean((s[2:, 2:] - 2 * c + s[:-2, :-2]) ** 2 + (s[2:, :-2] - 2 * c + s[:-2, 2:]) ** 2))
+
+    s, t = slope(h), slope(truth)
+    return float(np.sqrt(np.mean((s - t) ** 2) / np.mean(t ** 2))), rough(s) / rough(t)
+
+
+def test_tiles_keep_the_slopes_of_a_turned_source_grid(tmp_path) -> None:
+    """Smooth waves on a grid turned 14° against the tiles' at nearly their resolution: the stored
+    tile's slope field matches the one of the exact heights (relative RMS error 0.02, roughness
+    0.97), where GDAL's bilinear blurs and cross-hatches it (0.105, 0.83)."""
+    from tiles.ingest import open_raster, reproject_window
+
+    path, (x, y), height = _rotated_waves(tmp_path)
+    res = grid.pixel_size_m(12)
+    j, i = np.meshgrid(np.arange(256) + 0.5, np.arange(256) + 0.5)
+    truth = height((x * 256 + j) * res - grid.ORIGIN_SHIFT, grid.ORIGIN_SHIFT - (y * 256 + i) * res)
+    s = TileStore(tmp_path / "s.sqlite")
+    ingest(path, s, "waves", zooms=(12, 12))
+    err, rough = _slope_stats(s.dem_heights("waves", 12, x, y), truth)
+    assert err < 0.05 and 0.93 < rough < 1.07, (err, rough)
+    with open_raster(path) as ds:
+        err, rough = _slope_stats(reproject_window(ds, grid.TileFrame.for_tile(12, x, y), resampling="bilinear"),
+                                  truth)
+    assert err > 0.08 and rough < 0.9, (err, rough)  # what the bounds catch
 
 
 def test_coarser_zooms_average_their_children(sierra) -> None:
