@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from datetime import datetime
+from functools import lru_cache
 
 import numpy as np
 
@@ -69,6 +70,15 @@ def parse_datetime(text: str) -> datetime:
     return when
 
 
+@lru_cache(maxsize=64)
+def _delta_t(year: int, month: int) -> float:
+    """ΔT (TT − UT), seconds, by pvlib's polynomial for a month: the value ``spa_python`` computes for
+    ``delta_t=None`` (nine tenths of its time), kept per month."""
+    from pvlib.spa import calculate_deltat
+
+    return float(calculate_deltat(year, month))
+
+
 def solar_position(
     when: datetime,
     latitude: float,
@@ -101,8 +111,10 @@ def solar_position(
 
         pressure_pa = float(alt2pres(altitude_m))
     t = pd.DatetimeIndex([pd.Timestamp(when)])
+    utc = t.tz_convert("UTC") if t.tz is not None else t
     res = solarposition.spa_python(
-        t, latitude, longitude, altitude=altitude_m, pressure=pressure_pa, temperature=temperature_c, delta_t=None
+        t, latitude, longitude, altitude=altitude_m, pressure=pressure_pa, temperature=temperature_c,
+        delta_t=_delta_t(int(utc.year[0]), int(utc.month[0])),
     )
     dist_au = float(np.asarray(solarposition.nrel_earthsun_distance(t))[0])
     radius = math.degrees(math.asin(math.sin(math.radians(SUN_SEMIDIAMETER_1AU_DEG)) / dist_au))

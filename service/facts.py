@@ -21,9 +21,14 @@ SHADE_PRODUCTS = TERRAIN_RASTER_PRODUCTS + RENDER_PRODUCTS
 TILE_FORMATS: dict[str, tuple[str, ...]] = {
     "svf": ("png", "webp", "tif", "npy"), "ao": ("png", "webp", "tif", "npy"),
     "vis": ("exr", "npy", "tif"), "logvis": ("exr", "npy", "tif"),
-    "shaded": ("png", "webp", "jpg", "exr", "npy"), "transfer": ("exr", "npy", "tif"),
+    "shaded": ("png", "webp", "jpg", "exr", "npy"), "transfer": ("exr", "npy", "tif", "png", "webp"),
+    "horizon": ("webp", "png", "npy"),
 }
-"""Tile products and the formats each can be encoded as (the first is the default)."""
+"""Tile products and the formats each can be encoded as (the first is the default). ``png`` and
+``webp`` transfer and horizon tiles are the client layouts of :mod:`tiles.packed` (8-bit RGB cells
+a browser decodes); ``npy`` horizons are the full-size float degrees."""
+PACKED_FORMATS = ("png", "webp")
+"""Formats of the packed client layouts (transfer, horizon)."""
 TILE_PRODUCTS = tuple(TILE_FORMATS)
 TILE_RENDER_PRODUCTS = tuple(p for p in TILE_PRODUCTS if p in RENDER_PRODUCTS)
 BLOCKER_SHADE_PRODUCTS = (*BLOCKER_PRODUCTS, *RENDER_PRODUCTS)
@@ -38,6 +43,8 @@ STORE_ENCODINGS = ("float32", "exr", "mapbox", "terrarium")
 EXPORT_ENCODINGS = ("mapbox", "terrarium", "gray16", "float32", "exr")
 MESH_FORMATS = ("obj", "ply", "stl", "glb", "gltf")
 TMS_ID = "WebMercatorQuad"
+MAP_DEM_ENCODINGS = ("mapbox", "terrarium")
+"""DEM encodings MapLibre's ``raster-dem`` reads, spelled as it spells them (and as the DEM tiles take them)."""
 
 # --- defaults -------------------------------------------------------------------------------
 

@@ -599,6 +599,12 @@ class TileStore:
             best = max(best, int(v or 0))
         return best
 
+    def layer_version(self, layer: str) -> int:
+        """The newest version of any of a layer's tiles, deletes included (0 when none): it changes
+        with every DEM write of the layer and with nothing else (one index look-up)."""
+        (v,) = self._conn().execute("SELECT MAX(version) FROM dem_tiles WHERE layer = ?", (layer,)).fetchone()
+        return int(v or 0)
+
     def prune(self, layer: str, keep: int = 1) -> int:
         """Drop all but the newest ``keep`` versions of each tile (tombstones stay); returns rows deleted.
 

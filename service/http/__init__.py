@@ -18,6 +18,7 @@ import logging
 import sys
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from pathlib import Path
 from typing import Any
 
 import xstatic.pkg.leaflet as xleaflet
@@ -29,13 +30,15 @@ from compute import backend as backend_mod
 from service.http import errors
 from service.http.middleware import HotPathMiddleware
 from service.http.pool import ComputePool, lower_other_threads
-from service.http.routers import blockers, layers, operations, points, tiles
+from service.http.routers import blockers, layers, light, operations, points, tiles, webmap
 from service.http.state import Service
 from service.jobs import code_version, ingest
 from service.settings import Settings
 from tiles.store import TileStore
 
 log = logging.getLogger("terrashade")
+CLIENT_DIR = Path(__file__).resolve().parents[1] / "static"
+"""The browser client (relight.js) and the example pages, served under /static/terrashade."""
 
 EXPOSED = ["ETag", "Retry-After", "X-Terrashade-Halo", "Content-Length"]
 """Response headers a cross-origin page may read."""
@@ -96,9 +99,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(CORSMiddleware, **cors)
     app.add_middleware(HotPathMiddleware, service=svc, cors=CORSMiddleware(_no_app, **cors))
     errors.install(app, svc)
-    for r in (operations, layers, blockers, tiles, points):
+    for r in (operations, layers, blockers, tiles, points, webmap, light):
         app.include_router(r.router)
     app.mount("/static/leaflet", StaticFiles(directory=xleaflet.BASE_DIR), name="leaflet")
+    app.mount("/static/terrashade", StaticFiles(directory=CLIENT_DIR), name="client")
     return app
 
 

@@ -281,3 +281,69 @@ def tile_lighting(light: TileLight, place: tuple[float, float, float]) -> tuple[
     lon, lat, alt = place
     lighting = build_lighting(opts, TilePlace(lon, lat, np.full((5, 5), alt, np.float32)))
     return lighting, build_material(str(light.albedo), None, facts.PHONG_EXPONENT, None, "log")
+
+
+LIGHT_CONVENTIONS = (
+    "8-bit sRGB = round(255 * srgb(clamp(2^exposure * albedo * (sum_i sh[c][i] * T_i + sun.irradiance[c] * "
+    "s_vis * max(n . sun.direction, 0)), 0, 1))) per channel c, where T is the transfer tile and n its normal, "
+    "s_vis = 1 - (acos d - d sqrt(1 - d^2)) / pi with d = clamp((sun.elevation_deg - horizon_deg) / "
+    "sun.angular_radius_deg, -1, 1), horizon_deg the horizon tile at sun.azimuth_deg (linear between directions). "
+    "The same formula the server's shaded product uses: radiance = albedo / pi * irradiance, shown as "
+    "srgb(pi * 2^exposure * radiance).")
+"""How a client turns the light document and the transfer and horizon tiles into the shaded picture."""
+
+
+def light_document(light: TileLight, place: tuple[float, float, float], exposure: float = facts.EXPOSURE_EV) -> dict:
+    """Exactly the light of the server's ``shaded`` tiles for ``light`` at ``place`` (JSON-ready):
+    the SH radiance of the sky (3 × 16, RGB; basis and index of compute/README.md), the sun (grid
+    and true-north azimuths, elevation, disc radius, direction, irradiance), albedo and exposure."""
+    lighting, material = tile_lighting(light, place)
+    res = lighting.resolved()
+    sun = res.sun
+    assert sun is not None
+    irr = np.asarray(res.sun_irradiance if res.directional_sun else np.zeros(3), dtype=np.float64)
+    lon, lat, alt = place
+    return {
+        "sh": np.asarray(res.sh, dtype=np.float64).round(9).tolist(),
+        "sun": {"azimuth_deg": sun.azimuth_deg, "azimuth_true_deg": sun.azimuth_deg,
+                "elevation_deg": sun.elevation_deg, "angular_radius_deg": sun.angular_radius_deg,
+                "direction": np.round(sun.direction, 12).tolist(), "irradiance": irr.tolist(),
+                "mode": "directional" if res.directional_sun else "sh"},
+        "albedo": float(np.asarray(material.albedo, dtype=np.float64).ravel()[0]),
+        "exposure": float(exposure),
+        "place": {"lon": lon, "lat": lat, "altitude_m": alt},
+        "request": {"datetime": light.datetime, "sun_azimuth": light.sun_azimuth, "sun_elevation": light.sun_elevation,
+                    "sky": light.sky, "sky_irradiance": light.sky_irradiance, "sun_irradiance": light.sun_irradiance},
+        "basis": "real orthonormal SH, order 4, index l(l+1)+m, no Condon-Shortley phase; direction (east, north, "
+                 "up); Web Mercator grids are north-up, so grid and true azimuths agree",
+        "conventions": LIGHT_CONVENTIONS,
+    }
+
+
+MAX_DAY_LIGHTS = 24 * 60 // 5 + 1
+
+
+def day_of_lights(light: TileLight, place: tuple[float, float, float], date: str, step_minutes: int,
+                  exposure: float = facts.EXPOSURE_EV) -> dict:
+    """The lights of one day at a place, every ``step_minutes`` of its local mean solar time
+    (UTC + longitude / 15 h) from 00:00 to 24:00: a client scrubs the time without a request."""
+    import datetime as dt
+
+    try:
+        day = dt.date.fromisoformat(date)
+    except ValueError as exc:
+        raise InvalidParameter(f"date: {exc}") from None
+    if not 5 <= step_minutes <= 120:
+        raise InvalidParameter(f"step_minutes must be within 5 … 120, got {step_minutes}")
+    lon = place[0]
+    midnight = dt.datetime(day.year, day.month, day.day, tzinfo=dt.UTC) - dt.timedelta(hours=lon / 15.0)
+    lights = []
+    for k in range(24 * 60 // step_minutes + 1):
+        when = midnight + dt.timedelta(minutes=k * step_minutes)
+        doc = light_document(TileLight(None, None, when.isoformat(timespec="seconds"), light.sky, light.sky_irradiance,
+                                       light.sun_irradiance, light.albedo), place, exposure)
+        lights.append({"solar_minutes": k * step_minutes, "utc": when.isoformat(timespec="seconds"),
+                       "sh": doc["sh"], "sun": doc["sun"]})
+    return {"date": day.isoformat(), "step_minutes": step_minutes, "time": "local mean solar time",
+            "utc_offset_hours": lon / 15.0, "lights": lights,
+            **{k: doc[k] for k in ("albedo", "exposure", "place", "basis", "conventions")}}

@@ -21,7 +21,8 @@ def request_job(product: str, fmt: str, *, light: TileLight, place: TilePlace | 
                 exposure: float = facts.EXPOSURE_EV) -> TileJob:
     """The job of a tile request (HTTP): ``vis``/``logvis`` on the log route, the render products lit
     by ``light`` with the one sun of the layer at ``place``."""
-    params = TerrainParams(directions=directions, vis_domain="log" if product in ("vis", "logvis") else "primal")
+    params = TerrainParams(directions=directions, vis_domain="log" if product in ("vis", "logvis") else "primal",
+                           horizon="exact" if product == "horizon" else "auto")
     lighting = material = None
     describe: dict = {}
     if product in facts.TILE_RENDER_PRODUCTS:

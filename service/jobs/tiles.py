@@ -13,7 +13,7 @@ from __future__ import annotations
 import contextlib
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -110,7 +110,9 @@ def shade_window(h: halo.Halo, job: TileJob, backend: Backend, spheres: np.ndarr
     """Linear bands of the block inside an assembled window, ``(bands, rows, cols)`` float32;
     ``spheres`` ``[x, y, z, r]`` in the window's frame (:func:`spheres_in_frame`)."""
     g = frame_grid(h.frame)
-    if job.product in facts.TILE_RENDER_PRODUCTS:
+    if job.product == "horizon":  # the client's horizons: exact sweeps, like the sun's
+        out = backend.terrain(h.heights, g, "horizon", replace(job.params, horizon="exact"))
+    elif job.product in facts.TILE_RENDER_PRODUCTS:
         assert job.lighting is not None and job.material is not None
         out = backend.render(h.heights, g, job.product, job.params, job.lighting, job.material, spheres)
     else:
@@ -124,6 +126,12 @@ def encode(bands: np.ndarray, job: TileJob) -> tuple[str, bytes]:
     assert fmt is not None  # (set by TileJob)
     from tiles import images
 
+    if job.product in ("transfer", "horizon") and fmt in facts.PACKED_FORMATS:
+        from tiles import packed
+
+        rgb = (packed.pack_transfer(bands[:16], bands[16:19]) if job.product == "transfer"
+               else packed.pack_horizon(bands))
+        return images.encode_image(rgb, fmt, ["R", "G", "B"])
     if fmt == "npy":
         from tiles.store import array_to_bytes
 
@@ -165,7 +173,7 @@ def keyed(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJob,
     size, r = halo_radius(store, layer, z, y, job)
     box = window_box(z, x, y, size, r)
     inputs: dict = {"dem": store.dem_version(layer, box, max_zoom=z), "blockers": 0}
-    ss = scene_spheres(store, scene)
+    ss = scene_spheres(store, scene) if job.product != "horizon" else None  # (horizons: the terrain alone)
     spheres: list[dict] = []
     if ss is not None and len(ss.lonlat):
         sun = job.sun
@@ -271,6 +279,15 @@ def blocker_pass(store: TileStore, layer: str, z: int, x: int, y: int, job: Tile
     return compose_blockers(base, shaded, clear, "ratio" if job.product == "shaded" else "difference")
 
 
+def tile_normals(store: TileStore, layer: str, z: int, x: int, y: int) -> np.ndarray:
+    """Unit normals ``(3, size, size)`` (east, north, up) of a tile, from the tile with a one-pixel
+    halo (so tile borders match), float32."""
+    from compute.visibility import normals
+
+    ring = halo.assemble(store.fetcher(layer), z, x, y, size=store.layer(layer).tile_size, radius_px=1)
+    return np.asarray(normals(ring.heights, frame_grid(ring.frame))[:, 1:-1, 1:-1], dtype=np.float32)
+
+
 _SUN_CACHE: dict[tuple, np.ndarray] = {}
 _SUN_CACHE_SIZE = 256
 
@@ -329,6 +346,8 @@ def render_tile(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJ
         h = window(store, layer, z, x, y, job)
         meta.update(h.meta)
         bands = shade_window(h, job, backend)
+    if job.product == "transfer" and job.fmt in facts.PACKED_FORMATS:  # the client's layout carries normals
+        bands = np.concatenate([bands, tile_normals(store, layer, z, x, y)])
     media, data = encode(bands, job)
     if use_cache:
         sun = job.sun

@@ -94,7 +94,7 @@ def test_products_and_formats(client, tmp_path) -> None:
     (f"{T}.png", {"sun_elevation": 95}, 422, "sun_elevation"),
     (f"{T}.png", {"datetime": "yesterday"}, 422, "datetime"),
     (f"{T}.png", {"datetime": "2026-12-13T18:00Z", "sun_azimuth": 3}, 422, "either"),
-    (f"{T}.png", {"product": "transfer"}, 422, "format"),
+    (f"{T}.jpg", {"product": "transfer"}, 422, "format"),
     (f"{T}.jpg", {"product": "svf"}, 422, "lossy"),
     (f"{T}.gif", {}, 422, "fmt"),
     (f"{T}.png", {"tilesize": 512}, 422, "tilesize"),
@@ -129,6 +129,25 @@ def test_dem_put_get_and_auth(client) -> None:
     assert client.get(url, params={"encoding": "mapbox"}, headers={"If-None-Match": g.headers["etag"]}).status_code \
         == 304
     assert client.get("/layers/newdem").json()["tiles"] == 1
+
+
+@pytest.mark.parametrize("encoding", ["mapbox", "terrarium", "gray16"])
+def test_edge_dem_tiles_have_no_walls(client, encoding) -> None:
+    """A tile at the raster's edge (some no data): complete and opaque in the client encodings, no
+    height below the valid minimum (MapLibre read transparent Terrain-RGB as −10 000 m), gray16 200."""
+    url = "/layers/sierra/dem/12/690/1590"
+    h = codecs.decode(client.get(url, params={"encoding": "float"}).content, "float32", allow_nodata=True)
+    ok = np.isfinite(h)
+    assert 0.05 < ok.mean() < 0.95
+    r = client.get(url, params={"encoding": encoding})
+    assert r.status_code == 200 and r.headers["content-type"] == "image/png", r.text
+    from service.jobs import code_version
+
+    assert code_version().rsplit("+", 1)[-1] in r.headers["etag"]  # tiles cached before the fill revalidate
+    got = codecs.decode(r.content, encoding)  # strict: no transparent pixel
+    e = codecs.resolve(encoding)
+    assert got.min() >= h[ok].min() - e.step and got.max() <= h[ok].max() + e.step
+    assert np.max(np.abs(got[ok] - codecs.quantize(h, e)[ok])) < 1e-3
 
 
 @pytest.mark.parametrize("body,encoding,code,msg", [

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import time
-from typing import Annotated, Literal, get_args
+from typing import TYPE_CHECKING, Annotated, Literal
 
 from fastapi import APIRouter, Depends, Query, Request
 from fastapi import Path as PathParam
@@ -16,15 +16,17 @@ from service.errors import OutsideData, UsageError
 from service.http.caching import etag_matches, strip_token
 from service.http.models import TileFormat, TileQuery, tile_query
 from service.http.state import Layer, Read, Service, Store, Svc, TileLayer, pooled
-from service.jobs import layers, tile_requests
+from service.jobs import tile_requests, webmap
 from service.jobs import tiles as jobs
 from tiles import grid
 from tiles.errors import TileOutOfGrid
 from tiles.store import TileStore
 
 router = APIRouter(tags=["tiles"])
-TileJSONFormat = Literal["png", "webp", "exr", "npy"]
-assert get_args(TileJSONFormat) == facts.TILEJSON_FORMATS
+if TYPE_CHECKING:
+    TileJSONFormat = str
+else:  # the formats facts.TILEJSON_FORMATS names, whatever they become
+    TileJSONFormat = Literal[facts.TILEJSON_FORMATS]
 TILE_PATH = "/layers/{layer}/tiles/{tileMatrixSetId}/{z}/{x}/{y}.{fmt}"
 
 
@@ -134,11 +136,18 @@ def public_base(request: Request, svc: Service) -> str:
     return str(request.base_url).rstrip("/")
 
 
-@router.get("/layers/{layer}/tilejson.json", summary="TileJSON 3.0 of a layer's tiles", dependencies=[Read])
-async def tilejson(request: Request, svc: Svc, st: Store, layer: Layer,
-                   fmt: TileJSONFormat = Query("png", alias="format",
-                                                                      description="tile format in the template")
-                   ) -> dict:
-    """TileJSON whose tile URLs carry this request's query (but ``format``)."""
-    qs = "&".join(f"{k}={v}" for k, v in request.query_params.items() if k != "format")
-    return await asyncio.to_thread(layers.tilejson, st, layer, public_base(request, svc), fmt, qs)
+@router.get("/layers/{layer}/tilejson.json", summary="TileJSON 3.0 of a layer's tiles of one product",
+            dependencies=[Read])
+async def tilejson(request: Request, svc: Svc, st: Store, layer: Layer, q: Annotated[TileQuery, Depends(tile_query)],
+                   fmt: TileJSONFormat | None = Query(None, alias="format",
+                                                      description="tile format in the template (default: the "
+                                                                  "product's first)")) -> dict:
+    """TileJSON whose tile URLs carry this request's query (but ``format``), encoded again; the
+    product and format must go together (422 otherwise, as the tiles would)."""
+    base = public_base(request, svc)
+    fmt = webmap.check_format(q.product, fmt)
+    pairs = [(k, v) for k, v in request.query_params.multi_items() if k not in ("format", "directions")]
+    directions = q.directions or svc.settings.directions
+    if q.product == "horizon" or q.directions is not None:  # (explicit: the layout depends on it)
+        pairs.append(("directions", str(directions)))
+    return await asyncio.to_thread(webmap.tilejson, st, layer, base, q.product, fmt, pairs, directions)
