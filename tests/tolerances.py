@@ -111,3 +111,11 @@ WHITE_FURNACE_F64 = 1e-12
 
 WHITE_FURNACE_F32 = 2e-6
 """The same in the float32 kernel: ~10 ulp of float32 through the table lookup and the dot products."""
+
+RELIGHT_JS_MEAN = 0.02
+"""relight.js (WebGL2 float32, half-float horizon taps) vs its float64 numpy reference, mean |Δ| in
+8-bit sRGB: rounding of values that fall on a .5 step only."""
+
+RELIGHT_JS_OVER_1 = 1e-3
+"""Share of pixels where relight.js and the reference differ by more than 1/255: pixels in the sun's
+penumbra, where a half-float horizon tap moves the disc fraction (measured: 2 px in 65 536)."""

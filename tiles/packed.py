@@ -19,7 +19,8 @@ G and B. Every image is opaque (no alpha: browsers premultiply it).
 * ``horizon``: ``D`` channels of horizon elevation, degrees, in the compass azimuths
   ``360° · k / D`` clockwise from north (Web Mercator grids are north-up), at **half** the tile's
   size (``cell = size / 2``; texel centres at the 2 × 2 blocks' centres: sample bilinearly),
-  ``ceil(D / 3)`` cells in 3 columns.
+  ``ceil(D / 3)`` cells in 3 columns. Half-size texels without data take the nearest valid one's
+  horizon (the transfer tile marks no data), so plain bilinear filtering is right everywhere.
 """
 
 from __future__ import annotations
@@ -166,7 +167,9 @@ def pack_horizon(horizon_deg: np.ndarray) -> np.ndarray:
     h = np.asarray(horizon_deg)
     if h.ndim != 3 or h.shape[1] != h.shape[2] or h.shape[1] % 2:
         raise BadParameter(f"horizons must be (D, s, s) with an even s, got {h.shape}")
-    small = half(h)
+    from .codecs import fill_nodata
+
+    small = np.stack([fill_nodata(b) for b in half(h)])  # (the transfer tile marks no data)
     return _atlas(np.stack([c.encode(v) for c, v in zip(horizon_channels(h.shape[0]), small, strict=True)]))
 
 
@@ -182,25 +185,16 @@ def unpack(image: np.ndarray, product: str, size: int, directions: int = 16) -> 
 
 
 def horizon_at(horizon_half: np.ndarray, size: int) -> np.ndarray:
-    """Full-size horizons ``(D, size, size)`` from the half-size channels, sampled as the client does:
-    bilinear between the half-size texel centres (clamped at the edges), no-data taps left out."""
+    """Full-size horizons ``(D, size, size)`` from the half-size channels, sampled as the client's
+    texture unit does: bilinear between the half-size texel centres, clamped at the edges."""
     h = np.asarray(horizon_half, dtype=np.float64)
-    half_ = h.shape[1]
     hp = (np.arange(size) + 0.5) * 0.5 - 0.5
     f0 = np.floor(hp)
     t = hp - f0
-    i0 = np.clip(f0.astype(int), 0, half_ - 1)
-    i1 = np.clip(f0.astype(int) + 1, 0, half_ - 1)
-    total = np.zeros((h.shape[0], size, size))
-    weight = np.zeros_like(total)
-    for rows, wr in ((i0, 1 - t), (i1, t)):
-        for cols, wc in ((i0, 1 - t), (i1, t)):
-            v = h[:, rows][:, :, cols]
-            w = wr[:, None] * wc[None, :] * np.isfinite(v)
-            total += np.where(np.isfinite(v), v, 0.0) * w
-            weight += w
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(weight > 0, total / weight, -90.0)
+    i0 = np.clip(f0.astype(int), 0, h.shape[1] - 1)
+    i1 = np.clip(f0.astype(int) + 1, 0, h.shape[1] - 1)
+    rows = h[:, i0] * (1 - t)[None, :, None] + h[:, i1] * t[None, :, None]
+    return rows[:, :, i0] * (1 - t)[None, None, :] + rows[:, :, i1] * t[None, None, :]
 
 
 def relight_reference(transfer_rgb: np.ndarray, horizon_rgb: np.ndarray, light: dict, size: int,

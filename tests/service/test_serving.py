@@ -126,12 +126,12 @@ def test_viewer_loads_tiles_in_headless_chromium(server) -> None:
     driver = _chromium()
     try:
         wait, state = _open_viewer(driver, f"{server}/")
-        n = len(driver.find_elements("css selector", "img.leaflet-tile-loaded"))
-        assert n >= state["tilesLoaded"] > 0
-        # the product switch and the time slider reload the layer
+        # the product switch loads the server's tiles (the first product is relit in the browser
+        # where WebGL2 works, else the server's shaded tiles)
         driver.execute_script("document.getElementById('product').value = 'svf';"
                               "document.getElementById('product').dispatchEvent(new Event('change'));")
         wait.until(lambda d: d.execute_script("return window.terrashade.loadEvents > 1"))
+        assert len(driver.find_elements("css selector", "img.leaflet-tile-loaded")) > 0
         errors = [e for e in driver.get_log("browser") if e["level"] == "SEVERE"]
         assert not errors, errors
     finally:
