@@ -51,7 +51,11 @@ MAP_DEM_ENCODINGS = ("mapbox", "terrarium")
 RADIUS_M = 5_000.0
 """Halo of a tile: the horizon range carried across tile borders, metres."""
 DIRECTIONS = 16
-"""Horizon directions (azimuths)."""
+"""Horizon directions (azimuths) of the sky's visibility."""
+HORIZON_DIRECTIONS = 32
+"""Directions of ``horizon`` tiles (the client's sun test) when a request names none: measured on the
+demo DEM (tests/benchmarks/bench_client.py), 16 directions leave p99 13/255 against the server's
+exact sun horizon, 32 leave 3/255 (the issue's bar is 4) for 70 KB more per tile."""
 SUN = (315.0, 45.0)
 """Sun azimuth and elevation without a date (the cartographic north-west light), degrees."""
 SKY = "cie:12"

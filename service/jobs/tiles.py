@@ -279,6 +279,13 @@ def blocker_pass(store: TileStore, layer: str, z: int, x: int, y: int, job: Tile
     return compose_blockers(base, shaded, clear, "ratio" if job.product == "shaded" else "difference")
 
 
+def window_normals(h: halo.Halo) -> np.ndarray:
+    """Unit normals ``(3, rows, cols)`` of the block inside an assembled window, float32."""
+    from compute.visibility import normals
+
+    return np.ascontiguousarray(h.crop(np.asarray(normals(h.heights, frame_grid(h.frame)), dtype=np.float32)))
+
+
 def tile_normals(store: TileStore, layer: str, z: int, x: int, y: int) -> np.ndarray:
     """Unit normals ``(3, size, size)`` (east, north, up) of a tile, from the tile with a one-pixel
     halo (so tile borders match), float32."""

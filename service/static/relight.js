@@ -28,21 +28,24 @@ void main() {
 const FRAG = `#version 300 es
 precision highp float;
 precision highp int;
+precision highp usampler2D;
+precision highp sampler2D;
 precision highp sampler2DArray;
 in vec2 vUv;
 out vec4 outColor;
-uniform sampler2DArray uT;    // decoded transfer, RGBA32F: layers 0-3 = T0..T15, layer 4 = (n_e, n_n, valid, 0)
-uniform sampler2DArray uH;    // decoded horizons, RGBA16F at half size: layer k/4, component k%4 = direction k
+uniform usampler2D uT;        // transfer codes, RGBA32UI: component j = codes of T(4j)..T(4j+3), byte k = T(4j+k)
+uniform sampler2D uN;         // RGBA8: n_e code, n_n code, 1 where the pixel has data
+uniform sampler2DArray uH;    // horizons, RG16F at half size: layer k = (direction k, direction k + 1), degrees
 uniform int uSize;            // tile pixels
-uniform vec3 uSH[16];         // RGB SH radiance of the sky
+uniform vec3 uA[16];          // per frame: sky radiance × code scale of each coefficient (RGB)
+uniform vec3 uB;              // per frame: Σ sky radiance × code offset (RGB)
+uniform vec4 uNDec;           // n_e, n_n: offset, offset, scale, scale (codes as unorm × 255)
 uniform vec3 uSunDir;         // towards the sun: east, north, up
 uniform vec3 uSunIrr;         // RGB, 0 when there is no directional sun
 uniform float uSunEl;         // degrees
 uniform float uSunRad;        // disc angular radius, degrees
-uniform vec2 uHLayer;         // layers of the two directions around the sun's azimuth
-uniform vec4 uHPick0;         // one-hot component of the first direction
-uniform vec4 uHPick1;         // ... of the second
-uniform float uHMix;          // weight of the second direction
+uniform float uHLayer;        // the direction just before the sun's azimuth
+uniform float uHMix;          // where the azimuth lies towards the next direction
 uniform float uGain;          // 2^exposure · albedo
 uniform vec4 uSrc;            // sub-rectangle of the tile drawn: u0, v0, u1, v1 (0..1, v down)
 
@@ -51,24 +54,23 @@ vec3 srgb(vec3 x) {
   return mix(12.92 * x, 1.055 * pow(x, vec3(1.0 / 2.4)) - 0.055, step(0.0031308, x));
 }
 
+vec3 sky(uint u, int j) {
+  return uA[j] * float(u & 255u) + uA[j + 1] * float((u >> 8) & 255u)
+       + uA[j + 2] * float((u >> 16) & 255u) + uA[j + 3] * float(u >> 24);
+}
+
 void main() {
   vec2 uv = mix(uSrc.xy, uSrc.zw, vUv);
   ivec2 p = clamp(ivec2(floor(uv * float(uSize))), ivec2(0), ivec2(uSize - 1));
-  vec4 nv = texelFetch(uT, ivec3(p, 4), 0);
-  if (nv.z < 0.5) { outColor = vec4(0.0); return; }       // no data: transparent
-  vec4 t0 = texelFetch(uT, ivec3(p, 0), 0), t1 = texelFetch(uT, ivec3(p, 1), 0);
-  vec4 t2 = texelFetch(uT, ivec3(p, 2), 0), t3 = texelFetch(uT, ivec3(p, 3), 0);
-  vec3 irr = uSH[0] * t0.x + uSH[1] * t0.y + uSH[2] * t0.z + uSH[3] * t0.w
-           + uSH[4] * t1.x + uSH[5] * t1.y + uSH[6] * t1.z + uSH[7] * t1.w
-           + uSH[8] * t2.x + uSH[9] * t2.y + uSH[10] * t2.z + uSH[11] * t2.w
-           + uSH[12] * t3.x + uSH[13] * t3.y + uSH[14] * t3.z + uSH[15] * t3.w;
-  vec3 n = vec3(nv.xy, sqrt(max(0.0, 1.0 - dot(nv.xy, nv.xy))));
-  float cosi = max(dot(n, uSunDir), 0.0);
+  vec4 nq = texelFetch(uN, p, 0);
+  if (nq.b < 0.5) { outColor = vec4(0.0); return; }       // no data: transparent
+  uvec4 q = texelFetch(uT, p, 0);
+  vec3 irr = uB + sky(q.x, 0) + sky(q.y, 4) + sky(q.z, 8) + sky(q.w, 12);
+  vec2 ne = uNDec.xy + uNDec.zw * floor(nq.rg * 255.0 + 0.5);
+  float cosi = max(dot(vec3(ne, sqrt(max(0.0, 1.0 - dot(ne, ne)))), uSunDir), 0.0);
   if (cosi > 0.0 && uSunIrr != vec3(0.0)) {
-    vec2 hc = (vec2(p) + 0.5) / float(uSize);      // the half-size texture's bilinear tap, as the reference
-    float h0 = dot(texture(uH, vec3(hc, uHLayer.x)), uHPick0);
-    float h1 = dot(texture(uH, vec3(hc, uHLayer.y)), uHPick1);
-    float d = clamp((uSunEl - mix(h0, h1, uHMix)) / uSunRad, -1.0, 1.0);
+    vec2 h = texture(uH, vec3((vec2(p) + 0.5) / float(uSize), uHLayer)).rg;   // bilinear, as the reference
+    float d = clamp((uSunEl - mix(h.x, h.y, uHMix)) / uSunRad, -1.0, 1.0);
     irr += uSunIrr * (cosi * (1.0 - (acos(d) - d * sqrt(1.0 - d * d)) * 0.3183098861837907));
   }
   outColor = vec4(srgb(uGain * irr), 1.0);
@@ -147,8 +149,8 @@ export class Relighter {
     if (!gl.getProgramParameter(prog, gl.LINK_STATUS)) throw new Error(`relight.js: ${gl.getProgramInfoLog(prog)}`);
     this.prog = prog;
     this.loc = {};
-    for (const n of ["uT", "uH", "uSize", "uSH", "uSunDir", "uSunIrr", "uSunEl", "uSunRad", "uHLayer", "uHPick0",
-                     "uHPick1", "uHMix", "uGain", "uRect", "uSrc"]) {
+    for (const n of ["uT", "uN", "uH", "uSize", "uA", "uB", "uNDec", "uSunDir", "uSunIrr", "uSunEl", "uSunRad",
+                     "uHLayer", "uHMix", "uGain", "uRect", "uSrc"]) {
       this.loc[n] = gl.getUniformLocation(prog, n);
     }
     this.vao = gl.createVertexArray();
@@ -183,56 +185,56 @@ export class Relighter {
     return c.getImageData(0, 0, bitmap.width, bitmap.height, { colorSpace: "srgb" }).data;  // opaque: exact
   }
 
-  // channel ch of a packed image's RGBA bytes into out[(layer * n + pixel) * 4 + comp], decoded
-  _decode(px, layout, ch, out, layer, comp, nodataValue) {
+  // the codes of channel ch of a packed image's RGBA bytes, row by row: (i, q) for each pixel i
+  _channel(px, layout, ch, fn) {
     const cell = layout.cell, cols = layout.columns, W = layout.width, k = Math.floor(ch / 3), rgb = ch % 3;
-    const ox = (k % cols) * cell, oy = Math.floor(k / cols) * cell, n = cell * cell;
-    const { offset, scale } = layout.channels[ch];
+    const ox = (k % cols) * cell, oy = Math.floor(k / cols) * cell;
     for (let y = 0; y < cell; y++) {
-      let src = ((oy + y) * W + ox) * 4 + rgb, dst = (layer * n + y * cell) * 4 + comp;
-      for (let x = 0; x < cell; x++, src += 4, dst += 4) {
-        const q = px[src];
-        out[dst] = q ? offset + scale * q : nodataValue;
-      }
+      let src = ((oy + y) * W + ox) * 4 + rgb;
+      for (let x = 0; x < cell; x++, src += 4) fn(y * cell + x, px[src]);
     }
   }
 
-  _array(data, size, layers, internal, type) {
+  _texture(target, internal, format, type, w, h, layers, data, filter) {
     const gl = this.gl, tex = gl.createTexture();
-    gl.bindTexture(gl.TEXTURE_2D_ARRAY, tex);
-    gl.pixelStorei(gl.UNPACK_FLIP_Y_WEBGL, false);
-    gl.pixelStorei(gl.UNPACK_PREMULTIPLY_ALPHA_WEBGL, false);
-    gl.texImage3D(gl.TEXTURE_2D_ARRAY, 0, internal, size, size, layers, 0, gl.RGBA, type, data);
-    const filter = internal === gl.RGBA32F ? gl.NEAREST : gl.LINEAR;
-    gl.texParameteri(gl.TEXTURE_2D_ARRAY, gl.TEXTURE_MIN_FILTER, filter);
-    gl.texParameteri(gl.TEXTURE_2D_ARRAY, gl.TEXTURE_MAG_FILTER, filter);
-    gl.texParameteri(gl.TEXTURE_2D_ARRAY, gl.TEXTURE_WRAP_S, gl.CLAMP_TO_EDGE);
-    gl.texParameteri(gl.TEXTURE_2D_ARRAY, gl.TEXTURE_WRAP_T, gl.CLAMP_TO_EDGE);
+    gl.bindTexture(target, tex);
+    gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
+    if (target === gl.TEXTURE_2D_ARRAY) gl.texImage3D(target, 0, internal, w, h, layers, 0, format, type, data);
+    else gl.texImage2D(target, 0, internal, w, h, 0, format, type, data);
+    gl.texParameteri(target, gl.TEXTURE_MIN_FILTER, filter);
+    gl.texParameteri(target, gl.TEXTURE_MAG_FILTER, filter);
+    gl.texParameteri(target, gl.TEXTURE_WRAP_S, gl.CLAMP_TO_EDGE);
+    gl.texParameteri(target, gl.TEXTURE_WRAP_T, gl.CLAMP_TO_EDGE);
     return tex;
   }
 
-  /** Decode a tile's transfer and horizon images (ImageBitmaps from loadTile) into float textures
-   *  (once per tile: a relight then reads 5 texels and 2 filtered taps per pixel); the bitmaps may be closed after. */
+  /** Unpack a tile's transfer and horizon images (ImageBitmaps from loadTile) into textures, once per tile:
+   *  a relight then reads 2 texels (the 16 codes in one RGBA32UI texel, the normal) and one filtered tap of the
+   *  two horizons around the sun's azimuth (RG16F layers) per pixel. The bitmaps may be closed after. */
   addTile(key, transfer, horizon) {
-    const T = this.layouts.transfer, H = this.layouts.horizon, gl = this.gl;
+    const T = this.layouts.transfer, H = this.layouts.horizon, gl = this.gl, D = this.directions;
     const tp = this._codes(transfer, T), s = T.cell, n = s * s;
-    const tf = new Float32Array(5 * n * 4);
-    for (let ch = 0; ch < 18; ch++) this._decode(tp, T, ch, tf, ch < 16 ? ch >> 2 : 4, ch < 16 ? ch & 3 : ch - 16, 0);
-    this._valid(tp, T, tf, n);
-    const hp = this._codes(horizon, H), hs = H.cell, layers = Math.ceil(this.directions / 4);
-    const hf = new Float32Array(layers * hs * hs * 4);
-    for (let k = 0; k < this.directions; k++) this._decode(hp, H, k, hf, k >> 2, k & 3, -90);
-    this.removeTile(key);
-    this.tiles.set(key, { t: this._array(tf, s, 5, gl.RGBA32F, gl.FLOAT),
-                          h: this._array(hf, hs, layers, gl.RGBA16F, gl.FLOAT) });
-  }
-
-  // layer 4's third component: 1 where the pixel has data (T0's code is not 0)
-  _valid(px, layout, out, n) {
-    const cell = layout.cell, W = layout.width;
-    for (let y = 0; y < cell; y++) {
-      for (let x = 0; x < cell; x++) out[(4 * n + y * cell + x) * 4 + 2] = px[(y * W + x) * 4] ? 1 : 0;
+    const tq = new Uint8Array(n * 16), nq = new Uint8Array(n * 4);
+    for (let ch = 0; ch < 16; ch++) this._channel(tp, T, ch, (i, q) => { tq[i * 16 + ch] = q; });
+    for (let ch = 16; ch < 18; ch++) this._channel(tp, T, ch, (i, q) => { nq[i * 4 + ch - 16] = q; });
+    this._channel(tp, T, 0, (i, q) => { nq[i * 4 + 2] = q ? 255 : 0; });
+    const hp = this._codes(horizon, H), hs = H.cell, m = hs * hs, hf = new Float32Array(D * m * 2);
+    const { offset, scale } = H.channels[0];
+    for (let k = 0; k < D; k++) {
+      const prev = (k + D - 1) % D;       // direction k is layer k's first and layer k - 1's second
+      this._channel(hp, H, k, (i, q) => {
+        const v = q ? offset + scale * q : -90;
+        hf[(k * m + i) * 2] = v;
+        hf[(prev * m + i) * 2 + 1] = v;
+      });
     }
+    this.removeTile(key);
+    this.tiles.set(key, {
+      t: this._texture(gl.TEXTURE_2D, gl.RGBA32UI, gl.RGBA_INTEGER, gl.UNSIGNED_INT, s, s, 1,
+                       new Uint32Array(tq.buffer), gl.NEAREST),
+      n: this._texture(gl.TEXTURE_2D, gl.RGBA8, gl.RGBA, gl.UNSIGNED_BYTE, s, s, 1, nq, gl.NEAREST),
+      h: this._texture(gl.TEXTURE_2D_ARRAY, gl.RG16F, gl.RG, gl.FLOAT, hs, hs, D, hf, gl.LINEAR),
+    });
   }
 
   hasTile(key) { return this.tiles.has(key); }
@@ -240,8 +242,7 @@ export class Relighter {
   removeTile(key) {
     const t = this.tiles.get(key);
     if (!t) return;
-    this.gl.deleteTexture(t.t);
-    this.gl.deleteTexture(t.h);
+    for (const tex of [t.t, t.n, t.h]) this.gl.deleteTexture(tex);
     this.tiles.delete(key);
   }
 
@@ -257,21 +258,23 @@ export class Relighter {
     gl.useProgram(this.prog);
     gl.bindVertexArray(this.vao);
     gl.uniform1i(L.uT, 0);
-    gl.uniform1i(L.uH, 1);
+    gl.uniform1i(L.uN, 1);
+    gl.uniform1i(L.uH, 2);
     gl.uniform1i(L.uSize, this.size);
-    const sh = new Float32Array(48);
-    for (let i = 0; i < 16; i++) for (let c = 0; c < 3; c++) sh[3 * i + c] = light.sh[c][i];
-    gl.uniform3fv(L.uSH, sh);
+    const ch = this.layouts.transfer.channels, A = new Float32Array(48), B = [0, 0, 0];
+    for (let i = 0; i < 16; i++) {      // sky irradiance = Σ L_i (offset_i + scale_i q_i) = B + Σ A_i q_i
+      for (let c = 0; c < 3; c++) { A[3 * i + c] = light.sh[c][i] * ch[i].scale; B[c] += light.sh[c][i] * ch[i].offset; }
+    }
+    gl.uniform3fv(L.uA, A);
+    gl.uniform3fv(L.uB, B);
+    gl.uniform4f(L.uNDec, ch[16].offset, ch[17].offset, ch[16].scale, ch[17].scale);
     const sun = light.sun;
     gl.uniform3fv(L.uSunDir, sun.direction);
     gl.uniform3fv(L.uSunIrr, sun.mode === "directional" ? sun.irradiance : [0, 0, 0]);
     gl.uniform1f(L.uSunEl, sun.elevation_deg);
     gl.uniform1f(L.uSunRad, sun.angular_radius_deg);
     const D = this.directions, f = ((((sun.azimuth_deg % 360) + 360) % 360) / 360) * D;
-    const k0 = Math.floor(f) % D, k1 = (k0 + 1) % D, pick = (k) => [0, 1, 2, 3].map((c) => (c === (k & 3) ? 1 : 0));
-    gl.uniform2f(L.uHLayer, k0 >> 2, k1 >> 2);
-    gl.uniform4fv(L.uHPick0, pick(k0));
-    gl.uniform4fv(L.uHPick1, pick(k1));
+    gl.uniform1f(L.uHLayer, Math.floor(f) % D);
     gl.uniform1f(L.uHMix, f - Math.floor(f));
     gl.uniform1f(L.uGain, 2 ** (light.exposure || 0) * light.albedo);
     const W = gl.drawingBufferWidth, Hh = gl.drawingBufferHeight;
@@ -280,8 +283,10 @@ export class Relighter {
       const t = this.tiles.get(it.key);
       if (!t) continue;
       gl.activeTexture(gl.TEXTURE0);
-      gl.bindTexture(gl.TEXTURE_2D_ARRAY, t.t);
+      gl.bindTexture(gl.TEXTURE_2D, t.t);
       gl.activeTexture(gl.TEXTURE1);
+      gl.bindTexture(gl.TEXTURE_2D, t.n);
+      gl.activeTexture(gl.TEXTURE2);
       gl.bindTexture(gl.TEXTURE_2D_ARRAY, t.h);
       const x0 = (it.x / W) * 2 - 1, x1 = ((it.x + it.w) / W) * 2 - 1;
       const y0 = 1 - (it.y / Hh) * 2, y1 = 1 - ((it.y + it.h) / Hh) * 2;

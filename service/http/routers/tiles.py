@@ -44,10 +44,15 @@ def _checked(q: TileQuery, tms: str, z: int, x: int, y: int, fmt: str) -> None:
         raise InvalidParameter(f"format: {q.product} tiles are {', '.join(formats)}, not {fmt}")
 
 
+def directions_of(svc: Service, q: TileQuery) -> int:
+    """A request's directions: its own, else the horizon tiles' or the settings' (the sky's)."""
+    return q.directions or (facts.HORIZON_DIRECTIONS if q.product == "horizon" else svc.settings.directions)
+
+
 def _job_of(svc: Service, layer: str, q: TileQuery, fmt: str) -> jobs.TileJob:
     place = svc.place(layer) if q.product in facts.TILE_RENDER_PRODUCTS else None
     return tile_requests.request_job(q.product, fmt, light=q.light, place=place, backend_id=svc.backend_id,
-                            directions=q.directions or svc.settings.directions,
+                            directions=directions_of(svc, q),
                             radius_m=q.radius_m or svc.settings.radius_m, exposure=q.exposure)
 
 
@@ -147,7 +152,7 @@ async def tilejson(request: Request, svc: Svc, st: Store, layer: Layer, q: Annot
     base = public_base(request, svc)
     fmt = webmap.check_format(q.product, fmt)
     pairs = [(k, v) for k, v in request.query_params.multi_items() if k not in ("format", "directions")]
-    directions = q.directions or svc.settings.directions
+    directions = directions_of(svc, q)
     if q.product == "horizon" or q.directions is not None:  # (explicit: the layout depends on it)
         pairs.append(("directions", str(directions)))
     return await asyncio.to_thread(webmap.tilejson, st, layer, base, q.product, fmt, pairs, directions)
