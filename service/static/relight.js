@@ -28,12 +28,11 @@ void main() {
 const FRAG = `#version 300 es
 precision highp float;
 precision highp int;
-precision highp usampler2D;
 precision highp sampler2D;
 precision highp sampler2DArray;
 in vec2 vUv;
 out vec4 outColor;
-uniform usampler2D uT;        // transfer codes, RGBA32UI: component j = codes of T(4j)..T(4j+3), byte k = T(4j+k)
+uniform sampler2DArray uT;    // transfer codes, RGBA8 layers: layer j = codes of T(4j)..T(4j+3)
 uniform sampler2D uN;         // RGBA8: n_e code, n_n code, 1 where the pixel has data
 uniform sampler2DArray uH;    // horizons, RG16F at half size: layer k = (direction k, direction k + 1), degrees
 uniform int uSize;            // tile pixels
@@ -64,8 +63,12 @@ void main() {
   ivec2 p = clamp(ivec2(floor(uv * float(uSize))), ivec2(0), ivec2(uSize - 1));
   vec4 nq = texelFetch(uN, p, 0);
   if (nq.b < 0.5) { outColor = vec4(0.0); return; }       // no data: transparent
-  uvec4 q = texelFetch(uT, p, 0);
-  vec3 irr = uB + sky(q.x, 0) + sky(q.y, 4) + sky(q.z, 8) + sky(q.w, 12);
+  vec4 q0 = texelFetch(uT, ivec3(p, 0), 0), q1 = texelFetch(uT, ivec3(p, 1), 0);
+  vec4 q2 = texelFetch(uT, ivec3(p, 2), 0), q3 = texelFetch(uT, ivec3(p, 3), 0);
+  vec3 irr = uB + uA[0] * q0.x + uA[1] * q0.y + uA[2] * q0.z + uA[3] * q0.w
+           + uA[4] * q1.x + uA[5] * q1.y + uA[6] * q1.z + uA[7] * q1.w
+           + uA[8] * q2.x + uA[9] * q2.y + uA[10] * q2.z + uA[11] * q2.w
+           + uA[12] * q3.x + uA[13] * q3.y + uA[14] * q3.z + uA[15] * q3.w;
   vec2 ne = uNDec.xy + uNDec.zw * floor(nq.rg * 255.0 + 0.5);
   float cosi = max(dot(vec3(ne, sqrt(max(0.0, 1.0 - dot(ne, ne)))), uSunDir), 0.0);
   if (cosi > 0.0 && uSunIrr != vec3(0.0)) {
@@ -209,13 +212,14 @@ export class Relighter {
   }
 
   /** Unpack a tile's transfer and horizon images (ImageBitmaps from loadTile) into textures, once per tile:
-   *  a relight then reads 2 texels (the 16 codes in one RGBA32UI texel, the normal) and one filtered tap of the
-   *  two horizons around the sun's azimuth (RG16F layers) per pixel. The bitmaps may be closed after. */
+   *  a relight then reads 5 RGBA8 texels (the 16 codes, the normal; SwiftShader's fastest texels, faster there
+   *  than one RGBA32UI texel of all 16) and one filtered tap of the two horizons around the sun's azimuth (RG16F
+   *  layers) per pixel. The bitmaps may be closed after. */
   addTile(key, transfer, horizon) {
     const T = this.layouts.transfer, H = this.layouts.horizon, gl = this.gl, D = this.directions;
     const tp = this._codes(transfer, T), s = T.cell, n = s * s;
     const tq = new Uint8Array(n * 16), nq = new Uint8Array(n * 4);
-    for (let ch = 0; ch < 16; ch++) this._channel(tp, T, ch, (i, q) => { tq[i * 16 + ch] = q; });
+    for (let ch = 0; ch < 16; ch++) this._channel(tp, T, ch, (i, q) => { tq[((ch >> 2) * n + i) * 4 + (ch & 3)] = q; });
     for (let ch = 16; ch < 18; ch++) this._channel(tp, T, ch, (i, q) => { nq[i * 4 + ch - 16] = q; });
     this._channel(tp, T, 0, (i, q) => { nq[i * 4 + 2] = q ? 255 : 0; });
     const hp = this._codes(horizon, H), hs = H.cell, m = hs * hs, hf = new Float32Array(D * m * 2);
@@ -230,8 +234,7 @@ export class Relighter {
     }
     this.removeTile(key);
     this.tiles.set(key, {
-      t: this._texture(gl.TEXTURE_2D, gl.RGBA32UI, gl.RGBA_INTEGER, gl.UNSIGNED_INT, s, s, 1,
-                       new Uint32Array(tq.buffer), gl.NEAREST),
+      t: this._texture(gl.TEXTURE_2D_ARRAY, gl.RGBA8, gl.RGBA, gl.UNSIGNED_BYTE, s, s, 4, tq, gl.NEAREST),
       n: this._texture(gl.TEXTURE_2D, gl.RGBA8, gl.RGBA, gl.UNSIGNED_BYTE, s, s, 1, nq, gl.NEAREST),
       h: this._texture(gl.TEXTURE_2D_ARRAY, gl.RG16F, gl.RG, gl.FLOAT, hs, hs, D, hf, gl.LINEAR),
     });
@@ -263,7 +266,7 @@ export class Relighter {
     gl.uniform1i(L.uSize, this.size);
     const ch = this.layouts.transfer.channels, A = new Float32Array(48), B = [0, 0, 0];
     for (let i = 0; i < 16; i++) {      // sky irradiance = Σ L_i (offset_i + scale_i q_i) = B + Σ A_i q_i
-      for (let c = 0; c < 3; c++) { A[3 * i + c] = light.sh[c][i] * ch[i].scale; B[c] += light.sh[c][i] * ch[i].offset; }
+      for (let c = 0; c < 3; c++) { A[3 * i + c] = light.sh[c][i] * ch[i].scale * 255; B[c] += light.sh[c][i] * ch[i].offset; }
     }
     gl.uniform3fv(L.uA, A);
     gl.uniform3fv(L.uB, B);
@@ -283,7 +286,7 @@ export class Relighter {
       const t = this.tiles.get(it.key);
       if (!t) continue;
       gl.activeTexture(gl.TEXTURE0);
-      gl.bindTexture(gl.TEXTURE_2D, t.t);
+      gl.bindTexture(gl.TEXTURE_2D_ARRAY, t.t);
       gl.activeTexture(gl.TEXTURE1);
       gl.bindTexture(gl.TEXTURE_2D, t.n);
       gl.activeTexture(gl.TEXTURE2);

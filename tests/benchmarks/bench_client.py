@@ -282,7 +282,7 @@ def main() -> None:
                     subset = [{"sun_azimuth": a, "sun_elevation": e, "sky": s}
                               for s, e, a in (("cie:12", 10, 100), ("cie:12", 35, 235), ("uniform", 20, 145),
                                               ("uniform", 60, 325))]
-                    measure_browser(c, base, z, tiles, subset, 16)
+                    measure_browser(c, base, z, tiles, subset, 32)
         finally:
             proc.terminate()
             proc.wait(10)
