@@ -73,8 +73,10 @@ def test_the_viewer_relights_with_its_time_slider(server) -> None:
         n0 = driver.execute_script("return performance.getEntriesByType('resource').length")
         frames = []
         for minutes in (540, 720, 900):
+            n = driver.execute_script("return window.terrashade.relights")
             driver.execute_script("const s = document.getElementById('time'); s.value = arguments[0];"
                                   "s.dispatchEvent(new Event('input'));", str(minutes))
+            wait.until(lambda d, n=n: d.execute_script("return window.terrashade.relights") > n)
             frames.append(np.array(shot(grab)))
         assert driver.execute_script("return performance.getEntriesByType('resource').length") == n0
         assert np.abs(frames[0] - frames[2]).mean() > 2  # morning and afternoon light differ
