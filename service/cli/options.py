@@ -78,10 +78,15 @@ def backend(args: argparse.Namespace, settings: Settings) -> Backend:
                               allow_fallback=settings.allow_numpy_fallback)
 
 
-def add_directions(p: argparse.ArgumentParser) -> None:
-    """``--directions``."""
-    p.add_argument("--directions", type=positive_int, default=facts.DIRECTIONS,
-                   help=f"number of azimuths (default {facts.DIRECTIONS})")
+def add_directions(p: argparse.ArgumentParser, *, per_product: bool = False) -> None:
+    """``--directions`` (``per_product``: None by default, for the command to resolve per product)."""
+    if per_product:
+        p.add_argument("--directions", type=positive_int, default=None,
+                       help=f"number of azimuths (default {facts.DIRECTIONS}; {facts.HORIZON_DIRECTIONS} for horizon "
+                            "tiles)")
+    else:
+        p.add_argument("--directions", type=positive_int, default=facts.DIRECTIONS,
+                       help=f"number of azimuths (default {facts.DIRECTIONS})")
 
 
 def add_render_options(p: argparse.ArgumentParser) -> None:

@@ -90,7 +90,7 @@ def add_parsers(sub: argparse._SubParsersAction, common: argparse.ArgumentParser
                     help="only tiles meeting this box (degrees; write --bbox=-119.3,37.4,... for negative values)")
     ti.add_argument("--radius", type=opt.number, default=facts.RADIUS_M, metavar="M",
                     help=f"halo: the horizon range carried across tile borders, metres (default {facts.RADIUS_M:g})")
-    opt.add_directions(ti)
+    opt.add_directions(ti, per_product=True)
     opt.add_backend(ti)
     ti.add_argument("--no-cache", action="store_true", help="do not read or write the store's result cache")
     ti.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
@@ -180,8 +180,20 @@ def _job(args: argparse.Namespace, place: TilePlace | None) -> tilejobs.TileJob:
         lighting, material, _ = opt.render_setup(args, place)
         describe = {k: str(getattr(args, k)) for k in sorted(args.render_defaults)}
         describe["sun_place"] = [round(v, 6) for v in place.centre_lonlat()]
-    return tilejobs.TileJob(args.product, TerrainParams(directions=args.directions), lighting, material,
+    directions = args.directions or (facts.HORIZON_DIRECTIONS if args.product == "horizon" else facts.DIRECTIONS)
+    return tilejobs.TileJob(args.product, TerrainParams(directions=directions), lighting, material,
                             radius_m=args.radius, fmt=args.format, exposure=args.exposure, describe=describe)
+
+
+def _packed_layout(job: tilejobs.TileJob, size: int) -> dict:
+    """``{"terrashade": {"layout": ...}}`` for the packed client products (as their TileJSON over
+    HTTP), else nothing: an archive's reader finds how to decode its tiles."""
+    if job.product not in ("transfer", "horizon") or job.fmt not in facts.PACKED_FORMATS:
+        return {}
+    from tiles import packed
+
+    return {"terrashade": {"product": job.product, "format": job.fmt,
+                           "layout": packed.layout(job.product, size, job.params.directions)}}
 
 
 def _tiles_of_raster(args: argparse.Namespace, settings: Settings) -> int:
@@ -233,7 +245,8 @@ def _tiles_of_raster(args: argparse.Namespace, settings: Settings) -> int:
         if bar is not None:
             bar.close()
     md = {"name": f"{src.stem} {args.product}", "type": "overlay", "tileSize": args.tile_size,
-          "description": f"terrashade {args.product} of {src.name}", "product": args.product}
+          "description": f"terrashade {args.product} of {src.name}", "product": args.product,
+          **_packed_layout(job, args.tile_size)}
     try:
         n = journal.finish(archives.open_writer(out, job.fmt or "", md))
     except (OSError, sqlite3.Error) as exc:
@@ -273,7 +286,8 @@ def _tiles_of_store(args: argparse.Namespace, settings: Settings) -> int:
     job = _job(args, place)
     backend = opt.backend(args, settings)
     md = {"name": f"{args.layer} {args.product}", "type": "overlay", "tileSize": lay.tile_size,
-          "description": f"terrashade {args.product} of layer {args.layer}", "product": args.product}
+          "description": f"terrashade {args.product} of layer {args.layer}", "product": args.product,
+          **_packed_layout(job, lay.tile_size)}
     t0 = time.perf_counter()
     bar = opt.progress(len(todo), args.quiet, unit="tile", desc="tiles")
     hits = incomplete = 0

@@ -102,6 +102,22 @@ def test_tiles_shades_every_stored_zoom_by_default(capsys, tmp_path, hill) -> No
     assert code == 0 and [p.name for p in (tmp_path / "z10").iterdir() if p.is_dir()] == ["10"], err
 
 
+def test_packed_client_tiles_carry_their_layout(capsys, tmp_path, hill) -> None:
+    """Packed horizon tiles from the CLI: 32 directions by default, the layout in the archive's
+    metadata (a reader decodes them as it would from the TileJSON), WebP tiles."""
+    from tiles import packed
+
+    out = tmp_path / "hz.pmtiles"
+    code, _, err = run(capsys, "tiles", "--store", str(hill), "--layer", "hill", "--product", "horizon", "--format",
+                       "webp", "--radius", "500", "--zooms", "11", "-q", "--no-cache", "-o", str(out))
+    assert code == 0, err
+    layout = archives.read_metadata(out)["terrashade"]["layout"]
+    assert layout == packed.layout("horizon", 256, 32)
+    z, x, y = next(t for t in TileStore(hill).dem_tiles("hill") if t[0] == 11)
+    data = archives.read_tile(out, z, x, y)
+    assert data is not None and data[:4] == b"RIFF"
+
+
 def test_tiles_shaded_then_cached(capsys, tmp_path, store) -> None:
     out = tmp_path / "shaded.pmtiles"
     argv = ["tiles", "--store", str(store), "--layer", "sierra", "-o", str(out), "--datetime",
