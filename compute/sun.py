@@ -17,6 +17,8 @@ import numpy as np
 from .errors import InvalidParameter
 
 SUN_SEMIDIAMETER_1AU_DEG = 959.63 / 3600.0
+VALID_YEARS = (1900, 2200)
+"""Years the sun model (SPA with pvlib's ΔT polynomial) is used for."""
 """Apparent angular radius of the solar disc at 1 AU (959.63″, IAU nominal solar radius)."""
 
 STANDARD_PRESSURE_PA = 101_325.0
@@ -104,8 +106,9 @@ def solar_position(
         raise InvalidParameter(f"longitude must be within [-180, 360] degrees, got {longitude}")
     if not (math.isfinite(altitude_m) and -1000.0 <= altitude_m <= 12_000.0):
         raise InvalidParameter(f"altitude must be within [-1000, 12000] m, got {altitude_m}")
-    if not (1900 <= when.year <= 2200):
-        raise InvalidParameter(f"the date {when.isoformat()} is outside the years 1900-2200 this model is valid for")
+    if not (VALID_YEARS[0] <= when.year <= VALID_YEARS[1]):
+        raise InvalidParameter(f"the date {when.isoformat()} is outside the years {VALID_YEARS[0]}-{VALID_YEARS[1]} "
+                               "this model is valid for")
     if pressure_pa is None:
         from pvlib.atmosphere import alt2pres
 

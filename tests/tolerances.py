@@ -119,3 +119,10 @@ RELIGHT_JS_MEAN = 0.02
 RELIGHT_JS_OVER_1 = 1e-3
 """Share of pixels where relight.js and the reference differ by more than 1/255: pixels in the sun's
 penumbra, where a half-float horizon tap moves the disc fraction (measured: 2 px in 65 536)."""
+
+RELIT_MEAN = 1.0
+"""Issue 15's bar: the client's relit pixels against the server's shaded tile for the same light,
+mean |Δ| in 8-bit sRGB (measured 0.45 over 80 lights at 32 directions)."""
+
+RELIT_P99 = 4.0
+"""Issue 15's bar, p99 |Δ| in 8-bit sRGB (measured 4 pooled; 9-11 at a 5-10° sun: see README)."""

@@ -202,12 +202,13 @@ def relight_reference(transfer_rgb: np.ndarray, horizon_rgb: np.ndarray, light: 
     """The relighting client (service/static/relight.js) in numpy: ``(4, size, size)`` 8-bit sRGB and
     alpha of packed tiles under a light document (``sh``, ``sun``, ``albedo``, ``exposure``)."""
     t = unpack(transfer_rgb, "transfer", size)
-    hz = horizon_at(unpack(horizon_rgb, "horizon", size, directions), size)
+    hz = np.nan_to_num(horizon_at(unpack(horizon_rgb, "horizon", size, directions), size), nan=-90.0)
     ok = np.isfinite(t[0])
     sh = np.asarray(light["sh"], dtype=np.float64)
     irr = np.einsum("ck,kij->cij", sh, np.nan_to_num(t[:16]))
     sun = light["sun"]
-    e_sun = np.asarray(sun["irradiance"], dtype=np.float64) if sun.get("mode", "directional") == "directional" else 0
+    on = sun.get("mode", "directional") == "directional" and sun["elevation_deg"] + sun["angular_radius_deg"] > 0
+    e_sun = np.asarray(sun["irradiance"], dtype=np.float64) if on else np.zeros(3)  # (the server's rule)
     ne, nn = np.nan_to_num(t[16]), np.nan_to_num(t[17])
     n = np.stack([ne, nn, np.sqrt(np.clip(1 - ne * ne - nn * nn, 0, None))])
     cosi = np.maximum(np.einsum("k,kij->ij", np.asarray(sun["direction"], dtype=np.float64), n), 0.0)

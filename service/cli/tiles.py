@@ -180,8 +180,9 @@ def _job(args: argparse.Namespace, place: TilePlace | None) -> tilejobs.TileJob:
         lighting, material, _ = opt.render_setup(args, place)
         describe = {k: str(getattr(args, k)) for k in sorted(args.render_defaults)}
         describe["sun_place"] = [round(v, 6) for v in place.centre_lonlat()]
-    directions = args.directions or (facts.HORIZON_DIRECTIONS if args.product == "horizon" else facts.DIRECTIONS)
-    return tilejobs.TileJob(args.product, TerrainParams(directions=directions), lighting, material,
+    directions = args.directions or tilejobs.default_directions(args.product, facts.DIRECTIONS)
+    params = TerrainParams(directions=directions, horizon="exact" if args.product == "horizon" else "auto")
+    return tilejobs.TileJob(args.product, params, lighting, material,
                             radius_m=args.radius, fmt=args.format, exposure=args.exposure, describe=describe)
 
 

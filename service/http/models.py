@@ -13,7 +13,7 @@ from compute.errors import InvalidParameter
 from compute.sun import parse_datetime
 from service import facts
 from service.jobs.blockers import BatchDocument, BlockerDocument, BlockerEdit
-from service.jobs.lighting import TileLight
+from service.jobs.lighting import STEP_MINUTES, TileLight
 from service.jobs.points import PointsIn
 
 __all__ = ["BatchDocument", "BlockerDocument", "BlockerEdit", "PointsIn", "TileQuery", "tile_query", "TileProduct",
@@ -123,7 +123,8 @@ class LightQuery:
         exposure: float = EXPOSURE,
         date: str | None = Query(None, pattern=r"^\d{4}-\d{2}-\d{2}$",
                                  description="a day (YYYY-MM-DD) of lights in the layer's local solar time"),
-        step_minutes: int = Query(10, ge=5, le=120, description="minutes between the lights of a day"),
+        step_minutes: int = Query(10, ge=STEP_MINUTES[0], le=STEP_MINUTES[1],
+                                  description="minutes between the lights of a day"),
     ) -> None:
         check_light(datetime, sun_azimuth, sun_elevation)
         if date is not None and (datetime is not None or sun_azimuth is not None or sun_elevation is not None):

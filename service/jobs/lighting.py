@@ -20,7 +20,7 @@ import numpy as np
 from compute import lighting as lt
 from compute.errors import InvalidParameter
 from compute.shading import Material, view_direction
-from compute.sun import SunPosition, parse_datetime, solar_position
+from compute.sun import VALID_YEARS, SunPosition, parse_datetime, solar_position
 from service import facts
 
 log = logging.getLogger("terrashade")
@@ -288,8 +288,10 @@ LIGHT_CONVENTIONS = (
     "s_vis * max(n . sun.direction, 0)), 0, 1))) per channel c, where T is the transfer tile and n its normal, "
     "s_vis = 1 - (acos d - d sqrt(1 - d^2)) / pi with d = clamp((sun.elevation_deg - horizon_deg) / "
     "sun.angular_radius_deg, -1, 1), horizon_deg the horizon tile at sun.azimuth_deg (linear between directions). "
-    "The same formula the server's shaded product uses: radiance = albedo / pi * irradiance, shown as "
-    "srgb(pi * 2^exposure * radiance).")
+    "The sun term counts when sun.mode is directional and elevation_deg + angular_radius_deg > 0 (some of the "
+    "disc above the horizontal plane; sun.irradiance is the nominal one, day and night, so interpolated lights "
+    "switch the sun where the server does). The same formula the server's shaded product uses: radiance = "
+    "albedo / pi * irradiance, shown as srgb(pi * 2^exposure * radiance).")
 """How a client turns the light document and the transfer and horizon tiles into the shaded picture."""
 
 
@@ -298,17 +300,16 @@ def light_document(light: TileLight, place: tuple[float, float, float], exposure
     the SH radiance of the sky (3 × 16, RGB; basis and index of compute/README.md), the sun (grid
     and true-north azimuths, elevation, disc radius, direction, irradiance), albedo and exposure."""
     lighting, material = tile_lighting(light, place)
-    res = lighting.resolved()
-    sun = res.sun
+    sun = lighting.sun
     assert sun is not None
-    irr = np.asarray(res.sun_irradiance if res.directional_sun else np.zeros(3), dtype=np.float64)
     lon, lat, alt = place
     return {
-        "sh": np.asarray(res.sh, dtype=np.float64).round(9).tolist(),
+        "sh": np.asarray(lighting.resolved().sh, dtype=np.float64).round(9).tolist(),
         "sun": {"azimuth_deg": sun.azimuth_deg, "azimuth_true_deg": sun.azimuth_deg,
                 "elevation_deg": sun.elevation_deg, "angular_radius_deg": sun.angular_radius_deg,
-                "direction": np.round(sun.direction, 12).tolist(), "irradiance": irr.tolist(),
-                "mode": "directional" if res.directional_sun else "sh"},
+                "direction": np.round(sun.direction, 12).tolist(),
+                "irradiance": np.asarray(lighting.sun_irradiance, dtype=np.float64).tolist(),
+                "mode": lighting.sun_mode, "above_horizon": not sun.below_horizon},
         "albedo": float(np.asarray(material.albedo, dtype=np.float64).ravel()[0]),
         "exposure": float(exposure),
         "place": {"lon": lon, "lat": lat, "altitude_m": alt},
@@ -320,9 +321,11 @@ def light_document(light: TileLight, place: tuple[float, float, float], exposure
     }
 
 
-MAX_DAY_LIGHTS = 24 * 60 // 5 + 1
+STEP_MINUTES = (5, 120)
+"""Steps of a day of lights, minutes (at most 289 lights)."""
 
 
+@lru_cache(maxsize=64)
 def day_of_lights(light: TileLight, place: tuple[float, float, float], date: str, step_minutes: int,
                   exposure: float = facts.EXPOSURE_EV) -> dict:
     """The lights of one day at a place, every ``step_minutes`` of its local mean solar time
@@ -333,8 +336,10 @@ def day_of_lights(light: TileLight, place: tuple[float, float, float], date: str
         day = dt.date.fromisoformat(date)
     except ValueError as exc:
         raise InvalidParameter(f"date: {exc}") from None
-    if not 5 <= step_minutes <= 120:
-        raise InvalidParameter(f"step_minutes must be within 5 … 120, got {step_minutes}")
+    if not VALID_YEARS[0] <= day.year <= VALID_YEARS[1]:  # (before any date arithmetic: year 1 overflows)
+        raise InvalidParameter(f"date: {date} is outside the years {VALID_YEARS[0]}-{VALID_YEARS[1]} of the sun model")
+    if not STEP_MINUTES[0] <= step_minutes <= STEP_MINUTES[1]:
+        raise InvalidParameter(f"step_minutes must be within {STEP_MINUTES[0]} … {STEP_MINUTES[1]}, got {step_minutes}")
     lon = place[0]
     midnight = dt.datetime(day.year, day.month, day.day, tzinfo=dt.UTC) - dt.timedelta(hours=lon / 15.0)
     lights = []

@@ -89,6 +89,12 @@ class TileJob:
         return light.sun if light.directional_sun else None
 
 
+def default_directions(product: str, sky_directions: int) -> int:
+    """Directions of a tile job that names none: horizon tiles' own default (the client's sun test,
+    :data:`service.facts.HORIZON_DIRECTIONS`), else the sky's (settings or CLI)."""
+    return facts.HORIZON_DIRECTIONS if product == "horizon" else sky_directions
+
+
 def halo_radius(store: TileStore, layer: str, z: int, y: int, job: TileJob) -> tuple[int, int]:
     """``(tile size, halo pixels)`` of a job on a layer's tile row."""
     size = store.layer(layer).tile_size

@@ -53,11 +53,6 @@ vec3 srgb(vec3 x) {
   return mix(12.92 * x, 1.055 * pow(x, vec3(1.0 / 2.4)) - 0.055, step(0.0031308, x));
 }
 
-vec3 sky(uint u, int j) {
-  return uA[j] * float(u & 255u) + uA[j + 1] * float((u >> 8) & 255u)
-       + uA[j + 2] * float((u >> 16) & 255u) + uA[j + 3] * float(u >> 24);
-}
-
 void main() {
   vec2 uv = mix(uSrc.xy, uSrc.zw, vUv);
   ivec2 p = clamp(ivec2(floor(uv * float(uSize))), ivec2(0), ivec2(uSize - 1));
@@ -169,7 +164,10 @@ export class Relighter {
   }
 
   setLayouts({ transfer, horizon }) {
-    if (transfer.product !== "transfer" || horizon.product !== "horizon") throw new Error("relight.js: layouts");
+    if (transfer.product !== "transfer" || horizon.product !== "horizon" || horizon.tile_size !== transfer.tile_size
+        || horizon.cell * 2 !== transfer.cell || transfer.channels.length !== 18) {
+      throw new Error("relight.js: a transfer and a horizon layout of one tile size (tiles/packed.py)");
+    }
     this.layouts = { transfer, horizon };
     this.size = transfer.tile_size;
     this.directions = horizon.channels.length;
@@ -202,6 +200,8 @@ export class Relighter {
     const gl = this.gl, tex = gl.createTexture();
     gl.bindTexture(target, tex);
     gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
+    gl.pixelStorei(gl.UNPACK_FLIP_Y_WEBGL, false);
+    gl.pixelStorei(gl.UNPACK_PREMULTIPLY_ALPHA_WEBGL, false);
     if (target === gl.TEXTURE_2D_ARRAY) gl.texImage3D(target, 0, internal, w, h, layers, 0, format, type, data);
     else gl.texImage2D(target, 0, internal, w, h, 0, format, type, data);
     gl.texParameteri(target, gl.TEXTURE_MIN_FILTER, filter);
@@ -242,6 +242,19 @@ export class Relighter {
 
   hasTile(key) { return this.tiles.has(key); }
 
+  /** GPU bytes of one tile's textures (for a cache budget). */
+  get tileBytes() {
+    const s = this.size, h = s / 2;
+    return s * s * 4 * 5 + h * h * this.directions * 4;
+  }
+
+  /** Free every texture and the program (the context stays the caller's). */
+  dispose() {
+    for (const k of [...this.tiles.keys()]) this.removeTile(k);
+    this.gl.deleteProgram(this.prog);
+    this.gl.deleteVertexArray(this.vao);
+  }
+
   removeTile(key) {
     const t = this.tiles.get(key);
     if (!t) return;
@@ -257,6 +270,7 @@ export class Relighter {
     const gl = this.gl, L = this.loc, light = this.light;
     if (!light) throw new Error("relight.js: setLight first");
     gl.viewport(0, 0, gl.drawingBufferWidth, gl.drawingBufferHeight);
+    for (const cap of [gl.BLEND, gl.DEPTH_TEST, gl.SCISSOR_TEST, gl.STENCIL_TEST, gl.CULL_FACE]) gl.disable(cap);
     if (clear) { gl.clearColor(0, 0, 0, 0); gl.clear(gl.COLOR_BUFFER_BIT); }
     gl.useProgram(this.prog);
     gl.bindVertexArray(this.vao);
@@ -273,7 +287,8 @@ export class Relighter {
     gl.uniform4f(L.uNDec, ch[16].offset, ch[17].offset, ch[16].scale, ch[17].scale);
     const sun = light.sun;
     gl.uniform3fv(L.uSunDir, sun.direction);
-    gl.uniform3fv(L.uSunIrr, sun.mode === "directional" ? sun.irradiance : [0, 0, 0]);
+    const on = sun.mode === "directional" && sun.elevation_deg + sun.angular_radius_deg > 0;  // the server's rule
+    gl.uniform3fv(L.uSunIrr, on ? sun.irradiance : [0, 0, 0]);
     gl.uniform1f(L.uSunEl, sun.elevation_deg);
     gl.uniform1f(L.uSunRad, sun.angular_radius_deg);
     const D = this.directions, f = ((((sun.azimuth_deg % 360) + 360) % 360) / 360) * D;

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from service.jobs.lighting import TileLight, tile_lighting
+from tests import tolerances as tol
 from tests.service.conftest import AUTH
 from tiles import packed
 
@@ -96,10 +97,15 @@ def test_a_day_of_lights_in_local_solar_time(client) -> None:
     assert abs(top["solar_minutes"] - 720) <= 30 and 150 < top["sun"]["azimuth_deg"] < 210
     assert 70 < top["sun"]["elevation_deg"] < 78  # 90 - 37.4 + 23.4 at the solstice
     assert lights[0]["sun"]["elevation_deg"] < -20 and lights[0]["sh"] == [[0.0] * 16] * 3  # night: no sky
+    # the nominal sun irradiance day and night: the client switches the sun by the server's rule
+    assert all(li["sun"]["irradiance"] == [1.0, 1.0, 1.0] and li["sun"]["mode"] == "directional" for li in lights)
+    assert [li["sun"]["above_horizon"] for li in lights] == [
+        li["sun"]["elevation_deg"] + li["sun"]["angular_radius_deg"] > 0 for li in lights]
 
 
 @pytest.mark.parametrize("params,field", [({"date": "2026-12-13", "datetime": "2026-12-13T10:00Z"}, "either"),
                                           ({"date": "2026-13-40"}, "date"), ({"date": "x"}, "date"),
+                                          ({"date": "0001-01-01"}, "years"),
                                           ({"step_minutes": 1, "date": "2026-12-13"}, "step_minutes")])
 def test_bad_light_requests_are_422(client, params, field) -> None:
     r = client.get("/layers/sierra/light", params=params)
@@ -107,7 +113,7 @@ def test_bad_light_requests_are_422(client, params, field) -> None:
 
 
 @pytest.mark.parametrize("light", [{"sun_azimuth": 300, "sun_elevation": 40, "sky": "cie:12"},
-                                   {"sun_azimuth": 135, "sun_elevation": 25, "sky": "uniform"}])
+                                   {"sun_azimuth": 357, "sun_elevation": 25, "sky": "uniform"}])  # (357: the wrap)
 def test_relit_tiles_match_the_shaded_tile(client, light) -> None:
     """The bar of issue 15: mean |d| <= 1/255 and p99 <= 4/255 in 8-bit sRGB against the server."""
     d = 32
@@ -119,4 +125,5 @@ def test_relit_tiles_match_the_shaded_tile(client, light) -> None:
     ok = shaded[3] > 0
     assert np.array_equal(got[3] > 0, ok)
     err = np.abs(got[:3].astype(int) - shaded[:3].astype(int))[:, ok]
-    assert err.mean() <= 1.0 and np.percentile(err, 99) <= 4, (err.mean(), np.percentile(err, 99))
+    p99 = np.percentile(err, 99)
+    assert err.mean() <= tol.RELIT_MEAN and p99 <= tol.RELIT_P99, (err.mean(), p99)

@@ -18,7 +18,8 @@ from tiles import packed
 
 pytestmark = pytest.mark.skipif(MISSING is not None, reason=MISSING or "")
 TILES = [[691, 1587], [692, 1588]]
-LIGHTS = ["sun_azimuth=100&sun_elevation=12&sky=cie:12", "sun_azimuth=250&sun_elevation=35&sky=uniform&exposure=0.5"]
+LIGHTS = ["sun_azimuth=355&sun_elevation=12&sky=cie:12",  # (355: between the last direction and north)
+          "sun_azimuth=250&sun_elevation=35&sky=uniform&exposure=0.5"]
 
 
 @pytest.fixture(scope="module")

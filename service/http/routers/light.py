@@ -28,9 +28,8 @@ async def light(request: Request, svc: Svc, layer: Layer, q: Annotated[LightQuer
     def make() -> bytes:
         place = svc.place(layer).key()
         doc = (lighting.day_of_lights(q.light, place, q.date, q.step_minutes, q.exposure) if q.date is not None
-               else lighting.light_document(q.light, place, q.exposure))
-        doc["layer"] = layer
-        return json.dumps(doc, separators=(",", ":"), allow_nan=False).encode()
+               else lighting.light_document(q.light, place, q.exposure))  # (a day is kept: lru_cache)
+        return json.dumps({**doc, "layer": layer}, separators=(",", ":"), allow_nan=False).encode()
 
     body = await asyncio.to_thread(make)
     etag = '"light-' + hashlib.sha256(body + code_version().encode()).hexdigest()[:24] + '"'

@@ -46,7 +46,7 @@ def _checked(q: TileQuery, tms: str, z: int, x: int, y: int, fmt: str) -> None:
 
 def directions_of(svc: Service, q: TileQuery) -> int:
     """A request's directions: its own, else the horizon tiles' or the settings' (the sky's)."""
-    return q.directions or (facts.HORIZON_DIRECTIONS if q.product == "horizon" else svc.settings.directions)
+    return q.directions or jobs.default_directions(q.product, svc.settings.directions)
 
 
 def _job_of(svc: Service, layer: str, q: TileQuery, fmt: str) -> jobs.TileJob:
