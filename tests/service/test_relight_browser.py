@@ -12,7 +12,7 @@ import pytest
 
 from tests import tolerances as tol
 from tests.browser import MISSING, chromium, severe
-from tests.service.conftest import running_server
+from tests.service.conftest import AUTH, running_server
 from tests.service.test_client_tiles import _rgb
 from tiles import packed
 
@@ -82,5 +82,12 @@ def test_the_viewer_relights_with_its_time_slider(server) -> None:
         assert driver.execute_script("return performance.getEntriesByType('resource').length") == n0
         assert np.abs(frames[0] - frames[2]).mean() > 2  # morning and afternoon light differ
         assert "solar" in driver.find_element("id", "timeText").text and not severe(driver)
+        # a blocker edit reloads the relit tiles (their sky shadow changes), within the viewer's 5 s poll
+        loads = driver.execute_script("return window.terrashade.loadEvents")
+        sphere = {"id": "b1", "kind": "sphere", "lon": -119.25, "lat": 37.44, "height_m": 3500, "radius_m": 300}
+        r = httpx.put(f"{server}/layers/sierra/blockers", headers=AUTH, json={"blockers": [sphere]}, timeout=60)
+        assert r.status_code == 200, r.text
+        wait.until(lambda d: d.execute_script("return window.terrashade.loadEvents") > loads)
+        assert driver.execute_script("return window.terrashade.tileErrors") == 0 and not severe(driver)
     finally:
         driver.quit()
