@@ -28,3 +28,21 @@ def _write(path: Path, data: np.ndarray, nodata: float | None, kw: dict) -> None
     with rasterio.open(path, "w", driver="GTiff", width=data.shape[1], height=data.shape[0], count=1,
                        dtype=data.dtype, nodata=nodata, **kw) as ds:
         ds.write(data[None])
+
+
+def decode_rgb(content: bytes) -> np.ndarray:
+    """``(channels, rows, cols)`` uint8 of a PNG or WebP (OpenImageIO, from a scratch file): packed
+    client tiles are not square DEM tiles, which the codecs' reader insists on."""
+    import tempfile
+
+    import OpenImageIO as oiio
+
+    suffix = ".png" if content[:4] == b"\x89PNG" else ".webp"
+    with tempfile.NamedTemporaryFile(suffix=suffix) as f:
+        f.write(content)
+        f.flush()
+        inp = oiio.ImageInput.open(f.name)
+        assert inp is not None, oiio.geterror()
+        px = inp.read_image(format="uint8")
+        inp.close()
+    return np.moveaxis(np.atleast_3d(px), -1, 0)

@@ -40,6 +40,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
+from tests.rasters import decode_rgb as decode  # noqa: E402
 from tests.service.conftest import free_port  # noqa: E402
 from tiles import packed  # noqa: E402
 
@@ -48,20 +49,6 @@ TARGETS = {"bytes_kb": 250.0, "mean": 1.0, "p99": 4.0, "relight_ms": 50.0}
 ELEVATIONS = (5, 10, 20, 35, 60)
 AZIMUTHS = (10, 55, 100, 145, 190, 235, 280, 325)
 SKIES = ("cie:12", "uniform")
-
-
-def decode(content: bytes) -> np.ndarray:
-    """``(channels, rows, cols)`` uint8 of a PNG or WebP."""
-    import OpenImageIO as oiio
-
-    suffix = ".png" if content[:4] == b"\x89PNG" else ".webp"
-    with tempfile.NamedTemporaryFile(suffix=suffix) as f:
-        f.write(content)
-        f.flush()
-        inp = oiio.ImageInput.open(f.name)
-        px = inp.read_image(format="uint8")
-        inp.close()
-    return np.moveaxis(np.atleast_3d(px), -1, 0)
 
 
 def serve(store: Path) -> tuple[subprocess.Popen, str]:

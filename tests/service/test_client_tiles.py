@@ -11,27 +11,14 @@ import pytest
 
 from service.jobs.lighting import TileLight, tile_lighting
 from tests import tolerances as tol
+from tests.rasters import decode_rgb
 from tests.service.conftest import AUTH
 from tiles import packed
 
 T = "/layers/sierra/tiles/WebMercatorQuad/12/691/1588"
 
 
-def _rgb(content: bytes) -> np.ndarray:
-    """``(channels, rows, cols)`` uint8 of a PNG or WebP (OpenImageIO, from a scratch file)."""
-    import tempfile
-
-    import OpenImageIO as oiio
-
-    suffix = ".png" if content[:4] == b"\x89PNG" else ".webp"
-    with tempfile.NamedTemporaryFile(suffix=suffix) as f:
-        f.write(content)
-        f.flush()
-        inp = oiio.ImageInput.open(f.name)
-        assert inp is not None, oiio.geterror()
-        px = inp.read_image(format="uint8")
-        inp.close()
-    return np.moveaxis(np.atleast_3d(px), -1, 0)
+_rgb = decode_rgb
 
 
 def test_packed_tiles_decode_to_their_layout(client) -> None:
