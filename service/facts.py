@@ -29,6 +29,8 @@ TILE_FORMATS: dict[str, tuple[str, ...]] = {
 a browser decodes); ``npy`` horizons are the full-size float degrees."""
 PACKED_FORMATS = ("png", "webp")
 """Formats of the packed client layouts (transfer, horizon)."""
+PACKED_PRODUCTS = ("transfer", "horizon")
+"""Products with a packed client layout (:mod:`tiles.packed`) in :data:`PACKED_FORMATS`."""
 TILE_PRODUCTS = tuple(TILE_FORMATS)
 TILE_RENDER_PRODUCTS = tuple(p for p in TILE_PRODUCTS if p in RENDER_PRODUCTS)
 BLOCKER_SHADE_PRODUCTS = (*BLOCKER_PRODUCTS, *RENDER_PRODUCTS)

@@ -189,12 +189,8 @@ def _job(args: argparse.Namespace, place: TilePlace | None) -> tilejobs.TileJob:
 def _packed_layout(job: tilejobs.TileJob, size: int) -> dict:
     """``{"terrashade": {"layout": ...}}`` for the packed client products (as their TileJSON over
     HTTP), else nothing: an archive's reader finds how to decode its tiles."""
-    if job.product not in ("transfer", "horizon") or job.fmt not in facts.PACKED_FORMATS:
-        return {}
-    from tiles import packed
-
-    return {"terrashade": {"product": job.product, "format": job.fmt,
-                           "layout": packed.layout(job.product, size, job.params.directions)}}
+    layout = tilejobs.packed_layout(job.product, job.fmt, size, job.params.directions)
+    return {} if layout is None else {"terrashade": {"product": job.product, "format": job.fmt, "layout": layout}}
 
 
 def _tiles_of_raster(args: argparse.Namespace, settings: Settings) -> int:

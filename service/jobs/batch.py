@@ -157,7 +157,7 @@ def shade_metatile(b: BatchJob, mt: Metatile) -> list[tuple[int, int, int, bytes
         return []
     h = halo.Halo(heights, frame, (slice(r, r + mt.ny * size), slice(r, r + mt.nx * size)), {})
     bands = tilejobs.shade_window(h, b.job, backend_here(b))
-    if b.job.product == "transfer" and b.job.fmt in facts.PACKED_FORMATS:  # the client's layout carries normals
+    if b.job.carries_normals:
         bands = np.concatenate([bands, tilejobs.window_normals(h)])
     out = []
     for z, x, y in mt.tiles:

@@ -81,12 +81,31 @@ class TileJob:
                             "terrain": self.terrain_hash, "vis_domain": self.params.vis_domain, **self.describe})
 
     @property
+    def carries_normals(self) -> bool:
+        """Packed transfer tiles: the client's layout carries the normals after the 16 bands."""
+        return self.product == "transfer" and is_packed(self.product, self.fmt)
+
+    @property
     def sun(self) -> SunPosition | None:
         """The directional sun whose blocker shadows this job shades (a ``SunPosition``), or None."""
         if self.product != "shaded" or self.lighting is None:
             return None
         light = self.lighting.resolved()
         return light.sun if light.directional_sun else None
+
+
+def is_packed(product: str, fmt: str | None) -> bool:
+    """Whether tiles of ``product`` in ``fmt`` are a packed client layout (:mod:`tiles.packed`)."""
+    return product in facts.PACKED_PRODUCTS and fmt in facts.PACKED_FORMATS
+
+
+def packed_layout(product: str, fmt: str | None, size: int, directions: int) -> dict | None:
+    """The layout of packed client tiles (what their TileJSON or archive metadata carries), else None."""
+    if not is_packed(product, fmt):
+        return None
+    from tiles import packed
+
+    return packed.layout(product, size, directions)
 
 
 def default_directions(product: str, sky_directions: int) -> int:
@@ -132,7 +151,7 @@ def encode(bands: np.ndarray, job: TileJob) -> tuple[str, bytes]:
     assert fmt is not None  # (set by TileJob)
     from tiles import images
 
-    if job.product in ("transfer", "horizon") and fmt in facts.PACKED_FORMATS:
+    if is_packed(job.product, fmt):
         from tiles import packed
 
         rgb = (packed.pack_transfer(bands[:16], bands[16:19]) if job.product == "transfer"
@@ -246,12 +265,11 @@ def blocker_pass(store: TileStore, layer: str, z: int, x: int, y: int, job: Tile
     ``vis``/``logvis`` are the log route itself. Normals come from the tile with a one-pixel halo,
     so tile borders match."""
     from compute.terrain import compose_blockers
-    from compute.visibility import normals
 
     hf = hf_logsh(store, layer, z, x, y, job, backend)
     size = store.layer(layer).tile_size
     ring = halo.assemble(store.fetcher(layer), z, x, y, size=size, radius_px=1)
-    nrm = normals(ring.heights, frame_grid(ring.frame))[:, 1:-1, 1:-1]
+    nrm = _ring_normals(ring)
     f = grid.TileFrame.for_tile(z, x, y, size)
     g = frame_grid(f)
     heights = ring.crop(ring.heights)
@@ -292,13 +310,18 @@ def window_normals(h: halo.Halo) -> np.ndarray:
     return np.ascontiguousarray(h.crop(np.asarray(normals(h.heights, frame_grid(h.frame)), dtype=np.float32)))
 
 
+def _ring_normals(ring: halo.Halo) -> np.ndarray:
+    """Unit normals ``(3, size, size)`` (east, north, up) of the tile inside a one-pixel halo."""
+    from compute.visibility import normals
+
+    return normals(ring.heights, frame_grid(ring.frame))[:, 1:-1, 1:-1]
+
+
 def tile_normals(store: TileStore, layer: str, z: int, x: int, y: int) -> np.ndarray:
     """Unit normals ``(3, size, size)`` (east, north, up) of a tile, from the tile with a one-pixel
     halo (so tile borders match), float32."""
-    from compute.visibility import normals
-
     ring = halo.assemble(store.fetcher(layer), z, x, y, size=store.layer(layer).tile_size, radius_px=1)
-    return np.asarray(normals(ring.heights, frame_grid(ring.frame))[:, 1:-1, 1:-1], dtype=np.float32)
+    return np.asarray(_ring_normals(ring), dtype=np.float32)
 
 
 _SUN_CACHE: dict[tuple, np.ndarray] = {}
@@ -359,7 +382,7 @@ def render_tile(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJ
         h = window(store, layer, z, x, y, job)
         meta.update(h.meta)
         bands = shade_window(h, job, backend)
-    if job.product == "transfer" and job.fmt in facts.PACKED_FORMATS:  # the client's layout carries normals
+    if job.carries_normals:
         bands = np.concatenate([bands, tile_normals(store, layer, z, x, y)])
     media, data = encode(bands, job)
     if use_cache:

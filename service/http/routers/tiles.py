@@ -39,9 +39,7 @@ def _checked(q: TileQuery, tms: str, z: int, x: int, y: int, fmt: str) -> None:
         raise OutsideData(str(exc)) from None
     if fmt == "jpg" and q.product != "shaded":
         raise InvalidParameter(f"format: jpg is lossy and for shaded pictures only, not {q.product}")
-    formats = facts.TILE_FORMATS[q.product]
-    if fmt not in formats:
-        raise InvalidParameter(f"format: {q.product} tiles are {', '.join(formats)}, not {fmt}")
+    webmap.check_format(q.product, fmt)
 
 
 def directions_of(svc: Service, q: TileQuery) -> int:
