@@ -54,8 +54,10 @@ class Backend(Protocol):
         ...
 
     def terrain(self, height: np.ndarray, grid: Grid, product: str, params: TerrainParams,
-                progress: Callable[[int], None] | None = None, spheres: np.ndarray | None = None) -> np.ndarray:
-        """A terrain product ``(bands, rows, cols)``, optionally with sphere blockers (see :mod:`compute.terrain`)."""
+                progress: Callable[[int], None] | None = None, spheres: np.ndarray | None = None, *,
+                far: np.ndarray | None = None) -> np.ndarray:
+        """A terrain product ``(bands, rows, cols)``, optionally with sphere blockers (see :mod:`compute.terrain`)
+        and a far field (:func:`compute.pipeline.terrain_products`)."""
         ...
 
     def render(self, height: np.ndarray, grid: Grid, product: str, params: TerrainParams, lighting: Lighting,
@@ -66,8 +68,14 @@ class Backend(Protocol):
         ...
 
     def sun_horizon(self, height: np.ndarray, grid: Grid, azimuth_deg: float, curvature: bool = False,
-                    refraction: float = 0.13) -> np.ndarray:
-        """Exact horizon slopes ``(rows, cols)`` in one compass azimuth (degrees)."""
+                    refraction: float = 0.13, far: np.ndarray | None = None) -> np.ndarray:
+        """Exact horizon slopes ``(rows, cols)`` in one compass azimuth (degrees), raised by ``far``."""
+        ...
+
+    def far_field(self, height: np.ndarray, grid: Grid, azimuths: np.ndarray, min_dist_m: float,
+                  region: tuple[int, int, int, int], curvature: bool = True,
+                  refraction: float = 0.13) -> tuple[np.ndarray, np.ndarray]:
+        """``(u, w)`` of a region's horizons beyond ``min_dist_m`` (see :mod:`compute.farfield`)."""
         ...
 
     def cast(self, height: np.ndarray, grid: Grid, hf_log: np.ndarray, spheres: np.ndarray, output: str = "vis",
@@ -107,10 +115,11 @@ class StagedBackend(Generic[A]):
             return self.stages.sh_exp(f, method)
 
     def terrain(self, height: np.ndarray, grid: Grid, product: str, params: TerrainParams,
-                progress: Callable[[int], None] | None = None, spheres: np.ndarray | None = None) -> np.ndarray:
+                progress: Callable[[int], None] | None = None, spheres: np.ndarray | None = None, *,
+                far: np.ndarray | None = None) -> np.ndarray:
         """See :func:`compute.pipeline.terrain_products`."""
         with self._lock:
-            return pipeline.terrain_products(self.stages, height, grid, product, params, progress, spheres)
+            return pipeline.terrain_products(self.stages, height, grid, product, params, progress, spheres, far=far)
 
     def render(self, height: np.ndarray, grid: Grid, product: str, params: TerrainParams, lighting: Lighting,
                material: Material, spheres: np.ndarray | None = None,
@@ -121,11 +130,19 @@ class StagedBackend(Generic[A]):
                                    progress, **given)
 
     def sun_horizon(self, height: np.ndarray, grid: Grid, azimuth_deg: float, curvature: bool = False,
-                    refraction: float = 0.13) -> np.ndarray:
-        """Exact horizon slopes ``(rows, cols)`` in one compass azimuth (degrees)."""
+                    refraction: float = 0.13, far: np.ndarray | None = None) -> np.ndarray:
+        """Exact horizon slopes ``(rows, cols)`` in one compass azimuth (degrees), raised by ``far``."""
         with self._lock:
             st = self.stages
-            return st.to_host(st.sun_slopes(st.heights(height, grid), grid, azimuth_deg, curvature, refraction))
+            t = st.sun_slopes(st.heights(height, grid), grid, azimuth_deg, curvature, refraction)
+            return st.to_host(t if far is None else st.lift(t, far))
+
+    def far_field(self, height: np.ndarray, grid: Grid, azimuths: np.ndarray, min_dist_m: float,
+                  region: tuple[int, int, int, int], curvature: bool = True,
+                  refraction: float = 0.13) -> tuple[np.ndarray, np.ndarray]:
+        """See :func:`compute.farfield.far_reference` (``horizon.cl:horizon_far`` on OpenCL)."""
+        with self._lock:
+            return self.stages.far(height, grid, azimuths, min_dist_m, region, curvature, refraction)
 
     def cast(self, height: np.ndarray, grid: Grid, hf_log: np.ndarray, spheres: np.ndarray, output: str = "vis",
              nrm: np.ndarray | None = None) -> np.ndarray:

@@ -38,6 +38,7 @@ __all__ = [
     "compass_azimuths",
     "curvature_inv2r",
     "effective_radius",
+    "horizon_reach_m",
     "inside_raster",
     "sh_azimuths",
 ]
@@ -53,6 +54,19 @@ def effective_radius(refraction: float = REFRACTION_COEFFICIENT) -> float:
 def curvature_inv2r(curvature: bool, refraction: float = REFRACTION_COEFFICIENT) -> float:
     """``1 / (2 R_eff)``, the drop ``d²/(2 R_eff)`` per squared metre; 0 without curvature."""
     return 0.5 / effective_radius(refraction) if curvature else 0.0
+
+
+def horizon_reach_m(relief_m: float, elevation_deg: float = 1.0,
+                    refraction: float = REFRACTION_COEFFICIENT) -> float:
+    """How far terrain ``relief_m`` above a receiver can still rise above ``elevation_deg``, with
+    Earth curvature: the positive root of ``d²/(2 R_eff) + d·tan e = relief`` (metres). Beyond it no
+    point of the layer occludes a sun that high; 120 km for 3 000 m of relief at 1°."""
+    if not (math.isfinite(relief_m) and relief_m >= 0) or not 0.0 < elevation_deg < 90.0:
+        raise InvalidParameter(f"relief must be >= 0 m and elevation in (0, 90) degrees, got {relief_m}, "
+                               f"{elevation_deg}")
+    r = effective_radius(refraction)
+    te = math.tan(math.radians(elevation_deg))
+    return r * (math.sqrt(te * te + 2.0 * relief_m / r) - te)
 
 
 def check_directions(directions: int) -> None:

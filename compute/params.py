@@ -65,6 +65,9 @@ class TerrainParams:
     march: str = "lines"
     schedule: MarchSchedule | None = None
     """Multires sample schedule; None takes the march's calibrated default."""
+    azimuth_offset_deg: float = 0.0
+    """Direction k looks at grid azimuth ``360°·k/D + offset`` (the ``horizon`` product only, exact
+    sweeps): ``−grid_north_deg`` makes its bands look at true azimuths 360°·k/D."""
 
     def __post_init__(self) -> None:
         check_directions(self.directions)
@@ -79,8 +82,19 @@ class TerrainParams:
             raise InvalidParameter("schedule must be a compute.horizon.MarchSchedule")
         if self.march not in MARCHES:
             raise InvalidParameter(f"march must be one of {', '.join(MARCHES)}, got {self.march!r}")
+        if not (math.isfinite(self.azimuth_offset_deg) and abs(self.azimuth_offset_deg) <= 360.0):
+            raise InvalidParameter(f"azimuth offset must be finite degrees within ±360, got {self.azimuth_offset_deg}")
+        if self.azimuth_offset_deg and self.mode != "exact":
+            raise InvalidParameter("turned directions (true-north horizons) need exact horizons")
         if self.vis_domain not in VIS_DOMAINS:
             raise InvalidParameter(f"vis domain must be one of {', '.join(VIS_DOMAINS)}, got {self.vis_domain!r}")
+
+    @property
+    def azimuths_deg(self) -> np.ndarray | None:
+        """The grid azimuths of the directions when turned (None: 360°·k/D)."""
+        if not self.azimuth_offset_deg:
+            return None
+        return (360.0 * np.arange(self.directions) / self.directions + self.azimuth_offset_deg) % 360.0
 
     @property
     def mode(self) -> str:

@@ -67,8 +67,12 @@ def _vis_domain(params: TerrainParams) -> VisDomain:
 
 
 def terrain_products(stages: Stages[A], height: np.ndarray, grid: Grid, product: str, params: TerrainParams,
-                     progress: Progress | None = None, spheres: np.ndarray | None = None) -> np.ndarray:
+                     progress: Progress | None = None, spheres: np.ndarray | None = None, *,
+                     far: np.ndarray | None = None) -> np.ndarray:
     """A terrain product ``(bands, rows, cols)`` on the host.
+
+    ``far`` ``(D, rows, cols)`` raises the horizons by what lies beyond the raster
+    (:mod:`compute.farfield`: the far field of a tile, read from coarser zooms; NaN adds nothing).
 
     ``spheres`` (M, 4) ``[x, y, z, r]`` in the grid's local metres add sphere blockers: ``logvis`` and
     ``vis`` are the log route (the terrain's log-SH plus the spheres' fitted log-ZH, exponentiated for
@@ -78,8 +82,13 @@ def terrain_products(stages: Stages[A], height: np.ndarray, grid: Grid, product:
         check_product(product)
     else:
         check_blocker_product(product)
+    if params.azimuth_offset_deg and (product != "horizon" or spheres is not None):
+        raise InvalidParameter("turned directions apply to the horizon product only (the sky products "
+                               "integrate over the grid's directions)")
     h = stages.heights(height, grid)
     t = stages.slopes(h, grid, params, progress)
+    if far is not None:
+        t = stages.lift(t, far)
     if spheres is None:
         return _terrain_product(stages, t, h, grid, product, params)
     nrm = visibility.normals(h, grid)
@@ -121,7 +130,8 @@ def _check_given(logvis: np.ndarray, sun_slopes: np.ndarray | None, shape: tuple
 def render(stages: Stages[A], height: np.ndarray, grid: Grid, product: str, params: TerrainParams,
            lighting: Lighting, material: Material, spheres: np.ndarray | None = None,
            progress: Progress | None = None, *, logvis: np.ndarray | None = None,
-           sun_slopes: np.ndarray | None = None, nrm: np.ndarray | None = None) -> np.ndarray:
+           sun_slopes: np.ndarray | None = None, nrm: np.ndarray | None = None, far: np.ndarray | None = None,
+           sun_far: np.ndarray | None = None) -> np.ndarray:
     """``(3, rows, cols)`` linear radiance (``shaded``) or ``(16, rows, cols)`` diffuse transfer (``transfer``).
 
     With ``spheres`` the picture follows the one rule for blockers: the route without them carries
@@ -129,7 +139,8 @@ def render(stages: Stages[A], height: np.ndarray, grid: Grid, product: str, para
     out of their reach are exactly the picture without blockers. Given ``logvis`` (the log-SH
     visibility of every pixel, blockers included), the horizons are not computed and the log route
     is taken as it is: V = sh_exp(logvis); ``sun_slopes`` (the exact horizon slope in the sun's
-    azimuth) and ``nrm`` then come from the caller too (a tile cut from a larger window).
+    azimuth) and ``nrm`` then come from the caller too (a tile cut from a larger window). ``far`` and
+    ``sun_far`` raise the sky's and the sun's horizons by a far field (:func:`terrain_products`).
     """
     check_render_product(product)
     if not isinstance(lighting, Lighting) or not isinstance(material, Material):
@@ -141,8 +152,12 @@ def render(stages: Stages[A], height: np.ndarray, grid: Grid, product: str, para
         _check_given(logvis, sun_slopes, h.shape, light, product)
         return _log_route(stages, h, grid, product, light, material, logvis, sun_slopes, nrm, spheres)
     t = stages.slopes(h, grid, params, progress)
+    if far is not None:
+        t = stages.lift(t, far)
     sun = light.directional
     st = None if sun is None else stages.sun_slopes(h, grid, sun.azimuth_deg, params.curvature, params.refraction)
+    if st is not None and sun_far is not None:
+        st = stages.lift(st, sun_far)
     vis = stages.visibility(t, _vis_domain(params), params.eps)
     if product == "transfer":
         out = stages.transfer(vis, nrm)

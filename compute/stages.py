@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Any, Generic, Protocol, TypeVar
 
 import numpy as np
 
-from . import blockers, horizon, points, shading, shalgebra, visibility
+from . import blockers, farfield, horizon, points, shading, shalgebra, visibility
 from .exp import exp_bands
 from .geometry import Grid, check_height
 from .layouts import CastOutput, VisDomain
@@ -72,6 +72,15 @@ class Stages(Protocol[A]):
 
     def sun_slopes(self, h: np.ndarray, grid: Grid, azimuth_deg: float, curvature: bool, refraction: float) -> A:
         """The exact horizon slope ``(rows, cols)`` in one compass azimuth (degrees): the sun's."""
+        ...
+
+    def lift(self, t: A, far: np.ndarray) -> A:
+        """Horizons raised by a far field of their shape (:func:`compute.farfield.lift`)."""
+        ...
+
+    def far(self, h: np.ndarray, grid: Grid, azimuths: np.ndarray, min_dist_m: float,
+            region: tuple[int, int, int, int], curvature: bool, refraction: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(u, w)`` of a region's horizons beyond ``min_dist_m`` (:func:`compute.farfield.far_reference`)."""
         ...
 
     def svf(self, t: A) -> np.ndarray:
@@ -158,7 +167,7 @@ class NumpyStages:
         """:func:`~compute.horizon.exact_reference` or a multires reference."""
         if params.mode == "exact":
             t = horizon.exact_reference(h, grid, params.directions, curvature=params.curvature,
-                                        refraction=params.refraction)
+                                        refraction=params.refraction, azimuths=params.azimuths_deg)
         else:
             march = horizon.multires_lines_reference if params.march == "lines" else horizon.multires_reference
             t = march(h, grid, params.directions, radius_m=params.march_radius(grid), schedule=params.schedule,
@@ -172,6 +181,16 @@ class NumpyStages:
         """:func:`~compute.horizon.exact_reference` in one azimuth."""
         return horizon.exact_reference(h, grid, azimuths=np.array([azimuth_deg]), curvature=curvature,
                                        refraction=refraction)[0]
+
+    def lift(self, t: np.ndarray, far: np.ndarray) -> np.ndarray:
+        """:func:`~compute.farfield.lift`."""
+        return farfield.lift(t, far)
+
+    def far(self, h: np.ndarray, grid: Grid, azimuths: np.ndarray, min_dist_m: float,
+            region: tuple[int, int, int, int], curvature: bool, refraction: float) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`~compute.farfield.far_reference`."""
+        return farfield.far_reference(h, grid, azimuths, min_dist_m=min_dist_m, region=region, curvature=curvature,
+                                      refraction=refraction)
 
     def svf(self, t: np.ndarray) -> np.ndarray:
         """:func:`~compute.visibility.svf_reference`."""
@@ -271,7 +290,8 @@ class OpenCLStages:
         d = params.directions
         if params.mode == "exact":
             buf = horizon.exact_opencl_buffer(self.runtime, h, grid, d, curvature=params.curvature,
-                                              refraction=params.refraction, progress=progress)
+                                              refraction=params.refraction, progress=progress,
+                                              azimuths=params.azimuths_deg)
         else:
             march = (horizon.multires_lines_opencl_buffer if params.march == "lines"
                      else horizon.multires_opencl_buffer)
@@ -285,6 +305,24 @@ class OpenCLStages:
         buf = horizon.exact_opencl_buffer(self.runtime, h, grid, azimuths=np.array([azimuth_deg]),
                                           curvature=curvature, refraction=refraction)
         return DeviceArray(buf, h.shape)
+
+    def lift(self, t: DeviceArray, far: np.ndarray) -> DeviceArray:
+        """:func:`~compute.farfield.lift` in place on the device (``horizon.cl:horizon_lift``)."""
+        if np.shape(far) != t.shape:
+            from .errors import InvalidParameter
+
+            raise InvalidParameter(f"the far field must have the horizons' shape {t.shape}, got {np.shape(far)}")
+        d_far = self.upload(far)
+        n = int(np.prod(t.shape))
+        self.runtime.kernel("horizon", "horizon_lift")(self.runtime.queue, (n,), None, t.buffer, d_far.buffer,
+                                                       np.int32(n))
+        return t
+
+    def far(self, h: np.ndarray, grid: Grid, azimuths: np.ndarray, min_dist_m: float,
+            region: tuple[int, int, int, int], curvature: bool, refraction: float) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`~compute.farfield.far_opencl`."""
+        return farfield.far_opencl(self.runtime, h, grid, azimuths, min_dist_m=min_dist_m, region=region,
+                                   curvature=curvature, refraction=refraction)
 
     @staticmethod
     def _dims(t: DeviceArray) -> tuple[int, int, int]:

@@ -52,7 +52,7 @@ def band_names(product: str, params: TerrainParams) -> list[str]:
     """Band descriptions of a product's raster."""
     if product in ("svf", "ao"):
         return [product]
-    if product == "horizon":
+    if product == "horizon":  # which north the azimuths are from is in the bands' tags (terrashade shade)
         d = params.directions
         return [f"horizon_deg_az{360.0 * k / d:g}" for k in range(d)]
     return [f"{product}_l{band_of(i)[0]}_m{band_of(i)[1]}" for i in range(16)]

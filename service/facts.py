@@ -51,7 +51,16 @@ MAP_DEM_ENCODINGS = ("mapbox", "terrarium")
 # --- defaults -------------------------------------------------------------------------------
 
 RADIUS_M = 5_000.0
-"""Halo of a tile: the horizon range carried across tile borders, metres."""
+"""Horizon range of raster batches (``terrashade tiles DEM``) when none is given, metres (tiles of a
+store default to the horizon: :data:`REACH_SUN_ELEVATION_DEG`)."""
+REACH_SUN_ELEVATION_DEG = 1.0
+"""Store tiles' default range: as far as the layer's relief can rise above a sun this high (with Earth
+curvature), so that sunrise and sunset shadows are whole (service.jobs.reach)."""
+MAX_REACH_M = 300_000.0
+"""Longest horizon range of a tile, metres (8 800 m of relief reaches 253 km at 1°)."""
+CURVATURE_FROM_M = 10_000.0
+"""Ranges past this take Earth curvature and refraction (the drop's angle d/2R is 0.04° at 10 km,
+0.4° at 100 km)."""
 DIRECTIONS = 16
 """Horizon directions (azimuths) of the sky's visibility."""
 HORIZON_DIRECTIONS = 32
@@ -103,7 +112,7 @@ MAX_SCENE_SPHERES = 100_000
 """Most spheres of one scene file, once its meshes are placed (as the first scene form's)."""
 DIRECTIONS_RANGE = (4, 64)
 """Horizon directions a tile or points request may ask for."""
-MAX_TILE_RADIUS_M = 50_000.0
+MAX_TILE_RADIUS_M = MAX_REACH_M
 MAX_POINTS_RADIUS_M = 20_000.0
 MAX_POINTS = 65_536
 """Most points of one HTTP points request."""

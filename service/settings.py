@@ -67,8 +67,9 @@ class Settings(BaseSettings):
     allow_numpy_fallback: bool | None = Field(None, description="auto: fall back to numpy without a usable OpenCL "
                                                                 "device (default: yes, with a warning)")
     device: str | None = Field(None, description="OpenCL device ('P:D' or a name substring)")
-    radius_m: float = Field(facts.RADIUS_M, gt=0, le=facts.MAX_TILE_RADIUS_M,
-                            description="default halo (horizon range across tile borders), metres")
+    radius_m: float | None = Field(None, gt=0, le=facts.MAX_TILE_RADIUS_M,
+                                   description="default horizon range of tiles, metres (default: as far as the "
+                                               "layer's relief rises above a 1 degree sun)")
     directions: int = Field(facts.DIRECTIONS, ge=facts.DIRECTIONS_RANGE[0], le=facts.DIRECTIONS_RANGE[1],
                             description="horizon directions of the tile pipeline")
     memory_mb: float = Field(facts.MEMORY_MB, gt=0, description="memory budget of one `terrashade shade` process "

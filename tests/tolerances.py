@@ -126,3 +126,20 @@ mean |Δ| in 8-bit sRGB (measured 0.45 over 80 lights at 32 directions)."""
 
 RELIT_P99 = 4.0
 """Issue 15's bar, p99 |Δ| in 8-bit sRGB (measured 4 pooled; 9-11 at a 5-10° sun: see README)."""
+
+F32_FAR_SLOPE = 5e-5
+"""Issue 16: the far-field kernel's horizon slopes against the float64 reference at 99.9 % of pixels
+(float32 positions and heights, as F32_SLOPE)."""
+F32_FAR_TIES = 2e-3
+"""The rest: where two hull vertices are within float32 round-off of the same slope, the kernel may
+take the other one; t is the same at the line point, but its distance w moves the height transfer
+``u − h·w`` by (pixel − line height) · Δw (measured 1.5e-4 on a fractal)."""
+FAR_FIELD_MEAN_DEG = 0.3
+"""Issue 16: tile horizons (near field plus far field from coarser zooms) against exact horizons of
+the whole mosaic, mean |Δσ| (the issue's bar; measured 0.010° on the demo DEM's z12 tiles)."""
+FAR_FIELD_LIT = 0.995
+"""Issue 16: share of pixel-directions where tile and whole-mosaic horizons agree on whether a 2° sun
+is up (the issue's bar; measured 99.87 % on the demo DEM's z12 tiles)."""
+SPLIT_EQUALS_WHOLE = 1e-6
+"""Issue 16: near window + far field against the whole raster's exact horizons on the grid axes
+(float64; the window's metric is rebuilt from the whole raster's spacing: measured 1e-7)."""

@@ -45,6 +45,20 @@ class LayerExtent:
     """The union of the live tiles' boxes, every zoom."""
     version: int
     """The layer's DEM version (its newest write, deletes included) the extent was computed at."""
+    heights: tuple[float, float] | None = None
+    """``(lowest, highest)`` height of the live tiles, metres (None: no data)."""
+
+    @property
+    def relief(self) -> float:
+        """Highest minus lowest height of the layer, metres (0 without data)."""
+        return 0.0 if self.heights is None else max(self.heights[1] - self.heights[0], 0.0)
+
+    def pixel_box(self, z: int, size: int) -> tuple[int, int, int, int]:
+        """The tile cover (every zoom's) as global pixels of zoom z, ``(row0, row1, col0, col1)`` inclusive:
+        no zoom holds data outside it."""
+        w, s, e, n = self.cover
+        (r0, r1), (c0, c1) = grid.lonlat_to_global_pixel(z, np.array([w, e]), np.array([n, s]), size)
+        return (math.floor(r0), math.ceil(r1) - 1, math.floor(c0), math.ceil(c1) - 1)
 
 
 def valid_pixel_box(heights: np.ndarray | None) -> PixelBox | None:
@@ -107,7 +121,9 @@ def _computed(store: TileStore, layer: str, version: int) -> LayerExtent | None:
     box = data_pixel_box(tiles, size, lambda x, y: valid_pixel_box(store.dem_heights(layer, z, x, y)))
     w, so, e, n = (float(v) for v in s["bounds"])
     bounds = _lonlat_box(z, size, box) if box is not None else (w, so, e, n)
-    return LayerExtent(int(s["tiles"]), int(s["minzoom"]), z, bounds, (w, so, e, n), version)
+    hs = s.get("heights")
+    return LayerExtent(int(s["tiles"]), int(s["minzoom"]), z, bounds, (w, so, e, n), version,
+                       None if hs is None else (float(hs[0]), float(hs[1])))
 
 
 def layer_extent(store: TileStore, layer: str) -> LayerExtent | None:

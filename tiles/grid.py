@@ -171,20 +171,42 @@ def lonlat_to_global_pixel(z: int, lon: np.ndarray, lat: np.ndarray, size: int =
     return (ORIGIN_SHIFT - y) / res, (lon + 180.0) * (check_size(size) * (1 << z)) / 360.0
 
 
-@lru_cache(maxsize=4096)
-def _row_spacing(z: int, size: int, grow: int) -> tuple[float, float]:
-    """Geodesic (E–W, N–S) spacing of global row ``grow`` at zoom z (x does not matter on this grid)."""
-    from geographiclib.geodesic import Geodesic
+@lru_cache(maxsize=1)
+def _geod():  # noqa: ANN202 - pyproj.Geod
+    from pyproj import Geod
 
-    g = Geodesic.WGS84
+    return Geod(ellps="WGS84")
+
+
+_SPACING: dict[tuple[int, int, int], tuple[float, float]] = {}
+_SPACING_KEEP = 1 << 16
+
+
+def geodesic_distance(lat0: np.ndarray, lon0: np.ndarray, lat1: np.ndarray, lon1: np.ndarray) -> np.ndarray:
+    """WGS84 geodesic distances, metres, vectorized: Karney's GeographicLib algorithm in C (through
+    pyproj's ``Geod``), the same numbers as ``geographiclib``'s ``Inverse`` one call per pair."""
+    return np.asarray(_geod().inv(np.asarray(lon0, np.float64), np.asarray(lat0, np.float64),
+                                              np.asarray(lon1, np.float64), np.asarray(lat1, np.float64))[2],
+                      dtype=np.float64)
+
+
+def _rows_spacing_of(z: int, size: int, rows: np.ndarray) -> np.ndarray:
+    """``(len(rows), 2)`` geodesic (E–W, N–S) spacing of global rows at zoom z (x does not matter on this
+    grid), kept per row."""
     n_rows = size << z
-    dlon = 360.0 / n_rows
-    lat = float(row_latitude(z, np.array([grow + 0.5]), size)[0])
-    ew = g.Inverse(lat, 0.0, lat, dlon)["s12"]
-    nxt = grow + 1 if grow + 1 < n_rows else grow - 1  # the bottom row measures to the row above
-    lat2 = float(row_latitude(z, np.array([nxt + 0.5]), size)[0])
-    ns = g.Inverse(lat, 0.0, lat2, 0.0)["s12"]
-    return ew, ns
+    todo = sorted({int(r) for r in rows if (z, size, int(r)) not in _SPACING})
+    if todo:
+        t = np.array(todo)
+        lat = row_latitude(z, t + 0.5, size)
+        nxt = np.where(t + 1 < n_rows, t + 1, t - 1)  # the bottom row measures to the row above
+        lat2 = row_latitude(z, nxt + 0.5, size)
+        zero = np.zeros_like(lat)
+        ew = geodesic_distance(lat, zero, lat, zero + 360.0 / n_rows)
+        ns = geodesic_distance(lat, zero, lat2, zero)
+        if len(_SPACING) + len(todo) > _SPACING_KEEP:
+            _SPACING.clear()
+        _SPACING.update({(z, size, r): (float(a), float(b)) for r, a, b in zip(todo, ew, ns, strict=True)})
+    return np.array([_SPACING[(z, size, int(r))] for r in rows]).reshape(-1, 2)
 
 
 def rows_spacing(z: int, row0: int, rows: int, size: int = 256) -> tuple[np.ndarray, np.ndarray]:
@@ -196,7 +218,7 @@ def rows_spacing(z: int, row0: int, rows: int, size: int = 256) -> tuple[np.ndar
     n_rows = size << z
     g = np.arange(row0, row0 + rows)
     g = np.where(g < 0, -1 - g, np.where(g >= n_rows, 2 * n_rows - 1 - g, g))  # mirror past the poles
-    pairs = np.array([_row_spacing(z, size, int(r)) for r in g]).reshape(-1, 2)
+    pairs = _rows_spacing_of(z, size, g)
     return pairs[:, 0].copy(), pairs[:, 1].copy()
 
 

@@ -35,6 +35,10 @@ from .errors import BadParameter, TileNotFound
 Fetch = Callable[[int, int, int], "np.ndarray | None"]
 """``fetch(z, x, y)`` → float32 heights ``(size, size)`` (NaN = no data) or None when absent."""
 MAX_HALO_PX = 4096
+"""Most pixels of one window's halo at full resolution (the near field; a far level's window side)."""
+NEAR_PX = 128
+"""The near field: full-resolution pixels around a tile whose horizons are exact at the tile's own
+resolution; farther terrain comes from coarser zooms (:func:`far_plan`)."""
 
 
 @dataclass
@@ -58,12 +62,23 @@ def far_zoom_step(radius_px: int, size: int, near_rings: int = 1) -> int:
     return max(1, math.ceil(math.log2(radius_px / size)))
 
 
-def halo_pixels(radius_m: float, z: int, y: int, size: int) -> int:
-    """R in pixels for a march radius in metres around tile row y (the finest row spacing rules)."""
+def min_spacing(z: int, y: int, size: int, ny: int = 1) -> float:
+    """The finest ground spacing of tile rows y … y + ny − 1, metres (what pixel radii are counted in)."""
+    dx, dy = grid.rows_spacing(z, y * size, ny * size, size)
+    return float(min(dx.min(), dy.min()))
+
+
+def reach_pixels(radius_m: float, z: int, y: int, size: int, ny: int = 1) -> int:
+    """A horizon range in metres as pixels of zoom z around tile row y (no cap: see :func:`far_plan`)."""
     if not (math.isfinite(radius_m) and radius_m > 0):
         raise BadParameter(f"radius must be a positive number of metres, got {radius_m}")
-    dx, dy = grid.rows_spacing(z, y * size, size, size)
-    r = math.ceil(radius_m / float(min(dx.min(), dy.min())))
+    return math.ceil(radius_m / min_spacing(z, y, size, ny))
+
+
+def halo_pixels(radius_m: float, z: int, y: int, size: int) -> int:
+    """R in pixels for a march radius in metres around tile row y (the finest row spacing rules),
+    for a window that holds the whole range at full resolution (capped at :data:`MAX_HALO_PX`)."""
+    r = reach_pixels(radius_m, z, y, size)
     if r > MAX_HALO_PX:
         raise BadParameter(f"a radius of {radius_m:.0f} m is {r} px at zoom {z}, over the {MAX_HALO_PX}-px halo limit; "
                          "shade at a coarser zoom or lower the radius")
@@ -218,3 +233,91 @@ def _fill_far(out: np.ndarray, frame: grid.TileFrame, src: _Source, zc: int) -> 
     u = (frame.row0 + np.arange(frame.rows) + 0.5) / f - 0.5 - cr0
     v = (frame.col0 + np.arange(frame.cols) + 0.5) / f - 0.5 - cc0
     out[...] = _bilinear(coarse, u, v)
+
+
+# --- the far field: coarser zooms for farther annuli --------------------------------------------
+
+
+@dataclass(frozen=True)
+class FarLevel:
+    """One annulus of a block's far field, read from zoom ``frame.z`` at its own resolution.
+
+    Receivers are the block's pixels seen at this zoom (``region`` of the window, one pixel of
+    margin for the bilinear taps); the annulus starts ``min_dist_m`` from them, where the previous
+    level (or the near field) ends, and the window reaches the next level's start (or the range).
+    """
+
+    frame: grid.TileFrame
+    factor: int
+    """Zoom-z pixels per pixel of this zoom along each axis (2^ℓ)."""
+    region: tuple[int, int, int, int]
+    """``(row0, row1, col0, col1)`` of the receivers in the window, ends exclusive."""
+    min_dist_m: float
+
+    def coords(self, g_row0: int, rows: int, g_col0: int, cols: int) -> tuple[np.ndarray, np.ndarray]:
+        """Zoom-z pixel centres of global rows/cols ``g_row0 …`` in the region's pixel coordinates."""
+        f = float(self.factor)
+        r = (g_row0 + np.arange(rows) + 0.5) / f - 0.5 - (self.frame.row0 + self.region[0])
+        c = (g_col0 + np.arange(cols) + 0.5) / f - 0.5 - (self.frame.col0 + self.region[2])
+        return r, c
+
+
+def _block_span(p0: int, n: int, f: int) -> tuple[int, int]:
+    """First and last pixel of zoom z − ℓ (inclusive) whose texels the block's pixel centres p0 … p0+n−1 read."""
+    return math.floor((p0 + 0.5) / f - 0.5), math.ceil((p0 + n - 0.5) / f - 0.5)
+
+
+def far_plan(z: int, x: int, y: int, size: int, *, near_px: int, reach_px: int, nx: int = 1, ny: int = 1,
+             minzoom: int = 0, data_box: Callable[[int], tuple[int, int, int, int] | None] | None = None
+             ) -> list[FarLevel]:
+    """The far field of a block whose near window reaches ``near_px`` pixels, out to ``reach_px``
+    (both in zoom-z pixels of the block's finest row spacing).
+
+    Level ℓ (zoom z − ℓ, down to ``minzoom``) starts at ``a_ℓ = near_px · 2^(ℓ−1)`` pixels and its
+    window reaches ``2 a_ℓ``, the next level's start: every annulus is about ``near_px / 2`` of its
+    own pixels from the receivers, so a far pixel spans at most 2 / near_px of its distance. The
+    coarsest level reaches the whole range. ``data_box(zoom)`` (global pixels ``(row0, row1, col0,
+    col1)``, inclusive, or None) lets windows stop where the layer's data does; a window side is at
+    most :data:`MAX_HALO_PX` (the range is shortened there).
+    """
+    if reach_px <= near_px or z <= minzoom:
+        return []
+    s = min_spacing(z, y, size, ny)
+    a_m, reach_m = near_px * s, reach_px * s
+    out: list[FarLevel] = []
+    for lev in range(1, z - minzoom + 1):
+        zc, f = z - lev, 1 << lev
+        last = zc == minzoom or 2.0 * a_m >= reach_m
+        halo_c = math.ceil((reach_m if last else 2.0 * a_m) / (f * s)) + 2
+        br0, br1 = _block_span(y * size, ny * size, f)
+        bc0, bc1 = _block_span(x * size, nx * size, f)
+        cap = max((MAX_HALO_PX - (br1 - br0 + 1)) // 2, 1)
+        hr = min(halo_c, cap)
+        r0, r1 = max(br0 - hr, 0), min(br1 + hr, (size << zc) - 1)
+        c0, c1 = bc0 - min(halo_c, cap), bc1 + min(halo_c, cap)
+        box = data_box(zc) if data_box is not None else None
+        if box is not None:  # no data beyond the layer's: stop the window there (never inside the block)
+            r0, r1 = max(r0, min(box[0] - 2, br0)), min(r1, max(box[1] + 2, br1))
+            c0, c1 = max(c0, min(box[2] - 2, bc0)), min(c1, max(box[3] + 2, bc1))
+        frame = grid.TileFrame(zc, r0, c0, r1 - r0 + 1, c1 - c0 + 1, size)
+        out.append(FarLevel(frame, f, (br0 - r0, br1 - r0 + 1, bc0 - c0, bc1 - c0 + 1), a_m))
+        if last:
+            break
+        a_m *= 2.0
+    return out
+
+
+def assemble_frame(fetch: Fetch, frame: grid.TileFrame, max_fallback: int = 8) -> np.ndarray:
+    """Heights of a frame of any zoom from its tiles (ancestors fill missing ones; NaN where none
+    and past the poles; x wraps)."""
+    size = frame.size
+    src = _Source(fetch, size, max_fallback)
+    out = np.full((frame.rows, frame.cols), np.nan, dtype=np.float32)
+    n = 1 << frame.z
+    ty0, ty1 = max(math.floor(frame.row0 / size), 0), min(math.floor((frame.row0 + frame.rows - 1) / size), n - 1)
+    for ty in range(ty0, ty1 + 1):
+        for tx in range(math.floor(frame.col0 / size), math.floor((frame.col0 + frame.cols - 1) / size) + 1):
+            a = src.tile(frame.z, tx % n, ty)
+            if a is not None:
+                _paste(out, frame, a, ty * size, tx * size)
+    return out

@@ -56,12 +56,14 @@ def ground_spacing(crs: Any, transform: Any, rows: int, cols: int) -> tuple[np.n
     """True ground spacing per row, metres, measured at the centre column on the WGS84 ellipsoid.
 
     Pixel centres ``(c, r)``, ``(c+1, r)`` and ``(c, r+1)`` are taken to longitude/latitude with
-    PROJ (through rasterio) and the geodesic distances between them computed with GeographicLib.
+    PROJ (through rasterio) and the geodesic distances between them computed with GeographicLib's
+    algorithm (vectorized: :func:`tiles.grid.geodesic_distance`).
     This is exact for geographic grids and removes the scale distortion of projections (Web
     Mercator's 1/cos φ, Albers' k): horizons need metres on the ground.
     """
-    from geographiclib.geodesic import Geodesic
     from rasterio.warp import transform as warp
+
+    from .grid import geodesic_distance
 
     c = cols / 2.0
     r = np.arange(rows, dtype=np.float64) + 0.5
@@ -74,11 +76,8 @@ def ground_spacing(crs: Any, transform: Any, rows: int, cols: int) -> tuple[np.n
         lonlat.append((np.asarray(lon), np.clip(np.asarray(lat), -90.0, 90.0)))
     if not all(np.all(np.isfinite(a)) for pair in lonlat for a in pair):
         raise UnsupportedDEM("the raster's pixels cannot be located on the Earth (CRS transform failed)")
-    g = Geodesic.WGS84
     (lon0, lat0), (lon1, lat1), (lon2, lat2) = lonlat
-    dx = np.array([g.Inverse(a, b, c_, d)["s12"] for a, b, c_, d in zip(lat0, lon0, lat1, lon1, strict=True)])
-    dy = np.array([g.Inverse(a, b, c_, d)["s12"] for a, b, c_, d in zip(lat0, lon0, lat2, lon2, strict=True)])
-    return dx, dy
+    return geodesic_distance(lat0, lon0, lat1, lon1), geodesic_distance(lat0, lon0, lat2, lon2)
 
 
 class DemReader:
@@ -240,8 +239,11 @@ class RasterWriter:
     """
 
     def __init__(self, path: str | os.PathLike[str], like: DemReader | HeightField, count: int,
-                 descriptions: list[str] | None = None, *, rgb: bool = False) -> None:
+                 descriptions: list[str] | None = None, *, rgb: bool = False,
+                 band_tags: list[dict[str, str]] | None = None) -> None:
         self.path = Path(path)
+        self.band_tags = band_tags or []
+        """GDAL metadata items per band (e.g. a horizon band's azimuth and north)."""
         self.rgb = rgb
         """8-bit RGB(A) (sRGB, alpha 0 on nodata) instead of float32 bands."""
         if self.path.is_dir():
@@ -281,6 +283,8 @@ class RasterWriter:
             self._ds = rasterio.open(self._tmp, "w", **profile)
         for i, d in enumerate(self.descriptions, start=1):
             self._ds.set_band_description(i, d)
+        for i, tags in enumerate(self.band_tags, start=1):
+            self._ds.update_tags(i, **tags)
         return self
 
     def write(self, bands: np.ndarray, row0: int = 0, col0: int = 0) -> None:

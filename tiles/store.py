@@ -437,19 +437,23 @@ class TileStore:
         return [self.layer(n) for n in names]
 
     def layer_summary(self, name: str) -> dict:
-        """Zoom range, tile count, newest version and lon/lat bounds of a layer's live tiles."""
+        """Zoom range, tile count, newest version, lon/lat bounds and height range (``heights``, None when
+        no tile holds data) of a layer's live tiles."""
         self.layer(name)
         rows = self._conn().execute(
-            "SELECT z, MIN(minx), MIN(miny), MAX(maxx), MAX(maxy), COUNT(*), MAX(version) FROM "
-            f"({self._LIVE}) GROUP BY z", (name,)).fetchall()
+            "SELECT z, MIN(minx), MIN(miny), MAX(maxx), MAX(maxy), COUNT(*), MAX(version), MIN(hmin), MAX(hmax) "
+            f"FROM ({self._LIVE}) GROUP BY z", (name,)).fetchall()
         if not rows:
-            return {"tiles": 0, "minzoom": None, "maxzoom": None, "bounds": None, "version": 0}
+            return {"tiles": 0, "minzoom": None, "maxzoom": None, "bounds": None, "version": 0, "heights": None}
         box = union_box((r[1], r[2], r[3], r[4]) for r in rows)
         assert box is not None  # rows is not empty
         w, s = _lonlat_of(box[0], box[1])
         e, n = _lonlat_of(box[2], box[3])
+        lo = [r[7] for r in rows if r[7] is not None]
+        hi = [r[8] for r in rows if r[8] is not None]
         return {"tiles": sum(r[5] for r in rows), "minzoom": min(r[0] for r in rows),
-                "maxzoom": max(r[0] for r in rows), "bounds": [w, s, e, n], "version": max(r[6] for r in rows)}
+                "maxzoom": max(r[0] for r in rows), "bounds": [w, s, e, n], "version": max(r[6] for r in rows),
+                "heights": [float(min(lo)), float(max(hi))] if lo and hi else None}
 
     _LIVE = ("SELECT t.* FROM dem_tiles t WHERE t.layer = ? AND t.deleted = 0 AND t.version = "
              "(SELECT MAX(version) FROM dem_tiles u WHERE u.layer = t.layer AND u.z = t.z AND u.x = t.x AND u.y = t.y)")

@@ -10,6 +10,7 @@ import logging
 import sys
 import time
 from collections.abc import Iterator
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -67,6 +68,9 @@ def _add_shade(sub: argparse._SubParsersAction, common: argparse.ArgumentParser)
                     help="multires pyramid (default max; the pixel march also offers mean and blend)")
     opt.add_backend(sh)
     sh.add_argument("--curvature", action="store_true", help="account for Earth curvature and refraction")
+    sh.add_argument("--north", choices=("true", "grid"), default=None,
+                    help="horizon product: band k looks at 360k/D degrees from true north (default) or from the "
+                         "raster's grid north (they differ by the meridian convergence of projected CRSs)")
     sh.add_argument("--refraction", type=opt.number, default=0.13, help="refraction coefficient k (default 0.13)")
     sh.add_argument("--eps", type=opt.number, default=None,
                     help=f"ε of the height-field log-visibility (default {EPS_HF}, calibrated on real DEMs)")
@@ -125,6 +129,31 @@ def _params(args: argparse.Namespace) -> TerrainParams:
                          schedule=schedule)
 
 
+def _north(args: argparse.Namespace, params: TerrainParams, reader: DemReader) -> TerrainParams:
+    """The horizon product's directions turned to true north (unless ``--north grid``)."""
+    if args.product != "horizon":
+        if args.north is not None:
+            raise UsageError(f"--north applies to the horizon product, not {args.product}")
+        return params
+    offset = 0.0 if args.north == "grid" else -reader.grid_north_deg()
+    if offset and params.mode != "exact":
+        raise UsageError("true-north horizons need exact horizons (--horizon exact or auto); add --north grid for "
+                         "the multires march")
+    return replace(params, azimuth_offset_deg=offset)
+
+
+def band_tags(args: argparse.Namespace, params: TerrainParams, reader: DemReader) -> list[dict[str, str]] | None:
+    """Per-band metadata of the horizon product: the azimuth and which north it is from."""
+    if args.product != "horizon":
+        return None
+    north = args.north or "true"
+    g = reader.grid_north_deg()
+    return [{"azimuth_deg": f"{360.0 * k / params.directions:g}", "north": north,
+             "grid_north_deg": f"{g:.6f}",
+             "convention": f"degrees clockwise from {north} north; elevation angle of the horizon, degrees"}
+            for k in range(params.directions)]
+
+
 def _checked(args: argparse.Namespace, dem: Path) -> bool:
     """Whether the product is lit; usage errors for options that do not go with it."""
     from tiles.images import check_output
@@ -181,6 +210,7 @@ def cmd_shade(args: argparse.Namespace, settings: Settings) -> int:
     backend = opt.backend(args, settings)
     log.info("backend: %s (%s)", backend.name, getattr(backend, "device", ""))
     with DemReader(dem, pixel_size=args.pixel_size, band=args.band) as reader:
+        params = _north(args, params, reader)
         ctx, names = _context(args, settings, dem, reader, params, render)
         plan = windows.plan_shade(reader.shape, float(min(reader.dx.min(), reader.dy.min())), params, backend.name,
                                   len(names), render, settings.memory_mb)
@@ -193,7 +223,8 @@ def cmd_shade(args: argparse.Namespace, settings: Settings) -> int:
         t0 = time.perf_counter()
         try:
             sink = (ImageSink(args.output, args.product, reader, names, args.exposure) if render
-                    else RasterWriter(args.output, reader, len(names), names))
+                    else RasterWriter(args.output, reader, len(names), names,
+                                      band_tags=band_tags(args, params, reader)))
             with sink as writer:
                 results: Iterator[tuple[windows.Window, np.ndarray | None]]
                 if engine is None:

@@ -28,6 +28,7 @@ from service import facts
 from service.cli import options as opt
 from service.errors import EXIT_OK, BatchError, Interrupted, UsageError
 from service.jobs import tiles as tilejobs
+from service.jobs.encoding import packed_layout
 from service.jobs.lighting import TilePlace, is_raster_path, place_in_raster, place_in_store
 from service.settings import Settings
 from tiles import archives, codecs, grid
@@ -189,7 +190,7 @@ def _job(args: argparse.Namespace, place: TilePlace | None) -> tilejobs.TileJob:
 def _packed_layout(job: tilejobs.TileJob, size: int) -> dict:
     """``{"terrashade": {"layout": ...}}`` for the packed client products (as their TileJSON over
     HTTP), else nothing: an archive's reader finds how to decode its tiles."""
-    layout = tilejobs.packed_layout(job.product, job.fmt, size, job.params.directions)
+    layout = packed_layout(job.product, job.fmt, size, job.params.directions)
     return {} if layout is None else {"terrashade": {"product": job.product, "format": job.fmt, "layout": layout}}
 
 

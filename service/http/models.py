@@ -73,7 +73,7 @@ class TileQuery:
         blockers: bool = Query(True, description="include the layer's blockers"),
         tilesize: Literal[256, 512] | None = Query(None, description="pixels; must be the layer's"),
         radius_m: float | None = Query(None, gt=0, le=facts.MAX_TILE_RADIUS_M,
-                                        description="halo, metres (default from settings)"),
+                                        description="horizon range, metres (default: to a 1 deg sun's horizon)"),
         directions: int | None = Query(None, ge=facts.DIRECTIONS_RANGE[0], le=facts.DIRECTIONS_RANGE[1],
                                         description="horizon directions (default from settings)"),
     ) -> None:

@@ -146,7 +146,7 @@ def shade_metatile(b: BatchJob, mt: Metatile) -> list[tuple[int, int, int, bytes
     from tiles.ingest import open_raster, reproject_window
 
     size = b.tile_size
-    r = halo.halo_pixels(b.job.radius_m, mt.z, mt.y0, size)
+    r = halo.halo_pixels(b.job.radius_m or facts.RADIUS_M, mt.z, mt.y0, size)
     frame = grid.TileFrame(mt.z, mt.y0 * size - r, mt.x0 * size - r, mt.ny * size + 2 * r, mt.nx * size + 2 * r,
                            size)
     with open_raster(b.source) as ds:

@@ -11,13 +11,13 @@ from compute.terrain import TerrainParams
 from service import facts
 from service.errors import OutsideData
 from service.jobs.lighting import TileLight, TilePlace, tile_lighting
-from service.jobs.tiles import KeyedTile, TileJob, halo_radius, keyed
+from service.jobs.tiles import KeyedTile, TileJob, job_reach, keyed
 from tiles.errors import TileNotFound
 from tiles.store import TileStore
 
 
 def request_job(product: str, fmt: str, *, light: TileLight, place: TilePlace | None, backend_id: str,
-                directions: int = facts.DIRECTIONS, radius_m: float = facts.RADIUS_M,
+                directions: int = facts.DIRECTIONS, radius_m: float | None = None,
                 exposure: float = facts.EXPOSURE_EV) -> TileJob:
     """The job of a tile request (HTTP): ``vis``/``logvis`` on the log route, the render products lit
     by ``light`` with the one sun of the layer at ``place``."""
@@ -62,10 +62,10 @@ def look_up(store: TileStore, layer: str, z: int, x: int, y: int, make_job: Call
     if not store.has_dem(layer, z, x, y):
         return None
     job = make_job()
-    size, halo_px = halo_radius(store, layer, z, y, job)
-    work = (size + 2 * halo_px) ** 2 * job.params.directions
+    rch = job_reach(store, layer, z, x, y, job)
+    work = rch.work(job.params.directions)
     if work > max_work:
-        raise InvalidParameter(f"radius_m/directions: a {job.radius_m:g} m halo at zoom {z} with "
+        raise InvalidParameter(f"radius_m/directions: a {rch.reach_m:.0f} m range at zoom {z} with "
                                f"{job.params.directions} directions is {work} pixel-directions, more than the "
                                f"{max_work} a tile may shade (TERRASHADE_MAX_TILE_WORK)")
     k = keyed(store, layer, z, x, y, job, scene)

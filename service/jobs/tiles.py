@@ -27,9 +27,11 @@ from compute.terrain import TerrainParams
 from service import facts
 from service.jobs import code_version
 from service.jobs.blocker_sets import scene_spheres
+from service.jobs.encoding import encode, is_packed
+from service.jobs.reach import Reach, far_field, reach, reach_note, sky_azimuths
 from service.jobs.shadows import relevant_spheres
 from tiles import grid, halo
-from tiles.store import TileStore, params_hash, result_key, window_box
+from tiles.store import TileStore, params_hash, result_key
 
 
 @dataclass
@@ -40,7 +42,8 @@ class TileJob:
     params: TerrainParams = field(default_factory=TerrainParams)
     lighting: Lighting | None = None
     material: Material | None = None
-    radius_m: float = facts.RADIUS_M
+    radius_m: float | None = None
+    """The horizon range, metres; None: to the horizon of a low sun over the layer (:mod:`service.jobs.reach`)."""
     near_rings: int = 1
     fmt: str | None = None
     exposure: float = 0.0
@@ -57,7 +60,7 @@ class TileJob:
         self.fmt = (self.fmt or formats[0]).lower()
         if self.fmt not in formats:
             raise InvalidParameter(f"{self.product} tiles are encoded as {', '.join(formats)}, not {self.fmt}")
-        if not (math.isfinite(self.radius_m) and self.radius_m > 0):
+        if self.radius_m is not None and not (math.isfinite(self.radius_m) and self.radius_m > 0):
             raise InvalidParameter(f"radius must be a positive number of metres, got {self.radius_m}")
 
     @property
@@ -94,36 +97,51 @@ class TileJob:
         return light.sun if light.directional_sun else None
 
 
-def is_packed(product: str, fmt: str | None) -> bool:
-    """Whether tiles of ``product`` in ``fmt`` are a packed client layout (:mod:`tiles.packed`)."""
-    return product in facts.PACKED_PRODUCTS and fmt in facts.PACKED_FORMATS
-
-
-def packed_layout(product: str, fmt: str | None, size: int, directions: int) -> dict | None:
-    """The layout of packed client tiles (what their TileJSON or archive metadata carries), else None."""
-    if not is_packed(product, fmt):
-        return None
-    from tiles import packed
-
-    return packed.layout(product, size, directions)
-
-
 def default_directions(product: str, sky_directions: int) -> int:
     """Directions of a tile job that names none: horizon tiles' own default (the client's sun test,
     :data:`service.facts.HORIZON_DIRECTIONS`), else the sky's (settings or CLI)."""
     return facts.HORIZON_DIRECTIONS if product == "horizon" else sky_directions
 
 
-def halo_radius(store: TileStore, layer: str, z: int, y: int, job: TileJob) -> tuple[int, int]:
-    """``(tile size, halo pixels)`` of a job on a layer's tile row."""
-    size = store.layer(layer).tile_size
-    return size, halo.halo_pixels(job.radius_m, z, y, size)
+def job_reach(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJob) -> Reach:
+    """The near window and far field of a job's tile (:func:`service.jobs.reach.reach`)."""
+    return reach(store, layer, z, x, y, job.radius_m, job.params)
 
 
 def window(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJob) -> halo.Halo:
-    """The assembled halo of a tile for a job."""
-    size, r = halo_radius(store, layer, z, y, job)
-    return halo.assemble(store.fetcher(layer), z, x, y, size=size, radius_px=r, near_rings=job.near_rings)
+    """The assembled near window of a tile for a job."""
+    rch = job_reach(store, layer, z, x, y, job)
+    return halo.assemble(store.fetcher(layer), z, x, y, size=rch.size, radius_px=rch.near_px,
+                         near_rings=job.near_rings)
+
+
+@dataclass(frozen=True)
+class Window:
+    """A tile's near window, its far field for the sky's directions and the sun's, and the terrain
+    parameters its reach takes (curvature)."""
+
+    halo: halo.Halo
+    far: np.ndarray | None
+    sun_far: np.ndarray | None
+    params: TerrainParams
+    reach: Reach
+
+
+def window_far(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJob, backend: Backend, *,
+               sky: bool = True, sun: bool = True) -> Window:
+    """The near window of a tile with the far field of its sky (``sky``) and of the job's sun (``sun``)."""
+    rch = job_reach(store, layer, z, x, y, job)
+    h = halo.assemble(store.fetcher(layer), z, x, y, size=rch.size, radius_px=rch.near_px,
+                      near_rings=job.near_rings)
+    p = rch.params(job.params)
+    azs = list(sky_azimuths(p.directions)) if sky else []
+    sun_pos = job.sun if sun else None
+    if sun_pos is not None:
+        azs.append(sun_pos.azimuth_deg)
+    far = far_field(store, layer, z, x, y, rch, h, backend, np.array(azs), p.refraction) if azs else None
+    sky_far = far[:p.directions] if far is not None and sky else None
+    sun_far = far[-1] if far is not None and sun_pos is not None else None
+    return Window(h, sky_far, sun_far, p, rch)
 
 
 def frame_grid(f: grid.TileFrame) -> Grid:
@@ -131,50 +149,28 @@ def frame_grid(f: grid.TileFrame) -> Grid:
     return Grid.from_spacing(f.dx, f.dy, origin=f.origin, line_spacing=f.line_spacing)
 
 
-def shade_window(h: halo.Halo, job: TileJob, backend: Backend, spheres: np.ndarray | None = None) -> np.ndarray:
+def shade_window(h: halo.Halo, job: TileJob, backend: Backend, spheres: np.ndarray | None = None, *,
+                 far: np.ndarray | None = None, sun_far: np.ndarray | None = None,
+                 params: TerrainParams | None = None) -> np.ndarray:
     """Linear bands of the block inside an assembled window, ``(bands, rows, cols)`` float32;
-    ``spheres`` ``[x, y, z, r]`` in the window's frame (:func:`spheres_in_frame`)."""
+    ``spheres`` ``[x, y, z, r]`` in the window's frame (:func:`spheres_in_frame`); ``far`` and
+    ``sun_far`` the window's far field (:func:`window_far`), ``params`` the job's by default."""
     g = frame_grid(h.frame)
+    p = params or job.params
     if job.product == "horizon":  # the client's horizons: exact sweeps, like the sun's
-        out = backend.terrain(h.heights, g, "horizon", replace(job.params, horizon="exact"))
+        out = backend.terrain(h.heights, g, "horizon", replace(p, horizon="exact"), far=far)
     elif job.product in facts.TILE_RENDER_PRODUCTS:
         assert job.lighting is not None and job.material is not None
-        out = backend.render(h.heights, g, job.product, job.params, job.lighting, job.material, spheres)
+        out = backend.render(h.heights, g, job.product, p, job.lighting, job.material, spheres, far=far,
+                             sun_far=sun_far)
     else:
-        out = backend.terrain(h.heights, g, job.product, job.params, None, spheres)
+        out = backend.terrain(h.heights, g, job.product, p, None, spheres, far=far)
     return np.ascontiguousarray(h.crop(np.asarray(out, dtype=np.float32)))
 
 
-def encode(bands: np.ndarray, job: TileJob) -> tuple[str, bytes]:
-    """``(media type, bytes)`` of a tile's bands in the job's format."""
-    fmt = job.fmt
-    assert fmt is not None  # (set by TileJob)
-    from tiles import images
-
-    if is_packed(job.product, fmt):
-        from tiles import packed
-
-        rgb = (packed.pack_transfer(bands[:16], bands[16:19]) if job.product == "transfer"
-               else packed.pack_horizon(bands))
-        return images.encode_image(rgb, fmt, ["R", "G", "B"])
-    if fmt == "npy":
-        from tiles.store import array_to_bytes
-
-        return "application/x-npy", array_to_bytes(bands.astype(np.float32))
-    if job.product == "shaded" and fmt in ("png", "webp"):
-        return images.encode_image(images.to_8bit(bands, job.exposure), fmt, ["R", "G", "B", "A"])
-    if job.product == "shaded" and fmt == "jpg":  # lossy, no alpha: no data is black
-        return images.encode_image(images.to_8bit(bands, job.exposure)[:3], "jpg", ["R", "G", "B"],
-                                   attributes={"Compression": "jpeg:90"})
-    if job.product in ("svf", "ao") and fmt in ("png", "webp"):
-        ok = np.isfinite(bands[0])
-        grey = np.where(ok, np.round(np.clip(np.nan_to_num(bands[0]), 0.0, 1.0) * 255.0), 0).astype(np.uint8)
-        return images.encode_image(np.stack([grey, np.where(ok, 255, 0).astype(np.uint8)]), fmt, ["Y", "A"])
-    names = (images.transfer_channel_names() if job.product == "transfer" else
-             ["R", "G", "B"] if job.product == "shaded" else
-             [job.product] if bands.shape[0] == 1 else [f"{job.product}{i:02d}" for i in range(bands.shape[0])])
-    return images.encode_image(bands, fmt, names, half=fmt == "exr",
-                               attributes={"terrashade:basis": images.SH_BASIS_NOTE} if bands.shape[0] == 16 else None)
+def shade_far(w: Window, job: TileJob, backend: Backend) -> np.ndarray:
+    """:func:`shade_window` of a :class:`Window` (its far field and parameters)."""
+    return shade_window(w.halo, job, backend, far=w.far, sun_far=w.sun_far, params=w.params)
 
 
 @dataclass(frozen=True)
@@ -195,15 +191,15 @@ def keyed(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJob,
     it). Blockers enter by content: a digest of the spheres that can change this tile (sky reach
     over the window, sun shadow for the job's sun), so an edit anywhere else keeps the key, and a
     tile no sphere reaches has the key it has without blockers."""
-    size, r = halo_radius(store, layer, z, y, job)
-    box = window_box(z, x, y, size, r)
-    inputs: dict = {"dem": store.dem_version(layer, box, max_zoom=z), "blockers": 0}
+    rch = job_reach(store, layer, z, x, y, job)
+    box = rch.box(z, x, y)
+    inputs: dict = {"dem": store.dem_version(layer, box, max_zoom=z), "blockers": 0, "reach": rch.key}
     ss = scene_spheres(store, scene) if job.product != "horizon" else None  # (horizons: the terrain alone)
     spheres: list[dict] = []
     if ss is not None and len(ss.lonlat):
         sun = job.sun
         ground = store.dem_range(layer, z, x, y) if sun is not None else (0.0, 0.0)
-        mask = relevant_spheres(ss, box, grid.xy_bounds(z, x, y), ground, sun)
+        mask = relevant_spheres(ss, rch.near_box(z, x, y), grid.xy_bounds(z, x, y), ground, sun)
         if mask.any():
             import hashlib
 
@@ -224,23 +220,20 @@ def spheres_in_frame(f: grid.TileFrame, spheres: list[dict]) -> np.ndarray:
 def hf_logsh(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJob, backend: Backend) -> np.ndarray:
     """The tile's height-field log-SH ``(16, size, size)``, from the store's cache when its window's
     DEM is unchanged (else shaded over the halo and cached)."""
-    size, r = halo_radius(store, layer, z, y, job)
-    version = store.dem_version(layer, window_box(z, x, y, size, r), max_zoom=z)
-    got = store.get_hf_logsh(layer, z, x, y, job.terrain_hash, version)
-    if got is not None:
-        return got
-    h = window(store, layer, z, x, y, job)
-    lv = np.ascontiguousarray(h.crop(np.asarray(
-        backend.terrain(h.heights, frame_grid(h.frame), "logvis", job.params), dtype=np.float32)))
-    store.put_hf_logsh(layer, z, x, y, job.terrain_hash, version, lv)
-    return lv
+    def make() -> np.ndarray:
+        w = window_far(store, layer, z, x, y, job, backend, sun=False)
+        out = backend.terrain(w.halo.heights, frame_grid(w.halo.frame), "logvis", w.params, far=w.far)
+        return w.halo.crop(np.asarray(out, dtype=np.float32))
+
+    return _cached_array(store, layer, z, x, y, job, "hf", make)
 
 
 def _cached_array(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJob, tag: str,
                   make: Callable[[], np.ndarray]) -> np.ndarray:
     """A per-tile float array cached in the store under ``tag`` per DEM version of the window."""
-    size, r = halo_radius(store, layer, z, y, job)
-    version = store.dem_version(layer, window_box(z, x, y, size, r), max_zoom=z)
+    rch = job_reach(store, layer, z, x, y, job)
+    version = store.dem_version(layer, rch.box(z, x, y), max_zoom=z)
+    tag = params_hash({"tag": tag, "terrain": job.terrain_hash, "reach": rch.key})
     got = store.get_hf_logsh(layer, z, x, y, tag, version)
     if got is not None:
         return got
@@ -253,7 +246,7 @@ def terrain_bands(store: TileStore, layer: str, z: int, x: int, y: int, job: Til
     """The tile's float bands without blockers (exactly what the tile is without them), cached in
     the store per DEM version of the window."""
     return _cached_array(store, layer, z, x, y, job, "bands:" + job.bands_hash,
-                         lambda: shade_window(window(store, layer, z, x, y, job), job, backend))
+                         lambda: shade_far(window_far(store, layer, z, x, y, job, backend), job, backend))
 
 
 def blocker_pass(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJob, spheres: list[dict],
@@ -332,15 +325,15 @@ def sun_slopes(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJo
                azimuth_deg: float) -> np.ndarray:
     """The tile's exact horizon slopes in the sun's azimuth over its halo, ``(size, size)``; kept in
     memory per DEM version of the window, so a moving blocker does not re-sweep the terrain."""
-    size, r = halo_radius(store, layer, z, y, job)
-    version = store.dem_version(layer, window_box(z, x, y, size, r), max_zoom=z)
-    p = job.params
-    key = (store.identity, layer, z, x, y, version, job.terrain_hash, round(float(azimuth_deg), 6))
+    rch = job_reach(store, layer, z, x, y, job)
+    version = store.dem_version(layer, rch.box(z, x, y), max_zoom=z)
+    key = (store.identity, layer, z, x, y, version, job.terrain_hash, tuple(rch.key), round(float(azimuth_deg), 6))
     hit = _SUN_CACHE.get(key)
     if hit is not None:
         return hit
-    h = window(store, layer, z, x, y, job)
-    t = backend.sun_horizon(h.heights, frame_grid(h.frame), azimuth_deg, p.curvature, p.refraction)
+    w = window_far(store, layer, z, x, y, job, backend, sky=False)
+    h, p = w.halo, w.params
+    t = backend.sun_horizon(h.heights, frame_grid(h.frame), azimuth_deg, p.curvature, p.refraction, far=w.sun_far)
     out = np.ascontiguousarray(h.crop(np.asarray(t, dtype=np.float32)))
     if len(_SUN_CACHE) >= _SUN_CACHE_SIZE:
         with contextlib.suppress(StopIteration, KeyError, RuntimeError):  # another thread evicted first
@@ -379,9 +372,10 @@ def render_tile(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJ
     if k.spheres:
         bands = blocker_pass(store, layer, z, x, y, job, k.spheres, backend)
     else:
-        h = window(store, layer, z, x, y, job)
-        meta.update(h.meta)
-        bands = shade_window(h, job, backend)
+        w = window_far(store, layer, z, x, y, job, backend)
+        meta.update(w.halo.meta)
+        meta["reach"] = reach_note(w.reach)
+        bands = shade_far(w, job, backend)
     if job.carries_normals:
         bands = np.concatenate([bands, tile_normals(store, layer, z, x, y)])
     media, data = encode(bands, job)

@@ -15,7 +15,7 @@ from urllib.parse import quote, urlencode
 
 from compute.errors import InvalidParameter
 from service import facts
-from service.jobs import tiles as tilejobs
+from service.jobs.encoding import packed_layout
 from tiles.errors import TileNotFound
 from tiles.extent import LayerExtent, layer_extent
 from tiles.store import TileStore
@@ -123,7 +123,7 @@ def tilejson(store: TileStore, name: str, base: str, product: str, fmt: str, pai
            "encoding": "mapbox", "tileSize": size}
     light = with_query(f"{base}/layers/{name}/light", token_pairs(pairs))
     member: dict = {"product": product, "format": fmt, "light": light}
-    layout = tilejobs.packed_layout(product, fmt, size, directions)
+    layout = packed_layout(product, fmt, size, directions)
     if layout is not None:
         member["layout"] = layout
         member["client"] = f"{base}/static/terrashade/relight.js"

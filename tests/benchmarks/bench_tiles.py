@@ -61,17 +61,17 @@ def main() -> None:
         def tiles() -> None:
             for j in range(3):
                 for i in range(3):
-                    w = tilejobs.window(store, "sierra", z, x0 + i, y0 + j, job)
-                    tilejobs.shade_window(w, job, be)
+                    w = tilejobs.window_far(store, "sierra", z, x0 + i, y0 + j, job, be)
+                    tilejobs.shade_far(w, job, be)
 
-        def mosaic() -> None:
-            size, r = tilejobs.halo_radius(store, "sierra", z, y0 + 1, job)
-            w = halo.assemble(store.fetcher("sierra"), z, x0, y0, size=size, radius_px=r, nx=3, ny=3)
+        rch = tilejobs.job_reach(store, "sierra", z, x0 + 1, y0 + 1, job)
+
+        def mosaic() -> None:  # the whole range at full resolution, as before issue 16
+            w = halo.assemble(store.fetcher("sierra"), z, x0, y0, size=rch.size, radius_px=rch.reach_px, nx=3, ny=3)
             tilejobs.shade_window(w, job, be)
 
-        size, r = tilejobs.halo_radius(store, "sierra", z, y0 + 1, job)
-        print(f"halo {r} px per side around 256-px tiles; far field from z{z - halo.far_zoom_step(r, size)}"
-              if halo.far_zoom_step(r, size) else f"halo {r} px per side around 256-px tiles (one ring)")
+        print(f"near field {rch.near_px} px per side around 256-px tiles, far field from zooms "
+              f"{[lv.frame.z for lv in rch.levels]}, range {rch.reach_m / 1000:.1f} km")
         row("9 tiles one by one (svf)", best(tiles, args.repeat), best(mosaic, args.repeat), "one 3x3 mosaic window")
 
         t = (z, x0 + 1, y0 + 1)

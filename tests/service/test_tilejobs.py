@@ -43,6 +43,9 @@ class Counting:
     def cast(self, *a, **k):
         return self.inner.cast(*a, **k)
 
+    def __getattr__(self, name):  # the far field, the sun's horizon, render: the inner backend's
+        return getattr(self.inner, name)
+
 
 def test_blocker_pass_equals_the_window_route(store, cl_backend) -> None:
     """Cached HF log-SH + spheres on the tile = the full pipeline with spheres over the window."""

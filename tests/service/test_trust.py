@@ -396,10 +396,13 @@ def test_corrupt_dem_tiles_name_no_server_path(srv) -> None:
         assert 400 <= r.status_code < 500 and "/tmp" not in r.text and "terrashade-tile" not in r.text, r.text
 
 
-def test_a_tile_past_the_work_budget_is_refused(srv) -> None:
-    base, _ = srv
-    r = httpx.get(_tile_url(base), params={"product": "svf", "radius_m": 50_000, "directions": 64})
-    assert r.status_code == 422 and "TERRASHADE_MAX_TILE_WORK" in r.json()["detail"], r.text
+def test_a_tile_past_the_work_budget_is_refused(tmp_path) -> None:
+    """The budget counts the near window and every far level's (issue 16: a long range is cheap, many
+    directions are not)."""
+    with make_client(tmp_path, max_tile_work=2_000_000) as c:
+        r = c.get(URL.format(*TILE), params={"product": "svf", "radius_m": 50_000, "directions": 64})
+        assert r.status_code == 422 and "TERRASHADE_MAX_TILE_WORK" in r.json()["detail"], r.text
+        assert c.get(URL.format(*TILE), params={"product": "svf", "directions": 4}).status_code == 200
 
 
 def test_etags_differ_across_stores(tmp_path) -> None:

@@ -104,16 +104,17 @@ def _shade_tiles(store, layer, z, x0, y0, job, backend):
     out = np.zeros((3 * S, 3 * S), np.float32)
     for j in range(3):
         for i in range(3):
-            w = tilejobs.window(store, layer, z, x0 + i, y0 + j, job)
-            out[j * S:(j + 1) * S, i * S:(i + 1) * S] = tilejobs.shade_window(w, job, backend)[0]
+            w = tilejobs.window_far(store, layer, z, x0 + i, y0 + j, job, backend)
+            out[j * S:(j + 1) * S, i * S:(i + 1) * S] = tilejobs.shade_far(w, job, backend)[0]
     return out
 
 
 def _shade_mosaic(store, layer, z, x0, y0, job, backend):
-    size, r = tilejobs.halo_radius(store, layer, z, y0 + 1, job)
-    w = halo.assemble(store.fetcher(layer), z, x0, y0, size=size, radius_px=r, near_rings=job.near_rings,
-                      nx=3, ny=3)
-    return tilejobs.shade_window(w, job, backend)[0]
+    """The 3 x 3 block in one window holding the whole range at full resolution."""
+    rch = tilejobs.job_reach(store, layer, z, x0 + 1, y0 + 1, job)
+    w = halo.assemble(store.fetcher(layer), z, x0, y0, size=rch.size, radius_px=rch.reach_px,
+                      near_rings=job.near_rings, nx=3, ny=3)
+    return tilejobs.shade_window(w, job, backend, params=rch.params(job.params))[0]
 
 
 def test_tile_by_tile_equals_the_mosaic_exactly_when_the_halo_holds_everything(tmp_path, rng, cl_backend) -> None:
@@ -137,7 +138,8 @@ def test_tile_by_tile_equals_the_mosaic_exactly_when_the_halo_holds_everything(t
 
 @pytest.mark.slow  # an accuracy study on real terrain: 10-16 s on 2 cores
 def test_tile_by_tile_matches_the_mosaic_on_the_demo_dem(tmp_path, cl_backend) -> None:
-    """Real terrain (the bundled Sierra DEM, z12): seams only from the coarse far field."""
+    """Real terrain (the bundled Sierra DEM, z12): tiles with the far field of z11 and z10 against the
+    mosaic with the whole range at full resolution; seams only from the coarse far field."""
     store = TileStore(tmp_path / "s.sqlite")
     ingest(demo_dem(), store, "sierra", zooms=(10, 12))
     job = tilejobs.TileJob("svf", TerrainParams(directions=16), radius_m=384 * 25.0)
@@ -151,3 +153,31 @@ def test_tile_by_tile_matches_the_mosaic_on_the_demo_dem(tmp_path, cl_backend) -
         for axis in (0, 1):
             jt, jm = (np.abs(np.take(a, b + 1, axis) - np.take(a, b, axis)) for a in (tiled, mosaic))
             assert float(np.nanmax(np.abs(jt - jm))) < TILE_SEAM_SVF_MAX
+
+
+@pytest.mark.parametrize("z, size", [(12, 256), (16, 256), (14, 512), (3, 256)])
+def test_far_plan_covers_the_range_annulus_by_annulus(z: int, size: int) -> None:
+    """Issue 16: level ℓ starts where the previous ends (the near field first), each window reaches
+    the next start for every receiver, the last the whole range; receivers are the block's pixels."""
+    n = 1 << z
+    x, y = n // 3, n // 3
+    reach = 40_000
+    levels = halo.far_plan(z, x, y, size, near_px=128, reach_px=reach)
+    s = halo.min_spacing(z, y, size)
+    assert [lv.frame.z for lv in levels] == list(range(z - 1, z - 1 - len(levels), -1))
+    start = 128 * s
+    for lv in levels:
+        assert lv.min_dist_m == pytest.approx(start)
+        f = lv.frame
+        r0, r1, c0, c1 = lv.region
+        # the block's pixel centres, in this zoom's pixels, lie inside the receivers' centres
+        rr, cc = lv.coords(y * size, size, x * size, size)
+        assert rr.min() >= 0 and rr.max() <= r1 - r0 - 1 and cc.min() >= 0 and cc.max() <= c1 - c0 - 1
+        # every receiver has the window around it out to the next start (or the range), or the world's edge
+        outer = min(2 * start, reach * s)
+        room = min(r0, f.rows - r1, c0, f.cols - c1) * lv.factor * s
+        clipped = f.row0 == 0 or f.row0 + f.rows == size << f.z or lv is levels[-1] and f.z == 0
+        assert room >= outer - 2 * lv.factor * s or clipped
+        start *= 2
+    assert levels[-1].frame.z == 0 or start >= reach * s
+    assert halo.far_plan(z, x, y, size, near_px=128, reach_px=100) == []

@@ -252,13 +252,15 @@ def test_threads_share_a_store(store) -> None:
 
 def test_layer_summary(store) -> None:
     assert store.layer_summary("dem") == {"tiles": 0, "minzoom": None, "maxzoom": None, "bounds": None,
-                                          "version": 0}
+                                          "version": 0, "heights": None}
     store.put_dem("dem", 8, 20, 20, _tile(1))
     v = store.put_dem("dem", 9, 40, 41, _tile(1))  # a child of 8/20/20: inside its bounds
     s = store.layer_summary("dem")
     assert s["tiles"] == 2 and (s["minzoom"], s["maxzoom"]) == (8, 9) and s["version"] == v
     w, so, e, n = grid.bounds(8, 20, 20)
     assert s["bounds"] == pytest.approx([w, so, e, n], abs=1e-9)
+    h = _tile(1)
+    assert s["heights"] == pytest.approx([float(np.nanmin(h)), float(np.nanmax(h))])  # the layer's relief
     assert json.loads(json.dumps(s)) == s  # JSON-ready for the service
     # deleted tiles leave the summary; the newest live version is reported
     store.delete_dem("dem", 9, 40, 41)

@@ -1,0 +1,261 @@
+"""Far-field horizons: the hull sweep over a coarse raster with delayed insertion (numpy and kernel).
+
+SN08's idea, detail near and coarse far, for exact horizons. A receiver's horizon is the maximum
+elevation over every distance; split at a distance ``a``, the part beyond it may be read from a
+coarser raster (a lower zoom of the tile pyramid) whose pixels are small against ``a``. This module
+computes that part on one coarse raster, for the receivers of a ``region`` of it:
+
+* **delayed insertion**: along each sweep line (:func:`compute.horizon.sweep_lines`), a point enters
+  the upper hull only once the sweep has moved ``a`` metres behind it, so a receiver's hull holds
+  exactly the points at least ``a`` ahead. Insertion pops as in the exact sweep (the hull of the
+  inserted points); the receiver, not yet a hull point, finds its tangent by binary search on the
+  hull (its slopes from the receiver are unimodal), O(log n) per receiver and direction.
+* **height transfer**: the coarse receiver stands at the coarse surface's height, the real one
+  (a fine pixel) elsewhere. Each line point keeps the horizon's intercept ``u = t + h·w`` and
+  ``w = 1/d*`` (d* the distance to the tangent point), so that a receiver of height h' near it has
+  ``t ≈ u − h'·w``: the first-order change of the maximum (its derivative in h is −1/d*),
+  which is exact while the tangent point does not change.
+
+Earth curvature as in the exact sweep (heights ``h − s²/2R``, slope ``+ s_p/R``). Results are NaN
+where no point lies ``a`` ahead inside the raster (nothing to add to the near field's horizon).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from .errors import InvalidParameter
+from .geometry import REFRACTION_COEFFICIENT, Grid, check_height, curvature_inv2r
+from .horizon import SweepLines, line_points, sweep_lines
+
+if TYPE_CHECKING:
+    from .cl_runtime import CLRuntime
+
+Region = tuple[int, int, int, int]
+"""``(row0, row1, col0, col1)`` of the receivers in the raster, ends exclusive."""
+
+__all__ = ["far_lines_reference", "far_opencl", "far_reference", "gather_far", "lift", "to_fine"]
+
+
+def _check(h: np.ndarray, region: Region, min_dist_m: float) -> Region:
+    rows, cols = h.shape
+    r0, r1, c0, c1 = (int(v) for v in region)
+    if not (0 <= r0 < r1 <= rows and 0 <= c0 < c1 <= cols):
+        raise InvalidParameter(f"far-field region {region} is not inside the {rows} x {cols} raster")
+    if not (math.isfinite(min_dist_m) and min_dist_m > 0):
+        raise InvalidParameter(f"the far field's distance must be a positive number of metres, got {min_dist_m}")
+    return r0, r1, c0, c1
+
+
+def far_lines_reference(hl: np.ndarray, s_all: np.ndarray, forward: int, min_dist_m: float,
+                        inv2r: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(u, w)`` at every line point ``(n_lines, Lm)``: the hull of the points at least ``min_dist_m``
+    ahead, lock step over lines (the kernel runs one work-item per line). NaN: invalid point or
+    nothing that far ahead."""
+    n_lines, lm = hl.shape
+    lines = np.arange(n_lines)
+    u = np.full(hl.shape, np.nan)
+    w = np.full(hl.shape, np.nan)
+    order = np.arange(lm)[::-1] if forward > 0 else np.arange(lm)
+    pts_s = np.zeros(hl.shape)  # visited valid points, in visit order
+    pts_h = np.zeros(hl.shape)
+    nv = np.zeros(n_lines, dtype=np.int64)
+    ins = np.zeros(n_lines, dtype=np.int64)  # next visited point to insert
+    st_s = np.zeros(hl.shape)
+    st_h = np.zeros(hl.shape)
+    sp = np.zeros(n_lines, dtype=np.int64)
+    for j in order:
+        hp = hl[:, j]
+        li = lines[np.isfinite(hp)]
+        s = s_all[li, j]
+        hh = hp[li] - s * s * inv2r
+        while True:  # delayed insertion: every visited point now min_dist ahead enters the hull
+            due = ins[li] < nv[li]
+            due[due] = pts_s[li[due], ins[li[due]]] >= s[due] + min_dist_m
+            if not due.any():
+                break
+            ld = li[due]
+            ns, nh = pts_s[ld, ins[ld]], pts_h[ld, ins[ld]]
+            while True:
+                cand = sp[ld] >= 2
+                if not cand.any():
+                    break
+                lc = ld[cand]
+                top = sp[lc] - 1
+                ts, th = st_s[lc, top], st_h[lc, top]
+                ss, sh_ = st_s[lc, top - 1], st_h[lc, top - 1]
+                pop = (sh_ - nh[cand]) * (ts - ns[cand]) >= (th - nh[cand]) * (ss - ns[cand])
+                if not pop.any():
+                    break
+                sp[lc[pop]] -= 1
+            st_s[ld, sp[ld]] = ns
+            st_h[ld, sp[ld]] = nh
+            sp[ld] += 1
+            ins[ld] += 1
+        has = sp[li] >= 1
+        lq, sq, hq = li[has], s[has], hh[has]
+        lo = np.zeros(len(lq), dtype=np.int64)  # i-th hull vertex from the nearest: stack index sp-1-i
+        hi = sp[lq] - 1
+        while True:
+            act = lo < hi
+            if not act.any():
+                break
+            mid = (lo + hi) // 2
+            a = sp[lq] - 1 - mid
+            b = a - 1
+            bb = np.maximum(b, 0)
+            up = (st_h[lq, bb] - hq) * (st_s[lq, a] - sq) > (st_h[lq, a] - hq) * (st_s[lq, bb] - sq)
+            lo = np.where(act & up, mid + 1, lo)
+            hi = np.where(act & ~up, mid, hi)
+        k = sp[lq] - 1 - lo
+        d = st_s[lq, k] - sq
+        t = (st_h[lq, k] - hq) / d + 2.0 * inv2r * sq
+        u[lq, j] = t + hl[lq, j] / d
+        w[lq, j] = 1.0 / d
+        pts_s[li, nv[li]] = s
+        pts_h[li, nv[li]] = hh
+        nv[li] += 1
+    return u, w
+
+
+def gather_far(lu: np.ndarray, lw: np.ndarray, sl: SweepLines, shape: tuple[int, int],
+               region: Region) -> tuple[np.ndarray, np.ndarray]:
+    """Region pixels' ``(u, w)`` from line points: linear across the two lines around each pixel
+    (as :func:`compute.horizon.gather_lines`), NaN where neither line has a value."""
+    r0, r1, c0, c1 = region
+    rr, cc = np.meshgrid(np.arange(r0, r1), np.arange(c0, c1), indexing="ij")
+    i, j = (rr, cc) if sl.major_is_col else (cc, rr)
+    la = i - sl.base - sl.ioff[j]
+    f = sl.frac.astype(np.float64)[j]
+    ua, ub = lu[la, j], lu[la - 1, j]
+    wa_, wb_ = lw[la, j], lw[la - 1, j]
+    ka = np.where(np.isfinite(ua), 1.0 - f, 0.0)
+    kb = np.where(np.isfinite(ub) & (f > 0), f, 0.0)
+    k = ka + kb
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = np.where(k > 0, (ka * np.nan_to_num(ua) + kb * np.nan_to_num(ub)) / k, np.nan)
+        w = np.where(k > 0, (ka * np.nan_to_num(wa_) + kb * np.nan_to_num(wb_)) / k, np.nan)
+    return u, w
+
+
+def _azimuths(azimuths: np.ndarray) -> np.ndarray:
+    a = np.atleast_1d(np.asarray(azimuths, dtype=np.float64))
+    if a.ndim != 1 or a.size < 1 or not np.all(np.isfinite(a)):
+        raise InvalidParameter("far-field azimuths must be finite compass radians")
+    return a
+
+
+def far_reference(height: np.ndarray, grid: Grid, azimuths: np.ndarray, *, min_dist_m: float, region: Region,
+                  curvature: bool = True, refraction: float = REFRACTION_COEFFICIENT) -> tuple[np.ndarray, np.ndarray]:
+    """``(u, w)``, each ``(D, region rows, region cols)`` float64, of the horizons beyond ``min_dist_m``
+    for the region's receivers, in the compass ``azimuths`` (radians). See the module doc."""
+    h = check_height(height, grid).astype(np.float64)
+    reg = _check(h, region, min_dist_m)
+    inv2r = curvature_inv2r(curvature, refraction)
+    azs = _azimuths(azimuths)
+    shape = (reg[1] - reg[0], reg[3] - reg[2])
+    u_out, w_out = np.empty((len(azs), *shape)), np.empty((len(azs), *shape))
+    for k, az in enumerate(azs):
+        sl = sweep_lines(float(az), h.shape, grid)
+        hl, s_all = line_points(h, grid, sl)
+        lu, lw = far_lines_reference(hl, s_all, sl.forward, min_dist_m, inv2r)
+        u_out[k], w_out[k] = gather_far(lu, lw, sl, h.shape, reg)
+    return u_out, w_out
+
+
+def _line_span(sl: SweepLines, region: Region) -> tuple[int, int, int, int]:
+    """``(first line, last line, first major step, last major step)`` the region's pixels read."""
+    r0, r1, c0, c1 = region
+    i0, i1, j0, j1 = (r0, r1 - 1, c0, c1 - 1) if sl.major_is_col else (c0, c1 - 1, r0, r1 - 1)
+    off = sl.ioff[j0:j1 + 1]
+    lo = i0 - sl.base - int(off.max()) - 1
+    hi = i1 - sl.base - int(off.min())
+    return max(lo, 0), min(hi, sl.n_lines - 1), j0, j1
+
+
+def far_opencl(runtime: CLRuntime, height: np.ndarray, grid: Grid, azimuths: np.ndarray, *, min_dist_m: float,
+               region: Region, curvature: bool = True,
+               refraction: float = REFRACTION_COEFFICIENT) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`far_reference` with the sweep on the device (``kernels/horizon.cl:horizon_far``): only the
+    lines that cross the region run, and each stops once behind it; float32 results."""
+    import pyopencl as cl
+
+    h = check_height(height, grid)
+    reg = _check(h, region, min_dist_m)
+    azs = _azimuths(azimuths)
+    rows, cols = h.shape
+    rt = runtime
+    ctx, q = rt.context, rt.queue
+    mf = cl.mem_flags
+    kern = rt.kernel("horizon", "horizon_far")
+    d_h, d_dx, d_ys = (cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(a, np.float32))
+                       for a in (h, grid.dx, grid.ys))
+    inv2r = np.float32(curvature_inv2r(curvature, refraction))
+    lines = [sweep_lines(float(az), (rows, cols), grid) for az in azs]
+    lm_max = max(rows, cols)
+    n_max = max(sl.n_lines for sl in lines)
+    d_scratch = cl.Buffer(ctx, mf.READ_WRITE, n_max * lm_max * 16)
+    d_uw = cl.Buffer(ctx, mf.READ_WRITE, n_max * lm_max * 8)
+    shape = (reg[1] - reg[0], reg[3] - reg[2])
+    u_out = np.empty((len(azs), *shape), dtype=np.float32)
+    w_out = np.empty_like(u_out)
+    for k, sl in enumerate(lines):
+        lm = cols if sl.major_is_col else rows
+        l0, l1, j0, j1 = _line_span(sl, reg)
+        d_ioff = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=sl.ioff)
+        d_frac = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=sl.frac)
+        kern(q, (l1 - l0 + 1,), rt.serial_local_size(), d_h, d_dx, d_ys, d_ioff, d_frac, d_scratch, d_uw,
+             np.int32(rows), np.int32(cols), np.int32(sl.major_is_col), np.int32(sl.base), np.int32(l0),
+             np.int32(l1 - l0 + 1), np.int32(sl.forward), np.int32(j0), np.int32(j1), np.float32(sl.de),
+             np.float32(sl.dn), inv2r, np.float32(min_dist_m))
+        uw = np.empty((l1 - l0 + 1, lm, 2), dtype=np.float32)
+        cl.enqueue_copy(q, uw, d_uw)
+        lu = np.full((sl.n_lines, lm), np.nan, dtype=np.float32)
+        lw = np.full_like(lu, np.nan)
+        lu[l0:l1 + 1], lw[l0:l1 + 1] = uw[..., 0], uw[..., 1]
+        u_out[k], w_out[k] = gather_far(lu, lw, sl, (rows, cols), reg)
+    return u_out, w_out
+
+
+def to_fine(u: np.ndarray, w: np.ndarray, rows: np.ndarray, cols: np.ndarray,
+            heights: np.ndarray) -> np.ndarray:
+    """Far-field slopes of fine receivers from a coarse region's ``(u, w)`` ``(D, n, m)``.
+
+    ``rows`` and ``cols`` are the fine pixel centres in the region's coarse pixel coordinates (centre of
+    region pixel (0, 0) at 0.0); ``heights`` the fine receivers' ``(len(rows), len(cols))``. Bilinear,
+    NaN-aware in u and w, then ``t = u − h·w``; NaN where no tap has a value or h is NaN.
+    """
+    n, m = u.shape[1:]
+    r0 = np.clip(np.floor(rows).astype(np.int64), 0, n - 1)
+    c0 = np.clip(np.floor(cols).astype(np.int64), 0, m - 1)
+    fr = np.clip(rows - r0, 0.0, 1.0)[:, None]
+    fc = np.clip(cols - c0, 0.0, 1.0)[None, :]
+    r1, c1 = np.minimum(r0 + 1, n - 1), np.minimum(c0 + 1, m - 1)
+    acc_u = np.zeros((u.shape[0], len(rows), len(cols)))
+    acc_w = np.zeros_like(acc_u)
+    ksum = np.zeros_like(acc_u)
+    for rr, kr in ((r0, 1 - fr), (r1, fr)):
+        for cc, kc in ((c0, 1 - fc), (c1, fc)):
+            tu = u[:, rr[:, None], cc[None, :]]
+            tw = w[:, rr[:, None], cc[None, :]]
+            ok = np.isfinite(tu) & np.isfinite(tw)
+            k = np.where(ok, kr * kc, 0.0)
+            acc_u += k * np.where(ok, tu, 0.0)
+            acc_w += k * np.where(ok, tw, 0.0)
+            ksum += k
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = (acc_u - heights[None] * acc_w) / ksum
+    return np.where(ksum > 1e-9, t, np.nan)
+
+
+def lift(near: np.ndarray, far: np.ndarray | None) -> np.ndarray:
+    """Near-field horizons raised by a far field (NaN there: nothing to add); nodata stays NaN."""
+    if far is None:
+        return near
+    if np.shape(far) != np.shape(near):
+        raise InvalidParameter(f"the far field must have the horizons' shape {np.shape(near)}, got {np.shape(far)}")
+    with np.errstate(invalid="ignore"):
+        return np.where(np.isnan(near), near, np.fmax(near, far))
