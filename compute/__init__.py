@@ -6,9 +6,21 @@ Every OpenCL kernel under ``kernels/`` has a float64 numpy reference beside it.
 
 from __future__ import annotations
 
-from . import exp, sh
-from .backend import Backend, NumpyBackend, OpenCLBackend, select
+import importlib
+from typing import Any
+
 from .errors import ComputeError, DeviceUnavailable, InvalidParameter, KernelBuildError
+
+_LAZY = {"exp": ".exp", "sh": ".sh", "Backend": ".backend", "NumpyBackend": ".backend", "OpenCLBackend": ".backend",
+         "select": ".backend"}
+"""Names imported on first use, so that ``compute.errors`` or ``compute.geometry`` alone stay light."""
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _LAZY:
+        raise AttributeError(f"module 'compute' has no attribute {name!r}")
+    mod = importlib.import_module(_LAZY[name], __name__)
+    return mod if name in ("exp", "sh") else getattr(mod, name)
 
 __all__ = [
     "Backend",

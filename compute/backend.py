@@ -20,8 +20,9 @@ from typing import Any, Generic, Protocol
 
 import numpy as np
 
-from . import pipeline, shalgebra
+from . import pipeline
 from .errors import DeviceUnavailable, InvalidParameter
+from .farfield import FarField
 from .geometry import Grid
 from .layouts import CastOutput
 from .lighting import Lighting
@@ -55,7 +56,7 @@ class Backend(Protocol):
 
     def terrain(self, height: np.ndarray, grid: Grid, product: str, params: TerrainParams,
                 progress: Callable[[int], None] | None = None, spheres: np.ndarray | None = None, *,
-                far: np.ndarray | None = None) -> np.ndarray:
+                far: FarField | None = None) -> np.ndarray:
         """A terrain product ``(bands, rows, cols)``, optionally with sphere blockers (see :mod:`compute.terrain`)
         and a far field (:func:`compute.pipeline.terrain_products`)."""
         ...
@@ -68,7 +69,7 @@ class Backend(Protocol):
         ...
 
     def sun_horizon(self, height: np.ndarray, grid: Grid, azimuth_deg: float, curvature: bool = False,
-                    refraction: float = 0.13, far: np.ndarray | None = None) -> np.ndarray:
+                    refraction: float = 0.13, far: FarField | None = None) -> np.ndarray:
         """Exact horizon slopes ``(rows, cols)`` in one compass azimuth (degrees), raised by ``far``."""
         ...
 
@@ -116,7 +117,7 @@ class StagedBackend(Generic[A]):
 
     def terrain(self, height: np.ndarray, grid: Grid, product: str, params: TerrainParams,
                 progress: Callable[[int], None] | None = None, spheres: np.ndarray | None = None, *,
-                far: np.ndarray | None = None) -> np.ndarray:
+                far: FarField | None = None) -> np.ndarray:
         """See :func:`compute.pipeline.terrain_products`."""
         with self._lock:
             return pipeline.terrain_products(self.stages, height, grid, product, params, progress, spheres, far=far)
@@ -130,12 +131,13 @@ class StagedBackend(Generic[A]):
                                    progress, **given)
 
     def sun_horizon(self, height: np.ndarray, grid: Grid, azimuth_deg: float, curvature: bool = False,
-                    refraction: float = 0.13, far: np.ndarray | None = None) -> np.ndarray:
+                    refraction: float = 0.13, far: FarField | None = None) -> np.ndarray:
         """Exact horizon slopes ``(rows, cols)`` in one compass azimuth (degrees), raised by ``far``."""
         with self._lock:
             st = self.stages
-            t = st.sun_slopes(st.heights(height, grid), grid, azimuth_deg, curvature, refraction)
-            return st.to_host(t if far is None else st.lift(t, far))
+            h = st.heights(height, grid)
+            t = st.sun_slopes(h, grid, azimuth_deg, curvature, refraction)
+            return st.to_host(t if far is None else st.lift(t, far, h))
 
     def far_field(self, height: np.ndarray, grid: Grid, azimuths: np.ndarray, min_dist_m: float,
                   region: tuple[int, int, int, int], curvature: bool = True,
@@ -179,8 +181,7 @@ class OpenCLBackend(StagedBackend[DeviceArray]):
 
         self.runtime = get_runtime(device)
         self.device = self.runtime.label
-        for k in shalgebra.KERNELS:  # build sh.cl now: a broken device fails at selection
-            self.runtime.kernel("sh", k)
+        self.runtime.probe()  # a broken device or compiler fails at selection; programs build on first use
         super().__init__(OpenCLStages(self.runtime), threading.Lock())
 
     @property

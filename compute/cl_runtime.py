@@ -141,6 +141,25 @@ class CLRuntime:
                 k = self._kernels[key] = getattr(prg, name)
         return k
 
+    def probe(self) -> None:
+        """Build and run a one-line kernel: raises :class:`KernelBuildError` (or the device's error) when
+        the device cannot compile or run, at a small part of a real program's build time."""
+        cl = _cl()
+        import numpy as np
+
+        src = "__kernel void probe(__global float *a) { a[get_global_id(0)] = 1.0f; }"
+        try:
+            prg = cl.Program(self.context, src).build(options=list(BUILD_OPTIONS))
+        except cl.RuntimeError as exc:
+            raise KernelBuildError("probe", list(BUILD_OPTIONS), str(exc), self.device.name.strip()) from exc
+        buf = cl.Buffer(self.context, cl.mem_flags.WRITE_ONLY, 4)
+        prg.probe(self.queue, (1,), None, buf)
+        out = np.zeros(1, np.float32)
+        cl.enqueue_copy(self.queue, out, buf)
+        if out[0] != 1.0:
+            raise KernelBuildError("probe", list(BUILD_OPTIONS), "the probe kernel returned a wrong value",
+                                   self.device.name.strip())
+
     def _build(self, name: str, opts: list[str]) -> cl.Program:
         cl = _cl()
         path = kernel_dir() / f"{name}.cl"

@@ -23,6 +23,7 @@ where no point lies ``a`` ahead inside the raster (nothing to add to the near fi
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -32,12 +33,15 @@ from .geometry import REFRACTION_COEFFICIENT, Grid, check_height, curvature_inv2
 from .horizon import SweepLines, line_points, sweep_lines
 
 if TYPE_CHECKING:
+    import pyopencl as cl
+
     from .cl_runtime import CLRuntime
 
 Region = tuple[int, int, int, int]
 """``(row0, row1, col0, col1)`` of the receivers in the raster, ends exclusive."""
 
-__all__ = ["far_lines_reference", "far_opencl", "far_reference", "gather_far", "lift", "to_fine"]
+__all__ = ["FarField", "FarLevelField", "far_lines_reference", "far_opencl", "far_reference", "gather_far", "lift",
+           "lift_opencl", "lift_reference", "to_fine"]
 
 
 def _check(h: np.ndarray, region: Region, min_dist_m: float) -> Region:
@@ -51,11 +55,13 @@ def _check(h: np.ndarray, region: Region, min_dist_m: float) -> Region:
 
 
 def far_lines_reference(hl: np.ndarray, s_all: np.ndarray, forward: int, min_dist_m: float,
-                        inv2r: float) -> tuple[np.ndarray, np.ndarray]:
+                        inv2r: float, receivers: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``(u, w)`` at every line point ``(n_lines, Lm)``: the hull of the points at least ``min_dist_m``
     ahead, lock step over lines (the kernel runs one work-item per line). NaN: invalid point or
-    nothing that far ahead."""
+    nothing that far ahead. ``receivers`` ``(j0, j1)``: only major steps j0..j1 are receivers and
+    the sweep stops behind them (as the kernel)."""
     n_lines, lm = hl.shape
+    j0, j1 = receivers if receivers is not None else (0, lm - 1)
     lines = np.arange(n_lines)
     u = np.full(hl.shape, np.nan)
     w = np.full(hl.shape, np.nan)
@@ -68,10 +74,17 @@ def far_lines_reference(hl: np.ndarray, s_all: np.ndarray, forward: int, min_dis
     st_h = np.zeros(hl.shape)
     sp = np.zeros(n_lines, dtype=np.int64)
     for j in order:
+        if (j < j0) if forward > 0 else (j > j1):
+            break  # behind every receiver
         hp = hl[:, j]
         li = lines[np.isfinite(hp)]
         s = s_all[li, j]
         hh = hp[li] - s * s * inv2r
+        if not j0 <= j <= j1:
+            pts_s[li, nv[li]] = s
+            pts_h[li, nv[li]] = hh
+            nv[li] += 1
+            continue
         while True:  # delayed insertion: every visited point now min_dist ahead enters the hull
             due = ins[li] < nv[li]
             due[due] = pts_s[li[due], ins[li[due]]] >= s[due] + min_dist_m
@@ -161,7 +174,10 @@ def far_reference(height: np.ndarray, grid: Grid, azimuths: np.ndarray, *, min_d
     for k, az in enumerate(azs):
         sl = sweep_lines(float(az), h.shape, grid)
         hl, s_all = line_points(h, grid, sl)
-        lu, lw = far_lines_reference(hl, s_all, sl.forward, min_dist_m, inv2r)
+        l0, l1, j0, j1 = _line_span(sl, reg)  # the lines the region reads, receivers on its steps
+        lu, lw = np.full(hl.shape, np.nan), np.full(hl.shape, np.nan)
+        lu[l0:l1 + 1], lw[l0:l1 + 1] = far_lines_reference(hl[l0:l1 + 1], s_all[l0:l1 + 1], sl.forward, min_dist_m,
+                                                           inv2r, (j0, j1))
         u_out[k], w_out[k] = gather_far(lu, lw, sl, h.shape, reg)
     return u_out, w_out
 
@@ -220,35 +236,77 @@ def far_opencl(runtime: CLRuntime, height: np.ndarray, grid: Grid, azimuths: np.
     return u_out, w_out
 
 
+def _taps(q: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Linear taps ``(i0, i1, f)`` of coordinates q on n texels (clamped at the ends)."""
+    i0 = np.clip(np.floor(q).astype(np.int64), 0, n - 1)
+    return i0, np.minimum(i0 + 1, n - 1), np.clip(q - i0, 0.0, 1.0)
+
+
 def to_fine(u: np.ndarray, w: np.ndarray, rows: np.ndarray, cols: np.ndarray,
             heights: np.ndarray) -> np.ndarray:
     """Far-field slopes of fine receivers from a coarse region's ``(u, w)`` ``(D, n, m)``.
 
     ``rows`` and ``cols`` are the fine pixel centres in the region's coarse pixel coordinates (centre of
     region pixel (0, 0) at 0.0); ``heights`` the fine receivers' ``(len(rows), len(cols))``. Bilinear,
-    NaN-aware in u and w, then ``t = u − h·w``; NaN where no tap has a value or h is NaN.
+    NaN-aware in u and w (separable: columns, then rows), then ``t = u − h·w``; NaN where no tap has a
+    value or h is NaN.
     """
     n, m = u.shape[1:]
-    r0 = np.clip(np.floor(rows).astype(np.int64), 0, n - 1)
-    c0 = np.clip(np.floor(cols).astype(np.int64), 0, m - 1)
-    fr = np.clip(rows - r0, 0.0, 1.0)[:, None]
-    fc = np.clip(cols - c0, 0.0, 1.0)[None, :]
-    r1, c1 = np.minimum(r0 + 1, n - 1), np.minimum(c0 + 1, m - 1)
-    acc_u = np.zeros((u.shape[0], len(rows), len(cols)))
-    acc_w = np.zeros_like(acc_u)
-    ksum = np.zeros_like(acc_u)
-    for rr, kr in ((r0, 1 - fr), (r1, fr)):
-        for cc, kc in ((c0, 1 - fc), (c1, fc)):
-            tu = u[:, rr[:, None], cc[None, :]]
-            tw = w[:, rr[:, None], cc[None, :]]
-            ok = np.isfinite(tu) & np.isfinite(tw)
-            k = np.where(ok, kr * kc, 0.0)
-            acc_u += k * np.where(ok, tu, 0.0)
-            acc_w += k * np.where(ok, tw, 0.0)
-            ksum += k
+    ok = np.isfinite(u) & np.isfinite(w)
+    k = ok.astype(np.float64)
+    planes = np.stack([k, np.where(ok, u, 0.0), np.where(ok, w, 0.0)])  # (3, D, n, m)
+    c0, c1, fc = _taps(np.asarray(cols, np.float64), m)
+    a = planes[..., c0] * (1.0 - fc) + planes[..., c1] * fc  # (3, D, n, cols)
+    r0, r1, fr = _taps(np.asarray(rows, np.float64), n)
+    b = a[:, :, r0, :] * (1.0 - fr)[:, None] + a[:, :, r1, :] * fr[:, None]  # (3, D, rows, cols)
+    ksum = b[0]
     with np.errstate(invalid="ignore", divide="ignore"):
-        t = (acc_u - heights[None] * acc_w) / ksum
+        t = (b[1] - np.asarray(heights, np.float64)[None] * b[2]) / ksum
     return np.where(ksum > 1e-9, t, np.nan)
+
+
+@dataclass(frozen=True)
+class FarLevelField:
+    """One far level's ``(u, w)`` ``(D, n, m)`` and where the block's receivers sit in it: block row i
+    at region coordinate ``row_map[0]·i + row_map[1]`` (centre of region pixel 0 at 0.0), likewise
+    columns."""
+
+    u: np.ndarray
+    w: np.ndarray
+    row_map: tuple[float, float]
+    col_map: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class FarField:
+    """A raster's far field: levels of :class:`FarLevelField` for the receivers of a block
+    ``(row0, rows, col0, cols)`` of it; applied by the stages' ``lift`` (:func:`lift_reference`)."""
+
+    levels: tuple[FarLevelField, ...]
+    block: tuple[int, int, int, int]
+
+    @property
+    def directions(self) -> int:
+        """Directions of the levels' (u, w)."""
+        return int(self.levels[0].u.shape[0]) if self.levels else 0
+
+    def select(self, k: slice) -> FarField:
+        """The far field of some directions only."""
+        return FarField(tuple(FarLevelField(lv.u[k], lv.w[k], lv.row_map, lv.col_map) for lv in self.levels),
+                        self.block)
+
+    def slopes(self, heights: np.ndarray) -> np.ndarray | None:
+        """Far-field slopes ``(D, rows, cols)`` of the block's receivers of ``heights`` (the raster's), NaN
+        where nothing lies beyond the near field; None without levels."""
+        r0, nr, c0, nc = self.block
+        h = np.asarray(heights, np.float64)[r0:r0 + nr, c0:c0 + nc]
+        best: np.ndarray | None = None
+        for lv in self.levels:
+            rows = lv.row_map[0] * np.arange(nr) + lv.row_map[1]
+            cols = lv.col_map[0] * np.arange(nc) + lv.col_map[1]
+            t = to_fine(np.asarray(lv.u, np.float64), np.asarray(lv.w, np.float64), rows, cols, h)
+            best = t if best is None else np.fmax(best, t)
+        return best
 
 
 def lift(near: np.ndarray, far: np.ndarray | None) -> np.ndarray:
@@ -259,3 +317,53 @@ def lift(near: np.ndarray, far: np.ndarray | None) -> np.ndarray:
         raise InvalidParameter(f"the far field must have the horizons' shape {np.shape(near)}, got {np.shape(far)}")
     with np.errstate(invalid="ignore"):
         return np.where(np.isnan(near), near, np.fmax(near, far))
+
+
+def _check_far(t_shape: tuple[int, ...], far: FarField) -> tuple[int, int, int]:
+    d, rows, cols = (1, *t_shape) if len(t_shape) == 2 else t_shape
+    r0, nr, c0, nc = far.block
+    if far.levels and far.directions != d:
+        raise InvalidParameter(f"the far field has {far.directions} directions, the horizons {d}")
+    if not (0 <= r0 and r0 + nr <= rows and 0 <= c0 and c0 + nc <= cols):
+        raise InvalidParameter(f"the far field's block {far.block} is not inside the {rows} x {cols} raster")
+    return d, rows, cols
+
+
+def lift_reference(near: np.ndarray, far: FarField, heights: np.ndarray) -> np.ndarray:
+    """Horizons ``(D, rows, cols)`` or ``(rows, cols)`` raised, on the far field's block, by its slopes
+    (:meth:`FarField.slopes`, :func:`lift`); the kernel is ``horizon.cl:horizon_far_lift``."""
+    _check_far(np.shape(near), far)
+    t = far.slopes(heights)
+    if t is None:
+        return near
+    r0, nr, c0, nc = far.block
+    out = np.array(near, dtype=np.float64, copy=True)
+    view = out[..., r0:r0 + nr, c0:c0 + nc]
+    view[...] = lift(view, t.reshape(view.shape))
+    return out
+
+
+def lift_opencl(runtime: CLRuntime, d_slopes: cl.Buffer, shape: tuple[int, ...], far: FarField,
+                heights: np.ndarray) -> None:
+    """:func:`lift_reference` in place on a device buffer of horizons of ``shape``."""
+    import pyopencl as cl
+
+    d, rows, cols = _check_far(shape, far)
+    if not far.levels:
+        return
+    ctx, q = runtime.context, runtime.queue
+    mf = cl.mem_flags
+    parts, table, off = [], [], 0
+    for lv in far.levels:
+        n, m = lv.u.shape[1:]
+        parts += [np.ascontiguousarray(lv.u, np.float32).ravel(), np.ascontiguousarray(lv.w, np.float32).ravel()]
+        table.append([off, n, m, lv.row_map[0], lv.row_map[1], lv.col_map[0], lv.col_map[1], 0.0])
+        off += 2 * d * n * m
+    d_uw = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.concatenate(parts))
+    d_tab = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.asarray(table, np.float32))
+    d_h = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(heights, np.float32))
+    r0, nr, c0, nc = far.block
+    gsize = (((nc + 15) // 16) * 16, ((nr + 3) // 4) * 4, d)
+    runtime.kernel("horizon", "horizon_far_lift")(
+        q, gsize, (16, 4, 1), d_slopes, d_h, d_uw, d_tab, np.int32(len(far.levels)), np.int32(rows), np.int32(cols),
+        np.int32(r0), np.int32(c0), np.int32(nr), np.int32(nc))

@@ -143,6 +143,37 @@ def line_points(h: np.ndarray, grid: Grid, sl: SweepLines) -> tuple[np.ndarray, 
     return hl, x * sl.de + y * sl.dn
 
 
+def line_midpoints(h: np.ndarray, grid: Grid, sl: SweepLines) -> tuple[np.ndarray, np.ndarray]:
+    """Heights and positions ``s`` of the points half-way between major steps j and j + 1 of every line,
+    ``(n_lines, Lm − 1)`` each, float64: the DEM's bilinear surface there (four taps; NaN where one
+    leaves the raster or is nodata). Obstacles only: along a line crossing cells diagonally the
+    bilinear surface bulges between the steps (a ridge across the cell), which the steps alone miss."""
+    rows, cols = h.shape
+    lm, ln = (cols, rows) if sl.major_is_col else (rows, cols)
+    if lm < 2:
+        return np.zeros((sl.n_lines, 0)), np.zeros((sl.n_lines, 0))
+    pos = (sl.ioff + sl.frac.astype(np.float64))
+    mu = np.arange(sl.n_lines)[:, None] + sl.base + 0.5 * (pos[:-1] + pos[1:])[None, :]
+    i0 = np.floor(mu + 1e-9).astype(np.int64)
+    f = np.clip(mu - i0, 0.0, 1.0)
+    f[f < 1e-6] = 0.0
+    i1 = i0 + (f > 0)
+    ok = (i0 >= 0) & (i1 <= ln - 1)
+    a = np.clip(i0, 0, ln - 1)
+    b = np.clip(i1, 0, ln - 1)
+    jj = np.broadcast_to(np.arange(lm - 1)[None, :], i0.shape)
+    cx = 0.5 * (cols - 1)
+    if sl.major_is_col:
+        hm = 0.5 * (((1 - f) * h[a, jj] + f * h[b, jj]) + ((1 - f) * h[a, jj + 1] + f * h[b, jj + 1]))
+        x = (jj + 0.5 - cx) * ((1 - f) * grid.dx[a] + f * grid.dx[b])
+        y = (1 - f) * grid.ys[a] + f * grid.ys[b]
+    else:
+        hm = 0.5 * (((1 - f) * h[jj, a] + f * h[jj, b]) + ((1 - f) * h[jj + 1, a] + f * h[jj + 1, b]))
+        x = (a + f - cx) * (0.5 * (grid.dx[jj] + grid.dx[jj + 1]))
+        y = 0.5 * (grid.ys[jj] + grid.ys[jj + 1])
+    return np.where(ok, hm, np.nan), x * sl.de + y * sl.dn
+
+
 def gather_lines(tl: np.ndarray, sl: SweepLines, shape: tuple[int, int], h: np.ndarray) -> np.ndarray:
     """Pixel horizons from line-point horizons ``tl (n_lines, Lm)``: linear across the two lines."""
     rows, cols = shape
@@ -184,41 +215,55 @@ def exact_reference(
     for k, az in enumerate(azs):
         sl = sweep_lines(float(az), h.shape, grid)
         hl, s_all = line_points(h, grid, sl)
+        hm, s_mid = line_midpoints(h, grid, sl)
         lm = hl.shape[1]
         lines = np.arange(sl.n_lines)
         tl = np.full(hl.shape, np.nan)
-        st_s = np.zeros(hl.shape)
-        st_h = np.zeros(hl.shape)
+        st_s = np.zeros((sl.n_lines, 2 * lm))
+        st_h = np.zeros((sl.n_lines, 2 * lm))
         sp = np.zeros(sl.n_lines, dtype=np.int64)
+
         for step in range(lm):
             j = lm - 1 - step if sl.forward > 0 else step
             hp = hl[:, j]
             li = lines[np.isfinite(hp)]
             s = s_all[li, j]
             hh = hp[li] - s * s * inv2r
-            while True:
-                cand = sp[li] >= 2
-                if not cand.any():
-                    break
-                lc = li[cand]
-                top = sp[lc] - 1
-                ts, th = st_s[lc, top], st_h[lc, top]
-                ss, sh_ = st_s[lc, top - 1], st_h[lc, top - 1]
-                pop = (sh_ - hh[cand]) * (ts - s[cand]) >= (th - hh[cand]) * (ss - s[cand])
-                if not pop.any():
-                    break
-                sp[lc[pop]] -= 1
-            has = sp[li] >= 1
-            t = np.zeros(len(li))
-            lh = li[has]
-            top = sp[lh] - 1
-            t[has] = (st_h[lh, top] - hh[has]) / (st_s[lh, top] - s[has]) + 2.0 * inv2r * s[has]
+            push_at = len(li)
+            _hull_push(st_s, st_h, sp, li, s, hh)  # pops what the receiver hides; its tangent: the vertex below
+            below = sp[li] - 2
+            has = below >= 0
+            t = np.zeros(push_at)
+            lh, bh = li[has], below[has]
+            t[has] = (st_h[lh, bh] - hh[has]) / (st_s[lh, bh] - s[has]) + 2.0 * inv2r * s[has]
             tl[li, j] = t
-            st_s[li, sp[li]] = s
-            st_h[li, sp[li]] = hh
-            sp[li] += 1
+            if step < lm - 1:  # the bilinear surface half-way to the next step: an obstacle only
+                jm = j - 1 if sl.forward > 0 else j
+                lv = lines[np.isfinite(hm[:, jm])]
+                sm = s_mid[lv, jm]
+                _hull_push(st_s, st_h, sp, lv, sm, hm[lv, jm] - sm * sm * inv2r)
         out[k] = gather_lines(tl, sl, h.shape, h)
     return out
+
+
+def _hull_push(st_s: np.ndarray, st_h: np.ndarray, sp: np.ndarray, li: np.ndarray, s: np.ndarray,
+               hh: np.ndarray) -> None:
+    """On lines ``li``: pop the hull vertices the new point (s, hh) hides, then push it."""
+    while True:
+        cand = sp[li] >= 2
+        if not cand.any():
+            break
+        lc = li[cand]
+        top = sp[lc] - 1
+        ts, th = st_s[lc, top], st_h[lc, top]
+        ss, sh_ = st_s[lc, top - 1], st_h[lc, top - 1]
+        pop = (sh_ - hh[cand]) * (ts - s[cand]) >= (th - hh[cand]) * (ss - s[cand])
+        if not pop.any():
+            break
+        sp[lc[pop]] -= 1
+    st_s[li, sp[li]] = s
+    st_h[li, sp[li]] = hh
+    sp[li] += 1
 
 
 def _azimuth_list(directions: int, azimuths: np.ndarray | None) -> np.ndarray:
@@ -276,7 +321,7 @@ def exact_opencl_buffer(
     gather = rt.kernel("horizon", "horizon_gather")
     lines = [sweep_lines(float(az), (rows, cols), grid) for az in azs]
     scratch = max(sl.n_lines * (cols if sl.major_is_col else rows) for sl in lines)
-    d_stack = cl.Buffer(ctx, mf.READ_WRITE, scratch * 8)
+    d_stack = cl.Buffer(ctx, mf.READ_WRITE, scratch * 16)  # (s, h) per line point and per midpoint
     d_line_t = cl.Buffer(ctx, mf.READ_WRITE, scratch * 4)
     gsize = (((cols + 7) // 8) * 8, ((rows + 7) // 8) * 8)
     for k, sl in enumerate(lines):

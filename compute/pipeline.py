@@ -18,6 +18,7 @@ import numpy as np
 
 from . import visibility
 from .errors import InvalidParameter
+from .farfield import FarField
 from .geometry import Grid
 from .layouts import CastOutput, VisDomain
 from .lighting import Lighting
@@ -68,11 +69,11 @@ def _vis_domain(params: TerrainParams) -> VisDomain:
 
 def terrain_products(stages: Stages[A], height: np.ndarray, grid: Grid, product: str, params: TerrainParams,
                      progress: Progress | None = None, spheres: np.ndarray | None = None, *,
-                     far: np.ndarray | None = None) -> np.ndarray:
+                     far: FarField | None = None) -> np.ndarray:
     """A terrain product ``(bands, rows, cols)`` on the host.
 
-    ``far`` ``(D, rows, cols)`` raises the horizons by what lies beyond the raster
-    (:mod:`compute.farfield`: the far field of a tile, read from coarser zooms; NaN adds nothing).
+    ``far`` (:class:`compute.farfield.FarField`) raises the horizons by what lies beyond the raster
+    (the far field of a tile, read from coarser zooms).
 
     ``spheres`` (M, 4) ``[x, y, z, r]`` in the grid's local metres add sphere blockers: ``logvis`` and
     ``vis`` are the log route (the terrain's log-SH plus the spheres' fitted log-ZH, exponentiated for
@@ -88,7 +89,7 @@ def terrain_products(stages: Stages[A], height: np.ndarray, grid: Grid, product:
     h = stages.heights(height, grid)
     t = stages.slopes(h, grid, params, progress)
     if far is not None:
-        t = stages.lift(t, far)
+        t = stages.lift(t, far, h)
     if spheres is None:
         return _terrain_product(stages, t, h, grid, product, params)
     nrm = visibility.normals(h, grid)
@@ -130,8 +131,8 @@ def _check_given(logvis: np.ndarray, sun_slopes: np.ndarray | None, shape: tuple
 def render(stages: Stages[A], height: np.ndarray, grid: Grid, product: str, params: TerrainParams,
            lighting: Lighting, material: Material, spheres: np.ndarray | None = None,
            progress: Progress | None = None, *, logvis: np.ndarray | None = None,
-           sun_slopes: np.ndarray | None = None, nrm: np.ndarray | None = None, far: np.ndarray | None = None,
-           sun_far: np.ndarray | None = None) -> np.ndarray:
+           sun_slopes: np.ndarray | None = None, nrm: np.ndarray | None = None, far: FarField | None = None,
+           sun_far: FarField | None = None) -> np.ndarray:
     """``(3, rows, cols)`` linear radiance (``shaded``) or ``(16, rows, cols)`` diffuse transfer (``transfer``).
 
     With ``spheres`` the picture follows the one rule for blockers: the route without them carries
@@ -153,11 +154,11 @@ def render(stages: Stages[A], height: np.ndarray, grid: Grid, product: str, para
         return _log_route(stages, h, grid, product, light, material, logvis, sun_slopes, nrm, spheres)
     t = stages.slopes(h, grid, params, progress)
     if far is not None:
-        t = stages.lift(t, far)
+        t = stages.lift(t, far, h)
     sun = light.directional
     st = None if sun is None else stages.sun_slopes(h, grid, sun.azimuth_deg, params.curvature, params.refraction)
     if st is not None and sun_far is not None:
-        st = stages.lift(st, sun_far)
+        st = stages.lift(st, sun_far, h)
     vis = stages.visibility(t, _vis_domain(params), params.eps)
     if product == "transfer":
         out = stages.transfer(vis, nrm)

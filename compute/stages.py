@@ -74,8 +74,8 @@ class Stages(Protocol[A]):
         """The exact horizon slope ``(rows, cols)`` in one compass azimuth (degrees): the sun's."""
         ...
 
-    def lift(self, t: A, far: np.ndarray) -> A:
-        """Horizons raised by a far field of their shape (:func:`compute.farfield.lift`)."""
+    def lift(self, t: A, far: farfield.FarField, h: np.ndarray) -> A:
+        """Horizons raised by a far field over heights ``h`` (:func:`compute.farfield.lift_reference`)."""
         ...
 
     def far(self, h: np.ndarray, grid: Grid, azimuths: np.ndarray, min_dist_m: float,
@@ -182,9 +182,9 @@ class NumpyStages:
         return horizon.exact_reference(h, grid, azimuths=np.array([azimuth_deg]), curvature=curvature,
                                        refraction=refraction)[0]
 
-    def lift(self, t: np.ndarray, far: np.ndarray) -> np.ndarray:
-        """:func:`~compute.farfield.lift`."""
-        return farfield.lift(t, far)
+    def lift(self, t: np.ndarray, far: farfield.FarField, h: np.ndarray) -> np.ndarray:
+        """:func:`~compute.farfield.lift_reference`."""
+        return farfield.lift_reference(t, far, h)
 
     def far(self, h: np.ndarray, grid: Grid, azimuths: np.ndarray, min_dist_m: float,
             region: tuple[int, int, int, int], curvature: bool, refraction: float) -> tuple[np.ndarray, np.ndarray]:
@@ -306,16 +306,9 @@ class OpenCLStages:
                                           curvature=curvature, refraction=refraction)
         return DeviceArray(buf, h.shape)
 
-    def lift(self, t: DeviceArray, far: np.ndarray) -> DeviceArray:
-        """:func:`~compute.farfield.lift` in place on the device (``horizon.cl:horizon_lift``)."""
-        if np.shape(far) != t.shape:
-            from .errors import InvalidParameter
-
-            raise InvalidParameter(f"the far field must have the horizons' shape {t.shape}, got {np.shape(far)}")
-        d_far = self.upload(far)
-        n = int(np.prod(t.shape))
-        self.runtime.kernel("horizon", "horizon_lift")(self.runtime.queue, (n,), None, t.buffer, d_far.buffer,
-                                                       np.int32(n))
+    def lift(self, t: DeviceArray, far: farfield.FarField, h: np.ndarray) -> DeviceArray:
+        """:func:`~compute.farfield.lift_opencl`: in place on the device (``horizon.cl:horizon_far_lift``)."""
+        farfield.lift_opencl(self.runtime, t.buffer, t.shape, far, h)
         return t
 
     def far(self, h: np.ndarray, grid: Grid, azimuths: np.ndarray, min_dist_m: float,

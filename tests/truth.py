@@ -21,7 +21,8 @@ def lines_brute_force(
     curvature: bool = False,
     refraction: float = geo.REFRACTION_COEFFICIENT,
 ) -> np.ndarray:
-    """Ground truth for the horizons: max slope to *every* point ahead on the same sweep line within ``radius_m``.
+    """Ground truth for the horizons: max slope to *every* point ahead on the same sweep line within ``radius_m``
+    (its steps and the midpoints between them, :func:`compute.horizon.line_midpoints`).
 
     O(N · line length) per direction (vectorised over lines). With ``radius_m=None`` it equals
     :func:`compute.horizon.exact_reference` (the hull sweep only skips points that cannot be the maximum); with
@@ -35,8 +36,9 @@ def lines_brute_force(
     for k, az in enumerate(geo.compass_azimuths(directions)):
         sl = hz.sweep_lines(float(az), h.shape, grid)
         hl, sline = hz.line_points(h, grid, sl)
+        hm, smid = hz.line_midpoints(h, grid, sl)
         if sl.forward < 0:  # make "ahead" the +j side
-            hl, sline = hl[:, ::-1], sline[:, ::-1]
+            hl, sline, hm, smid = hl[:, ::-1], sline[:, ::-1], hm[:, ::-1], smid[:, ::-1]
         lm = hl.shape[1]
         best = np.full(hl.shape, -np.inf)
         for step in range(1, lm):
@@ -45,6 +47,12 @@ def lines_brute_force(
             with np.errstate(invalid="ignore"):
                 slope = np.where(np.isfinite(dh) & (ds <= rmax), dh / ds, -np.inf)
             best[:, :-step] = np.maximum(best[:, :-step], slope)
+            # the midpoint half a step short of this point (between step - 1 and step ahead)
+            dsm = smid[:, step - 1:] - sline[:, :lm - step]
+            dhm = hm[:, step - 1:] - hl[:, :lm - step] - dsm * dsm * inv2r
+            with np.errstate(invalid="ignore"):
+                slope = np.where(np.isfinite(dhm) & (dsm <= rmax), dhm / dsm, -np.inf)
+            best[:, :lm - step] = np.maximum(best[:, :lm - step], slope)
             if not np.any(ds <= rmax):
                 break
         best[np.isinf(best)] = 0.0

@@ -53,10 +53,11 @@ class LayerExtent:
         """Highest minus lowest height of the layer, metres (0 without data)."""
         return 0.0 if self.heights is None else max(self.heights[1] - self.heights[0], 0.0)
 
-    def pixel_box(self, z: int, size: int) -> tuple[int, int, int, int]:
-        """The tile cover (every zoom's) as global pixels of zoom z, ``(row0, row1, col0, col1)`` inclusive:
-        no zoom holds data outside it."""
-        w, s, e, n = self.cover
+    def pixel_box(self, z: int, size: int, box: tuple[float, float, float, float] | None = None
+                  ) -> tuple[int, int, int, int]:
+        """A lon/lat box (default the tile cover, every zoom's: no zoom holds data outside it) as global
+        pixels of zoom z, ``(row0, row1, col0, col1)`` inclusive."""
+        w, s, e, n = self.cover if box is None else box
         (r0, r1), (c0, c1) = grid.lonlat_to_global_pixel(z, np.array([w, e]), np.array([n, s]), size)
         return (math.floor(r0), math.ceil(r1) - 1, math.floor(c0), math.ceil(c1) - 1)
 

@@ -75,6 +75,12 @@ def reach_pixels(radius_m: float, z: int, y: int, size: int, ny: int = 1) -> int
     return math.ceil(radius_m / min_spacing(z, y, size, ny))
 
 
+def near_pixels(reach_px: int, near_px: int = NEAR_PX) -> int:
+    """The near field's halo for a range of ``reach_px``: the whole range while it is within 1.5 times
+    ``near_px`` (one far level would cost more than the extra full-resolution ring), else ``near_px``."""
+    return reach_px if reach_px <= 1.5 * near_px else near_px
+
+
 def halo_pixels(radius_m: float, z: int, y: int, size: int) -> int:
     """R in pixels for a march radius in metres around tile row y (the finest row spacing rules),
     for a window that holds the whole range at full resolution (capped at :data:`MAX_HALO_PX`)."""
@@ -254,12 +260,17 @@ class FarLevel:
     """``(row0, row1, col0, col1)`` of the receivers in the window, ends exclusive."""
     min_dist_m: float
 
+    def maps(self, g_row0: int, g_col0: int) -> tuple[tuple[float, float], tuple[float, float]]:
+        """``((a_r, b_r), (a_c, b_c))``: zoom-z pixel i of global row ``g_row0 + i`` (column likewise) has
+        its centre at ``a·i + b`` in the region's pixel coordinates (region pixel 0's centre at 0)."""
+        f = float(self.factor)
+        return ((1.0 / f, (g_row0 + 0.5) / f - 0.5 - (self.frame.row0 + self.region[0])),
+                (1.0 / f, (g_col0 + 0.5) / f - 0.5 - (self.frame.col0 + self.region[2])))
+
     def coords(self, g_row0: int, rows: int, g_col0: int, cols: int) -> tuple[np.ndarray, np.ndarray]:
         """Zoom-z pixel centres of global rows/cols ``g_row0 …`` in the region's pixel coordinates."""
-        f = float(self.factor)
-        r = (g_row0 + np.arange(rows) + 0.5) / f - 0.5 - (self.frame.row0 + self.region[0])
-        c = (g_col0 + np.arange(cols) + 0.5) / f - 0.5 - (self.frame.col0 + self.region[2])
-        return r, c
+        (ar, br), (ac, bc) = self.maps(g_row0, g_col0)
+        return ar * np.arange(rows) + br, ac * np.arange(cols) + bc
 
 
 def _block_span(p0: int, n: int, f: int) -> tuple[int, int]:

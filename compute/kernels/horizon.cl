@@ -1,7 +1,8 @@
 /* Exact horizons by the convex-hull line sweep (Timonen & Westerholm 2010) on the DEM's
  * bilinear surface; numpy reference: compute/horizon.py:exact_reference (same line layout,
  * same arithmetic). One work-item per line of one azimuth; the hull stack lives in global
- * scratch, n_lines x major_len float2 (s, h). The horizon of each line point goes to
+ * scratch, n_lines x 2 major_len float2 (s, h): the line's points and the midpoints between them
+ * (obstacles only, horizon.py:line_midpoints). The horizon of each line point goes to
  * line_t (n_lines x major_len); horizon_gather then interpolates it to the pixels. */
 #include "layouts.h" /* NO_SLOPE, EDGE_PX and the sample layouts: compute/layouts.py */
 
@@ -21,11 +22,47 @@ __kernel void horizon_exact(__global const float *height, /* rows x cols, NaN = 
     const int lm = major_is_col ? cols : rows;
     const int ln = major_is_col ? rows : cols;
     const float cx = 0.5f * (float)(cols - 1);
-    __global float2 *st = stack + (size_t)line * (size_t)lm;
+    __global float2 *st = stack + (size_t)line * (size_t)(2 * lm);
     __global float *lt = line_t + (size_t)line * (size_t)lm;
     int sp = 0;
     for (int step = 0; step < lm; ++step) {
         const int j = forward > 0 ? lm - 1 - step : step;
+        if (step > 0) {
+            /* the bilinear surface half-way between this step and the previous one (numpy:
+             * horizon.py:line_midpoints): an obstacle only, pushed in order of s */
+            const int jm = forward > 0 ? j : j - 1;
+            const float mu = (float)(line + base) + 0.5f * (((float)ioff[jm] + frac[jm]) + ((float)ioff[jm + 1] + frac[jm + 1]));
+            const float m0 = floor(mu + 1e-9f);
+            int a0 = (int)m0;
+            float g = clamp(mu - m0, 0.0f, 1.0f);
+            if (g < 1e-6f) g = 0.0f;
+            const int a1 = a0 + (g > 0.0f ? 1 : 0);
+            if (a0 >= 0 && a1 <= ln - 1) {
+                float hm, xm, ym;
+                if (major_is_col) {
+                    hm = 0.5f * (((1.0f - g) * height[(size_t)a0 * cols + jm] + g * height[(size_t)a1 * cols + jm])
+                                 + ((1.0f - g) * height[(size_t)a0 * cols + jm + 1] + g * height[(size_t)a1 * cols + jm + 1]));
+                    xm = ((float)jm + 0.5f - cx) * ((1.0f - g) * dx[a0] + g * dx[a1]);
+                    ym = (1.0f - g) * ys[a0] + g * ys[a1];
+                } else {
+                    hm = 0.5f * (((1.0f - g) * height[(size_t)jm * cols + a0] + g * height[(size_t)jm * cols + a1])
+                                 + ((1.0f - g) * height[(size_t)(jm + 1) * cols + a0] + g * height[(size_t)(jm + 1) * cols + a1]));
+                    xm = ((float)a0 + g - cx) * (0.5f * (dx[jm] + dx[jm + 1]));
+                    ym = 0.5f * (ys[jm] + ys[jm + 1]);
+                }
+                if (!isnan(hm)) {
+                    const float sm = xm * de + ym * dn;
+                    const float hmm = hm - sm * sm * inv2r;
+                    while (sp >= 2) {
+                        const float2 top = st[sp - 1];
+                        const float2 sec = st[sp - 2];
+                        if ((sec.y - hmm) * (top.x - sm) >= (top.y - hmm) * (sec.x - sm)) --sp;
+                        else break;
+                    }
+                    st[sp++] = (float2)(sm, hmm);
+                }
+            }
+        }
         const int i0 = line + base + ioff[j];
         const float f = frac[j];
         const int i1 = i0 + (f > 0.0f ? 1 : 0);
@@ -433,4 +470,44 @@ __kernel void horizon_lift(__global float *slopes, __global const float *far, co
     if (i >= n) return;
     const float t = slopes[i];
     if (!isnan(t)) slopes[i] = fmax(t, far[i]);
+}
+
+/* Horizons raised by a far field of coarser levels, in place (numpy reference:
+ * farfield.py:lift_reference). Work-item (c, r, d): receiver (r0 + r, c0 + c) of the block, direction d.
+ * uw: per level, u then w, each dirs x n x m; table: per level 8 floats (offset, n, m, row scale, row
+ * offset, col scale, col offset, unused): the receiver sits at region coordinates (ar r + br, ac c + bc).
+ * Per level, the NaN-aware bilinear (u, w) give t = u - h w; the maximum over levels raises the near
+ * field's horizon (NaN horizons: nodata, kept). */
+__kernel void horizon_far_lift(__global float *slopes, __global const float *height, __global const float *uw,
+                               __global const float *table, const int n_levels, const int rows, const int cols,
+                               const int r0, const int c0, const int nr, const int nc)
+{
+    const int c = get_global_id(0), r = get_global_id(1), d = get_global_id(2);
+    if (c >= nc || r >= nr) return;
+    const int R = r0 + r, C = c0 + c;
+    const size_t idx = ((size_t)d * (size_t)rows + (size_t)R) * (size_t)cols + (size_t)C;
+    const float t = slopes[idx];
+    if (isnan(t)) return;
+    const float hp = height[(size_t)R * cols + C];
+    const int dirs = get_global_size(2);
+    float best = t;
+    for (int l = 0; l < n_levels; ++l) {
+        __global const float *tb = table + 8 * l;
+        const int off = (int)tb[0], n = (int)tb[1], m = (int)tb[2];
+        const float qr = tb[3] * (float)r + tb[4], qc = tb[5] * (float)c + tb[6];
+        const int a0 = clamp((int)floor(qr), 0, n - 1), b0 = clamp((int)floor(qc), 0, m - 1);
+        const int a1 = min(a0 + 1, n - 1), b1 = min(b0 + 1, m - 1);
+        const float fr = clamp(qr - (float)a0, 0.0f, 1.0f), fc = clamp(qc - (float)b0, 0.0f, 1.0f);
+        __global const float *u = uw + off + (size_t)d * n * m;
+        __global const float *w = u + (size_t)dirs * n * m;
+        const int ia[4] = {a0 * m + b0, a0 * m + b1, a1 * m + b0, a1 * m + b1};
+        const float k[4] = {(1.0f - fr) * (1.0f - fc), (1.0f - fr) * fc, fr * (1.0f - fc), fr * fc};
+        float ks = 0.0f, su = 0.0f, sw = 0.0f;
+        for (int i = 0; i < 4; ++i) {
+            const float uu = u[ia[i]], ww = w[ia[i]];
+            if (!isnan(uu) && !isnan(ww)) { ks += k[i]; su += k[i] * uu; sw += k[i] * ww; }
+        }
+        if (ks > 1e-9f) best = fmax(best, (su - hp * sw) / ks);
+    }
+    slopes[idx] = best;
 }

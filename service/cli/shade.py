@@ -22,9 +22,7 @@ from compute.visibility import EPS_HF
 from service import facts
 from service.cli import options as opt
 from service.errors import EXIT_OK, UsageError
-from service.jobs import points as point_jobs
 from service.jobs import windows
-from service.jobs.scenes import below_terrain, scene_spheres
 from service.settings import Settings
 from tiles.errors import BadParameter, UnsupportedDEM
 from tiles.raster import DemReader
@@ -180,6 +178,8 @@ def _context(args: argparse.Namespace, settings: Settings, dem: Path, reader: De
              render: bool) -> tuple[windows.ShadeContext, list[str]]:
     scene = None
     if args.blockers is not None:
+        from service.jobs.scenes import scene_spheres
+
         scene = scene_spheres(args.blockers, reader, args.allow_external_meshes)
         log.info("%d sphere blockers", len(scene))
         warn_buried(scene, reader)
@@ -249,6 +249,8 @@ def warn_buried(spheres: np.ndarray, reader: DemReader, height: np.ndarray | Non
     """Warn (and go on) about spheres buried under the terrain."""
     if len(spheres) == 0:
         return
+    from service.jobs.scenes import below_terrain
+
     if height is None:
         r0, r1 = int(max(0, np.floor(spheres[:, 0].min()))), int(np.ceil(spheres[:, 0].max())) + 1
         c0, c1 = int(max(0, np.floor(spheres[:, 1].min()))), int(np.ceil(spheres[:, 1].max())) + 1
@@ -267,6 +269,7 @@ def warn_buried(spheres: np.ndarray, reader: DemReader, height: np.ndarray | Non
 
 def cmd_points(args: argparse.Namespace, settings: Settings) -> int:
     """``terrashade points``: through the backend, as the HTTP route (:mod:`service.jobs.points`)."""
+    from service.jobs import points as point_jobs
     from tiles.images import atomic_path
 
     eps = EPS_HF if args.eps is None else args.eps

@@ -13,28 +13,12 @@ and shaded pyramids (a raster's on Dask, or a store's layer), through :mod:`serv
 from __future__ import annotations
 
 import argparse
-import hashlib
-import os
-import sqlite3
-import sys
-import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
-import numpy as np
-
-from compute.terrain import TerrainParams
 from service import facts
 from service.cli import options as opt
-from service.errors import EXIT_OK, BatchError, Interrupted, UsageError
-from service.jobs import tiles as tilejobs
-from service.jobs.encoding import packed_layout
-from service.jobs.lighting import TilePlace, is_raster_path, place_in_raster, place_in_store
 from service.settings import Settings
-from tiles import archives, codecs, grid
-from tiles.errors import BadParameter, DiskFull
-from tiles.ingest import ingest, open_raster, parse_zooms
-from tiles.store import TileStore
 
 
 def add_parsers(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:
@@ -89,8 +73,9 @@ def add_parsers(sub: argparse._SubParsersAction, common: argparse.ArgumentParser
                     help="zoom range, e.g. 8-13 (default: every zoom the layer stores; a raster's native zoom)")
     ti.add_argument("--bbox", type=opt.bbox, default=None, metavar="W,S,E,N",
                     help="only tiles meeting this box (degrees; write --bbox=-119.3,37.4,... for negative values)")
-    ti.add_argument("--radius", type=opt.number, default=facts.RADIUS_M, metavar="M",
-                    help=f"halo: the horizon range carried across tile borders, metres (default {facts.RADIUS_M:g})")
+    ti.add_argument("--radius", type=opt.number, default=None, metavar="M",
+                    help="horizon range, metres (default: as far as the terrain's relief rises above a 1 degree "
+                         "sun, Earth curvature included; farther annuli are read from coarser zooms)")
     opt.add_directions(ti, per_product=True)
     opt.add_backend(ti)
     ti.add_argument("--no-cache", action="store_true", help="do not read or write the store's result cache")
@@ -98,215 +83,17 @@ def add_parsers(sub: argparse._SubParsersAction, common: argparse.ArgumentParser
     opt.add_render_options(ti)
 
 
-def cmd_ingest(args: argparse.Namespace, settings: Settings) -> int:
-    """``terrashade ingest``."""
-    dem = opt.source_path(args)
-    zooms = parse_zooms(args.zooms, 0) if args.zooms else None
-    store = TileStore(args.store, create=True)
-    t0 = time.perf_counter()
-    rep = ingest(dem, store, args.layer, zooms=zooms, tile_size=args.tile_size, encoding=args.encoding, band=args.band)
-    w, s, e, n = rep.bounds
-    print(f"ingested {dem} into {args.store} layer {rep.layer}: zooms {rep.minzoom}-{rep.maxzoom}, {rep.tiles} tiles "
-          f"({rep.written} written, {rep.unchanged} unchanged), bounds {w:.5f},{s:.5f},{e:.5f},{n:.5f} "
-          f"in {time.perf_counter() - t0:.1f} s")
-    return EXIT_OK
+def _lazy(name: str) -> Callable[[argparse.Namespace, Settings], int]:
+    """A command run from :mod:`service.cli.tile_commands`, imported when it runs (not by every command)."""
+
+    def run(args: argparse.Namespace, settings: Settings) -> int:
+        from service.cli import tile_commands
+
+        fn: Callable[[argparse.Namespace, Settings], int] = getattr(tile_commands, name)
+        return fn(args, settings)
+
+    run.__name__ = name
+    return run
 
 
-def _zoom_range(text: str | None, available: list[int]) -> list[int]:
-    """The layer's zooms within ``text`` (``8-12``, ``12``), all of them when None."""
-    if not available:
-        raise BadParameter("the layer holds no tiles")
-    if text is None:
-        return available
-    lo, hi = parse_zooms(text, 0)
-    zs = [z for z in available if lo <= z <= hi]
-    if not zs:
-        raise BadParameter(f"the layer has zooms {min(available)}-{max(available)}, none in {text}")
-    return zs
-
-
-def cmd_export(args: argparse.Namespace, settings: Settings) -> int:
-    """``terrashade export``."""
-    store = TileStore(args.store, create=False)
-    lay = store.layer(args.layer)
-    enc = codecs.resolve(args.encoding, args.format)
-    tiles_ = store.dem_tiles(args.layer)
-    zooms = _zoom_range(args.zooms, sorted({t[0] for t in tiles_}))
-    fmt = {"tiff": "tif"}.get(enc.container, enc.container)
-    md: dict[str, Any] = {"name": args.layer, "type": "baselayer", "description": f"terrashade DEM layer {args.layer}",
-                          "tileSize": lay.tile_size, "encoding": enc.name}
-    if enc.name == "gray16":
-        md.update(scale=enc.scale, offset=enc.offset)
-    n = 0
-    with archives.open_writer(args.output, fmt, md) as out:
-        for z, x, y in tiles_:
-            if z not in zooms:
-                continue
-            t = store.get_dem(args.layer, z, x, y)
-            assert t is not None
-            h = t.heights(lay.tile_size)
-            same = enc.name == lay.encoding and codecs.sniff(t.data) == enc.container and \
-                (enc.name in ("float32", "exr") or not np.isnan(h).any())
-            data = t.data if same else codecs.encode_for_clients(h, enc)  # no data filled in RGB and gray16
-            out.write(z, x, y, data)
-            n += 1
-    print(f"wrote {args.output} ({n} {enc.name} tiles, zooms {min(zooms)}-{max(zooms)})")
-    return EXIT_OK
-
-
-def cmd_tiles(args: argparse.Namespace, settings: Settings) -> int:
-    """``terrashade tiles``: a raster's pyramid on Dask, or a store's layer."""
-    if args.store is None:
-        return _tiles_of_raster(args, settings)
-    if args.layer is None:
-        raise UsageError("--store needs --layer")
-    return _tiles_of_store(args, settings)
-
-
-def _render(args: argparse.Namespace) -> bool:
-    """Whether the product is lit; a usage error for lighting options on other products."""
-    render = args.product in facts.TILE_RENDER_PRODUCTS
-    if not render:
-        opt.refuse_render_options(args, args.product)
-    elif is_raster_path(args.albedo):
-        raise UsageError("--albedo rasters are not supported for tiles; give a number or R,G,B")
-    return render
-
-
-def _job(args: argparse.Namespace, place: TilePlace | None) -> tilejobs.TileJob:
-    """The tile job of the command line; the render products lit with the sun at ``place``."""
-    lighting = material = None
-    describe: dict = {}
-    if place is not None:
-        lighting, material, _ = opt.render_setup(args, place)
-        describe = {k: str(getattr(args, k)) for k in sorted(args.render_defaults)}
-        describe["sun_place"] = [round(v, 6) for v in place.centre_lonlat()]
-    directions = args.directions or tilejobs.default_directions(args.product, facts.DIRECTIONS)
-    params = TerrainParams(directions=directions, horizon="exact" if args.product == "horizon" else "auto")
-    return tilejobs.TileJob(args.product, params, lighting, material,
-                            radius_m=args.radius, fmt=args.format, exposure=args.exposure, describe=describe)
-
-
-def _packed_layout(job: tilejobs.TileJob, size: int) -> dict:
-    """``{"terrashade": {"layout": ...}}`` for the packed client products (as their TileJSON over
-    HTTP), else nothing: an archive's reader finds how to decode its tiles."""
-    layout = packed_layout(job.product, job.fmt, size, job.params.directions)
-    return {} if layout is None else {"terrashade": {"product": job.product, "format": job.fmt, "layout": layout}}
-
-
-def _tiles_of_raster(args: argparse.Namespace, settings: Settings) -> int:
-    """``terrashade tiles DEM``: the pyramid of a raster, on Dask or in this process."""
-    from service.jobs import batch  # (Dask: imported for the batch only, not by every command)
-    from tiles.ingest import native_zoom
-
-    src = opt.source_path(args)
-    if args.layer is not None or args.no_cache:
-        raise UsageError("--layer and --no-cache apply with --store")
-    render = _render(args)
-    with open_raster(src) as ds:
-        native = native_zoom(ds, args.tile_size)
-        place = place_in_raster(ds, args.band) if render else None
-    zooms = parse_zooms(args.zooms, native) if args.zooms else (native, native)
-    if zooms[1] > native + 1:
-        print(f"terrashade: warning: zoom {zooms[1]} is finer than the data (its native zoom is {native}): those "
-              "tiles interpolate the raster", file=sys.stderr)
-    out = args.output
-    if out.exists() and not archives.is_ours(out) and not args.overwrite and not args.resume:
-        raise UsageError(f"{out} exists and was not written by terrashade; use --overwrite to replace it")
-    job = _job(args, place)
-    tasks = batch.plan(src, zooms, args.tile_size, args.metatile, args.bbox)
-    total = sum(len(t.tiles) for t in tasks)
-    if not total:
-        raise BadParameter("no tiles in the requested zooms and bbox")
-    st = src.stat()
-    signature = hashlib.sha256(repr((str(src.resolve()), st.st_size, st.st_mtime, job.phash, zooms, args.bbox,
-                                     args.metatile, args.tile_size, args.band)).encode()).hexdigest()
-    bj = batch.BatchJob(str(src.resolve()), job, args.tile_size, args.band, args.device or settings.device,
-                        args.backend or settings.backend)
-    journal = archives.Journal(out, signature, resume=args.resume)
-    bar = opt.progress(total, args.quiet, unit="tile", desc="tiles")
-    t0 = time.perf_counter()
-    try:
-        with batch.Engine(args.scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS") or "local", args.workers) as eng:
-            where = eng.name
-            rep = batch.run(bj, tasks, journal, eng, progress=bar.update if bar is not None else None)
-    except KeyboardInterrupt:
-        journal.close()
-        raise Interrupted(f"interrupted; {journal.path.name} keeps the finished tiles: rerun with --resume") from None
-    except DiskFull as exc:
-        journal.close()
-        raise DiskFull(exc.path, "free space and rerun with --resume") from None
-    except BaseException:
-        journal.close()
-        raise
-    finally:
-        if bar is not None:
-            bar.close()
-    md = {"name": f"{src.stem} {args.product}", "type": "overlay", "tileSize": args.tile_size,
-          "description": f"terrashade {args.product} of {src.name}", "product": args.product,
-          **_packed_layout(job, args.tile_size)}
-    try:
-        n = journal.finish(archives.open_writer(out, job.fmt or "", md))
-    except (OSError, sqlite3.Error) as exc:
-        raise BatchError(f"writing {out} failed ({exc}); the journal is kept: rerun with --resume") from None
-    dt = time.perf_counter() - t0
-    print(f"wrote {out} ({n} {args.product} tiles, zooms {zooms[0]}-{zooms[1]}, {rep['tiles_skipped']} resumed, "
-          f"{rep['tasks']} tasks on {where}, {dt:.1f} s, {rep['tiles_written'] / max(dt, 1e-9):.1f} tiles/s)")
-    return EXIT_OK
-
-
-def _todo(store: TileStore, args: argparse.Namespace) -> tuple[list[tuple[int, int, int]], list[int]]:
-    all_tiles = store.dem_tiles(args.layer)
-    zooms = _zoom_range(args.zooms, sorted({t[0] for t in all_tiles}))
-    todo = [t for t in all_tiles if t[0] in zooms]
-    if args.bbox is not None:
-        w, s, e, n = args.bbox
-        keep: set = set()
-        for z in zooms:
-            keep.update(grid.tiles_in_bbox(w, s, e, n, z))
-        todo = [t for t in todo if t in keep]
-    if not todo:
-        raise BadParameter("no stored tiles in the requested zooms and bbox")
-    return todo, zooms
-
-
-def _tiles_of_store(args: argparse.Namespace, settings: Settings) -> int:
-    """``terrashade tiles --store S --layer L``."""
-    store = TileStore(args.store, create=False)
-    lay = store.layer(args.layer)
-    render = _render(args)
-    todo, zooms = _todo(store, args)
-    place = None
-    if render:  # one sun at the centre of the area
-        boxes = np.array([grid.bounds(*t) for t in todo])
-        box = (float(boxes[:, 0].min()), float(boxes[:, 1].min()), float(boxes[:, 2].max()), float(boxes[:, 3].max()))
-        place = place_in_store(store, args.layer, box, max(zooms), fallback=todo[len(todo) // 2])
-    job = _job(args, place)
-    backend = opt.backend(args, settings)
-    md = {"name": f"{args.layer} {args.product}", "type": "overlay", "tileSize": lay.tile_size,
-          "description": f"terrashade {args.product} of layer {args.layer}", "product": args.product,
-          **_packed_layout(job, lay.tile_size)}
-    t0 = time.perf_counter()
-    bar = opt.progress(len(todo), args.quiet, unit="tile", desc="tiles")
-    hits = incomplete = 0
-    try:
-        with archives.open_writer(args.output, job.fmt or "", md) as out:
-            for z, x, y in todo:
-                res = tilejobs.render_tile(store, args.layer, z, x, y, job, backend, use_cache=not args.no_cache)
-                hits += res.cached
-                incomplete += not res.meta.get("complete", True)
-                out.write(z, x, y, res.data)
-                if bar is not None:
-                    bar.update(1)
-    finally:
-        if bar is not None:
-            bar.close()
-    if incomplete:
-        print(f"terrashade: note: {incomplete} tile(s) had missing neighbours (filled from coarser zooms or "
-              "treated as no data)", file=sys.stderr)
-    print(f"wrote {args.output} ({len(todo)} {args.product} tiles, zooms {min(zooms)}-{max(zooms)}, {hits} from "
-          f"the cache, {time.perf_counter() - t0:.1f} s, {backend.name})")
-    return EXIT_OK
-
-
-COMMANDS = {"ingest": cmd_ingest, "export": cmd_export, "tiles": cmd_tiles}
+COMMANDS = {"ingest": _lazy("cmd_ingest"), "export": _lazy("cmd_export"), "tiles": _lazy("cmd_tiles")}

@@ -25,7 +25,7 @@ from importlib import metadata
 from pathlib import Path
 
 RESULT_SOURCES = (("compute", ("*.py", "kernels/*", "tables/*")), ("tiles", ("*.py",)),
-                  ("service", ("jobs/*.py", "facts.py", "cli/options.py", "cli/tiles.py")))
+                  ("service", ("jobs/*.py", "facts.py", "cli/options.py", "cli/tiles.py", "cli/tile_commands.py")))
 """Every file whose change can change a cached tile: the compute core (Python stages, kernels,
 fitted tables), the tile side (halos, frames, codecs, images), the job layer (jobs, lighting,
 materials, sun places, blockers), the facts it takes its defaults from, and the CLI modules that

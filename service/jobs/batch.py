@@ -19,10 +19,11 @@ an existing scheduler (``tcp://host:8786``; ``DASK_SCHEDULER_ADDRESS`` works too
 from __future__ import annotations
 
 import logging
+import math
 import os
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -32,10 +33,12 @@ from distributed import WorkerPlugin
 from compute.backend import Backend
 from service import facts
 from service.errors import BatchError
+from service.jobs import reach
 from service.jobs import tiles as tilejobs
 from tiles import grid, halo
 from tiles.archives import Journal
 from tiles.errors import BadParameter
+from tiles.store import TileStore
 
 log = logging.getLogger("terrashade")
 
@@ -71,6 +74,9 @@ class BatchJob:
     device: str | None = None
     backend: str | None = None
     meta: dict = field(default_factory=dict)
+    pyramid: str | None = None
+    """A tile store of the source's coarser zooms (:func:`build_pyramid`, layer ``pyramid``): the far
+    field's heights; None: the whole range at full resolution from the source."""
 
 
 def plan(source: str | Path, zooms: tuple[int, int], tile_size: int = 256, metatile: int = DEFAULT_METATILE,
@@ -142,21 +148,43 @@ def backend_here(b: BatchJob | Any) -> Backend:
 
 
 def shade_metatile(b: BatchJob, mt: Metatile) -> list[tuple[int, int, int, bytes]]:
-    """Shade one metatile: ``[(z, x, y, encoded tile)]`` of its tiles that hold data."""
+    """Shade one metatile: ``[(z, x, y, encoded tile)]`` of its tiles that hold data. The near field is
+    the source reprojected around the metatile, the far field the pyramid's coarser zooms (as the
+    tile server's, :mod:`service.jobs.reach`)."""
     from tiles.ingest import open_raster, reproject_window
 
     size = b.tile_size
-    r = halo.halo_pixels(b.job.radius_m or facts.RADIUS_M, mt.z, mt.y0, size)
-    frame = grid.TileFrame(mt.z, mt.y0 * size - r, mt.x0 * size - r, mt.ny * size + 2 * r, mt.nx * size + 2 * r,
-                           size)
+    radius = b.job.radius_m or facts.RADIUS_M
+    r_px = halo.reach_pixels(radius, mt.z, mt.y0, size, mt.ny)
+    near = halo.near_pixels(r_px) if b.pyramid is not None else halo.halo_pixels(radius, mt.z, mt.y0, size)
+    levels = halo.far_plan(mt.z, mt.x0, mt.y0, size, near_px=near, reach_px=r_px, nx=mt.nx, ny=mt.ny) \
+        if b.pyramid is not None else []
+    frame = grid.TileFrame(mt.z, mt.y0 * size - near, mt.x0 * size - near, mt.ny * size + 2 * near,
+                           mt.nx * size + 2 * near, size)
     with open_raster(b.source) as ds:
         heights = reproject_window(ds, frame, b.band)
     heights[~np.isfinite(heights)] = np.nan
-    inner = heights[r:r + mt.ny * size, r:r + mt.nx * size]
+    inner = heights[near:near + mt.ny * size, near:near + mt.nx * size]
     if not np.isfinite(inner).any():
         return []
-    h = halo.Halo(heights, frame, (slice(r, r + mt.ny * size), slice(r, r + mt.nx * size)), {})
-    bands = tilejobs.shade_window(h, b.job, backend_here(b))
+    h = halo.Halo(heights, frame, (slice(near, near + mt.ny * size), slice(near, near + mt.nx * size)), {})
+    be = backend_here(b)
+    far = sun_far = None
+    params = b.job.params
+    if levels and b.pyramid is not None:
+        if r_px * halo.min_spacing(mt.z, mt.y0, size, mt.ny) > facts.CURVATURE_FROM_M:
+            params = replace(params, curvature=True)
+        sun = b.job.sun
+        azs = [*reach.sky_azimuths(params.directions), *([] if sun is None else [sun.azimuth_deg])]
+        with TileStore(b.pyramid, create=False) as st:
+            fetch = st.fetcher("pyramid")
+            got = reach.far_slopes(levels, lambda f: halo.assemble_frame(fetch, f),
+                                   (mt.y0 * size, mt.ny * size, mt.x0 * size, mt.nx * size), (near, near), be,
+                                   np.array(azs), params.refraction)
+        if got is not None:
+            far = got.select(slice(0, params.directions))
+            sun_far = got.select(slice(len(azs) - 1, len(azs))) if sun is not None else None
+    bands = tilejobs.shade_window(h, b.job, be, far=far, sun_far=sun_far, params=params)
     if b.job.carries_normals:
         bands = np.concatenate([bands, tilejobs.window_normals(h)])
     out = []
@@ -167,6 +195,44 @@ def shade_metatile(b: BatchJob, mt: Metatile) -> list[tuple[int, int, int, bytes
             continue
         out.append((z, x, y, tilejobs.encode(np.ascontiguousarray(tile), b.job)[1]))
     return out
+
+
+def source_relief(source: str | Path, band: int = 1) -> float:
+    """Highest minus lowest height of a raster, metres, from a decimated read (at most 1024 px a side;
+    overviews when it has them)."""
+    from tiles.ingest import open_raster
+
+    with open_raster(source) as ds:
+        rows, cols = ds.height, ds.width
+        k = max(1, math.ceil(max(rows, cols) / 1024))
+        a = ds.read(band, out_shape=(max(1, rows // k), max(1, cols // k)), masked=True).astype(np.float64)
+    ok = a.compressed() if np.ma.isMaskedArray(a) else np.asarray(a).ravel()
+    ok = ok[np.isfinite(ok)]
+    return float(ok.max() - ok.min()) if ok.size else 0.0
+
+
+def far_zooms(tasks: list[Metatile], tile_size: int, radius_m: float) -> tuple[int, int] | None:
+    """The zooms a batch's far field reads (coarsest, finest), or None when the near field holds the
+    whole range."""
+    lo, hi = None, None
+    for mt in (tasks[0], tasks[-1]):
+        r_px = halo.reach_pixels(radius_m, mt.z, mt.y0, tile_size, mt.ny)
+        for lv in halo.far_plan(mt.z, mt.x0, mt.y0, tile_size, near_px=halo.near_pixels(r_px), reach_px=r_px,
+                                nx=mt.nx, ny=mt.ny):
+            lo = lv.frame.z if lo is None else min(lo, lv.frame.z)
+            hi = lv.frame.z if hi is None else max(hi, lv.frame.z)
+    return None if lo is None or hi is None else (lo, hi)
+
+
+def build_pyramid(source: str | Path, path: Path, zooms: tuple[int, int], tile_size: int, band: int) -> str:
+    """The source's zooms ``zooms`` as a tile store at ``path`` (built once per batch: the finest by
+    reprojection, each coarser one by 2 x 2 averaging), for the far field of every metatile."""
+    from tiles.ingest import ingest
+
+    path.unlink(missing_ok=True)
+    with TileStore(path) as st:
+        ingest(source, st, "pyramid", zooms=zooms, tile_size=tile_size, band=band, max_tiles=1 << 40)
+    return str(path)
 
 
 @dataclass

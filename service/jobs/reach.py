@@ -15,16 +15,18 @@ whenever the range passes :data:`service.facts.CURVATURE_FROM_M`.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from compute.farfield import to_fine
+from compute.farfield import FarField, FarLevelField
 from compute.geometry import Grid, horizon_reach_m
 from service import facts
 from tiles import halo
 from tiles.extent import layer_extent
+from tiles.grid import TileFrame
 from tiles.store import TileStore, window_box
 
 if TYPE_CHECKING:
@@ -83,7 +85,10 @@ def reach(store: TileStore, layer: str, z: int, x: int, y: int, radius_m: float 
     r_m = default_radius_m(ext.relief if ext is not None else 0.0, params.refraction) if radius_m is None \
         else float(radius_m)
     r_px = max(halo.reach_pixels(max(r_m, s), z, y, size), 1)
-    near = min(r_px, near_px if z > minzoom else halo.MAX_HALO_PX)
+    if ext is not None and z <= minzoom:  # no coarser zoom: the near field takes the range, to the data's edge
+        r0, r1, c0, c1 = ext.pixel_box(z, size, ext.bounds)
+        r_px = min(r_px, max(y * size - r0, r1 - (y + 1) * size, x * size - c0, c1 - (x + 1) * size, 0) + 2)
+    near = halo.near_pixels(r_px, near_px) if z > minzoom else min(r_px, halo.MAX_HALO_PX)
     levels = halo.far_plan(z, x, y, size, near_px=near, reach_px=r_px, minzoom=minzoom,
                            data_box=None if ext is None else (lambda zc: ext.pixel_box(zc, size)))
     if levels:
@@ -95,32 +100,36 @@ def reach(store: TileStore, layer: str, z: int, x: int, y: int, radius_m: float 
     return Reach(size, near, r_px, r_px * s, tuple(levels), r_px * s > facts.CURVATURE_FROM_M or params.curvature)
 
 
-def far_field(store: TileStore, layer: str, z: int, x: int, y: int, rch: Reach, h: halo.Halo, backend: Backend,
-              azimuths_deg: np.ndarray, refraction: float) -> np.ndarray | None:
-    """Far-field slopes ``(len(azimuths), window rows, window cols)`` of a tile's window ``h`` (NaN off
-    the tile and where nothing lies beyond the near field), or None without far levels."""
-    if not rch.levels:
-        return None
-    fetch = store.fetcher(layer)
-    size = rch.size
-    inner = np.asarray(h.crop(h.heights), dtype=np.float64)
+def far_slopes(levels: tuple[halo.FarLevel, ...] | list[halo.FarLevel], heights_of: Callable[[TileFrame], np.ndarray],
+               block: tuple[int, int, int, int], at: tuple[int, int], backend: Backend, azimuths_deg: np.ndarray,
+               refraction: float) -> FarField | None:
+    """The far field of a block of zoom-z pixels (``block``: global first row, rows, first column,
+    columns; ``at``: where the block's first pixel sits in the raster it lifts), from each level's
+    heights (``heights_of(frame)``); None without data."""
+    g_row0, rows, g_col0, cols = block
     azr = np.radians(np.asarray(azimuths_deg, dtype=np.float64))
-    best: np.ndarray | None = None
-    for lev in rch.levels:
-        hc = halo.assemble_frame(fetch, lev.frame)
+    out = []
+    for lev in levels:
+        hc = heights_of(lev.frame)
         if not np.isfinite(hc).any():
             continue
         f = lev.frame
         g = Grid.from_spacing(f.dx, f.dy, origin=f.origin, line_spacing=f.line_spacing)
         u, w = backend.far_field(hc, g, azr, lev.min_dist_m, lev.region, True, refraction)
-        rr, cc = lev.coords(y * size, size, x * size, size)
-        t = to_fine(np.asarray(u, np.float64), np.asarray(w, np.float64), rr, cc, inner)
-        best = t if best is None else np.fmax(best, t)
-    if best is None:
+        row_map, col_map = lev.maps(g_row0, g_col0)
+        out.append(FarLevelField(np.asarray(u, np.float32), np.asarray(w, np.float32), row_map, col_map))
+    return FarField(tuple(out), (at[0], rows, at[1], cols)) if out else None
+
+
+def far_field(store: TileStore, layer: str, z: int, x: int, y: int, rch: Reach, h: halo.Halo, backend: Backend,
+              azimuths_deg: np.ndarray, refraction: float) -> FarField | None:
+    """The far field of a tile's window ``h`` from the layer's coarser zooms, or None without far levels."""
+    if not rch.levels:
         return None
-    out = np.full((len(azr), h.frame.rows, h.frame.cols), np.nan, dtype=np.float32)
-    out[:, h.inner[0], h.inner[1]] = best
-    return out
+    fetch = store.fetcher(layer)
+    size = rch.size
+    return far_slopes(rch.levels, lambda f: halo.assemble_frame(fetch, f), (y * size, size, x * size, size),
+                      (h.inner[0].start or 0, h.inner[1].start or 0), backend, azimuths_deg, refraction)
 
 
 def sky_azimuths(directions: int) -> np.ndarray:

@@ -19,6 +19,7 @@ import numpy as np
 
 from compute.backend import Backend
 from compute.errors import InvalidParameter
+from compute.farfield import FarField
 from compute.geometry import Grid
 from compute.lighting import Lighting
 from compute.shading import Material
@@ -121,8 +122,8 @@ class Window:
     parameters its reach takes (curvature)."""
 
     halo: halo.Halo
-    far: np.ndarray | None
-    sun_far: np.ndarray | None
+    far: FarField | None
+    sun_far: FarField | None
     params: TerrainParams
     reach: Reach
 
@@ -139,8 +140,8 @@ def window_far(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJo
     if sun_pos is not None:
         azs.append(sun_pos.azimuth_deg)
     far = far_field(store, layer, z, x, y, rch, h, backend, np.array(azs), p.refraction) if azs else None
-    sky_far = far[:p.directions] if far is not None and sky else None
-    sun_far = far[-1] if far is not None and sun_pos is not None else None
+    sky_far = far.select(slice(0, p.directions)) if far is not None and sky else None
+    sun_far = far.select(slice(len(azs) - 1, len(azs))) if far is not None and sun_pos is not None else None
     return Window(h, sky_far, sun_far, p, rch)
 
 
@@ -150,7 +151,7 @@ def frame_grid(f: grid.TileFrame) -> Grid:
 
 
 def shade_window(h: halo.Halo, job: TileJob, backend: Backend, spheres: np.ndarray | None = None, *,
-                 far: np.ndarray | None = None, sun_far: np.ndarray | None = None,
+                 far: FarField | None = None, sun_far: FarField | None = None,
                  params: TerrainParams | None = None) -> np.ndarray:
     """Linear bands of the block inside an assembled window, ``(bands, rows, cols)`` float32;
     ``spheres`` ``[x, y, z, r]`` in the window's frame (:func:`spheres_in_frame`); ``far`` and

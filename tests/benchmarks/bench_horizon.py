@@ -1,6 +1,9 @@
 """Benchmark: horizons and svf of sierra_30m.tif (1100², 36 azimuths), every mode and backend.
 
-Run: ``python tests/benchmarks/bench_horizon.py [--dem PATH] [--directions 36] [--radius 3000]``.
+Run: ``python tests/benchmarks/bench_horizon.py [--dem PATH] [--directions 36] [--radius 3000] [--whole]``.
+Then (``--whole``: only this) the whole process of ``terrashade shade`` against RVT's (rvt-py from PyPI
+in a venv of its own, else its recorded time), and the accuracy of our exact horizons and svf against
+a brute-force bilinear ray march (issue 16).
 Each case runs in its own process so that its peak memory (max RSS) is its own. Prints, side by
 side: the compute time of the ``svf`` product (horizons + svf, no file I/O) in seconds and
 Mpixel/s, the peak memory, and the accuracy of its horizons against the exact mode on OpenCL
@@ -78,6 +81,153 @@ def equal_radius_reference(dem: Path, directions: int, radius: float) -> tuple[t
     return (slice(r0, r0 + 200), slice(c0, c0 + 200)), np.degrees(np.arctan(t[(slice(None), *inner)]))
 
 
+RVT_SCRIPT = """
+import sys, numpy as np, rasterio, rvt.vis
+with rasterio.open(sys.argv[1]) as ds:
+    dem = ds.read(1).astype(np.float32); prof = ds.profile; res = abs(ds.transform.a)
+    nd = ds.nodata
+out = rvt.vis.sky_view_factor(dem, res, svf_n_dir=int(sys.argv[3]), svf_r_max=int(sys.argv[4]), no_data=nd)["svf"]
+prof.update(dtype="float32", count=1, nodata=None)
+with rasterio.open(sys.argv[2], "w", **prof) as dst:
+    dst.write(out.astype(np.float32), 1)
+"""
+RVT_RECORDED_S = 11.0
+"""RVT's whole process for the same product, measured before (issue 16): used when rvt-py cannot be installed."""
+RVT_ENV = Path.home() / ".cache" / "terrashade-bench" / "rvt"
+RECORDED = {"WhiteboxTools": (0.0025, 0.215), "terrashade before issue 16": (0.0039, 0.275)}
+"""SVF RMS and horizon mean |Δ| (degrees) against horayzon's ray tracing on the same DEM (issue 16)."""
+
+
+def rvt_python() -> Path | None:
+    """A Python with rvt-py (PyPI, without its GDAL extra: ``rvt.vis`` needs numpy and scipy), made once."""
+    py = RVT_ENV / "bin" / "python"
+    if not py.exists():
+        try:
+            subprocess.run([sys.executable, "-m", "venv", str(RVT_ENV)], check=True, capture_output=True)
+            subprocess.run([str(py), "-m", "pip", "install", "-q", "--no-deps", "rvt-py"], check=True,
+                           capture_output=True)
+            subprocess.run([str(py), "-m", "pip", "install", "-q", "numpy", "scipy", "rasterio"], check=True,
+                           capture_output=True)
+        except (subprocess.CalledProcessError, OSError):
+            return None
+    ok = subprocess.run([str(py), "-c", "import rvt.vis"], capture_output=True).returncode == 0
+    return py if ok else None
+
+
+def wall(cmd: list[str], repeat: int = 3) -> float:
+    """Best wall time of a whole process, seconds."""
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        subprocess.run(cmd, check=True, capture_output=True)
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def ray_march(height: np.ndarray, dx: np.ndarray, dy: np.ndarray, rr: np.ndarray, cc: np.ndarray, directions: int,
+              step_px: float = 0.25) -> np.ndarray:
+    """Brute force on sampled pixels: every ``step_px`` along each ray on the bilinear surface, to the
+    raster's edge (unlimited range); horizon slopes ``(D, N)``."""
+    rows, cols = height.shape
+    s0 = float(min(np.mean(dx), np.mean(dy)))
+    h0 = height[rr, cc].astype(np.float64)
+    out = np.full((directions, len(rr)), -np.inf)
+    for k in range(directions):
+        az = 2 * np.pi * k / directions
+        de, dn = np.sin(az), np.cos(az)
+        tau = step_px
+        while True:
+            dist = tau * s0
+            col = cc + de * dist / dx[rr]
+            row = rr - dn * dist / dy[rr]
+            inside = (col >= 0) & (col <= cols - 1) & (row >= 0) & (row <= rows - 1)
+            if not inside.any():
+                break
+            c0 = np.clip(np.floor(col).astype(int), 0, cols - 2)
+            r0 = np.clip(np.floor(row).astype(int), 0, rows - 2)
+            fc, fr = np.clip(col - c0, 0, 1), np.clip(row - r0, 0, 1)
+            v = ((1 - fr) * ((1 - fc) * height[r0, c0] + fc * height[r0, c0 + 1])
+                 + fr * ((1 - fc) * height[r0 + 1, c0] + fc * height[r0 + 1, c0 + 1]))
+            out[k] = np.where(inside, np.maximum(out[k], (v - h0) / dist), out[k])
+            tau += step_px
+    out[np.isinf(out)] = 0.0
+    return out
+
+
+def startup(dem: Path, directions: int, tmp: str) -> str:
+    """The whole process split: start-up (interpreter, imports, settings, device, raster geometry) is
+    the wall time less the shade loop's own (read, horizons, product, write: its ``done in``)."""
+    import re
+
+    walls, loops = [], []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        p = subprocess.run([sys.executable, "-m", "service.cli", "shade", str(dem), "-o", f"{tmp}/s.tif", "--product",
+                            "svf", "--directions", str(directions), "-q", "-v"], capture_output=True, text=True,
+                           check=True)
+        walls.append(time.perf_counter() - t0)
+        loops.append(float(re.search(r"done in ([0-9.]+) s", p.stderr).group(1)))  # type: ignore[union-attr]
+    k = int(np.argmin(walls))
+    imp = subprocess.run([sys.executable, "-X", "importtime", "-c", "import service.cli.shade"], capture_output=True,
+                         text=True).stderr.strip().splitlines()
+    selfs = [line.split("|")[0].replace("import time:", "").strip() for line in imp if line.startswith("import time:")]
+    total_imports = sum(int(v) for v in selfs if v.isdigit()) / 1e6
+    return (f"start-up {walls[k] - loops[k]:.2f} s (target < 0.4 s) of {walls[k]:.2f} s; the shade loop (read, "
+            f"horizons, svf, write) {loops[k]:.2f} s; imports of service.cli.shade alone {total_imports:.2f} s")
+
+
+def whole_process(dem: Path, directions: int, radius: float) -> None:
+    """terrashade shade against RVT, whole processes; accuracy against the brute-force march."""
+    sys.path.insert(0, str(ROOT))
+    from compute.visibility import svf_reference
+    from tiles.raster import read_dem
+
+    with tempfile.TemporaryDirectory() as tmp:
+        ours = wall([sys.executable, "-m", "service.cli", "shade", str(dem), "-o", f"{tmp}/svf.tif", "--product",
+                     "svf", "--directions", str(directions), "-q"])
+        py = rvt_python()
+        if py is not None:
+            (Path(tmp) / "rvt_svf.py").write_text(RVT_SCRIPT)
+            r_px = int(round(radius / 30.0))
+            rvt = wall([str(py), f"{tmp}/rvt_svf.py", str(dem), f"{tmp}/rvt.tif", str(directions), str(r_px)], 1)
+            how = f"rvt-py {radius:g} m, measured now"
+        else:
+            rvt, how = RVT_RECORDED_S, "recorded (rvt-py not installable here)"
+        print(f"\nwhole process, svf, {directions} directions: terrashade shade {ours:.2f} s (unlimited range); "
+              f"RVT {rvt:.2f} s ({how}): {rvt / ours:.1f}x (target >= 8x)")
+        print(startup(dem, directions, tmp))
+        hor = subprocess.run([sys.executable, "-m", "service.cli", "shade", str(dem), "-o", f"{tmp}/hor.tif",
+                              "--product", "horizon", "--north", "grid", "--directions", str(directions), "-q"],
+                             capture_output=True)
+        if hor.returncode != 0:
+            print("horizon product failed:", hor.stderr.decode().strip()[-200:])
+            return
+        import rasterio
+
+        with rasterio.open(f"{tmp}/hor.tif") as ds:
+            h_ours = ds.read().astype(np.float64)
+        with rasterio.open(f"{tmp}/svf.tif") as ds:
+            s_ours = ds.read(1).astype(np.float64)
+    d = read_dem(dem)
+    rows, cols = d.shape
+    rng = np.random.default_rng(16)
+    m = (rows - 880) // 2
+    rr = rng.integers(m, m + 880, 2000)
+    cc = rng.integers(m, m + 880, 2000)
+    t = ray_march(d.height, d.dx, d.dy, rr, cc, directions)
+    ref_deg = np.degrees(np.arctan(t))
+    ok = np.isfinite(h_ours[:, rr, cc]).all(0)
+    dh = np.abs(h_ours[:, rr, cc] - ref_deg)[:, ok]
+    svf_ref = svf_reference(t[:, None, :])[0]
+    rms = float(np.sqrt(np.mean((s_ours[rr, cc][ok] - svf_ref[ok]) ** 2)))
+    bias = float(np.mean((h_ours[:, rr, cc] - ref_deg)[:, ok]))
+    print(f"accuracy against a brute-force bilinear ray march (0.25 px steps, unlimited range, 2000 pixels of the "
+          f"interior 880²): svf RMS {rms:.4f} (target <= 0.0025), horizon mean |d| {dh.mean():.3f} deg "
+          f"(target <= 0.2), bias {bias:+.3f} deg")
+    print("recorded against horayzon (ray tracing): " + "; ".join(
+        f"{k}: svf RMS {v[0]:.4f}, mean |d| {v[1]:.3f} deg" for k, v in RECORDED.items()))
+
+
 def main() -> None:
     """Run every case in a subprocess and print the table."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -85,11 +235,16 @@ def main() -> None:
     ap.add_argument("--directions", type=int, default=36)
     ap.add_argument("--radius", type=float, default=3000.0)
     ap.add_argument("--cases", default=",".join(CASES))
+    ap.add_argument("--whole", action="store_true", help="only the whole-process comparison with RVT and the "
+                                                          "accuracy against the brute-force march")
     ap.add_argument("--case", help=argparse.SUPPRESS)
     ap.add_argument("--out", type=Path, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.case:
         print(json.dumps(run_case(args.case, args.dem, args.directions, args.radius, args.out)))
+        return
+    if args.whole:
+        whole_process(args.dem, args.directions, args.radius)
         return
     cases = args.cases.split(",")
     with tempfile.TemporaryDirectory() as tmp:
@@ -126,6 +281,7 @@ def main() -> None:
         print(f"|dσ|, bias, svf RMS: against {ref_case} (unlimited range; multires sees only {args.radius:g} m). "
               f"@R: against the exact horizon within {args.radius:g} m (brute force over every line point) "
               f"on the central 200² pixels")
+    whole_process(args.dem, args.directions, args.radius)
 
 
 if __name__ == "__main__":

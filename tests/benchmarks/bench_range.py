@@ -58,7 +58,7 @@ class Fractal:
         lam = np.repeat(200_000.0 / 2.0 ** np.arange(17), 3)
         ang = rng.uniform(0, math.pi, lam.size)
         self.k = np.stack([np.cos(ang), np.sin(ang)], 1) * (2 * math.pi / lam)[:, None]
-        self.a = 1500.0 * (lam / 200_000.0) ** 1.1
+        self.a = 600.0 * (lam / 200_000.0) ** 1.1
         self.phase = rng.uniform(0, 2 * math.pi, lam.size)
 
     def tile(self, z: int, x: int, y: int, size: int = 256) -> np.ndarray:
@@ -68,7 +68,7 @@ class Fractal:
         lon = grid.col_longitude(z, c, size)
         north = np.radians(lat - CENTRE[1]) * 6_371_000.0
         east = np.radians(lon - CENTRE[0]) * 6_371_000.0 * math.cos(math.radians(CENTRE[1]))
-        out = np.full((size, size), 2000.0)
+        out = np.full((size, size), 2500.0)
         for (kx, ky), a, p in zip(self.k, self.a, self.phase, strict=True):
             if a < 0.05 * grid.pixel_size_m(z, size):  # far below a pixel: averaged out
                 continue
@@ -87,10 +87,11 @@ def synthetic_store(path: Path, zooms: tuple[int, int], reach_km: float = 130.0)
             _, cx, cy = grid.tile_for(CENTRE[0], CENTRE[1], z)
             tile_km = grid.pixel_size_m(z) * 256 / 1000.0 * math.cos(math.radians(CENTRE[1]))
             n = max(3, math.ceil(reach_km / tile_km) + 1)
-            n = min(n, 8) if z > 10 else n
-            for ty in range(cy - n, cy + n + 1):
-                for tx in range(cx - n, cx + n + 1):
-                    b.put_dem("fractal", z, tx, ty, f.tile(z, tx, ty))
+            n = min(n, 3) if z > 10 else n
+            m = 1 << z
+            todo = {(tx % m, ty) for ty in range(cy - n, cy + n + 1) for tx in range(cx - n, cx + n + 1) if 0 <= ty < m}
+            for tx, ty in sorted(todo):
+                b.put_dem("fractal", z, tx, ty, f.tile(z, tx, ty))
     return st
 
 
@@ -147,7 +148,7 @@ def _sun_picture(st: TileStore, t: tuple[int, int, int], az: float, el: float, b
     far = rmod.far_field(st, "sierra", *t, rch, h, be, np.array([az]), 0.13)
     p = rch.params(job.params)
     s = be.sun_horizon(h.heights, tj.frame_grid(h.frame), az, p.curvature, p.refraction,
-                       far=None if far is None else far[0])
+                       far=far)
     sun = SunPosition(az, el)
     vis = disc_fraction_above(el - np.degrees(np.arctan(h.crop(np.asarray(s, np.float64)))), sun.angular_radius_deg)
     n = tj.window_normals(h)

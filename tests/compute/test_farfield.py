@@ -72,8 +72,8 @@ def test_near_and_far_make_the_whole(field: tuple[np.ndarray, Grid]) -> None:
     near = hz.exact_reference(sub, gs, d)
     a = n * min(float(g.dx.min()), abs(g.mean_dy))
     u, w = ff.far_reference(h, g, geo.compass_azimuths(d), min_dist_m=a, region=(r0, r1, c0, c1), curvature=False)
-    t_far = ff.to_fine(u, w, np.arange(r1 - r0, dtype=float), np.arange(c1 - c0, dtype=float), h[r0:r1, c0:c1])
-    lifted = ff.lift(near[:, n:-n, n:-n], t_far)
+    far = ff.FarField((ff.FarLevelField(u, w, (1.0, 0.0), (1.0, 0.0)),), (n, r1 - r0, n, c1 - c0))
+    lifted = ff.lift_reference(near, far, sub)[:, n:-n, n:-n]
     assert np.max(np.abs(lifted - whole[:, r0:r1, c0:c1])) < tol.SPLIT_EQUALS_WHOLE
 
 
@@ -92,21 +92,45 @@ def test_kernel_matches_reference(cl_backend, field: tuple[np.ndarray, Grid]) ->
     assert err.max() < tol.F32_FAR_TIES
 
 
+def _far_field(rng: np.random.Generator, d: int, shape: tuple[int, int]) -> ff.FarField:
+    """Two levels of random (u, w) over a block, with NaN holes (nothing beyond)."""
+    levels = []
+    for f in (2, 4):
+        n, m = shape[0] // f + 2, shape[1] // f + 2
+        u = rng.normal(10.0, 2.0, (d, n, m))
+        w = rng.uniform(1e-3, 1e-2, (d, n, m))
+        u[:, :2] = np.nan
+        levels.append(ff.FarLevelField(u, w, (1.0 / f, 0.3), (1.0 / f, 0.6)))
+    return ff.FarField(tuple(levels), (5, shape[0] - 12, 7, shape[1] - 10))
+
+
 def test_lift_kernel_matches_reference(cl_backend, field: tuple[np.ndarray, Grid]) -> None:
-    """The lift is max(near, far) with NaN far adding nothing and nodata staying NaN, on both stages."""
-    h, g = field
+    """horizon.cl:horizon_far_lift against lift_reference, through the pipeline: NaN levels add nothing,
+    nodata stays NaN, pixels off the block keep the near field."""
+    from compute.backend import NumpyBackend
     from compute.terrain import TerrainParams
 
+    h, g = field
     params = TerrainParams(directions=4, horizon="exact")
-    rng = np.random.default_rng(3)
-    far = rng.normal(0.0, 0.2, (4, *h.shape)).astype(np.float32)
-    far[:, :10] = np.nan
-    ref = cl_backend.terrain(h, g, "horizon", params, far=far)
-    near = cl_backend.terrain(h, g, "horizon", params)
-    want = np.degrees(np.arctan(ff.lift(np.tan(np.radians(near.astype(np.float64))), far)))
+    far = _far_field(np.random.default_rng(3), 4, h.shape)
+    got = cl_backend.terrain(h, g, "horizon", params, far=far)
+    want = NumpyBackend().terrain(h, g, "horizon", params, far=far)
     ok = np.isfinite(want)
-    assert np.array_equal(ok, np.isfinite(ref))
-    assert np.max(np.abs(ref[ok] - want[ok])) < 1e-3
+    assert np.array_equal(ok, np.isfinite(got))
+    assert np.max(np.abs(got[ok] - want[ok])) < 1e-3  # degrees, float32
+    plain = NumpyBackend().terrain(h, g, "horizon", params)
+    r0, nr, c0, nc = far.block
+    off = np.ones(h.shape, bool)
+    off[r0:r0 + nr, c0:c0 + nc] = False
+    assert np.array_equal(want[:, off], plain[:, off], equal_nan=True)
+    assert np.all(want[ok] >= plain[ok] - 1e-9) and np.any(want[ok] > plain[ok] + 0.1)
+
+
+def test_a_far_field_with_the_wrong_directions_is_refused(field: tuple[np.ndarray, Grid]) -> None:
+    h, _ = field
+    far = _far_field(np.random.default_rng(4), 3, h.shape)
+    with pytest.raises(InvalidParameter):
+        ff.lift_reference(np.zeros((4, *h.shape)), far, h)
 
 
 def test_to_fine_moves_the_receiver_height() -> None:

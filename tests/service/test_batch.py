@@ -172,3 +172,27 @@ def test_a_full_disk_stops_cleanly_and_resumes(capsys, tmp_path, monkeypatch, re
     code, stdout, err = run(capsys, "tiles", "--demo", "-o", str(out), "--scheduler", "sync", "--resume", *ARGS)
     assert code == 0, err
     assert out.read_bytes() == reference.read_bytes()
+
+
+def test_raster_batches_take_the_far_field_from_a_pyramid_built_once(tmp_path, cl_backend, monkeypatch) -> None:
+    """Issue 16: ``terrashade tiles DEM`` reads the far field from the source's coarser zooms, built once
+    into a store, as the tile server reads its layer's: a batch tile equals the server's tile."""
+    from tiles.ingest import ingest
+    from tiles.store import TileStore, array_from_bytes
+
+    job = tilejobs.TileJob("svf", TerrainParams(directions=8), radius_m=30_000.0, fmt="npy")
+    t = (12, 691, 1587)
+    mt = next(m for m in batch.plan(demo_dem(), (12, 12), metatile=1) if t in m.tiles)
+    zooms = batch.far_zooms([mt], 256, job.radius_m)
+    assert zooms is not None and zooms[1] == 11 and zooms[0] <= 9
+    pyr = batch.build_pyramid(demo_dem(), tmp_path / "p.sqlite", zooms, 256, 1)
+    monkeypatch.setattr(batch, "backend_here", lambda b: cl_backend)
+    got = batch.shade_metatile(batch.BatchJob(str(demo_dem()), job, pyramid=pyr), mt)
+    tile = array_from_bytes(next(d for z, x, y, d in got if (z, x, y) == t))
+    st = TileStore(tmp_path / "s.sqlite")
+    ingest(demo_dem(), st, "sierra", zooms=(zooms[0], 12))
+    served = array_from_bytes(tilejobs.render_tile(st, "sierra", *t, job, cl_backend, use_cache=False).data)
+    assert abs(float(tile.mean()) - float(served.mean())) < 1e-3 and float(abs(tile - served).max()) < 0.02
+    # without the pyramid the whole 30 km is read at full resolution (the old way): the same tile, slower
+    old = batch.shade_metatile(batch.BatchJob(str(demo_dem()), job), mt)
+    assert float(abs(array_from_bytes(old[0][3]) - tile).mean()) < 5e-3

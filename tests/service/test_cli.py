@@ -278,3 +278,32 @@ def test_mesh_blocker_through_the_cli(capsys, tmp_path, dem) -> None:
     c, _, err = run(capsys, "shade", str(dem), "-o", str(tmp_path / "x.tif"), "--product", "ao", "--blockers",
                     str(bad))
     assert c == 3 and "missing.obj" in err and "no such file" in err
+
+
+def test_horizon_bands_look_from_true_north(capsys, tmp_path) -> None:
+    """Issue 16: on a projected raster (UTM, 0.6° of meridian convergence here) horizon band k looks at
+    360k/D degrees from true north unless ``--north grid``, and its tags say which."""
+    from compute import horizon as hz
+    from compute.geometry import Grid
+    from tiles.raster import DemReader
+
+    h = fractal(np.random.default_rng(6), 80).astype(np.float32)
+    path = write_tif(tmp_path / "utm.tif", h)
+    common = ["--product", "horizon", "--directions", "8", "--backend", "numpy", "-q"]
+    assert run(capsys, "shade", str(path), "-o", str(tmp_path / "t.tif"), *common)[0] == 0
+    assert run(capsys, "shade", str(path), "-o", str(tmp_path / "g.tif"), "--north", "grid", *common)[0] == 0
+    with DemReader(path) as r:
+        north, grid = r.grid_north_deg(), Grid.from_spacing(r.dx, r.dy)
+    assert abs(north) > 0.3
+    with rasterio.open(tmp_path / "t.tif") as ds:
+        true_bands, tags = ds.read(), ds.tags(2)
+    with rasterio.open(tmp_path / "g.tif") as ds:
+        grid_bands, gtags = ds.read(), ds.tags(2)
+    assert tags["north"] == "true" and tags["azimuth_deg"] == "45" and gtags["north"] == "grid"
+    turned = (360.0 * np.arange(8) / 8 - north) % 360.0
+    want = np.degrees(np.arctan(hz.exact_reference(h, grid, azimuths=turned)))
+    assert np.allclose(true_bands, want, atol=1e-4, equal_nan=True)
+    assert np.allclose(grid_bands, np.degrees(np.arctan(hz.exact_reference(h, grid, 8))), atol=1e-4, equal_nan=True)
+    assert not np.allclose(true_bands, grid_bands, atol=1e-3, equal_nan=True)
+    code, _, err = run(capsys, "shade", str(path), "-o", str(tmp_path / "s.tif"), "--north", "true", "-q")
+    assert code == 2 and "--north applies to the horizon product" in err

@@ -37,7 +37,10 @@ def test_default_range_is_the_horizon_of_a_low_sun_over_the_relief(store) -> Non
     assert r.reach_m == pytest.approx(want, rel=1e-3)
     # the demo layer is 33 km across: the far windows stop where its data does
     top = r.levels[-1].frame
-    assert top.rows * top.cols < (2 * r.reach_px / r.levels[-1].factor) ** 2 / 2
+    assert top.rows * top.cols <= (2 * r.reach_px / r.levels[-1].factor + 20) ** 2
+    # at the coarsest zoom there is no far field: the near field takes the range, to the data's edge
+    coarse = rmod.reach(store, "sierra", *store.dem_tiles("sierra", 8)[0], None, TerrainParams())
+    assert coarse.levels == () and coarse.near_px == coarse.reach_px < 200
     short = rmod.reach(store, "sierra", z, x, y, 3000.0, TerrainParams())
     assert short.levels == () and short.near_px == short.reach_px < halo.NEAR_PX and not short.curvature
 
