@@ -30,7 +30,7 @@ import numpy as np
 
 from .errors import InvalidParameter
 from .geometry import REFRACTION_COEFFICIENT, Grid, check_height, curvature_inv2r
-from .horizon import SweepLines, line_points, sweep_lines
+from .horizon import SweepLines, hull_push, line_points, sweep_lines
 
 if TYPE_CHECKING:
     import pyopencl as cl
@@ -91,22 +91,7 @@ def far_lines_reference(hl: np.ndarray, s_all: np.ndarray, forward: int, min_dis
             if not due.any():
                 break
             ld = li[due]
-            ns, nh = pts_s[ld, ins[ld]], pts_h[ld, ins[ld]]
-            while True:
-                cand = sp[ld] >= 2
-                if not cand.any():
-                    break
-                lc = ld[cand]
-                top = sp[lc] - 1
-                ts, th = st_s[lc, top], st_h[lc, top]
-                ss, sh_ = st_s[lc, top - 1], st_h[lc, top - 1]
-                pop = (sh_ - nh[cand]) * (ts - ns[cand]) >= (th - nh[cand]) * (ss - ns[cand])
-                if not pop.any():
-                    break
-                sp[lc[pop]] -= 1
-            st_s[ld, sp[ld]] = ns
-            st_h[ld, sp[ld]] = nh
-            sp[ld] += 1
+            hull_push(st_s, st_h, sp, ld, pts_s[ld, ins[ld]], pts_h[ld, ins[ld]])
             ins[ld] += 1
         has = sp[li] >= 1
         lq, sq, hq = li[has], s[has], hh[has]

@@ -56,6 +56,7 @@ __all__ = [
     "exact_opencl_buffer",
     "exact_reference",
     "gather_lines",
+    "hull_push",
     "line_points",
     "line_pyramid_reference",
     "line_step_m",
@@ -230,7 +231,7 @@ def exact_reference(
             s = s_all[li, j]
             hh = hp[li] - s * s * inv2r
             push_at = len(li)
-            _hull_push(st_s, st_h, sp, li, s, hh)  # pops what the receiver hides; its tangent: the vertex below
+            hull_push(st_s, st_h, sp, li, s, hh)  # pops what the receiver hides; its tangent: the vertex below
             below = sp[li] - 2
             has = below >= 0
             t = np.zeros(push_at)
@@ -241,12 +242,12 @@ def exact_reference(
                 jm = j - 1 if sl.forward > 0 else j
                 lv = lines[np.isfinite(hm[:, jm])]
                 sm = s_mid[lv, jm]
-                _hull_push(st_s, st_h, sp, lv, sm, hm[lv, jm] - sm * sm * inv2r)
+                hull_push(st_s, st_h, sp, lv, sm, hm[lv, jm] - sm * sm * inv2r)
         out[k] = gather_lines(tl, sl, h.shape, h)
     return out
 
 
-def _hull_push(st_s: np.ndarray, st_h: np.ndarray, sp: np.ndarray, li: np.ndarray, s: np.ndarray,
+def hull_push(st_s: np.ndarray, st_h: np.ndarray, sp: np.ndarray, li: np.ndarray, s: np.ndarray,
                hh: np.ndarray) -> None:
     """On lines ``li``: pop the hull vertices the new point (s, hh) hides, then push it."""
     while True:

@@ -6,6 +6,49 @@
  * line_t (n_lines x major_len); horizon_gather then interpolates it to the pixels. */
 #include "layouts.h" /* NO_SLOPE, EDGE_PX and the sample layouts: compute/layouts.py */
 
+/* The point of a line at major step j (numpy: horizon.py:line_points): its height on the bilinear
+ * surface (NaN when a tap leaves the raster or is nodata), and its position s along the azimuth. */
+inline float line_point(__global const float *height, __global const float *dx, __global const float *ys,
+                        __global const int *ioff, __global const float *frac, const int line, const int base,
+                        const int j, const int rows, const int cols, const int major_is_col, const float de,
+                        const float dn, float *s_out)
+{
+    const int ln = major_is_col ? rows : cols;
+    const float cx = 0.5f * (float)(cols - 1);
+    const int i0 = line + base + ioff[j];
+    const float f = frac[j];
+    const int i1 = i0 + (f > 0.0f ? 1 : 0);
+    if (i0 < 0 || i1 > ln - 1) return NAN;
+    float ha, hb, x, y;
+    if (major_is_col) {
+        ha = height[(size_t)i0 * cols + j];
+        hb = height[(size_t)i1 * cols + j];
+        x = ((float)j - cx) * ((1.0f - f) * dx[i0] + f * dx[i1]);
+        y = (1.0f - f) * ys[i0] + f * ys[i1];
+    } else {
+        ha = height[(size_t)j * cols + i0];
+        hb = height[(size_t)j * cols + i1];
+        x = ((float)i0 + f - cx) * dx[j];
+        y = ys[j];
+    }
+    *s_out = x * de + y * dn;
+    return (1.0f - f) * ha + f * hb;
+}
+
+/* Pop the hull vertices that the new point (s, h) hides, then push it (numpy: horizon.py:hull_push). */
+inline void hull_push(__global float2 *st, int *sp, const float s, const float h)
+{
+    int n = *sp;
+    while (n >= 2) {
+        const float2 top = st[n - 1];
+        const float2 sec = st[n - 2];
+        if ((sec.y - h) * (top.x - s) >= (top.y - h) * (sec.x - s)) --n;
+        else break;
+    }
+    st[n++] = (float2)(s, h);
+    *sp = n;
+}
+
 __kernel void horizon_exact(__global const float *height, /* rows x cols, NaN = nodata */
                             __global const float *dx,     /* per-row east-west spacing, m */
                             __global const float *ys,     /* per-row northing, m */
@@ -52,50 +95,21 @@ __kernel void horizon_exact(__global const float *height, /* rows x cols, NaN = 
                 }
                 if (!isnan(hm)) {
                     const float sm = xm * de + ym * dn;
-                    const float hmm = hm - sm * sm * inv2r;
-                    while (sp >= 2) {
-                        const float2 top = st[sp - 1];
-                        const float2 sec = st[sp - 2];
-                        if ((sec.y - hmm) * (top.x - sm) >= (top.y - hmm) * (sec.x - sm)) --sp;
-                        else break;
-                    }
-                    st[sp++] = (float2)(sm, hmm);
+                    hull_push(st, &sp, sm, hm - sm * sm * inv2r);
                 }
             }
         }
-        const int i0 = line + base + ioff[j];
-        const float f = frac[j];
-        const int i1 = i0 + (f > 0.0f ? 1 : 0);
-        if (i0 < 0 || i1 > ln - 1) { lt[j] = NAN; continue; }
-        float ha, hb, x, y;
-        if (major_is_col) {
-            ha = height[(size_t)i0 * cols + j];
-            hb = height[(size_t)i1 * cols + j];
-            x = ((float)j - cx) * ((1.0f - f) * dx[i0] + f * dx[i1]);
-            y = (1.0f - f) * ys[i0] + f * ys[i1];
-        } else {
-            ha = height[(size_t)j * cols + i0];
-            hb = height[(size_t)j * cols + i1];
-            x = ((float)i0 + f - cx) * dx[j];
-            y = ys[j];
-        }
-        const float hp = (1.0f - f) * ha + f * hb;
+        float s;
+        const float hp = line_point(height, dx, ys, ioff, frac, line, base, j, rows, cols, major_is_col, de, dn, &s);
         if (isnan(hp)) { lt[j] = NAN; continue; }
-        const float s = x * de + y * dn;
         const float hh = hp - s * s * inv2r;
-        while (sp >= 2) {
-            const float2 top = st[sp - 1];
-            const float2 sec = st[sp - 2];
-            if ((sec.y - hh) * (top.x - s) >= (top.y - hh) * (sec.x - s)) --sp;
-            else break;
-        }
+        hull_push(st, &sp, s, hh); /* pops what the receiver hides: its tangent is the vertex below it */
         float t = 0.0f;
-        if (sp >= 1) {
-            const float2 top = st[sp - 1];
+        if (sp >= 2) {
+            const float2 top = st[sp - 2];
             t = (top.y - hh) / (top.x - s) + 2.0f * inv2r * s;
         }
         lt[j] = t;
-        st[sp++] = (float2)(s, hh);
     }
 }
 
@@ -387,11 +401,11 @@ __kernel void horizon_multires_lines(__global const float *restrict height, __gl
 /* Far-field horizons: the hull sweep with delayed insertion (numpy reference:
  * farfield.py:far_lines_reference). One work-item per line line0 + g; a visited point enters the
  * hull once the sweep is min_dist behind it, and each receiver of major steps j0..j1 finds its
- * tangent on the hull by binary search. scratch: per line lm float4, .xy the visited points
- * (s, h - s^2/2R) in visit order, .zw the hull stack; uw: per line lm (u, w), u = t + h w and
+ * tangent on the hull by binary search. scratch: per line 2 lm float2, the visited points
+ * (s, h - s^2/2R) in visit order, then the hull stack; uw: per line lm (u, w), u = t + h w and
  * w = 1/d* (NaN: not a receiver, or nothing min_dist ahead). The sweep stops behind the receivers. */
 __kernel void horizon_far(__global const float *height, __global const float *dx, __global const float *ys,
-                          __global const int *ioff, __global const float *frac, __global float4 *scratch,
+                          __global const int *ioff, __global const float *frac, __global float2 *scratch,
                           __global float2 *uw, const int rows, const int cols, const int major_is_col,
                           const int base, const int line0, const int n_run, const int forward,
                           const int j0, const int j1, const float de, const float dn, const float inv2r,
@@ -401,9 +415,8 @@ __kernel void horizon_far(__global const float *height, __global const float *dx
     if (g >= n_run) return;
     const int line = line0 + g;
     const int lm = major_is_col ? cols : rows;
-    const int ln = major_is_col ? rows : cols;
-    const float cx = 0.5f * (float)(cols - 1);
-    __global float4 *sc = scratch + (size_t)g * (size_t)lm;
+    __global float2 *pts = scratch + (size_t)g * (size_t)(2 * lm); /* visited points, in visit order */
+    __global float2 *hull = pts + lm;
     __global float2 *out = uw + (size_t)g * (size_t)lm;
     int nv = 0, ins = 0, sp = 0;
     for (int step = 0; step < lm; ++step) {
@@ -411,65 +424,31 @@ __kernel void horizon_far(__global const float *height, __global const float *dx
         if (forward > 0 ? j < j0 : j > j1) break; /* behind every receiver */
         const int recv = j >= j0 && j <= j1;
         if (recv) out[j] = (float2)(NAN, NAN);
-        const int i0 = line + base + ioff[j];
-        const float f = frac[j];
-        const int i1 = i0 + (f > 0.0f ? 1 : 0);
-        if (i0 < 0 || i1 > ln - 1) continue;
-        float ha, hb, x, y;
-        if (major_is_col) {
-            ha = height[(size_t)i0 * cols + j];
-            hb = height[(size_t)i1 * cols + j];
-            x = ((float)j - cx) * ((1.0f - f) * dx[i0] + f * dx[i1]);
-            y = (1.0f - f) * ys[i0] + f * ys[i1];
-        } else {
-            ha = height[(size_t)j * cols + i0];
-            hb = height[(size_t)j * cols + i1];
-            x = ((float)i0 + f - cx) * dx[j];
-            y = ys[j];
-        }
-        const float hp = (1.0f - f) * ha + f * hb;
+        float s;
+        const float hp = line_point(height, dx, ys, ioff, frac, line, base, j, rows, cols, major_is_col, de, dn, &s);
         if (isnan(hp)) continue;
-        const float s = x * de + y * dn;
         const float hh = hp - s * s * inv2r;
         if (recv) {
-            while (ins < nv && sc[ins].x >= s + min_dist) {
-                const float ns = sc[ins].x, nh = sc[ins].y;
-                while (sp >= 2) {
-                    const float2 top = sc[sp - 1].zw, sec = sc[sp - 2].zw;
-                    if ((sec.y - nh) * (top.x - ns) >= (top.y - nh) * (sec.x - ns)) --sp;
-                    else break;
-                }
-                sc[sp].zw = (float2)(ns, nh);
-                ++sp;
+            while (ins < nv && pts[ins].x >= s + min_dist) {
+                hull_push(hull, &sp, pts[ins].x, pts[ins].y);
                 ++ins;
             }
             if (sp >= 1) {
                 int lo = 0, hi = sp - 1; /* i-th hull vertex from the nearest: stack index sp-1-i */
                 while (lo < hi) {
                     const int mid = (lo + hi) >> 1;
-                    const float2 a = sc[sp - 1 - mid].zw, b = sc[sp - 2 - mid].zw;
+                    const float2 a = hull[sp - 1 - mid], b = hull[sp - 2 - mid];
                     if ((b.y - hh) * (a.x - s) > (a.y - hh) * (b.x - s)) lo = mid + 1;
                     else hi = mid;
                 }
-                const float2 v = sc[sp - 1 - lo].zw;
+                const float2 v = hull[sp - 1 - lo];
                 const float d = v.x - s;
                 const float t = (v.y - hh) / d + 2.0f * inv2r * s;
                 out[j] = (float2)(t + hp / d, 1.0f / d);
             }
         }
-        sc[nv].xy = (float2)(s, hh);
-        ++nv;
+        pts[nv++] = (float2)(s, hh);
     }
-}
-
-/* Horizons raised by a far field in place (numpy reference: farfield.py:lift): NaN horizons
- * (nodata) stay NaN, NaN far values add nothing. */
-__kernel void horizon_lift(__global float *slopes, __global const float *far, const int n)
-{
-    const int i = get_global_id(0);
-    if (i >= n) return;
-    const float t = slopes[i];
-    if (!isnan(t)) slopes[i] = fmax(t, far[i]);
 }
 
 /* Horizons raised by a far field of coarser levels, in place (numpy reference:
