@@ -196,25 +196,31 @@ def far_opencl(runtime: CLRuntime, height: np.ndarray, grid: Grid, azimuths: np.
                        for a in (h, grid.dx, grid.ys))
     inv2r = np.float32(curvature_inv2r(curvature, refraction))
     lines = [sweep_lines(float(az), (rows, cols), grid) for az in azs]
-    lm_max = max(rows, cols)
-    n_max = max(sl.n_lines for sl in lines)
-    d_scratch = cl.Buffer(ctx, mf.READ_WRITE, n_max * lm_max * 16)
-    d_uw = cl.Buffer(ctx, mf.READ_WRITE, n_max * lm_max * 8)
+    spans = [_line_span(sl, reg) for sl in lines]
+    lms = [cols if sl.major_is_col else rows for sl in lines]
+    runs = [(l1 - l0 + 1) * lm for (l0, l1, _, _), lm in zip(spans, lms, strict=True)]
+    offsets = np.concatenate([[0], np.cumsum(runs)]).astype(np.int64)
+    d_scratch = cl.Buffer(ctx, mf.READ_WRITE, max(runs) * 16)  # one in-order queue: the azimuths share it
+    d_uw = cl.Buffer(ctx, mf.READ_WRITE, int(offsets[-1]) * 8)
+    keep = []  # the tables' buffers live until the queue has run
+    for k, sl in enumerate(lines):  # every azimuth enqueued, one copy at the end
+        l0, l1, j0, j1 = spans[k]
+        d_ioff = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=sl.ioff)
+        d_frac = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=sl.frac)
+        keep += [d_ioff, d_frac]
+        kern(q, (l1 - l0 + 1,), rt.serial_local_size(), d_h, d_dx, d_ys, d_ioff, d_frac, d_scratch, d_uw,
+             np.int32(rows), np.int32(cols), np.int32(sl.major_is_col), np.int32(sl.base), np.int32(l0),
+             np.int32(l1 - l0 + 1), np.int32(sl.forward), np.int32(j0), np.int32(j1), np.float32(sl.de),
+             np.float32(sl.dn), inv2r, np.float32(min_dist_m), np.int32(offsets[k]))
+    uw_all = np.empty((int(offsets[-1]), 2), dtype=np.float32)
+    cl.enqueue_copy(q, uw_all, d_uw)
     shape = (reg[1] - reg[0], reg[3] - reg[2])
     u_out = np.empty((len(azs), *shape), dtype=np.float32)
     w_out = np.empty_like(u_out)
     for k, sl in enumerate(lines):
-        lm = cols if sl.major_is_col else rows
-        l0, l1, j0, j1 = _line_span(sl, reg)
-        d_ioff = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=sl.ioff)
-        d_frac = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=sl.frac)
-        kern(q, (l1 - l0 + 1,), rt.serial_local_size(), d_h, d_dx, d_ys, d_ioff, d_frac, d_scratch, d_uw,
-             np.int32(rows), np.int32(cols), np.int32(sl.major_is_col), np.int32(sl.base), np.int32(l0),
-             np.int32(l1 - l0 + 1), np.int32(sl.forward), np.int32(j0), np.int32(j1), np.float32(sl.de),
-             np.float32(sl.dn), inv2r, np.float32(min_dist_m))
-        uw = np.empty((l1 - l0 + 1, lm, 2), dtype=np.float32)
-        cl.enqueue_copy(q, uw, d_uw)
-        lu = np.full((sl.n_lines, lm), np.nan, dtype=np.float32)
+        l0, l1 = spans[k][:2]
+        uw = uw_all[offsets[k]:offsets[k + 1]].reshape(l1 - l0 + 1, lms[k], 2)
+        lu = np.full((sl.n_lines, lms[k]), np.nan, dtype=np.float32)
         lw = np.full_like(lu, np.nan)
         lu[l0:l1 + 1], lw[l0:l1 + 1] = uw[..., 0], uw[..., 1]
         u_out[k], w_out[k] = gather_far(lu, lw, sl, (rows, cols), reg)

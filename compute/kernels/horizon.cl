@@ -409,7 +409,7 @@ __kernel void horizon_far(__global const float *height, __global const float *dx
                           __global float2 *uw, const int rows, const int cols, const int major_is_col,
                           const int base, const int line0, const int n_run, const int forward,
                           const int j0, const int j1, const float de, const float dn, const float inv2r,
-                          const float min_dist)
+                          const float min_dist, const int out0)
 {
     const int g = get_global_id(0);
     if (g >= n_run) return;
@@ -417,7 +417,7 @@ __kernel void horizon_far(__global const float *height, __global const float *dx
     const int lm = major_is_col ? cols : rows;
     __global float2 *pts = scratch + (size_t)g * (size_t)(2 * lm); /* visited points, in visit order */
     __global float2 *hull = pts + lm;
-    __global float2 *out = uw + (size_t)g * (size_t)lm;
+    __global float2 *out = uw + (size_t)out0 + (size_t)g * (size_t)lm; /* this azimuth's run of uw */
     int nv = 0, ins = 0, sp = 0;
     for (int step = 0; step < lm; ++step) {
         const int j = forward > 0 ? lm - 1 - step : step;
