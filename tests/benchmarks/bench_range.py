@@ -118,10 +118,12 @@ def bench_time(be, quick: bool) -> None:
               f"{layer_extent(st, 'fractal').relief:.0f} m")
         for z in (12, 14, 16):
             _, x, y = grid.tile_for(CENTRE[0], CENTRE[1], z)
-            t5, _ = time_tile(st, "fractal", (z, x, y), 5000.0, be, halo.NEAR_PX)
+            time_tile(st, "fractal", (z, x, y), None, be, halo.NEAR_PX, repeat=1)  # warm: programs, store pages
+            t5, _ = time_tile(st, "fractal", (z, x, y), 5000.0, be, halo.NEAR_PX, repeat=3)
             print(f"z{z}: 5 km {t5 * 1000:.0f} ms")
             for r in RANGES_KM[1:]:
-                tr, rch = time_tile(st, "fractal", (z, x, y), None if r is None else r * 1000.0, be, halo.NEAR_PX)
+                tr, rch = time_tile(st, "fractal", (z, x, y), None if r is None else r * 1000.0, be, halo.NEAR_PX,
+                                    repeat=3)
                 label = "unlimited" if r is None else f"{r:g} km"
                 print(f"  {label:>9}: {tr * 1000:6.0f} ms = {tr / t5:4.2f} x the 5 km time (target <= 2); reach "
                       f"{rch.reach_m / 1000:.0f} km from zooms {[lv.frame.z for lv in rch.levels]}")
