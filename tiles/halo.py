@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -62,6 +63,7 @@ def far_zoom_step(radius_px: int, size: int, near_rings: int = 1) -> int:
     return max(1, math.ceil(math.log2(radius_px / size)))
 
 
+@lru_cache(maxsize=4096)
 def min_spacing(z: int, y: int, size: int, ny: int = 1) -> float:
     """The finest ground spacing of tile rows y … y + ny − 1, metres (what pixel radii are counted in)."""
     dx, dy = grid.rows_spacing(z, y * size, ny * size, size)
