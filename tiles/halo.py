@@ -311,7 +311,8 @@ def far_plan(z: int, x: int, y: int, size: int, *, near_px: int, reach_px: int, 
         box = data_box(zc) if data_box is not None else None
         if box is not None:  # no data beyond the layer's: stop the window there (never inside the block)
             r0, r1 = max(r0, min(box[0] - 2, br0)), min(r1, max(box[1] + 2, br1))
-            c0, c1 = max(c0, min(box[2] - 2, bc0)), min(c1, max(box[3] + 2, bc1))
+            if box[3] - box[2] + 1 < (size << zc) - 4:  # (a cover around the world wraps: no column clip)
+                c0, c1 = max(c0, min(box[2] - 2, bc0)), min(c1, max(box[3] + 2, bc1))
         frame = grid.TileFrame(zc, r0, c0, r1 - r0 + 1, c1 - c0 + 1, size)
         out.append(FarLevel(frame, f, (br0 - r0, br1 - r0 + 1, bc0 - c0, bc1 - c0 + 1), a_m))
         if last:

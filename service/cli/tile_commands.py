@@ -152,12 +152,12 @@ def _tiles_of_raster(args: argparse.Namespace, settings: Settings) -> int:
     if not total:
         raise BadParameter("no tiles in the requested zooms and bbox")
     journal = archives.Journal(out, _signature(src, job, zooms, args), resume=args.resume)
-    pyramid = _far_pyramid(src, out, job, tasks, args)
-    bj = batch.BatchJob(str(src.resolve()), job, args.tile_size, args.band, args.device or settings.device,
-                        args.backend or settings.backend, pyramid=None if pyramid is None else str(pyramid))
-    bar = opt.progress(total, args.quiet, unit="tile", desc="tiles")
-    t0 = time.perf_counter()
+    pyramid, bar, t0 = None, None, time.perf_counter()
     try:
+        pyramid = _far_pyramid(src, out, job, tasks, args)
+        bj = batch.BatchJob(str(src.resolve()), job, args.tile_size, args.band, args.device or settings.device,
+                            args.backend or settings.backend, pyramid=None if pyramid is None else str(pyramid))
+        bar = opt.progress(total, args.quiet, unit="tile", desc="tiles")
         with batch.Engine(args.scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS") or "local", args.workers) as eng:
             where = eng.name
             rep = batch.run(bj, tasks, journal, eng, progress=bar.update if bar is not None else None)
@@ -173,8 +173,7 @@ def _tiles_of_raster(args: argparse.Namespace, settings: Settings) -> int:
     finally:
         if bar is not None:
             bar.close()
-        if pyramid is not None:
-            pyramid.unlink(missing_ok=True)
+        _remove_store(out.parent / f".{out.name}.pyramid.sqlite")
     md = {"name": f"{src.stem} {args.product}", "type": "overlay", "tileSize": args.tile_size,
           "description": f"terrashade {args.product} of {src.name}", "product": args.product,
           **_packed_layout(job, args.tile_size)}
@@ -193,6 +192,12 @@ def _signature(src: Path, job: tilejobs.TileJob, zooms: tuple[int, int], args: a
     st = src.stat()
     return hashlib.sha256(repr((str(src.resolve()), st.st_size, st.st_mtime, job.phash, zooms, args.bbox,
                                 args.metatile, args.tile_size, args.band)).encode()).hexdigest()
+
+
+def _remove_store(path: Path) -> None:
+    """A scratch SQLite store and its WAL files, gone (none of them may be there)."""
+    for p in (path, path.with_name(path.name + "-wal"), path.with_name(path.name + "-shm")):
+        p.unlink(missing_ok=True)
 
 
 def _far_pyramid(src: Path, out: Path, job: tilejobs.TileJob, tasks: list, args: argparse.Namespace) -> Path | None:

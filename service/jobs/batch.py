@@ -171,9 +171,9 @@ def shade_metatile(b: BatchJob, mt: Metatile) -> list[tuple[int, int, int, bytes
     be = backend_here(b)
     far = sun_far = None
     params = b.job.params
+    if r_px * halo.min_spacing(mt.z, mt.y0, size, mt.ny) > facts.CURVATURE_FROM_M:  # as the server's (reach)
+        params = replace(params, curvature=True)
     if levels and b.pyramid is not None:
-        if r_px * halo.min_spacing(mt.z, mt.y0, size, mt.ny) > facts.CURVATURE_FROM_M:
-            params = replace(params, curvature=True)
         sun = b.job.sun
         azs = [*reach.sky_azimuths(params.directions), *([] if sun is None else [sun.azimuth_deg])]
         with TileStore(b.pyramid, create=False) as st:
@@ -215,7 +215,11 @@ def far_zooms(tasks: list[Metatile], tile_size: int, radius_m: float) -> tuple[i
     """The zooms a batch's far field reads (coarsest, finest), or None when the near field holds the
     whole range."""
     lo, hi = None, None
-    for mt in (tasks[0], tasks[-1]):
+    seen: set[tuple[int, int, int]] = set()
+    for mt in tasks:  # every zoom and tile row (the levels depend on the row's spacing)
+        if (mt.z, mt.y0, mt.ny) in seen:
+            continue
+        seen.add((mt.z, mt.y0, mt.ny))
         r_px = halo.reach_pixels(radius_m, mt.z, mt.y0, tile_size, mt.ny)
         for lv in halo.far_plan(mt.z, mt.x0, mt.y0, tile_size, near_px=halo.near_pixels(r_px), reach_px=r_px,
                                 nx=mt.nx, ny=mt.ny):

@@ -46,8 +46,10 @@ class Reach:
     curvature: bool
 
     def box(self, z: int, x: int, y: int) -> tuple[float, float, float, float]:
-        """The EPSG:3857 box of everything the tile's horizons read (its inputs' versions)."""
-        return window_box(z, x, y, self.size, self.reach_px)
+        """The EPSG:3857 box of everything the tile's horizons read (its inputs' versions): the range and
+        the last level's margin of coarse pixels."""
+        margin = 4 * self.levels[-1].factor if self.levels else 0
+        return window_box(z, x, y, self.size, self.reach_px + margin)
 
     def near_box(self, z: int, x: int, y: int) -> tuple[float, float, float, float]:
         """The EPSG:3857 box of the near window."""
@@ -66,7 +68,7 @@ class Reach:
     @property
     def key(self) -> list:
         """What of the reach a cache key must hold."""
-        return [self.near_px, self.reach_px, self.curvature]
+        return [self.near_px, self.reach_px, self.curvature, [lv.frame.z for lv in self.levels]]
 
 
 def default_radius_m(relief_m: float, refraction: float) -> float:

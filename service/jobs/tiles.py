@@ -328,7 +328,7 @@ def sun_slopes(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJo
     memory per DEM version of the window, so a moving blocker does not re-sweep the terrain."""
     rch = job_reach(store, layer, z, x, y, job)
     version = store.dem_version(layer, rch.box(z, x, y), max_zoom=z)
-    key = (store.identity, layer, z, x, y, version, job.terrain_hash, tuple(rch.key), round(float(azimuth_deg), 6))
+    key = (store.identity, layer, z, x, y, version, job.terrain_hash, repr(rch.key), round(float(azimuth_deg), 6))
     hit = _SUN_CACHE.get(key)
     if hit is not None:
         return hit
