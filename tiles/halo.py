@@ -221,23 +221,13 @@ def _paste(out: np.ndarray, frame: grid.TileFrame, a: np.ndarray, g_row: int, g_
 def _fill_far(out: np.ndarray, frame: grid.TileFrame, src: _Source, zc: int) -> None:
     """The whole window from zoom ``zc``, upsampled (near tiles then overwrite their part)."""
     size = src.size
-    k = frame.z - zc
-    f = 1 << k
-    nc = 1 << zc
+    f = 1 << (frame.z - zc)
     # coarse global pixel range covering the window, one texel of margin for the bilinear taps
     cr0 = math.floor(frame.row0 / f) - 1
     cr1 = math.ceil((frame.row0 + frame.rows) / f) + 1
     cc0 = math.floor(frame.col0 / f) - 1
     cc1 = math.ceil((frame.col0 + frame.cols) / f) + 1
-    coarse = np.full((cr1 - cr0, cc1 - cc0), np.nan, dtype=np.float32)
-    cframe = grid.TileFrame(zc, cr0, cc0, cr1 - cr0, cc1 - cc0, size)
-    for ty in range(math.floor(cr0 / size), math.floor((cr1 - 1) / size) + 1):
-        if not 0 <= ty < nc:
-            continue
-        for tx in range(math.floor(cc0 / size), math.floor((cc1 - 1) / size) + 1):
-            a = src.tile(zc, tx % nc, ty)
-            if a is not None:
-                _paste(coarse, cframe, a, ty * size, tx * size)
+    coarse = _frame_heights(src, grid.TileFrame(zc, cr0, cc0, cr1 - cr0, cc1 - cc0, size))
     u = (frame.row0 + np.arange(frame.rows) + 0.5) / f - 0.5 - cr0
     v = (frame.col0 + np.arange(frame.cols) + 0.5) / f - 0.5 - cc0
     out[...] = _bilinear(coarse, u, v)
@@ -324,8 +314,12 @@ def far_plan(z: int, x: int, y: int, size: int, *, near_px: int, reach_px: int, 
 def assemble_frame(fetch: Fetch, frame: grid.TileFrame, max_fallback: int = 8) -> np.ndarray:
     """Heights of a frame of any zoom from its tiles (ancestors fill missing ones; NaN where none
     and past the poles; x wraps)."""
+    return _frame_heights(_Source(fetch, frame.size, max_fallback), frame)
+
+
+def _frame_heights(src: _Source, frame: grid.TileFrame) -> np.ndarray:
+    """A frame's heights pasted from ``src``'s tiles of its zoom (NaN where none; x wraps)."""
     size = frame.size
-    src = _Source(fetch, size, max_fallback)
     out = np.full((frame.rows, frame.cols), np.nan, dtype=np.float32)
     n = 1 << frame.z
     ty0, ty1 = max(math.floor(frame.row0 / size), 0), min(math.floor((frame.row0 + frame.rows - 1) / size), n - 1)
