@@ -117,6 +117,25 @@ PYRAMID_LEVEL = np.dtype([("offset", _I4), ("rows", _I4), ("cols", _I4)])
 """One level of a flat height pyramid (:func:`compute.pyramid.layout`)."""
 POINT_PIXEL = np.dtype([("col", _F4), ("row", _F4), ("dx", _F4)])
 """A shading point's fractional column and row and the east–west spacing there (``shade_points``)."""
+VIEW_CAMERA = np.dtype([
+    ("pos", _F4, 3), ("fwd", _F4, 3), ("right", _F4, 3), ("up", _F4, 3), ("ortho", _F4), ("cell", _F4, 4),
+    ("hmax", _F4),
+])
+"""``view.cl``'s camera (:mod:`compute.camera`): position, forward, right and up scaled by the screen's
+half extents, 1 for orthographic, the cell frame (1/dx, 1/dy, (W−1)/2, ys[0]) and the highest height."""
+VIEW_HIT = np.dtype([
+    ("t_hf", _F4), ("u", _F4), ("v", _F4), ("t_mesh", _F4), ("face", _F4), ("b1", _F4), ("b2", _F4),
+    ("steps", _F4),
+])
+"""``view.cl:primary``'s output per pixel: the height field's hit (−1: none) and its cell-space (u, v),
+the nearest triangle's hit (−1: none), face and barycentrics, and the march's iterations."""
+VIEW_MATERIAL = np.dtype([("albedo", _F4, 3), ("spec", _F4, 3), ("alpha", _F4), ("lobe", _F4, 4)])
+"""A mesh's material (``view.cl:shade_mesh``): albedo, Phong colour and exponent, the Phong lobe's ZH."""
+VIEW_SUN = np.dtype([
+    ("dir", _F4, 3), ("irr", _F4, 3), ("rad", _F4), ("elev_deg", _F4), ("rad_deg", _F4), ("step", _F4, 2),
+])
+"""The directional sun of ``view.cl:shade_mesh``: unit direction, irradiance (0: none), angular radius
+(radians), elevation and radius (degrees), and (sin, cos) of its compass azimuth."""
 
 ENUMS: tuple[tuple[str, type[IntEnum] | type[IntFlag]], ...] = (
     ("VIS_DOMAIN", VisDomain),
@@ -134,6 +153,10 @@ LAYOUTS: tuple[tuple[str, np.dtype], ...] = (
     ("LINE_SAMPLE", LINE_SAMPLE),
     ("PYRAMID_LEVEL", PYRAMID_LEVEL),
     ("POINT_PIXEL", POINT_PIXEL),
+    ("VIEW_CAMERA", VIEW_CAMERA),
+    ("VIEW_HIT", VIEW_HIT),
+    ("VIEW_MATERIAL", VIEW_MATERIAL),
+    ("VIEW_SUN", VIEW_SUN),
 )
 """(C prefix, dtype) of every buffer layout in ``kernels/layouts.h``."""
 

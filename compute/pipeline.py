@@ -14,6 +14,8 @@ The backend decides how a stage runs (:class:`~compute.stages.NumpyStages`,
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from . import visibility
@@ -152,6 +154,40 @@ def render(stages: Stages[A], height: np.ndarray, grid: Grid, product: str, para
     if logvis is not None:
         _check_given(logvis, sun_slopes, h.shape, light, product)
         return _log_route(stages, h, grid, product, light, material, logvis, sun_slopes, nrm, spheres)
+    lit = lit_terrain(stages, h, grid, product, params, light, material, progress, nrm=nrm, far=far,
+                      sun_far=sun_far, keep_log=spheres is not None)
+    return lit.out if spheres is None else with_blockers(stages, lit, grid, light, material, spheres)
+
+
+@dataclass
+class LitTerrain:
+    """The height field's half of :func:`render`: what does not change while the heights and the light stay
+    (the frame renderer keeps it between frames, :mod:`compute.frame`). ``out`` is the product without
+    blockers; ``hf`` (the terrain's host log-SH) and ``sun`` (host sun slopes) feed :func:`with_blockers`,
+    which keeps the log route without spheres in ``clear`` once computed."""
+
+    h: np.ndarray
+    nrm: np.ndarray
+    product: str
+    out: np.ndarray
+    hf: np.ndarray | None
+    sun: np.ndarray | None
+    clear: np.ndarray | None = None
+
+    def window(self, r0: int, r1: int, c0: int, c1: int) -> LitTerrain:
+        """The same state over rows r0:r1 and columns c0:c1 (every stage of :func:`with_blockers` is per pixel)."""
+        def cut(a: np.ndarray | None) -> np.ndarray | None:
+            return None if a is None else np.ascontiguousarray(a[..., r0:r1, c0:c1])
+
+        return LitTerrain(np.ascontiguousarray(self.h[r0:r1, c0:c1]), cut(self.nrm), self.product,  # type: ignore[arg-type]
+                          cut(self.out), cut(self.hf), cut(self.sun), cut(self.clear))  # type: ignore[arg-type]
+
+
+def lit_terrain(stages: Stages[A], h: np.ndarray, grid: Grid, product: str, params: TerrainParams, light: Lighting,
+                material: Material, progress: Progress | None = None, *, nrm: np.ndarray, far: FarField | None = None,
+                sun_far: FarField | None = None, keep_log: bool = True) -> LitTerrain:
+    """Horizons → V → the product without blockers, and (``keep_log``) the log-SH and sun slopes the
+    blockers' pass reads (:func:`render` for the arguments; ``light`` already resolved)."""
     t = stages.slopes(h, grid, params, progress)
     if far is not None:
         t = stages.lift(t, far, h)
@@ -166,14 +202,32 @@ def render(stages: Stages[A], height: np.ndarray, grid: Grid, product: str, para
         glossy_log = material.has_specular and material.glossy == "log"
         logv = stages.visibility(t, VisDomain.LOG, params.eps) if glossy_log else None
         out = stages.shade(vis, nrm, light, material, logvis=logv, sun_slopes=st, h=h, grid=grid, spheres=None)
-    if spheres is None:
-        return out
+    if not keep_log:
+        return LitTerrain(h, nrm, product, out, None, None)
     hf = stages.to_host(stages.visibility(t, VisDomain.LOG, params.eps))
-    st_host = None if st is None else stages.to_host(st)
+    return LitTerrain(h, nrm, product, out, hf, None if st is None else stages.to_host(st))
+
+
+def with_blockers(stages: Stages[A], lit: LitTerrain, grid: Grid, light: Lighting, material: Material,
+                  spheres: np.ndarray) -> np.ndarray:
+    """The product with sphere blockers by :func:`compose_blockers`, from a :class:`LitTerrain`."""
+    if lit.hf is None:
+        raise InvalidParameter("the terrain was lit without its log-SH (keep_log=False)")
+    h, nrm, product = lit.h, lit.nrm, lit.product
+    clear = clear_route(stages, lit, grid, light, material)
     with_ = _log_route(stages, h, grid, product, light, material,
-                       stages.cast(h, grid, hf, spheres, CastOutput.LOGVIS, nrm), st_host, nrm, spheres)
-    clear = _log_route(stages, h, grid, product, light, material, hf, st_host, nrm, None)
-    return compose_blockers(out, with_, clear, "ratio" if product == "shaded" else "difference")
+                       stages.cast(h, grid, lit.hf, spheres, CastOutput.LOGVIS, nrm), lit.sun, nrm, spheres)
+    return compose_blockers(lit.out, with_, clear, "ratio" if product == "shaded" else "difference")
+
+
+def clear_route(stages: Stages[A], lit: LitTerrain, grid: Grid, light: Lighting, material: Material) -> np.ndarray:
+    """The log route without spheres of a :class:`LitTerrain` (what :func:`with_blockers` composes against),
+    computed once and kept in ``lit.clear``."""
+    if lit.hf is None:
+        raise InvalidParameter("the terrain was lit without its log-SH (keep_log=False)")
+    if lit.clear is None:
+        lit.clear = _log_route(stages, lit.h, grid, lit.product, light, material, lit.hf, lit.sun, lit.nrm, None)
+    return lit.clear
 
 
 def _log_route(stages: Stages[A], h: np.ndarray, grid: Grid, product: str, light: Lighting, material: Material,

@@ -15,7 +15,8 @@ For 3-D points with normals (local metres: x east, y north, z the height in the 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -97,8 +98,10 @@ def slopes_reference(
     schedule: MarchSchedule | None = None,
     curvature: bool = False,
     refraction: float = REFRACTION_COEFFICIENT,
+    azimuths_deg: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Horizon slopes ``(D, N)`` seen from the points, σ ≥ 0 (numpy float64)."""
+    """Horizon slopes ``(D, N)`` seen from the points, σ ≥ 0 (numpy float64); ``azimuths_deg`` (compass
+    degrees) replaces the D regular directions."""
     check_directions(directions)
     sched = schedule or PIXEL_SCHEDULE
     h = check_height(height, grid).astype(np.float64)
@@ -113,8 +116,9 @@ def slopes_reference(
     inv2r = curvature_inv2r(curvature, refraction)
     dx = np.interp(row0, np.arange(rows, dtype=np.float64), grid.dx)
     dy = abs(grid.mean_dy)
-    out = np.zeros((directions, len(p)))
-    for j, az in enumerate(compass_azimuths(directions)):
+    az_all = compass_azimuths(directions) if azimuths_deg is None else np.radians(np.asarray(azimuths_deg, float))
+    out = np.zeros((len(az_all), len(p)))
+    for j, az in enumerate(az_all):
         de, dn = math.sin(az), math.cos(az)
         best = np.zeros(len(p))  # σ ≥ 0
         for tau, lev in zip(taus, levs, strict=True):
@@ -152,6 +156,72 @@ def shade_reference(
     return vis, ao
 
 
+@dataclass
+class PointBuffers:
+    """The device inputs of ``points_vis.h`` for a set of points (:func:`point_buffers`): buffers in the
+    kernels' argument order and the scalars after them."""
+
+    pyr: Any
+    lay: Any
+    pts: Any
+    nrm: Any
+    pix: Any
+    samples: Any
+    dirs: Any
+    tent: Any
+    spheres: Any
+    n_spheres: int
+    table: Any
+    n_table: int
+    inv_step_deg: float
+    n_samples: int
+    rows: int
+    cols: int
+    n_levels: int
+    dy: float
+    inv2r: float
+    log_eps: float
+
+
+def point_buffers(runtime: CLRuntime, h: np.ndarray, grid: Grid, p: np.ndarray, n: np.ndarray,
+                  spheres: np.ndarray | None, directions: int, eps: float, radius_m: float | None,
+                  curvature: bool, pyramid: tuple[Any, Any] | None = None) -> PointBuffers:
+    """Upload what ``points_vis.h`` reads; ``pyramid`` (device buffer, layout table) reuses a built pyramid."""
+    import pyopencl as cl
+
+    sched = PIXEL_SCHEDULE
+    rows, _ = h.shape
+    ctx = runtime.context
+    mf = cl.mem_flags
+    s0 = base_spacing(grid)
+    taus = sched.taus((radius_m or default_radius(grid, h.shape)) / s0)
+    nl = n_levels(h.shape)
+    levs = sched.levels(taus, nl)
+    if pyramid is None:
+        d_h = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=h)
+        d_pyr, lay = build_opencl(runtime, d_h, h.shape, nl, sched.pyramid, sched.blend_weight)
+        d_lay = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=layout_table(lay))
+    else:
+        d_pyr, d_lay = pyramid
+    col, row = _pixel_coords(p, grid, h.shape)
+    dxp = np.interp(row, np.arange(rows, dtype=np.float64), grid.dx)
+    az = compass_azimuths(directions)
+    sph = blockers.check_spheres(spheres if spheres is not None else np.zeros((0, 4)))
+    deg, zs, _ = blockers.table()
+    host = [
+        *(np.ascontiguousarray(a, dtype=np.float32) for a in (p, n)),
+        layouts.pack(layouts.POINT_PIXEL, col=col, row=row, dx=dxp),
+        layouts.pack(layouts.MARCH_SAMPLE, dist=taus * s0, level=levs),
+        *(np.ascontiguousarray(a, dtype=np.float32) for a in (
+            np.stack([np.sin(az), np.cos(az)], axis=1), visibility.tent_matrices(directions),
+            sph if len(sph) else np.zeros((1, 4)), zs)),
+    ]
+    d = [cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=a) for a in host]
+    return PointBuffers(d_pyr, d_lay, d[0], d[1], d[2], d[3], d[4], d[5], d[6], len(sph), d[7], len(deg),
+                        1.0 / (deg[1] - deg[0]), len(taus), h.shape[0], h.shape[1], nl, abs(grid.mean_dy),
+                        curvature_inv2r(curvature, REFRACTION_COEFFICIENT), math.log(eps))
+
+
 def shade_opencl(
     runtime: CLRuntime,
     height: np.ndarray,
@@ -170,46 +240,23 @@ def shade_opencl(
 
     p, n = check_points(points, normals)
     check_directions(directions)
-    sched = PIXEL_SCHEDULE
     h = check_height(height, grid)
-    rows, cols = h.shape
-    rt = runtime
-    ctx, q = rt.context, rt.queue
-    mf = cl.mem_flags
-    s0 = base_spacing(grid)
-    taus = sched.taus((radius_m or default_radius(grid, h.shape)) / s0)
-    nl = n_levels(h.shape)
-    levs = sched.levels(taus, nl)
-    d_h = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=h)
-    d_pyr, lay = build_opencl(rt, d_h, h.shape, nl, sched.pyramid, sched.blend_weight)
-    col, row = _pixel_coords(p, grid, h.shape)
-    dxp = np.interp(row, np.arange(rows, dtype=np.float64), grid.dx)
-    az = compass_azimuths(directions)
-    sph = blockers.check_spheres(spheres if spheres is not None else np.zeros((0, 4)))
-    deg, zs, _ = blockers.table()
-    host = [
-        layout_table(lay), *(np.ascontiguousarray(a, dtype=np.float32) for a in (p, n)),
-        layouts.pack(layouts.POINT_PIXEL, col=col, row=row, dx=dxp),
-        layouts.pack(layouts.MARCH_SAMPLE, dist=taus * s0, level=levs),
-        *(np.ascontiguousarray(a, dtype=np.float32) for a in (
-            np.stack([np.sin(az), np.cos(az)], axis=1), visibility.tent_matrices(directions),
-            sph if len(sph) else np.zeros((1, 4)), zs)),
-    ]
-    d = [cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=a) for a in host]
     vis = np.empty((len(p), sh.N_COEFFS), np.float32)
     ao = np.empty(len(p), np.float32)
     if len(p) == 0:
         return vis, ao
-    d_vis = cl.Buffer(ctx, mf.WRITE_ONLY, vis.nbytes)
-    d_ao = cl.Buffer(ctx, mf.WRITE_ONLY, ao.nbytes)
+    rt = runtime
+    b = point_buffers(rt, h, grid, p, n, spheres, directions, eps, radius_m, curvature)
+    d_vis = cl.Buffer(rt.context, cl.mem_flags.WRITE_ONLY, vis.nbytes)
+    d_ao = cl.Buffer(rt.context, cl.mem_flags.WRITE_ONLY, ao.nbytes)
     gsize = ((len(p) + 63) // 64) * 64
     rt.kernel("points", "shade_points")(
-        q, (gsize,), (64,), d_pyr, d[0], d[1], d[2], d[3], d[4], d[5], d[6], d[7], np.int32(len(sph)), d[8],
-        np.int32(len(deg)), np.float32(1.0 / (deg[1] - deg[0])), d_vis, d_ao, np.int32(len(p)), np.int32(directions),
-        np.int32(len(taus)), np.int32(rows), np.int32(cols), np.int32(nl), np.float32(abs(grid.mean_dy)),
-        np.float32(curvature_inv2r(curvature, REFRACTION_COEFFICIENT)), np.float32(math.log(eps)),
+        rt.queue, (gsize,), (64,), b.pyr, b.lay, b.pts, b.nrm, b.pix, b.samples, b.dirs, b.tent, b.spheres,
+        np.int32(b.n_spheres), b.table, np.int32(b.n_table), np.float32(b.inv_step_deg), d_vis, d_ao,
+        np.int32(len(p)), np.int32(directions), np.int32(b.n_samples), np.int32(b.rows), np.int32(b.cols),
+        np.int32(b.n_levels), np.float32(b.dy), np.float32(b.inv2r), np.float32(b.log_eps),
         np.float32(_exp.THRESHOLDS["ps2"]), np.int32(_exp.MAX_SQUARINGS),
     )
-    cl.enqueue_copy(q, vis, d_vis)
-    cl.enqueue_copy(q, ao, d_ao)
+    cl.enqueue_copy(rt.queue, vis, d_vis)
+    cl.enqueue_copy(rt.queue, ao, d_ao)
     return vis, ao

@@ -124,3 +124,24 @@ BELOW_TERRAIN_M = 1.0
 """A shading point deeper than this under the terrain surface gets a warning."""
 MAX_ZOOM = 24
 TILE_SIZE_CHOICES = TILE_SIZES
+
+# --- frames (terrashade render, GET /layers/{layer}/views.{fmt}) ---------------------------------------
+RENDER_SIZE = (960, 540)
+"""Default frame size (the talk's)."""
+RENDER_FOV_DEG = 50.0
+"""Default vertical field of view, degrees."""
+RENDER_FPS = 24.0
+MAX_RENDER_SECONDS = 3600.0
+MAX_KEYFRAMES = 100_000
+"""Most keyframes of one blocker or camera path."""
+MAX_RENDER_DEM_PIXELS = 4096 * 4096
+"""Largest DEM a render reads whole."""
+MAX_VIEW_PIXELS = 1920 * 1080
+"""Largest frame of one HTTP view."""
+VIEW_FORMATS = ("png", "jpg", "exr")
+VIEW_RANGE_M = 4_000.0
+"""Default ground range of an HTTP view: heights within this of the camera."""
+MAX_VIEW_RANGE_M = 50_000.0
+VIEW_WINDOW_PX = 1024
+"""Side of the height window an HTTP view reads (the zoom is the finest that covers its range)."""
+VIDEO_FORMATS = (".mp4", ".webm", ".mkv", ".mov", ".gif")

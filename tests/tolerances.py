@@ -143,3 +143,20 @@ is up (the issue's bar; measured 99.87 % on the demo DEM's z12 tiles)."""
 SPLIT_EQUALS_WHOLE = 1e-6
 """Issue 16: near window + far field against the whole raster's exact horizons on the grid axes
 (float64; the window's metric is rebuilt from the whole raster's spacing: measured 1e-7)."""
+
+VIEW_KIND_AGREE = 0.995
+"""Issue 17: pixels where the primary kernel and its reference see the same thing (sky, terrain or a
+mesh); the rest graze a silhouette within float32 round-off."""
+VIEW_F32_T = 1e-3
+"""Issue 17: the primary kernel's ray distances against the float64 reference, relative."""
+VIEW_F32_RGB = 2e-3
+"""Issue 17: a frame of the kernels against the numpy references, relative to its brightest pixel."""
+ORTHO_EQUALS_SHADED = 1.0
+"""Issue 17's bar: a top-down orthographic frame on the pixel centres against the ``shaded`` product,
+mean |Δ| in 8-bit sRGB."""
+SPHERE_SHADOW_GROUND = 0.005
+"""Issue 17: a sphere's sky shadow on flat ground, frame pixels against ray-traced quadrature, as a share
+of the open sky's irradiance (measured 0.0020 at most over four pixels)."""
+SPHERE_SHADOW_MESH = 0.05
+"""Issue 17: the same on a vertical mesh face (the ratio with and without the sphere; order-4 V about a
+horizontal normal: measured 0.032)."""

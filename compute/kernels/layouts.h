@@ -75,4 +75,41 @@
 #define POINT_PIXEL_DX 2
 #define POINT_PIXEL_STRIDE 3
 
+/* VIEW_CAMERA: 18 floats per record; element offsets of the fields */
+#define VIEW_CAMERA_POS 0
+#define VIEW_CAMERA_FWD 3
+#define VIEW_CAMERA_RIGHT 6
+#define VIEW_CAMERA_UP 9
+#define VIEW_CAMERA_ORTHO 12
+#define VIEW_CAMERA_CELL 13
+#define VIEW_CAMERA_HMAX 17
+#define VIEW_CAMERA_STRIDE 18
+
+/* VIEW_HIT: 8 floats per record; element offsets of the fields */
+#define VIEW_HIT_T_HF 0
+#define VIEW_HIT_U 1
+#define VIEW_HIT_V 2
+#define VIEW_HIT_T_MESH 3
+#define VIEW_HIT_FACE 4
+#define VIEW_HIT_B1 5
+#define VIEW_HIT_B2 6
+#define VIEW_HIT_STEPS 7
+#define VIEW_HIT_STRIDE 8
+
+/* VIEW_MATERIAL: 11 floats per record; element offsets of the fields */
+#define VIEW_MATERIAL_ALBEDO 0
+#define VIEW_MATERIAL_SPEC 3
+#define VIEW_MATERIAL_ALPHA 6
+#define VIEW_MATERIAL_LOBE 7
+#define VIEW_MATERIAL_STRIDE 11
+
+/* VIEW_SUN: 11 floats per record; element offsets of the fields */
+#define VIEW_SUN_DIR 0
+#define VIEW_SUN_IRR 3
+#define VIEW_SUN_RAD 6
+#define VIEW_SUN_ELEV_DEG 7
+#define VIEW_SUN_RAD_DEG 8
+#define VIEW_SUN_STEP 9
+#define VIEW_SUN_STRIDE 11
+
 #endif

@@ -31,9 +31,9 @@ log = logging.getLogger("terrashade")
 
 def _topics() -> tuple:
     """The command modules, each with ``add_parsers(sub, common)`` and ``COMMANDS``."""
-    from service.cli import serve, shade, tiles
+    from service.cli import render, serve, shade, tiles
 
-    return (shade, tiles, serve)
+    return (shade, tiles, render, serve)
 
 
 def build_parser() -> argparse.ArgumentParser:

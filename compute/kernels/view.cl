@@ -1,0 +1,287 @@
+/* Primary visibility of the frame renderer; numpy reference: compute/view.py (hf_hits_reference,
+ * mesh_hits_reference, primary_reference). One work-item per pixel: the pixel's triangles (its
+ * screen bin) by Moller-Trumbore, then the height field's bilinear surface up to the nearest
+ * triangle by a quadtree march over the max pyramid of the cells, each level-0 cell solved exactly. */
+#include "layouts.h" /* VIEW_*, PYRAMID_LEVEL_*, POINT_PIXEL_*: compute/layouts.py */
+#include "sh_exp.h"
+#include "points_vis.h"
+#include "shade_common.h"
+
+#define MAX_STEPS 8192
+
+/* First s in [0, len] where c0 + c1 s + c2 s^2 falls to zero (c0 > 0); -1 if none (view.py:_patch_roots). */
+inline float patch_root(const float c0, const float c1, const float c2, const float len)
+{
+    if (c0 <= 0.0f) return 0.0f;
+    float s = -1.0f;
+    if (fabs(c2) * len <= 1e-7f * (fabs(c1) + 1e-30f)) {
+        if (c1 < 0.0f) s = -c0 / c1;
+    } else {
+        const float disc = c1 * c1 - 4.0f * c2 * c0;
+        if (disc >= 0.0f) {
+            const float sq = sqrt(disc);
+            const float q = -0.5f * (c1 + (c1 >= 0.0f ? sq : -sq));
+            const float r1 = q / c2, r2 = c0 / q;
+            const bool ok1 = r1 >= 0.0f && r1 <= len, ok2 = r2 >= 0.0f && r2 <= len;
+            s = ok1 && ok2 ? fmin(r1, r2) : (ok1 ? r1 : (ok2 ? r2 : -1.0f));
+        }
+    }
+    return s >= 0.0f && s <= len ? s : -1.0f;
+}
+
+/* Slab clip of a cell-space ray to u in [0, W-1], v in [0, H-1]. */
+inline void slab(const float o, const float d, const float hi, float *t0, float *t1)
+{
+    if (d == 0.0f) {
+        if (o < -1e-4f || o > hi + 1e-4f) { *t0 = INFINITY; *t1 = -INFINITY; } /* view.py:EDGE_CELLS */
+        return;
+    }
+    const float a = (0.0f - o) / d, b = (hi - o) / d;
+    *t0 = fmax(*t0, fmin(a, b));
+    *t1 = fmin(*t1, fmax(a, b));
+}
+
+__kernel void primary(__global const float *restrict h, __global const float *restrict pyr,
+                      __global const int *restrict lay, const int n_levels, const int rows, const int cols,
+                      __global const float *restrict cam,        /* VIEW_CAMERA */
+                      __global const float *restrict tri,        /* T x 9 corners, local metres */
+                      __global const int *restrict bin_start, __global const int *restrict bin_items,
+                      const int bins_x, const int bin_px,
+                      __global float *restrict out,              /* VIEW_HIT per pixel */
+                      const int width, const int height)
+{
+    const int j = get_global_id(0), i = get_global_id(1);
+    if (j >= width || i >= height) return;
+    const float x = 2.0f * ((float)j + 0.5f) / (float)width - 1.0f;
+    const float y = 1.0f - 2.0f * ((float)i + 0.5f) / (float)height;
+    const float3 pos = vload3(0, cam + VIEW_CAMERA_POS), fw = vload3(0, cam + VIEW_CAMERA_FWD);
+    const float3 rt = vload3(0, cam + VIEW_CAMERA_RIGHT), up = vload3(0, cam + VIEW_CAMERA_UP);
+    float3 o, d;
+    if (cam[VIEW_CAMERA_ORTHO] > 0.5f) { o = pos + x * rt + y * up; d = fw; }
+    else { o = pos; d = normalize(fw + x * rt + y * up); }
+    __global float *res = out + (size_t)(i * width + j) * VIEW_HIT_STRIDE;
+
+    /* triangles of the pixel's bin */
+    float tm = INFINITY, b1m = 0.0f, b2m = 0.0f;
+    int face = -1;
+    const int bin = (i / bin_px) * bins_x + j / bin_px;
+    for (int it = bin_start[bin]; it < bin_start[bin + 1]; ++it) {
+        const int k = bin_items[it];
+        __global const float *t9 = tri + 9 * (size_t)k;
+        const float3 p0 = vload3(0, t9), e1 = vload3(1, t9) - p0, e2 = vload3(2, t9) - p0;
+        const float3 pv = cross(d, e2);
+        const float det = dot(e1, pv);
+        if (fabs(det) < 1e-12f) continue;
+        const float inv = 1.0f / det;
+        const float3 tv = o - p0;
+        const float b1 = dot(tv, pv) * inv;
+        if (b1 < 0.0f || b1 > 1.0f) continue;
+        const float3 qv = cross(tv, e1);
+        const float b2 = dot(d, qv) * inv;
+        if (b2 < 0.0f || b1 + b2 > 1.0f) continue;
+        const float t = dot(e2, qv) * inv;
+        if (t > 0.0f && t < tm) { tm = t; face = k; b1m = b1; b2m = b2; }
+    }
+
+    /* the height field, in cell space, up to the nearest triangle */
+    const float iu = cam[VIEW_CAMERA_CELL], iv = cam[VIEW_CAMERA_CELL + 1];
+    const float ou = o.x * iu + cam[VIEW_CAMERA_CELL + 2], ov = (cam[VIEW_CAMERA_CELL + 3] - o.y) * iv, oz = o.z;
+    const float du = d.x * iu, dv = -d.y * iv, dz = d.z;
+    const float hmax = cam[VIEW_CAMERA_HMAX];
+    float t = 0.0f, t1 = tm;
+    slab(ou, du, (float)(cols - 1), &t, &t1);
+    slab(ov, dv, (float)(rows - 1), &t, &t1);
+    if (dz < 0.0f) t = fmax(t, (hmax - oz) / dz);
+    else if (dz > 0.0f) t1 = fmin(t1, (hmax - oz) / dz);
+    else if (oz > hmax) t1 = -INFINITY;
+    float thit = -1.0f, hu = NAN, hv = NAN;
+    int level = n_levels - 1, steps = 0;
+    const float nu = du > 0.0f ? 1e-4f : (du < 0.0f ? -1e-4f : 0.0f);
+    const float nv = dv > 0.0f ? 1e-4f : (dv < 0.0f ? -1e-4f : 0.0f);
+    const float idu = du != 0.0f ? 1.0f / du : 0.0f, idv = dv != 0.0f ? 1.0f / dv : 0.0f;
+    const float su = du > 0.0f ? 1.0f : 0.0f, sv = dv > 0.0f ? 1.0f : 0.0f;
+    while (t <= t1 && steps < MAX_STEPS) {
+        ++steps;
+        const float pu = ou + du * t, pv = ov + dv * t;
+        __global const int *l = lay + PYRAMID_LEVEL_STRIDE * level;
+        const int lr = l[PYRAMID_LEVEL_ROWS], lc = l[PYRAMID_LEVEL_COLS];
+        const float scale = (float)(1 << level), inv_scale = 1.0f / scale;
+        const int cu = clamp((int)floor((pu + nu) * inv_scale), 0, lc - 1);
+        const int cv = clamp((int)floor((pv + nv) * inv_scale), 0, lr - 1);
+        const float tx = du != 0.0f ? (((float)cu + su) * scale - ou) * idu : INFINITY;
+        const float ty = dv != 0.0f ? (((float)cv + sv) * scale - ov) * idv : INFINITY;
+        const float tn = fmax(fmin(fmin(tx, ty), t1), t);
+        const float zm = pyr[l[PYRAMID_LEVEL_OFFSET] + cv * lc + cu];
+        const float zlo = fmin(oz + dz * t, oz + dz * tn);
+        const float tnext = fmax(tn, t + 1e-5f * (1.0f + t));
+        /* leaving through a face of the parent too: climb while the face is one of the coarser level's */
+        int face = tx <= ty ? cu + (int)su : cv + (int)sv;
+        if (isnan(zm) || zlo > zm) {
+            t = tnext;
+            while (level < n_levels - 1 && (face & 1) == 0) { face >>= 1; ++level; }
+            continue;
+        }
+        if (level > 0) { --level; continue; }
+        const size_t c00 = (size_t)cv * cols + cu;
+        const float h00 = h[c00], h10 = h[c00 + 1], h01 = h[c00 + cols], h11 = h[c00 + cols + 1];
+        const float a0 = pu - (float)cu, b0 = pv - (float)cv, z0 = oz + dz * t;
+        const float bb = h10 - h00, cc = h01 - h00, dd = h00 - h10 - h01 + h11;
+        const float c0 = z0 - (h00 + bb * a0 + cc * b0 + dd * a0 * b0); /* the ray above the surface */
+        const float c1 = dz - (bb * du + cc * dv + dd * (a0 * dv + b0 * du));
+        const float s = patch_root(c0, c1, -dd * du * dv, tn - t);
+        if (s >= 0.0f) { thit = t + s; hu = ou + du * thit; hv = ov + dv * thit; break; }
+        t = tnext;
+        while (level < n_levels - 1 && (face & 1) == 0) { face >>= 1; ++level; }
+    }
+    res[VIEW_HIT_T_HF] = thit;
+    res[VIEW_HIT_U] = hu;
+    res[VIEW_HIT_V] = hv;
+    res[VIEW_HIT_T_MESH] = face >= 0 && !(thit >= 0.0f && thit <= tm) ? tm : -1.0f;
+    res[VIEW_HIT_FACE] = (float)face;
+    res[VIEW_HIT_B1] = b1m;
+    res[VIEW_HIT_B2] = b2m;
+    res[VIEW_HIT_STEPS] = (float)steps;
+}
+
+/* Mesh pixels; numpy reference: compute/frame.py:shade_mesh_reference. One work-item per point: the
+ * log-SH of shade_points (points_vis.h), sh_exp, diffuse and Phong by triple products (V * H(n), V * F(r))
+ * and the directional sun: its horizon from the same offset march in the sun's azimuth and
+ * ray tests against every sphere that does not contain the point. */
+__kernel void shade_mesh(__global const float *restrict pyr, __constant const int *lay,
+                         __global const float *restrict pts,    /* N x 3 local metres */
+                         __global const float *restrict nrm,    /* N x 3 unit normals */
+                         __global const float *restrict eye,    /* N x 3 unit, towards the viewer */
+                         __global const int *restrict mat_of,   /* N material indices */
+                         __global const float *restrict mats,   /* VIEW_MATERIAL records */
+                         __global const float *restrict pix,    /* N POINT_PIXEL records */
+                         __constant const float *samples, __global const float *restrict dirs,
+                         __global const float *restrict tent, __global const float4 *restrict spheres,
+                         const int n_spheres, __global const float *restrict table, const int n_table,
+                         const float inv_step_deg, __global const float *restrict light,  /* 3 x 16 SH radiance */
+                         __global const float *restrict sun,    /* VIEW_SUN */
+                         __global float *restrict rgb_out,      /* N x 3 */
+                         __global float *restrict vis_out,      /* N x 16 */
+                         const int n_points, const int ndir, const int n_samples, const int rows,
+                         const int cols, const int n_levels, const float dy, const float inv2r,
+                         const float log_eps, const float threshold, const int max_k)
+{
+    const int i = get_global_id(0);
+    if (i >= n_points) return;
+    const float px = pts[3 * i], py = pts[3 * i + 1], pz = pts[3 * i + 2];
+    const float nx = nrm[3 * i], ny = nrm[3 * i + 1], nz = nrm[3 * i + 2];
+    __global const float *px_i = pix + POINT_PIXEL_STRIDE * i;
+    const float col0 = px_i[POINT_PIXEL_COL], row0 = px_i[POINT_PIXEL_ROW], dxp = px_i[POINT_PIXEL_DX];
+    float v[SH_N];
+    point_log(pyr, lay, n_levels, samples, n_samples, rows, cols, col0, row0, dxp, dy, inv2r, px, py, pz, nx, ny,
+              nz, dirs, tent, ndir, log_eps, spheres, n_spheres, table, n_table, inv_step_deg, v);
+    sh_exp_vec(v, threshold, max_k, SH_EXP_PS2);
+    for (int k = 0; k < SH_N; ++k) vis_out[(size_t)i * SH_N + k] = v[k];
+
+    __global const float *m = mats + VIEW_MATERIAL_STRIDE * mat_of[i];
+    /* diffuse: <L, V * H(n)>, the transfer of any normal (meshes face every way) */
+    const float hz[4] = {0.886226925f, 1.023326708f, 0.495415912f, 0.0f};
+    float hn[SH_N], tr[SH_N];
+    for (int k = 0; k < SH_N; ++k) hn[k] = 0.0f;
+    sh_add_rotated_zh(hz, nx, ny, nz, hn);
+    sh_product(v, hn, tr);
+    float rgb[3];
+    for (int c = 0; c < 3; ++c) {
+        float e = 0.0f;
+        for (int k = 0; k < SH_N; ++k) e += light[c * SH_N + k] * tr[k];
+        rgb[c] = m[VIEW_MATERIAL_ALBEDO + c] / SH_PI * e;
+    }
+    const float vx = eye[3 * i], vy = eye[3 * i + 1], vz = eye[3 * i + 2];
+    const float ndv = nx * vx + ny * vy + nz * vz;
+    float rx = 2.0f * ndv * nx - vx, ry = 2.0f * ndv * ny - vy, rz = 2.0f * ndv * nz - vz;
+    const float rn = rsqrt(rx * rx + ry * ry + rz * rz);
+    rx *= rn; ry *= rn; rz *= rn;
+    const bool specular = m[VIEW_MATERIAL_SPEC] > 0.0f || m[VIEW_MATERIAL_SPEC + 1] > 0.0f ||
+                          m[VIEW_MATERIAL_SPEC + 2] > 0.0f;
+    if (specular) {
+        const float lobe[4] = {m[VIEW_MATERIAL_LOBE], m[VIEW_MATERIAL_LOBE + 1], m[VIEW_MATERIAL_LOBE + 2],
+                               m[VIEW_MATERIAL_LOBE + 3]};
+        float f[SH_N], g[SH_N];
+        for (int k = 0; k < SH_N; ++k) f[k] = 0.0f;
+        sh_add_rotated_zh(lobe, rx, ry, rz, f);
+        sh_product(v, f, g);
+        for (int c = 0; c < 3; ++c) {
+            float e = 0.0f;
+            for (int k = 0; k < SH_N; ++k) e += light[c * SH_N + k] * g[k];
+            rgb[c] += m[VIEW_MATERIAL_SPEC + c] * e;
+        }
+    }
+    const float sx = sun[VIEW_SUN_DIR], sy = sun[VIEW_SUN_DIR + 1], sz = sun[VIEW_SUN_DIR + 2];
+    const float nds = nx * sx + ny * sy + nz * sz;
+    if (sun[VIEW_SUN_RAD] > 0.0f && nds > 0.0f) {
+        const float slope = point_slope(pyr, lay, n_levels, samples, n_samples, rows, cols, col0, row0, pz,
+                                        sun[VIEW_SUN_STEP] / dxp, -sun[VIEW_SUN_STEP + 1] / dy, inv2r);
+        float sv = disc_fraction_above((sun[VIEW_SUN_ELEV_DEG] - degrees(atan(slope))) / sun[VIEW_SUN_RAD_DEG]);
+        const float rs = sun[VIEW_SUN_RAD];
+        for (int k = 0; k < n_spheres && sv > 0.0f; ++k) {
+            const float4 sp = spheres[k];
+            const float ddx = sp.x - px, ddy = sp.y - py, ddz = sp.z - pz;
+            const float dist = sqrt(ddx * ddx + ddy * ddy + ddz * ddz);
+            if (dist <= sp.w) continue; /* the point's own mesh */
+            const float beta = asin(sp.w / dist);
+            const float gamma = acos(clamp((ddx * sx + ddy * sy + ddz * sz) / dist, -1.0f, 1.0f));
+            sv *= 1.0f - disc_covered(gamma, rs, beta);
+        }
+        float spec = 0.0f;
+        if (specular) {
+            const float a = m[VIEW_MATERIAL_ALPHA];
+            spec = (a + 1.0f) / (2.0f * SH_PI) * pow(fmax(rx * sx + ry * sy + rz * sz, 0.0f), a);
+        }
+        for (int c = 0; c < 3; ++c)
+            rgb[c] += sun[VIEW_SUN_IRR + c] * sv * (m[VIEW_MATERIAL_ALBEDO + c] / SH_PI * nds +
+                                                   m[VIEW_MATERIAL_SPEC + c] * spec);
+    }
+    for (int c = 0; c < 3; ++c) rgb_out[(size_t)i * 3 + c] = rgb[c];
+}
+
+/* Terrain and sky pixels of a frame; numpy reference: compute/frame.py (terrain_lookup, sky_radiance).
+ * A terrain hit takes the NaN-aware bilinear blend of the DEM-space radiance at its (u, v); a miss the
+ * sky's SH radiance along the ray; mesh pixels are left at zero (shade_mesh fills them). */
+__kernel void resolve(__global const float *restrict hits, __global const float *restrict tex, const int rows,
+                      const int cols, __global const float *restrict light, __global const float *restrict cam,
+                      __global float *restrict rgb, const int width, const int height)
+{
+    const int j = get_global_id(0), i = get_global_id(1);
+    if (j >= width || i >= height) return;
+    const size_t p = (size_t)i * width + j, npx = (size_t)width * height;
+    __global const float *h = hits + p * VIEW_HIT_STRIDE;
+    float out[3] = {0.0f, 0.0f, 0.0f};
+    if (h[VIEW_HIT_T_MESH] >= 0.0f) {
+        /* a mesh pixel */
+    } else if (h[VIEW_HIT_T_HF] >= 0.0f) {
+        const float u = h[VIEW_HIT_U], v = h[VIEW_HIT_V];
+        const int c0 = (int)floor(u), r0 = (int)floor(v);
+        const float fu = u - (float)c0, fv = v - (float)r0;
+        const size_t plane = (size_t)rows * cols;
+        float wsum = 0.0f;
+        for (int dr = 0; dr < 2; ++dr)
+            for (int dc = 0; dc < 2; ++dc) {
+                const int rr = r0 + dr, cc = c0 + dc;
+                const float w = (dr ? fv : 1.0f - fv) * (dc ? fu : 1.0f - fu);
+                if (rr < 0 || rr >= rows || cc < 0 || cc >= cols || w <= 0.0f) continue;
+                const size_t q = (size_t)rr * cols + cc;
+                if (isnan(tex[q])) continue;
+                for (int c = 0; c < 3; ++c) out[c] += w * tex[c * plane + q];
+                wsum += w;
+            }
+        for (int c = 0; c < 3; ++c) out[c] = wsum > 0.0f ? out[c] / wsum : NAN;
+    } else {
+        const float x = 2.0f * ((float)j + 0.5f) / (float)width - 1.0f;
+        const float y = 1.0f - 2.0f * ((float)i + 0.5f) / (float)height;
+        const float3 fw = vload3(0, cam + VIEW_CAMERA_FWD), rt = vload3(0, cam + VIEW_CAMERA_RIGHT);
+        const float3 up = vload3(0, cam + VIEW_CAMERA_UP);
+        const float3 d = cam[VIEW_CAMERA_ORTHO] > 0.5f ? fw : normalize(fw + x * rt + y * up);
+        float b[SH_N];
+        sh_eval_basis(d.x, d.y, d.z, b);
+        for (int c = 0; c < 3; ++c) {
+            float e = 0.0f;
+            for (int k = 0; k < SH_N; ++k) e += light[c * SH_N + k] * b[k];
+            out[c] = fmax(e, 0.0f);
+        }
+    }
+    for (int c = 0; c < 3; ++c) rgb[c * npx + p] = out[c];
+}

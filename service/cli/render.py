@@ -1,0 +1,175 @@
+"""``terrashade render``: perspective frames of a DEM and animated meshes (:mod:`compute.frame`).
+
+The scene is a render scene file (:mod:`service.jobs.views`) or one of the talk's three scenes
+(``--showcase``, built by :mod:`service.jobs.showcase`); the camera comes from the scene's path or
+from ``--camera``/``--look-at``; the light as ``terrashade shade --product shaded`` takes it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+from service import facts
+from service.cli import options as opt
+from service.errors import EXIT_OK
+from service.settings import Settings
+from tiles.errors import BadParameter
+
+log = logging.getLogger("terrashade")
+
+
+def add_parsers(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:
+    """The ``render`` parser."""
+    from service.jobs.showcase import SCENES
+
+    p = sub.add_parser("render", parents=[common], help="render perspective frames of a DEM and animated meshes",
+                       description="Frames of a DEM with animated mesh blockers: soft sky and sun shadows of the "
+                                   "terrain and the meshes on each other (the EGSR 2015 renderer).")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("dem", nargs="?", type=Path, help="a georeferenced DEM raster")
+    src.add_argument("--showcase", choices=SCENES, help="build and render one of the talk's scenes")
+    p.add_argument("-o", "--output", type=Path, required=True,
+                   help="a frame (.png, .jpg, .exr linear), a video (.mp4, .webm, .mkv, .mov) or a folder of PNGs")
+    p.add_argument("--scene", type=Path, default=None, help="render scene JSON (blockers, animation, camera path)")
+    p.add_argument("--allow-external-meshes", action="store_true", help="let the scene read meshes outside its folder")
+    cam = p.add_argument_group("camera (overrides the scene's path)")
+    cam.add_argument("--camera", default=None, metavar="LON,LAT,H", help="camera position, degrees and metres")
+    cam.add_argument("--look-at", default=None, metavar="LON,LAT,H", help="the point the camera looks at")
+    cam.add_argument("--heading", type=opt.number, default=0.0, metavar="DEG", help="compass heading (true north)")
+    cam.add_argument("--pitch", type=opt.number, default=-15.0, metavar="DEG", help="pitch, negative down")
+    cam.add_argument("--fov", type=opt.number, default=facts.RENDER_FOV_DEG, metavar="DEG", help="vertical fov")
+    cam.add_argument("--size", default=f"{facts.RENDER_SIZE[0]}x{facts.RENDER_SIZE[1]}", metavar="WxH")
+    tm = p.add_argument_group("time")
+    tm.add_argument("--frames", default=None, metavar="FIRST:LAST",
+                    help="frame range (default: all; frame 0 for an image)")
+    tm.add_argument("--fps", type=opt.number, default=None, help="frames per second (default: the scene's)")
+    p.add_argument("--workdir", type=Path, default=None, help="where --showcase writes its scene (default: a cache)")
+    opt.add_directions(p)
+    opt.add_render_options(p)
+    opt.add_backend(p)
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+
+
+def _triple(text: str, name: str) -> tuple[float, float, float]:
+    try:
+        a, b, c = (float(v) for v in text.split(","))
+    except ValueError:
+        raise BadParameter(f"{name} must be LON,LAT,H (three numbers), got {text!r}") from None
+    return a, b, c
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise BadParameter(f"--size must be WxH, got {text!r}") from None
+    if not (16 <= w <= 8192 and 16 <= h <= 8192):
+        raise BadParameter(f"--size must be 16..8192 on each side, got {w}x{h}")
+    return w, h
+
+
+def _frames(text: str | None) -> tuple[int, int] | None:
+    if text is None:
+        return None
+    try:
+        a, _, b = text.partition(":")
+        return int(a), int(b or a)
+    except ValueError:
+        raise BadParameter(f"--frames must be FIRST:LAST, got {text!r}") from None
+
+
+def _scene(args: argparse.Namespace) -> tuple[Any, Path, Path]:
+    """(document, its folder, the DEM)."""
+    from pydantic import ValidationError
+
+    from service.jobs import showcase
+    from service.jobs.blockers import BlockerError, message
+    from service.jobs.views import RenderDocument
+    from tiles.scene import read_json
+
+    if args.showcase:
+        cache = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "terrashade" / "showcase"
+        folder = args.workdir or cache / args.showcase
+        path = args.scene or showcase.build(args.showcase, folder)
+        dem = folder / "dem.tif"
+    else:
+        path, dem = args.scene, args.dem
+        folder = path.parent if path is not None else Path(".")
+    raw = read_json(path, "scene", "blockers") if path is not None else {"blockers": []}
+    try:
+        doc = RenderDocument.model_validate(raw)
+    except ValidationError as exc:
+        raise BlockerError(f"scene {path}: {message(exc)}") from None
+    if args.fps is not None:
+        doc = doc.model_copy(update={"fps": args.fps})
+    return doc, folder, dem
+
+
+def _cameras(args: argparse.Namespace, doc: Any) -> list:
+    from service.jobs.views import CameraKey, Target
+
+    if args.camera is None:
+        if args.look_at is not None:
+            raise BadParameter("--look-at needs --camera")
+        return doc.camera
+    lon, lat, h = _triple(args.camera, "--camera")
+    look = None
+    if args.look_at is not None:
+        a, b, c = _triple(args.look_at, "--look-at")
+        look = Target(lon=a, lat=b, height_m=c)
+    return [CameraKey(lon=lon, lat=lat, height_m=h, heading_deg=args.heading, pitch_deg=args.pitch,
+                      fov_deg=args.fov, look_at=look)]
+
+
+def cmd_render(args: argparse.Namespace, settings: Settings) -> int:
+    """``terrashade render``."""
+    from compute.frame import FrameRenderer
+    from compute.params import TerrainParams
+    from service.jobs import footage, frames
+    from tiles.raster import DemReader
+
+    args.product = "shaded"
+    size = _size(args.size)
+    doc, folder, dem = _scene(args)
+    image = args.output.suffix.lower() in footage.IMAGE_FORMATS
+    times = frames.frame_times(doc, _frames(args.frames) or ((0, 0) if image else None))
+    footage.output_kind(args.output, len(times))
+    backend = opt.backend(args, settings)
+    t0 = time.perf_counter()
+    with DemReader(dem) as reader:
+        place = frames.raster_place(reader)
+        lighting, material, albedo = opt.render_setup(args, reader)
+        if albedo is not None:
+            raise BadParameter("--albedo: a render takes one albedo (a number or R,G,B), not a raster")
+        items = frames.bodies(doc, folder, args.allow_external_meshes)
+        cams = _cameras(args, doc)
+    renderer = FrameRenderer(place.heights, place.grid, lighting, material,
+                             TerrainParams(directions=args.directions), getattr(backend, "runtime", None))
+    bar = opt.progress(len(times), args.quiet, unit="frame", desc="render")
+    seq = frames.render_frames(renderer, items, place, cams, times, size)
+
+    def ticking() -> Any:
+        for f in seq:
+            if bar is not None:
+                bar.update(1)
+            yield f
+
+    try:
+        n = footage.write_frames(args.output, ticking(), len(times), doc.fps, args.exposure)
+    finally:
+        if bar is not None:
+            bar.close()
+    dt = time.perf_counter() - t0
+    log.info("%s", json.dumps({"frames": n, "seconds": round(dt, 3)}))
+    print(f"wrote {args.output} ({n} frame{'s' if n > 1 else ''}, {size[0]} x {size[1]}, {len(doc.blockers)} blockers, "
+          f"{renderer.backend}, {n / dt:.2f} frames/s)")
+    return EXIT_OK
+
+
+COMMANDS = {"render": cmd_render}
