@@ -127,12 +127,26 @@ def _cameras(args: argparse.Namespace, doc: Any) -> list:
                       fov_deg=args.fov, look_at=look)]
 
 
+def _open(dem: Path) -> Any:
+    """The DEM, refused with the render's reason when it has no georeference."""
+    from tiles.errors import UnsupportedDEM
+    from tiles.raster import DemReader
+    from tiles.scene import UnsupportedScene
+
+    try:
+        return DemReader(dem)
+    except UnsupportedDEM as exc:
+        if "no georeference" in str(exc):
+            raise UnsupportedScene(f"{dem}: a render places its camera and blockers in degrees, which needs a "
+                                   "georeferenced DEM") from None
+        raise
+
+
 def cmd_render(args: argparse.Namespace, settings: Settings) -> int:
     """``terrashade render``."""
     from compute.frame import FrameRenderer
     from compute.params import TerrainParams
     from service.jobs import footage, frames
-    from tiles.raster import DemReader
 
     args.product = "shaded"
     size = _size(args.size)
@@ -142,7 +156,7 @@ def cmd_render(args: argparse.Namespace, settings: Settings) -> int:
     footage.output_kind(args.output, len(times))
     backend = opt.backend(args, settings)
     t0 = time.perf_counter()
-    with DemReader(dem) as reader:
+    with _open(dem) as reader:
         place = frames.raster_place(reader)
         lighting, material, albedo = opt.render_setup(args, reader)
         if albedo is not None:

@@ -30,7 +30,7 @@ from compute import backend as backend_mod
 from service.http import errors
 from service.http.middleware import HotPathMiddleware
 from service.http.pool import ComputePool, lower_other_threads
-from service.http.routers import blockers, layers, light, operations, points, tiles, webmap
+from service.http.routers import blockers, layers, light, operations, points, tiles, views, webmap
 from service.http.state import Service
 from service.jobs import code_version, ingest
 from service.settings import Settings
@@ -99,7 +99,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(CORSMiddleware, **cors)
     app.add_middleware(HotPathMiddleware, service=svc, cors=CORSMiddleware(_no_app, **cors))
     errors.install(app, svc)
-    for r in (operations, layers, blockers, tiles, points, webmap, light):
+    for r in (operations, layers, blockers, tiles, points, views, webmap, light):
         app.include_router(r.router)
     app.mount("/static/leaflet", StaticFiles(directory=xleaflet.BASE_DIR), name="leaflet")
     app.mount("/static/terrashade", StaticFiles(directory=CLIENT_DIR), name="client")

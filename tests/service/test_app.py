@@ -343,3 +343,33 @@ def test_every_body_has_the_upload_limit(tmp_path) -> None:
 
         r = c.post("/layers/a/blockers", content=chunks(), headers=AUTH)  # streamed, no length
         assert r.status_code == 413
+
+
+def test_views_of_a_layer(client, tmp_path) -> None:
+    """Issue 17: GET /layers/{layer}/views.{fmt}: a frame from a camera over the layer, ETag and 304,
+    a sphere blocker drawn and shadowing, bad cameras refused before any work."""
+    from tiles.images import read_oiio
+
+    cam = {"lon": -119.27, "lat": 37.43, "height_m": 3600, "look_lon": -119.25, "look_lat": 37.44,
+           "look_height_m": 3000, "width": 96, "height": 64, "range_m": 3000, "directions": 8}
+    client.put("/layers/sierra/blockers", json={"blockers": [
+        {"id": "ball", "lon": -119.25, "lat": 37.44, "height_m": 3300, "radius_m": 120}]}, headers=AUTH)
+    r = client.get("/layers/sierra/views.png", params=cam)
+    assert r.status_code == 200, r.text
+    assert r.headers["content-type"] == "image/png" and r.headers["etag"]
+    png = tmp_path / "view.png"
+    png.write_bytes(r.content)
+    pixels, _, _ = read_oiio(png)
+    assert pixels.shape[-2:] == (64, 96) or pixels.shape[:2] == (64, 96)
+    with_ball = client.get("/layers/sierra/views.png", params={**cam, "blockers": "false"})
+    assert with_ball.headers["etag"] != r.headers["etag"] and with_ball.content != r.content
+    again = client.get("/layers/sierra/views.png", params=cam, headers={"If-None-Match": r.headers["etag"]})
+    assert again.status_code == 304 and again.headers["etag"] == r.headers["etag"]
+    exr = client.get("/layers/sierra/views.exr", params=cam)
+    assert exr.status_code == 200 and exr.content[:4] == b"\x76\x2f\x31\x01"
+    no_look_lat = {k: v for k, v in cam.items() if k != "look_lat"}
+    for bad in ({**cam, "width": 5000}, {**cam, "pitch_deg": 120}, no_look_lat, {**cam, "width": 4096, "height": 4096}):
+        b = client.get("/layers/sierra/views.png", params=bad)
+        assert b.status_code == 422 and "detail" in b.json(), (bad, b.text)
+    assert client.get("/layers/nowhere/views.png", params=cam).status_code == 404
+    client.put("/layers/sierra/blockers", json={"blockers": []}, headers=AUTH)

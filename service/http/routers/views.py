@@ -1,0 +1,95 @@
+"""Views: perspective frames of a layer's terrain and blockers from a camera (:mod:`service.jobs.view_requests`)."""
+
+from __future__ import annotations
+
+import asyncio
+from typing import TYPE_CHECKING, Annotated, Literal
+
+from fastapi import APIRouter, Query, Request
+from fastapi import Path as PathParam
+from fastapi.responses import Response
+
+from compute.errors import InvalidParameter
+from service import facts
+from service.http.caching import etag_matches
+from service.http.models import (
+    ALBEDO,
+    DATETIME,
+    EXPOSURE,
+    SKY,
+    SKY_IRRADIANCE,
+    SUN_AZIMUTH,
+    SUN_ELEVATION,
+    SUN_IRRADIANCE,
+    check_light,
+)
+from service.http.state import Layer, Read, Store, Svc, pooled
+from service.jobs import view_requests as jobs
+from service.jobs.lighting import TileLight
+
+router = APIRouter(tags=["views"])
+if TYPE_CHECKING:
+    ViewFormat = str
+else:
+    ViewFormat = Literal[facts.VIEW_FORMATS]
+MEDIA = {"png": "image/png", "jpg": "image/jpeg", "exr": "image/x-exr"}
+
+
+def _lon(d: str) -> object:
+    return Query(..., ge=facts.LON_RANGE[0], le=facts.LON_RANGE[1], description=d)
+
+
+def _lat(d: str) -> object:
+    return Query(..., ge=facts.LAT_RANGE[0], le=facts.LAT_RANGE[1], description=d)
+
+
+@router.get("/layers/{layer}/views.{fmt}", dependencies=[Read],
+            summary="a perspective frame of the layer's terrain and blockers (ETag; If-None-Match gives 304)",
+            responses={200: {"content": {m: {} for m in MEDIA.values()}}, 304: {"description": "not modified"}})
+async def view(request: Request, svc: Svc, st: Store, layer: Layer,
+               fmt: Annotated[ViewFormat, PathParam(description="png, jpg (8-bit sRGB) or exr (linear)")],
+               lon: Annotated[float, _lon("camera longitude, degrees")],
+               lat: Annotated[float, _lat("camera latitude, degrees")],
+               height_m: Annotated[float, Query(ge=facts.HEIGHT_RANGE[0], le=facts.HEIGHT_RANGE[1],
+                                                description="camera height, metres (the DEM's datum)")],
+               heading_deg: Annotated[float, Query(ge=-360, le=360, description="compass, from true north")] = 0.0,
+               pitch_deg: Annotated[float, Query(ge=-90, le=90, description="degrees, negative down")] = -15.0,
+               fov_deg: Annotated[float, Query(ge=1, le=150, description="vertical field of view")] = (
+                   facts.RENDER_FOV_DEG),
+               look_lon: Annotated[float | None, Query(ge=-180, le=180, description="look at (with look_lat, "
+                                                                                     "look_height_m)")] = None,
+               look_lat: Annotated[float | None, Query(ge=-90, le=90)] = None,
+               look_height_m: Annotated[float | None, Query(ge=facts.HEIGHT_RANGE[0], le=facts.HEIGHT_RANGE[1])] = None,
+               width: Annotated[int, Query(ge=16, le=4096, description="pixels")] = facts.RENDER_SIZE[0],
+               height: Annotated[int, Query(ge=16, le=4096, description="pixels")] = facts.RENDER_SIZE[1],
+               range_m: Annotated[float, Query(gt=0, le=facts.MAX_VIEW_RANGE_M,
+                                               description="terrain read around the camera, metres")] = (
+                   facts.VIEW_RANGE_M),
+               blockers: Annotated[bool, Query(description="include the layer's blockers")] = True,
+               directions: Annotated[int, Query(ge=facts.DIRECTIONS_RANGE[0], le=facts.DIRECTIONS_RANGE[1])] = (
+                   facts.DIRECTIONS),
+               exposure: float = EXPOSURE, datetime: str | None = DATETIME, sun_azimuth: float | None = SUN_AZIMUTH,
+               sun_elevation: float | None = SUN_ELEVATION, sky: str = SKY, sky_irradiance: float = SKY_IRRADIANCE,
+               sun_irradiance: float = SUN_IRRADIANCE, albedo: float = ALBEDO) -> Response:
+    """A view: 304 when the client's copy is fresh, else rendered in the compute pool."""
+    check_light(datetime, sun_azimuth, sun_elevation)
+    looks = (look_lon, look_lat, look_height_m)
+    if any(v is not None for v in looks) and not all(v is not None for v in looks):
+        raise InvalidParameter("look_lon, look_lat and look_height_m go together")
+    if width * height > facts.MAX_VIEW_PIXELS:
+        raise InvalidParameter(f"width x height: {width * height} pixels, more than the {facts.MAX_VIEW_PIXELS} of "
+                               "one view")
+    req = jobs.ViewRequest(lon, lat, height_m, heading_deg, pitch_deg, fov_deg,
+                           None if look_lon is None else (look_lon, look_lat, look_height_m),  # type: ignore[arg-type]
+                           width, height, range_m, blockers, directions, exposure, fmt,
+                           TileLight(sun_azimuth, sun_elevation, datetime, sky, sky_irradiance, sun_irradiance,
+                                     albedo))
+    prep = await asyncio.to_thread(jobs.prepare, st, layer, req, svc.backend_id)
+    headers = {"ETag": prep.etag, "Cache-Control": svc.cache_control, "Vary": "Accept-Encoding"}
+    if etag_matches(request.headers.get("if-none-match"), prep.etag):
+        return Response(status_code=304, headers=headers)
+    backend = svc.backend
+    assert backend is not None
+    media, data = await pooled(svc, f"view:{prep.etag}", lambda: jobs.render_view(st, layer, req, prep, backend),
+                               request)
+    return Response(data, media_type=media, headers=headers)

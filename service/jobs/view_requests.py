@@ -1,0 +1,144 @@
+"""Views of a tile-store layer (``GET /layers/{layer}/views.{fmt}``): a frame from a camera over the
+layer's heights and blockers, for simulator previews and flight planning.
+
+The heights are one window of the layer around the camera, at the finest zoom whose
+:data:`~service.facts.VIEW_WINDOW_PX`-px window holds ``range_m`` on each side; blockers are the
+layer's (each sphere drawn as an icosphere, a mesh's spheres owned by it). The ETag is a digest of
+every input: the DEM versions under the window, the blockers' version, the request and the code.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from compute.backend import Backend
+from compute.frame import FrameRenderer, MeshMaterial, Scene
+from compute.params import TerrainParams
+from compute.view import Meshes
+from service import facts
+from service.jobs import code_version
+from service.jobs.blockers import flatten
+from service.jobs.frames import Place, _unit_sphere
+from service.jobs.lighting import TileLight, tile_lighting
+from service.jobs.tiles import frame_grid, spheres_in_frame
+from service.jobs.views import CameraKey, Target
+from tiles import grid, halo
+from tiles.errors import BadParameter, TileNotFound
+from tiles.store import TileStore, window_box
+
+NUMPY_VIEW_PIXELS = 128 * 128
+"""Largest view the numpy backend renders (the references are slow)."""
+
+
+@dataclass(frozen=True)
+class ViewRequest:
+    """A view's camera, frame, light and options (the HTTP query)."""
+
+    lon: float
+    lat: float
+    height_m: float
+    heading_deg: float
+    pitch_deg: float
+    fov_deg: float
+    look_at: tuple[float, float, float] | None
+    width: int
+    height: int
+    range_m: float
+    blockers: bool
+    directions: int
+    exposure: float
+    fmt: str
+    light: TileLight
+
+    def camera_key(self) -> CameraKey:
+        """The camera as a render scene's key."""
+        look = None if self.look_at is None else Target(lon=self.look_at[0], lat=self.look_at[1],
+                                                         height_m=self.look_at[2])
+        return CameraKey(lon=self.lon, lat=self.lat, height_m=self.height_m, heading_deg=self.heading_deg,
+                         pitch_deg=self.pitch_deg, fov_deg=self.fov_deg, look_at=look)
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """What a view reads (found by store look-ups only, nothing rendered): zoom, tile, halo and ETag."""
+
+    zoom: int
+    x: int
+    y: int
+    radius_px: int
+    size: int
+    etag: str
+
+
+def view_zoom(lat: float, range_m: float, minzoom: int, maxzoom: int, size: int) -> int:
+    """The finest zoom (within the layer's) whose window of :data:`facts.VIEW_WINDOW_PX` px spans
+    ``2·range_m`` at the latitude."""
+    for z in range(maxzoom, minzoom - 1, -1):
+        if 2.0 * range_m <= facts.VIEW_WINDOW_PX * grid.pixel_size_m(z, size) * math.cos(math.radians(lat)):
+            return z
+    return minzoom
+
+
+def prepare(store: TileStore, layer: str, req: ViewRequest, backend_id: str) -> Prepared:
+    """The view's window and ETag; 404 when the layer has no DEM under the camera."""
+    lay = store.layer(layer)
+    s = store.layer_summary(layer)
+    if not s["tiles"]:
+        raise TileNotFound(f"layer {layer!r} has no tiles")
+    z = view_zoom(req.lat, req.range_m, s["minzoom"], s["maxzoom"], lay.tile_size)
+    _, x, y = grid.tile_for(req.lon, req.lat, z)
+    if not store.has_dem(layer, z, x, y):
+        raise TileNotFound(f"layer {layer!r} has no DEM tile under the camera ({z}/{x}/{y})")
+    r = max(1, int(math.ceil(req.range_m / (grid.pixel_size_m(z, lay.tile_size) *
+                                              math.cos(math.radians(req.lat))))) - lay.tile_size // 2)
+    r = min(r, facts.VIEW_WINDOW_PX // 2)
+    box = window_box(z, x, y, lay.tile_size, r)
+    inputs = {"dem": store.dem_version(layer, box, max_zoom=z), "store": store.identity,
+              "blockers": store.get_blockers(layer)[0] if req.blockers else 0, "zoom": z, "tile": [x, y, r],
+              "request": asdict(req), "backend": backend_id, "code": code_version()}
+    digest = hashlib.sha256(json.dumps(inputs, sort_keys=True, default=str).encode()).hexdigest()
+    return Prepared(z, x, y, r, lay.tile_size, f'"{digest[:40]}"')
+
+
+def _scene(store: TileStore, layer: str, frame: grid.TileFrame) -> Scene:
+    """The layer's blockers as a scene: every sphere an icosphere, a mesh's spheres owned by it."""
+    _, bl = store.get_blockers(layer)
+    uv, uf = _unit_sphere()
+    parts, spheres, owner = [], [], []
+    for k, b in enumerate(bl):
+        s = spheres_in_frame(frame, flatten([b]))
+        spheres.append(s)
+        owner.append(np.full(len(s), k))
+        parts.append((np.concatenate([c + r * uv for *c, r in s]),
+                      np.concatenate([uf + i * len(uv) for i in range(len(s))]), np.concatenate([uv] * len(s))))
+    if not bl:
+        return Scene()
+    return Scene(Meshes.concat(parts), (MeshMaterial(),) * len(bl), np.concatenate(spheres), np.concatenate(owner))
+
+
+def render_view(store: TileStore, layer: str, req: ViewRequest, prep: Prepared, backend: Backend) -> tuple[str, bytes]:
+    """``(media type, bytes)`` of the view."""
+    from service.jobs.footage import pixels_8bit
+    from service.jobs.frames import camera_of
+    from tiles.images import encode_image
+
+    runtime = getattr(backend, "runtime", None)
+    if runtime is None and req.width * req.height > NUMPY_VIEW_PIXELS:
+        raise BadParameter(f"width x height: the numpy backend renders views of at most {NUMPY_VIEW_PIXELS} pixels")
+    w = halo.assemble(store.fetcher(layer), prep.zoom, prep.x, prep.y, size=prep.size, radius_px=prep.radius_px)
+    g = frame_grid(w.frame)
+    place = Place(w.heights, g, 0.0, lambda lon, lat, h: w.frame.to_local(lon, lat, h))
+    lighting, material = tile_lighting(req.light, (req.lon, req.lat, float(np.nanmean(w.heights))))
+    renderer = FrameRenderer(w.heights, g, lighting, material, TerrainParams(directions=req.directions), runtime)
+    f = renderer.render(camera_of(req.camera_key(), place, (req.width, req.height)),
+                        _scene(store, layer, w.frame) if req.blockers else Scene())
+    if req.fmt == "exr":
+        rgb = np.nan_to_num(f.rgb.astype(np.float32) * np.float32(2.0**req.exposure))
+        return encode_image(rgb, "exr", ["R", "G", "B"])
+    return encode_image(np.ascontiguousarray(pixels_8bit(f, req.exposure).transpose(2, 0, 1)), req.fmt,
+                        ["R", "G", "B"], attributes={"Compression": "jpeg:90"} if req.fmt == "jpg" else None)
