@@ -1,4 +1,4 @@
-# terrashade: `make run` shades the bundled demo DEM and serves it, `make test` runs the test suite
+# terrashade: `make run` shades the bundled demo DEM, renders a clip of the Cone Man scene and serves the DEM, `make test` runs the test suite
 # (in random order, without the long accuracy studies: `make test-slow` runs those).
 # Both create .venv on first use and reinstall when pyproject.toml changes.
 PYTHON ?= python3
@@ -26,6 +26,8 @@ run: $(STAMP)
 	$(BIN)/terrashade tiles --store $(OUT)/tiles.sqlite --layer sierra -o $(OUT)/sierra_shaded.pmtiles -q \
 		--datetime 2026-12-13T10:00-08:00
 	$(BIN)/terrashade export --store $(OUT)/tiles.sqlite --layer sierra -o $(OUT)/sierra_dem.pmtiles
+	$(BIN)/terrashade render --showcase cone-man -o $(OUT)/cone-man.mp4 --size 640x360 --frames 0:47 \
+		--workdir $(OUT)/cone-man --albedo 0.3,0.38,0.22
 	$(BIN)/terrashade serve --store $(OUT)/tiles.sqlite
 
 test: $(STAMP)
@@ -40,6 +42,7 @@ bench: $(STAMP)
 	$(BIN)/python tests/benchmarks/bench_tiles.py
 	$(BIN)/python tests/benchmarks/bench_service.py
 	$(BIN)/python tests/benchmarks/bench_batch.py
+	$(BIN)/python tests/benchmarks/bench_render.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -151,6 +151,13 @@ def check_spheres(spheres: object) -> np.ndarray:
     return s
 
 
+def is_own(point_owner: np.ndarray, sphere_owner: int, inside: np.ndarray, v_dot_n: np.ndarray) -> np.ndarray:
+    """Whether a sphere is one of a receiver's own (skipped): of the receiver's mesh, and containing it or
+    centred below its tangent plane (the local surface it lies on: a convex mesh never shadows itself,
+    a concave one does through the spheres in front of its tangent planes). Owner −1 owns nothing."""
+    return (np.asarray(point_owner) == sphere_owner) & (sphere_owner >= 0) & (inside | (v_dot_n < 0))
+
+
 def log_visibility_reference(
     points: np.ndarray,
     normals: np.ndarray | None,
@@ -160,8 +167,14 @@ def log_visibility_reference(
     eps: float = 1e-3,
     inside: str = "clamp",
     ratio_attenuation: bool = False,
+    point_owner: np.ndarray | None = None,
+    sphere_owner: np.ndarray | None = None,
 ) -> np.ndarray:
     """Sum of the spheres' log-SH at receivers ``points (N, 3)`` with ``normals (N, 3)``: ``(N, 16)``.
+
+    ``point_owner`` ``(N,)`` and ``sphere_owner`` ``(M,)`` name the mesh of each receiver and sphere
+    (−1: none): a receiver skips the spheres of its own mesh that contain it or whose centre lies
+    below its tangent plane (:func:`is_own`).
 
     ``ratio_attenuation`` scales each receiver's sum by Ω_union / Σ Ω_b (the talk's solid-angle
     weighting against overlapping spheres; the union estimated as independent caps). Measured
@@ -177,12 +190,14 @@ def log_visibility_reference(
     out = np.zeros((len(p), sh.N_COEFFS))
     omega = np.zeros(len(p))
     keep = np.ones(len(p))
-    for c in s:
+    for k, c in enumerate(s):
         v = c[None, :3] - p
         d = np.linalg.norm(v, axis=1)
         r = c[3]
         inner = d <= r
         ok = ~inner | (inside == "clamp")
+        if point_owner is not None and sphere_owner is not None and n is not None:
+            ok &= ~is_own(point_owner, int(sphere_owner[k]), inner, np.einsum("ij,ij->i", v, n))
         sin_t = np.where(inner, 1.0, r / np.maximum(d, 1e-300))
         ok &= sin_t >= SIN_MIN
         if n is not None:

@@ -14,10 +14,11 @@ A frame is a hybrid of object and image space:
    cast visibility by offset marching plus every sphere that does not contain the point, exactly the
    ``shade_points`` log-SH (``points_vis.h``), exponentiated, then diffuse ⟨L, V ∗ H(n)⟩, Phong by the
    triple product ⟨L, V ∗ F(r)⟩ about the mirrored view, and the directional sun (its horizon by the same
-   march in the sun's azimuth, its disc against the spheres). A point's own spheres are the ones that
-   contain it: a hit outside every sphere of its mesh is moved radially into the nearest one
-   (:func:`own_sphere_points`), so a mesh never shadows itself through the sphere it lies on, and does
-   through its others;
+   march in the sun's azimuth, its disc against the spheres). A point's own spheres
+   (:func:`compute.blockers.is_own`) are those of its mesh that contain it or are centred below its
+   tangent plane (the local surface it lies on: a convex mesh never shadows itself); a hit outside
+   every sphere of its mesh is first moved radially into the nearest one (:func:`own_sphere_points`).
+   A mesh shadows itself through its other spheres (an arm on the body);
 4. **sky pixels** show the sky's SH radiance in the view direction.
 
 Radiance is linear RGB in the light's units (:mod:`compute.lighting`).
@@ -28,12 +29,14 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from . import blockers, brdf, layouts, pipeline, points, sh, shading, view
 from . import exp as _exp
+from .blockers import is_own
 from .camera import Camera
 from .errors import InvalidParameter
 from .geometry import Grid, check_height
@@ -46,8 +49,19 @@ from .view import MESH, SKY, TERRAIN, GBuffer, Meshes
 if TYPE_CHECKING:
     from .cl_runtime import CLRuntime
 
-OWN_SPHERE_INSET = 1e-3
-"""A mesh hit moved into its nearest own sphere lands this fraction of the radius inside it."""
+OWN_SPHERE_INSET = 1e-2
+"""A mesh hit moved into its nearest own sphere lands this fraction of the radius inside it (clear of
+float32 round-off of positions kilometres from the DEM's centre)."""
+MESH_GROUP = 64
+"""Work-group of ``shade_mesh`` (PoCL, Wrecking Ball's 40 k mesh pixels: 64 0.86 s, 16 1.18 s, 1 1.00 s)."""
+
+
+@lru_cache(maxsize=64)
+def _phong_zh(alpha: float) -> np.ndarray:
+    """The Phong lobe's ZH (a quadrature: kept per exponent)."""
+    z = brdf.phong_zh(alpha)
+    z.setflags(write=False)
+    return z
 
 
 @dataclass(frozen=True)
@@ -70,7 +84,7 @@ class MeshMaterial:
 
     def record(self) -> np.ndarray:
         """The kernel's :data:`compute.layouts.VIEW_MATERIAL` record."""
-        lobe = brdf.phong_zh(self.phong_exponent) if self.specular.any() else np.zeros(4)
+        lobe = _phong_zh(float(self.phong_exponent)) if self.specular.any() else np.zeros(4)
         return layouts.pack(layouts.VIEW_MATERIAL, albedo=self.albedo, spec=self.specular,
                             alpha=self.phong_exponent, lobe=lobe[:4])
 
@@ -138,8 +152,9 @@ def own_sphere_points(pts: np.ndarray, mesh: np.ndarray, spheres: np.ndarray, sp
     return out
 
 
-def _sun_mesh_reference(height: np.ndarray, grid: Grid, p: np.ndarray, light: Lighting, spheres: np.ndarray,
-                        radius_m: float | None) -> np.ndarray:
+def _sun_mesh_reference(height: np.ndarray, grid: Grid, p: np.ndarray, nrm: np.ndarray, light: Lighting,
+                        spheres: np.ndarray, radius_m: float | None, owners: np.ndarray,
+                        sphere_owner: np.ndarray) -> np.ndarray:
     """Visible fraction of the sun's disc at points ``(N,)``: the offset march's horizon in the sun's
     azimuth, then every sphere that does not contain the point (the disc overlap of :mod:`compute.sun`)."""
     sun = light.directional
@@ -150,27 +165,32 @@ def _sun_mesh_reference(height: np.ndarray, grid: Grid, p: np.ndarray, light: Li
     s, rs = sun.direction, math.radians(sun.angular_radius_deg)
     from .sun import disc_overlap_fraction
 
-    for cx, cy, cz, rad in spheres:
+    for k, (cx, cy, cz, rad) in enumerate(spheres):
         d = np.array([cx, cy, cz]) - p
         dist = np.linalg.norm(d, axis=1)
         with np.errstate(invalid="ignore", divide="ignore"):
             beta = np.arcsin(np.clip(rad / dist, 0.0, 1.0))
             gamma = np.arccos(np.clip(d @ s / dist, -1.0, 1.0))
-        cover = np.where(dist <= rad, 0.0, disc_overlap_fraction(gamma, rs, beta))
+        own = is_own(owners, int(sphere_owner[k]), dist <= rad, np.sum(d * nrm, axis=1))
+        cover = np.where((dist <= rad) | own, 0.0, disc_overlap_fraction(gamma, rs, beta))
         sv = sv * (1.0 - cover)
     return sv
 
 
 def shade_mesh_reference(height: np.ndarray, grid: Grid, pts: np.ndarray, nrm: np.ndarray, eye: np.ndarray,
                          materials: list[MeshMaterial], mat_of: np.ndarray, spheres: np.ndarray, lighting: Lighting,
-                         *, directions: int = 16, eps: float | None = None,
-                         radius_m: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """``(rgb (N, 3), vis (N, 16))`` of mesh shading points (see the module docstring), numpy float64."""
+                         *, directions: int = 16, eps: float | None = None, radius_m: float | None = None,
+                         owners: np.ndarray | None = None,
+                         sphere_owner: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(rgb (N, 3), vis (N, 16))`` of mesh shading points (see the module docstring), numpy float64;
+    ``owners`` and ``sphere_owner`` the meshes of points and spheres (:func:`compute.blockers.is_own`)."""
     light = lighting.resolved()
+    owners = np.full(len(pts), -1) if owners is None else np.asarray(owners)
+    sphere_owner = np.full(len(spheres), -1) if sphere_owner is None else np.asarray(sphere_owner)
     kw: dict[str, Any] = {"directions": directions, "radius_m": radius_m}
     if eps is not None:
         kw["eps"] = eps
-    vis, _ = points.shade_reference(height, grid, pts, nrm, spheres, **kw)
+    vis, _ = points.shade_reference(height, grid, pts, nrm, spheres, owners=owners, sphere_owner=sphere_owner, **kw)
     h4 = sh.rotate_zh(brdf.clamped_cosine_bands()[: sh.ORDER], nrm)
     e = sh.product(vis, h4) @ light.sh.T  # (N, 3) irradiance
     alb = np.stack([materials[k].albedo for k in mat_of]) if len(mat_of) else np.zeros((0, 3))
@@ -183,7 +203,7 @@ def shade_mesh_reference(height: np.ndarray, grid: Grid, pts: np.ndarray, nrm: n
     glossy = np.any(spec > 0, axis=1)
     for a in np.unique(alpha[glossy]):
         sel = glossy & (alpha == a)
-        g = sh.product(vis[sel], sh.rotate_zh(brdf.phong_zh(float(a)), refl[sel]))
+        g = sh.product(vis[sel], sh.rotate_zh(_phong_zh(float(a)), refl[sel]))
         rgb[sel] += spec[sel] * (g @ light.sh.T)
     sun = light.directional
     if sun is not None:
@@ -192,7 +212,8 @@ def shade_mesh_reference(height: np.ndarray, grid: Grid, pts: np.ndarray, nrm: n
         lit = nds > 0
         sv = np.zeros(len(pts))
         if lit.any():
-            sv[lit] = _sun_mesh_reference(height, grid, pts[lit], light, spheres, radius_m)
+            sv[lit] = _sun_mesh_reference(height, grid, pts[lit], nrm[lit], light, spheres, radius_m, owners[lit],
+                                          sphere_owner)
         rds = np.maximum(refl @ s, 0.0)
         phong = (alpha + 1) / (2 * math.pi) * rds**alpha
         term = alb / math.pi * np.maximum(nds, 0.0)[:, None] + spec * phong[:, None]
@@ -214,7 +235,8 @@ def _sun_record(light: Lighting) -> np.ndarray:
 def shade_mesh_opencl(runtime: CLRuntime, height: np.ndarray, grid: Grid, pts: np.ndarray, nrm: np.ndarray,
                       eye: np.ndarray, materials: list[MeshMaterial], mat_of: np.ndarray, spheres: np.ndarray,
                       lighting: Lighting, *, directions: int = 16, eps: float | None = None,
-                      radius_m: float | None = None, pyramid: tuple[Any, Any] | None = None
+                      radius_m: float | None = None, pyramid: tuple[Any, Any] | None = None,
+                      owners: np.ndarray | None = None, sphere_owner: np.ndarray | None = None
                       ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`shade_mesh_reference` on the device (``kernels/view.cl:shade_mesh``), float32."""
     import pyopencl as cl
@@ -231,7 +253,7 @@ def shade_mesh_opencl(runtime: CLRuntime, height: np.ndarray, grid: Grid, pts: n
     rt = runtime
     ctx, mf = rt.context, cl.mem_flags
     b = points.point_buffers(rt, h, grid, pts, nrm, spheres, directions, EPS_HF if eps is None else eps, radius_m,
-                             False, pyramid)
+                             False, pyramid, owners=owners, sphere_owner=sphere_owner)
 
     def buf(a: np.ndarray) -> cl.Buffer:
         return cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(a))
@@ -240,9 +262,10 @@ def shade_mesh_opencl(runtime: CLRuntime, height: np.ndarray, grid: Grid, pts: n
     d_rgb = cl.Buffer(ctx, mf.WRITE_ONLY, rgb.nbytes)
     d_vis = cl.Buffer(ctx, mf.WRITE_ONLY, vis.nbytes)
     rt.kernel("view", "shade_mesh")(
-        rt.queue, (-(-n // 64) * 64,), (64,), b.pyr, b.lay, b.pts, b.nrm, buf(eye.astype(np.float32)),
+        rt.queue, (-(-n // MESH_GROUP) * MESH_GROUP,), (MESH_GROUP,), b.pyr, b.lay, b.pts, b.nrm,
+        buf(eye.astype(np.float32)),
         buf(np.asarray(mat_of, np.int32)), buf(mats), b.pix, b.samples, b.dirs, b.tent, b.spheres,
-        np.int32(b.n_spheres), b.table, np.int32(b.n_table), np.float32(b.inv_step_deg),
+        b.sphere_owner, b.owners, np.int32(b.n_spheres), b.table, np.int32(b.n_table), np.float32(b.inv_step_deg),
         buf(light.sh.astype(np.float32)), buf(_sun_record(light)), d_rgb, d_vis, np.int32(n), np.int32(directions),
         np.int32(b.n_samples), np.int32(b.rows), np.int32(b.cols), np.int32(b.n_levels), np.float32(b.dy),
         np.float32(b.inv2r), np.float32(b.log_eps), np.float32(_exp.THRESHOLDS["ps2"]), np.int32(_exp.MAX_SQUARINGS))
@@ -308,10 +331,12 @@ def reach_box(spheres: np.ndarray, grid: Grid, height: np.ndarray, lighting: Lig
         s = sun.direction
         drop = np.maximum(c[:, 2] - float(np.nanmin(height)), 0.0) / max(s[2], 1e-3)
         pts.append(c - s * drop[:, None])
-        rad.append(r)
+        rad.append(r + drop * math.sin(math.radians(sun.angular_radius_deg)))  # the penumbra widens with the drop
     p, rr = np.concatenate(pts), np.concatenate(rad)
     uvz = fr.to_cells(p)
-    ru, rv = rr / fr.dx, rr / fr.dy
+    dx_min = float(np.min(grid.dx))  # columns map with each row's spacing: the narrowest is the widest reach
+    uvz[:, 0] = (uvz[:, 0] - 0.5 * (fr.cols - 1)) * fr.dx / dx_min + 0.5 * (fr.cols - 1)
+    ru, rv = rr / dx_min + 1.0, rr / fr.dy + 1.0
     rows, cols = height.shape
     c0 = int(np.clip(np.floor(np.min(uvz[:, 0] - ru)) - 1, 0, cols))
     c1 = int(np.clip(np.ceil(np.max(uvz[:, 0] + ru)) + 2, 0, cols))
@@ -377,13 +402,13 @@ class FrameRenderer:
         tex = np.array(self._lit.out, dtype=np.float64)
         if len(spheres):
             r0, r1, c0, c1 = reach_box(spheres, self.grid, self.height, light)
+            cols = self.height.shape[1]
+            c0 = min(c0, cols - c1)  # columns symmetric about the centre: the window's x frame is the DEM's in
+            c1 = cols - c0           # every row, whatever its spacing (the blockers' pass is per pixel)
             if r1 - r0 >= 2 and c1 - c0 >= 2:
                 sub, g = self._lit.window(r0, r1, c0, c1), self._window_grid(r0, r1, c0, c1)
-                shift = (0.5 * (c0 + c1 - 1) - 0.5 * (self.height.shape[1] - 1)) * view.CellFrame.of(
-                    self.grid, self.height.shape).dx
-                local = np.array(spheres, dtype=np.float64)
-                local[:, 0] -= shift
-                tex[:, r0:r1, c0:c1] = pipeline.with_blockers(self.stages, sub, g, light, self.terrain_material, local)
+                tex[:, r0:r1, c0:c1] = pipeline.with_blockers(self.stages, sub, g, light, self.terrain_material,
+                                                             np.asarray(spheres, dtype=np.float64))
         self._texture = (key, tex)
         return tex
 
@@ -403,9 +428,11 @@ class FrameRenderer:
         mats = list(scene.materials)
         if self.runtime is None:
             return shade_mesh_reference(self.height, self.grid, pts, nrm, eye, mats, mat_of, scene.spheres,
-                                        self.lighting, directions=d, eps=eps, radius_m=rad)
+                                        self.lighting, directions=d, eps=eps, radius_m=rad, owners=mat_of,
+                                        sphere_owner=scene.sphere_mesh)
         return shade_mesh_opencl(self.runtime, self.height, self.grid, pts, nrm, eye, mats, mat_of, scene.spheres,
-                                 self.lighting, directions=d, eps=eps, radius_m=rad)
+                                 self.lighting, directions=d, eps=eps, radius_m=rad, owners=mat_of,
+                                 sphere_owner=scene.sphere_mesh)
 
     def render(self, camera: Camera, scene: Scene | None = None) -> Frame:
         """One frame of the scene seen by the camera."""

@@ -119,10 +119,11 @@ POINT_PIXEL = np.dtype([("col", _F4), ("row", _F4), ("dx", _F4)])
 """A shading point's fractional column and row and the east–west spacing there (``shade_points``)."""
 VIEW_CAMERA = np.dtype([
     ("pos", _F4, 3), ("fwd", _F4, 3), ("right", _F4, 3), ("up", _F4, 3), ("ortho", _F4), ("cell", _F4, 4),
-    ("hmax", _F4),
+    ("hmax", _F4), ("hmin", _F4), ("max_steps", _F4),
 ])
 """``view.cl``'s camera (:mod:`compute.camera`): position, forward, right and up scaled by the screen's
-half extents, 1 for orthographic, the cell frame (1/dx, 1/dy, (W−1)/2, ys[0]) and the highest height."""
+half extents, 1 for orthographic, the cell frame (1/dx, 1/dy, (W−1)/2, ys[0]), the highest and lowest
+heights and the march's step limit."""
 VIEW_HIT = np.dtype([
     ("t_hf", _F4), ("u", _F4), ("v", _F4), ("t_mesh", _F4), ("face", _F4), ("b1", _F4), ("b2", _F4),
     ("steps", _F4),

@@ -144,13 +144,17 @@ def shade_reference(
     eps: float = visibility.EPS_HF,
     radius_m: float | None = None,
     curvature: bool = False,
+    owners: np.ndarray | None = None,
+    sphere_owner: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """``(vis (N, 16), ao (N,))`` of mesh points (see the module docstring)."""
+    """``(vis (N, 16), ao (N,))`` of mesh points (see the module docstring); ``owners`` and ``sphere_owner``
+    name the mesh of each point and sphere, whose own spheres a point skips (:func:`compute.blockers.is_own`)."""
     p, n = check_points(points, normals)
     t = slopes_reference(height, grid, p, directions, radius_m=radius_m, curvature=curvature)
     logv = visibility.sh_visibility_reference(t[:, :, None], domain="log", eps=eps)[:, :, 0].T
     if spheres is not None and len(spheres):
-        logv = logv + blockers.log_visibility_reference(p, n, spheres, inside="skip")
+        logv = logv + blockers.log_visibility_reference(p, n, spheres, inside="skip", point_owner=owners,
+                                                        sphere_owner=sphere_owner)
     vis = _exp.sh_exp(logv)
     ao = np.sum(vis * sh.rotate_zh(sh.clamped_cosine_zh() / math.pi, n), axis=-1)
     return vis, ao
@@ -170,6 +174,8 @@ class PointBuffers:
     dirs: Any
     tent: Any
     spheres: Any
+    sphere_owner: Any
+    owners: Any
     n_spheres: int
     table: Any
     n_table: int
@@ -185,8 +191,10 @@ class PointBuffers:
 
 def point_buffers(runtime: CLRuntime, h: np.ndarray, grid: Grid, p: np.ndarray, n: np.ndarray,
                   spheres: np.ndarray | None, directions: int, eps: float, radius_m: float | None,
-                  curvature: bool, pyramid: tuple[Any, Any] | None = None) -> PointBuffers:
-    """Upload what ``points_vis.h`` reads; ``pyramid`` (device buffer, layout table) reuses a built pyramid."""
+                  curvature: bool, pyramid: tuple[Any, Any] | None = None, owners: np.ndarray | None = None,
+                  sphere_owner: np.ndarray | None = None) -> PointBuffers:
+    """Upload what ``points_vis.h`` reads; ``pyramid`` (device buffer, layout table) reuses a built pyramid;
+    ``owners``/``sphere_owner`` the meshes of points and spheres (−1, none, by default)."""
     import pyopencl as cl
 
     sched = PIXEL_SCHEDULE
@@ -215,9 +223,11 @@ def point_buffers(runtime: CLRuntime, h: np.ndarray, grid: Grid, p: np.ndarray, 
         *(np.ascontiguousarray(a, dtype=np.float32) for a in (
             np.stack([np.sin(az), np.cos(az)], axis=1), visibility.tent_matrices(directions),
             sph if len(sph) else np.zeros((1, 4)), zs)),
+        np.ascontiguousarray(np.full(max(len(sph), 1), -1) if sphere_owner is None else sphere_owner, np.int32),
+        np.ascontiguousarray(np.full(len(p), -1) if owners is None else owners, np.int32),
     ]
     d = [cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=a) for a in host]
-    return PointBuffers(d_pyr, d_lay, d[0], d[1], d[2], d[3], d[4], d[5], d[6], len(sph), d[7], len(deg),
+    return PointBuffers(d_pyr, d_lay, d[0], d[1], d[2], d[3], d[4], d[5], d[6], d[8], d[9], len(sph), d[7], len(deg),
                         1.0 / (deg[1] - deg[0]), len(taus), h.shape[0], h.shape[1], nl, abs(grid.mean_dy),
                         curvature_inv2r(curvature, REFRACTION_COEFFICIENT), math.log(eps))
 
@@ -234,6 +244,8 @@ def shade_opencl(
     eps: float = visibility.EPS_HF,
     radius_m: float | None = None,
     curvature: bool = False,
+    owners: np.ndarray | None = None,
+    sphere_owner: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`shade_reference` on the device (``kernels/points.cl:shade_points``), float32."""
     import pyopencl as cl
@@ -246,13 +258,15 @@ def shade_opencl(
     if len(p) == 0:
         return vis, ao
     rt = runtime
-    b = point_buffers(rt, h, grid, p, n, spheres, directions, eps, radius_m, curvature)
+    b = point_buffers(rt, h, grid, p, n, spheres, directions, eps, radius_m, curvature, owners=owners,
+                      sphere_owner=sphere_owner)
     d_vis = cl.Buffer(rt.context, cl.mem_flags.WRITE_ONLY, vis.nbytes)
     d_ao = cl.Buffer(rt.context, cl.mem_flags.WRITE_ONLY, ao.nbytes)
     gsize = ((len(p) + 63) // 64) * 64
     rt.kernel("points", "shade_points")(
         rt.queue, (gsize,), (64,), b.pyr, b.lay, b.pts, b.nrm, b.pix, b.samples, b.dirs, b.tent, b.spheres,
-        np.int32(b.n_spheres), b.table, np.int32(b.n_table), np.float32(b.inv_step_deg), d_vis, d_ao,
+        b.sphere_owner, b.owners, np.int32(b.n_spheres), b.table, np.int32(b.n_table), np.float32(b.inv_step_deg),
+        d_vis, d_ao,
         np.int32(len(p)), np.int32(directions), np.int32(b.n_samples), np.int32(b.rows), np.int32(b.cols),
         np.int32(b.n_levels), np.float32(b.dy), np.float32(b.inv2r), np.float32(b.log_eps),
         np.float32(_exp.THRESHOLDS["ps2"]), np.int32(_exp.MAX_SQUARINGS),

@@ -39,7 +39,11 @@ if TYPE_CHECKING:
     from .cl_runtime import CLRuntime
 
 BIN_PX = 16
-LX, LY = 8, 8
+LX, LY = 4, 4
+"""Work-group of the primary kernel (PoCL, Cone Man at 960 × 540: 4 × 4 0.21 s, 8 × 8 0.25 s, 1 × 1 0.22 s)."""
+START_LEVEL = 4
+"""The level the march starts at (it climbs while the ray leaves coarser texels: a low camera gains nothing
+from the top levels; measured on Cone Man, 18.8 → 14.8 steps per ray)."""
 """Screen bins of the triangle and sphere lists, pixels."""
 MAX_TRIANGLES = 2_000_000
 EDGE_CELLS = 1e-4
@@ -376,15 +380,27 @@ def triangle_boxes(camera: Camera, meshes: Meshes) -> np.ndarray:
 
 def _gbuffer(t_hf: np.ndarray, u: np.ndarray, v: np.ndarray, t_m: np.ndarray, face: np.ndarray, nrm: np.ndarray,
              meshes: Meshes) -> GBuffer:
-    """The nearer of the terrain and mesh hits per pixel."""
-    mesh_first = np.isfinite(t_m) & ~(t_hf <= t_m)
-    terrain = np.isfinite(t_hf) & ~mesh_first
-    kind = np.where(mesh_first, MESH, np.where(terrain, TERRAIN, SKY)).astype(np.int32)
-    t = np.where(mesh_first, t_m, np.where(terrain, t_hf, np.nan))
-    f = np.where(mesh_first, face, -1)
-    mesh = np.where(f >= 0, meshes.mesh_of_face[np.maximum(f, 0)] if len(meshes.faces) else -1, -1)
-    n = np.where(mesh_first[:, None], nrm, np.nan)
-    return GBuffer(kind, t, np.where(terrain, u, np.nan), np.where(terrain, v, np.nan), f, mesh, n)
+    """The nearer of the terrain and mesh hits per pixel (``nrm`` NaN but at mesh hits)."""
+    mesh_first = np.isfinite(t_m)
+    mesh_first[mesh_first] = ~(t_hf[mesh_first] <= t_m[mesh_first])
+    terrain = np.isfinite(t_hf)
+    terrain[mesh_first] = False
+    kind = np.zeros(len(t_hf), np.int32)
+    kind[terrain] = TERRAIN
+    kind[mesh_first] = MESH
+    t = np.where(mesh_first, t_m, t_hf)
+    f = np.full(len(t_hf), -1, np.int64)
+    f[mesh_first] = face[mesh_first]
+    mesh = np.full(len(t_hf), -1, np.int64)
+    mesh[mesh_first] = meshes.mesh_of_face[f[mesh_first]]
+    hidden = (face >= 0) & ~mesh_first
+    if hidden.any():
+        nrm = nrm.copy()
+        nrm[hidden] = np.nan
+    u, v = np.array(u, dtype=np.float64), np.array(v, dtype=np.float64)
+    u[~terrain] = np.nan
+    v[~terrain] = np.nan
+    return GBuffer(kind, t, u, v, f, mesh, nrm)
 
 
 def primary_reference(height: np.ndarray, grid: Grid, camera: Camera, meshes: Meshes | None = None) -> GBuffer:
@@ -425,12 +441,14 @@ def primary_opencl(runtime: CLRuntime, height: np.ndarray, grid: Grid, camera: C
         dev["h"] = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=h32)
         dev["levels"] = nl
         dev["hmax"] = float(np.nanmax(h32)) if np.isfinite(h32).any() else -1e30
+        dev["hmin"] = float(np.nanmin(h32)) if np.isfinite(h32).any() else -1e30
     w, hgt = camera.width, camera.height
     f, r, u = camera.basis()
     sx, sy = camera.half_extents()
     cam = layouts.pack(layouts.VIEW_CAMERA, pos=camera.position, fwd=f, right=r * sx, up=u * sy,
                        ortho=1.0 if camera.projection == "orthographic" else 0.0,
-                       cell=(1.0 / fr.dx, 1.0 / fr.dy, 0.5 * (fr.cols - 1), fr.y0), hmax=dev["hmax"])
+                       cell=(1.0 / fr.dx, 1.0 / fr.dy, 0.5 * (fr.cols - 1), fr.y0), hmax=dev["hmax"],
+                       hmin=dev["hmin"], max_steps=4 * (fr.rows + fr.cols) + 32 * dev["levels"])
     start, items, bins_x = bin_boxes(triangle_boxes(camera, meshes), w, hgt)
     tri = meshes.triangles.astype(np.float32).reshape(-1, 9) if len(meshes.faces) else np.zeros((1, 9), np.float32)
 
@@ -441,13 +459,13 @@ def primary_opencl(runtime: CLRuntime, height: np.ndarray, grid: Grid, camera: C
     hit = np.empty(npx, layouts.VIEW_HIT)
     d_out = cl.Buffer(ctx, mf.WRITE_ONLY, hit.nbytes)
     items = items if len(items) else np.zeros(1, np.int32)
-    runtime.kernel("view", "primary")(
+    runtime.kernel("view", "primary", {"START_LEVEL": START_LEVEL})(
         q, (-(-w // LX) * LX, -(-hgt // LY) * LY), (LX, LY), dev["h"], dev["pyr"], dev["lay"], np.int32(dev["levels"]),
         np.int32(fr.rows), np.int32(fr.cols), buf(cam), buf(tri), buf(start), buf(items), np.int32(bins_x),
         np.int32(BIN_PX), d_out, np.int32(w), np.int32(hgt))
     cl.enqueue_copy(q, hit, d_out)
     dev["hits"], dev["camera"] = d_out, buf(cam)
-    t_hf = np.where(hit["t_hf"] >= 0, hit["t_hf"], np.nan).astype(np.float64)
+    t_hf = np.where((hit["t_hf"] >= 0) & np.isfinite(hit["u"]), hit["t_hf"], np.nan).astype(np.float64)
     t_m = np.where(hit["t_mesh"] >= 0, hit["t_mesh"], np.nan).astype(np.float64)
     face = np.where(np.isfinite(t_m), hit["face"], -1).astype(np.int64)
     nrm = np.full((npx, 3), np.nan)

@@ -144,4 +144,6 @@ VIEW_RANGE_M = 4_000.0
 MAX_VIEW_RANGE_M = 50_000.0
 VIEW_WINDOW_PX = 1024
 """Side of the height window an HTTP view reads (the zoom is the finest that covers its range)."""
-VIDEO_FORMATS = (".mp4", ".webm", ".mkv", ".mov", ".gif")
+VIDEO_FORMATS = (".mp4", ".webm", ".mkv", ".mov")
+MAX_VIEW_SPHERES = 4096
+"""Most blocker spheres one HTTP view draws (each an icosphere of 320 triangles)."""

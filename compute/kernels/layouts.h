@@ -75,7 +75,7 @@
 #define POINT_PIXEL_DX 2
 #define POINT_PIXEL_STRIDE 3
 
-/* VIEW_CAMERA: 18 floats per record; element offsets of the fields */
+/* VIEW_CAMERA: 20 floats per record; element offsets of the fields */
 #define VIEW_CAMERA_POS 0
 #define VIEW_CAMERA_FWD 3
 #define VIEW_CAMERA_RIGHT 6
@@ -83,7 +83,9 @@
 #define VIEW_CAMERA_ORTHO 12
 #define VIEW_CAMERA_CELL 13
 #define VIEW_CAMERA_HMAX 17
-#define VIEW_CAMERA_STRIDE 18
+#define VIEW_CAMERA_HMIN 18
+#define VIEW_CAMERA_MAX_STEPS 19
+#define VIEW_CAMERA_STRIDE 20
 
 /* VIEW_HIT: 8 floats per record; element offsets of the fields */
 #define VIEW_HIT_T_HF 0

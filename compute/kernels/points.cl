@@ -11,7 +11,9 @@ __kernel void shade_points(__global const float *restrict pyr, __constant const 
                            __constant const float *samples,      /* MARCH_SAMPLE records (dist m, level) */
                            __global const float *restrict dirs,  /* D x 2 (de, dn) */
                            __global const float *restrict tent,  /* D x 16 x 4 */
-                           __global const float4 *restrict spheres, const int n_spheres,
+                           __global const float4 *restrict spheres,
+                           __global const int *restrict sphere_owner, __global const int *restrict owners,
+                           const int n_spheres,
                            __global const float *restrict table, const int n_table, const float inv_step_deg,
                            __global float *restrict vis_out,     /* N x 16 */
                            __global float *restrict ao_out,      /* N */
@@ -27,7 +29,8 @@ __kernel void shade_points(__global const float *restrict pyr, __constant const 
     const float col0 = px_i[POINT_PIXEL_COL], row0 = px_i[POINT_PIXEL_ROW], dxp = px_i[POINT_PIXEL_DX];
     float v[SH_N];
     point_log(pyr, lay, n_levels, samples, n_samples, rows, cols, col0, row0, dxp, dy, inv2r, px, py, pz, nx, ny,
-              nz, dirs, tent, ndir, log_eps, spheres, n_spheres, table, n_table, inv_step_deg, v);
+              nz, dirs, tent, ndir, log_eps, spheres, sphere_owner, owners[i], n_spheres, table, n_table,
+              inv_step_deg, v);
     sh_exp_vec(v, threshold, max_k, SH_EXP_PS2);
     for (int k = 0; k < SH_N; ++k) vis_out[(size_t)i * SH_N + k] = v[k];
     ao_out[i] = sh_ao(v, nx, ny, nz);

@@ -32,15 +32,15 @@ inline float point_slope(__global const float *restrict pyr, __constant const in
 }
 
 /* v = the log-SH visibility of a point: log eps times the NLP slices of its ndir horizons, plus the
- * fitted log-ZH of every sphere that does not contain it (points.py:shade_reference). */
+ * fitted log-ZH of every sphere that is not its own (points.py:shade_reference, blockers.py:is_own). */
 inline void point_log(__global const float *restrict pyr, __constant const int *lay, const int n_levels,
                       __constant const float *samples, const int n_samples, const int rows, const int cols,
                       const float col0, const float row0, const float dxp, const float dy, const float inv2r,
                       const float px, const float py, const float pz, const float nx, const float ny,
                       const float nz, __global const float *restrict dirs, __global const float *restrict tent,
                       const int ndir, const float log_eps, __global const float4 *restrict spheres,
-                      const int n_spheres, __global const float *restrict table, const int n_table,
-                      const float inv_step_deg, float *v)
+                      __global const int *restrict sphere_owner, const int owner, const int n_spheres,
+                      __global const float *restrict table, const int n_table, const float inv_step_deg, float *v)
 {
     for (int k = 0; k < SH_N; ++k) v[k] = 0.0f;
     for (int j = 0; j < ndir; ++j) {
@@ -57,9 +57,11 @@ inline void point_log(__global const float *restrict pyr, __constant const int *
         const float4 sp = spheres[b];
         const float vx = sp.x - px, vy = sp.y - py, vz = sp.z - pz;
         const float d = sqrt(vx * vx + vy * vy + vz * vz);
-        if (d <= sp.w) continue; /* the point's own mesh */
+        const float vn = vx * nx + vy * ny + vz * nz;
+        if (d <= sp.w) continue; /* inside: the point's own mesh */
+        if (owner >= 0 && sphere_owner[b] == owner && vn < 0.0f) continue; /* blockers.py:is_own */
         const float sin_t = sp.w / d;
-        if (sin_t < SIN_MIN || vx * nx + vy * ny + vz * nz < -sp.w) continue;
+        if (sin_t < SIN_MIN || vn < -sp.w) continue;
         sphere_add_log(table, n_table, inv_step_deg, sin_t, vx / d, vy / d, vz / d, v);
     }
 }

@@ -80,15 +80,15 @@ __kernel void shade(__global const float *restrict vis,      /* 16 x npix */
         if (n_spheres > 0 && sv > 0.0f) {
             const int r = (int)(p / (size_t)cols), c = (int)(p % (size_t)cols);
             const float px = ((float)c - 0.5f * (float)(cols - 1)) * dx[r], py = ys[r], pz = height[p];
-            const float rs = prm[SHADE_P_SUN_RAD];
+            const float rs = prm[SHADE_P_SUN_RAD], cos_rs = cos(rs), sin_rs = sin(rs);
             for (int k = 0; k < n_spheres && sv > 0.0f; ++k) {
                 const float4 sp = spheres[k];
                 const float ddx = sp.x - px, ddy = sp.y - py, ddz = sp.z - pz;
                 const float dist = sqrt(ddx * ddx + ddy * ddy + ddz * ddz);
                 if (dist <= sp.w) { sv = 0.0f; break; }
-                const float beta = asin(sp.w / dist);
-                const float gamma = acos(clamp((ddx * sx + ddy * sy + ddz * sz) / dist, -1.0f, 1.0f));
-                sv *= 1.0f - disc_covered(gamma, rs, beta);
+                const float sb = sp.w / dist, cg = (ddx * sx + ddy * sy + ddz * sz) / dist;
+                if (!sun_may_cover(cg, sb, cos_rs, sin_rs)) continue;
+                sv *= 1.0f - disc_covered(acos(clamp(cg, -1.0f, 1.0f)), rs, asin(sb));
             }
         }
         const float nds = nx * sx + ny * sy + nz * sz;

@@ -25,6 +25,15 @@ inline float disc_covered(const float d, const float r, const float b)
     return (r * r * acos(c1) + b * b * acos(c2) - 0.5f * sqrt(k)) / (SH_PI * r * r);
 }
 
+/* Whether a sphere seen at cos(gamma) = cg from the sun's centre, subtending asin(sb), can reach the sun's
+ * disc of radius rs: gamma < beta + rs, tested as cos(gamma) > cos(beta + rs) without trigonometry
+ * (a small margin keeps the spheres at the edge for disc_covered to decide). */
+inline bool sun_may_cover(const float cg, const float sb, const float cos_rs, const float sin_rs)
+{
+    const float cb = sqrt(fmax(1.0f - sb * sb, 0.0f));
+    return cg > cb * cos_rs - sb * sin_rs - 1e-6f;
+}
+
 /* Bilinear lookup of the hemi-octahedral L*H(n) table (size x size nodes of 3 x 16) into lh. */
 inline void lh_lookup(__global const float *restrict table, const int size, const float nx, const float ny,
                       const float nz, float *lh)

@@ -7,7 +7,9 @@
 #include "points_vis.h"
 #include "shade_common.h"
 
-#define MAX_STEPS 8192
+#ifndef START_LEVEL
+#define START_LEVEL 4
+#endif
 
 /* First s in [0, len] where c0 + c1 s + c2 s^2 falls to zero (c0 > 0); -1 if none (view.py:_patch_roots). */
 inline float patch_root(const float c0, const float c1, const float c2, const float len)
@@ -94,13 +96,16 @@ __kernel void primary(__global const float *restrict h, __global const float *re
     if (dz < 0.0f) t = fmax(t, (hmax - oz) / dz);
     else if (dz > 0.0f) t1 = fmin(t1, (hmax - oz) / dz);
     else if (oz > hmax) t1 = -INFINITY;
+    /* below the lowest height a ray over the raster is under the surface: at most one more cell to test */
+    if (dz < 0.0f) t1 = fmin(t1, fmax(t, (cam[VIEW_CAMERA_HMIN] - oz) / dz) + 1.0f);
     float thit = -1.0f, hu = NAN, hv = NAN;
-    int level = n_levels - 1, steps = 0;
+    int level = min(START_LEVEL, n_levels - 1), steps = 0;
     const float nu = du > 0.0f ? 1e-4f : (du < 0.0f ? -1e-4f : 0.0f);
     const float nv = dv > 0.0f ? 1e-4f : (dv < 0.0f ? -1e-4f : 0.0f);
     const float idu = du != 0.0f ? 1.0f / du : 0.0f, idv = dv != 0.0f ? 1.0f / dv : 0.0f;
     const float su = du > 0.0f ? 1.0f : 0.0f, sv = dv > 0.0f ? 1.0f : 0.0f;
-    while (t <= t1 && steps < MAX_STEPS) {
+    const int max_steps = (int)cam[VIEW_CAMERA_MAX_STEPS]; /* 4 (rows + cols) + 32 levels: a grazing ray */
+    while (t <= t1 && steps < max_steps) {
         ++steps;
         const float pu = ou + du * t, pv = ov + dv * t;
         __global const int *l = lay + PYRAMID_LEVEL_STRIDE * level;
@@ -156,6 +161,7 @@ __kernel void shade_mesh(__global const float *restrict pyr, __constant const in
                          __global const float *restrict pix,    /* N POINT_PIXEL records */
                          __constant const float *samples, __global const float *restrict dirs,
                          __global const float *restrict tent, __global const float4 *restrict spheres,
+                         __global const int *restrict sphere_owner, __global const int *restrict owners,
                          const int n_spheres, __global const float *restrict table, const int n_table,
                          const float inv_step_deg, __global const float *restrict light,  /* 3 x 16 SH radiance */
                          __global const float *restrict sun,    /* VIEW_SUN */
@@ -173,7 +179,8 @@ __kernel void shade_mesh(__global const float *restrict pyr, __constant const in
     const float col0 = px_i[POINT_PIXEL_COL], row0 = px_i[POINT_PIXEL_ROW], dxp = px_i[POINT_PIXEL_DX];
     float v[SH_N];
     point_log(pyr, lay, n_levels, samples, n_samples, rows, cols, col0, row0, dxp, dy, inv2r, px, py, pz, nx, ny,
-              nz, dirs, tent, ndir, log_eps, spheres, n_spheres, table, n_table, inv_step_deg, v);
+              nz, dirs, tent, ndir, log_eps, spheres, sphere_owner, owners[i], n_spheres, table, n_table,
+              inv_step_deg, v);
     sh_exp_vec(v, threshold, max_k, SH_EXP_PS2);
     for (int k = 0; k < SH_N; ++k) vis_out[(size_t)i * SH_N + k] = v[k];
 
@@ -216,15 +223,17 @@ __kernel void shade_mesh(__global const float *restrict pyr, __constant const in
         const float slope = point_slope(pyr, lay, n_levels, samples, n_samples, rows, cols, col0, row0, pz,
                                         sun[VIEW_SUN_STEP] / dxp, -sun[VIEW_SUN_STEP + 1] / dy, inv2r);
         float sv = disc_fraction_above((sun[VIEW_SUN_ELEV_DEG] - degrees(atan(slope))) / sun[VIEW_SUN_RAD_DEG]);
-        const float rs = sun[VIEW_SUN_RAD];
+        const float rs = sun[VIEW_SUN_RAD], cos_rs = cos(rs), sin_rs = sin(rs);
         for (int k = 0; k < n_spheres && sv > 0.0f; ++k) {
             const float4 sp = spheres[k];
             const float ddx = sp.x - px, ddy = sp.y - py, ddz = sp.z - pz;
             const float dist = sqrt(ddx * ddx + ddy * ddy + ddz * ddz);
-            if (dist <= sp.w) continue; /* the point's own mesh */
-            const float beta = asin(sp.w / dist);
-            const float gamma = acos(clamp((ddx * sx + ddy * sy + ddz * sz) / dist, -1.0f, 1.0f));
-            sv *= 1.0f - disc_covered(gamma, rs, beta);
+            if (dist <= sp.w) continue; /* inside: the point's own mesh */
+            if (owners[i] >= 0 && sphere_owner[k] == owners[i] &&
+                ddx * nx + ddy * ny + ddz * nz < 0.0f) continue; /* blockers.py:is_own */
+            const float sb = sp.w / dist, cg = (ddx * sx + ddy * sy + ddz * sz) / dist;
+            if (!sun_may_cover(cg, sb, cos_rs, sin_rs)) continue;
+            sv *= 1.0f - disc_covered(acos(clamp(cg, -1.0f, 1.0f)), rs, asin(sb));
         }
         float spec = 0.0f;
         if (specular) {
@@ -252,7 +261,7 @@ __kernel void resolve(__global const float *restrict hits, __global const float 
     float out[3] = {0.0f, 0.0f, 0.0f};
     if (h[VIEW_HIT_T_MESH] >= 0.0f) {
         /* a mesh pixel */
-    } else if (h[VIEW_HIT_T_HF] >= 0.0f) {
+    } else if (h[VIEW_HIT_T_HF] >= 0.0f && isfinite(h[VIEW_HIT_U])) {
         const float u = h[VIEW_HIT_U], v = h[VIEW_HIT_V];
         const int c0 = (int)floor(u), r0 = (int)floor(v);
         const float fu = u - (float)c0, fv = v - (float)r0;

@@ -69,8 +69,10 @@ def _size(text: str) -> tuple[int, int]:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
         raise BadParameter(f"--size must be WxH, got {text!r}") from None
-    if not (16 <= w <= 8192 and 16 <= h <= 8192):
-        raise BadParameter(f"--size must be 16..8192 on each side, got {w}x{h}")
+    from compute.camera import MAX_PIXELS
+
+    if not (16 <= w <= 8192 and 16 <= h <= 8192 and w * h <= MAX_PIXELS):
+        raise BadParameter(f"--size must be 16..8192 on each side and at most {MAX_PIXELS} pixels, got {w}x{h}")
     return w, h
 
 

@@ -8,6 +8,7 @@ the end.
 
 from __future__ import annotations
 
+import re
 import shutil
 from collections.abc import Iterable
 from pathlib import Path
@@ -20,6 +21,7 @@ from tiles.errors import BadParameter
 from tiles.images import atomic_path, check_exposure, to_8bit, write_oiio
 
 IMAGE_FORMATS = (".png", ".jpg", ".jpeg", ".exr")
+FRAME_RE = re.compile(r"^frame_\d{5}\.png$")
 
 
 def output_kind(path: Path, count: int) -> str:
@@ -35,6 +37,7 @@ def output_kind(path: Path, count: int) -> str:
     if ext:
         raise BadParameter(f"{path}: cannot write {ext!r}; use {', '.join(IMAGE_FORMATS + facts.VIDEO_FORMATS)} "
                            "or a folder")
+    check_sequence_folder(path)
     return "sequence"
 
 
@@ -75,7 +78,14 @@ def _video(path: Path, frames: Iterable[Frame], fps: float, exposure: float) -> 
     return n
 
 
+def check_sequence_folder(path: Path) -> None:
+    """A sequence replaces only a folder of frames: another folder, or a file, is refused."""
+    if path.exists() and (not path.is_dir() or any(not FRAME_RE.match(p.name) for p in path.iterdir())):
+        raise BadParameter(f"{path}: exists and is not a folder of frame_NNNNN.png; name a new folder")
+
+
 def _sequence(path: Path, frames: Iterable[Frame], exposure: float) -> int:
+    check_sequence_folder(path)
     part = path.with_name(path.name + ".part")
     shutil.rmtree(part, ignore_errors=True)
     part.mkdir(parents=True)
@@ -84,9 +94,12 @@ def _sequence(path: Path, frames: Iterable[Frame], exposure: float) -> int:
         for f in frames:
             write_oiio(part / f"frame_{n:05d}.png", to_8bit(f.rgb, exposure)[:3], ["R", "G", "B"], half=False)
             n += 1
+        old = path.with_name(path.name + ".old")
         if path.exists():
-            shutil.rmtree(path)
+            shutil.rmtree(old, ignore_errors=True)
+            path.rename(old)
         part.rename(path)
+        shutil.rmtree(old, ignore_errors=True)
     except BaseException:
         shutil.rmtree(part, ignore_errors=True)
         raise

@@ -151,7 +151,7 @@ def _wrecking_ball(folder: Path) -> dict:
     box = trimesh.creation.box(extents=(1.0, 0.5, 0.5))
     brick, brick_spheres = _mesh(folder, "brick.ply", box), _fitted(box, 4)
     ground = float(_ground_flat(np.array(0.0), np.array(0.0)))
-    pivot = np.array([0.0, -4.0, ground + 12.0])
+    pivot = np.array([0.0, -0.3, ground + 12.0])  # the ball's lowest point dents the wall's face (y = 0.2)
     length, ball_r = 10.2, 0.8
     cable = trimesh.creation.cylinder(radius=0.05, height=length - ball_r, sections=12)
     cable.apply_translation((0, 0, -(length - ball_r) / 2))  # hangs down from its origin to the ball
@@ -159,7 +159,8 @@ def _wrecking_ball(folder: Path) -> dict:
     impact_t, t_end = 1.0, 4.0
     times = np.arange(0.0, t_end + 1e-9, 1.0 / FPS)
     theta0, omega = -1.2, 1.2 / impact_t  # swing from -69 deg to the wall at 0 (then slowed by the wall)
-    ang = np.where(times < impact_t, theta0 + omega * times, 0.35 * np.sin((times - impact_t) * 1.4))
+    after = np.maximum(times - impact_t, 0.0)
+    ang = np.where(times < impact_t, theta0 + omega * times, 0.4 * np.sin(1.6 * after) * np.exp(-0.5 * after))
     ball_keys, cable_keys = [], []
     for t, a in zip(times, ang, strict=True):
         c = pivot + length * np.array([0.0, math.sin(a), -math.cos(a)])
@@ -278,10 +279,15 @@ def _cone_man(folder: Path) -> dict:
     t_end, radius = 4.0, 5.0
     times = np.arange(0.0, t_end + 1e-9, 1.0 / (FPS / 2))
     keys: dict[str, list[dict]] = {k: [] for k in parts}
+    follow = []
     for t in times:
         a = 2 * math.pi * t / t_end * 0.5
         centre = np.array([radius * math.cos(a), radius * math.sin(a), 0.0])
         centre[2] = float(_hills(centre[:1], centre[1:2])[0])
+        if abs(t * 2 - round(t * 2)) < 1e-9:  # a camera key every half second: outside the circle, ahead
+            eye = np.array([(radius + 4.0) * math.cos(a + 0.5), (radius + 4.0) * math.sin(a + 0.5), 0.0])
+            eye[2] = centre[2] + 1.8
+            follow.append((t, eye, centre + np.array([0.0, 0.0, 1.1])))
         yaw = _quat((0, 0, 1), a)  # walking counter-clockwise: facing +tangent (the body's +y)
         swing = 0.5 * math.sin(2 * math.pi * 2.0 * t)
         for name, (off, _, sgn) in parts.items():
@@ -292,8 +298,7 @@ def _cone_man(folder: Path) -> dict:
         kind = name.split("-")[0]
         blockers.append(_blocker(files[kind], np.array(off, float), spheres=spheres, bid=name, keys=keys[name],
                                  material=look[kind]))
-    cam = _camera([(0.0, np.array([0.5, -5.0, 203.5]), np.array([4.5, 0.5, 201.2])),
-                   (t_end, np.array([-4.5, -2.0, 203.5]), np.array([0.0, 4.5, 201.2]))], fov=45.0)
+    cam = _camera(follow, fov=40.0)
     return {"blockers": blockers, "camera": cam, "fps": FPS, "duration_s": t_end}
 
 

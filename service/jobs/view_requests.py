@@ -73,6 +73,8 @@ class Prepared:
     radius_px: int
     size: int
     etag: str
+    blockers_version: int
+    box: tuple[float, float, float, float]
 
 
 def view_zoom(lat: float, range_m: float, minzoom: int, maxzoom: int, size: int) -> int:
@@ -94,20 +96,35 @@ def prepare(store: TileStore, layer: str, req: ViewRequest, backend_id: str) -> 
     _, x, y = grid.tile_for(req.lon, req.lat, z)
     if not store.has_dem(layer, z, x, y):
         raise TileNotFound(f"layer {layer!r} has no DEM tile under the camera ({z}/{x}/{y})")
-    r = max(1, int(math.ceil(req.range_m / (grid.pixel_size_m(z, lay.tile_size) *
-                                              math.cos(math.radians(req.lat))))) - lay.tile_size // 2)
-    r = min(r, facts.VIEW_WINDOW_PX // 2)
+    # the range on every side of the camera, wherever it stands in its tile
+    r = int(math.ceil(req.range_m / (grid.pixel_size_m(z, lay.tile_size) * math.cos(math.radians(req.lat)))))
+    r = min(max(r, 1), facts.VIEW_WINDOW_PX // 2)
     box = window_box(z, x, y, lay.tile_size, r)
-    inputs = {"dem": store.dem_version(layer, box, max_zoom=z), "store": store.identity,
-              "blockers": store.get_blockers(layer)[0] if req.blockers else 0, "zoom": z, "tile": [x, y, r],
-              "request": asdict(req), "backend": backend_id, "code": code_version()}
+    version = store.blockers_head(layer) if req.blockers else 0
+    inputs = {"dem": store.dem_version(layer, box, max_zoom=z), "store": store.identity, "blockers": version,
+              "zoom": z, "tile": [x, y, r], "request": asdict(req), "backend": backend_id, "code": code_version()}
     digest = hashlib.sha256(json.dumps(inputs, sort_keys=True, default=str).encode()).hexdigest()
-    return Prepared(z, x, y, r, lay.tile_size, f'"{digest[:40]}"')
+    return Prepared(z, x, y, r, lay.tile_size, f'"{digest[:40]}"', version, box)
 
 
-def _scene(store: TileStore, layer: str, frame: grid.TileFrame) -> Scene:
-    """The layer's blockers as a scene: every sphere an icosphere, a mesh's spheres owned by it."""
-    _, bl = store.get_blockers(layer)
+def _scene(store: TileStore, layer: str, frame: grid.TileFrame, prep: Prepared) -> Scene:
+    """The layer's blockers (the version the ETag names) that can reach the window, as a scene: every
+    sphere an icosphere, a mesh's spheres owned by it; at most :data:`facts.MAX_VIEW_SPHERES`."""
+    from compute.layouts import SIN_MIN
+    from tiles.store import sphere_box
+
+    _, every = store.get_blockers(layer, prep.blockers_version or None)
+    x0, y0, x1, y1 = prep.box
+
+    def near(b: dict) -> bool:
+        return any(bx0 < x1 and bx1 > x0 and by0 < y1 and by1 > y0 for bx0, by0, bx1, by1 in (
+            sphere_box(s["lon"], s["lat"], s["radius_m"] / SIN_MIN) for s in flatten([b])))
+
+    bl = [b for b in every if near(b)]
+    count = sum(len(flatten([b])) for b in bl)
+    if count > facts.MAX_VIEW_SPHERES:
+        raise BadParameter(f"blockers: {count} spheres reach this view, more than the {facts.MAX_VIEW_SPHERES} one "
+                           "view draws; narrow range_m or ask with blockers=false")
     uv, uf = _unit_sphere()
     parts, spheres, owner = [], [], []
     for k, b in enumerate(bl):
@@ -136,7 +153,7 @@ def render_view(store: TileStore, layer: str, req: ViewRequest, prep: Prepared, 
     lighting, material = tile_lighting(req.light, (req.lon, req.lat, float(np.nanmean(w.heights))))
     renderer = FrameRenderer(w.heights, g, lighting, material, TerrainParams(directions=req.directions), runtime)
     f = renderer.render(camera_of(req.camera_key(), place, (req.width, req.height)),
-                        _scene(store, layer, w.frame) if req.blockers else Scene())
+                        _scene(store, layer, w.frame, prep) if req.blockers else Scene())
     if req.fmt == "exr":
         rgb = np.nan_to_num(f.rgb.astype(np.float32) * np.float32(2.0**req.exposure))
         return encode_image(rgb, "exr", ["R", "G", "B"])

@@ -146,8 +146,11 @@ class RenderDocument(BaseModel):
 
 
 def _timeline(base: object, keys: list[tuple[float, object]]) -> list[tuple[float, object]]:
+    """Keys with a value, in time order, starting from the base value at t = 0 when no key is there."""
     keys = sorted(((t, v) for t, v in keys if v is not None), key=lambda kv: kv[0])
-    return keys or [(0.0, base)]
+    if not keys or keys[0][0] > 0.0:
+        keys.insert(0, (0.0, base))
+    return keys
 
 
 def _lerp(a: object, b: object, f: float) -> object:

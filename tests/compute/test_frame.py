@@ -171,7 +171,9 @@ def test_mesh_pixels_equal_shade_points(hills, scene_light, cl_backend) -> None:
     sc = _scene()
     f = frame.FrameRenderer(h, g, scene_light, Material(), runtime=cl_backend.runtime).render(cam, sc)
     assert len(f.mesh_points) > 100
-    vis, _ = points.shade_opencl(cl_backend.runtime, h, g, f.mesh_points, f.mesh_normals, sc.spheres)
+    owners = f.gbuffer.mesh[f.gbuffer.kind == view.MESH]
+    vis, _ = points.shade_opencl(cl_backend.runtime, h, g, f.mesh_points, f.mesh_normals, sc.spheres, owners=owners,
+                                 sphere_owner=sc.sphere_mesh)
     assert np.abs(vis - f.mesh_vis).max() <= tol.F32_SH_VIS
 
 

@@ -61,9 +61,10 @@ def test_animation_interpolates_poses_spheres_and_cameras() -> None:
         "sphere_keys": [{"t": 1.0, "index": 1, "centre": [3, 0, 0]}]})
     p = views.pose_at(b, 1.0)
     assert p["height_m"] == pytest.approx(150.0) and p["lon"] == 10.0
-    assert p["orientation"] == [0, 0, 0, 1]  # one orientation key: held
+    assert np.allclose(p["orientation"], [2**-0.5, 0, 0, 2**-0.5])  # from the base pose at t = 0
+    assert views.pose_at(b, 5.0)["orientation"] == [0, 0, 0, 1]  # held after the last key
     s = views.spheres_at(b, np.asarray(b.spheres), 0.5)
-    assert np.allclose(s[1], [3, 0, 0, 1.0]) and np.allclose(s[0], [0, 0, 0, 1])
+    assert np.allclose(s[1], [2, 0, 0, 1.0]) and np.allclose(s[0], [0, 0, 0, 1])
     q = views._lerp([1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0], 0.5)
     assert np.allclose(q, [2**-0.5, 0, 0, 2**-0.5])
     keys = [views.CameraKey(t=0, lon=0, lat=0, height_m=10, heading_deg=350),
@@ -153,3 +154,12 @@ def test_a_showcase_renders_to_a_clip(tmp_path, capsys) -> None:
                             str(out), "--size", "160x90", "--frames", "0:5", "-q")
     assert code == 0 and out.stat().st_size > 1000, err
     assert "6 frames" in stdout
+
+
+def test_a_sequence_never_replaces_a_folder_of_other_files(dem, tmp_path, capsys) -> None:
+    keep = tmp_path / "docs"
+    keep.mkdir()
+    (keep / "thesis.tex").write_text("precious")
+    code, _, err = run(capsys, "render", str(dem), "--scene", str(_scene(dem, tmp_path)), "-o", str(keep), "-q",
+                       "--size", "32x20")
+    assert code == 3 and "not a folder of frame" in err and (keep / "thesis.tex").read_text() == "precious"
