@@ -373,3 +373,11 @@ def test_views_of_a_layer(client, tmp_path) -> None:
         assert b.status_code == 422 and "detail" in b.json(), (bad, b.text)
     assert client.get("/layers/nowhere/views.png", params=cam).status_code == 404
     client.put("/layers/sierra/blockers", json={"blockers": []}, headers=AUTH)
+
+
+def test_bodies_that_are_not_utf8_get_a_422(client) -> None:
+    """A JSON body of invalid UTF-8 is a 422 with a detail (it was a 500: the error echoed the raw bytes)."""
+    for path in ("/layers/sierra/blockers", "/layers/sierra/points"):
+        r = client.post(path, content=b'\xff\xfe{"blockers": ["\xc3"]}',
+                        headers={**AUTH, "content-type": "application/json"})
+        assert r.status_code == 422 and r.json()["detail"], (path, r.text)
