@@ -4,9 +4,10 @@ The height field is the DEM's **bilinear surface**, the one the exact horizons s
 spans pixel centres i..i+1 (columns) and j..j+1 (rows), its height the bilinear blend of the four
 corner pixels, so a ray meets it where a quadratic in the ray's parameter crosses zero
 (:func:`_patch_roots`). The ray lives in *cell space*: u = x/dx_c + (W−1)/2 (columns),
-v = (ys[0] − y)/dy (rows), z metres, with dx_c the east–west spacing at the centre row (exact for
-projected DEMs; for geographic ones the meridians' convergence across the window is neglected,
-below 0.1 % of x for a 5 km window at 45°).
+v = (ys[0] − y)/dy (rows), z metres, with dx_c the east–west spacing at the centre row: exact for
+projected DEMs; for geographic rasters and Web Mercator windows, whose rows' spacing changes with
+latitude, the terrain drifts by x·(dx[r]/dx_c − 1) against the blockers, which are placed with each
+row's spacing (0.04 % of x over 5 km at 45°, 0.3 % over 20 km).
 
 * :func:`hf_hits_reference` (numpy float64) walks every cell a ray crosses (DDA) and solves the patch
   in each: O(cells crossed);

@@ -141,7 +141,9 @@ MAX_VIEW_PIXELS = 1920 * 1080
 VIEW_FORMATS = ("png", "jpg", "exr")
 VIEW_RANGE_M = 4_000.0
 """Default ground range of an HTTP view: heights within this of the camera."""
-MAX_VIEW_RANGE_M = 50_000.0
+MAX_VIEW_RANGE_M = 10_000.0
+"""The renderer maps a window's columns with its centre row's spacing: over 2 × 10 km of Web Mercator rows
+at 45° the rows' spacing drifts 0.3 %, 16 m at the window's corners (50 km would be 390 m)."""
 VIEW_WINDOW_PX = 1024
 """Side of the height window an HTTP view reads (the zoom is the finest that covers its range)."""
 VIDEO_FORMATS = (".mp4", ".webm", ".mkv", ".mov")
