@@ -71,7 +71,9 @@ def test_the_viewer_relights_with_its_time_slider(server) -> None:
         grab = ("const c = document.querySelector('.leaflet-relit-pane canvas'); const g = c.getContext('webgl2');"
                 "const p = new Uint8Array(4 * 64 * 64); g.readPixels(c.width / 2 - 32, c.height / 2 - 32, 64, 64,"
                 " g.RGBA, g.UNSIGNED_BYTE, p); return Array.from(p);")
-        n0 = driver.execute_script("return performance.getEntriesByType('resource').length")
+        tiles = ("return performance.getEntriesByType('resource').filter(e => e.name.includes('/tiles/'))"
+                 ".length")  # (the viewer's 5 s poll of the blocker version is no tile)
+        n0 = driver.execute_script(tiles)
         frames = []
         for minutes in (540, 720, 900):
             n = driver.execute_script("return window.terrashade.relights")
@@ -79,7 +81,7 @@ def test_the_viewer_relights_with_its_time_slider(server) -> None:
                                   "s.dispatchEvent(new Event('input'));", str(minutes))
             wait.until(lambda d, n=n: d.execute_script("return window.terrashade.relights") > n)
             frames.append(np.array(shot(grab)))
-        assert driver.execute_script("return performance.getEntriesByType('resource').length") == n0
+        assert driver.execute_script(tiles) == n0  # relighting fetches no tile
         assert np.abs(frames[0] - frames[2]).mean() > 2  # morning and afternoon light differ
         assert "solar" in driver.find_element("id", "timeText").text and not severe(driver)
         # a blocker edit reloads the relit tiles (their sky shadow changes), within the viewer's 5 s poll

@@ -72,7 +72,8 @@ async def post_blockers(request: Request, svc: Svc, st: Store, layer: Layer,
         try:
             doc = await asyncio.to_thread(BlockerDocument.model_validate_json, body)  # off the event loop
         except ValidationError as exc:
-            raise RequestValidationError(exc.errors(include_url=False, include_context=False, include_input=False)) from None
+            errors = exc.errors(include_url=False, include_context=False, include_input=False)  # no raw bytes
+            raise RequestValidationError(errors) from None
         items = [bl.stored(b) for b in doc.blockers]
     return await _edit(st, layer, lambda cur: sets.added(cur, items), 201, {"ids": [b["id"] for b in items]})
 

@@ -29,7 +29,8 @@ async def points(request: Request, svc: Svc, st: Store, layer: Layer) -> dict:
     try:
         doc = await asyncio.to_thread(PointsIn.model_validate_json, body)
     except ValidationError as exc:
-        raise RequestValidationError(exc.errors(include_url=False, include_context=False, include_input=False)) from None
+        errors = exc.errors(include_url=False, include_context=False, include_input=False)  # no raw bytes
+        raise RequestValidationError(errors) from None
     work = len(doc.points) * doc.directions
     if work > svc.settings.max_point_work:
         raise TooLarge(f"{len(doc.points)} points x {doc.directions} directions = {work} is more than the "
