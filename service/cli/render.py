@@ -34,6 +34,11 @@ def add_parsers(sub: argparse._SubParsersAction, common: argparse.ArgumentParser
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("dem", nargs="?", type=Path, help="a georeferenced DEM raster")
     src.add_argument("--showcase", choices=SCENES, help="build and render one of the talk's scenes")
+    src.add_argument("--store", type=Path, help="render a tile store's layer (with --layer) and its blockers")
+    p.add_argument("--layer", default=None, help="the store's layer (with --store)")
+    p.add_argument("--range", type=opt.number, default=facts.VIEW_RANGE_M, metavar="M",
+                   help=f"with --store: terrain read around the first camera (default {facts.VIEW_RANGE_M:g} m, "
+                        f"at most {facts.MAX_VIEW_RANGE_M:g})")
     p.add_argument("-o", "--output", type=Path, required=True,
                    help="a frame (.png, .jpg, .exr linear), a video (.mp4, .webm, .mkv, .mov) or a folder of PNGs")
     p.add_argument("--scene", type=Path, default=None, help="render scene JSON (blockers, animation, camera path)")
@@ -86,7 +91,7 @@ def _frames(text: str | None) -> tuple[int, int] | None:
         raise BadParameter(f"--frames must be FIRST:LAST, got {text!r}") from None
 
 
-def _scene(args: argparse.Namespace) -> tuple[Any, Path, Path]:
+def _scene(args: argparse.Namespace) -> tuple[Any, Path, Path | None]:
     """(document, its folder, the DEM)."""
     from pydantic import ValidationError
 
@@ -95,7 +100,10 @@ def _scene(args: argparse.Namespace) -> tuple[Any, Path, Path]:
     from service.jobs.views import RenderDocument
     from tiles.scene import read_json
 
-    if args.showcase:
+    if args.store is not None:
+        path, dem = args.scene, None
+        folder = path.parent if path is not None else Path(".")
+    elif args.showcase:
         cache = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "terrashade" / "showcase"
         folder = args.workdir or cache / args.showcase
         path = args.scene or showcase.build(args.showcase, folder)
@@ -144,6 +152,36 @@ def _open(dem: Path) -> Any:
         raise
 
 
+def _store_place(args: argparse.Namespace, doc: Any, cams: list) -> tuple[Any, Any, Any]:
+    """A store layer's window around the first camera, the scene with the layer's blockers added, and the
+    sun's place (the window's centre)."""
+    import numpy as np
+
+    from service.jobs import view_requests
+    from service.jobs.lighting import TileLight, TilePlace
+    from service.jobs.views import RenderBlocker
+    from tiles.store import TileStore
+
+    if args.layer is None:
+        raise BadParameter("--store needs --layer")
+    if not 0 < args.range <= facts.MAX_VIEW_RANGE_M:
+        raise BadParameter(f"--range must be within (0, {facts.MAX_VIEW_RANGE_M:g}] metres, got {args.range}")
+    if not cams:
+        raise BadParameter("no camera: give --camera (or a look-at) or a camera path in the scene")
+    if not args.store.is_file():
+        raise BadParameter(f"--store {args.store}: no such tile store")
+    c = cams[0]
+    store = TileStore(args.store, create=False)
+    req = view_requests.ViewRequest(c.lon, c.lat, c.height_m, c.heading_deg, c.pitch_deg, c.fov_deg, None, 16, 16,
+                                    float(args.range), True, args.directions, 0.0, "png", TileLight())
+    prep = view_requests.prepare(store, args.layer, req, "cli")
+    place, _ = view_requests.store_place(store, args.layer, req, prep)
+    extra = [RenderBlocker.model_validate(b) for b in view_requests.layer_blockers(store, args.layer, prep)]
+    alt = float(np.nanmean(place.heights))
+    return place, doc.model_copy(update={"blockers": [*doc.blockers, *extra]}), TilePlace(c.lon, c.lat, np.full(
+        (5, 5), alt, np.float32))
+
+
 def cmd_render(args: argparse.Namespace, settings: Settings) -> int:
     """``terrashade render``."""
     from compute.frame import FrameRenderer
@@ -158,13 +196,18 @@ def cmd_render(args: argparse.Namespace, settings: Settings) -> int:
     footage.output_kind(args.output, len(times))
     backend = opt.backend(args, settings)
     t0 = time.perf_counter()
-    with _open(dem) as reader:
-        place = frames.raster_place(reader)
-        lighting, material, albedo = opt.render_setup(args, reader)
-        if albedo is not None:
-            raise BadParameter("--albedo: a render takes one albedo (a number or R,G,B), not a raster")
+    cams = _cameras(args, doc)
+    if dem is None:
+        place, doc, sun_place = _store_place(args, doc, cams)
+        lighting, material, albedo = opt.render_setup(args, sun_place)
         items = frames.bodies(doc, folder, args.allow_external_meshes)
-        cams = _cameras(args, doc)
+    else:
+        with _open(dem) as reader:
+            place = frames.raster_place(reader)
+            lighting, material, albedo = opt.render_setup(args, reader)
+            items = frames.bodies(doc, folder, args.allow_external_meshes)
+    if albedo is not None:
+        raise BadParameter("--albedo: a render takes one albedo (a number or R,G,B), not a raster")
     renderer = FrameRenderer(place.heights, place.grid, lighting, material,
                              TerrainParams(directions=args.directions), getattr(backend, "runtime", None))
     bar = opt.progress(len(times), args.quiet, unit="frame", desc="render")

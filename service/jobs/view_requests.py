@@ -110,21 +110,7 @@ def prepare(store: TileStore, layer: str, req: ViewRequest, backend_id: str) -> 
 def _scene(store: TileStore, layer: str, frame: grid.TileFrame, prep: Prepared) -> Scene:
     """The layer's blockers (the version the ETag names) that can reach the window, as a scene: every
     sphere an icosphere, a mesh's spheres owned by it; at most :data:`facts.MAX_VIEW_SPHERES`."""
-    from compute.layouts import SIN_MIN
-    from tiles.store import sphere_box
-
-    _, every = store.get_blockers(layer, prep.blockers_version or None)
-    x0, y0, x1, y1 = prep.box
-
-    def near(b: dict) -> bool:
-        return any(bx0 < x1 and bx1 > x0 and by0 < y1 and by1 > y0 for bx0, by0, bx1, by1 in (
-            sphere_box(s["lon"], s["lat"], s["radius_m"] / SIN_MIN) for s in flatten([b])))
-
-    bl = [b for b in every if near(b)]
-    count = sum(len(flatten([b])) for b in bl)
-    if count > facts.MAX_VIEW_SPHERES:
-        raise BadParameter(f"blockers: {count} spheres reach this view, more than the {facts.MAX_VIEW_SPHERES} one "
-                           "view draws; narrow range_m or ask with blockers=false")
+    bl = layer_blockers(store, layer, prep)
     uv, uf = _unit_sphere()
     parts, spheres, owner = [], [], []
     for k, b in enumerate(bl):
@@ -138,6 +124,34 @@ def _scene(store: TileStore, layer: str, frame: grid.TileFrame, prep: Prepared) 
     return Scene(Meshes.concat(parts), (MeshMaterial(),) * len(bl), np.concatenate(spheres), np.concatenate(owner))
 
 
+def store_place(store: TileStore, layer: str, req: ViewRequest, prep: Prepared) -> tuple[Place, grid.TileFrame]:
+    """The layer's heights in the view's window, as a place (Web Mercator: grid north is true north)."""
+    w = halo.assemble(store.fetcher(layer), prep.zoom, prep.x, prep.y, size=prep.size, radius_px=prep.radius_px)
+    g = frame_grid(w.frame)
+    return Place(w.heights, g, 0.0, lambda lon, lat, h: w.frame.to_local(lon, lat, h)), w.frame
+
+
+def layer_blockers(store: TileStore, layer: str, prep: Prepared) -> list[dict]:
+    """The layer's blockers (at the prepared version) that can reach the window, as render-scene blockers."""
+    from compute.layouts import SIN_MIN
+    from tiles.store import sphere_box
+
+    _, every = store.get_blockers(layer, prep.blockers_version or None)
+    x0, y0, x1, y1 = prep.box
+
+    def near(b: dict) -> bool:
+        return any(bx0 < x1 and bx1 > x0 and by0 < y1 and by1 > y0 for bx0, by0, bx1, by1 in (
+            sphere_box(s["lon"], s["lat"], s["radius_m"] / SIN_MIN) for s in flatten([b])))
+
+    out = [b for b in every if near(b)]
+    count = sum(len(flatten([b])) for b in out)
+    if count > facts.MAX_VIEW_SPHERES:
+        raise BadParameter(f"blockers: {count} spheres reach this view, more than the {facts.MAX_VIEW_SPHERES} one "
+                           "view draws; narrow range_m or ask with blockers=false")
+    keys = ("kind", "id", "lon", "lat", "height_m", "radius_m", "orientation", "scale", "spheres")
+    return [{k: b[k] for k in keys if k in b} for b in out]
+
+
 def render_view(store: TileStore, layer: str, req: ViewRequest, prep: Prepared, backend: Backend) -> tuple[str, bytes]:
     """``(media type, bytes)`` of the view."""
     from service.jobs.footage import pixels_8bit
@@ -147,13 +161,12 @@ def render_view(store: TileStore, layer: str, req: ViewRequest, prep: Prepared, 
     runtime = getattr(backend, "runtime", None)
     if runtime is None and req.width * req.height > NUMPY_VIEW_PIXELS:
         raise BadParameter(f"width x height: the numpy backend renders views of at most {NUMPY_VIEW_PIXELS} pixels")
-    w = halo.assemble(store.fetcher(layer), prep.zoom, prep.x, prep.y, size=prep.size, radius_px=prep.radius_px)
-    g = frame_grid(w.frame)
-    place = Place(w.heights, g, 0.0, lambda lon, lat, h: w.frame.to_local(lon, lat, h))
-    lighting, material = tile_lighting(req.light, (req.lon, req.lat, float(np.nanmean(w.heights))))
-    renderer = FrameRenderer(w.heights, g, lighting, material, TerrainParams(directions=req.directions), runtime)
+    place, frame = store_place(store, layer, req, prep)
+    lighting, material = tile_lighting(req.light, (req.lon, req.lat, float(np.nanmean(place.heights))))
+    renderer = FrameRenderer(place.heights, place.grid, lighting, material, TerrainParams(directions=req.directions),
+                             runtime)
     f = renderer.render(camera_of(req.camera_key(), place, (req.width, req.height)),
-                        _scene(store, layer, w.frame, prep) if req.blockers else Scene())
+                        _scene(store, layer, frame, prep) if req.blockers else Scene())
     if req.fmt == "exr":
         rgb = np.nan_to_num(f.rgb.astype(np.float32) * np.float32(2.0**req.exposure))
         return encode_image(rgb, "exr", ["R", "G", "B"])

@@ -163,3 +163,19 @@ def test_a_sequence_never_replaces_a_folder_of_other_files(dem, tmp_path, capsys
     code, _, err = run(capsys, "render", str(dem), "--scene", str(_scene(dem, tmp_path)), "-o", str(keep), "-q",
                        "--size", "32x20")
     assert code == 3 and "not a folder of frame" in err and (keep / "thesis.tex").read_text() == "precious"
+
+
+def test_render_a_tile_store_layer_and_its_blockers(tmp_path, capsys) -> None:
+    store = tmp_path / "t.sqlite"
+    assert run(capsys, "ingest", "--demo", "--store", str(store), "--layer", "sierra", "--zooms", "10-11")[0] == 0
+    scene = tmp_path / "ball.json"
+    scene.write_text(json.dumps({"blockers": [{"kind": "sphere", "lon": -119.25, "lat": 37.44, "height_m": 3300,
+                                               "radius_m": 150}]}))
+    out = tmp_path / "v.png"
+    argv = ["render", "--store", str(store), "--layer", "sierra", "--camera=-119.27,37.43,3800",
+            "--look-at=-119.25,37.44,3000", "-o", str(out), "--size", "48x32", "--range", "3000", "--directions", "8",
+            "-q"]
+    code, stdout, err = run(capsys, *argv, "--scene", str(scene))
+    assert code == 0 and out.is_file() and "1 blockers" in stdout, err
+    code, _, err = run(capsys, *[a for a in argv if a not in ("--layer", "sierra")])
+    assert code in (2, 3) and "--layer" in err
