@@ -97,9 +97,11 @@ def _unit_sphere() -> tuple[np.ndarray, np.ndarray]:
 
 
 def bodies(doc: RenderDocument, folder: Path, allow_external: bool = False) -> list[Body]:
-    """Every blocker's geometry, mesh files read and fitted once (relative to the scene's folder)."""
+    """Every blocker's geometry, mesh files read and fitted once (relative to the scene's folder). A mesh file
+    is read from memory as the format its suffix declares, refused if it refers to other files
+    (:func:`tiles.meshes.mesh_from_bytes`)."""
     from service.jobs.blockers import fit_mesh
-    from tiles.meshes import MAX_FACES, _load
+    from tiles.meshes import FORMATS, mesh_from_bytes
     from tiles.scene import UnsupportedScene
 
     out, meshes = [], {}
@@ -114,7 +116,11 @@ def bodies(doc: RenderDocument, folder: Path, allow_external: bool = False) -> l
                 raise UnsupportedScene(f"mesh_file {b.mesh_file!r} leaves the scene's folder; move the mesh beside "
                                        "the scene or pass --allow-external-meshes")
             if p not in meshes:
-                m = _load(p, None, str(b.mesh_file), MAX_FACES)
+                if p.suffix.lower() not in FORMATS:
+                    raise UnsupportedScene(f"mesh_file {b.mesh_file!r}: not one of {', '.join(FORMATS)}")
+                if not p.is_file():
+                    raise UnsupportedScene(f"mesh_file {b.mesh_file!r}: no such file")
+                m = mesh_from_bytes(p.read_bytes(), p.suffix)
                 meshes[p] = (np.asarray(m.vertices, float), np.asarray(m.faces, np.int64),
                              np.asarray(m.vertex_normals, float))
             v, f, n = meshes[p]

@@ -179,3 +179,18 @@ def test_render_a_tile_store_layer_and_its_blockers(tmp_path, capsys) -> None:
     assert code == 0 and out.is_file() and "1 blockers" in stdout, err
     code, _, err = run(capsys, *[a for a in argv if a not in ("--layer", "sierra")])
     assert code in (2, 3) and "--layer" in err
+
+
+def test_render_refuses_mesh_files_that_refer_to_other_files(dem, tmp_path, capsys) -> None:
+    lon, lat = _lonlat(dem, 0.0, 0.0)
+    (tmp_path / "m.obj").write_text("mtllib ../../secret.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    (tmp_path / "m.xyz").write_text("0 0 0\n")
+    for name, words in (("m.obj", "refer to other files"), ("m.xyz", "not one of"), ("gone.ply", "no such file")):
+        doc = {"blockers": [{"kind": "mesh", "lon": lon, "lat": lat, "height_m": 600.0, "mesh_file": name,
+                             "spheres": [[0, 0, 0, 1.0]]}],
+               "camera": [{"lon": lon, "lat": lat, "height_m": 900.0, "pitch_deg": -60}]}
+        p = tmp_path / "s.json"
+        p.write_text(json.dumps(doc))
+        code, _, err = run(capsys, "render", str(dem), "--scene", str(p), "-o", str(tmp_path / "o.png"), "-q",
+                           "--size", "32x20")
+        assert code == 3 and words in err and "Traceback" not in err, (name, err)
