@@ -142,13 +142,3 @@ class Camera:
             with np.errstate(divide="ignore", invalid="ignore"):
                 x, y = (v @ r) / (z * sx), (v @ u) / (z * sy)
         return 0.5 * (x + 1.0) * self.width, 0.5 * (1.0 - y) * self.height, z
-
-
-def lerp_cameras(a: Camera, b: Camera, f: float) -> Camera:
-    """A camera between two keyframes: position linear, heading along the shorter arc, pitch and fov linear."""
-    pa, pb = np.asarray(a.position), np.asarray(b.position)
-    dh = (b.heading_deg - a.heading_deg + 180.0) % 360.0 - 180.0
-    return replace(a, position=tuple(pa + f * (pb - pa)), heading_deg=(a.heading_deg + f * dh) % 360.0,
-                   pitch_deg=a.pitch_deg + f * (b.pitch_deg - a.pitch_deg),
-                   fov_deg=a.fov_deg + f * (b.fov_deg - a.fov_deg),
-                   width_m=a.width_m + f * (b.width_m - a.width_m))

@@ -236,9 +236,10 @@ def shade_mesh_opencl(runtime: CLRuntime, height: np.ndarray, grid: Grid, pts: n
                       eye: np.ndarray, materials: list[MeshMaterial], mat_of: np.ndarray, spheres: np.ndarray,
                       lighting: Lighting, *, directions: int = 16, eps: float | None = None,
                       radius_m: float | None = None, pyramid: tuple[Any, Any] | None = None,
-                      owners: np.ndarray | None = None, sphere_owner: np.ndarray | None = None
-                      ) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`shade_mesh_reference` on the device (``kernels/view.cl:shade_mesh``), float32."""
+                      owners: np.ndarray | None = None, sphere_owner: np.ndarray | None = None,
+                      cache: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`shade_mesh_reference` on the device (``kernels/view.cl:shade_mesh``), float32; ``cache`` (kept
+    by the caller while the heights stay) holds the heights' max pyramid between frames."""
     import pyopencl as cl
 
     from .visibility import EPS_HF
@@ -252,8 +253,12 @@ def shade_mesh_opencl(runtime: CLRuntime, height: np.ndarray, grid: Grid, pts: n
     h = check_height(height, grid)
     rt = runtime
     ctx, mf = rt.context, cl.mem_flags
+    if pyramid is None and cache is not None:
+        pyramid = cache.get("points_pyramid")
     b = points.point_buffers(rt, h, grid, pts, nrm, spheres, directions, EPS_HF if eps is None else eps, radius_m,
                              False, pyramid, owners=owners, sphere_owner=sphere_owner)
+    if cache is not None:
+        cache["points_pyramid"] = (b.pyr, b.lay)
 
     def buf(a: np.ndarray) -> cl.Buffer:
         return cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(a))
@@ -432,7 +437,7 @@ class FrameRenderer:
                                         sphere_owner=scene.sphere_mesh)
         return shade_mesh_opencl(self.runtime, self.height, self.grid, pts, nrm, eye, mats, mat_of, scene.spheres,
                                  self.lighting, directions=d, eps=eps, radius_m=rad, owners=mat_of,
-                                 sphere_owner=scene.sphere_mesh)
+                                 sphere_owner=scene.sphere_mesh, cache=self._device)
 
     def render(self, camera: Camera, scene: Scene | None = None) -> Frame:
         """One frame of the scene seen by the camera."""
@@ -453,11 +458,12 @@ class FrameRenderer:
         times["resolve"] = t3 - t2
         mesh = np.nonzero(g.kind == MESH)[0]
         nrm = g.normal[mesh]
-        pts = view.hit_positions(camera, g, mesh)
+        o, d = camera.rays(mesh)
+        pts = o + d * g.t[mesh, None]
         vis = np.zeros((len(mesh), sh.N_COEFFS))
         if len(mesh):
             pts = own_sphere_points(pts, g.mesh[mesh], scene.spheres, scene.sphere_mesh)
-            mrgb, vis = self.shade_meshes(pts, nrm, -camera.rays(mesh)[1], scene, g.mesh[mesh])
+            mrgb, vis = self.shade_meshes(pts, nrm, -d, scene, g.mesh[mesh])
             rgb[:, mesh] = mrgb.T
         times["meshes"] = time.perf_counter() - t3
         return Frame(rgb.reshape(3, camera.height, camera.width), g, pts, nrm, np.asarray(vis), times)

@@ -24,7 +24,6 @@ the ray.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -345,22 +344,6 @@ def bin_boxes(boxes: np.ndarray, width: int, height: int, bin_px: int = BIN_PX) 
     return np.cumsum(start).astype(np.int32), item[order].astype(np.int32), bx
 
 
-def sphere_boxes(camera: Camera, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
-    """Conservative screen boxes of spheres ``(N, 4)``: the projected corners of each sphere's bounding
-    cube, the whole screen (inf) where a corner is behind the camera."""
-    if len(centres) == 0:
-        return np.zeros((0, 4))
-    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
-    pts = centres[:, None, :] + radii[:, None, None] * corners[None]
-    col, row, z = camera.project(pts.reshape(-1, 3))
-    col, row, z = col.reshape(-1, 8), row.reshape(-1, 8), z.reshape(-1, 8)
-    boxes = np.stack([col.min(1) - 1, row.min(1) - 1, col.max(1) + 1, row.max(1) + 1], axis=1)
-    if camera.projection == "perspective":
-        behind = (z <= 1e-3).any(axis=1)
-        boxes[behind] = [-np.inf, -np.inf, np.inf, np.inf]
-    return boxes
-
-
 def triangle_boxes(camera: Camera, meshes: Meshes) -> np.ndarray:
     """Conservative screen boxes ``(T, 4)`` of the triangles (the whole screen where one crosses behind the camera)."""
     tri = meshes.triangles
@@ -475,15 +458,3 @@ def primary_opencl(runtime: CLRuntime, height: np.ndarray, grid: Grid, camera: C
         bary = np.stack([hit["b1"][at], hit["b2"][at]], axis=1).astype(np.float64)
         nrm[at] = blend_normals(meshes, face[at], bary, camera.rays(at)[1])
     return _gbuffer(t_hf, hit["u"].astype(np.float64), hit["v"].astype(np.float64), t_m, face, nrm, meshes)
-
-
-def hit_positions(camera: Camera, g: GBuffer, pixels: np.ndarray | None = None) -> np.ndarray:
-    """World positions ``(H·W, 3)`` of the hits (NaN on the sky), or of the flat pixel indices ``pixels``."""
-    o, d = camera.rays(pixels)
-    t = g.t if pixels is None else g.t[pixels]
-    return o + d * t[:, None]
-
-
-def ray_length_hint(grid: Grid, shape: tuple[int, int]) -> float:
-    """The raster's diagonal, metres."""
-    return math.hypot(shape[0] * abs(grid.mean_dy), shape[1] * float(np.max(grid.dx)))

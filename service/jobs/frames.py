@@ -89,11 +89,15 @@ class Body:
     spheres: np.ndarray
 
 
-def _unit_sphere() -> tuple[np.ndarray, np.ndarray]:
+def sphere_parts(spheres: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(vertices, faces, normals)`` drawing spheres ``(S, 4)`` in local metres as icospheres."""
     import trimesh
 
     m = trimesh.creation.icosphere(subdivisions=ICOSPHERE_SUBDIVISIONS)
-    return np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)
+    uv, uf = np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)
+    s = np.asarray(spheres, dtype=np.float64)
+    return ((s[:, None, :3] + s[:, None, 3:4] * uv[None]).reshape(-1, 3),
+            (uf[None] + len(uv) * np.arange(len(s))[:, None, None]).reshape(-1, 3), np.tile(uv, (len(s), 1)))
 
 
 def bodies(doc: RenderDocument, folder: Path, allow_external: bool = False) -> list[Body]:
@@ -132,7 +136,6 @@ def bodies(doc: RenderDocument, folder: Path, allow_external: bool = False) -> l
 def scene_at(items: list[Body], place: Place, t: float) -> Scene:
     """The compute scene at time ``t``: every body placed, spheres drawn as icospheres."""
     turn = place.turn()
-    uv, uf = _unit_sphere()
     parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     mats, spheres, owner = [], [], []
     for k, body in enumerate(items):
@@ -147,10 +150,7 @@ def scene_at(items: list[Body], place: Place, t: float) -> Scene:
         if body.vertices is not None and body.faces is not None and body.normals is not None:
             parts.append((origin + (scale * body.vertices) @ rot.T, body.faces, body.normals @ rot.T))
         else:
-            vs = np.concatenate([c + r * uv for *c, r in world_s])
-            fs = np.concatenate([uf + i * len(uv) for i in range(len(world_s))])
-            ns = np.concatenate([uv for _ in world_s])
-            parts.append((vs, fs, ns))
+            parts.append(sphere_parts(world_s))
         look = body.blocker.material
         mats.append(MeshMaterial(np.asarray(look.albedo), np.asarray(look.specular), look.phong_exponent))
         spheres.append(world_s)

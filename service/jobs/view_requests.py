@@ -23,7 +23,7 @@ from compute.view import Meshes
 from service import facts
 from service.jobs import code_version
 from service.jobs.blockers import flatten
-from service.jobs.frames import Place, _unit_sphere
+from service.jobs.frames import Place, sphere_parts
 from service.jobs.lighting import TileLight, tile_lighting
 from service.jobs.tiles import frame_grid, spheres_in_frame
 from service.jobs.views import CameraKey, Target
@@ -111,14 +111,12 @@ def _scene(store: TileStore, layer: str, frame: grid.TileFrame, prep: Prepared) 
     """The layer's blockers (the version the ETag names) that can reach the window, as a scene: every
     sphere an icosphere, a mesh's spheres owned by it; at most :data:`facts.MAX_VIEW_SPHERES`."""
     bl = layer_blockers(store, layer, prep)
-    uv, uf = _unit_sphere()
     parts, spheres, owner = [], [], []
     for k, b in enumerate(bl):
         s = spheres_in_frame(frame, flatten([b]))
         spheres.append(s)
         owner.append(np.full(len(s), k))
-        parts.append((np.concatenate([c + r * uv for *c, r in s]),
-                      np.concatenate([uf + i * len(uv) for i in range(len(s))]), np.concatenate([uv] * len(s))))
+        parts.append(sphere_parts(s))
     if not bl:
         return Scene()
     return Scene(Meshes.concat(parts), (MeshMaterial(),) * len(bl), np.concatenate(spheres), np.concatenate(owner))
