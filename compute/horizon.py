@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -92,6 +92,8 @@ class SweepLines:
     forward: int
     de: float
     dn: float
+    slope: float = 0.0
+    """Minor steps per major step along the azimuth (|slope| ≤ 1)."""
 
 
 def sweep_lines(azimuth: float, shape: tuple[int, int], grid: Grid) -> SweepLines:
@@ -113,7 +115,7 @@ def sweep_lines(azimuth: float, shape: tuple[int, int], grid: Grid) -> SweepLine
     frac[frac < 1e-6] = 0.0
     base = -int(ioff.max()) - 1
     n_lines = ln + int(ioff.max()) + 1 - int(ioff.min())
-    return SweepLines(major_is_col, ioff, frac, base, n_lines, 1 if fwd > 0 else -1, de, dn)
+    return SweepLines(major_is_col, ioff, frac, base, n_lines, 1 if fwd > 0 else -1, de, dn, float(slope))
 
 
 def line_points(h: np.ndarray, grid: Grid, sl: SweepLines) -> tuple[np.ndarray, np.ndarray]:
@@ -193,6 +195,253 @@ def gather_lines(tl: np.ndarray, sl: SweepLines, shape: tuple[int, int], h: np.n
     return np.where(np.isfinite(h), out, np.nan)
 
 
+NEAR_STEPS = 4
+"""Major steps of its own ray that each pixel marches itself in the exact mode (the near field, where
+sharp edges and the surface's own slope live); beyond them the sweep lines' hulls, queried from the
+pixel's own point. Against the per-pixel ray oracle (``tests/truth.py:ray_march_oracle``, 16
+directions), mean |Δσ|: sierra 0.058°, bigtujunga 0.038°, a turned 18 m building 0.100° (2 steps:
+0.097° / 0.068° / 0.128°; 8 steps: 0.035° / 0.020° / 0.068°; the line-blended sweep before: 0.55°
+on sierra); each step costs about 0.7 s of PoCL time for sierra's 1100² × 36 directions."""
+
+
+def near_segments(sl: SweepLines, steps: int = NEAR_STEPS) -> np.ndarray:
+    """The pieces of a pixel's own ray within ``steps`` major steps, one per cell it crosses:
+    :data:`compute.layouts.NEAR_SEGMENT` records, the same for every pixel of the azimuth (a pixel
+    sits on integer indices, so its ray crosses the row and column lines at the same parameters)."""
+    m = sl.slope if abs(sl.slope) > 1e-12 else 0.0  # the grid's axes: exactly along a row or column
+    fw = sl.forward
+    cuts = [float(k) for k in range(steps + 1)]
+    if m != 0.0:
+        cuts += [n / abs(m) for n in range(1, int(math.floor(steps * abs(m) + 1e-9)) + 1)]
+    us = np.unique(np.round(np.array(cuts), 12))
+    ua, ub = us[:-1], us[1:]
+    um = 0.5 * (ua + ub)
+    dj = np.floor(fw * um)  # the cell's lower corner, relative to the pixel, in (major, minor) steps
+    di = np.floor(fw * m * um)
+    return layouts.pack(layouts.NEAR_SEGMENT, dj=dj, di=di, pa=fw * ua - dj, qa=fw * m * ua - di,
+                        pb=fw * ub - dj, qb=fw * m * ub - di, ml2=m * (ub - ua) ** 2, ua=ua, ub=ub)
+
+
+def segment_max(na: np.ndarray, nb: np.ndarray, da: np.ndarray, db: np.ndarray, c: np.ndarray,
+                first: bool) -> np.ndarray:
+    """The largest ``n(τ)/d(τ)`` over τ ∈ [0, 1] (open at 0 for the ``first`` piece, where d(0) = 0), for
+    ``n = na + (nb − na) τ + c τ(τ − 1)`` and ``d = da + (db − da) τ``: the height rise and the distance
+    along one piece of a ray (the surface is a quadratic inside a cell). The ends and the roots of the
+    derivative, ``c Δ τ² + 2 c da τ + da (nb − na − c) − Δ na = 0``; the first piece's limit at 0 is
+    ``(nb − c)/db``, the surface's own slope at the pixel."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        best = nb / db
+        if first:
+            return np.maximum(best, (nb - c) / db)
+        best = np.maximum(best, na / da)
+        dd = db - da
+        qa, qb, qc = c * dd, 2.0 * c * da, da * (nb - na - c) - dd * na
+        disc = qb * qb - 4.0 * qa * qc
+        sq = np.sqrt(np.where(disc >= 0, disc, np.nan))
+        for root in ((-qb + sq) / (2.0 * qa), (-qb - sq) / (2.0 * qa)):
+            v = (na + (nb - na) * root + c * root * (root - 1.0)) / (da + dd * root)
+            best = np.where((root > 0) & (root < 1) & np.isfinite(v), np.maximum(best, v), best)
+    return best
+
+
+def near_step_m(grid: Grid, sl: SweepLines, shape: tuple[int, int]) -> np.ndarray:
+    """Metres along the azimuth of one major step of each pixel's own ray, ``(rows, cols)``: the
+    change of s (``x·de + y·dn``, the sweep's positions) from the pixel to the ray's point one major step
+    ahead; the near field takes distances ``u · step`` (within 1e-4 of the positions over its few steps)."""
+    rows, cols = shape
+    cx = 0.5 * (cols - 1)
+    rr, cc = np.meshgrid(np.arange(rows, dtype=np.float64), np.arange(cols, dtype=np.float64), indexing="ij")
+    m = sl.slope if abs(sl.slope) > 1e-12 else 0.0
+    dr, dc = (sl.forward * m, float(sl.forward)) if sl.major_is_col else (float(sl.forward), sl.forward * m)
+    rowidx = np.arange(rows, dtype=np.float64)
+
+    def s(r: np.ndarray, c: np.ndarray) -> np.ndarray:
+        rc = np.clip(r, 0, rows - 1)
+        return (c - cx) * np.interp(rc, rowidx, grid.dx) * sl.de + np.interp(rc, rowidx, grid.ys) * sl.dn
+
+    if rows == 1 and dr != 0:
+        return np.full(shape, line_step_m(sl, grid))
+    # one step ahead, or one step behind at the raster's far edge (the same length to round-off)
+    back = (rr + dr < -1e-9) | (rr + dr > rows - 1 + 1e-9)
+    sgn = np.where(back, -1.0, 1.0)
+    return sgn * (s(rr + sgn * dr, cc + sgn * dc) - s(rr, cc))
+
+
+def near_reference(h: np.ndarray, grid: Grid, sl: SweepLines, inv2r: float, steps: int = NEAR_STEPS) -> np.ndarray:
+    """Every pixel's exact horizon slope over the first ``steps`` major steps of its own ray on the
+    bilinear surface, ``(rows, cols)`` float64, −inf where the ray meets no valid cell (a cell with a
+    nodata corner never occludes). Distances along the ray: ``u ·`` :func:`near_step_m`."""
+    rows, cols = h.shape
+    lm, ln = (cols, rows) if sl.major_is_col else (rows, cols)
+    hm = h.T if sl.major_is_col else h  # indexed [major, minor]
+    jj, ii = np.meshgrid(np.arange(lm), np.arange(ln), indexing="ij")
+    step = near_step_m(grid, sl, h.shape)
+    step = step.T if sl.major_is_col else step
+    h0 = hm.astype(np.float64)
+    best = np.full((lm, ln), -np.inf)
+    for k, seg in enumerate(near_segments(sl, steps)):
+        j0, i0 = jj + int(seg["dj"]), ii + int(seg["di"])
+        on_line = abs(float(seg["qa"])) + abs(float(seg["qb"])) < 1e-9
+        ok = (j0 >= 0) & (j0 + 1 <= lm - 1) & (i0 >= 0) & ((i0 + 1 <= ln - 1) | (on_line & (i0 <= ln - 1)))
+        ja, ia = np.clip(j0, 0, max(lm - 2, 0)), np.clip(i0, 0, ln - 1)
+        jb = np.minimum(ja + 1, lm - 1)
+        ib = ia if on_line else np.minimum(ia + 1, ln - 1)  # a piece on the minor line reads that line only
+        z00, z10, z01, z11 = hm[ja, ia], hm[jb, ia], hm[ja, ib], hm[jb, ib]  # z[major][minor]
+        a, b, t = z10 - z00, z01 - z00, z00 - z10 - z01 + z11
+        pa, qa, pb, qb = (float(seg[f]) for f in ("pa", "qa", "pb", "qb"))
+        da, db = float(seg["ua"]) * step, float(seg["ub"]) * step
+        na = (z00 + a * pa + b * qa + t * pa * qa) - h0 - inv2r * da * da
+        nb = (z00 + a * pb + b * qb + t * pb * qb) - h0 - inv2r * db * db
+        c = t * float(seg["ml2"]) - inv2r * (db - da) ** 2
+        v = segment_max(na, nb, da, db, c, k == 0)
+        best = np.where(ok & np.isfinite(v), np.maximum(best, v), best)
+    return best.T if sl.major_is_col else best
+
+
+class LineTangents(NamedTuple):
+    """What the far sweep finds for each pixel on its two lines, ``(rows, cols)`` each: line ``a`` passes
+    through or just past the pixel, line ``b`` just before it (the pixel's ray runs between them)."""
+
+    t_a: np.ndarray
+    """Slope from the pixel's own point to line a's tangent vertex (NaN: nodata pixel or none that far)."""
+    t_b: np.ndarray
+    j_a: np.ndarray
+    """Major step of line a's tangent vertex (−1: none)."""
+    j_b: np.ndarray
+
+
+def far_reference(h: np.ndarray, grid: Grid, sl: SweepLines, inv2r: float, min_dist_m: float) -> LineTangents:
+    """Each pixel's tangents from its **own point** to the hulls of its two sweep lines' points at least
+    ``min_dist_m`` ahead (:class:`LineTangents`, float64 slopes).
+
+    Lock step over lines, as the kernel (one work-item per line): a visited line point enters the hull
+    once the sweep is ``min_dist_m`` behind it (delayed insertion, popping as in Timonen's sweep); at
+    each major step the line's two pixels, in order of decreasing s, find their tangents on it by binary
+    search (the slopes from a viewer behind every hull point are unimodal), O(log n)."""
+    rows, cols = h.shape
+    hl, s_all = line_points(h, grid, sl)
+    n_lines, lm = hl.shape
+    ln = rows if sl.major_is_col else cols
+    out = {"a": np.full(h.shape, np.nan), "b": np.full(h.shape, np.nan)}
+    lines = np.arange(n_lines)
+    pts_s, pts_h = np.zeros(hl.shape), np.zeros(hl.shape)
+    nv, ins = np.zeros(n_lines, np.int64), np.zeros(n_lines, np.int64)
+    st_s, st_h = np.zeros(hl.shape), np.zeros(hl.shape)
+    st_j = np.zeros(hl.shape, np.int64)  # each hull vertex's major step
+    pts_j = np.zeros(hl.shape, np.int64)
+    sp = np.zeros(n_lines, np.int64)
+    cx = 0.5 * (cols - 1)
+    tj = {"a": np.full(h.shape, -1, np.int64), "b": np.full(h.shape, -1, np.int64)}
+    for step in range(lm):
+        j = lm - 1 - step if sl.forward > 0 else step
+        queries = []
+        for which, i in (("a", lines + sl.base + sl.ioff[j]), ("b", lines + sl.base + sl.ioff[j] + 1)):
+            ic = np.clip(i, 0, ln - 1)
+            if sl.major_is_col:
+                hp, x, y = h[ic, j], (j - cx) * grid.dx[ic], grid.ys[ic]
+            else:
+                hp, x, y = h[j, ic], (ic - cx) * grid.dx[j], grid.ys[j]
+            ok = (i >= 0) & (i < ln) & np.isfinite(hp)
+            s = x * sl.de + y * sl.dn
+            queries.append((which, ic, ok, s, hp - s * s * inv2r))
+        a_first = queries[0][3] >= queries[1][3]
+        for rank in (0, 1):
+            for n, (which, ic, ok, s, hh) in enumerate(queries):
+                mine = a_first if (n == 0) == (rank == 0) else ~a_first
+                li = lines[ok & mine]
+                if len(li) == 0:
+                    continue
+                sq, hq = s[li], hh[li]
+                while True:  # delayed insertion: the visited points now min_dist ahead of this receiver
+                    due = ins[li] < nv[li]
+                    due[due] = pts_s[li[due], ins[li[due]]] >= sq[due] + min_dist_m
+                    if not due.any():
+                        break
+                    ld = li[due]
+                    hull_push(st_s, st_h, sp, ld, pts_s[ld, ins[ld]], pts_h[ld, ins[ld]])
+                    st_j[ld, sp[ld] - 1] = pts_j[ld, ins[ld]]
+                    ins[ld] += 1
+                has = sp[li] >= 1
+                lq, sq, hq = li[has], sq[has], hq[has]
+                lo, hi = np.zeros(len(lq), np.int64), sp[lq] - 1  # lo: i-th vertex from the top
+                while True:
+                    act = lo < hi
+                    if not act.any():
+                        break
+                    mid = (lo + hi) // 2
+                    va = sp[lq] - 1 - mid
+                    vb = np.maximum(va - 1, 0)
+                    up = (st_h[lq, vb] - hq) * (st_s[lq, va] - sq) > (st_h[lq, va] - hq) * (st_s[lq, vb] - sq)
+                    lo, hi = np.where(act & up, mid + 1, lo), np.where(act & ~up, mid, hi)
+                k = sp[lq] - 1 - lo
+                t = (st_h[lq, k] - hq) / (st_s[lq, k] - sq) + 2.0 * inv2r * sq
+                if sl.major_is_col:
+                    out[which][ic[lq], j] = t
+                    tj[which][ic[lq], j] = st_j[lq, k]
+                else:
+                    out[which][j, ic[lq]] = t
+                    tj[which][j, ic[lq]] = st_j[lq, k]
+        hp = hl[:, j]  # this step's line points are visited (they enter the hull later)
+        li = lines[np.isfinite(hp)]
+        s = s_all[li, j]
+        pts_s[li, nv[li]] = s
+        pts_h[li, nv[li]] = hp[li] - s * s * inv2r
+        pts_j[li, nv[li]] = j
+        nv[li] += 1
+    return LineTangents(out["a"], out["b"], tj["a"], tj["b"])
+
+
+FAR_CANDIDATES = (-1, 0, 1)
+"""Major steps around each line's tangent vertex where the far field samples the pixel's own ray."""
+
+
+def ray_slope_at(h: np.ndarray, grid: Grid, sl: SweepLines, jc: np.ndarray, inv2r: float) -> np.ndarray:
+    """The slope from each pixel to the point of its **own ray** at major step ``jc`` (``(rows, cols)``
+    ints; −1 or outside: none), ``(rows, cols)``, −inf where there is none ahead: the DEM's bilinear
+    surface there is linear across the minor axis (two taps)."""
+    rows, cols = h.shape
+    lm, ln = (cols, rows) if sl.major_is_col else (rows, cols)
+    rr, cc = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
+    jp, ip = (cc, rr) if sl.major_is_col else (rr, cc)
+    # the ray is the sweep lines' parallel through the pixel: its minor position at jc is the pixel's
+    # plus the lines' offset between jp and jc (integer and float32 fraction, as the kernel reads them)
+    jq = np.clip(jc, 0, lm - 1)
+    fr = sl.frac.astype(np.float64)
+    g = fr[jq] - fr[jp]
+    i0 = ip + sl.ioff[jq].astype(np.int64) - sl.ioff[jp] + np.where(g < 0, -1, 0)
+    f = np.where(g < 0, 1.0 + g, g)
+    f = np.where(f < 1e-6, 0.0, f)
+    up = f > 1.0 - 1e-6
+    i0, f = np.where(up, i0 + 1, i0), np.where(up, 0.0, f)
+    i1 = i0 + (f > 0)
+    ok = (jc >= 0) & (jc <= lm - 1) & (i0 >= 0) & (i1 <= ln - 1)
+    j = np.clip(jc, 0, lm - 1)
+    a, b = np.clip(i0, 0, ln - 1), np.clip(i1, 0, ln - 1)
+    cx = 0.5 * (cols - 1)
+    if sl.major_is_col:
+        hv = (1 - f) * h[a, j] + f * h[b, j]
+        x, y = (j - cx) * ((1 - f) * grid.dx[a] + f * grid.dx[b]), (1 - f) * grid.ys[a] + f * grid.ys[b]
+    else:
+        hv = (1 - f) * h[j, a] + f * h[j, b]
+        x, y = (a + f - cx) * grid.dx[j], grid.ys[j]
+    d = x * sl.de + y * sl.dn - ((cc - cx) * grid.dx[rr] * sl.de + grid.ys[rr] * sl.dn)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = (hv - h - inv2r * d * d) / d
+    return np.where(ok & (d > 0) & np.isfinite(t), t, -np.inf)
+
+
+def far_from_tangents(h: np.ndarray, grid: Grid, sl: SweepLines, tg: LineTangents, inv2r: float) -> np.ndarray:
+    """The far field of each pixel: its own ray sampled at the major steps of its two lines' tangent
+    vertices and their neighbours (:data:`FAR_CANDIDATES`), the largest slope, −inf where none. Every
+    sample is a point of the pixel's own ray, so the result never exceeds the true horizon; the lines
+    only say where to look. Exact on planes (any point of the ray gives the plane's slope)."""
+    far = np.full(h.shape, -np.inf)
+    for jt in (tg.j_a, tg.j_b):
+        for dj in FAR_CANDIDATES:
+            far = np.maximum(far, ray_slope_at(h, grid, sl, np.where(jt >= 0, jt + dj, -1), inv2r))
+    return far
+
+
 def exact_reference(
     height: np.ndarray,
     grid: Grid,
@@ -201,13 +450,19 @@ def exact_reference(
     curvature: bool = False,
     refraction: float = REFRACTION_COEFFICIENT,
     azimuths: np.ndarray | None = None,
+    near_steps: int = NEAR_STEPS,
 ) -> np.ndarray:
-    """Exact horizon slopes by the convex-hull line sweep (Timonen & Westerholm 2010), numpy float64.
+    """Exact horizon slopes, each from the pixel's own position and height, numpy float64.
 
-    All lines of one azimuth advance in lock step (the kernel runs one work-item per line);
-    each point pops the hull vertices that its tangent passes over, reads its horizon from the
-    top of the stack and is pushed. O(1) amortised per pixel and direction, unlimited range.
-    ``azimuths`` (compass degrees) replaces the ``directions`` equally spaced ones (the sun's).
+    Two parts, split at ``near_steps`` major steps along the ray (compute/README.md, "Exact horizons"):
+    the **near field** is the pixel's own ray over the DEM's bilinear surface, cut at every row and
+    column line and maximised in closed form in each cell (:func:`near_reference`); the **far field**
+    finds where to look with the hull sweep of Timonen & Westerholm (2010) along lines parallel to the
+    azimuth, each line's hull of the points beyond the near field queried from the pixel's own point
+    (:func:`far_reference`), and then samples the pixel's own ray there (:func:`far_from_tangents`):
+    no height or angle is ever taken from another position. Never above the true horizon; unlimited
+    range; O(near_steps + log n) per pixel and direction. ``azimuths`` (compass degrees) replaces the
+    ``directions`` equally spaced ones (the sun's).
     """
     azs = _azimuth_list(directions, azimuths)
     h = check_height(height, grid).astype(np.float64)
@@ -215,36 +470,19 @@ def exact_reference(
     out = np.empty((len(azs),) + h.shape)
     for k, az in enumerate(azs):
         sl = sweep_lines(float(az), h.shape, grid)
-        hl, s_all = line_points(h, grid, sl)
-        hm, s_mid = line_midpoints(h, grid, sl)
-        lm = hl.shape[1]
-        lines = np.arange(sl.n_lines)
-        tl = np.full(hl.shape, np.nan)
-        st_s = np.zeros((sl.n_lines, 2 * lm))
-        st_h = np.zeros((sl.n_lines, 2 * lm))
-        sp = np.zeros(sl.n_lines, dtype=np.int64)
-
-        for step in range(lm):
-            j = lm - 1 - step if sl.forward > 0 else step
-            hp = hl[:, j]
-            li = lines[np.isfinite(hp)]
-            s = s_all[li, j]
-            hh = hp[li] - s * s * inv2r
-            push_at = len(li)
-            hull_push(st_s, st_h, sp, li, s, hh)  # pops what the receiver hides; its tangent: the vertex below
-            below = sp[li] - 2
-            has = below >= 0
-            t = np.zeros(push_at)
-            lh, bh = li[has], below[has]
-            t[has] = (st_h[lh, bh] - hh[has]) / (st_s[lh, bh] - s[has]) + 2.0 * inv2r * s[has]
-            tl[li, j] = t
-            if step < lm - 1:  # the bilinear surface half-way to the next step: an obstacle only
-                jm = j - 1 if sl.forward > 0 else j
-                lv = lines[np.isfinite(hm[:, jm])]
-                sm = s_mid[lv, jm]
-                hull_push(st_s, st_h, sp, lv, sm, hm[lv, jm] - sm * sm * inv2r)
-        out[k] = gather_lines(tl, sl, h.shape, h)
+        near = near_reference(h, grid, sl, inv2r, near_steps)
+        tg = far_reference(h, grid, sl, inv2r, near_min_dist(sl, grid, near_steps))
+        t = np.maximum(near, far_from_tangents(h, grid, sl, tg, inv2r))
+        t[np.isinf(t)] = 0.0
+        t[~np.isfinite(h)] = np.nan
+        out[k] = t
     return out
+
+
+def near_min_dist(sl: SweepLines, grid: Grid, steps: int) -> float:
+    """Where the far field starts: ``steps`` major steps along the azimuth, metres (a hair less, so that
+    the two parts overlap rather than leave a gap)."""
+    return steps * line_step_m(sl, grid) * (1.0 - 1e-6)
 
 
 def hull_push(st_s: np.ndarray, st_h: np.ndarray, sp: np.ndarray, li: np.ndarray, s: np.ndarray,
@@ -299,8 +537,10 @@ def exact_opencl_buffer(
     refraction: float = REFRACTION_COEFFICIENT,
     progress: Progress | None = None,
     azimuths: np.ndarray | None = None,
+    near_steps: int = NEAR_STEPS,
 ) -> cl.Buffer:
-    """Run ``kernels/horizon.cl:horizon_exact`` for every azimuth; returns the device buffer of
+    """Run ``kernels/horizon.cl:horizon_exact`` (the far field, one work-item per line) and
+    ``horizon_near`` (each pixel's own ray, and the blend) for every azimuth; returns the device buffer of
     slopes, ``(directions, rows, cols)`` float32, left on the device for the products.
 
     ``progress``, if given, is called with 1 after each azimuth is enqueued and finished;
@@ -314,27 +554,32 @@ def exact_opencl_buffer(
     rows, cols = h.shape
     rt = runtime
     ctx, q = rt.context, rt.queue
-    kern = rt.kernel("horizon", "horizon_exact")
+    far = rt.kernel("horizon", "horizon_exact")
+    near = rt.kernel("horizon", "horizon_near")
     mf = cl.mem_flags
     d_h, d_dx, d_ys = _upload_raster(ctx, h, grid)
     d_out = cl.Buffer(ctx, mf.READ_WRITE, directions * rows * cols * 4)
+    d_ta = cl.Buffer(ctx, mf.READ_WRITE, rows * cols * 4)  # the far field's slopes from the two lines
+    d_tb = cl.Buffer(ctx, mf.READ_WRITE, rows * cols * 4)
     inv2r = np.float32(curvature_inv2r(curvature, refraction))
-    gather = rt.kernel("horizon", "horizon_gather")
     lines = [sweep_lines(float(az), (rows, cols), grid) for az in azs]
     scratch = max(sl.n_lines * (cols if sl.major_is_col else rows) for sl in lines)
-    d_stack = cl.Buffer(ctx, mf.READ_WRITE, scratch * 16)  # (s, h) per line point and per midpoint
-    d_line_t = cl.Buffer(ctx, mf.READ_WRITE, scratch * 4)
-    gsize = (((cols + 7) // 8) * 8, ((rows + 7) // 8) * 8)
+    d_stack = cl.Buffer(ctx, mf.READ_WRITE, scratch * 16)  # visited points and hull, float2 each
+    d_stack_j = cl.Buffer(ctx, mf.READ_WRITE, scratch * 8)  # their major steps, int32
     for k, sl in enumerate(lines):
         d_ioff = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=sl.ioff)
         d_frac = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=sl.frac)
-        kern(
-            q, (sl.n_lines,), rt.serial_local_size(), d_h, d_dx, d_ys, d_ioff, d_frac, d_stack,
-            d_line_t, np.int32(rows), np.int32(cols), np.int32(sl.major_is_col), np.int32(sl.base),
-            np.int32(sl.n_lines), np.int32(sl.forward), np.float32(sl.de), np.float32(sl.dn), inv2r,
-        )
-        evt = gather(q, gsize, (8, 8), d_h, d_line_t, d_ioff, d_frac, d_out, np.int32(k), np.int32(rows),
-                     np.int32(cols), np.int32(sl.major_is_col), np.int32(sl.base))
+        segs = near_segments(sl, near_steps)
+        d_segs = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=segs)
+        m = sl.slope if abs(sl.slope) > 1e-12 else 0.0
+        far(q, (sl.n_lines,), rt.serial_local_size(), d_h, d_dx, d_ys, d_ioff, d_frac, d_stack, d_stack_j, d_ta, d_tb,
+            np.int32(rows), np.int32(cols), np.int32(sl.major_is_col), np.int32(sl.base), np.int32(sl.n_lines),
+            np.int32(sl.forward), np.float32(sl.de), np.float32(sl.dn), inv2r,
+            np.float32(near_min_dist(sl, grid, near_steps)))
+        dr, dc = (sl.forward * m, sl.forward) if sl.major_is_col else (sl.forward, sl.forward * m)
+        evt = near(q, (rows,), rt.serial_local_size(), d_h, d_dx, d_ys, d_frac, d_segs, np.int32(len(segs)), d_ta,
+                   d_tb, d_out, np.int32(k), np.int32(rows), np.int32(cols), np.int32(sl.major_is_col),
+                   np.float32(sl.de), np.float32(sl.dn), np.float32(dr), np.float32(dc), inv2r)
         if progress is not None:
             evt.wait()
             progress(1)
@@ -351,13 +596,14 @@ def exact_opencl(
     refraction: float = REFRACTION_COEFFICIENT,
     progress: Progress | None = None,
     azimuths: np.ndarray | None = None,
+    near_steps: int = NEAR_STEPS,
 ) -> np.ndarray:
     """:func:`exact_reference` on an OpenCL device, float32 ``(directions, rows, cols)``."""
     import pyopencl as cl
 
     rows, cols = np.shape(height)
     d_out = exact_opencl_buffer(runtime, height, grid, directions, curvature=curvature, refraction=refraction,
-                                progress=progress, azimuths=azimuths)
+                                progress=progress, azimuths=azimuths, near_steps=near_steps)
     n = len(_azimuth_list(directions, azimuths))
     out = np.empty((n, rows, cols), dtype=np.float32)
     cl.enqueue_copy(runtime.queue, out, d_out)

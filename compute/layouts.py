@@ -113,6 +113,14 @@ LINE_SAMPLE = np.dtype([
 ])
 """One sample of the line march (``horizon_multires_lines``): τ (steps), distance (m), level fraction,
 1/2^l0, (offset, length) of levels l0 and l1 = l0 + 1 (capped), l0 and l1."""
+NEAR_SEGMENT = np.dtype([
+    ("dj", _F4), ("di", _F4), ("pa", _F4), ("qa", _F4), ("pb", _F4), ("qb", _F4), ("ml2", _F4), ("ua", _F4),
+    ("ub", _F4),
+])
+"""One piece of a pixel's own ray inside one cell (``horizon_near``, :func:`compute.horizon.near_segments`):
+the cell's corner offset from the pixel in (major, minor) steps, the piece's ends in the cell's local
+(major, minor) coordinates, ``m·L²`` (the twist's factor in the quadratic) and the ends' ray parameters
+(major steps from the pixel; the first piece starts at 0)."""
 PYRAMID_LEVEL = np.dtype([("offset", _I4), ("rows", _I4), ("cols", _I4)])
 """One level of a flat height pyramid (:func:`compute.pyramid.layout`)."""
 POINT_PIXEL = np.dtype([("col", _F4), ("row", _F4), ("dx", _F4)])
@@ -152,6 +160,7 @@ LAYOUTS: tuple[tuple[str, np.dtype], ...] = (
     ("SHADE_P", SHADE_PARAMS),
     ("MARCH_SAMPLE", MARCH_SAMPLE),
     ("LINE_SAMPLE", LINE_SAMPLE),
+    ("NEAR_SEG", NEAR_SEGMENT),
     ("PYRAMID_LEVEL", PYRAMID_LEVEL),
     ("POINT_PIXEL", POINT_PIXEL),
     ("VIEW_CAMERA", VIEW_CAMERA),

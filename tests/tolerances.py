@@ -90,9 +90,31 @@ TILE_SEAM_SVF_MEAN = 0.002
 within 0.0066 of the mosaic's; the difference is the far field's coarser zoom (a 16 km halo,
 z12 + z10: max 0.0034, mean 0.0003)."""
 
+NEAR_EQUALS_RAY_ORACLE = 1e-7
+"""The exact horizons' near field (each pixel's own ray, closed form per cell) against the independent
+ray oracle cut at the same reach (tests/truth.py:ray_march_oracle), float64: round-off of two closed
+forms written differently on heights of ~1e3 m (measured 2.3e-8; regular grids, where distances along
+the ray are linear)."""
+
+SHARP_ROOF_DEG = 0.5
+"""Issue 24: no pixel of a flat roof (or mesa top) may see a horizon above the roof plane by more than
+this, in any direction (the truth is at most 0: nothing is higher than the roof)."""
+
+SHARP_MEAN_DEG = 0.2
+SHARP_P99_DEG = 4.0
+"""Issue 24: exact horizons against the per-pixel ray oracle over every pixel and direction of the sharp
+synthetic scenes (1 m grids: turned buildings, a mesa, a cliff, a V valley, a tower), mean and 99th
+percentile of |Δσ|. The far field reads the two sweep lines beside the ray, so a ray grazing a wall
+more than NEAR_STEPS pixels away can miss by tens of degrees (the max is printed by
+tests/benchmarks/bench_accuracy.py); measured in compute/README.md."""
+
 SWEEP_EQUALS_BRUTE_FORCE = 1e-12
 """The hull sweep against the every-point oracle (tests/truth.py:lines_brute_force) on synthetic
 fields: the same maximum slope in float64, so round-off only."""
+
+EXACT_VS_RAY_ORACLE_REAL_DEM_DEG = 0.1
+"""Issue 24: exact horizons against the per-pixel ray oracle on 96² crops of the real DEMs, mean
+|Δσ| over every pixel and direction (measured 0.038–0.058° with 16 directions)."""
 
 SWEEP_EQUALS_BRUTE_FORCE_REAL_DEM = 1e-9
 """The same on the real DEMs with curvature: heights of ~1e3 m and the drop s²/2R evaluated in two

@@ -124,3 +124,144 @@ def shading_errors(h: np.ndarray, grid: geo.Grid, sky_type: int = 12, sun_elev: 
     got = ours[sl].reshape(-1)
     ok = np.isfinite(ref) & np.isfinite(got)
     return np.abs(got[ok] - ref[ok]) / np.maximum(ref[ok], 1e-3)
+
+
+
+def ray_march_oracle(
+    height: np.ndarray,
+    grid: geo.Grid,
+    directions: int = 16,
+    *,
+    azimuths: np.ndarray | None = None,
+    curvature: bool = False,
+    refraction: float = geo.REFRACTION_COEFFICIENT,
+    pixels: tuple[np.ndarray, np.ndarray] | None = None,
+    max_px: float | None = None,
+) -> np.ndarray:
+    """Independent ground truth for the exact horizons: each pixel's own ray from its own centre over the
+    DEM's bilinear surface, out to the raster's edge (or ``max_px`` pixels along its major axis).
+
+    Shares nothing with the sweep (no sweep lines, hulls or line layouts). The ray is straight in pixel
+    space along the compass azimuth at the grid's nominal spacing. It is cut at every row and column line
+    it crosses; inside each cell the surface along the ray is the quadratic ``c0 + c1 u + c2 u²`` of the
+    cell's bilinear patch and the distance along the azimuth is linear in u, so the maximum of
+    ``(h(u) − h0 − d²/2R) / d(u)`` over the piece is found in closed form: its ends and the roots of the
+    derivative (and the limit u → 0+ in the first cell, the surface's own slope at the pixel). Exact up
+    to round-off and to the metric positions' linearity within a cell (per-row spacing). ``pixels``
+    ``(rows, cols)`` limits the receivers (returns ``(D, n)``); else every pixel (``(D, rows, cols)``).
+    """
+    h = geo.check_height(height, grid).astype(np.float64)
+    rows, cols = h.shape
+    inv2r = geo.curvature_inv2r(curvature, refraction)
+    if azimuths is None:
+        azs = geo.compass_azimuths(directions)
+    else:
+        azs = np.radians(np.atleast_1d(np.asarray(azimuths, dtype=np.float64)) % 360.0)
+    if pixels is None:
+        rr, cc = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
+        pr, pc = rr.ravel(), cc.ravel()
+    else:
+        pr, pc = (np.asarray(a, dtype=np.int64).ravel() for a in pixels)
+    sx, sy = grid.nominal_spacing
+    cx = 0.5 * (cols - 1)
+    rowidx = np.arange(rows, dtype=np.float64)
+    h0 = h[pr, pc]
+    fpr, fpc = pr.astype(np.float64), pc.astype(np.float64)
+
+    def metric_s(r: np.ndarray, c: np.ndarray, de: float, dn: float) -> np.ndarray:
+        return (c - cx) * np.interp(r, rowidx, grid.dx) * de + np.interp(r, rowidx, grid.ys) * dn
+
+    out = np.empty((len(azs), len(pr)))
+    for k, az in enumerate(azs):
+        de, dn = math.sin(az), math.cos(az)
+        vc, vr = de / sx, -dn / sy  # pixels per metre along the ray
+        big = max(abs(vc), abs(vr))
+        uc, ur = vc / big, vr / big  # pixels per unit u (the major axis moves one pixel per unit)
+        reach = float(max(rows, cols)) if max_px is None else float(max_px)
+        cuts = [np.arange(1.0, math.floor(reach) + 1.0)]
+        for v in (uc, ur):
+            if 1e-12 < abs(v) < 1.0 - 1e-12:
+                cuts.append(np.arange(1, int(math.floor(reach * abs(v))) + 1) / abs(v))
+        us = np.unique(np.concatenate([[0.0], *cuts]))
+        us = us[us <= reach + 1e-9]
+        s0 = metric_s(fpr, fpc, de, dn)
+        best = np.full(len(pr), -np.inf)
+        for ua, ub in zip(us[:-1], us[1:], strict=True):
+            um = 0.5 * (ua + ub)
+            rm, cm = fpr + um * ur, fpc + um * uc
+            inside = (rm >= -1e-9) & (rm <= rows - 1 + 1e-9) & (cm >= -1e-9) & (cm <= cols - 1 + 1e-9)
+            if not inside.any():
+                continue
+            idx = np.nonzero(inside)[0]
+            r0 = np.clip(np.floor(rm[idx]).astype(np.int64), 0, max(rows - 2, 0))
+            c0 = np.clip(np.floor(cm[idx]).astype(np.int64), 0, max(cols - 2, 0))
+            r1, c1 = np.minimum(r0 + 1, rows - 1), np.minimum(c0 + 1, cols - 1)
+            if abs(ur) < 1e-12:  # along a row line: that row's linear interpolation only
+                r0 = r1 = np.round(rm[idx]).astype(np.int64)
+            if abs(uc) < 1e-12:
+                c0 = c1 = np.round(cm[idx]).astype(np.int64)
+            z00, z01, z10, z11 = h[r0, c0], h[r0, c1], h[r1, c0], h[r1, c1]
+            # the patch z = z00 + a p + b q + t p q in p = c - c0, q = r - r0; along the ray p, q linear in u
+            a, b, t = z01 - z00, z10 - z00, z00 - z01 - z10 + z11
+            p0, q0 = fpc[idx] - c0, fpr[idx] - r0  # p, q at u = 0
+            c2 = t * uc * ur
+            c1_ = a * uc + b * ur + t * (p0 * ur + q0 * uc)
+            c0_ = z00 + a * p0 + b * q0 + t * p0 * q0 - h0[idx]
+            sa = metric_s(fpr[idx] + ua * ur, fpc[idx] + ua * uc, de, dn) - s0[idx]
+            sb = metric_s(fpr[idx] + ub * ur, fpc[idx] + ub * uc, de, dn) - s0[idx]
+            e1 = (sb - sa) / (ub - ua)  # d(u) = e0 + e1 u on this piece
+            e0 = sa - e1 * ua
+            # with curvature, the drop inv2r d(u)^2 joins the quadratic
+            q2, q1, q0_ = c2 - inv2r * e1 * e1, c1_ - 2 * inv2r * e0 * e1, c0_ - inv2r * e0 * e0
+            cand = [np.full(len(idx), ub)]
+            if ua > 0:
+                cand.append(np.full(len(idx), ua))
+            # d/du [(q0 + q1 u + q2 u^2)/(e0 + e1 u)] = 0  <=>  q2 e1 u^2 + 2 q2 e0 u + (q1 e0 - q0 e1) = 0
+            qa, qb, qc = q2 * e1, 2 * q2 * e0, q1 * e0 - q0_ * e1
+            with np.errstate(invalid="ignore", divide="ignore"):
+                disc = qb * qb - 4 * qa * qc
+                sq = np.sqrt(np.where(disc >= 0, disc, np.nan))
+                for root in ((-qb + sq) / (2 * qa), (-qb - sq) / (2 * qa)):
+                    cand.append(np.where((root > ua) & (root < ub), root, ub))
+                for u in cand:
+                    num = q0_ + q1 * u + q2 * u * u
+                    val = num / (e0 + e1 * u)
+                    best[idx] = np.where(np.isfinite(val), np.maximum(best[idx], val), best[idx])
+                if ua == 0:  # the limit u -> 0+: the slope of the surface itself at the pixel
+                    lim = np.where(np.abs(e0) < 1e-12, q1 / e1, -np.inf)
+                    best[idx] = np.where(np.isfinite(lim) & np.isfinite(z00 + z01 + z10 + z11),
+                                         np.maximum(best[idx], lim), best[idx])
+        best[np.isinf(best)] = 0.0
+        best[~np.isfinite(h0)] = np.nan
+        out[k] = best
+    return out if pixels is not None else out.reshape(len(azs), rows, cols)
+
+
+def own_point_lines_brute_force(h: np.ndarray, grid: geo.Grid, sl: hz.SweepLines, min_dist_m: float,
+                                inv2r: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Oracle of :func:`compute.horizon.far_reference`: for every pixel, the largest slope from its own
+    point to *every* point of its line a (through or just past it) and of its line b (the one before)
+    at least ``min_dist_m`` ahead; no hull. ``(t_a, t_b)``, NaN where a line has no such point."""
+    rows, cols = h.shape
+    hl, s_all = hz.line_points(h.astype(np.float64), grid, sl)
+    lm = hl.shape[1]
+    cx = 0.5 * (cols - 1)
+    ta, tb = np.full(h.shape, np.nan), np.full(h.shape, np.nan)
+    rr, cc = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
+    j = cc if sl.major_is_col else rr
+    i = rr if sl.major_is_col else cc
+    la = i - sl.base - sl.ioff[j]
+    s_p = (cc - cx) * grid.dx[rr] * sl.de + grid.ys[rr] * sl.dn
+    hh_p = h - s_p * s_p * inv2r
+    hh_l = hl - s_all * s_all * inv2r
+    for out, line in ((ta, la), (tb, la - 1)):
+        best = np.full(h.shape, -np.inf)
+        for q in range(lm):
+            sq, hq = s_all[line, q], hh_l[line, q]
+            d = sq - s_p
+            with np.errstate(invalid="ignore"):
+                ok = np.isfinite(hq) & (d >= min_dist_m)
+                slope = np.where(ok, (hq - hh_p) / np.where(ok, d, 1.0) + 2.0 * inv2r * s_p, -np.inf)
+            best = np.maximum(best, slope)
+        out[:] = np.where(np.isfinite(best) & np.isfinite(h), best, np.nan)
+    return ta, tb

@@ -1,10 +1,9 @@
-/* Exact horizons by the convex-hull line sweep (Timonen & Westerholm 2010) on the DEM's
- * bilinear surface; numpy reference: compute/horizon.py:exact_reference (same line layout,
- * same arithmetic). One work-item per line of one azimuth; the hull stack lives in global
- * scratch, n_lines x 2 major_len float2 (s, h): the line's points and the midpoints between them
- * (obstacles only, horizon.py:line_midpoints). The horizon of each line point goes to
- * line_t (n_lines x major_len); horizon_gather then interpolates it to the pixels. */
-#include "layouts.h" /* NO_SLOPE, EDGE_PX and the sample layouts: compute/layouts.py */
+/* Exact horizons, each from the pixel's own position and height (numpy reference:
+ * compute/horizon.py:exact_reference, same arithmetic): the near field is the pixel's own ray over
+ * the DEM's bilinear surface, maximised in closed form in each cell it crosses (horizon_near); the
+ * far field is the convex-hull line sweep (Timonen & Westerholm 2010) with delayed insertion, each
+ * line's hull queried from its two pixels' own points (horizon_exact). */
+#include "layouts.h" /* NO_SLOPE, EDGE_PX, NEAR_SEG and the sample layouts: compute/layouts.py */
 
 /* The point of a line at major step j (numpy: horizon.py:line_points): its height on the bilinear
  * surface (NaN when a tap leaves the raster or is nodata), and its position s along the azimuth. */
@@ -49,71 +48,287 @@ inline void hull_push(__global float2 *st, int *sp, const float s, const float h
     *sp = n;
 }
 
+/* The tangent from a viewer (s, hh) behind every vertex of the hull hull[0..sp): the slopes from the
+ * viewer are unimodal along the hull, so a binary search finds the largest (numpy:
+ * horizon.py:far_reference). Returns the index of the tangent vertex. */
+inline int hull_tangent(__global const float2 *hull, const int sp, const float s, const float hh)
+{
+    int lo = 0, hi = sp - 1; /* i-th hull vertex from the nearest: stack index sp-1-i */
+    while (lo < hi) {
+        const int mid = (lo + hi) >> 1;
+        const float2 a = hull[sp - 1 - mid], b = hull[sp - 2 - mid];
+        if ((b.y - hh) * (a.x - s) > (a.y - hh) * (b.x - s)) lo = mid + 1;
+        else hi = mid;
+    }
+    return sp - 1 - lo;
+}
+
+/* The slope from pixel (r, c), its own s0 and height h0, to the point of its own ray at major step jc
+ * (numpy: horizon.py:ray_slope_at); NO_SLOPE where there is none ahead. */
+inline float ray_slope_at(__global const float *height, __global const float *dx, __global const float *ys,
+                          __global const int *ioff, __global const float *frac, const int rows, const int cols,
+                          const int major_is_col, const int jp, const int ip, const int jc, const float s0,
+                          const float h0, const float de, const float dn, const float inv2r)
+{
+    const int lm = major_is_col ? cols : rows, ln = major_is_col ? rows : cols;
+    if (jc < 0 || jc > lm - 1) return NO_SLOPE;
+    /* the ray is the sweep lines' parallel through the pixel: the lines' offset from jp to jc */
+    const float g = frac[jc] - frac[jp];
+    int i0 = ip + ioff[jc] - ioff[jp] + (g < 0.0f ? -1 : 0);
+    float f = g < 0.0f ? 1.0f + g : g;
+    if (f < 1e-6f) f = 0.0f;
+    if (f > 1.0f - 1e-6f) { ++i0; f = 0.0f; }
+    const int i1 = i0 + (f > 0.0f ? 1 : 0);
+    if (i0 < 0 || i1 > ln - 1) return NO_SLOPE;
+    const float cx = 0.5f * (float)(cols - 1);
+    float hv, x, y;
+    if (major_is_col) {
+        hv = (1.0f - f) * height[(size_t)i0 * cols + jc] + f * height[(size_t)i1 * cols + jc];
+        x = ((float)jc - cx) * ((1.0f - f) * dx[i0] + f * dx[i1]);
+        y = (1.0f - f) * ys[i0] + f * ys[i1];
+    } else {
+        hv = (1.0f - f) * height[(size_t)jc * cols + i0] + f * height[(size_t)jc * cols + i1];
+        x = ((float)i0 + f - cx) * dx[jc];
+        y = ys[jc];
+    }
+    const float d = x * de + y * dn - s0;
+    const float t = (hv - h0 - inv2r * d * d) / d;
+    return (d > 0.0f && !isnan(t)) ? t : NO_SLOPE;
+}
+
+/* The far field of the exact horizons for one azimuth (numpy: horizon.py:far_reference). One work-item
+ * per line; scratch per line 2 major_len float2 (the visited points (s, h - s^2/2R) in visit order,
+ * then the hull) and 2 major_len ints (the visited points' major steps, then the hull vertices'). A
+ * visited point enters the hull once the sweep is min_dist behind it; at each major step the line's two
+ * pixels (minor i = line + base + ioff[j]: this line is their "a" line; i + 1: their "b" line), in
+ * order of decreasing s, find their tangents from their own points, then sample their own rays around
+ * the tangent's major step. far_a, far_b: rows x cols slopes (NaN: nodata pixel or nothing that far). */
 __kernel void horizon_exact(__global const float *height, /* rows x cols, NaN = nodata */
                             __global const float *dx,     /* per-row east-west spacing, m */
                             __global const float *ys,     /* per-row northing, m */
                             __global const int *ioff,     /* integer minor offset per major step */
                             __global const float *frac,   /* fractional minor offset per major step */
-                            __global float2 *stack,       /* n_lines x major_len scratch */
-                            __global float *line_t,       /* n_lines x major_len horizon slopes */
+                            __global float2 *scratch,     /* n_lines x 2 major_len */
+                            __global int *scratch_j,      /* n_lines x 2 major_len */
+                            __global float *far_a, __global float *far_b,
                             const int rows, const int cols, const int major_is_col,
                             const int base, const int n_lines, const int forward,
-                            const float de, const float dn, const float inv2r)
+                            const float de, const float dn, const float inv2r, const float min_dist)
 {
     const int line = get_global_id(0);
     if (line >= n_lines) return;
     const int lm = major_is_col ? cols : rows;
     const int ln = major_is_col ? rows : cols;
     const float cx = 0.5f * (float)(cols - 1);
-    __global float2 *st = stack + (size_t)line * (size_t)(2 * lm);
-    __global float *lt = line_t + (size_t)line * (size_t)lm;
-    int sp = 0;
+    __global float2 *pts = scratch + (size_t)line * (size_t)(2 * lm);
+    __global float2 *hull = pts + lm;
+    __global int *pts_j = scratch_j + (size_t)line * (size_t)(2 * lm);
+    __global int *hull_j = pts_j + lm;
+    int nv = 0, ins = 0, sp = 0;
     for (int step = 0; step < lm; ++step) {
         const int j = forward > 0 ? lm - 1 - step : step;
-        if (step > 0) {
-            /* the bilinear surface half-way between this step and the previous one (numpy:
-             * horizon.py:line_midpoints): an obstacle only, pushed in order of s */
-            const int jm = forward > 0 ? j : j - 1;
-            const float mu = (float)(line + base) + 0.5f * (((float)ioff[jm] + frac[jm]) + ((float)ioff[jm + 1] + frac[jm + 1]));
-            const float m0 = floor(mu + 1e-9f);
-            int a0 = (int)m0;
-            float g = clamp(mu - m0, 0.0f, 1.0f);
-            if (g < 1e-6f) g = 0.0f;
-            const int a1 = a0 + (g > 0.0f ? 1 : 0);
-            if (a0 >= 0 && a1 <= ln - 1) {
-                float hm, xm, ym;
-                if (major_is_col) {
-                    hm = 0.5f * (((1.0f - g) * height[(size_t)a0 * cols + jm] + g * height[(size_t)a1 * cols + jm])
-                                 + ((1.0f - g) * height[(size_t)a0 * cols + jm + 1] + g * height[(size_t)a1 * cols + jm + 1]));
-                    xm = ((float)jm + 0.5f - cx) * ((1.0f - g) * dx[a0] + g * dx[a1]);
-                    ym = (1.0f - g) * ys[a0] + g * ys[a1];
-                } else {
-                    hm = 0.5f * (((1.0f - g) * height[(size_t)jm * cols + a0] + g * height[(size_t)jm * cols + a1])
-                                 + ((1.0f - g) * height[(size_t)(jm + 1) * cols + a0] + g * height[(size_t)(jm + 1) * cols + a1]));
-                    xm = ((float)a0 + g - cx) * (0.5f * (dx[jm] + dx[jm + 1]));
-                    ym = 0.5f * (ys[jm] + ys[jm + 1]);
+        const int ia = line + base + ioff[j];
+        float sq[2], hq[2];
+        int iq[2], ok[2];
+        for (int w = 0; w < 2; ++w) {
+            const int i = ia + w;
+            const int ic = clamp(i, 0, ln - 1);
+            const size_t px = major_is_col ? (size_t)ic * cols + j : (size_t)j * cols + ic;
+            const float hp = height[px];
+            const float x = major_is_col ? ((float)j - cx) * dx[ic] : ((float)ic - cx) * dx[j];
+            const float y = major_is_col ? ys[ic] : ys[j];
+            sq[w] = x * de + y * dn;
+            hq[w] = hp - sq[w] * sq[w] * inv2r;
+            iq[w] = i;
+            ok[w] = i >= 0 && i < ln && !isnan(hp);
+        }
+        const int first = sq[0] >= sq[1] ? 0 : 1;
+        for (int n = 0; n < 2; ++n) {
+            const int w = n == 0 ? first : 1 - first;
+            const int i = iq[w];
+            if (i < 0 || i >= ln) continue;
+            float t = NAN;
+            if (ok[w]) {
+                while (ins < nv && pts[ins].x >= sq[w] + min_dist) { /* delayed insertion, popping */
+                    const float2 p = pts[ins];
+                    int m = sp;
+                    while (m >= 2) {
+                        const float2 top = hull[m - 1], sec = hull[m - 2];
+                        if ((sec.y - p.y) * (top.x - p.x) >= (top.y - p.y) * (sec.x - p.x)) --m;
+                        else break;
+                    }
+                    hull[m] = p;
+                    hull_j[m] = pts_j[ins];
+                    sp = m + 1;
+                    ++ins;
                 }
-                if (!isnan(hm)) {
-                    const float sm = xm * de + ym * dn;
-                    hull_push(st, &sp, sm, hm - sm * sm * inv2r);
+                if (sp >= 1) {
+                    /* the pixel's own ray at the tangent's step and its neighbours (numpy:
+                     * horizon.py:far_from_tangents); its own height, without the curvature term */
+                    const int jt = hull_j[hull_tangent(hull, sp, sq[w], hq[w])];
+                    const float h0 = hq[w] + sq[w] * sq[w] * inv2r;
+                    float b = NO_SLOPE;
+                    for (int dj = -1; dj <= 1; ++dj)
+                        b = fmax(b, ray_slope_at(height, dx, ys, ioff, frac, rows, cols, major_is_col, j, i, jt + dj,
+                                                 sq[w], h0, de, dn, inv2r));
+                    t = b == NO_SLOPE ? NAN : b;
                 }
             }
+            const size_t px = major_is_col ? (size_t)i * cols + j : (size_t)j * cols + i;
+            if (w == 0) far_a[px] = t;
+            else far_b[px] = t;
         }
         float s;
         const float hp = line_point(height, dx, ys, ioff, frac, line, base, j, rows, cols, major_is_col, de, dn, &s);
-        if (isnan(hp)) { lt[j] = NAN; continue; }
-        const float hh = hp - s * s * inv2r;
-        hull_push(st, &sp, s, hh); /* pops what the receiver hides: its tangent is the vertex below it */
-        float t = 0.0f;
-        if (sp >= 2) {
-            const float2 top = st[sp - 2];
-            t = (top.y - hh) / (top.x - s) + 2.0f * inv2r * s;
+        if (!isnan(hp)) {
+            pts[nv] = (float2)(s, hp - s * s * inv2r);
+            pts_j[nv] = j;
+            ++nv;
         }
-        lt[j] = t;
     }
 }
 
-/* Pixel horizons from the two lines around each pixel (numpy: horizon.py:_gather). */
+/* s of the fractional position (row, col) (numpy: horizon.py:near_reference, dist). */
+inline float metric_s(__global const float *dx, __global const float *ys, const int rows, const float cx,
+                      const float row, const float col, const float de, const float dn)
+{
+    const int r0 = clamp((int)floor(row), 0, rows - 1);
+    const int r1 = min(r0 + 1, rows - 1);
+    const float f = row - (float)r0;
+    return (col - cx) * mix(dx[r0], dx[r1], f) * de + mix(ys[r0], ys[r1], f) * dn;
+}
+
+/* The largest n(tau)/d(tau) over one piece of a ray (numpy: horizon.py:segment_max), branch-free: the
+ * ends and the roots of the derivative that fall inside (0, 1). */
+/* max of a and b where b may be NaN (then a), with plain compares (vectorisable on CPUs) */
+#define MAXN(a, b) ((b) > (a) ? (b) : (a))
+
+inline float segment_max(const float na, const float nb, const float da, const float db, const float c)
+{
+    const int later = da > 0.0f; /* not the first piece (which starts at the pixel, da = 0) */
+    float best = later ? MAXN(nb / db, na / da) : nb / db;
+    /* an interior maximum needs a concave rise (c < 0): then the roots of the derivative's quadratic
+     * c dd tau^2 + 2 c da tau + (da (nb - na - c) - dd na) = 0, clamped into the piece */
+    const float dd = db - da;
+    const float qa = c * dd, qb = 2.0f * c * da, qc = da * (nb - na - c) - dd * na;
+    const float disc = qb * qb - 4.0f * qa * qc;
+    const float sq = native_sqrt(disc > 0.0f ? disc : 0.0f);
+    const float i2 = 0.5f / qa;
+    float t1 = (-qb + sq) * i2, t2 = (-qb - sq) * i2;
+    t1 = t1 > 0.0f ? (t1 < 1.0f ? t1 : 1.0f) : 0.0f;
+    t2 = t2 > 0.0f ? (t2 < 1.0f ? t2 : 1.0f) : 0.0f;
+    const float v1 = (na + (nb - na) * t1 + c * t1 * (t1 - 1.0f)) / (da + dd * t1);
+    const float v2 = (na + (nb - na) * t2 + c * t2 * (t2 - 1.0f)) / (da + dd * t2);
+    /* clamped roots are points of the piece: their values never exceed the true maximum */
+    const int inner = later && c < 0.0f && disc >= 0.0f;
+    best = inner ? MAXN(best, v1) : best;
+    best = inner ? MAXN(best, v2) : best;
+    return best;
+}
+
+/* The exact horizon of one raster row of pixels in one azimuth (numpy: horizon.py:exact_reference):
+ * the near field over the pieces of each pixel's own ray (segs: NEAR_SEG records,
+ * horizon.py:near_segments; the first starts at the pixel), raised by the far field of its two lines
+ * blended by the pixel's offset f from line a (horizon.py:combine_far). One work-item per row; the
+ * pieces' cells sit at the same offsets from every pixel, so for one piece the row's pixels read two
+ * contiguous runs of the raster: the inner loop over columns is a stream (vectorised on CPUs), without
+ * clamps inside the columns where the piece stays in the raster. A piece whose cell leaves the raster
+ * is skipped (a ray that leaves never comes back); a cell with a nodata corner gives NaN, which fmax
+ * drops. The row of the output holds the running maximum. */
+inline float piece_value(const float z00, const float z10, const float z01, const float z11, const float pa,
+                         const float qa, const float pb, const float qb, const float ua, const float ub,
+                         const float ml2, const float h0, const float step, const float inv2r, const int first)
+{
+    const float a = z10 - z00, b = z01 - z00, t = z00 - z10 - z01 + z11;
+    const float da = ua * step, db = ub * step;
+    const float na = (z00 + a * pa + b * qa + t * pa * qa) - h0 - inv2r * da * da;
+    const float nb = (z00 + a * pb + b * qb + t * pb * qb) - h0 - inv2r * db * db;
+    const float cc = t * ml2 - inv2r * (db - da) * (db - da);
+    /* the first piece starts at the pixel (da = 0): its limit there is the surface's own slope */
+    (void)first; /* branch-free: the limit (nb - cc)/db counts where da = 0, NaNs of 0/0 drop out in fmax */
+    const float v = segment_max(na, nb, da, db, cc);
+    return da == 0.0f ? MAXN(v, (nb - cc) / db) : v;
+}
+
+__kernel void horizon_near(__global const float *restrict height, __global const float *restrict dx,
+                           __global const float *restrict ys, __global const float *restrict frac,
+                           __constant const float *segs, const int n_segs, __global const float *restrict far_a,
+                           __global const float *restrict far_b, __global float *restrict slopes, const int dir,
+                           const int rows, const int cols, const int major_is_col, const float de, const float dn,
+                           const float dr, const float dc, const float inv2r)
+{
+    const int r = get_global_id(0);
+    if (r >= rows) return;
+    __global float *best = slopes + (size_t)dir * (size_t)rows * (size_t)cols + (size_t)r * (size_t)cols;
+    __global const float *hrow = height + (size_t)r * (size_t)cols;
+    const float cx = 0.5f * (float)(cols - 1);
+    /* metres along the azimuth per major step of the ray, linear in the column (numpy:
+     * horizon.py:near_step_m): s(r + dr, c + dc) - s(r, c), or the step behind at the far edge */
+    const float rr = (float)r + dr;
+    const int back = rr < -1e-4f || rr > (float)(rows - 1) + 1e-4f;
+    const float sg_ = back ? -1.0f : 1.0f;
+    const float r2 = (float)r + sg_ * dr;
+    const int q0 = clamp((int)floor(r2), 0, rows - 1), q1 = min(q0 + 1, rows - 1);
+    const float fq = r2 - (float)q0;
+    const float dx2 = mix(dx[q0], dx[q1], fq), y2 = mix(ys[q0], ys[q1], fq);
+    /* step(c) = sg * [((c + sg dc - cx) dx2 - (c - cx) dx[r]) de + (y2 - ys[r]) dn] = st0 + st1 c */
+    const float st1 = sg_ * (dx2 - dx[r]) * de;
+    const float st0 = sg_ * (((sg_ * dc - cx) * dx2 + cx * dx[r]) * de + (y2 - ys[r]) * dn);
+    for (int c = 0; c < cols; ++c) best[c] = NO_SLOPE;
+    for (int k = 0; k < n_segs; ++k) {
+        __constant const float *sg = segs + NEAR_SEG_STRIDE * k;
+        const int dj = (int)sg[NEAR_SEG_DJ], di = (int)sg[NEAR_SEG_DI];
+        const float pa = sg[NEAR_SEG_PA], qa = sg[NEAR_SEG_QA], pb = sg[NEAR_SEG_PB], qb = sg[NEAR_SEG_QB];
+        const float ua = sg[NEAR_SEG_UA], ub = sg[NEAR_SEG_UB], ml2 = sg[NEAR_SEG_ML2];
+        const int on_line = qa == 0.0f && qb == 0.0f, first = k == 0;
+        /* the cell's rows (ra, rb) and its first column offset co, columns co and co + 1 */
+        int ra, rb, co, c_lo, c_hi, cstep;
+        if (major_is_col) { /* major = columns: cell at row r + di (minor), column c + dj (major) */
+            ra = r + di; rb = ra + 1; co = dj;
+            if (ra < 0 || ra > rows - 1 || (rb > rows - 1 && !on_line)) continue;
+            rb = on_line ? ra : rb; /* a piece on the row line reads that row only */
+            c_lo = max(0, -dj); c_hi = min(cols - 1, cols - 2 - dj); cstep = 1;
+        } else { /* major = rows: cell at row r + dj, column c + di */
+            ra = r + dj; rb = ra + 1; co = di;
+            if (ra < 0 || rb > rows - 1) continue;
+            c_lo = max(0, -di); c_hi = min(cols - 1, cols - 2 - di); cstep = 1;
+            if (on_line) c_hi = min(cols - 1, cols - 1 - di);
+        }
+        __global const float *A = height + (size_t)ra * (size_t)cols + co;
+        __global const float *B = height + (size_t)rb * (size_t)cols + co;
+        if (major_is_col) {
+            /* z00 = A[c], z10 = A[c+1] (next column = next major), z01 = B[c], z11 = B[c+1] */
+            for (int c = c_lo; c <= c_hi; ++c) {
+                const float v = piece_value(A[c], A[c + 1], B[c], B[c + 1], pa, qa, pb, qb, ua, ub, ml2, hrow[c],
+                                            mad((float)c, st1, st0), inv2r, first);
+                best[c] = MAXN(best[c], v);
+            }
+        } else if (on_line) {
+            /* z00 = A[c], z10 = B[c] (next row = next major), z01 = z00, z11 = z10 (the piece stays on column c + di) */
+            for (int c = c_lo; c <= c_hi; ++c) {
+                const float v = piece_value(A[c], B[c], A[c], B[c], pa, qa, pb, qb, ua, ub, ml2, hrow[c],
+                                            mad((float)c, st1, st0), inv2r, first);
+                best[c] = MAXN(best[c], v);
+            }
+        } else {
+            /* z00 = A[c], z10 = B[c], z01 = A[c+1] (next column = next minor), z11 = B[c+1] */
+            for (int c = c_lo; c <= c_hi; ++c) {
+                const float v = piece_value(A[c], B[c], A[c + 1], B[c + 1], pa, qa, pb, qb, ua, ub, ml2, hrow[c],
+                                            mad((float)c, st1, st0), inv2r, first);
+                best[c] = MAXN(best[c], v);
+            }
+        }
+        (void)cstep;
+    }
+    /* the far field (horizon_exact): the pixel's own ray around its two lines' tangent steps */
+    __global const float *fa = far_a + (size_t)r * cols, *fb = far_b + (size_t)r * cols;
+    for (int c = 0; c < cols; ++c) {
+        const float b = fmax(best[c], fmax(fa[c], fb[c]));
+        best[c] = isnan(hrow[c]) ? NAN : (b == NO_SLOPE ? 0.0f : b);
+    }
+}
+
+/* Pixel horizons from the two lines around each pixel (the line march; numpy: horizon.py:gather_lines). */
 __kernel void horizon_gather(__global const float *height, __global const float *line_t,
                              __global const int *ioff, __global const float *frac,
                              __global float *slopes, const int dir, const int rows, const int cols,

@@ -63,6 +63,18 @@
 #define LINE_SAMPLE_L1 9
 #define LINE_SAMPLE_STRIDE 10
 
+/* NEAR_SEG: 9 floats per record; element offsets of the fields */
+#define NEAR_SEG_DJ 0
+#define NEAR_SEG_DI 1
+#define NEAR_SEG_PA 2
+#define NEAR_SEG_QA 3
+#define NEAR_SEG_PB 4
+#define NEAR_SEG_QB 5
+#define NEAR_SEG_ML2 6
+#define NEAR_SEG_UA 7
+#define NEAR_SEG_UB 8
+#define NEAR_SEG_STRIDE 9
+
 /* PYRAMID_LEVEL: 3 ints per record; element offsets of the fields */
 #define PYRAMID_LEVEL_OFFSET 0
 #define PYRAMID_LEVEL_ROWS 1

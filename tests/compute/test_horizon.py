@@ -12,8 +12,8 @@ from compute import geometry as geo
 from compute import horizon as hz
 from compute.geometry import Grid
 from tests import tolerances as tol
-from tests.terrain import bilinear_ray_horizons, fractal
-from tests.truth import lines_brute_force
+from tests.terrain import fractal
+from tests.truth import lines_brute_force, own_point_lines_brute_force, ray_march_oracle
 
 
 @pytest.fixture(scope="module")
@@ -61,14 +61,38 @@ def test_single_peak_shadow() -> None:
     assert t[2, 20, 20] == pytest.approx(0.0)  # south: flat
 
 
-def test_exact_equals_brute_force_on_lines(field) -> None:
-    """The hull only skips points that cannot be the maximum: identical to trying every point."""
+def test_near_field_equals_the_ray_oracle(field) -> None:
+    """The near field is the pixel's own ray over the bilinear surface, maximised in closed form per cell:
+    equal to the independent oracle cut at the same reach (nodata cells excluded by both)."""
     h, grid = field
     for curvature in (False, True):
-        a = hz.exact_reference(h, grid, 12, curvature=curvature)
-        b = lines_brute_force(h, grid, 12, curvature=curvature)
-        assert np.array_equal(np.isnan(a), np.isnan(b))
-        assert np.nanmax(np.abs(a - b)) < tol.SWEEP_EQUALS_BRUTE_FORCE
+        inv2r = geo.curvature_inv2r(curvature)
+        for k, az in enumerate(geo.compass_azimuths(12)):
+            sl = hz.sweep_lines(float(az), h.shape, grid)
+            near = hz.near_reference(geo.check_height(h, grid).astype(np.float64), grid, sl, inv2r, hz.NEAR_STEPS)
+            near = np.where(np.isinf(near), 0.0, near)
+            near[~np.isfinite(h)] = np.nan
+            want = ray_march_oracle(h, grid, azimuths=np.array([math.degrees(az)]), curvature=curvature,
+                                    max_px=hz.NEAR_STEPS)[0]
+            assert np.array_equal(np.isnan(near), np.isnan(want))
+            assert np.nanmax(np.abs(near - want)) < tol.NEAR_EQUALS_RAY_ORACLE, (curvature, k)
+
+
+def test_far_field_equals_every_line_point(field) -> None:
+    """The hull with delayed insertion, queried from each pixel's own point, only skips points that cannot
+    be the maximum: identical to trying every point of the two lines beyond the near field."""
+    h, grid = field
+    for curvature in (False, True):
+        inv2r = geo.curvature_inv2r(curvature)
+        for az in geo.compass_azimuths(12):
+            sl = hz.sweep_lines(float(az), h.shape, grid)
+            a = hz.near_min_dist(sl, grid, hz.NEAR_STEPS)
+            tg = hz.far_reference(geo.check_height(h, grid).astype(np.float64), grid, sl, inv2r, a)
+            got = (tg.t_a, tg.t_b)
+            want = own_point_lines_brute_force(geo.check_height(h, grid).astype(np.float64), grid, sl, a, inv2r)
+            for g, w in zip(got, want, strict=True):
+                assert np.array_equal(np.isnan(g), np.isnan(w))
+                assert np.nanmax(np.abs(g - w)) < tol.SWEEP_EQUALS_BRUTE_FORCE
 
 
 @pytest.fixture(scope="module")
@@ -77,27 +101,22 @@ def smooth_field() -> tuple[np.ndarray, Grid]:
     return fractal(np.random.default_rng(5), 96, rms_slope=0.25), Grid.regular(96, 30.0, 25.0)
 
 
-def test_exact_equals_ray_march_along_the_axes(smooth_field) -> None:
-    """Along rows and columns the sweep samples the same surface as an O(N²) ray march."""
+def test_exact_equals_the_ray_oracle_along_the_axes(smooth_field) -> None:
+    """Along rows and columns every pixel's ray is a sweep line: exact to round-off at any range."""
     h, grid = smooth_field
     a = deg(hz.exact_reference(h, grid, 4))
-    b = deg(bilinear_ray_horizons(h, grid, 4))
-    d = np.abs(a - b)[:, 2:-2, 2:-2]
-    assert d[0].max() < 1e-3 and d[2].max() < 1e-3  # north/south: pixel centres (float32 heights)
-    assert d.mean() < 0.06  # east/west ray steps of 0.25 px miss no sample, catch sub-texel bumps
+    b = deg(ray_march_oracle(h, grid, 4))
+    assert np.nanmax(np.abs(a - b)) < 1e-9
 
 
-@pytest.mark.slow  # about 19 s on 2 cores
-def test_exact_vs_bilinear_ray_brute_force(smooth_field) -> None:
-    """Off the axes the sweep sees the bilinear surface at pixel columns (or rows) only, linear in
-    between: identical up to that interpolation. Real DEMs: 0.21° (sierra), 0.26° (bigtujunga);
-    this rougher synthetic: 0.89°."""
+def test_exact_against_the_ray_oracle_off_the_axes(smooth_field) -> None:
+    """Off the axes the far field reads the two sweep lines beside the pixel's ray, blended by its offset:
+    mean |Δσ| 0.036°, bias −0.010° on this rough synthetic (16 directions; the line-blended sweep before
+    issue 24: 0.89° against a 0.25-px march); the real DEMs in compute/README.md."""
     h, grid = smooth_field
-    a = deg(hz.exact_reference(h, grid, 16))
-    b = deg(bilinear_ray_horizons(h, grid, 16))
-    d = (a - b)[:, 2:-2, 2:-2]
-    assert np.mean(np.abs(d)) < 1.0
-    assert -0.6 < np.mean(d) <= 0.0  # the ray march sees more of the surface: never a lower horizon on average
+    d = (deg(hz.exact_reference(h, grid, 16)) - deg(ray_march_oracle(h, grid, 16)))[:, 2:-2, 2:-2]
+    assert np.mean(np.abs(d)) < 0.06
+    assert abs(np.mean(d)) < 0.03
 
 
 def test_curvature_lowers_distant_horizons() -> None:
@@ -221,3 +240,71 @@ def test_multires_kernel_matches_reference(cl_backend, field, with_hole: bool) -
     diff = np.abs(a - b)[np.isfinite(a)]
     # beside nodata a float32 sample can land on the other side of a hole's edge: allow 0.1% of pixels
     assert np.mean(diff < tol.F32_SLOPE) > (tol.MULTIRES_F32_HOLE_PIXELS if with_hole else 1.0 - 1e-12)
+
+
+# --- sharp features against the independent per-pixel oracle (issue 24) ----------------------------
+
+
+def sharp_scenes() -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """1 m synthetic DSMs with sharp edges: ``{name: (height, mask of the flat top)}``."""
+    n = 64
+    yy, xx = np.mgrid[0:n, 0:n].astype(np.float64)
+    c = (n - 1) / 2
+    out = {}
+    for ang in (0.0, 17.0, 30.0, 45.0):  # an 18 m flat-roofed block, walls turned off the axes
+        a = math.radians(ang)
+        u = (xx - c) * math.cos(a) + (yy - c) * math.sin(a)
+        v = -(xx - c) * math.sin(a) + (yy - c) * math.cos(a)
+        roof = (np.abs(u) <= 11.0) & (np.abs(v) <= 7.0)
+        out[f"building {ang:g}°"] = (np.where(roof, 18.0, 0.0), roof)
+    mesa = np.hypot(xx - c, yy - c) <= 12.0
+    out["mesa"] = (np.where(mesa, 25.0, 0.0), mesa)
+    cliff = xx * 0.9 + yy * 0.4 > 40.0  # a 30 m cliff, its edge turned off the axes
+    out["cliff"] = (np.where(cliff, 30.0, 0.0) + 0.05 * xx, np.zeros_like(cliff))
+    out["V valley"] = (0.6 * np.abs((xx - c) * 0.8 + (yy - c) * 0.6), np.zeros((n, n), dtype=bool))
+    tower = np.maximum(np.abs(xx - 20.0), np.abs(yy - 41.0)) <= 1.0  # 3 × 3 px, 40 m
+    out["tower"] = (np.where(tower, 40.0, 0.0), np.zeros((n, n), dtype=bool))
+    return out
+
+
+@pytest.mark.parametrize("name", list(sharp_scenes()))
+def test_sharp_features_against_the_ray_oracle(name: str) -> None:
+    """Every pixel and direction of each scene against the oracle: flat tops never see above their
+    plane, and the whole grid stays within the stated tolerances (tests/tolerances.py)."""
+    h, top = sharp_scenes()[name]
+    grid = Grid.regular(h.shape[0], 1.0)
+    got = deg(hz.exact_reference(h, grid, 16))
+    want = deg(ray_march_oracle(h, grid, 16))
+    if top.any():
+        assert got[:, top].max() <= tol.SHARP_ROOF_DEG
+        assert want[:, top].max() <= 1e-9
+    err = np.abs(got - want)
+    assert err.mean() <= tol.SHARP_MEAN_DEG, err.mean()
+    assert np.percentile(err, 99) <= tol.SHARP_P99_DEG, np.percentile(err, 99)
+
+
+def test_the_old_line_blend_fails_the_roof_check() -> None:
+    """The check can fail: blending the two lines' horizons (each from its own line point, the sweep
+    before issue 24) puts roof-edge pixels of a turned block under a horizon of tens of degrees."""
+    h, top = sharp_scenes()["building 17°"]
+    grid = Grid.regular(h.shape[0], 1.0)
+    blended = np.stack([hz.gather_lines(np.where(np.isfinite(b), b, np.nan), sl, h.shape, h) for sl, b in
+                        ((sl, lines_brute_force_line_t(h, grid, sl)) for sl in
+                         (hz.sweep_lines(float(az), h.shape, grid) for az in geo.compass_azimuths(16)))])
+    assert deg(blended)[:, top].max() > 30.0
+
+
+def lines_brute_force_line_t(h: np.ndarray, grid: Grid, sl: hz.SweepLines) -> np.ndarray:
+    """Every line point's horizon along its own line (brute force), ``(n_lines, Lm)``."""
+    hl, s = hz.line_points(h.astype(np.float64), grid, sl)
+    lm = hl.shape[1]
+    best = np.full(hl.shape, -np.inf)
+    for q in range(lm):
+        d = s[:, q:q + 1] - s
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rise = hl[:, q:q + 1] - hl
+            slope = np.where((d > 0) & np.isfinite(hl[:, q:q + 1]), rise / np.where(d > 0, d, 1), -np.inf)
+        best = np.maximum(best, slope)
+    best[np.isinf(best)] = 0.0
+    best[~np.isfinite(hl)] = np.nan
+    return best

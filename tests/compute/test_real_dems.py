@@ -10,7 +10,7 @@ from compute import visibility as vis
 from compute.geometry import Grid
 from tests import tolerances as tol
 from tests.terrain import bilinear_ray_horizons
-from tests.truth import lines_brute_force
+from tests.truth import lines_brute_force, ray_march_oracle
 
 DEMS = {
     "sierra": "topocalc/sierra_30m.tif",  # 30 m Albers, high Sierra
@@ -44,11 +44,16 @@ def test_exact_vs_bilinear_ray_march(shared_data, name: str) -> None:
 
 
 @pytest.mark.parametrize("name", ["sierra", "bigtujunga", "pysheds", "sanfrancisco"])
-def test_exact_sweep_equals_brute_force(shared_data, name: str) -> None:
+def test_exact_against_the_ray_oracle(shared_data, name: str) -> None:
+    """Issue 24: every pixel and direction of a 96² crop, with curvature, against the independent
+    per-pixel ray oracle (unlimited range inside the crop). Measured mean |Δσ| (16 directions, no
+    curvature): sierra 0.058°, bigtujunga 0.038°."""
     h, grid = crop(shared_data, name, 96)
-    a = hz.exact_reference(h, grid, 8, curvature=True)
-    b = lines_brute_force(h, grid, 8, curvature=True)
-    assert np.nanmax(np.abs(a - b)) < tol.SWEEP_EQUALS_BRUTE_FORCE_REAL_DEM
+    a = deg(hz.exact_reference(h, grid, 8, curvature=True))
+    b = deg(ray_march_oracle(h, grid, 8, curvature=True))
+    assert np.array_equal(np.isnan(a), np.isnan(b))
+    d = np.abs(a - b)
+    assert np.nanmean(d) < tol.EXACT_VS_RAY_ORACLE_REAL_DEM_DEG, np.nanmean(d)
 
 
 @pytest.mark.slow  # an accuracy study: 4 to 7 s a case on 2 cores

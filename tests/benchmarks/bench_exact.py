@@ -1,0 +1,94 @@
+"""Benchmark: the exact horizons against the independent per-pixel ray oracle, and their cost (issue 24).
+
+Run: ``python tests/benchmarks/bench_exact.py [--dem PATH] [--directions 36] [--pixels 2000]``.
+
+Prints, for each near-field length (``near_steps``: the major steps each pixel marches its own ray
+before the sweep lines take over) and side by side with the line-blended sweep that issue 24 replaced
+(its figures recorded on this machine class, 0811aed): the mean, bias, p99 and max of |Δσ| in
+degrees against ``tests/truth.py:ray_march_oracle`` (each pixel's own ray, closed form per cell,
+unlimited range) at ``--pixels`` random pixels of the whole DEM, every direction; the same over every
+pixel and direction of the sharp 1 m scenes of ``tests/compute/test_horizon.py``, with the highest
+horizon any flat-top pixel sees; and the OpenCL time of the horizons of the whole DEM (kernel and
+transfers, programs warm).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT))
+
+from compute import backend as backend_mod  # noqa: E402
+from compute import horizon as hz  # noqa: E402
+from compute.geometry import Grid  # noqa: E402
+from tests.compute.test_horizon import sharp_scenes  # noqa: E402
+from tests.truth import ray_march_oracle  # noqa: E402
+from tiles.raster import read_dem  # noqa: E402
+
+BASELINE = {"sierra random px": "0.55 mean (96² crop, 16 dir.)", "sharp scenes": "0.20-0.68 mean, roof 76-80°",
+            "opencl 1100² x 36": "1.9 s"}
+"""The line-blended sweep with midpoints (before issue 24), measured in this session's first steps."""
+
+
+def deg(t: np.ndarray) -> np.ndarray:
+    return np.degrees(np.arctan(t))
+
+
+def stats(e: np.ndarray) -> str:
+    a = np.abs(e[np.isfinite(e)])
+    return (f"mean {a.mean():6.3f}  bias {np.nanmean(e):+6.3f}  p99 {np.percentile(a, 99):6.2f}  "
+            f"max {a.max():5.1f}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--dem", type=Path, default=ROOT.parent / "shared" / "data" / "topocalc" / "sierra_30m.tif")
+    ap.add_argument("--directions", type=int, default=36)
+    ap.add_argument("--pixels", type=int, default=2000)
+    ap.add_argument("--steps", default="2,4,8", help="near-field lengths to compare")
+    args = ap.parse_args()
+    steps = [int(s) for s in args.steps.split(",")]
+    be = backend_mod.select("opencl", allow_fallback=False)
+    rt = be.runtime
+
+    print("== sharp 1 m scenes, every pixel and 16 directions, |Δσ| (deg) against the ray oracle ==")
+    scenes = sharp_scenes()
+    truth = {n: deg(ray_march_oracle(h, Grid.regular(h.shape[0], 1.0), 16)) for n, (h, _) in scenes.items()}
+    for k in steps:
+        errs, roof = [], -np.inf
+        for n, (h, top) in scenes.items():
+            got = deg(hz.exact_opencl(rt, h, Grid.regular(h.shape[0], 1.0), 16, near_steps=k))
+            errs.append((got - truth[n]).ravel())
+            if top.any():
+                roof = max(roof, float(got[:, top].max()))
+        print(f"  near_steps {k}: {stats(np.concatenate(errs))}  highest flat-top horizon {roof:5.2f}"
+              f"   (before: {BASELINE['sharp scenes']})")
+
+    d = read_dem(args.dem)
+    grid = Grid.from_spacing(d.dx, d.dy)
+    h = d.height.astype(np.float32)
+    rng = np.random.default_rng(24)
+    ok = np.argwhere(np.isfinite(h))
+    pick = ok[rng.choice(len(ok), size=min(args.pixels, len(ok)), replace=False)]
+    t0 = time.perf_counter()
+    want = deg(ray_march_oracle(h, grid, args.directions, pixels=(pick[:, 0], pick[:, 1])))
+    print(f"== {args.dem.name} {h.shape[1]}x{h.shape[0]}, {args.directions} directions, unlimited range: "
+          f"{len(pick)} random pixels against the ray oracle ({time.perf_counter() - t0:.0f} s) ==")
+    hz.exact_opencl(rt, h[:64, :64], Grid.from_spacing(d.dx[:64], d.dy[:64]), args.directions)  # warm up
+    for k in steps:
+        t0 = time.perf_counter()
+        got = hz.exact_opencl(rt, h, grid, args.directions, near_steps=k)
+        dt = time.perf_counter() - t0
+        e = deg(got[:, pick[:, 0], pick[:, 1]]) - want
+        print(f"  near_steps {k}: {stats(e)}  OpenCL {dt:5.2f} s   "
+              f"(before: {BASELINE['sierra random px']}; {BASELINE['opencl 1100² x 36']})")
+
+
+if __name__ == "__main__":
+    main()
