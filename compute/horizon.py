@@ -1,8 +1,9 @@
 """Horizons of a height field for D azimuths: exact hull sweep and SN08 multi-resolution marching.
 
 Three algorithms, each a float64 numpy reference and its float32 kernel in ``kernels/horizon.cl``:
-``exact_*`` (the hull sweep along lines at the azimuth), ``multires_*`` (SN08's per-pixel march over
-a 2-D pyramid) and ``multires_lines_*`` (the march along the sweep lines, 1-D pyramids). The raster
+``exact_*`` (each pixel's own ray: exact over its first cells, and beyond them sampled where the hull
+sweep along lines at the azimuth finds the tangents), ``multires_*`` (SN08's per-pixel march over a
+2-D pyramid) and ``multires_lines_*`` (the march along the sweep lines, 1-D pyramids). The raster
 geometry and the direction convention are :mod:`compute.geometry`'s.
 
 The result is the horizon slope ``t = tan σ`` per direction and pixel, ``(D, rows, cols)``
@@ -195,13 +196,13 @@ def gather_lines(tl: np.ndarray, sl: SweepLines, shape: tuple[int, int], h: np.n
     return np.where(np.isfinite(h), out, np.nan)
 
 
-NEAR_STEPS = 4
+NEAR_STEPS = 8
 """Major steps of its own ray that each pixel marches itself in the exact mode (the near field, where
 sharp edges and the surface's own slope live); beyond them the sweep lines' hulls, queried from the
-pixel's own point. Against the per-pixel ray oracle (``tests/truth.py:ray_march_oracle``, 16
-directions), mean |Δσ|: sierra 0.058°, bigtujunga 0.038°, a turned 18 m building 0.100° (2 steps:
-0.097° / 0.068° / 0.128°; 8 steps: 0.035° / 0.020° / 0.068°; the line-blended sweep before: 0.55°
-on sierra); each step costs about 0.7 s of PoCL time for sierra's 1100² × 36 directions."""
+pixel's own point, say where its own ray is sampled. Against the per-pixel ray oracle
+(``tests/truth.py:ray_march_oracle``, 16 directions) on a sierra crop, mean |Δσ| 0.021° (4 steps
+0.029°, 2 steps 0.046°; the line-blended sweep before: 0.55°); the near field is vectorised, so 8
+steps cost about what 4 do (compute/README.md, "Exact horizons")."""
 
 
 def near_segments(sl: SweepLines, steps: int = NEAR_STEPS) -> np.ndarray:
@@ -391,8 +392,8 @@ def far_reference(h: np.ndarray, grid: Grid, sl: SweepLines, inv2r: float, min_d
     return LineTangents(out["a"], out["b"], tj["a"], tj["b"])
 
 
-FAR_CANDIDATES = (-1, 0, 1)
-"""Major steps around each line's tangent vertex where the far field samples the pixel's own ray."""
+FAR_NEIGHBOURS = (-1, 1)
+"""Major steps beside the nearer line's tangent vertex where the far field also samples the pixel's ray."""
 
 
 def ray_slope_at(h: np.ndarray, grid: Grid, sl: SweepLines, jc: np.ndarray, inv2r: float) -> np.ndarray:
@@ -432,12 +433,17 @@ def ray_slope_at(h: np.ndarray, grid: Grid, sl: SweepLines, jc: np.ndarray, inv2
 
 def far_from_tangents(h: np.ndarray, grid: Grid, sl: SweepLines, tg: LineTangents, inv2r: float) -> np.ndarray:
     """The far field of each pixel: its own ray sampled at the major steps of its two lines' tangent
-    vertices and their neighbours (:data:`FAR_CANDIDATES`), the largest slope, −inf where none. Every
-    sample is a point of the pixel's own ray, so the result never exceeds the true horizon; the lines
-    only say where to look. Exact on planes (any point of the ray gives the plane's slope)."""
+    vertices, and beside the nearer line's (:data:`FAR_NEIGHBOURS`; line a is nearer where the pixel's
+    offset f from it is ≤ 1/2); the largest slope, −inf where none. Every sample is a point of the
+    pixel's own ray, so the result never exceeds the true horizon: the lines only say where to look.
+    Exact on planes (any point of the ray gives the plane's slope)."""
+    rows, cols = h.shape
+    f = sl.frac.astype(np.float64)
+    f = np.broadcast_to(f[None, :] if sl.major_is_col else f[:, None], (rows, cols))
+    nearer = np.where(f <= 0.5, tg.j_a, tg.j_b)
     far = np.full(h.shape, -np.inf)
-    for jt in (tg.j_a, tg.j_b):
-        for dj in FAR_CANDIDATES:
+    for jt, steps in ((tg.j_a, (0,)), (tg.j_b, (0,)), (nearer, FAR_NEIGHBOURS)):
+        for dj in steps:
             far = np.maximum(far, ray_slope_at(h, grid, sl, np.where(jt >= 0, jt + dj, -1), inv2r))
     return far
 

@@ -100,8 +100,8 @@ SHARP_ROOF_DEG = 0.5
 """Issue 24: no pixel of a flat roof (or mesa top) may see a horizon above the roof plane by more than
 this, in any direction (the truth is at most 0: nothing is higher than the roof)."""
 
-SHARP_MEAN_DEG = 0.2
-SHARP_P99_DEG = 4.0
+SHARP_MEAN_DEG = 0.1
+SHARP_P99_DEG = 1.5
 """Issue 24: exact horizons against the per-pixel ray oracle over every pixel and direction of the sharp
 synthetic scenes (1 m grids: turned buildings, a mesa, a cliff, a V valley, a tower), mean and 99th
 percentile of |Δσ|. The far field reads the two sweep lines beside the ray, so a ray grazing a wall
@@ -112,9 +112,16 @@ SWEEP_EQUALS_BRUTE_FORCE = 1e-12
 """The hull sweep against the every-point oracle (tests/truth.py:lines_brute_force) on synthetic
 fields: the same maximum slope in float64, so round-off only."""
 
-EXACT_VS_RAY_ORACLE_REAL_DEM_DEG = 0.1
+EXACT_VS_RAY_ORACLE_REAL_DEM_DEG = 0.03
 """Issue 24: exact horizons against the per-pixel ray oracle on 96² crops of the real DEMs, mean
-|Δσ| over every pixel and direction (measured 0.038–0.058° with 16 directions)."""
+|Δσ| over every pixel and direction (measured with 16 directions: sierra 0.0094°, bigtujunga 0.0077°,
+pysheds 0.0007°, San Francisco 0.0049°; max 0.4–3.8°)."""
+
+NEVER_ABOVE_THE_ORACLE = 1e-6
+NEVER_ABOVE_THE_ORACLE_DEG = 1e-4
+"""Issue 24: every sample of the exact horizons is a point of the pixel's own ray, so no horizon exceeds
+the oracle's but by round-off: the far samples place the ray through the sweep lines' float32 offsets
+(measured 2.4e-8 of slope on a rough synthetic, 4.7e-5° beside the 1 m scenes' walls)."""
 
 SWEEP_EQUALS_BRUTE_FORCE_REAL_DEM = 1e-9
 """The same on the real DEMs with curvature: heights of ~1e3 m and the drop s²/2R evaluated in two

@@ -2,8 +2,12 @@
  * compute/horizon.py:exact_reference, same arithmetic): the near field is the pixel's own ray over
  * the DEM's bilinear surface, maximised in closed form in each cell it crosses (horizon_near); the
  * far field is the convex-hull line sweep (Timonen & Westerholm 2010) with delayed insertion, each
- * line's hull queried from its two pixels' own points (horizon_exact). */
+ * line's hull queried from its two pixels' own points, whose own rays are then sampled at the
+ * tangents' steps (horizon_exact). */
 #include "layouts.h" /* NO_SLOPE, EDGE_PX, NEAR_SEG and the sample layouts: compute/layouts.py */
+
+/* PoCL keeps plain inline helpers as calls, and a call in a loop stops LLVM's loop vectoriser */
+#define ALWAYS_INLINE inline __attribute__((always_inline))
 
 /* The point of a line at major step j (numpy: horizon.py:line_points): its height on the bilinear
  * surface (NaN when a tap leaves the raster or is nodata), and its position s along the azimuth. */
@@ -51,7 +55,7 @@ inline void hull_push(__global float2 *st, int *sp, const float s, const float h
 /* The tangent from a viewer (s, hh) behind every vertex of the hull hull[0..sp): the slopes from the
  * viewer are unimodal along the hull, so a binary search finds the largest (numpy:
  * horizon.py:far_reference). Returns the index of the tangent vertex. */
-inline int hull_tangent(__global const float2 *hull, const int sp, const float s, const float hh)
+ALWAYS_INLINE int hull_tangent(__global const float2 *hull, const int sp, const float s, const float hh)
 {
     int lo = 0, hi = sp - 1; /* i-th hull vertex from the nearest: stack index sp-1-i */
     while (lo < hi) {
@@ -65,7 +69,7 @@ inline int hull_tangent(__global const float2 *hull, const int sp, const float s
 
 /* The slope from pixel (r, c), its own s0 and height h0, to the point of its own ray at major step jc
  * (numpy: horizon.py:ray_slope_at); NO_SLOPE where there is none ahead. */
-inline float ray_slope_at(__global const float *height, __global const float *dx, __global const float *ys,
+ALWAYS_INLINE float ray_slope_at(__global const float *height, __global const float *dx, __global const float *ys,
                           __global const int *ioff, __global const float *frac, const int rows, const int cols,
                           const int major_is_col, const int jp, const int ip, const int jc, const float s0,
                           const float h0, const float de, const float dn, const float inv2r)
@@ -167,8 +171,10 @@ __kernel void horizon_exact(__global const float *height, /* rows x cols, NaN = 
                      * horizon.py:far_from_tangents); its own height, without the curvature term */
                     const int jt = hull_j[hull_tangent(hull, sp, sq[w], hq[w])];
                     const float h0 = hq[w] + sq[w] * sq[w] * inv2r;
+                    /* beside the tangent too on the pixel's nearer line (a where its offset f <= 1/2) */
+                    const int nearer = (w == 0) == (frac[j] <= 0.5f);
                     float b = NO_SLOPE;
-                    for (int dj = -1; dj <= 1; ++dj)
+                    for (int dj = nearer ? -1 : 0; dj <= (nearer ? 1 : 0); ++dj)
                         b = fmax(b, ray_slope_at(height, dx, ys, ioff, frac, rows, cols, major_is_col, j, i, jt + dj,
                                                  sq[w], h0, de, dn, inv2r));
                     t = b == NO_SLOPE ? NAN : b;
@@ -189,7 +195,7 @@ __kernel void horizon_exact(__global const float *height, /* rows x cols, NaN = 
 }
 
 /* s of the fractional position (row, col) (numpy: horizon.py:near_reference, dist). */
-inline float metric_s(__global const float *dx, __global const float *ys, const int rows, const float cx,
+ALWAYS_INLINE float metric_s(__global const float *dx, __global const float *ys, const int rows, const float cx,
                       const float row, const float col, const float de, const float dn)
 {
     const int r0 = clamp((int)floor(row), 0, rows - 1);
@@ -203,7 +209,7 @@ inline float metric_s(__global const float *dx, __global const float *ys, const 
 /* max of a and b where b may be NaN (then a), with plain compares (vectorisable on CPUs) */
 #define MAXN(a, b) ((b) > (a) ? (b) : (a))
 
-inline float segment_max(const float na, const float nb, const float da, const float db, const float c)
+ALWAYS_INLINE float segment_max(const float na, const float nb, const float da, const float db, const float c)
 {
     const int later = da > 0.0f; /* not the first piece (which starts at the pixel, da = 0) */
     float best = later ? MAXN(nb / db, na / da) : nb / db;
@@ -212,7 +218,7 @@ inline float segment_max(const float na, const float nb, const float da, const f
     const float dd = db - da;
     const float qa = c * dd, qb = 2.0f * c * da, qc = da * (nb - na - c) - dd * na;
     const float disc = qb * qb - 4.0f * qa * qc;
-    const float sq = native_sqrt(disc > 0.0f ? disc : 0.0f);
+    const float sq = __builtin_sqrtf(disc > 0.0f ? disc : 0.0f); /* the intrinsic: vectorisable */
     const float i2 = 0.5f / qa;
     float t1 = (-qb + sq) * i2, t2 = (-qb - sq) * i2;
     t1 = t1 > 0.0f ? (t1 < 1.0f ? t1 : 1.0f) : 0.0f;
@@ -228,14 +234,15 @@ inline float segment_max(const float na, const float nb, const float da, const f
 
 /* The exact horizon of one raster row of pixels in one azimuth (numpy: horizon.py:exact_reference):
  * the near field over the pieces of each pixel's own ray (segs: NEAR_SEG records,
- * horizon.py:near_segments; the first starts at the pixel), raised by the far field of its two lines
- * blended by the pixel's offset f from line a (horizon.py:combine_far). One work-item per row; the
+ * horizon.py:near_segments; the first starts at the pixel), raised by the far field that
+ * horizon_exact sampled on its own ray (horizon.py:far_from_tangents). One work-item per row; the
  * pieces' cells sit at the same offsets from every pixel, so for one piece the row's pixels read two
  * contiguous runs of the raster: the inner loop over columns is a stream (vectorised on CPUs), without
  * clamps inside the columns where the piece stays in the raster. A piece whose cell leaves the raster
- * is skipped (a ray that leaves never comes back); a cell with a nodata corner gives NaN, which fmax
- * drops. The row of the output holds the running maximum. */
-inline float piece_value(const float z00, const float z10, const float z01, const float z11, const float pa,
+ * is skipped (a ray that leaves never comes back); a cell with a nodata corner gives NaN, which MAXN
+ * drops. The row of the output holds the running maximum. The inner loops call no OpenCL builtin (PoCL
+ * keeps them as calls, which stop LLVM's loop vectoriser): MAXN and __builtin_sqrtf instead. */
+ALWAYS_INLINE float piece_value(const float z00, const float z10, const float z01, const float z11, const float pa,
                          const float qa, const float pb, const float qb, const float ua, const float ub,
                          const float ml2, const float h0, const float step, const float inv2r, const int first)
 {
@@ -245,9 +252,8 @@ inline float piece_value(const float z00, const float z10, const float z01, cons
     const float nb = (z00 + a * pb + b * qb + t * pb * qb) - h0 - inv2r * db * db;
     const float cc = t * ml2 - inv2r * (db - da) * (db - da);
     /* the first piece starts at the pixel (da = 0): its limit there is the surface's own slope */
-    (void)first; /* branch-free: the limit (nb - cc)/db counts where da = 0, NaNs of 0/0 drop out in fmax */
-    const float v = segment_max(na, nb, da, db, cc);
-    return da == 0.0f ? MAXN(v, (nb - cc) / db) : v;
+    const float v0 = MAXN(nb / db, (nb - cc) / db);
+    return first ? v0 : segment_max(na, nb, da, db, cc);
 }
 
 __kernel void horizon_near(__global const float *restrict height, __global const float *restrict dx,
@@ -300,21 +306,21 @@ __kernel void horizon_near(__global const float *restrict height, __global const
             /* z00 = A[c], z10 = A[c+1] (next column = next major), z01 = B[c], z11 = B[c+1] */
             for (int c = c_lo; c <= c_hi; ++c) {
                 const float v = piece_value(A[c], A[c + 1], B[c], B[c + 1], pa, qa, pb, qb, ua, ub, ml2, hrow[c],
-                                            mad((float)c, st1, st0), inv2r, first);
+                                            (float)c * st1 + st0, inv2r, first);
                 best[c] = MAXN(best[c], v);
             }
         } else if (on_line) {
             /* z00 = A[c], z10 = B[c] (next row = next major), z01 = z00, z11 = z10 (the piece stays on column c + di) */
             for (int c = c_lo; c <= c_hi; ++c) {
                 const float v = piece_value(A[c], B[c], A[c], B[c], pa, qa, pb, qb, ua, ub, ml2, hrow[c],
-                                            mad((float)c, st1, st0), inv2r, first);
+                                            (float)c * st1 + st0, inv2r, first);
                 best[c] = MAXN(best[c], v);
             }
         } else {
             /* z00 = A[c], z10 = B[c], z01 = A[c+1] (next column = next minor), z11 = B[c+1] */
             for (int c = c_lo; c <= c_hi; ++c) {
                 const float v = piece_value(A[c], B[c], A[c + 1], B[c + 1], pa, qa, pb, qb, ua, ub, ml2, hrow[c],
-                                            mad((float)c, st1, st0), inv2r, first);
+                                            (float)c * st1 + st0, inv2r, first);
                 best[c] = MAXN(best[c], v);
             }
         }

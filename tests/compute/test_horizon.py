@@ -110,13 +110,14 @@ def test_exact_equals_the_ray_oracle_along_the_axes(smooth_field) -> None:
 
 
 def test_exact_against_the_ray_oracle_off_the_axes(smooth_field) -> None:
-    """Off the axes the far field reads the two sweep lines beside the pixel's ray, blended by its offset:
-    mean |Δσ| 0.036°, bias −0.010° on this rough synthetic (16 directions; the line-blended sweep before
-    issue 24: 0.89° against a 0.25-px march); the real DEMs in compute/README.md."""
+    """Off the axes the far field samples the pixel's own ray where its two sweep lines' hulls put the
+    tangent: mean |Δσ| 0.006° on this rough synthetic (16 directions; the line-blended sweep before
+    issue 24: 0.89° against a 0.25-px march), and never above the oracle."""
     h, grid = smooth_field
-    d = (deg(hz.exact_reference(h, grid, 16)) - deg(ray_march_oracle(h, grid, 16)))[:, 2:-2, 2:-2]
-    assert np.mean(np.abs(d)) < 0.06
-    assert abs(np.mean(d)) < 0.03
+    got, want = hz.exact_reference(h, grid, 16), ray_march_oracle(h, grid, 16)
+    assert np.nanmax(got - want) < tol.NEVER_ABOVE_THE_ORACLE
+    d = (deg(got) - deg(want))[:, 2:-2, 2:-2]
+    assert np.mean(np.abs(d)) < 0.02
 
 
 def test_curvature_lowers_distant_horizons() -> None:
@@ -278,6 +279,7 @@ def test_sharp_features_against_the_ray_oracle(name: str) -> None:
     if top.any():
         assert got[:, top].max() <= tol.SHARP_ROOF_DEG
         assert want[:, top].max() <= 1e-9
+    assert np.max(got - want) < tol.NEVER_ABOVE_THE_ORACLE_DEG
     err = np.abs(got - want)
     assert err.mean() <= tol.SHARP_MEAN_DEG, err.mean()
     assert np.percentile(err, 99) <= tol.SHARP_P99_DEG, np.percentile(err, 99)

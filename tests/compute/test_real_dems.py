@@ -71,14 +71,15 @@ def test_multires_vs_exact_at_equal_radius(shared_data, name: str, march: str) -
     assert abs(np.mean(d)) <= tol.MULTIRES_BIAS_DEG
 
 
-@pytest.mark.slow  # an accuracy study: about 4 s a DEM on 2 cores
+@pytest.mark.slow  # an accuracy study: about 12 s a DEM on 2 cores
 @pytest.mark.parametrize("name", ["sierra", "bigtujunga", "pysheds", "sanfrancisco"])
-def test_svf_against_256_azimuth_brute_force(shared_data, name: str) -> None:
-    """Issue 3: the default svf (exact, 16 directions) within RMS 0.005 of a 256-azimuth brute force
-    (measured 0.0020 sierra, 0.0029 bigtujunga, 0.0005 pysheds, 0.0014 San Francisco on 256² crops)."""
+def test_svf_against_256_azimuth_ray_oracle(shared_data, name: str) -> None:
+    """Issue 3: the default svf (exact, 16 directions) within RMS 0.005 of the per-pixel ray oracle at 256
+    azimuths (issue 24; measured on 72² crops 0.0018 sierra, 0.0038 bigtujunga, 0.0003 pysheds, 0.0011
+    San Francisco; the line-blended sweep's own 256-azimuth svf was 0.003–0.011 off this oracle)."""
     h, grid = crop(shared_data, name, 72)
     ours = vis.svf_reference(hz.exact_reference(h, grid, 16))
-    ref = vis.svf_reference(lines_brute_force(h, grid, 256))
+    ref = vis.svf_reference(ray_march_oracle(h, grid, 256))
     assert np.sqrt(np.nanmean((ours - ref) ** 2)) <= tol.SVF_RMS
 
 
