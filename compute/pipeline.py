@@ -77,9 +77,10 @@ def terrain_products(stages: Stages[A], height: np.ndarray, grid: Grid, product:
     ``far`` (:class:`compute.farfield.FarField`) raises the horizons by what lies beyond the raster
     (the far field of a tile, read from coarser zooms).
 
-    ``spheres`` (M, 4) ``[x, y, z, r]`` in the grid's local metres add sphere blockers: ``logvis`` and
-    ``vis`` are the log route (the terrain's log-SH plus the spheres' fitted log-ZH, exponentiated for
-    ``vis``); ``ao`` and ``svf`` follow :func:`compose_blockers`.
+    ``spheres`` (M, 4) ``[x, y, z, r]`` in the grid's local metres add sphere blockers: ``logvis`` is the
+    log route (the terrain's log-SH plus the spheres' fitted log-ZH); ``vis`` (its SH vector, by
+    ``difference``), ``ao`` and ``svf`` follow :func:`compose_blockers`, so a pixel that no sphere reaches
+    keeps, bit for bit, the value it has without blockers, whatever ``params.vis_domain``.
     """
     if spheres is None:
         check_product(product)
@@ -96,8 +97,13 @@ def terrain_products(stages: Stages[A], height: np.ndarray, grid: Grid, product:
         return _terrain_product(stages, t, h, grid, product, params)
     nrm = visibility.normals(h, grid)
     log = stages.terrain_log(t, params.eps)
-    if product in ("logvis", "vis"):
-        return stages.cast(h, grid, log, spheres, CastOutput.parse(product, "output"), nrm)
+    if product == "logvis":  # the log route is the product itself: out of reach the spheres add exactly 0
+        return stages.cast(h, grid, log, spheres, CastOutput.LOGVIS, nrm)
+    if product == "vis":  # the terrain's own route carries what the spheres remove on the log route
+        shaded = stages.cast(h, grid, log, spheres, CastOutput.VIS, nrm)
+        clear = stages.cast(h, grid, log, NO_SPHERES, CastOutput.VIS, nrm)
+        return compose_blockers(_terrain_product(stages, t, h, grid, product, params, nrm), shaded, clear,
+                                "difference")
     out = CastOutput.AO if product == "ao" else CastOutput.VIS
     shaded = stages.cast(h, grid, log, spheres, out, nrm)[:1]
     clear = stages.cast(h, grid, log, NO_SPHERES, out, nrm)[:1]

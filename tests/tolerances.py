@@ -185,7 +185,11 @@ ORTHO_EQUALS_SHADED = 1.0
 mean |Δ| in 8-bit sRGB."""
 SPHERE_SHADOW_GROUND = 0.005
 """Issue 17: a sphere's sky shadow on flat ground, frame pixels against ray-traced quadrature, as a share
-of the open sky's irradiance (measured 0.0020 at most over four pixels)."""
+of the open sky's irradiance, at 4 to 13 m from the foot of a sphere of radius 3 m centred 6 m up
+(measured 0.0020 at most over four pixels)."""
+SPHERE_SHADOW_FOOT = 0.03
+"""Issue 24 (honest numbers): the same within the sphere's radius of its foot, where the order-4 log route
+makes the shadow too dark (measured −0.021 at the foot, −0.016 at 1 m, −0.012 at 2 m, −0.006 at 3 m)."""
 SPHERE_SHADOW_MESH = 0.05
 """Issue 17: the same on a vertical mesh face (the ratio with and without the sphere; order-4 V about a
 horizontal normal: measured 0.032)."""

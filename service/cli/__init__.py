@@ -19,10 +19,6 @@ import os
 import sqlite3
 import sys
 
-from pydantic import ValidationError
-
-from service.errors import EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_USAGE, outcome
-
 GDAL_CACHEMAX_MB = "256"
 """GDAL's raster block cache (MB) unless ``GDAL_CACHEMAX`` is set."""
 
@@ -36,12 +32,24 @@ def _topics() -> tuple:
     return (shade, tiles, render, serve)
 
 
+def version() -> str:
+    """The installed distribution's version (``terrashade --version``)."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+
+    try:
+        return dist_version("terrashade")
+    except PackageNotFoundError:  # a source tree that was never installed
+        return "unknown (not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for the docs and the tests)."""
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("-v", "--verbose", action="store_true", help="log progress details")
     ap = argparse.ArgumentParser(prog="terrashade", description="Soft terrain shadowing with log-SH visibility.",
                                  parents=[common])
+    ap.add_argument("--version", action="version", version=f"terrashade {version()}")
     sub = ap.add_subparsers(dest="command", required=True)
     for m in _topics():
         m.add_parsers(sub, common)
@@ -50,6 +58,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``terrashade`` console script."""
+    args_in = sys.argv[1:] if argv is None else argv
+    if args_in == ["--version"]:  # answered before any import of the pipeline (start-up, issue 24)
+        print(f"terrashade {version()}")
+        return 0
+    from pydantic import ValidationError
+
+    from service.errors import EXIT_INTERRUPTED, EXIT_USAGE
     from service.settings import Settings
 
     # GDAL's block cache defaults to 5 % of RAM (1.2 GB on 24 GB), outside any budget of ours
@@ -75,6 +90,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def _fail(exc: Exception, debug: bool) -> int:
     """The exit code of a failure (the one table), with a one-line message."""
+    from service.errors import EXIT_FAILURE, outcome
+
     o = outcome(exc)
     if debug and (o is None or o.status >= 500):  # a bug, a build log, a device: the traceback helps
         raise exc

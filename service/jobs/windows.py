@@ -153,8 +153,10 @@ class ShadeEngine:
 
 def bytes_per_pixel(directions: int, bands: int, render: bool) -> int:
     """Peak bytes per pixel of one window: horizon slopes per direction, output bands, heights,
-    normals and scratch, plus the shading buffers of the render products."""
-    return 4 * (directions + bands + 6) + 8 + (4 * 40 if render else 0)
+    normals, the exact sweep's scratch (its lines hold up to two points per pixel, 24 bytes each:
+    the visited points and the hull, with their steps) and its two far-field slopes, plus the shading
+    buffers of the render products."""
+    return 4 * (directions + bands + 6) + 2 * 24 + 8 + (4 * 40 if render else 0)
 
 
 @dataclass(frozen=True)

@@ -4,12 +4,12 @@ Run: ``python tests/benchmarks/bench_exact.py [--dem PATH] [--directions 36] [--
 
 Prints, for each near-field length (``near_steps``: the major steps each pixel marches its own ray
 before the sweep lines take over) and side by side with the line-blended sweep that issue 24 replaced
-(its figures recorded on this machine class, 0811aed): the mean, bias, p99 and max of |Δσ| in
-degrees against ``tests/truth.py:ray_march_oracle`` (each pixel's own ray, closed form per cell,
-unlimited range) at ``--pixels`` random pixels of the whole DEM, every direction; the same over every
-pixel and direction of the sharp 1 m scenes of ``tests/compute/test_horizon.py``, with the highest
-horizon any flat-top pixel sees; and the OpenCL time of the horizons of the whole DEM (kernel and
-transfers, programs warm).
+(its numpy reference, loaded from git at ``BEFORE``, run now on the same pixels): the mean, bias, p99
+and max of |Δσ| in degrees against ``tests/truth.py:ray_march_oracle`` (each pixel's own ray, closed
+form per cell, unlimited range) at ``--pixels`` random pixels of the whole DEM, every direction; the
+same over every pixel and direction of the sharp 1 m scenes of ``tests/compute/test_horizon.py``, with
+the highest horizon any flat-top pixel sees; and the OpenCL time of the horizons of the whole DEM
+(kernel and transfers, programs warm; the line-blended kernel took 1.9 s here).
 """
 
 from __future__ import annotations
@@ -31,9 +31,27 @@ from tests.compute.test_horizon import sharp_scenes  # noqa: E402
 from tests.truth import ray_march_oracle  # noqa: E402
 from tiles.raster import read_dem  # noqa: E402
 
-BASELINE = {"sierra random px": "0.55 mean (96² crop, 16 dir.)", "sharp scenes": "0.20-0.68 mean, roof 76-80°",
-            "opencl 1100² x 36": "1.9 s"}
-"""The line-blended sweep with midpoints (before issue 24), measured in this session's first steps."""
+BEFORE = "0811aed"
+"""The last commit of the line-blended sweep (with midpoints)."""
+
+
+def before_module():  # noqa: ANN201 - a module loaded from git, or None
+    """``compute/horizon.py`` as of :data:`BEFORE`, loaded as ``compute._horizon_before`` (None without git)."""
+    import importlib.util
+    import subprocess
+    import types
+
+    try:
+        src = subprocess.run(["git", "-C", str(ROOT), "show", f"{BEFORE}:compute/horizon.py"], capture_output=True,
+                             text=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    spec = importlib.util.spec_from_loader("compute._horizon_before", loader=None)
+    mod = types.ModuleType(spec.name)
+    mod.__package__ = "compute"
+    sys.modules[spec.name] = mod  # dataclasses look their module up
+    exec(compile(src, f"{BEFORE}:compute/horizon.py", "exec"), mod.__dict__)  # noqa: S102 - our own history
+    return mod
 
 
 def deg(t: np.ndarray) -> np.ndarray:
@@ -57,9 +75,17 @@ def main() -> None:
     be = backend_mod.select("opencl", allow_fallback=False)
     rt = be.runtime
 
+    old = before_module()
     print("== sharp 1 m scenes, every pixel and 16 directions, |Δσ| (deg) against the ray oracle ==")
     scenes = sharp_scenes()
     truth = {n: deg(ray_march_oracle(h, Grid.regular(h.shape[0], 1.0), 16)) for n, (h, _) in scenes.items()}
+    if old is not None:
+        errs, roof = [], -np.inf
+        for n, (h, top) in scenes.items():
+            got = deg(old.exact_reference(h, Grid.regular(h.shape[0], 1.0), 16))
+            errs.append((got - truth[n]).ravel())
+            roof = max(roof, float(got[:, top].max())) if top.any() else roof
+        print(f"  before ({BEFORE}, numpy): {stats(np.concatenate(errs))}  highest flat-top horizon {roof:5.2f}")
     for k in steps:
         errs, roof = [], -np.inf
         for n, (h, top) in scenes.items():
@@ -67,8 +93,7 @@ def main() -> None:
             errs.append((got - truth[n]).ravel())
             if top.any():
                 roof = max(roof, float(got[:, top].max()))
-        print(f"  near_steps {k}: {stats(np.concatenate(errs))}  highest flat-top horizon {roof:5.2f}"
-              f"   (before: {BASELINE['sharp scenes']})")
+        print(f"  near_steps {k}: {stats(np.concatenate(errs))}  highest flat-top horizon {roof:5.2f}")
 
     d = read_dem(args.dem)
     grid = Grid.from_spacing(d.dx, d.dy)
@@ -80,14 +105,18 @@ def main() -> None:
     want = deg(ray_march_oracle(h, grid, args.directions, pixels=(pick[:, 0], pick[:, 1])))
     print(f"== {args.dem.name} {h.shape[1]}x{h.shape[0]}, {args.directions} directions, unlimited range: "
           f"{len(pick)} random pixels against the ray oracle ({time.perf_counter() - t0:.0f} s) ==")
+    if old is not None:
+        t0 = time.perf_counter()
+        got = old.exact_reference(h, grid, args.directions)
+        e = deg(got[:, pick[:, 0], pick[:, 1]]) - want
+        print(f"  before ({BEFORE}, numpy {time.perf_counter() - t0:.0f} s): {stats(e)}")
     hz.exact_opencl(rt, h[:64, :64], Grid.from_spacing(d.dx[:64], d.dy[:64]), args.directions)  # warm up
     for k in steps:
         t0 = time.perf_counter()
         got = hz.exact_opencl(rt, h, grid, args.directions, near_steps=k)
         dt = time.perf_counter() - t0
         e = deg(got[:, pick[:, 0], pick[:, 1]]) - want
-        print(f"  near_steps {k}: {stats(e)}  OpenCL {dt:5.2f} s   "
-              f"(before: {BASELINE['sierra random px']}; {BASELINE['opencl 1100² x 36']})")
+        print(f"  near_steps {k}: {stats(e)}  OpenCL {dt:5.2f} s")
 
 
 if __name__ == "__main__":

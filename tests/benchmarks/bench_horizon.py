@@ -82,120 +82,110 @@ def equal_radius_reference(dem: Path, directions: int, radius: float) -> tuple[t
 
 
 RVT_SCRIPT = """
-import sys, numpy as np, rasterio, rvt.vis
+import sys, time, numpy as np, rasterio, rvt.vis
 with rasterio.open(sys.argv[1]) as ds:
     dem = ds.read(1).astype(np.float32); prof = ds.profile; res = abs(ds.transform.a)
     nd = ds.nodata
+t0 = time.perf_counter()
 out = rvt.vis.sky_view_factor(dem, res, svf_n_dir=int(sys.argv[3]), svf_r_max=int(sys.argv[4]), no_data=nd)["svf"]
+print(f"compute {time.perf_counter() - t0:.3f}", file=sys.stderr)
 prof.update(dtype="float32", count=1, nodata=None)
 with rasterio.open(sys.argv[2], "w", **prof) as dst:
     dst.write(out.astype(np.float32), 1)
 """
-RVT_RECORDED_S = 11.0
-"""RVT's whole process for the same product, measured before (issue 16): used when rvt-py cannot be installed."""
-RVT_ENV = Path.home() / ".cache" / "terrashade-bench" / "rvt"
+RVT_RECORDED_S = 13.6
+"""RVT's whole process at its best (issue 24: Debian's python3 with numpy 1.26): used when rvt-py cannot be
+installed here."""
+RVT_ENV = Path.home() / ".cache" / "terrashade-bench" / "rvt-np126"
+RVT_PINS = ("numpy==1.26.4", "scipy==1.13.1", "rasterio==1.3.11")
+"""RVT at its best: numpy 1.26 (rvt-py's array code runs about 2.2x faster than on numpy 2.x)."""
+DEBIAN_PYTHON = Path("/usr/bin/python3")
 RECORDED = {"WhiteboxTools": (0.0025, 0.215), "terrashade before issue 16": (0.0039, 0.275)}
 """SVF RMS and horizon mean |Δ| (degrees) against horayzon's ray tracing on the same DEM (issue 16)."""
 
 
-def rvt_python() -> Path | None:
-    """A Python with rvt-py (PyPI, without its GDAL extra: ``rvt.vis`` needs numpy and scipy), made once."""
+def rvt_python() -> tuple[Path | None, str]:
+    """A Python with rvt-py at its best, made once: a venv of Debian's python3 (else this interpreter) with
+    rvt-py from PyPI (without its GDAL extra: ``rvt.vis`` needs numpy and scipy) and :data:`RVT_PINS`."""
+    base = DEBIAN_PYTHON if DEBIAN_PYTHON.exists() else Path(sys.executable)
     py = RVT_ENV / "bin" / "python"
     if not py.exists():
         try:
-            subprocess.run([sys.executable, "-m", "venv", str(RVT_ENV)], check=True, capture_output=True)
+            subprocess.run([str(base), "-m", "venv", str(RVT_ENV)], check=True, capture_output=True)
             subprocess.run([str(py), "-m", "pip", "install", "-q", "--no-deps", "rvt-py"], check=True,
                            capture_output=True)
-            subprocess.run([str(py), "-m", "pip", "install", "-q", "numpy", "scipy", "rasterio"], check=True,
-                           capture_output=True)
+            subprocess.run([str(py), "-m", "pip", "install", "-q", *RVT_PINS], check=True, capture_output=True)
         except (subprocess.CalledProcessError, OSError):
-            return None
-    ok = subprocess.run([str(py), "-c", "import rvt.vis"], capture_output=True).returncode == 0
-    return py if ok else None
+            return None, "rvt-py not installable here"
+    probe = subprocess.run([str(py), "-c", "import sys, numpy, rvt, rvt.vis; print(sys.version.split()[0], "
+                            "numpy.__version__)"], capture_output=True, text=True)
+    if probe.returncode != 0:
+        return None, "rvt-py not importable"
+    ver, npv = probe.stdout.split()
+    return py, f"rvt-py in a venv of {base} (Python {ver}) with numpy {npv}"
+
+
+def timed(cmd: list[str]) -> tuple[float, float, str]:
+    """One whole process: wall seconds, CPU seconds (user + system of the child), its stderr."""
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    p = subprocess.run(cmd, check=True, capture_output=True, text=True)
+    wall_s = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall_s, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime), p.stderr
 
 
 def wall(cmd: list[str], repeat: int = 3) -> float:
     """Best wall time of a whole process, seconds."""
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        subprocess.run(cmd, check=True, capture_output=True)
-        best = min(best, time.perf_counter() - t0)
-    return best
+    return min(timed(cmd)[0] for _ in range(repeat))
 
 
-def ray_march(height: np.ndarray, dx: np.ndarray, dy: np.ndarray, rr: np.ndarray, cc: np.ndarray, directions: int,
-              step_px: float = 0.25) -> np.ndarray:
-    """Brute force on sampled pixels: every ``step_px`` along each ray on the bilinear surface, to the
-    raster's edge (unlimited range); horizon slopes ``(D, N)``."""
-    rows, cols = height.shape
-    s0 = float(min(np.mean(dx), np.mean(dy)))
-    h0 = height[rr, cc].astype(np.float64)
-    out = np.full((directions, len(rr)), -np.inf)
-    for k in range(directions):
-        az = 2 * np.pi * k / directions
-        de, dn = np.sin(az), np.cos(az)
-        tau = step_px
-        while True:
-            dist = tau * s0
-            col = cc + de * dist / dx[rr]
-            row = rr - dn * dist / dy[rr]
-            inside = (col >= 0) & (col <= cols - 1) & (row >= 0) & (row <= rows - 1)
-            if not inside.any():
-                break
-            c0 = np.clip(np.floor(col).astype(int), 0, cols - 2)
-            r0 = np.clip(np.floor(row).astype(int), 0, rows - 2)
-            fc, fr = np.clip(col - c0, 0, 1), np.clip(row - r0, 0, 1)
-            v = ((1 - fr) * ((1 - fc) * height[r0, c0] + fc * height[r0, c0 + 1])
-                 + fr * ((1 - fc) * height[r0 + 1, c0] + fc * height[r0 + 1, c0 + 1]))
-            out[k] = np.where(inside, np.maximum(out[k], (v - h0) / dist), out[k])
-            tau += step_px
-    out[np.isinf(out)] = 0.0
-    return out
+def startup_commands() -> str:
+    """``terrashade --version`` and ``--help``, best of 5 whole processes."""
+    exe = [sys.executable, "-m", "service.cli"]
+    v = min(timed([*exe, "--version"])[0] for _ in range(5))
+    h = min(timed([*exe, "--help"])[0] for _ in range(5))
+    return f"terrashade --version {v:.2f} s, --help {h:.2f} s (target <= 0.2 s)"
 
 
-def startup(dem: Path, directions: int, tmp: str) -> str:
-    """The whole process split: start-up (interpreter, imports, settings, device, raster geometry) is
-    the wall time less the shade loop's own (read, horizons, product, write: its ``done in``)."""
+def whole_process(dem: Path, directions: int, radius: float, pairs: int = 3) -> None:
+    """terrashade shade against RVT, paired whole processes (wall and CPU time); accuracy against the
+    per-pixel ray oracle."""
     import re
 
-    walls, loops = [], []
-    for _ in range(3):
-        t0 = time.perf_counter()
-        p = subprocess.run([sys.executable, "-m", "service.cli", "shade", str(dem), "-o", f"{tmp}/s.tif", "--product",
-                            "svf", "--directions", str(directions), "-q", "-v"], capture_output=True, text=True,
-                           check=True)
-        walls.append(time.perf_counter() - t0)
-        loops.append(float(re.search(r"done in ([0-9.]+) s", p.stderr).group(1)))  # type: ignore[union-attr]
-    k = int(np.argmin(walls))
-    imp = subprocess.run([sys.executable, "-X", "importtime", "-c", "import service.cli.shade"], capture_output=True,
-                         text=True).stderr.strip().splitlines()
-    selfs = [line.split("|")[0].replace("import time:", "").strip() for line in imp if line.startswith("import time:")]
-    total_imports = sum(int(v) for v in selfs if v.isdigit()) / 1e6
-    return (f"start-up {walls[k] - loops[k]:.2f} s (target < 0.4 s) of {walls[k]:.2f} s; the shade loop (read, "
-            f"horizons, svf, write) {loops[k]:.2f} s; imports of service.cli.shade alone {total_imports:.2f} s")
-
-
-def whole_process(dem: Path, directions: int, radius: float) -> None:
-    """terrashade shade against RVT, whole processes; accuracy against the brute-force march."""
     sys.path.insert(0, str(ROOT))
     from compute.visibility import svf_reference
+    from tests.truth import ray_march_oracle
     from tiles.raster import read_dem
 
     with tempfile.TemporaryDirectory() as tmp:
-        ours = wall([sys.executable, "-m", "service.cli", "shade", str(dem), "-o", f"{tmp}/svf.tif", "--product",
-                     "svf", "--directions", str(directions), "-q"])
-        py = rvt_python()
-        if py is not None:
-            (Path(tmp) / "rvt_svf.py").write_text(RVT_SCRIPT)
-            r_px = int(round(radius / 30.0))
-            rvt = wall([str(py), f"{tmp}/rvt_svf.py", str(dem), f"{tmp}/rvt.tif", str(directions), str(r_px)], 1)
-            how = f"rvt-py {radius:g} m, measured now"
+        ours_cmd = [sys.executable, "-m", "service.cli", "shade", str(dem), "-o", f"{tmp}/svf.tif", "--product",
+                    "svf", "--directions", str(directions), "-q", "-v"]
+        py, how = rvt_python()
+        (Path(tmp) / "rvt_svf.py").write_text(RVT_SCRIPT)
+        r_px = int(round(radius / 30.0))
+        rvt_cmd = [str(py), f"{tmp}/rvt_svf.py", str(dem), f"{tmp}/rvt.tif", str(directions), str(r_px)]
+        timed(ours_cmd)  # warm the file cache and the kernel cache
+        ours, rvt = [], []
+        for _ in range(pairs):  # paired: each of ours beside one of RVT's, under the same load
+            w, c, err = timed(ours_cmd)
+            loop = float(re.search(r"done in ([0-9.]+) s", err).group(1))  # type: ignore[union-attr]
+            ours.append((w, c, loop))
+            if py is not None:
+                w, c, err = timed(rvt_cmd)
+                rvt.append((w, c, float(re.search(r"compute ([0-9.]+)", err).group(1))))  # type: ignore[union-attr]
+        ow, oc, ol = min(ours)
+        print(f"\nwhole process, svf, {directions} directions ({pairs} pairs, best): terrashade shade {ow:.2f} s "
+              f"wall, {oc:.2f} s CPU (unlimited range; its shade loop: read, horizons, svf, write {ol:.2f} s)")
+        if rvt:
+            rw, rc, rl = min(rvt)
+            print(f"RVT {radius:g} m ({how}): {rw:.2f} s wall, {rc:.2f} s CPU (sky_view_factor itself {rl:.2f} s)")
+            print(f"ratios RVT / terrashade: wall {rw / ow:.1f}x (target >= 8x), CPU {rc / oc:.1f}x (target >= 4x), "
+                  f"compute {rl / ol:.1f}x; per pair: "
+                  + ", ".join(f"{r[0] / o[0]:.1f}x" for o, r in zip(ours, rvt, strict=True)))
         else:
-            rvt, how = RVT_RECORDED_S, "recorded (rvt-py not installable here)"
-        print(f"\nwhole process, svf, {directions} directions: terrashade shade {ours:.2f} s (unlimited range); "
-              f"RVT {rvt:.2f} s ({how}): {rvt / ours:.1f}x (target >= 8x)")
-        print(startup(dem, directions, tmp))
+            print(f"RVT: {how}; recorded {RVT_RECORDED_S:.1f} s: {RVT_RECORDED_S / ow:.1f}x (target >= 8x)")
+        print(startup_commands())
         hor = subprocess.run([sys.executable, "-m", "service.cli", "shade", str(dem), "-o", f"{tmp}/hor.tif",
                               "--product", "horizon", "--north", "grid", "--directions", str(directions), "-q"],
                              capture_output=True)
@@ -209,22 +199,21 @@ def whole_process(dem: Path, directions: int, radius: float) -> None:
         with rasterio.open(f"{tmp}/svf.tif") as ds:
             s_ours = ds.read(1).astype(np.float64)
     d = read_dem(dem)
-    rows, cols = d.shape
     rng = np.random.default_rng(16)
-    m = (rows - 880) // 2
-    rr = rng.integers(m, m + 880, 2000)
-    cc = rng.integers(m, m + 880, 2000)
-    t = ray_march(d.height, d.dx, d.dy, rr, cc, directions)
+    ok = np.argwhere(np.isfinite(d.height))
+    pick = ok[rng.choice(len(ok), size=min(2000, len(ok)), replace=False)]
+    rr, cc = pick[:, 0], pick[:, 1]
+    from compute.geometry import Grid
+
+    t = ray_march_oracle(d.height, Grid.from_spacing(d.dx, d.dy), directions, pixels=(rr, cc))
     ref_deg = np.degrees(np.arctan(t))
-    ok = np.isfinite(h_ours[:, rr, cc]).all(0)
-    dh = np.abs(h_ours[:, rr, cc] - ref_deg)[:, ok]
+    dh = h_ours[:, rr, cc] - ref_deg
     svf_ref = svf_reference(t[:, None, :])[0]
-    rms = float(np.sqrt(np.mean((s_ours[rr, cc][ok] - svf_ref[ok]) ** 2)))
-    bias = float(np.mean((h_ours[:, rr, cc] - ref_deg)[:, ok]))
-    print(f"accuracy against a brute-force bilinear ray march (0.25 px steps, unlimited range, 2000 pixels of the "
-          f"interior 880²): svf RMS {rms:.4f} (target <= 0.0025), horizon mean |d| {dh.mean():.3f} deg "
-          f"(target <= 0.2), bias {bias:+.3f} deg")
-    print("recorded against horayzon (ray tracing): " + "; ".join(
+    rms = float(np.sqrt(np.mean((s_ours[rr, cc] - svf_ref) ** 2)))
+    print(f"accuracy against the per-pixel ray oracle (tests/truth.py, unlimited range, 2000 random pixels): svf RMS "
+          f"{rms:.5f}, horizon mean |d| {np.mean(np.abs(dh)):.4f} deg, bias {np.mean(dh):+.4f} deg, max "
+          f"{np.max(np.abs(dh)):.2f} deg")
+    print("recorded against horayzon (ray tracing, issue 16; not rerun here): " + "; ".join(
         f"{k}: svf RMS {v[0]:.4f}, mean |d| {v[1]:.3f} deg" for k, v in RECORDED.items()))
 
 

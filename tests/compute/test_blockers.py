@@ -221,3 +221,29 @@ def test_sphere_over_flat_ground_darkens_ao_analytically() -> None:
 
     exact = terrain.shade_terrain_reference(h, grid, "ao", terrain.TerrainParams(), spheres=sphere)[0]
     assert exact[20, 20] == pytest.approx(1 - math.sin(th) ** 2, abs=0.02)  # flat: terrain ao is 1
+
+
+@pytest.mark.parametrize("backend_name", ["numpy", "opencl"])
+@pytest.mark.parametrize("vis_domain", ["primal", "log"])
+@pytest.mark.parametrize("product", ["vis", "logvis"])
+def test_vis_out_of_every_reach_is_bit_identical(scene, backend_name: str, vis_domain: str, product: str) -> None:
+    """Issue 24: one small sphere in a corner; every pixel it cannot reach keeps its value without
+    blockers to the bit, whatever the vis route (vis took the log route everywhere once a blocker was
+    given: a blocker 2 km away moved the DC of every pixel, 1.772 -> 2.447)."""
+    from compute import backend as bm
+    from compute import terrain
+    from tests.conftest import OPENCL_DEVICES
+
+    if backend_name == "opencl" and not OPENCL_DEVICES:
+        pytest.skip("no OpenCL device (install pyopencl[pocl])")
+    h, grid, _, _ = scene
+    be = bm.select(backend_name)
+    p = terrain.TerrainParams(directions=16, vis_domain=vis_domain)
+    pts = blockers.terrain_points(h, grid)
+    sp = np.array([[pts[70, 85, 0], pts[70, 85, 1], float(np.nanmax(h)) + 30.0, 3.0]])
+    base = be.terrain(h, grid, product, p)
+    with_b = be.terrain(h, grid, product, p, spheres=sp)
+    reach = np.linalg.norm(pts[..., :2] - sp[0, :2], axis=-1) <= 1.5 * sp[0, 3] / blockers.SIN_MIN
+    out = ~reach & np.isfinite(h)
+    assert out.mean() > 0.8
+    assert np.array_equal(base[:, out], with_b[:, out])

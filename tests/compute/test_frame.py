@@ -214,6 +214,10 @@ def test_a_spheres_shadow_on_flat_ground_and_on_a_mesh_against_ray_tracing() -> 
         truth = 1.0 - _cap_blocked(np.array([x, y, 0.0]), np.array([0, 0, 1.0]), c, r)
         errs.append(abs(f.rgb[0, i, j] / open_sky - truth))
     assert len(errs) >= 3 and max(errs) < tol.SPHERE_SHADOW_GROUND
+    foot = [abs(f.rgb[0, 40, 40 + d] / open_sky - (1.0 - _cap_blocked(np.array([float(d), 0.0, 0.0]),
+                                                                      np.array([0, 0, 1.0]), c, r)))
+            for d in range(4) if f.gbuffer.kind[40 * rows + 40 + d] == view.TERRAIN]
+    assert foot and max(foot) < tol.SPHERE_SHADOW_FOOT  # README: 0.006-0.021 within a radius of the foot
     # a mesh point facing a sphere above its horizon: the log route's ratio with and without the sphere
     # (the HF below it is the same in both; under the log route its ground keeps ε of the sky)
     p, n = np.array([[10.0, 0.0, 4.0]]), np.array([[-1.0, 0.0, 0.0]])

@@ -307,3 +307,16 @@ def test_horizon_bands_look_from_true_north(capsys, tmp_path) -> None:
     assert not np.allclose(true_bands, grid_bands, atol=1e-3, equal_nan=True)
     code, _, err = run(capsys, "shade", str(path), "-o", str(tmp_path / "s.tif"), "--north", "true", "-q")
     assert code == 2 and "--north applies to the horizon product" in err
+
+
+def test_version_answers_before_the_pipeline_is_imported(capsys) -> None:
+    """Issue 24: ``terrashade --version`` prints the installed version and imports none of numpy, pydantic or
+    the compute package (start-up stays at the interpreter's)."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from service.cli import main; rc = main(['--version']); "
+            "print(sorted(m for m in ('numpy', 'pydantic', 'compute') if m in sys.modules)); sys.exit(rc)")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    first, loaded = p.stdout.strip().splitlines()
+    assert first.startswith("terrashade ") and loaded == "[]"
