@@ -212,9 +212,16 @@ def cmd_shade(args: argparse.Namespace, settings: Settings) -> int:
     with DemReader(dem, pixel_size=args.pixel_size, band=args.band) as reader:
         params = _north(args, params, reader)
         ctx, names = _context(args, settings, dem, reader, params, render)
-        plan = windows.plan_shade(reader.shape, float(min(reader.dx.min(), reader.dy.min())), params, backend.name,
-                                  len(names), render, settings.memory_mb)
-        if len(plan.windows) > 1:
+        spacing = float(min(reader.dx.min(), reader.dy.min()))
+        plan = windows.plan_shade(reader.shape, spacing, params, backend.name, len(names), render, settings.memory_mb)
+        if plan.far_levels:
+            from service.jobs.raster_far import build_levels
+
+            ctx = replace(ctx, levels=build_levels(reader, plan.far_levels), far_range_px=plan.far_range_px,
+                          spacing_m=spacing, near_px=plan.halo_px)
+            log.info("%d windows with a %d px halo, the rest of the range from %d coarser levels",
+                     len(plan.windows), plan.halo_px, plan.far_levels)
+        elif len(plan.windows) > 1:
             log.info("%d windows with a %.0f m halo", len(plan.windows), plan.radius_m)
         mode = params.mode
         log.info("horizons: %s, %d directions", mode, params.directions)

@@ -18,12 +18,14 @@ import numpy as np
 
 from compute.backend import Backend
 from compute.errors import InvalidParameter
+from compute.farfield import FarField
 from compute.geometry import Grid
 from compute.lighting import Lighting
 from compute.shading import Material
 from compute.terrain import TerrainParams
 from service import facts
 from service.jobs.lighting import read_albedo_window
+from service.jobs.raster_far import NEAR_HALO_PX, RasterLevels, level_count, window_far
 from tiles.raster import DemReader
 from tiles.scene import spheres_local
 
@@ -48,7 +50,8 @@ def plan_windows(shape: tuple[int, int], bytes_per_pixel: int, budget: int, halo
     side = int(math.sqrt(budget / bytes_per_pixel)) - 2 * halo - align
     if side < 64:
         raise InvalidParameter(f"the memory budget ({budget / (1 << 20):.1f} MiB, $TERRASHADE_MEMORY_MB) is too small "
-                               f"for a window with a halo of {halo} px; raise it or lower --radius")
+                               f"for a window with a halo of {halo} px: raise $TERRASHADE_MEMORY_MB, or use fewer "
+                               "--directions")
     out = []
     for r0 in range(0, rows, side):
         for c0 in range(0, cols, side):
@@ -85,6 +88,14 @@ class ShadeContext:
     bands: int
     backend: str | None
     device: str | None
+    levels: RasterLevels | None = None
+    """Coarser copies of the raster for the windows' far field (exact horizons past their halo)."""
+    far_range_px: float = 0.0
+    """How far the far field reaches, in pixels of ``spacing_m``."""
+    near_px: int = 0
+    """The windows' full-resolution halo, where the far field starts (pixels)."""
+    spacing_m: float = 0.0
+    """The raster's finest spacing (the unit of the far field's distances)."""
 
 
 _READERS: dict[tuple, Any] = {}
@@ -116,15 +127,30 @@ def shade_window_task(ctx: ShadeContext, w: Window, reader: Any = None, backend:
     grid = Grid.from_spacing(reader.dx[pr0:pr1], reader.dy[pr0:pr1], origin=(pr0, pc0),
                              line_spacing=ctx.line_spacing)
     spheres = None if ctx.scene is None else spheres_local(ctx.scene, grid, (pr0, pc0), h.shape)
+    far = _far(ctx, w, backend, ctx.params.azimuths_deg)
     if ctx.render:
         assert ctx.lighting is not None and ctx.material is not None
         mat = ctx.material
         if ctx.albedo_path is not None:
             mat = mat.with_albedo(read_albedo_window(Path(ctx.albedo_path), reader.shape, (pr0, pr1), (pc0, pc1)))
-        res = backend.render(h, grid, ctx.product, ctx.params, ctx.lighting, mat, spheres, progress)
+        sun = ctx.lighting.resolved().directional
+        sun_far = None if sun is None else _far(ctx, w, backend, np.array([sun.azimuth_deg]))
+        res = backend.render(h, grid, ctx.product, ctx.params, ctx.lighting, mat, spheres, progress, far=far,
+                             sun_far=sun_far)
     else:
-        res = backend.terrain(h, grid, ctx.product, ctx.params, progress, spheres)
+        res = backend.terrain(h, grid, ctx.product, ctx.params, progress, spheres, far=far)
     return np.ascontiguousarray(res[:, r0 - pr0 : r1 - pr0, c0 - pc0 : c1 - pc0], dtype=np.float32)
+
+
+def _far(ctx: ShadeContext, w: Window, backend: Backend, azimuths_deg: np.ndarray | None) -> FarField | None:
+    """The window's far field from the raster's coarser levels (None: the window holds the whole range)."""
+    if ctx.levels is None:
+        return None
+    from compute.geometry import compass_azimuths
+
+    az = compass_azimuths(ctx.params.directions) if azimuths_deg is None else np.radians(np.asarray(azimuths_deg))
+    return window_far(ctx.levels, backend, w.core, w.padded, ctx.spacing_m, ctx.far_range_px, az,
+                      ctx.params.curvature, ctx.params.refraction, ctx.near_px)
 
 
 class ShadeEngine:
@@ -161,24 +187,45 @@ def bytes_per_pixel(directions: int, bands: int, render: bool) -> int:
 
 @dataclass(frozen=True)
 class WindowPlan:
-    """Windows of a raster and the halo they carry."""
+    """Windows of a raster and the halo they carry; ``far_levels`` coarser copies of the raster give the
+    exact horizons' range past the halo, to ``far_range_px`` pixels."""
 
     windows: list[Window]
     radius_m: float
     halo_px: int
+    far_levels: int = 0
+    far_range_px: float = 0.0
 
 
 def plan_shade(shape: tuple[int, int], spacing_m: float, params: TerrainParams, backend_name: str, bands: int,
                render: bool, memory_mb: float = facts.MEMORY_MB) -> WindowPlan:
-    """The windows of a shade within ``memory_mb`` (per process or worker), with the halo of the
-    horizon radius (:data:`facts.WINDOW_RADIUS_M` when none is given)."""
+    """The windows of a shade within ``memory_mb`` (per process or worker). Exact horizons: the whole
+    raster when it fits, else windows with a :data:`~service.jobs.raster_far.NEAR_HALO_PX` halo and the
+    rest of the range (unlimited, or ``params.radius_m``) from the raster's coarser levels, whose memory
+    counts against the budget. Multires: the halo of the march's radius (:data:`facts.WINDOW_RADIUS_M`
+    when none is given)."""
+    budget = int(memory_mb * (1 << 20))
+    bpp = bytes_per_pixel(params.directions, bands, render)
+    if params.mode == "exact":
+        range_px = math.inf if params.radius_m is None else params.radius_m / spacing_m
+        whole = plan_windows(shape, bpp, budget, 0)
+        if len(whole) == 1:
+            return WindowPlan(whole, math.inf if params.radius_m is None else params.radius_m, 0)
+        levels_bytes = int(shape[0] * shape[1] * 4 * 0.34)  # the levels: 1/4 + 1/16 + ... of the heights
+        side = math.sqrt(max(budget - levels_bytes, 0) / bpp)
+        # the near halo: NEAR_HALO_PX, less where the budget leaves small windows (a core of at least a
+        # third of the window); a far pixel spans at most 2/halo of its distance
+        halo = int(math.ceil(min(NEAR_HALO_PX, range_px, max(16, (side - 64) // 3))))
+        n_lev = level_count(shape, range_px, halo) if range_px > halo else 0
+        wins = plan_windows(shape, bpp, budget - (levels_bytes if n_lev else 0), halo)
+        return WindowPlan(wins, min(range_px, math.hypot(*shape)) * spacing_m, halo, n_lev,
+                          min(range_px, math.hypot(*shape)))
     radius = params.radius_m if params.radius_m is not None else facts.WINDOW_RADIUS_M
     halo, align = int(math.ceil(radius / spacing_m)), 1
     if params.mode == "multires" and params.march == "pixels":
         align = multires_alignment(radius / spacing_m)  # texels of the 2-D pyramid match the whole raster's
         halo += align  # bilinear taps of the coarsest texel reach past the sample
-    budget = int(memory_mb * (1 << 20))
-    windows = plan_windows(shape, bytes_per_pixel(params.directions, bands, render), budget, halo, align)
+    windows = plan_windows(shape, bpp, budget, halo, align)
     return WindowPlan(windows, radius, halo)
 
 

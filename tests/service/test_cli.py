@@ -320,3 +320,31 @@ def test_version_answers_before_the_pipeline_is_imported(capsys) -> None:
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     first, loaded = p.stdout.strip().splitlines()
     assert first.startswith("terrashade ") and loaded == "[]"
+
+
+def test_exact_windows_read_the_far_field_from_coarser_levels(capsys, tmp_path, monkeypatch, caplog) -> None:
+    """Issue 24: a raster larger than the memory budget shades with the defaults, in windows of a small
+    full-resolution halo whose exact horizons are raised by the raster's coarser levels (not a halo of
+    the whole range): within 0.01° mean (p99 0.2°) of the whole raster's horizons."""
+    dem = write_tif(tmp_path / "big.tif", fractal(np.random.default_rng(8), 400, rms_slope=0.3).astype(np.float32))
+    args = ["--product", "horizon", "--directions", "8", "--north", "grid", "-q"]
+    whole, tiled = tmp_path / "whole.tif", tmp_path / "tiled.tif"
+    assert run(capsys, "shade", str(dem), "-o", str(whole), *args)[0] == 0
+    monkeypatch.setenv("TERRASHADE_MEMORY_MB", "20")
+    with caplog.at_level("INFO", logger="terrashade"):
+        assert run(capsys, "shade", str(dem), "-o", str(tiled), *args, "-v")[0] == 0
+    assert re.search(r"\b\d+ windows with a \d+ px halo, the rest of the range from [1-9] coarser levels", caplog.text)
+    d = np.abs(rasterio.open(whole).read() - rasterio.open(tiled).read())
+    assert np.nanmean(d) < 0.01 and np.nanpercentile(d, 99) < 0.2
+
+
+def test_raster_levels_are_nan_aware_block_means() -> None:
+    from service.jobs.raster_far import halve, level_count
+
+    h = np.arange(15, dtype=np.float32).reshape(3, 5)
+    h[0, 0] = np.nan
+    out, dx, dy = halve(h, np.full(3, 2.0), np.full(3, 3.0))
+    assert np.allclose(out, [[4.0, 5.0, 6.5], [10.5, 12.5, 14.0]])
+    assert np.allclose(dx, 4.0) and np.allclose(dy, 6.0)
+    assert level_count((2001, 2001), float("inf"), 256) == 4  # 256 · 2^4 = 4096 ≥ the diagonal, 2830
+    assert level_count((2001, 2001), 200.0, 256) == 0
