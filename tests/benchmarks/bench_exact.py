@@ -8,7 +8,8 @@ before the sweep lines take over) and side by side with the line-blended sweep t
 and max of |Δσ| in degrees against ``tests/truth.py:ray_march_oracle`` (each pixel's own ray, closed
 form per cell, unlimited range) at ``--pixels`` random pixels of the whole DEM, every direction; the
 same over every pixel and direction of the sharp 1 m scenes of ``tests/compute/test_horizon.py``, with
-the highest horizon any flat-top pixel sees; and the OpenCL time of the horizons of the whole DEM
+the highest horizon any flat-top pixel sees (and the multires marches' there, to the scenes' size); and
+the OpenCL time of the horizons of the whole DEM
 (kernel and transfers, programs warm; the line-blended kernel took 1.9 s here).
 """
 
@@ -70,6 +71,7 @@ def main() -> None:
     ap.add_argument("--directions", type=int, default=36)
     ap.add_argument("--pixels", type=int, default=2000)
     ap.add_argument("--steps", default="2,4,8", help="near-field lengths to compare")
+    ap.add_argument("--sharp-only", action="store_true", help="the sharp scenes only (seconds, not minutes)")
     args = ap.parse_args()
     steps = [int(s) for s in args.steps.split(",")]
     be = backend_mod.select("opencl", allow_fallback=False)
@@ -94,6 +96,19 @@ def main() -> None:
             if top.any():
                 roof = max(roof, float(got[:, top].max()))
         print(f"  near_steps {k}: {stats(np.concatenate(errs))}  highest flat-top horizon {roof:5.2f}")
+    from compute.terrain import TerrainParams
+
+    for march in ("lines", "pixels"):  # SN08's marches, to the scenes' size (their sharp-feature error)
+        errs, roof = [], -np.inf
+        for n, (h, top) in scenes.items():
+            p = TerrainParams(directions=16, horizon="multires", march=march, radius_m=float(h.shape[0]))
+            got = be.terrain(h, Grid.regular(h.shape[0], 1.0), "horizon", p)
+            errs.append((got - truth[n]).ravel())
+            if top.any():
+                roof = max(roof, float(got[:, top].max()))
+        print(f"  multires {march:6s}: {stats(np.concatenate(errs))}  highest flat-top horizon {roof:5.2f}")
+    if args.sharp_only:
+        return
 
     d = read_dem(args.dem)
     grid = Grid.from_spacing(d.dx, d.dy)
