@@ -43,16 +43,44 @@ def version() -> str:
         return "unknown (not installed)"
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser (exposed for the docs and the tests)."""
+COMMANDS_HELP = (
+    ("shade", "compute a terrain product of a DEM raster"),
+    ("points", "shade 3-D points on meshes above a DEM"),
+    ("devices", "list OpenCL devices"),
+    ("ingest", "cut a DEM raster into a tile pyramid in a tile store"),
+    ("export", "write a layer's DEM tiles to PMTiles, MBTiles or z/x/y"),
+    ("tiles", "shade a tile pyramid into PMTiles, MBTiles or z/x/y"),
+    ("render", "render perspective frames of a DEM and animated meshes"),
+    ("serve", "run the HTTP tile service (FastAPI on uvicorn)"),
+)
+"""The commands and their one-line help, in the parser's order: ``terrashade --help`` prints them without
+importing the commands' modules (``test_cli.py`` checks that both parsers print the same help)."""
+
+
+def _root_parser() -> tuple[argparse.ArgumentParser, argparse.ArgumentParser]:
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("-v", "--verbose", action="store_true", help="log progress details")
     ap = argparse.ArgumentParser(prog="terrashade", description="Soft terrain shadowing with log-SH visibility.",
                                  parents=[common])
     ap.add_argument("--version", action="version", version=f"terrashade {version()}")
+    return ap, common
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser (exposed for the docs and the tests)."""
+    ap, common = _root_parser()
     sub = ap.add_subparsers(dest="command", required=True)
     for m in _topics():
         m.add_parsers(sub, common)
+    return ap
+
+
+def help_parser() -> argparse.ArgumentParser:
+    """The parser of ``terrashade --help`` alone: the commands from :data:`COMMANDS_HELP`, none imported."""
+    ap, common = _root_parser()
+    sub = ap.add_subparsers(dest="command", required=True)
+    for name, text in COMMANDS_HELP:
+        sub.add_parser(name, help=text, parents=[common])
     return ap
 
 
@@ -61,6 +89,9 @@ def main(argv: list[str] | None = None) -> int:
     args_in = sys.argv[1:] if argv is None else argv
     if args_in == ["--version"]:  # answered before any import of the pipeline (start-up, issue 24)
         print(f"terrashade {version()}")
+        return 0
+    if args_in in (["--help"], ["-h"]):  # likewise: the commands' one-line help needs none of their modules
+        help_parser().print_help()
         return 0
     from pydantic import ValidationError
 

@@ -348,3 +348,18 @@ def test_raster_levels_are_nan_aware_block_means() -> None:
     assert np.allclose(dx, 4.0) and np.allclose(dy, 6.0)
     assert level_count((2001, 2001), float("inf"), 256) == 4  # 256 · 2^4 = 4096 ≥ the diagonal, 2830
     assert level_count((2001, 2001), 200.0, 256) == 0
+
+
+def test_top_level_help_is_the_parsers_and_imports_nothing(capsys) -> None:
+    """Issue 24: ``terrashade --help`` prints what the whole parser prints, from the light table of
+    commands (so it stays at the interpreter's start-up: no numpy, pydantic or compute)."""
+    import subprocess
+    import sys
+
+    from service.cli import build_parser, help_parser
+
+    assert help_parser().format_help() == build_parser().format_help()
+    code = ("import sys; from service.cli import main; rc = main(['--help']); "
+            "print(sorted(m for m in ('numpy', 'pydantic', 'compute') if m in sys.modules)); sys.exit(rc)")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert "render perspective frames" in p.stdout and p.stdout.strip().splitlines()[-1] == "[]"
