@@ -271,31 +271,35 @@ def near_step_m(grid: Grid, sl: SweepLines, shape: tuple[int, int]) -> np.ndarra
 def near_reference(h: np.ndarray, grid: Grid, sl: SweepLines, inv2r: float, steps: int = NEAR_STEPS) -> np.ndarray:
     """Every pixel's exact horizon slope over the first ``steps`` major steps of its own ray on the
     bilinear surface, ``(rows, cols)`` float64, −inf where the ray meets no valid cell (a cell with a
-    nodata corner never occludes). Distances along the ray: ``u ·`` :func:`near_step_m`."""
-    rows, cols = h.shape
-    lm, ln = (cols, rows) if sl.major_is_col else (rows, cols)
-    hm = h.T if sl.major_is_col else h  # indexed [major, minor]
-    jj, ii = np.meshgrid(np.arange(lm), np.arange(ln), indexing="ij")
+    nodata corner, or outside the raster, never occludes). Distances along the ray: ``u ·``
+    :func:`near_step_m`. A piece's cells sit at one offset from every pixel, so its corners are shifted
+    views of the heights padded with NaN."""
+    lm, ln = (h.shape[1], h.shape[0]) if sl.major_is_col else h.shape
+    hm = np.asarray(h.T if sl.major_is_col else h, dtype=np.float64)  # indexed [major, minor]
+    segs = near_segments(sl, steps)
+    pad = int(np.abs(np.concatenate([segs["dj"], segs["di"]])).max()) + 2
+    padded = np.full((lm + 2 * pad, ln + 2 * pad), np.nan)
+    padded[pad:pad + lm, pad:pad + ln] = hm
+
+    def shifted(dj: int, di: int) -> np.ndarray:
+        return padded[pad + dj:pad + dj + lm, pad + di:pad + di + ln]
+
     step = near_step_m(grid, sl, h.shape)
     step = step.T if sl.major_is_col else step
-    h0 = hm.astype(np.float64)
     best = np.full((lm, ln), -np.inf)
-    for k, seg in enumerate(near_segments(sl, steps)):
-        j0, i0 = jj + int(seg["dj"]), ii + int(seg["di"])
-        on_line = abs(float(seg["qa"])) + abs(float(seg["qb"])) < 1e-9
-        ok = (j0 >= 0) & (j0 + 1 <= lm - 1) & (i0 >= 0) & ((i0 + 1 <= ln - 1) | (on_line & (i0 <= ln - 1)))
-        ja, ia = np.clip(j0, 0, max(lm - 2, 0)), np.clip(i0, 0, ln - 1)
-        jb = np.minimum(ja + 1, lm - 1)
-        ib = ia if on_line else np.minimum(ia + 1, ln - 1)  # a piece on the minor line reads that line only
-        z00, z10, z01, z11 = hm[ja, ia], hm[jb, ia], hm[ja, ib], hm[jb, ib]  # z[major][minor]
+    for k, seg in enumerate(segs):
+        dj, di = int(seg["dj"]), int(seg["di"])
+        on_line = abs(float(seg["qa"])) + abs(float(seg["qb"])) < 1e-9  # a piece on the minor line reads it only
+        z00, z10 = shifted(dj, di), shifted(dj + 1, di)  # z[major][minor]
+        z01, z11 = (z00, z10) if on_line else (shifted(dj, di + 1), shifted(dj + 1, di + 1))
         a, b, t = z10 - z00, z01 - z00, z00 - z10 - z01 + z11
         pa, qa, pb, qb = (float(seg[f]) for f in ("pa", "qa", "pb", "qb"))
         da, db = float(seg["ua"]) * step, float(seg["ub"]) * step
-        na = (z00 + a * pa + b * qa + t * pa * qa) - h0 - inv2r * da * da
-        nb = (z00 + a * pb + b * qb + t * pb * qb) - h0 - inv2r * db * db
+        na = (z00 + a * pa + b * qa + t * pa * qa) - hm - inv2r * da * da
+        nb = (z00 + a * pb + b * qb + t * pb * qb) - hm - inv2r * db * db
         c = t * float(seg["ml2"]) - inv2r * (db - da) ** 2
         v = segment_max(na, nb, da, db, c, k == 0)
-        best = np.where(ok & np.isfinite(v), np.maximum(best, v), best)
+        best = np.where(np.isfinite(v), np.maximum(best, v), best)
     return best.T if sl.major_is_col else best
 
 
