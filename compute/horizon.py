@@ -46,16 +46,21 @@ if TYPE_CHECKING:
     from .cl_runtime import CLRuntime
 
 __all__ = [
+    "FAR_NEIGHBOURS",
     "LINE_SCHEDULE",
     "MARCHES",
+    "NEAR_STEPS",
     "PIXEL_SCHEDULE",
     "Grid",  # re-exported for code outside compute that still imports it from here
+    "LineTangents",
     "MarchSchedule",
     "SweepLines",
     "check_directions",  # re-exported likewise
     "exact_opencl",
     "exact_opencl_buffer",
     "exact_reference",
+    "far_from_tangents",
+    "far_reference",
     "gather_lines",
     "hull_push",
     "line_points",
@@ -65,6 +70,12 @@ __all__ = [
     "multires_lines_reference",
     "multires_opencl_buffer",
     "multires_reference",
+    "near_min_dist",
+    "near_reference",
+    "near_segments",
+    "near_step_m",
+    "ray_slope_at",
+    "segment_max",
     "sweep_lines",
 ]
 
