@@ -211,13 +211,21 @@ def plan_shade(shape: tuple[int, int], spacing_m: float, params: TerrainParams, 
         whole = plan_windows(shape, bpp, budget, 0)
         if len(whole) == 1:
             return WindowPlan(whole, math.inf if params.radius_m is None else params.radius_m, 0)
+        if range_px <= NEAR_HALO_PX:  # the whole range in the halo: no coarser levels
+            halo = int(math.ceil(range_px))
+            return WindowPlan(plan_windows(shape, bpp, budget, halo), range_px * spacing_m, halo)
         levels_bytes = int(shape[0] * shape[1] * 4 * 0.34)  # the levels: 1/4 + 1/16 + ... of the heights
-        side = math.sqrt(max(budget - levels_bytes, 0) / bpp)
+        if budget - levels_bytes < 256 * 256 * bpp:  # refused before any read, with the options that act
+            raise InvalidParameter(
+                f"the memory budget ({budget / (1 << 20):.1f} MiB, $TERRASHADE_MEMORY_MB) cannot hold the far "
+                f"field's coarser copies of a {shape[1]} x {shape[0]} raster ({levels_bytes / (1 << 20):.0f} MiB) "
+                f"and a window: raise $TERRASHADE_MEMORY_MB, or limit the range with --radius")
+        side = math.sqrt((budget - levels_bytes) / bpp)
         # the near halo: NEAR_HALO_PX, less where the budget leaves small windows (a core of at least a
         # third of the window); a far pixel spans at most 2/halo of its distance
         halo = int(math.ceil(min(NEAR_HALO_PX, range_px, max(16, (side - 64) // 3))))
-        n_lev = level_count(shape, range_px, halo) if range_px > halo else 0
-        wins = plan_windows(shape, bpp, budget - (levels_bytes if n_lev else 0), halo)
+        n_lev = level_count(shape, range_px, halo)
+        wins = plan_windows(shape, bpp, budget - levels_bytes, halo)
         return WindowPlan(wins, min(range_px, math.hypot(*shape)) * spacing_m, halo, n_lev,
                           min(range_px, math.hypot(*shape)))
     radius = params.radius_m if params.radius_m is not None else facts.WINDOW_RADIUS_M

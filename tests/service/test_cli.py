@@ -363,3 +363,15 @@ def test_top_level_help_is_the_parsers_and_imports_nothing(capsys) -> None:
             "print(sorted(m for m in ('numpy', 'pydantic', 'compute') if m in sys.modules)); sys.exit(rc)")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert "render perspective frames" in p.stdout and p.stdout.strip().splitlines()[-1] == "[]"
+
+
+def test_a_raster_whose_far_field_exceeds_the_budget_is_refused_before_any_work() -> None:
+    """A 60 000² raster's coarser copies alone (4.6 GiB) exceed 640 MiB: a clear error naming the options
+    that act, raised while planning (it was a ValueError from a negative window budget)."""
+    from compute.terrain import TerrainParams
+
+    with pytest.raises(InvalidParameter, match=r"TERRASHADE_MEMORY_MB.*--radius"):
+        windows.plan_shade((60000, 60000), 1.0, TerrainParams(directions=16), "opencl", 3, True, 640)
+    small = windows.plan_shade((60000, 60000), 1.0, TerrainParams(directions=16, radius_m=200.0), "opencl", 3, True,
+                               640)
+    assert small.far_levels == 0 and small.halo_px == 200
