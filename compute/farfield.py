@@ -30,7 +30,7 @@ import numpy as np
 
 from .errors import InvalidParameter
 from .geometry import REFRACTION_COEFFICIENT, Grid, check_height, curvature_inv2r
-from .horizon import SweepLines, hull_push, line_points, sweep_lines
+from .horizon import SweepLines, hull_insert_due, hull_tangent, line_points, sweep_lines
 
 if TYPE_CHECKING:
     import pyopencl as cl
@@ -85,30 +85,11 @@ def far_lines_reference(hl: np.ndarray, s_all: np.ndarray, forward: int, min_dis
             pts_h[li, nv[li]] = hh
             nv[li] += 1
             continue
-        while True:  # delayed insertion: every visited point now min_dist ahead enters the hull
-            due = ins[li] < nv[li]
-            due[due] = pts_s[li[due], ins[li[due]]] >= s[due] + min_dist_m
-            if not due.any():
-                break
-            ld = li[due]
-            hull_push(st_s, st_h, sp, ld, pts_s[ld, ins[ld]], pts_h[ld, ins[ld]])
-            ins[ld] += 1
+        # delayed insertion: every visited point now min_dist ahead enters the hull
+        hull_insert_due(st_s, st_h, sp, li, s + min_dist_m, pts_s, pts_h, nv, ins)
         has = sp[li] >= 1
         lq, sq, hq = li[has], s[has], hh[has]
-        lo = np.zeros(len(lq), dtype=np.int64)  # i-th hull vertex from the nearest: stack index sp-1-i
-        hi = sp[lq] - 1
-        while True:
-            act = lo < hi
-            if not act.any():
-                break
-            mid = (lo + hi) // 2
-            a = sp[lq] - 1 - mid
-            b = a - 1
-            bb = np.maximum(b, 0)
-            up = (st_h[lq, bb] - hq) * (st_s[lq, a] - sq) > (st_h[lq, a] - hq) * (st_s[lq, bb] - sq)
-            lo = np.where(act & up, mid + 1, lo)
-            hi = np.where(act & ~up, mid, hi)
-        k = sp[lq] - 1 - lo
+        k = hull_tangent(st_s, st_h, sp, lq, sq, hq)
         d = st_s[lq, k] - sq
         t = (st_h[lq, k] - hq) / d + 2.0 * inv2r * sq
         u[lq, j] = t + hl[lq, j] / d

@@ -62,7 +62,9 @@ __all__ = [
     "far_from_tangents",
     "far_reference",
     "gather_lines",
+    "hull_insert_due",
     "hull_push",
+    "hull_tangent",
     "line_points",
     "line_pyramid_reference",
     "line_step_m",
@@ -368,28 +370,10 @@ def far_reference(h: np.ndarray, grid: Grid, sl: SweepLines, inv2r: float, min_d
                 if len(li) == 0:
                     continue
                 sq, hq = s[li], hh[li]
-                while True:  # delayed insertion: the visited points now min_dist ahead of this receiver
-                    due = ins[li] < nv[li]
-                    due[due] = pts_s[li[due], ins[li[due]]] >= sq[due] + min_dist_m
-                    if not due.any():
-                        break
-                    ld = li[due]
-                    hull_push(st_s, st_h, sp, ld, pts_s[ld, ins[ld]], pts_h[ld, ins[ld]])
-                    st_j[ld, sp[ld] - 1] = pts_j[ld, ins[ld]]
-                    ins[ld] += 1
+                hull_insert_due(st_s, st_h, sp, li, sq + min_dist_m, pts_s, pts_h, nv, ins, (st_j, pts_j))
                 has = sp[li] >= 1
                 lq, sq, hq = li[has], sq[has], hq[has]
-                lo, hi = np.zeros(len(lq), np.int64), sp[lq] - 1  # lo: i-th vertex from the top
-                while True:
-                    act = lo < hi
-                    if not act.any():
-                        break
-                    mid = (lo + hi) // 2
-                    va = sp[lq] - 1 - mid
-                    vb = np.maximum(va - 1, 0)
-                    up = (st_h[lq, vb] - hq) * (st_s[lq, va] - sq) > (st_h[lq, va] - hq) * (st_s[lq, vb] - sq)
-                    lo, hi = np.where(act & up, mid + 1, lo), np.where(act & ~up, mid, hi)
-                k = sp[lq] - 1 - lo
+                k = hull_tangent(st_s, st_h, sp, lq, sq, hq)
                 t = (st_h[lq, k] - hq) / (st_s[lq, k] - sq) + 2.0 * inv2r * sq
                 if sl.major_is_col:
                     out[which][ic[lq], j] = t
@@ -524,6 +508,41 @@ def hull_push(st_s: np.ndarray, st_h: np.ndarray, sp: np.ndarray, li: np.ndarray
     st_s[li, sp[li]] = s
     st_h[li, sp[li]] = hh
     sp[li] += 1
+
+
+def hull_insert_due(st_s: np.ndarray, st_h: np.ndarray, sp: np.ndarray, li: np.ndarray, s_min: np.ndarray,
+                    pts_s: np.ndarray, pts_h: np.ndarray, nv: np.ndarray, ins: np.ndarray,
+                    carry: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+    """Delayed insertion on lines ``li``: push, in visit order, every visited point (``pts_*[line, :nv]``,
+    the next one to insert at ``ins``) whose s is at least ``s_min`` (per line). ``carry`` ``(st_x,
+    pts_x)``: a per-point value that follows each point onto the hull."""
+    while True:
+        due = ins[li] < nv[li]
+        due[due] = pts_s[li[due], ins[li[due]]] >= s_min[due]
+        if not due.any():
+            return
+        ld = li[due]
+        hull_push(st_s, st_h, sp, ld, pts_s[ld, ins[ld]], pts_h[ld, ins[ld]])
+        if carry is not None:
+            carry[0][ld, sp[ld] - 1] = carry[1][ld, ins[ld]]
+        ins[ld] += 1
+
+
+def hull_tangent(st_s: np.ndarray, st_h: np.ndarray, sp: np.ndarray, lq: np.ndarray, sq: np.ndarray,
+                 hq: np.ndarray) -> np.ndarray:
+    """Stack index of the tangent vertex of each line ``lq``'s hull (non-empty) from a viewer (sq, hq)
+    behind every vertex: the slopes from the viewer are unimodal along the hull, so a binary search
+    (``kernels/horizon.cl:hull_tangent``)."""
+    lo, hi = np.zeros(len(lq), np.int64), sp[lq] - 1  # lo: i-th vertex from the top
+    while True:
+        act = lo < hi
+        if not act.any():
+            return sp[lq] - 1 - lo
+        mid = (lo + hi) // 2
+        va = sp[lq] - 1 - mid
+        vb = np.maximum(va - 1, 0)
+        up = (st_h[lq, vb] - hq) * (st_s[lq, va] - sq) > (st_h[lq, va] - hq) * (st_s[lq, vb] - sq)
+        lo, hi = np.where(act & up, mid + 1, lo), np.where(act & ~up, mid, hi)
 
 
 def _azimuth_list(directions: int, azimuths: np.ndarray | None) -> np.ndarray:

@@ -655,14 +655,7 @@ __kernel void horizon_far(__global const float *height, __global const float *dx
                 ++ins;
             }
             if (sp >= 1) {
-                int lo = 0, hi = sp - 1; /* i-th hull vertex from the nearest: stack index sp-1-i */
-                while (lo < hi) {
-                    const int mid = (lo + hi) >> 1;
-                    const float2 a = hull[sp - 1 - mid], b = hull[sp - 2 - mid];
-                    if ((b.y - hh) * (a.x - s) > (a.y - hh) * (b.x - s)) lo = mid + 1;
-                    else hi = mid;
-                }
-                const float2 v = hull[sp - 1 - lo];
+                const float2 v = hull[hull_tangent(hull, sp, s, hh)];
                 const float d = v.x - s;
                 const float t = (v.y - hh) / d + 2.0f * inv2r * s;
                 out[j] = (float2)(t + hp / d, 1.0f / d);
