@@ -7,7 +7,9 @@
   the horizons are not computed: the log route from it (a tile cut from a larger window).
 
 Blockers follow one rule in every route (:func:`compose_blockers`): the product as the terrain alone
-gives it carries the blockers' shadow measured on the log route, with against without the spheres.
+gives it carries the blockers' shadow measured on the log route, with against without the spheres;
+in the sky products (svf, ao) that shadow is the spheres' solid angle above the terrain's horizons in
+closed form (:mod:`compute.skyblock`), not the SH route's.
 The backend decides how a stage runs (:class:`~compute.stages.NumpyStages`,
 :class:`~compute.stages.OpenCLStages`), never which stages run.
 """
@@ -18,7 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import visibility
+from . import skyblock, visibility
+from .blockers import terrain_points
 from .errors import InvalidParameter
 from .farfield import FarField
 from .geometry import Grid
@@ -79,8 +82,10 @@ def terrain_products(stages: Stages[A], height: np.ndarray, grid: Grid, product:
 
     ``spheres`` (M, 4) ``[x, y, z, r]`` in the grid's local metres add sphere blockers: ``logvis`` is the
     log route (the terrain's log-SH plus the spheres' fitted log-ZH); ``vis`` (its SH vector, by
-    ``difference``), ``ao`` and ``svf`` follow :func:`compose_blockers`, so a pixel that no sphere reaches
-    keeps, bit for bit, the value it has without blockers, whatever ``params.vis_domain``.
+    ``difference``) follows :func:`compose_blockers`; ``ao`` and ``svf`` take what the spheres cover above
+    the horizons in closed form (:func:`compute.skyblock.with_spheres`: no SH, independent of ε). A pixel
+    that no sphere reaches keeps, bit for bit, the value it has without blockers, whatever
+    ``params.vis_domain``.
     """
     if spheres is None:
         check_product(product)
@@ -96,18 +101,18 @@ def terrain_products(stages: Stages[A], height: np.ndarray, grid: Grid, product:
     if spheres is None:
         return _terrain_product(stages, t, h, grid, product, params)
     nrm = visibility.normals(h, grid)
+    if product in ("svf", "ao"):  # the spheres' solid angle above the horizons, in closed form (no SH, no ε)
+        base = _terrain_product(stages, t, h, grid, product, params, nrm)
+        pts = terrain_points(h, grid)
+        return skyblock.with_spheres(base[0], pts, stages.to_host(t), spheres,
+                                     nrm if product == "ao" else None)[None]
     log = stages.terrain_log(t, params.eps)
     if product == "logvis":  # the log route is the product itself: out of reach the spheres add exactly 0
         return stages.cast(h, grid, log, spheres, CastOutput.LOGVIS, nrm)
-    if product == "vis":  # the terrain's own route carries what the spheres remove on the log route
-        shaded = stages.cast(h, grid, log, spheres, CastOutput.VIS, nrm)
-        clear = stages.cast(h, grid, log, NO_SPHERES, CastOutput.VIS, nrm)
-        return compose_blockers(_terrain_product(stages, t, h, grid, product, params, nrm), shaded, clear,
-                                "difference")
-    out = CastOutput.AO if product == "ao" else CastOutput.VIS
-    shaded = stages.cast(h, grid, log, spheres, out, nrm)[:1]
-    clear = stages.cast(h, grid, log, NO_SPHERES, out, nrm)[:1]
-    return compose_blockers(_terrain_product(stages, t, h, grid, product, params, nrm), shaded, clear)
+    # vis: the terrain's own route carries what the spheres remove on the log route
+    shaded = stages.cast(h, grid, log, spheres, CastOutput.VIS, nrm)
+    clear = stages.cast(h, grid, log, NO_SPHERES, CastOutput.VIS, nrm)
+    return compose_blockers(_terrain_product(stages, t, h, grid, product, params, nrm), shaded, clear, "difference")
 
 
 def _terrain_product(stages: Stages[A], t: A, h: np.ndarray, grid: Grid, product: str, params: TerrainParams,

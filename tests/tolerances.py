@@ -193,3 +193,13 @@ makes the shadow too dark (measured −0.021 at the foot, −0.016 at 1 m, −0.
 SPHERE_SHADOW_MESH = 0.05
 """Issue 17: the same on a vertical mesh face (the ratio with and without the sphere; order-4 V about a
 horizontal normal: measured 0.032)."""
+SKY_SPHERE_CLOSED_FORM = 1e-4
+"""Issue 24 D5: svf and ao under one sphere (compute/skyblock.py) against √(1 − r²/d²) and 1 − r²/d² at
+its foot (the ring quadrature of a cap about the zenith is exact there up to round-off)."""
+SKY_SPHERE_BRUTE = 1e-4
+"""Issue 24 D5: what one sphere takes from svf or ao, closed form per azimuth against midpoint sampling
+of 1500 × 2880 directions with a ray–sphere test each (measured within 4·10⁻⁶ of 3000 × 5760; the
+sampling's own error is about 10⁻⁵)."""
+SKY_SPHERE_PRODUCT = 1e-4
+"""Issue 24 D5: svf/ao products (numpy and OpenCL horizons, float32 output) at a sphere's foot against the
+closed forms (the issue's bar: 0.01)."""

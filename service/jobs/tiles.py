@@ -256,10 +256,15 @@ def blocker_pass(store: TileStore, layer: str, z: int, x: int, y: int, job: Tile
     (:func:`compute.terrain.compose_blockers`): the tile without blockers (cached) carries the
     blockers' shadow measured on the log route, from the cached HF log-SH with and without the
     spheres (only the blockers, the exponentiation and the shading run when the DEM is unchanged).
-    ``vis``/``logvis`` are the log route itself. Normals come from the tile with a one-pixel halo,
-    so tile borders match."""
+    ``vis``/``logvis`` are the log route itself; ``svf``/``ao`` are the window's terrain pass with the
+    spheres in closed form above its horizons (:mod:`compute.skyblock`), as the CLI's. Normals come
+    from the tile with a one-pixel halo, so tile borders match."""
     from compute.terrain import compose_blockers
 
+    if job.product in ("ao", "svf"):  # the spheres' solid angle above the window's own horizons, closed form
+        w = window_far(store, layer, z, x, y, job, backend, sun=False)
+        return shade_window(w.halo, job, backend, spheres_in_frame(w.halo.frame, spheres), far=w.far,
+                            params=w.params)
     hf = hf_logsh(store, layer, z, x, y, job, backend)
     size = store.layer(layer).tile_size
     ring = halo.assemble(store.fetcher(layer), z, x, y, size=size, radius_px=1)
@@ -268,7 +273,6 @@ def blocker_pass(store: TileStore, layer: str, z: int, x: int, y: int, job: Tile
     g = frame_grid(f)
     heights = ring.crop(ring.heights)
     local = spheres_in_frame(f, spheres)
-    none = np.zeros((0, 4))
     be = backend
 
     def cast(sph: np.ndarray, output: str) -> np.ndarray:
@@ -277,10 +281,6 @@ def blocker_pass(store: TileStore, layer: str, z: int, x: int, y: int, job: Tile
     if job.product in ("vis", "logvis"):
         return cast(local, job.product)
     base = terrain_bands(store, layer, z, x, y, job, backend)
-    if job.product in ("ao", "svf"):  # ao: the cosine-weighted SH ao; svf: the visible share of the sky (DC)
-        out = "ao" if job.product == "ao" else "vis"
-        shaded, clear = cast(local, out)[:1], cast(none, out)[:1]
-        return compose_blockers(base, shaded, clear, "ratio")
     sun = None
     if job.sun is not None:
         sun = sun_slopes(store, layer, z, x, y, job, backend, job.sun.azimuth_deg)

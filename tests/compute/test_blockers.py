@@ -225,7 +225,7 @@ def test_sphere_over_flat_ground_darkens_ao_analytically() -> None:
 
 @pytest.mark.parametrize("backend_name", ["numpy", "opencl"])
 @pytest.mark.parametrize("vis_domain", ["primal", "log"])
-@pytest.mark.parametrize("product", ["vis", "logvis"])
+@pytest.mark.parametrize("product", ["vis", "logvis", "svf", "ao"])
 def test_vis_out_of_every_reach_is_bit_identical(scene, backend_name: str, vis_domain: str, product: str) -> None:
     """Issue 24: one small sphere in a corner; every pixel it cannot reach keeps its value without
     blockers to the bit, whatever the vis route (vis took the log route everywhere once a blocker was

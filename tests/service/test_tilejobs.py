@@ -130,3 +130,31 @@ def test_render_blocker_pass_equals_the_window_route(store, cl_backend, product)
     assert got.shape == want.shape
     assert np.nanmax(np.abs(got - want)) / scale < F32_SHADE_SUN_SPHERES
     assert np.nanmax(np.abs(want - clear)) / scale > 0.02  # the blocker shows
+
+
+@pytest.mark.parametrize("product", ["svf", "ao"])
+def test_sky_blocker_pass_is_the_closed_form_over_the_tiles_own_horizons(store, cl_backend, product) -> None:
+    """Issue 24 D5: a tile's svf/ao with a blocker is its window's terrain pass with the sphere's solid
+    angle above the horizons in closed form: equal to the compute core's on the same horizons, out of
+    reach the tile without blockers to the bit, and never brighter."""
+    from compute import skyblock
+    from compute.blockers import terrain_points
+    from compute.visibility import normals
+
+    job = tilejobs.TileJob(product, TerrainParams(directions=16), radius_m=3000.0, fmt="npy")
+    s = [_sphere_over(store, TILE, 128, 128, above=300.0)]  # in a valley: above most of its reach
+    got = tilejobs.blocker_pass(store, "sierra", *TILE, job, s, cl_backend)
+    w = tilejobs.window_far(store, "sierra", *TILE, job, cl_backend, sun=False)
+    g = tilejobs.frame_grid(w.halo.frame)
+    params = w.params
+    slopes = np.tan(np.radians(cl_backend.terrain(w.halo.heights, g, "horizon", params, far=w.far)))
+    base = cl_backend.terrain(w.halo.heights, g, product, params, far=w.far)[0]
+    sph = tilejobs.spheres_in_frame(w.halo.frame, s)
+    nrm = normals(w.halo.heights, g) if product == "ao" else None
+    want = w.halo.crop(skyblock.with_spheres(base, terrain_points(w.halo.heights, g), slopes, sph, nrm)[None])
+    clear = tilejobs.terrain_bands(store, "sierra", *TILE, job, cl_backend)
+    assert got.shape == clear.shape == (1, 256, 256)
+    assert np.nanmax(np.abs(got - want)) < 2e-4  # horizons read back as degrees (float32) here
+    moved = got != clear
+    assert 0.01 < moved.mean() < 0.9 and np.all(got <= clear + 1e-7)
+    assert float(np.nanmax(clear - got)) > 0.01
