@@ -85,8 +85,22 @@ TILE_SIZE = 256
 WINDOW_RADIUS_M = 10_000.0
 """Horizon range kept across window seams when a raster is too large for one pass and no
 ``--radius`` is given."""
+HEADER_TIMEOUT_S = 10.0
+"""A connection's request line and headers must arrive within this, from its opening or its previous
+response (nginx's client_header_timeout is 60 s; a public tile server can be stricter)."""
+KEEP_ALIVE_S = 5
+"""Idle keep-alive connections are closed after this."""
+MAX_HEAD_BYTES = 16 * 1024
+"""Largest request line and headers (nginx: large_client_header_buffers 4 × 8k)."""
 MEMORY_MB = 640.0
-"""Memory budget of one ``terrashade shade`` process (or Dask worker), MiB."""
+"""Memory budget of one ``terrashade shade`` process (or Dask worker), MiB: the whole process's peak
+(its resident set), not only its windows."""
+PROCESS_BASELINE_MB = 128.0
+"""What a shading process holds before its first window, MiB (Python, numpy, rasterio, pyopencl with
+PoCL and the built kernels: 98 MiB measured), taken from the budget before windows are sized."""
+GDAL_CACHE_MB = 64
+"""GDAL's raster block cache of the CLI (MiB) unless ``GDAL_CACHEMAX`` is set; taken from the budget too
+(GDAL's default, 5 % of RAM, sits outside any budget)."""
 
 # --- limits ---------------------------------------------------------------------------------
 

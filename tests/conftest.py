@@ -67,3 +67,12 @@ def shared_data() -> Path:
     if not SHARED_DATA.is_dir():
         pytest.skip(f"real DEMs not available: {SHARED_DATA} is absent")
     return SHARED_DATA
+
+
+def window_budget_mb(mb: float) -> str:
+    """``$TERRASHADE_MEMORY_MB`` that leaves ``mb`` MiB to a shade's windows: the budget is the whole
+    process's, less what it holds before its first window and GDAL's block cache."""
+    from service import facts
+    from service.jobs.windows import gdal_cache_mb
+
+    return str(facts.PROCESS_BASELINE_MB + gdal_cache_mb() + mb)

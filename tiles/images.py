@@ -19,7 +19,7 @@ import math
 import os
 import tempfile
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -28,6 +28,8 @@ import numpy as np
 from .errors import BadParameter, DiskFull, TileError, disk_full_as_error
 
 if TYPE_CHECKING:
+    import OpenImageIO
+
     from .raster import DemReader, HeightField, RasterWriter
 
 SH_BASIS_NOTE = ("real orthonormal SH, order 4 (16 coefficients), index l(l+1)+m, no Condon-Shortley phase; "
@@ -94,40 +96,147 @@ def atomic_path(path: Path) -> Iterator[str]:
             raise
 
 
-def write_oiio(path: str | os.PathLike[str], pixels: np.ndarray, channel_names: list[str], *, half: bool,
-               attributes: dict[str, str] | None = None) -> None:
-    """Write ``pixels (channels, rows, cols)`` (uint8, or float written as half/float) with OpenImageIO."""
+def _oiio_spec(path: Path, cols: int, rows: int, channel_names: list[str], dtype: np.dtype, *, half: bool,
+               attributes: dict[str, str] | None) -> OpenImageIO.ImageSpec:
+    """The OpenImageIO spec of an image file: uint8, or float written as half or float."""
     import OpenImageIO as oiio
 
-    p = Path(path)
-    arr = np.ascontiguousarray(np.moveaxis(np.asarray(pixels), 0, -1))
-    rows, cols, ch = arr.shape
-    if arr.dtype == np.uint8:
-        fmt = oiio.UINT8
-    else:
-        arr = arr.astype(np.float32)
-        fmt = oiio.HALF if half else oiio.FLOAT
-    spec = oiio.ImageSpec(cols, rows, ch, fmt)
+    fmt = oiio.UINT8 if dtype == np.uint8 else (oiio.HALF if half else oiio.FLOAT)
+    spec = oiio.ImageSpec(cols, rows, len(channel_names), fmt)
     spec.channelnames = tuple(channel_names)
     if "A" in channel_names:
         spec.alpha_channel = channel_names.index("A")
     for k, v in (attributes or {}).items():
         spec.attribute(k, v)
-    if p.suffix.lower() == ".exr":
+    if path.suffix.lower() == ".exr":
         spec.attribute("compression", "zip")
-    if p.suffix.lower() == ".png":
+    if path.suffix.lower() == ".png":
         spec.attribute("png:compressionLevel", 3)  # 2-3x faster than zlib's default 6, ~10 % larger
-    with atomic_path(p) as tmp:
-        out = oiio.ImageOutput.create(tmp)
-        if out is None:
-            raise ImageError(f"{p}: cannot create the image ({oiio.geterror()})")
+    return spec
+
+
+def write_oiio(path: str | os.PathLike[str], pixels: np.ndarray, channel_names: list[str], *, half: bool,
+               attributes: dict[str, str] | None = None) -> None:
+    """Write ``pixels (channels, rows, cols)`` (uint8, or float written as half/float) with OpenImageIO."""
+    a = np.asarray(pixels)
+    with ScanlineWriter(Path(path), a.shape[1], a.shape[2], channel_names, np.uint8 if a.dtype == np.uint8
+                        else np.float32, half=half, attributes=attributes) as out:
+        out.write(a, 0, 0)
+
+
+class ScanlineWriter:
+    """An image file written by OpenImageIO in scanline order while its windows arrive in any order.
+
+    A row is held until every column of it has come; then it and the complete rows after it go out
+    (PNG and OpenEXR take scanlines in order), so memory holds only the rows not yet complete, not
+    the picture. Atomic: nothing appears at ``path`` unless every row was written and the block
+    succeeded (:func:`atomic_path`).
+    """
+
+    def __init__(self, path: Path, rows: int, cols: int, channel_names: list[str], dtype: type, *,
+                 half: bool = False, attributes: dict[str, str] | None = None) -> None:
+        self.path, self.rows, self.cols = Path(path), rows, cols
+        self.channels = len(channel_names)
+        self.dtype = np.dtype(dtype)
+        self._spec = _oiio_spec(self.path, cols, rows, channel_names, self.dtype, half=half, attributes=attributes)
+        self._pending: dict[int, np.ndarray] = {}
+        self._filled = np.zeros(rows, np.int64)
+        self._next = 0
+        self._stack: ExitStack | None = None
+        self._out: object = None
+
+    def __enter__(self) -> ScanlineWriter:
+        import OpenImageIO as oiio
+
+        stack = ExitStack()
         try:
-            if not out.open(tmp, spec):
-                raise ImageError(f"{p}: cannot open for writing ({out.geterror()})")
-            if not out.write_image(arr):
-                raise ImageError(f"{p}: writing failed ({out.geterror()})")
-        finally:
-            out.close()
+            tmp = stack.enter_context(atomic_path(self.path))
+            out = oiio.ImageOutput.create(tmp)
+            if out is None:
+                raise ImageError(f"{self.path}: cannot create the image ({oiio.geterror()})")
+            stack.callback(out.close)
+            if not out.open(tmp, self._spec):
+                raise ImageError(f"{self.path}: cannot open for writing ({out.geterror()})")
+        except BaseException:
+            stack.close()
+            raise
+        self._stack, self._out = stack, out
+        return self
+
+    def write(self, pixels: np.ndarray, row0: int, col0: int) -> None:
+        """``pixels (channels, rows, cols)`` with its top-left pixel at (row0, col0)."""
+        a = np.asarray(pixels, dtype=self.dtype)
+        ch, h, w = a.shape
+        if ch != self.channels or row0 < 0 or col0 < 0 or row0 + h > self.rows or col0 + w > self.cols:
+            raise ImageError(f"{self.path}: a window {a.shape} at ({row0}, {col0}) outside the image "
+                             f"({self.channels}, {self.rows}, {self.cols})")
+        for r in range(h):
+            row = self._pending.get(row0 + r)
+            if row is None:
+                row = self._pending[row0 + r] = np.zeros((self.cols, ch), self.dtype)
+            row[col0 : col0 + w] = a[:, r, :].T
+            self._filled[row0 + r] += w
+        self._flush()
+
+    def _flush(self) -> None:
+        start = self._next
+        while self._next < self.rows and self._filled[self._next] >= self.cols:
+            self._next += 1
+        if self._next > start:
+            block = np.stack([self._pending.pop(r) for r in range(start, self._next)])
+            if not self._out.write_scanlines(start, self._next, 0, block):  # type: ignore[attr-defined]
+                raise ImageError(f"{self.path}: writing failed ({self._out.geterror()})")  # type: ignore[attr-defined]
+
+    def __exit__(self, exc_type: object, exc: BaseException | None = None, tb: object = None) -> None:
+        assert self._stack is not None
+        if exc_type is None and self._next < self.rows:
+            exc = ImageError(f"{self.path}: rows {self._next}… were never written")
+            self._stack.__exit__(type(exc), exc, None)
+            raise exc
+        self._stack.__exit__(exc_type, exc, tb)  # type: ignore[arg-type]
+
+
+class NpyWriter:
+    """A float32 ``.npy`` array ``(bands, rows, cols)`` written window by window at its place in the file
+    (no copy of the array in memory); atomic like :class:`ScanlineWriter`."""
+
+    def __init__(self, path: Path, shape: tuple[int, int, int]) -> None:
+        self.path, self.shape = Path(path), shape
+        self._stack: ExitStack | None = None
+        self._written = 0
+
+    def __enter__(self) -> NpyWriter:
+        stack = ExitStack()
+        try:
+            tmp = stack.enter_context(atomic_path(self.path))
+            f = stack.enter_context(open(tmp, "wb"))
+            np.lib.format.write_array_header_1_0(f, {"descr": "<f4", "fortran_order": False, "shape": self.shape})
+            self._offset = f.tell()
+            f.truncate(self._offset + 4 * int(np.prod(self.shape)))
+        except BaseException:
+            stack.close()
+            raise
+        self._stack, self._f = stack, f
+        return self
+
+    def write(self, bands: np.ndarray, row0: int, col0: int) -> None:
+        """``bands (bands, rows, cols)`` with its top-left pixel at (row0, col0)."""
+        a = np.asarray(bands, dtype="<f4")
+        nb, rows, cols = self.shape
+        _, h, w = a.shape
+        for b in range(nb):
+            for r in range(h):
+                self._f.seek(self._offset + 4 * ((b * rows + row0 + r) * cols + col0))
+                self._f.write(a[b, r].tobytes())
+        self._written += h * w
+
+    def __exit__(self, exc_type: object, exc: BaseException | None = None, tb: object = None) -> None:
+        assert self._stack is not None
+        if exc_type is None and self._written < self.shape[1] * self.shape[2]:
+            err = ImageError(f"{self.path}: {self.shape[1] * self.shape[2] - self._written} pixels were never written")
+            self._stack.__exit__(type(err), err, None)
+            raise err
+        self._stack.__exit__(exc_type, exc, tb)  # type: ignore[arg-type]
 
 
 def encode_image(pixels: np.ndarray, fmt: str, channel_names: list[str], *, half: bool = False,
@@ -236,11 +345,11 @@ def check_output(path: Path, product: str) -> str:
 
 
 class ImageSink:
-    """Collects a render product window by window and writes it as its extension asks.
-
-    GeoTIFF streams through :class:`tiles.raster.RasterWriter` (8-bit RGBA for ``shaded``, float32
-    for ``transfer``); PNG, EXR and ``.npy`` are assembled in memory and written on a clean exit.
-    Nothing appears at ``path`` unless the block succeeds.
+    """Writes a render product window by window as its extension asks, streaming: GeoTIFF through
+    :class:`tiles.raster.RasterWriter` (8-bit RGBA for ``shaded``, float32 for ``transfer``), PNG and
+    OpenEXR in scanline order (:class:`ScanlineWriter`: only rows not yet complete are held), ``.npy``
+    at each window's place in the file (:class:`NpyWriter`). Nothing appears at ``path`` unless the
+    block succeeds.
     """
 
     def __init__(self, path: Path, product: str, like: DemReader | HeightField, names: list[str],
@@ -248,48 +357,44 @@ class ImageSink:
         self.path, self.product, self.like, self.names = Path(path), product, like, names
         self.ext = check_output(self.path, product)
         self.exposure = check_exposure(exposure)
-        self._writer: RasterWriter | None = None
-        self._full: np.ndarray | None = None
+        self._writer: RasterWriter | ScanlineWriter | NpyWriter | None = None
 
     def __enter__(self) -> ImageSink:
         from .raster import RasterWriter
 
         rows, cols = self.like.shape
+        w: RasterWriter | ScanlineWriter | NpyWriter
         if self.ext in (".tif", ".tiff"):
             if self.product == "shaded":
-                self._writer = RasterWriter(self.path, self.like, 4, ["red", "green", "blue", "alpha"], rgb=True)
+                w = RasterWriter(self.path, self.like, 4, ["red", "green", "blue", "alpha"], rgb=True)
             else:
-                self._writer = RasterWriter(self.path, self.like, len(self.names), self.names)
-            self._writer.__enter__()
+                w = RasterWriter(self.path, self.like, len(self.names), self.names)
+        elif self.ext == ".npy":
+            w = NpyWriter(self.path, (len(self.names), rows, cols))
+        elif self.ext == ".png":
+            w = ScanlineWriter(self.path, rows, cols, ["R", "G", "B", "A"], np.uint8)
+        elif self.product == "shaded":
+            w = ScanlineWriter(self.path, rows, cols, ["R", "G", "B", "A"], np.float32, half=True,
+                               attributes={"terrashade:units": "linear radiance"})
         else:
-            self._full = np.full((len(self.names), rows, cols), np.nan, np.float32)
+            w = ScanlineWriter(self.path, rows, cols, transfer_channel_names(), np.float32, half=True,
+                               attributes={"terrashade:basis": SH_BASIS_NOTE})
+        w.__enter__()
+        self._writer = w
         return self
 
     def write(self, bands: np.ndarray, row0: int, col0: int) -> None:
         """Write linear ``bands (count, rows, cols)`` with its top-left pixel at (row0, col0)."""
-        if self._writer is not None:
-            data = to_8bit(bands, self.exposure) if self.product == "shaded" else bands
-            self._writer.write(data, row0, col0)
+        assert self._writer is not None
+        if self.ext in (".tif", ".tiff", ".png") and self.product == "shaded":
+            data = to_8bit(bands, self.exposure)
+        elif self.ext == ".exr" and self.product == "shaded":
+            alpha = np.all(np.isfinite(bands), axis=0)[None].astype(np.float32)
+            data = np.concatenate([np.nan_to_num(bands, nan=0.0) * alpha, alpha])
         else:
-            assert self._full is not None
-            self._full[:, row0 : row0 + bands.shape[1], col0 : col0 + bands.shape[2]] = bands
+            data = bands
+        self._writer.write(data, row0, col0)
 
     def __exit__(self, exc_type: object, *rest: object) -> None:
-        if self._writer is not None:
-            self._writer.__exit__(exc_type, *rest)
-            return
-        if exc_type is not None:
-            return
-        full = self._full
-        assert full is not None
-        if self.ext == ".npy":
-            write_npy(self.path, full)
-        elif self.ext == ".png":
-            write_oiio(self.path, to_8bit(full, self.exposure), ["R", "G", "B", "A"], half=False)
-        elif self.product == "shaded":
-            alpha = np.all(np.isfinite(full), axis=0)[None].astype(np.float32)
-            write_oiio(self.path, np.concatenate([np.nan_to_num(full, nan=0.0) * alpha, alpha]),
-                       ["R", "G", "B", "A"], half=True, attributes={"terrashade:units": "linear radiance"})
-        else:
-            write_oiio(self.path, full, transfer_channel_names(), half=True,
-                       attributes={"terrashade:basis": SH_BASIS_NOTE})
+        assert self._writer is not None
+        self._writer.__exit__(exc_type, *rest)  # type: ignore[arg-type]

@@ -19,9 +19,6 @@ import os
 import sqlite3
 import sys
 
-GDAL_CACHEMAX_MB = "256"
-"""GDAL's raster block cache (MB) unless ``GDAL_CACHEMAX`` is set."""
-
 log = logging.getLogger("terrashade")
 
 
@@ -95,11 +92,12 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     from pydantic import ValidationError
 
+    from service import facts
     from service.errors import EXIT_INTERRUPTED, EXIT_USAGE
     from service.settings import Settings
 
     # GDAL's block cache defaults to 5 % of RAM (1.2 GB on 24 GB), outside any budget of ours
-    os.environ.setdefault("GDAL_CACHEMAX", GDAL_CACHEMAX_MB)
+    os.environ.setdefault("GDAL_CACHEMAX", str(facts.GDAL_CACHE_MB))
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="terrashade: %(message)s")
     logging.getLogger("pyopencl").setLevel(logging.WARNING)

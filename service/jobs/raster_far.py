@@ -14,6 +14,7 @@ heights; a window's far field is its directions × its core at each level's reso
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -76,17 +77,31 @@ def build_levels(reader: Any, n_levels: int) -> RasterLevels:
     first is built from strips of :data:`STRIP_ROWS` rows, so the raster is never read whole."""
     if n_levels <= 0:
         return RasterLevels((), (), ())
-    rows, _ = reader.shape
+    rows, cols = reader.shape
     dx, dy = np.asarray(reader.dx, np.float64), np.asarray(reader.dy, np.float64)
-    parts = []
-    for r0 in range(0, rows, STRIP_ROWS):
-        r1 = min(rows, r0 + STRIP_ROWS)
-        parts.append(halve(reader.read((r0, r1)), dx[r0:r1], dy[r0:r1])[0])
-    h1, dx1, dy1 = np.concatenate(parts), *halve(np.zeros((rows, 1), np.float32), dx, dy)[1:]
-    hs, dxs, dys = [h1], [dx1], [dy1]
-    for _ in range(n_levels - 1):
-        h, d_x, d_y = halve(hs[-1], dxs[-1], dys[-1])
-        hs.append(h)
+
+    def strips(read: Callable[[int, int], np.ndarray], n: int, m: int) -> np.ndarray:
+        """The halved raster of ``n × m`` pixels, written strip by strip into its place (no list of
+        parts, no whole-raster temporaries)."""
+        out = np.empty(((n + 1) // 2, (m + 1) // 2), np.float32)
+        for r0 in range(0, n, STRIP_ROWS):
+            r1 = min(n, r0 + STRIP_ROWS)
+            out[r0 // 2 : (r1 + 1) // 2] = halve(read(r0, r1), dx[:1].repeat(r1 - r0), dy[:1].repeat(r1 - r0))[0]
+        return out
+
+    def source(a: int, b: int) -> np.ndarray:
+        return reader.read((a, b))
+
+    hs = [strips(source, rows, cols)]
+    _, dx1, dy1 = halve(np.zeros((rows, 1), np.float32), dx, dy)
+    dxs, dys = [dx1], [dy1]
+    for _ in range(n_levels - 1):  # each from strips of the last
+        prev = hs[-1]
+        def rows_of(a: int, b: int, p: np.ndarray = prev) -> np.ndarray:
+            return p[a:b]
+
+        hs.append(strips(rows_of, *prev.shape))
+        _, d_x, d_y = halve(np.zeros((prev.shape[0], 1), np.float32), dxs[-1], dys[-1])
         dxs.append(d_x)
         dys.append(d_y)
     return RasterLevels(tuple(hs), tuple(dxs), tuple(dys))

@@ -177,6 +177,19 @@ class ShadeEngine:
         self._engine.__exit__(None, None, None)
 
 
+def gdal_cache_mb() -> float:
+    """GDAL's block cache in MiB as ``$GDAL_CACHEMAX`` sets it (MB below 100 000, else bytes; a share of RAM
+    as ``N%``), :data:`facts.GDAL_CACHE_MB` unset or unreadable."""
+    v = os.environ.get("GDAL_CACHEMAX", "").strip()
+    try:
+        if v.endswith("%"):
+            return float(v[:-1]) / 100.0 * os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / (1 << 20)
+        n = float(v)
+        return n if n < 100_000 else n / (1 << 20)
+    except (ValueError, OSError):
+        return float(facts.GDAL_CACHE_MB)
+
+
 def bytes_per_pixel(directions: int, bands: int, render: bool) -> int:
     """Peak bytes per pixel of one window: horizon slopes per direction, output bands, heights,
     normals, the exact sweep's scratch (its lines hold up to two points per pixel, 24 bytes each:
@@ -199,12 +212,18 @@ class WindowPlan:
 
 def plan_shade(shape: tuple[int, int], spacing_m: float, params: TerrainParams, backend_name: str, bands: int,
                render: bool, memory_mb: float = facts.MEMORY_MB) -> WindowPlan:
-    """The windows of a shade within ``memory_mb`` (per process or worker). Exact horizons: the whole
+    """The windows of a shade within ``memory_mb`` (per process or worker: its whole peak, so what the
+    process holds before its first window and GDAL's block cache come off first). Exact horizons: the whole
     raster when it fits, else windows with a :data:`~service.jobs.raster_far.NEAR_HALO_PX` halo and the
     rest of the range (unlimited, or ``params.radius_m``) from the raster's coarser levels, whose memory
     counts against the budget. Multires: the halo of the march's radius (:data:`facts.WINDOW_RADIUS_M`
     when none is given)."""
-    budget = int(memory_mb * (1 << 20))
+    budget = int((memory_mb - facts.PROCESS_BASELINE_MB - gdal_cache_mb()) * (1 << 20))
+    if budget <= 0:
+        raise InvalidParameter(f"the memory budget ({memory_mb:g} MiB, $TERRASHADE_MEMORY_MB) leaves nothing for "
+                               f"windows once a shading process's own {facts.PROCESS_BASELINE_MB:g} MiB and GDAL's "
+                               f"block cache ({gdal_cache_mb():g} MiB, $GDAL_CACHEMAX) are counted: raise "
+                               "$TERRASHADE_MEMORY_MB")
     bpp = bytes_per_pixel(params.directions, bands, render)
     if params.mode == "exact":
         range_px = math.inf if params.radius_m is None else params.radius_m / spacing_m
@@ -220,6 +239,7 @@ def plan_shade(shape: tuple[int, int], spacing_m: float, params: TerrainParams, 
                 f"the memory budget ({budget / (1 << 20):.1f} MiB, $TERRASHADE_MEMORY_MB) cannot hold the far "
                 f"field's coarser copies of a {shape[1]} x {shape[0]} raster ({levels_bytes / (1 << 20):.0f} MiB) "
                 f"and a window: raise $TERRASHADE_MEMORY_MB, or limit the range with --radius")
+        bpp += 8 * params.directions  # the core's far field from the levels: (u, w) per direction
         side = math.sqrt((budget - levels_bytes) / bpp)
         # the near halo: NEAR_HALO_PX, less where the budget leaves small windows (a core of at least a
         # third of the window); a far pixel spans at most 2/halo of its distance

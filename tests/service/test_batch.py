@@ -12,6 +12,7 @@ from compute.terrain import TerrainParams
 from service.jobs import batch
 from service.jobs import tiles as tilejobs
 from tests.clirun import run
+from tests.conftest import window_budget_mb
 from tiles import archives, demo_dem
 
 ZOOMS = (11, 12)
@@ -139,7 +140,7 @@ def test_shade_windows_on_a_local_cluster_equal_one_process(capsys, tmp_path, mo
     import numpy as np
     import rasterio
 
-    monkeypatch.setenv("TERRASHADE_MEMORY_MB", "12")  # 1100² x 68 B/px = 82 MB: 16 windows
+    monkeypatch.setenv("TERRASHADE_MEMORY_MB", window_budget_mb(12))  # 1100² x 68 B/px = 82 MB: 16 windows
     outs = []
     for extra in ([], ["--workers", "2"]):
         out = tmp_path / f"svf{len(extra)}.tif"

@@ -13,6 +13,7 @@ from compute.errors import InvalidParameter
 from service import cli
 from service.jobs import windows
 from tests.clirun import run
+from tests.conftest import window_budget_mb
 from tests.rasters import write_tif
 from tests.terrain import fractal
 
@@ -58,7 +59,8 @@ def test_windows_have_no_seams(capsys, tmp_path, monkeypatch, caplog) -> None:
             "--directions", "8", "-q"]
     whole = tmp_path / "whole.tif"
     assert run(capsys, "shade", str(dem), "-o", str(whole), *args)[0] == 0
-    monkeypatch.setenv("TERRASHADE_MEMORY_MB", "2")  # 2 MiB: windows of ~90 px, a 20 + 16-px halo, aligned to 16 px
+    # 2 MiB for the windows: ~90 px, a 20 + 16-px halo, aligned to 16 px
+    monkeypatch.setenv("TERRASHADE_MEMORY_MB", window_budget_mb(2))
     tiled = tmp_path / "tiled.tif"
     with caplog.at_level("INFO", logger="terrashade"):
         assert run(capsys, "shade", str(dem), "-o", str(tiled), *args)[0] == 0
@@ -68,7 +70,7 @@ def test_windows_have_no_seams(capsys, tmp_path, monkeypatch, caplog) -> None:
         a = ["--backend", "numpy", "--radius", "600", "--directions", "8", "-q", *extra]
         monkeypatch.delenv("TERRASHADE_MEMORY_MB")
         assert run(capsys, "shade", str(dem), "-o", str(whole), *a)[0] == 0
-        monkeypatch.setenv("TERRASHADE_MEMORY_MB", "2")
+        monkeypatch.setenv("TERRASHADE_MEMORY_MB", window_budget_mb(2))
         assert run(capsys, "shade", str(dem), "-o", str(tiled), *a)[0] == 0
         d = np.abs(rasterio.open(whole).read(1) - rasterio.open(tiled).read(1))
         assert d.mean() < 2e-3 and d.max() < 0.03, extra  # svf: invisible at 8 bits (1/255 = 0.004)
@@ -330,7 +332,7 @@ def test_exact_windows_read_the_far_field_from_coarser_levels(capsys, tmp_path, 
     args = ["--product", "horizon", "--directions", "8", "--north", "grid", "-q"]
     whole, tiled = tmp_path / "whole.tif", tmp_path / "tiled.tif"
     assert run(capsys, "shade", str(dem), "-o", str(whole), *args)[0] == 0
-    monkeypatch.setenv("TERRASHADE_MEMORY_MB", "20")
+    monkeypatch.setenv("TERRASHADE_MEMORY_MB", window_budget_mb(20))
     with caplog.at_level("INFO", logger="terrashade"):
         assert run(capsys, "shade", str(dem), "-o", str(tiled), *args, "-v")[0] == 0
     assert re.search(r"\b\d+ windows with a \d+ px halo, the rest of the range from [1-9] coarser levels", caplog.text)
@@ -375,3 +377,47 @@ def test_a_raster_whose_far_field_exceeds_the_budget_is_refused_before_any_work(
     small = windows.plan_shade((60000, 60000), 1.0, TerrainParams(directions=16, radius_m=200.0), "opencl", 3, True,
                                640)
     assert small.far_levels == 0 and small.halo_px == 200
+
+
+def test_the_budget_is_the_whole_processs(monkeypatch) -> None:
+    """Issue 24 D6: the memory budget is the process's peak: what it holds before its first window and
+    GDAL's block cache come off before windows are sized, and a budget they exhaust is refused by name."""
+    from compute.terrain import TerrainParams
+    from service import facts
+
+    monkeypatch.setenv("GDAL_CACHEMAX", "64")
+    assert windows.gdal_cache_mb() == 64.0
+    monkeypatch.setenv("GDAL_CACHEMAX", str(128 << 20))  # bytes
+    assert windows.gdal_cache_mb() == 128.0
+    monkeypatch.setenv("GDAL_CACHEMAX", "64")
+    with pytest.raises(InvalidParameter, match=r"leaves nothing for windows.*TERRASHADE_MEMORY_MB"):
+        windows.plan_shade((4000, 4000), 1.0, TerrainParams(directions=16), "opencl", 3, True, 150)
+    p = TerrainParams(directions=16, radius_m=100.0)
+    one = windows.plan_shade((1000, 1000), 1.0, p, "opencl", 3, True, facts.PROCESS_BASELINE_MB + 64 + 400)
+    two = windows.plan_shade((1000, 1000), 1.0, p, "opencl", 3, True, 400)
+    assert len(one.windows) == 1 and len(two.windows) > 1
+
+
+def test_levels_built_from_strips_equal_the_whole_rasters() -> None:
+    """Issue 24 D6: every level is built from strips of the one before (a 10 000² DSM's second level made
+    float64 temporaries of the whole first level); the same values as halving whole rasters."""
+    from service.jobs import raster_far
+
+    rng = np.random.default_rng(4)
+    h = rng.normal(size=(2 * raster_far.STRIP_ROWS + 301, 517)).astype(np.float32)
+    h[5:9, 100:104] = np.nan
+
+    class Reader:
+        shape = h.shape
+        dx = np.linspace(1.0, 1.2, h.shape[0])
+        dy = np.full(h.shape[0], 1.5)
+
+        def read(self, rows):
+            return h[rows[0] : rows[1]]
+
+    lv = raster_far.build_levels(Reader(), 3)
+    want, dx, dy = h, Reader.dx, Reader.dy
+    for k in range(3):
+        want, dx, dy = raster_far.halve(want, dx, dy)
+        assert np.array_equal(lv.heights[k], want, equal_nan=True)
+        assert np.allclose(lv.dx[k], dx) and np.allclose(lv.dy[k], dy)
