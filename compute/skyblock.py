@@ -43,6 +43,8 @@ NODES = 6
 RING_PER_WEDGE = 8
 """Midpoint nodes per azimuth wedge for caps around a pole."""
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(NODES)
+CHUNK = 2048
+"""Pixels a sphere's quadrature runs on at once (its scratch is about 20 arrays of CHUNK × nodes)."""
 
 
 def _wedge(phi: np.ndarray, directions: int) -> np.ndarray:
@@ -160,7 +162,11 @@ def with_spheres(base: np.ndarray, points: np.ndarray, slopes: np.ndarray, spher
             continue
         rr, cc = np.nonzero(reach)
         nrm = None if normals is None else np.moveaxis(np.asarray(normals), 0, -1)[rr, cc]
-        occ = occlusion(pts[rr, cc], t[:, rr, cc], sph, nrm)
+        occ = np.empty(len(rr))
+        for a in range(0, len(rr), CHUNK):  # bounded scratch: (CHUNK, nodes) arrays
+            part = slice(a, a + CHUNK)
+            occ[part] = occlusion(pts[rr[part], cc[part]], t[:, rr[part], cc[part]], sph,
+                                  None if nrm is None else nrm[part])
         b = out[rr, cc]
         with np.errstate(invalid="ignore", divide="ignore"):
             keep[rr, cc] *= np.where(b > 1e-12, np.clip(1.0 - occ / b, 0.0, 1.0), 1.0)
