@@ -6,7 +6,7 @@ Defaults and limits come from :mod:`service.facts`."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -57,8 +57,14 @@ class Settings(BaseSettings):
                                                       "is dropped")
     keep_blocker_versions: int = Field(16, ge=1, description="blocker sets kept per layer (the newest; older "
                                                              "ones are deleted)")
+    keep_dem_versions: int = Field(16, ge=1, description="versions kept per DEM tile (the newest; older ones are "
+                                                         "deleted with each write)")
     cache_mb: float = Field(4096.0, gt=0, description="MiB the store's tile and HF log-SH caches may hold; "
                                                       "the oldest entries go first")
+    hot_cache_mb: float = Field(64.0, gt=0, description="MiB of warm tile bodies held in memory (one body per "
+                                                        "ETag, whatever the query; the oldest go first)")
+    max_connections: int = Field(512, ge=8, description="connections and requests served at once (more get 503): "
+                                                          "keep it below the open-file limit")
     compute_threads: int = Field(2, ge=1, le=64, description="threads running tile jobs (one OpenCL context)")
     queue_size: int = Field(64, ge=1, description="tile jobs waiting or running before requests get 503")
     retry_after_s: int = Field(2, ge=1, description="Retry-After of a 503 when the queue is full")
@@ -86,6 +92,14 @@ class Settings(BaseSettings):
     @classmethod
     def _backend(cls, v: object) -> object:
         return v.strip().lower() or None if isinstance(v, str) else v
+
+    def uvicorn_options(self) -> dict[str, Any]:
+        """uvicorn's options for these settings: the guarded protocol (a deadline on request heads,
+        :class:`service.http.server.GuardedH11`, named by its import path), at most
+        ``max_connections`` connections and requests at once (more get 503), idle keep-alive
+        connections closed after :data:`facts.KEEP_ALIVE_S` and heads bounded to :data:`facts.MAX_HEAD_BYTES`."""
+        return {"http": "service.http.server:GuardedH11", "limit_concurrency": self.max_connections,
+                "timeout_keep_alive": facts.KEEP_ALIVE_S, "h11_max_incomplete_event_size": facts.MAX_HEAD_BYTES}
 
     @property
     def max_upload_bytes(self) -> int:

@@ -40,10 +40,93 @@ class MeshTooCostly(UnsupportedMesh):
     """A mesh whose fill would pass the budget (:data:`MAX_FACES`, :data:`MAX_FILL_FACES`)."""
 
 
-def check_mesh_bytes(data: bytes, fmt: str) -> None:
-    """Refuse bytes that are not the declared mesh format, and meshes that refer to other files
-    (glTF buffers or images by URI, OBJ material libraries): uploads are read from memory alone."""
+def _refuse_cost(name: str, what: str, n: int, limit: int) -> None:
+    if n > limit:
+        raise MeshTooCostly(f"{name}: {what} {n}, more than {limit}: refused before loading (at most "
+                            f"{MAX_FACES} triangles are fitted)")
+
+
+_GLTF_COMPONENTS = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
+
+
+def gltf_cost(doc: dict, max_faces: int = MAX_FACES) -> int:
+    """Triangles a glTF document expands to, from its JSON alone, before any buffer is read: every
+    primitive's index (or position) count, times the instances of its mesh through the node graph
+    (a node reached along many paths counts once per path; ``EXT_mesh_gpu_instancing`` multiplies).
+    Refuses accessors that declare more elements than a mesh within the budget needs (one of 10⁸
+    vertices with no data behind it took 6.6 GB), cycles, and an expansion past ``max_faces``."""
+    acc = doc.get("accessors") or []
+    limit = 3 * max_faces
+
+    def count(i: object) -> int:
+        if not isinstance(i, int) or not 0 <= i < len(acc) or not isinstance(acc[i], dict):
+            raise UnsupportedMesh(f"the glTF upload names accessor {i!r}, which it does not have")
+        n = acc[i].get("count", 0)
+        if not isinstance(n, int) or n < 0:
+            raise UnsupportedMesh(f"the glTF upload's accessor {i} has a bad count {n!r}")
+        return n
+
+    for i, a in enumerate(acc):
+        if isinstance(a, dict):
+            _refuse_cost("the glTF upload", f"accessor {i} declares elements:", count(i) *
+                         _GLTF_COMPONENTS.get(str(a.get("type")), 16) // 3, limit)
+    meshes = doc.get("meshes") or []
+    tris: list[int] = []
+    for m in meshes:
+        t = 0
+        for prim in (m.get("primitives") or []) if isinstance(m, dict) else []:
+            if not isinstance(prim, dict):
+                continue
+            if "indices" in prim:
+                t += count(prim["indices"]) // 3 + 1
+            else:
+                pos = (prim.get("attributes") or {}).get("POSITION")
+                t += count(pos) // 3 + 1 if pos is not None else 0
+        tris.append(t)
+    nodes = doc.get("nodes") or []
+    memo: dict[int, int] = {}
+
+    def node_cost(i: object, depth: int) -> int:
+        if not isinstance(i, int) or not 0 <= i < len(nodes) or not isinstance(nodes[i], dict):
+            raise UnsupportedMesh(f"the glTF upload names node {i!r}, which it does not have")
+        if depth > 64:
+            raise UnsupportedMesh("the glTF upload's node graph is deeper than 64 (or has a cycle)")
+        if i in memo:
+            return memo[i]
+        nd = nodes[i]
+        own = 0
+        if "mesh" in nd:
+            mi = nd["mesh"]
+            if not isinstance(mi, int) or not 0 <= mi < len(tris):
+                raise UnsupportedMesh(f"the glTF upload names mesh {mi!r}, which it does not have")
+            inst = 1
+            ext = (nd.get("extensions") or {}).get("EXT_mesh_gpu_instancing")
+            if isinstance(ext, dict):
+                attrs = ext.get("attributes") or {}
+                inst = max([count(v) for v in attrs.values()] or [1])
+            own = tris[mi] * inst
+        total = own + sum(node_cost(c, depth + 1) for c in (nd.get("children") or []))
+        _refuse_cost("the glTF upload", "triangles once its instances are expanded:", total, max_faces)
+        memo[i] = total
+        return total
+
+    scenes = doc.get("scenes") or []
+    roots = [r for sc in scenes if isinstance(sc, dict) for r in (sc.get("nodes") or [])]
+    if not roots:  # no scene: trimesh takes every mesh once
+        total = sum(tris)
+    else:
+        total = sum(node_cost(r, 0) for r in roots)
+    _refuse_cost("the glTF upload", "triangles once its instances are expanded:", total, max_faces)
+    return total
+
+
+def check_mesh_bytes(data: bytes, fmt: str, max_faces: int = MAX_FACES) -> None:
+    """Refuse bytes that are not the declared mesh format, meshes that refer to other files (glTF
+    buffers or images by URI, OBJ material libraries): uploads are read from memory alone, and
+    meshes whose header or JSON declares more than ``max_faces`` triangles (or the vertices for
+    them), before anything is expanded."""
     import json
+    import re
     import struct
 
     fmt = fmt.lower().lstrip(".")
@@ -53,10 +136,20 @@ def check_mesh_bytes(data: bytes, fmt: str) -> None:
         if not binary and not head.lower().startswith(b"solid"):
             raise UnsupportedMesh("the upload is not an STL file (binary STL with a matching triangle count, or "
                                   "ASCII STL starting with 'solid')")
+        n = struct.unpack("<I", bytes(data[80:84]))[0] if binary else bytes(data).lower().count(b"facet normal")
+        _refuse_cost("the stl upload", "triangles", n, max_faces)
         return
     if fmt == "ply":
         if not bytes(data[:3]) == b"ply":
             raise UnsupportedMesh("the upload is not a PLY file (it must start with 'ply')")
+        end = bytes(data[:65536]).find(b"end_header")
+        if end < 0:
+            raise UnsupportedMesh("the PLY upload has no end_header in its first 64 KiB")
+        for kind, n in re.findall(rb"element\s+(\w+)\s+(\d+)", bytes(data[:end])):
+            if kind == b"vertex":
+                _refuse_cost("the ply upload", "vertices", int(n), 3 * max_faces)
+            elif kind == b"face":
+                _refuse_cost("the ply upload", "faces", int(n), max_faces)
         return
     if fmt == "obj":
         try:
@@ -67,6 +160,8 @@ def check_mesh_bytes(data: bytes, fmt: str) -> None:
             if line.lstrip().startswith(("mtllib", "call ", "csh ")):
                 raise UnsupportedMesh("OBJ uploads may not refer to other files (mtllib, call, csh): "
                                       "remove those lines; materials play no part in the fit")
+        faces = sum(max(0, len(ln.split()) - 3) for ln in text.splitlines() if ln.lstrip().startswith("f "))
+        _refuse_cost("the obj upload", "triangles", faces, max_faces)
         return
     if fmt in ("gltf", "glb"):
         if fmt == "glb":
@@ -90,6 +185,7 @@ def check_mesh_bytes(data: bytes, fmt: str) -> None:
                 if uri is not None and not str(uri).startswith("data:"):
                     raise UnsupportedMesh(f"glTF uploads may not refer to other files ({what} uri {str(uri)[:60]!r});"
                                           " embed them (GLB, or data: URIs)")
+        gltf_cost(doc, max_faces)
         return
     raise UnsupportedMesh(f"unsupported mesh format {fmt!r}; expected one of {', '.join(f[1:] for f in FORMATS)}")
 
@@ -113,7 +209,7 @@ def _load(source: str | Path | io.BytesIO, file_type: str | None, name: str, max
 def mesh_from_bytes(data: bytes, fmt: str, max_faces: int = MAX_FACES) -> Trimesh:
     """A mesh from uploaded bytes of a declared format (:func:`check_mesh_bytes`), never touching
     the file system."""
-    check_mesh_bytes(data, fmt)
+    check_mesh_bytes(data, fmt, max_faces)
     return _load(io.BytesIO(bytes(data)), fmt.lower().lstrip("."), f"the {fmt} upload", max_faces)
 
 

@@ -47,7 +47,7 @@ from . import codecs, grid
 from .errors import BadParameter, DiskFull, StoreBusy, StoreError, TileNotFound, WrongTileShape, is_disk_full
 
 SCHEMA_VERSION = 1
-NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
 MAX_ARRAY_BYTES = 256 << 20
 
 _SCHEMA = """
@@ -174,7 +174,7 @@ class StaleResult:
 
 def check_name(name: object, what: str) -> str:
     """A layer or scene name: 1–64 of letters, digits, ``_ . -``, starting alphanumeric."""
-    if not isinstance(name, str) or not NAME_RE.match(name):
+    if not isinstance(name, str) or not NAME_RE.fullmatch(name):
         raise BadParameter(f"{what} name must be 1-64 letters, digits, '_', '.' or '-' (starting with a letter "
                          f"or digit), got {name!r}")
     return name
@@ -267,11 +267,13 @@ class TileStore:
     """A tile store in one SQLite file; safe to share between threads (a connection per thread)."""
 
     def __init__(self, path: str | Path, *, create: bool = True, timeout_s: float = 30.0,
-                 cache_mb: float | None = None, keep_blocker_versions: int = 16) -> None:
+                 cache_mb: float | None = None, keep_blocker_versions: int = 16, keep_dem_versions: int = 16) -> None:
         self.path = Path(path)
         self.timeout_s = timeout_s
-        if keep_blocker_versions < 1:
-            raise BadParameter("keep at least one blocker version")
+        if keep_blocker_versions < 1 or keep_dem_versions < 1:
+            raise BadParameter("keep at least one version")
+        self.keep_dem_versions = int(keep_dem_versions)
+        """Versions kept per DEM tile (the newest, tombstones included); older ones go with each write."""
         self.keep_blocker_versions = int(keep_blocker_versions)
         """Blocker sets kept per scene (the newest); older ones are deleted with each change."""
         if cache_mb is not None and not (math.isfinite(cache_mb) and cache_mb > 0):
@@ -503,7 +505,17 @@ class TileStore:
         v = self._tick(con)
         con.execute(f"INSERT INTO dem_tiles ({_DEM_COLUMNS}) VALUES (?, ?, ?, ?, ?, ?, ?, ?, 0, ?, ?, ?, ?, ?, ?, ?)",
                     (layer, z, x, y, v, encoding, blob, digest, *tile_box(z, x, y), time.time(), *rng))
+        self._prune_dem(con, layer, z, x, y)
         return v
+
+    def _prune_dem(self, con: sqlite3.Connection, layer: str, z: int, x: int, y: int) -> None:
+        """Delete a tile's versions older than its :attr:`keep_dem_versions` newest (the history is
+        bounded: 300 alternating PUTs of one tile kept 409 versions). Every key of a cached result
+        holds the newest version of its window, which stays."""
+        con.execute("DELETE FROM dem_tiles WHERE layer = ? AND z = ? AND x = ? AND y = ? AND version < ("
+                    "SELECT MIN(version) FROM (SELECT version FROM dem_tiles WHERE layer = ? AND z = ? AND x = ? "
+                    "AND y = ? ORDER BY version DESC LIMIT ?))",
+                    (layer, z, x, y, layer, z, x, y, self.keep_dem_versions))
 
     def put_dem(self, layer: str, z: int, x: int, y: int, data: bytes | np.ndarray, encoding: str | None = None,
                 *, allow_nodata: bool = False, skip_unchanged: bool = False) -> int | None:
@@ -535,6 +547,7 @@ class TileStore:
             v = self._tick(con)
             con.execute(f"INSERT INTO dem_tiles ({_DEM_COLUMNS}) VALUES (?, ?, ?, ?, ?, NULL, NULL, NULL, 1, ?, ?, ?, "
                         "?, ?, NULL, NULL)", (layer, z, x, y, v, *tile_box(z, x, y), time.time()))
+            self._prune_dem(con, layer, z, x, y)
         return v
 
     def get_dem(self, layer: str, z: int, x: int, y: int, version: int | None = None) -> DemTile | None:

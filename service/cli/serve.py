@@ -59,7 +59,7 @@ def cmd_serve(args: argparse.Namespace, settings: Settings) -> int:
     elif token_file is not None:
         print(f"terrashade: write token in {token_file}", flush=True)
     uvicorn.run("service.http:app_from_env", factory=True, host=settings.host, port=settings.port,
-                workers=args.workers, log_level="warning" if not args.verbose else "info")
+                workers=args.workers, log_level="warning" if not args.verbose else "info", **settings.uvicorn_options())
     return EXIT_OK
 
 

@@ -53,7 +53,8 @@ def _lifespan(svc: Service):  # noqa: ANN202 - FastAPI's lifespan protocol
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         store = TileStore(settings.store, cache_mb=settings.cache_mb,
-                          keep_blocker_versions=settings.keep_blocker_versions)
+                          keep_blocker_versions=settings.keep_blocker_versions,
+                          keep_dem_versions=settings.keep_dem_versions)
         svc.backend = backend_mod.select(settings.backend, device=settings.device,
                                          allow_fallback=settings.allow_numpy_fallback)
         svc.pool = ComputePool(settings.compute_threads, settings.queue_size, settings.max_wait_s)
@@ -103,6 +104,29 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.include_router(r.router)
     app.mount("/static/leaflet", StaticFiles(directory=xleaflet.BASE_DIR), name="leaflet")
     app.mount("/static/terrashade", StaticFiles(directory=CLIENT_DIR), name="client")
+    plain = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        """The generated document with the models of bodies read by hand (validated off the event loop)
+        hoisted into its components, where their ``$ref``s point."""
+        if app.openapi_schema is None:
+            doc = plain()
+            comps = doc.setdefault("components", {}).setdefault("schemas", {})
+            for item in doc.get("paths", {}).values():
+                for op in item.values():
+                    body = op.get("requestBody", {}) if isinstance(op, dict) else {}
+                    for media in body.get("content", {}).values():
+                        schema = media.get("schema", {})
+                        for name, d in schema.pop("$defs", {}).items():
+                            comps.setdefault(name, d)
+                        title = schema.get("title")
+                        if title and "properties" in schema:  # the body model itself: a component too
+                            comps.setdefault(title, dict(schema))
+                            media["schema"] = {"$ref": f"#/components/schemas/{title}"}
+            app.openapi_schema = doc
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
     return app
 
 

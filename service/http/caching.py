@@ -9,29 +9,59 @@ from urllib.parse import parse_qs
 
 class HotTiles:
     """The most recently served tiles in memory, valid while the store's clock stands still: a warm
-    request then costs one clock read instead of the version queries, the key hash and a blob read."""
+    request then costs one clock read instead of the version queries, the key hash and a blob read.
 
-    def __init__(self, size: int = 2048) -> None:
-        self.size = size
-        self._d: OrderedDict = OrderedDict()
+    Keyed by the request (path and query without the token) but holding each body once per ETag, so
+    queries that differ only in what does not change the tile (a junk parameter, the order of the
+    parameters) share one body; bounded in keys (``size``) and in the bytes of the bodies
+    (``max_bytes``): the oldest keys go first, and a body goes with its last key.
+    """
+
+    def __init__(self, size: int = 2048, max_bytes: int = 64 << 20) -> None:
+        self.size, self.max_bytes = size, max_bytes
+        self._keys: OrderedDict = OrderedDict()  # key -> (clock, etag)
+        self._bodies: dict[str, list] = {}  # etag -> [media, data, keys referring to it]
+        self.bytes = 0
         self._lock = threading.Lock()
+
+    def __len__(self) -> int:
+        return len(self._keys)
 
     def get(self, key: tuple, clock: int) -> tuple[str, str, bytes] | None:
         """``(etag, media type, data)`` when cached at this clock."""
         with self._lock:
-            hit = self._d.get(key)
+            hit = self._keys.get(key)
             if hit is None or hit[0] != clock:
                 return None
-            self._d.move_to_end(key)
-            return hit[1:]
+            self._keys.move_to_end(key)
+            media, data, _ = self._bodies[hit[1]]
+            return hit[1], media, data
 
     def put(self, key: tuple, clock: int, etag: str, media: str, data: bytes) -> None:
-        """Remember a served tile."""
+        """Remember a served tile (a body larger than the whole bound is not kept)."""
+        if len(data) > self.max_bytes:
+            return
         with self._lock:
-            self._d[key] = (clock, etag, media, data)
-            self._d.move_to_end(key)
-            while len(self._d) > self.size:
-                self._d.popitem(last=False)
+            old = self._keys.pop(key, None)
+            if old is not None:
+                self._release(old[1])
+            body = self._bodies.get(etag)
+            if body is None:
+                self._bodies[etag] = [media, data, 1]
+                self.bytes += len(data)
+            else:
+                body[2] += 1
+            self._keys[key] = (clock, etag)
+            while len(self._keys) > self.size or self.bytes > self.max_bytes:
+                _, (_, e) = self._keys.popitem(last=False)
+                self._release(e)
+
+    def _release(self, etag: str) -> None:
+        body = self._bodies[etag]
+        body[2] -= 1
+        if body[2] == 0:
+            del self._bodies[etag]
+            self.bytes -= len(body[1])
 
 
 def etag_matches(if_none_match: str | None, etag: str) -> bool:

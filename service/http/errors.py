@@ -9,8 +9,11 @@ bug: the outer middleware (:class:`service.http.middleware.HotPathMiddleware`) a
 from __future__ import annotations
 
 import logging
+import math
 
 from fastapi import FastAPI, Request
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
 from service.errors import OUTCOMES, Abandoned, OutsideData, QueueFull, outcome
@@ -28,8 +31,25 @@ def detail(exc: BaseException) -> str:
     return str(exc)
 
 
+def finite_json(v: object) -> object:
+    """A JSON-ready value whose non-finite floats are written as text ("nan", "inf"): JSON has no such
+    numbers, and a validation error echoes the input it refuses."""
+    if isinstance(v, float) and not math.isfinite(v):
+        return str(v)
+    if isinstance(v, dict):
+        return {k: finite_json(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [finite_json(x) for x in v]
+    return v
+
+
 def install(app: FastAPI, svc: Service) -> None:
-    """The exception handlers of every class in the table."""
+    """The exception handlers of every class in the table, and of request validation (422)."""
+
+    async def invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
+        return JSONResponse({"detail": finite_json(jsonable_encoder(exc.errors()))}, status_code=422)
+
+    app.add_exception_handler(RequestValidationError, invalid)  # type: ignore[arg-type]
 
     async def known(request: Request, exc: Exception) -> JSONResponse:
         o = outcome(exc)

@@ -29,6 +29,35 @@ async def send_json(send: Any, status: int, detail: str, extra: list | None = No
     await send({"type": "http.response.body", "body": body})
 
 
+def token_routes(app: Any) -> list[tuple[set[str], Any, str | None]]:
+    """``(methods, path regex, "write" | "read" | None)`` of every route of an app, nested routers walked:
+    the token each needs, read off its dependencies (``Write``, ``Read``)."""
+    from service.http.state import require_read, require_write
+
+    out: list[tuple[set[str], Any, str | None]] = []
+
+    def walk(routes: Any) -> None:
+        for r in routes:
+            inner = getattr(r, "original_router", None)
+            if inner is not None:
+                walk(inner.routes)
+                continue
+            dep = getattr(r, "dependant", None)
+            if dep is None or not hasattr(r, "path_regex"):
+                continue
+            calls: set = set()
+            stack = list(dep.dependencies)
+            while stack:
+                d = stack.pop()
+                calls.add(d.call)
+                stack.extend(d.dependencies)
+            needs = "write" if require_write in calls else "read" if require_read in calls else None
+            out.append((set(r.methods or ()), r.path_regex, needs))
+
+    walk(getattr(getattr(app, "router", None), "routes", ()))
+    return out
+
+
 class HotPathMiddleware:
     """Pure ASGI: request metrics for every route, the upload limit for every body (413 before the
     body is read when its length is declared, as soon as it passes the limit when streamed), and
@@ -38,6 +67,7 @@ class HotPathMiddleware:
         self.app = app
         self.svc = service
         self.cors = cors
+        self._token_routes: list[tuple[set[str], Any, str | None]] | None = None
         simple = {} if cors is None else cors.simple_headers
         self._simple = [(k.lower().encode(), v.encode()) for k, v in simple.items()]
 
@@ -66,7 +96,50 @@ class HotPathMiddleware:
                 return
         if await self._declared_too_large(scope, send, t0):
             return
+        if scope["method"] in ("POST", "PUT", "PATCH", "DELETE") and await self._unauthorized(scope, send, t0):
+            return
         await self._routed(scope, receive, send, t0)
+
+    def _needs(self, scope: dict) -> str | None:
+        """The token the route a request goes to needs: "write", "read" or None (none, or no route)."""
+        if self._token_routes is None:
+            self._token_routes = token_routes(scope.get("app"))
+        path, method = scope["path"], scope["method"]
+        for methods, regex, needs in self._token_routes:
+            if method in methods and regex.match(path):
+                return needs
+        return None
+
+    async def _unauthorized(self, scope: dict, send: Any, t0: float) -> bool:
+        """401/403 before a body is read: a write without the write token, a read-token route without a
+        token that may read (six 60 MB bodies took 12 s to refuse when the route's check came after them)."""
+        import hmac
+
+        svc = self.svc
+        needs = self._needs(scope)
+        if needs is None:
+            return False  # no token needed, or the router answers (404/405)
+        need = needs == "write"
+        query = scope["query_string"].decode("latin-1")
+        token = scope_token(scope, query) if not need else next(
+            (v[7:].decode("latin-1").strip() for k, v in scope["headers"]
+             if k == b"authorization" and v[:7].lower() == b"bearer "), None)
+        if need:
+            if token is None:
+                status, detail = 401, "this write needs 'Authorization: Bearer <token>'"
+            elif not hmac.compare_digest(token.encode(), svc.write_token.encode()):
+                status, detail = 403, "wrong token"
+            else:
+                return False
+        elif svc.may_read(token):
+            return False
+        else:
+            status, detail = (401, "reads need 'Authorization: Bearer <token>' or ?access_token=<token>") \
+                if token is None else (403, "wrong token")
+        extra = [(b"www-authenticate", b"Bearer")] if status == 401 else []
+        await send_json(send, status, detail, extra=[*extra, *self.cors_headers(scope)])
+        svc.metrics.latency.labels(scope["method"], "unauthorized", str(status)).observe(time.perf_counter() - t0)
+        return True
 
     async def _hot(self, scope: dict, send: Any, t0: float) -> bool:
         """Answer a warm tile from memory (200 or 304): one clock read, nothing else."""

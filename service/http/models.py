@@ -71,7 +71,7 @@ class TileQuery:
         albedo: float = ALBEDO,
         exposure: float = EXPOSURE,
         blockers: bool = Query(True, description="include the layer's blockers"),
-        tilesize: Literal[256, 512] | None = Query(None, description="pixels; must be the layer's"),
+        tilesize: int | None = Query(None, description="pixels, 256 or 512; must be the layer's"),
         radius_m: float | None = Query(None, gt=0, le=facts.MAX_TILE_RADIUS_M,
                                         description="horizon range, metres (default: to a 1 deg sun's horizon)"),
         directions: int | None = Query(None, ge=facts.DIRECTIONS_RANGE[0], le=facts.DIRECTIONS_RANGE[1],
@@ -87,6 +87,8 @@ class TileQuery:
         self.albedo = albedo
         self.exposure = exposure
         self.blockers = blockers
+        if tilesize is not None and tilesize not in facts.TILE_SIZES:
+            raise InvalidParameter(f"tilesize must be one of {', '.join(map(str, facts.TILE_SIZES))}, got {tilesize}")
         self.tilesize = tilesize
         self.radius_m = radius_m
         self.directions = directions

@@ -58,7 +58,7 @@ class Service:
         self.ready = False
         self._places: dict[str, TilePlace] = {}
         self._place_lock = threading.Lock()
-        self.hot = HotTiles()
+        self.hot = HotTiles(max_bytes=int(settings.hot_cache_mb * (1 << 20)))
         self.cache_control = private_if(settings.cache_control, settings.read_token is not None)
         """Cache-Control of tiles: ``public`` becomes ``private`` when reads need a token (a shared
         cache must not hand a token-protected tile to anyone)."""

@@ -44,7 +44,7 @@ from compute.spherefit import SphereSet, fit_spheres
 from service import facts
 from service.jobs.shadows import blocker_footprints
 
-ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.~-]{0,63}$")
+ID_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.~-]{0,63}")
 """Blocker ids: 1-64 URL-safe characters (they appear in URL paths)."""
 _STRICT = ConfigDict(extra="forbid", allow_inf_nan=False)
 
@@ -69,7 +69,7 @@ class _Placed(BaseModel):
     """Where a blocker is: an id, WGS 84 longitude and latitude, height above the DEM's datum."""
 
     model_config = _STRICT
-    id: str | None = Field(None, min_length=1, max_length=64, json_schema_extra={"pattern": ID_RE.pattern},
+    id: str | None = Field(None, min_length=1, max_length=64, json_schema_extra={"pattern": f"^{ID_RE.pattern}$"},
                            description="identifier, 1-64 URL-safe characters (made when absent)")
     lon: float = _lon("longitude, degrees")
     lat: float = _lat("latitude, degrees")
@@ -78,7 +78,7 @@ class _Placed(BaseModel):
     @field_validator("id")
     @classmethod
     def _id(cls, v: str | None) -> str | None:
-        if v is not None and not ID_RE.match(v):
+        if v is not None and not ID_RE.fullmatch(v):
             raise ValueError(f"id must be 1-64 letters, digits, '_', '.', '~' or '-' (starting with a letter or "
                              f"digit), got {v!r}")
         return v

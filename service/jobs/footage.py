@@ -21,7 +21,7 @@ from tiles.errors import BadParameter
 from tiles.images import atomic_path, check_exposure, to_8bit, write_oiio
 
 IMAGE_FORMATS = (".png", ".jpg", ".jpeg", ".exr")
-FRAME_RE = re.compile(r"^frame_\d{5}\.png$")
+FRAME_RE = re.compile(r"frame_\d{5}\.png")
 
 
 def output_kind(path: Path, count: int) -> str:
@@ -80,7 +80,7 @@ def _video(path: Path, frames: Iterable[Frame], fps: float, exposure: float) -> 
 
 def check_sequence_folder(path: Path) -> None:
     """A sequence replaces only a folder of frames: another folder, or a file, is refused."""
-    if path.exists() and (not path.is_dir() or any(not FRAME_RE.match(p.name) for p in path.iterdir())):
+    if path.exists() and (not path.is_dir() or any(not FRAME_RE.fullmatch(p.name) for p in path.iterdir())):
         raise BadParameter(f"{path}: exists and is not a folder of frame_NNNNN.png; name a new folder")
 
 

@@ -25,9 +25,38 @@ JOB_STALE_S = 120.0
 HEARTBEAT_S = 5.0
 
 
+def _proc_stat(pid: int) -> tuple[str, str] | None:
+    """``(state, start time)`` of a process from ``/proc`` (Linux), None where unknown."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            stat = f.read().decode("latin-1")
+    except OSError:
+        return None
+    fields = stat[stat.rfind(")") + 2:].split()  # after the command name, which may hold spaces
+    return (fields[0], fields[19]) if len(fields) > 19 else None
+
+
 def owner() -> dict:
-    """Who runs a job: host and process, and a first heartbeat."""
-    return {"owner": f"{socket.gethostname()}:{os.getpid()}", "heartbeat": time.time()}
+    """Who runs a job: host and process (with its start time, so a reused pid is not taken for it), and
+    a first heartbeat."""
+    st = _proc_stat(os.getpid())
+    return {"owner": f"{socket.gethostname()}:{os.getpid()}", "owner_start": st[1] if st else None,
+            "heartbeat": time.time()}
+
+
+def process_gone(pid: int, start: str | None) -> bool:
+    """Whether process ``pid`` of this host has stopped: no such process, a zombie (killed, not yet reaped
+    by its parent), or another process that has since taken its pid."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:
+        pass
+    st = _proc_stat(pid)
+    if st is None:
+        return False
+    return st[0] in ("Z", "X") or (start is not None and st[1] != start)
 
 
 def orphaned(job: dict, at_start: bool = False) -> bool:
@@ -35,13 +64,9 @@ def orphaned(job: dict, at_start: bool = False) -> bool:
     if job.get("state") not in ("queued", "running"):
         return False
     host, _, pid = str(job.get("owner", "")).rpartition(":")
-    if at_start and host == socket.gethostname() and pid.isdigit() and int(pid) != os.getpid():
-        try:
-            os.kill(int(pid), 0)
-        except ProcessLookupError:
-            return True
-        except PermissionError:
-            pass
+    if at_start and host == socket.gethostname() and pid.isdigit() and int(pid) != os.getpid() \
+            and process_gone(int(pid), job.get("owner_start")):
+        return True
     return time.time() - float(job.get("heartbeat", 0.0)) > JOB_STALE_S
 
 
@@ -51,6 +76,13 @@ def fail_orphan(st: TileStore, job: dict) -> dict:
                                                "upload again"}
     st.put_job(job["id"], job)
     return job
+
+
+def scrub(message: str) -> str:
+    """A message without the server's paths or GDAL's temporary names (``/vsimem/…``, ``/tmp/…``)."""
+    import re
+
+    return re.sub(r"(/vsimem/|/vsi\w+/|/tmp/|/var/|/home/|/root/|/work/)[^\s'\",:)]*", "<upload>", message)
 
 
 def fail_orphans(st: TileStore) -> int:
@@ -114,8 +146,14 @@ def run(st: TileStore, job: dict, body: bytes, zooms: tuple[int, int] | None, ti
             done_hook(job["layer"])
     except (TileError, InvalidParameter, OSError) as exc:
         job["state"] = "failed"
-        job["error"] = str(exc)
+        job["error"] = scrub(str(exc))
     except Exception as exc:  # noqa: BLE001 - a job reports, never crashes the server
+        from rasterio.errors import RasterioError
+
+        if isinstance(exc, RasterioError):  # the data behind a valid header: truncated, lying strip sizes
+            job["state"] = "failed"
+            job["error"] = f"the upload's raster data cannot be read ({scrub(str(exc))[:200]})"
+            return
         log.exception("ingest job %s failed", job["id"])
         job["state"] = "failed"
         job["error"] = f"internal error ({type(exc).__name__})"

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import asyncio
 import uuid
-from typing import Annotated, Literal, get_args
+from typing import Annotated, Literal, TypeVar, get_args
 
 from fastapi import APIRouter, Query, Request
 from fastapi import Path as PathParam
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
 from service import facts
 from service.http.body import read_body
@@ -25,6 +25,21 @@ BlockerId = Annotated[str, PathParam(min_length=1, max_length=64, description="b
 MeshFormat = Literal["obj", "ply", "stl", "glb", "gltf"]
 assert set(get_args(MeshFormat)) == set(facts.MESH_FORMATS)
 _SCHEMA = BlockerDocument.model_json_schema(ref_template="#/components/schemas/{model}")
+_EDIT = BlockerEdit.model_json_schema(ref_template="#/components/schemas/{model}")
+_BATCH = BatchDocument.model_json_schema(ref_template="#/components/schemas/{model}")
+M = TypeVar("M", bound=BaseModel)
+
+
+async def parsed(request: Request, model: type[M]) -> M:
+    """A JSON body as ``model``, read within the upload limit and validated off the event loop (a
+    million blockers took the loop for 22 s); a refusal names the fields, never echoes the input
+    (it answered the whole 52 MB body back)."""
+    body = await read_body(request)
+    try:
+        return await asyncio.to_thread(model.model_validate_json, body)
+    except ValidationError as exc:
+        raise RequestValidationError(exc.errors(include_url=False, include_context=False,
+                                                include_input=False)) from None
 
 
 async def _edit(st: Store, name: str, fn: sets.EditFn, status: int = 200,
@@ -78,17 +93,21 @@ async def post_blockers(request: Request, svc: Svc, st: Store, layer: Layer,
     return await _edit(st, layer, lambda cur: sets.added(cur, items), 201, {"ids": [b["id"] for b in items]})
 
 
-@router.put("/layers/{layer}/blockers", dependencies=[Write], summary="replace every blocker")
-async def put_blockers(st: Store, layer: Layer, doc: BlockerDocument) -> JSONResponse:
+@router.put("/layers/{layer}/blockers", dependencies=[Write], summary="replace every blocker",
+            openapi_extra={"requestBody": {"required": True, "content": {"application/json": {"schema": _SCHEMA}}}})
+async def put_blockers(request: Request, st: Store, layer: Layer) -> JSONResponse:
     """Every blocker replaced."""
+    doc = await parsed(request, BlockerDocument)
     items = [bl.stored(b) for b in doc.blockers]
     return await _edit(st, layer, lambda cur: sets.replaced(cur, items))
 
 
 @router.patch("/layers/{layer}/blockers/{blocker_id}", dependencies=[Write],
-              summary="move or change one blocker (fields, translate_m, per-sphere updates)")
-async def patch_blocker(st: Store, layer: Layer, blocker_id: BlockerId, edit: BlockerEdit) -> JSONResponse:
+              summary="move or change one blocker (fields, translate_m, per-sphere updates)",
+              openapi_extra={"requestBody": {"required": True, "content": {"application/json": {"schema": _EDIT}}}})
+async def patch_blocker(request: Request, st: Store, layer: Layer, blocker_id: BlockerId) -> JSONResponse:
     """One blocker edited."""
+    edit = await parsed(request, BlockerEdit)
     return await _edit(st, layer, lambda cur: sets.apply_ops(cur, [BatchOp(op="patch", id=blocker_id, edit=edit)]))
 
 
@@ -99,7 +118,9 @@ async def delete_blocker(st: Store, layer: Layer, blocker_id: BlockerId) -> JSON
 
 
 @router.post("/layers/{layer}/blockers:batch", dependencies=[Write],
-             summary="many blocker updates as one version (a frame)")
-async def batch_blockers(st: Store, layer: Layer, doc: BatchDocument) -> JSONResponse:
+             summary="many blocker updates as one version (a frame)",
+             openapi_extra={"requestBody": {"required": True, "content": {"application/json": {"schema": _BATCH}}}})
+async def batch_blockers(request: Request, st: Store, layer: Layer) -> JSONResponse:
     """Many updates, one version."""
+    doc = await parsed(request, BatchDocument)
     return await _edit(st, layer, lambda cur: sets.apply_ops(cur, doc.ops), extra={"ops": len(doc.ops)})

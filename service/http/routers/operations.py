@@ -24,12 +24,13 @@ VIEWER = Path(__file__).resolve().parents[2] / "viewer.html"
 
 @router.get("/healthz", tags=["operations"], summary="health: versions, OpenCL device, store")
 def healthz(svc: Svc) -> dict:
-    """Versions, backend and device, and whether the store answers."""
+    """Versions, backend and device, and whether the store answers (public, for probes: nothing about
+    where the store lives)."""
     ok = svc.store is not None and svc.store.ping()
     b = svc.backend
     return {"status": "ok" if ok and b is not None else "degraded", "version": code_version(),
             "backend": getattr(b, "name", None), "device": getattr(b, "device", None),
-            "pyopencl": metadata.version("pyopencl"), "store": {"path": str(svc.settings.store), "reachable": ok}}
+            "pyopencl": metadata.version("pyopencl"), "store": {"reachable": ok}}  # no path: it is public
 
 
 @router.get("/readyz", tags=["operations"], summary="ready to serve tiles")

@@ -122,6 +122,15 @@ async def tile(request: Request, svc: Svc, st: Store, layer: TileLayer,
 router.add_api_route(TILE_PATH, tile, methods=["HEAD"], dependencies=[Read], include_in_schema=False)
 
 
+def document_cache(request: Request, response: Response, svc: Service) -> None:
+    """Cache-Control of the JSON documents (TileJSON, style): one that carries an ``access_token`` in its
+    links is ``private, no-store`` (no cache may keep a token); behind a read token ``private, no-cache``."""
+    if "access_token" in request.query_params:
+        response.headers["Cache-Control"] = "private, no-store"
+    elif svc.settings.read_token is not None:
+        response.headers["Cache-Control"] = "private, no-cache"
+
+
 def public_base(request: Request, svc: Service) -> str:
     """The base URL of links the service hands out: ``public_url``, else the request's own when its
     Host is allowed (400 otherwise: a forged Host never reaches a TileJSON a cache may keep)."""
@@ -141,12 +150,14 @@ def public_base(request: Request, svc: Service) -> str:
 
 @router.get("/layers/{layer}/tilejson.json", summary="TileJSON 3.0 of a layer's tiles of one product",
             dependencies=[Read])
-async def tilejson(request: Request, svc: Svc, st: Store, layer: Layer, q: Annotated[TileQuery, Depends(tile_query)],
+async def tilejson(request: Request, response: Response, svc: Svc, st: Store, layer: Layer,
+                   q: Annotated[TileQuery, Depends(tile_query)],
                    fmt: TileJSONFormat | None = Query(None, alias="format",
                                                       description="tile format in the template (default: the "
                                                                   "product's first)")) -> dict:
     """TileJSON whose tile URLs carry this request's query (but ``format``), encoded again; the
     product and format must go together (422 otherwise, as the tiles would)."""
+    document_cache(request, response, svc)
     base = public_base(request, svc)
     fmt = webmap.check_format(q.product, fmt)
     pairs = [(k, v) for k, v in request.query_params.multi_items() if k not in ("format", "directions")]
