@@ -122,15 +122,19 @@ def lh_exact(light: np.ndarray, normals: np.ndarray) -> np.ndarray:
     y = sh.eval_basis(dirs)  # (Q, 16)
     lq = y @ light.T  # (Q, 3) radiance at the nodes
     hz = clamped_cosine_bands() / math.pi
-    cosang = np.asarray(normals, dtype=np.float64) @ dirs.T  # (N, Q)
-    hq = np.full_like(cosang, hz[0] * _legendre_norm(0))
-    p_prev, p_cur = np.ones_like(cosang), cosang.copy()  # Legendre recurrence: P_{l+1} from P_l, P_{l-1}
-    for l in range(1, _H_BANDS):
-        if hz[l] != 0.0:
-            hq += hz[l] * _legendre_norm(l) * p_cur
-        p_prev, p_cur = p_cur, ((2 * l + 1) * cosang * p_cur - l * p_prev) / (l + 1)
     b = (lq[:, :, None] * y[:, None, :]).reshape(len(w), -1)  # (Q, 3·16)
-    return ((hq * w[None, :]) @ b).reshape(-1, 3, sh.N_COEFFS)
+    nrm = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    out = np.empty((len(nrm), 3 * sh.N_COEFFS))
+    for a in range(0, len(nrm), 1024):  # (1024, Q) scratch, not (N, Q): a 128² table's was 130 MiB
+        cosang = nrm[a : a + 1024] @ dirs.T
+        hq = np.full_like(cosang, hz[0] * _legendre_norm(0))
+        p_prev, p_cur = np.ones_like(cosang), cosang.copy()  # Legendre recurrence: P_{l+1} from P_l, P_{l-1}
+        for l in range(1, _H_BANDS):
+            if hz[l] != 0.0:
+                hq += hz[l] * _legendre_norm(l) * p_cur
+            p_prev, p_cur = p_cur, ((2 * l + 1) * cosang * p_cur - l * p_prev) / (l + 1)
+        out[a : a + 1024] = (hq * w[None, :]) @ b
+    return out.reshape(-1, 3, sh.N_COEFFS)
 
 
 def lh_table(light: np.ndarray, size: int = LH_TABLE_SIZE) -> np.ndarray:

@@ -95,9 +95,13 @@ MAX_HEAD_BYTES = 16 * 1024
 MEMORY_MB = 640.0
 """Memory budget of one ``terrashade shade`` process (or Dask worker), MiB: the whole process's peak
 (its resident set), not only its windows."""
-PROCESS_BASELINE_MB = 128.0
-"""What a shading process holds before its first window, MiB (Python, numpy, rasterio, pyopencl with
-PoCL and the built kernels: 98 MiB measured), taken from the budget before windows are sized."""
+PROCESS_BASELINE_MB = 160.0
+"""What a shading process holds besides its windows, MiB, taken from the budget before windows are sized:
+the terrain products (Python, numpy, rasterio, pyopencl with PoCL and the built kernels; a 64² svf shade
+peaks at 150 MiB measured)."""
+RENDER_BASELINE_MB = 224.0
+"""The same for ``shaded`` and ``transfer`` (OpenImageIO, the render kernels, the L∗H table: a 64² shaded
+shade peaks at 210 MiB measured)."""
 GDAL_CACHE_MB = 64
 """GDAL's raster block cache of the CLI (MiB) unless ``GDAL_CACHEMAX`` is set; taken from the budget too
 (GDAL's default, 5 % of RAM, sits outside any budget)."""

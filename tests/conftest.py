@@ -69,10 +69,11 @@ def shared_data() -> Path:
     return SHARED_DATA
 
 
-def window_budget_mb(mb: float) -> str:
+def window_budget_mb(mb: float, render: bool = False) -> str:
     """``$TERRASHADE_MEMORY_MB`` that leaves ``mb`` MiB to a shade's windows: the budget is the whole
-    process's, less what it holds before its first window and GDAL's block cache."""
+    process's, less what it holds besides its windows (more for the render products) and GDAL's block cache."""
     from service import facts
     from service.jobs.windows import gdal_cache_mb
 
-    return str(facts.PROCESS_BASELINE_MB + gdal_cache_mb() + mb)
+    own = facts.RENDER_BASELINE_MB if render else facts.PROCESS_BASELINE_MB
+    return str(own + gdal_cache_mb() + mb)

@@ -218,10 +218,11 @@ def plan_shade(shape: tuple[int, int], spacing_m: float, params: TerrainParams, 
     rest of the range (unlimited, or ``params.radius_m``) from the raster's coarser levels, whose memory
     counts against the budget. Multires: the halo of the march's radius (:data:`facts.WINDOW_RADIUS_M`
     when none is given)."""
-    budget = int((memory_mb - facts.PROCESS_BASELINE_MB - gdal_cache_mb()) * (1 << 20))
+    own = facts.RENDER_BASELINE_MB if render else facts.PROCESS_BASELINE_MB
+    budget = int((memory_mb - own - gdal_cache_mb()) * (1 << 20))
     if budget <= 0:
         raise InvalidParameter(f"the memory budget ({memory_mb:g} MiB, $TERRASHADE_MEMORY_MB) leaves nothing for "
-                               f"windows once a shading process's own {facts.PROCESS_BASELINE_MB:g} MiB and GDAL's "
+                               f"windows once a shading process's own {own:g} MiB and GDAL's "
                                f"block cache ({gdal_cache_mb():g} MiB, $GDAL_CACHEMAX) are counted: raise "
                                "$TERRASHADE_MEMORY_MB")
     bpp = bytes_per_pixel(params.directions, bands, render)

@@ -393,7 +393,7 @@ def test_the_budget_is_the_whole_processs(monkeypatch) -> None:
     with pytest.raises(InvalidParameter, match=r"leaves nothing for windows.*TERRASHADE_MEMORY_MB"):
         windows.plan_shade((4000, 4000), 1.0, TerrainParams(directions=16), "opencl", 3, True, 150)
     p = TerrainParams(directions=16, radius_m=100.0)
-    one = windows.plan_shade((1000, 1000), 1.0, p, "opencl", 3, True, facts.PROCESS_BASELINE_MB + 64 + 400)
+    one = windows.plan_shade((1000, 1000), 1.0, p, "opencl", 3, True, facts.RENDER_BASELINE_MB + 64 + 400)
     two = windows.plan_shade((1000, 1000), 1.0, p, "opencl", 3, True, 400)
     assert len(one.windows) == 1 and len(two.windows) > 1
 

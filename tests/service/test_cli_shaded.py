@@ -137,7 +137,8 @@ def test_shaded_windows_are_seamless(capsys, tmp_path, monkeypatch) -> None:
     whole, parts = tmp_path / "whole.npy", tmp_path / "parts.npy"
     args = ["--product", "shaded", "--backend", "numpy", "--directions", "8", "--radius", "600", "-q"]
     assert run(capsys, "shade", str(dem), "-o", str(whole), *args)[0] == 0
-    monkeypatch.setenv("TERRASHADE_MEMORY_MB", window_budget_mb(3))  # 2 x 2 windows of 74 px with a 20-px halo
+    # 2 x 2 windows of 74 px with a 20-px halo
+    monkeypatch.setenv("TERRASHADE_MEMORY_MB", window_budget_mb(3, render=True))
     assert run(capsys, "shade", str(dem), "-o", str(parts), *args)[0] == 0
     d = np.abs(np.load(whole) - np.load(parts)) * math.pi  # display units (white = 1)
     # the halo keeps 600 m of horizon: farther occluders differ at a few pixels, unseen at 8 bits
