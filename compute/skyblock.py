@@ -171,5 +171,4 @@ def with_spheres(base: np.ndarray, points: np.ndarray, slopes: np.ndarray, spher
         with np.errstate(invalid="ignore", divide="ignore"):
             keep[rr, cc] *= np.where(b > 1e-12, np.clip(1.0 - occ / b, 0.0, 1.0), 1.0)
         touched[rr, cc] = True
-    res = np.where(touched, out * keep, out)
-    return np.where(touched, res, base).astype(base.dtype, copy=False)
+    return np.where(touched, out * keep, base).astype(base.dtype, copy=False)

@@ -78,11 +78,19 @@ def strip_token(query: str) -> str:
     return "&".join(p for p in query.split("&") if not p.startswith("access_token="))
 
 
-def scope_token(scope: dict, query: str) -> str | None:
-    """The bearer token of a raw ASGI request, else its ``access_token`` query parameter."""
+def scope_bearer(scope: dict) -> str | None:
+    """The bearer token of a raw ASGI request's ``Authorization`` header."""
     for k, v in scope["headers"]:
         if k == b"authorization" and v[:7].lower() == b"bearer ":
             return v[7:].decode("latin-1").strip()
+    return None
+
+
+def scope_token(scope: dict, query: str) -> str | None:
+    """The bearer token of a raw ASGI request, else its ``access_token`` query parameter."""
+    tok = scope_bearer(scope)
+    if tok is not None:
+        return tok
     got = parse_qs(query).get("access_token")
     return got[0] if got else None
 

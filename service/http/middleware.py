@@ -10,7 +10,7 @@ from typing import Any
 
 from fastapi.middleware.cors import CORSMiddleware
 
-from service.http.caching import etag_matches, scope_token, strip_token
+from service.http.caching import etag_matches, scope_bearer, scope_token, strip_token
 from service.http.state import Service
 
 log = logging.getLogger("terrashade")
@@ -121,9 +121,7 @@ class HotPathMiddleware:
             return False  # no token needed, or the router answers (404/405)
         need = needs == "write"
         query = scope["query_string"].decode("latin-1")
-        token = scope_token(scope, query) if not need else next(
-            (v[7:].decode("latin-1").strip() for k, v in scope["headers"]
-             if k == b"authorization" and v[:7].lower() == b"bearer "), None)
+        token = scope_bearer(scope) if need else scope_token(scope, query)  # writes: the header only
         if need:
             if token is None:
                 status, detail = 401, "this write needs 'Authorization: Bearer <token>'"

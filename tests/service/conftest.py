@@ -36,15 +36,17 @@ def free_port() -> int:
 
 
 @contextlib.contextmanager
-def running_server(tmp_path, **kw):
-    """A real uvicorn on 127.0.0.1 with the demo layer: ``(base URL, app)``."""
+def running_server(tmp_path, uvicorn_options: dict | None = None, **kw):
+    """A real uvicorn on 127.0.0.1 with the demo layer: ``(base URL, app)``; ``uvicorn_options`` go to
+    its config (e.g. :meth:`Settings.uvicorn_options`, as ``terrashade serve`` passes them)."""
     import uvicorn
 
     port = free_port()
     settings = Settings(store=tmp_path / "s.sqlite", write_token=TOKEN, directions=8, radius_m=2000.0, port=port,
                         **kw)
     app = create_app(settings)
-    srv = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    srv = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning",
+                                        **(uvicorn_options or {})))
     t = threading.Thread(target=srv.run, daemon=True)
     t.start()
     for _ in range(600):

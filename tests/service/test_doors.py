@@ -289,32 +289,20 @@ def test_slow_or_missing_headers_are_dropped_and_connections_capped(tmp_path) ->
     file. The guarded protocol closes a connection whose head has not arrived in time (bytes trickling
     in do not keep it alive), keeps serving complete requests, and answers 503 past the cap."""
     import socket
-    import threading
     import time
 
     import httpx
-    import uvicorn
 
-    from service.http import create_app
     from service.http.server import GuardedH11
     from service.settings import Settings
-    from tests.service.conftest import TOKEN, free_port
+    from tests.service.conftest import running_server
 
     class Quick(GuardedH11):
         header_timeout_s = 0.6
 
-    port = free_port()
-    settings = Settings(store=tmp_path / "s.sqlite", write_token=TOKEN, demo=False, port=port, max_connections=8)
-    opts = {**settings.uvicorn_options(), "http": Quick}
-    srv = uvicorn.Server(uvicorn.Config(create_app(settings), host="127.0.0.1", port=port, log_level="warning",
-                                        **opts))
-    th = threading.Thread(target=srv.run, daemon=True)
-    th.start()
-    for _ in range(300):
-        if srv.started:
-            break
-        time.sleep(0.05)
-    try:
+    opts = {**Settings(store=tmp_path / "x.sqlite", max_connections=8).uvicorn_options(), "http": Quick}
+    with running_server(tmp_path, opts, demo=False, max_connections=8) as (base, _app):
+        port = int(base.rsplit(":", 1)[1])
         slow = socket.create_connection(("127.0.0.1", port))
         slow.sendall(b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\n")
         silent = socket.create_connection(("127.0.0.1", port))
@@ -341,6 +329,3 @@ def test_slow_or_missing_headers_are_dropped_and_connections_capped(tmp_path) ->
         assert codes and all(c.startswith(b"HTTP/1.1 503") for c in codes), codes  # 12 open, the cap is 8
         for s in held:
             s.close()
-    finally:
-        srv.should_exit = True
-        th.join(10)
