@@ -31,3 +31,7 @@ class InvalidParameter(ComputeError, ValueError):
     Raised by every parameter check in :mod:`compute`; a ``ValueError`` too, so callers that caught
     ``ValueError`` keep working, while the edges can tell bad input from internal errors.
     """
+
+
+class Cancelled(ComputeError):
+    """Work stopped at a checkpoint because its caller asked (the ``stop`` callable of a long job said so)."""

@@ -14,34 +14,44 @@ per-sphere updates (skinned meshes move single spheres).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .errors import InvalidParameter
+from .errors import Cancelled, InvalidParameter
 
 MAX_SPHERES_PER_MESH = 1024
 
 
-def _kmeans(points: np.ndarray, k: int, rng: np.random.Generator, iters: int = 50) -> np.ndarray:
-    """Lloyd's k-means with k-means++ seeding; returns the label of each point."""
+KMEANS_CHUNK = 16384
+"""Points whose distances to every centre are taken at once (a chunk's matrix is KMEANS_CHUNK × k)."""
+
+
+def _kmeans(points: np.ndarray, k: int, rng: np.random.Generator, iters: int = 50,
+            stop: Callable[[], bool] | None = None) -> np.ndarray:
+    """Lloyd's k-means with k-means++ seeding; returns the label of each point. ``stop`` is asked before
+    each iteration: True raises :class:`~compute.errors.Cancelled` (the caller has gone)."""
     n = len(points)
-    centres = [points[rng.integers(n)]]
-    d2 = np.sum((points - centres[0]) ** 2, axis=1)
+    pts = points - points.mean(0)  # centred: the expanded distance below keeps its precision
+    centres = [pts[rng.integers(n)]]
+    d2 = np.sum((pts - centres[0]) ** 2, axis=1)
     for _ in range(1, k):
         probs = d2 / d2.sum() if d2.sum() > 0 else np.full(n, 1.0 / n)
-        centres.append(points[rng.choice(n, p=probs)])
-        d2 = np.minimum(d2, np.sum((points - centres[-1]) ** 2, axis=1))
+        centres.append(pts[rng.choice(n, p=probs)])
+        d2 = np.minimum(d2, np.sum((pts - centres[-1]) ** 2, axis=1))
     c = np.array(centres)
     labels = np.zeros(n, dtype=np.int64)
     for it in range(iters):
-        dist = ((points[:, None, :] - c[None, :, :]) ** 2).sum(-1) if n * k < 4_000_000 else None
-        if dist is None:  # large inputs: chunk the distance matrix
-            labels = np.concatenate([((points[s:s + 20000, None, :] - c[None]) ** 2).sum(-1).argmin(1)
-                                     for s in range(0, n, 20000)])
-        else:
-            labels = dist.argmin(1)
-        new = np.array([points[labels == j].mean(0) if np.any(labels == j) else c[j] for j in range(k)])
+        if stop is not None and stop():
+            raise Cancelled("the sphere fit was stopped")
+        # nearest centre: argmin |p - c|² = argmin (|c|² - 2 p·c), a matrix product a chunk at a time
+        c2 = np.sum(c * c, axis=1)
+        labels = np.concatenate([np.argmin(c2 - 2.0 * (pts[s:s + KMEANS_CHUNK] @ c.T), axis=1)
+                                 for s in range(0, n, KMEANS_CHUNK)])
+        counts = np.bincount(labels, minlength=k)
+        sums = np.stack([np.bincount(labels, weights=pts[:, a], minlength=k) for a in range(3)], axis=1)
+        new = np.where(counts[:, None] > 0, sums / np.maximum(counts, 1)[:, None], c)
         if it > 0 and np.allclose(new, c, atol=1e-9):
             break
         c = new
@@ -53,11 +63,13 @@ COVER_QUANTILE = 0.95
 
 
 def fit_spheres(interior: np.ndarray, n: int = 32, pitch: float = 0.0, seed: int = 0,
-                quantile: float = COVER_QUANTILE) -> tuple[np.ndarray, np.ndarray]:
+                quantile: float = COVER_QUANTILE, stop: Callable[[], bool] | None = None,
+                ) -> tuple[np.ndarray, np.ndarray]:
     """``(centres (n, 3), radii (n,))`` approximating the solid filled by ``interior (M, 3)``.
 
     ``pitch`` is the spacing of the points (voxel size): single-voxel clusters get half a voxel
-    diagonal as their radius.
+    diagonal as their radius. ``stop``: asked at each k-means iteration; True raises
+    :class:`~compute.errors.Cancelled`.
     """
     pts = np.asarray(interior, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
@@ -65,10 +77,12 @@ def fit_spheres(interior: np.ndarray, n: int = 32, pitch: float = 0.0, seed: int
     if not 1 <= n <= MAX_SPHERES_PER_MESH:
         raise InvalidParameter(f"spheres per mesh must be in 1..{MAX_SPHERES_PER_MESH}, got {n}")
     k = min(n, len(pts))
-    labels = _kmeans(pts, k, np.random.default_rng(seed))
+    labels = _kmeans(pts, k, np.random.default_rng(seed), stop=stop)
     centres, radii = [], []
+    order = np.argsort(labels, kind="stable")  # the clusters' points, one run each
+    ends = np.cumsum(np.bincount(labels, minlength=k))
     for j in range(k):
-        q = pts[labels == j]
+        q = pts[order[(ends[j - 1] if j else 0):ends[j]]]
         if len(q) == 0:
             continue
         c = q.mean(0)

@@ -1,5 +1,6 @@
-# terrashade: the service, a Dask scheduler and workers for batch pyramids, one volume for the store.
-#   docker compose -f deploy/docker-compose.yml up --build
+# terrashade: nginx in front of the service, a Dask scheduler and workers for batch pyramids, one volume
+# for the store.
+#   docker compose -f deploy/docker-compose.yml up --build       (tiles and API on http://localhost:8080)
 #   docker compose -f deploy/docker-compose.yml run --rm batch \
 #       terrashade tiles /data/dem.tif --zoom 8-13 -o /data/out.pmtiles --scheduler tcp://scheduler:8786
 name: terrashade
@@ -7,7 +8,7 @@ services:
   service:
     build: {context: .., dockerfile: deploy/Dockerfile}
     image: terrashade:latest
-    ports: ["8000:8000"]
+    expose: ["8000"]
     environment:
       TERRASHADE_STORE: /data/terrashade.sqlite
       TERRASHADE_WRITE_TOKEN: ${TERRASHADE_WRITE_TOKEN:?set TERRASHADE_WRITE_TOKEN}
@@ -19,6 +20,13 @@ services:
       interval: 30s
       timeout: 5s
       start_period: 60s
+    restart: unless-stopped
+  proxy:
+    # the edge: the service's own bounds on heads, bodies, keep-alive and connections (deploy/nginx)
+    image: nginx:1.27-alpine
+    ports: ["8080:8080"]
+    volumes: ["./nginx/nginx.conf:/etc/nginx/nginx.conf:ro"]
+    depends_on: [service]
     restart: unless-stopped
   scheduler:
     image: terrashade:latest

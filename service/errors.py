@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from compute.errors import DeviceUnavailable, InvalidParameter, KernelBuildError
+from compute.errors import Cancelled, DeviceUnavailable, InvalidParameter, KernelBuildError
 from tiles.errors import (
     BadParameter,
     BadTileData,
@@ -108,6 +108,7 @@ OUTCOMES: tuple[tuple[type[Exception], Outcome], ...] = (
     (TileError, Outcome(422, EXIT_INPUT)),
     (QueueFull, Outcome(503, EXIT_FAILURE, retry=True)),
     (Abandoned, Outcome(503, EXIT_FAILURE, retry=True)),
+    (Cancelled, Outcome(503, EXIT_INTERRUPTED, retry=True)),
     (StartingUp, Outcome(503, EXIT_FAILURE, retry=True)),
     (DeviceUnavailable, Outcome(503, EXIT_DEVICE, retry=True)),
     (KernelBuildError, Outcome(500, EXIT_FAILURE)),

@@ -27,6 +27,7 @@ from fastapi.middleware.cors import CORSMiddleware
 from fastapi.staticfiles import StaticFiles
 
 from compute import backend as backend_mod
+from service import memory
 from service.http import errors
 from service.http.middleware import HotPathMiddleware
 from service.http.pool import ComputePool, lower_other_threads
@@ -52,6 +53,7 @@ def _lifespan(svc: Service):  # noqa: ANN202 - FastAPI's lifespan protocol
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        memory.tune()  # large blocks mapped on their own: freed memory goes back to the system
         store = TileStore(settings.store, cache_mb=settings.cache_mb,
                           keep_blocker_versions=settings.keep_blocker_versions,
                           keep_dem_versions=settings.keep_dem_versions)
@@ -64,6 +66,7 @@ def _lifespan(svc: Service):  # noqa: ANN202 - FastAPI's lifespan protocol
 
             log.info("ingesting the demo DEM as layer 'sierra'")
             await asyncio.to_thread(ingest_raster, demo_dem(), store, "sierra", zooms=(10, 12))
+            await asyncio.to_thread(memory.give_back)
         n = await asyncio.to_thread(ingest.fail_orphans, store)
         if n:
             log.warning("%d ingest job(s) left unfinished by a stopped process are marked failed", n)

@@ -53,6 +53,8 @@ class _Flight:
         self.abandoned = False
         self.started = False
         self.counted = True
+        self.stop = threading.Event()
+        """Set when every caller has gone: a stoppable job asks it at its checkpoints."""
 
 
 class ComputePool:
@@ -104,17 +106,20 @@ class ComputePool:
         """Give back a place held by :meth:`reserve`."""
         self.reserved -= 1
 
-    async def run(self, key: str, fn: Callable[[], Any], gone: Callable[[], Awaitable[bool]] | None = None,
-                  poll_s: float = 0.25) -> Any:
+    async def run(self, key: str, fn: Callable[..., Any], gone: Callable[[], Awaitable[bool]] | None = None,
+                  poll_s: float = 0.25, stoppable: bool = False) -> Any:
         """``fn()`` in the pool; concurrent calls with one key share one run. ``gone`` is an async
         callable telling whether this caller's client has disconnected: a job whose callers have all
-        gone before it starts is not run (and gives its queue place back at once)."""
+        gone before it starts is not run (and gives its queue place back at once). ``stoppable``: the
+        job is called as ``fn(stop)``, ``stop()`` telling whether every caller has gone since it started
+        (it then stops at its next checkpoint; a job whose result is kept for others, such as a tile,
+        runs to its end instead)."""
         flight = self._flights.get(key)
         if flight is not None and flight.abandoned and not self._revive(flight):
             flight = None
         if flight is None:
             self.check()
-            flight = self._submit(key, fn)
+            flight = self._submit(key, fn, stoppable)
         flight.waiters += 1
         try:
             while True:
@@ -133,6 +138,7 @@ class ComputePool:
         """Drop a flight nobody waits for: unstarted, it never runs and frees its place now."""
         with self._lock:
             flight.abandoned = True
+            flight.stop.set()
             if not flight.started and flight.counted:
                 flight.counted = False
                 self.pending -= 1
@@ -143,12 +149,13 @@ class ComputePool:
             if flight.started or self.pending >= self.limit:
                 return False
             flight.abandoned = False
+            flight.stop.clear()
             if not flight.counted:
                 flight.counted = True
                 self.pending += 1
             return True
 
-    def _submit(self, key: str, fn: Callable[[], Any]) -> _Flight:
+    def _submit(self, key: str, fn: Callable[..., Any], stoppable: bool = False) -> _Flight:
         loop = asyncio.get_running_loop()
         flight = _Flight(time.monotonic() + self.max_wait_s)
 
@@ -162,7 +169,7 @@ class ComputePool:
                 flight.started = True
             t0 = time.perf_counter()
             try:
-                return fn()
+                return fn(flight.stop.is_set) if stoppable else fn()
             finally:
                 self.mean_s = 0.8 * self.mean_s + 0.2 * (time.perf_counter() - t0)
 

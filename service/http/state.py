@@ -163,9 +163,10 @@ Read = Depends(require_read)
 Write = Depends(require_write)
 
 
-async def pooled(svc: Service, key: str, fn: Callable[[], Any], request: Request) -> Any:
+async def pooled(svc: Service, key: str, fn: Callable[..., Any], request: Request, stoppable: bool = False) -> Any:
     """``fn()`` in the compute pool (single flight per ``key``), dropped while queued if the client
-    disconnects (:class:`service.errors.Abandoned`)."""
+    disconnects (:class:`service.errors.Abandoned`); ``stoppable``: called as ``fn(stop)`` and stopped at
+    its checkpoints once the client has gone (:meth:`service.http.pool.ComputePool.run`)."""
     if svc.pool is None:
         raise StartingUp("starting up")
-    return await svc.pool.run(key, fn, gone=request.is_disconnected)
+    return await svc.pool.run(key, fn, gone=request.is_disconnected, stoppable=stoppable)

@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 import re
 import uuid
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -39,7 +39,7 @@ from pydantic import (
     model_validator,
 )
 
-from compute.errors import InvalidParameter
+from compute.errors import Cancelled, InvalidParameter
 from compute.spherefit import SphereSet, fit_spheres
 from service import facts
 from service.jobs.shadows import blocker_footprints
@@ -330,23 +330,32 @@ def patch(b: dict, edit: dict | BlockerEdit) -> dict:
     return check(new)
 
 
-def _fit(interior: np.ndarray, pitch: float, spheres: int) -> list[list[float]]:
+def _fit(interior: np.ndarray, pitch: float, spheres: int, stop: Callable[[], bool] | None = None) -> list[list[float]]:
     if not 1 <= spheres <= facts.SPHERES_PER_MESH:
         raise BlockerError(f"sphere_count must be in 1..{facts.SPHERES_PER_MESH}")
-    c, r = fit_spheres(interior, spheres, pitch)
+    c, r = fit_spheres(interior, spheres, pitch, stop=stop)
     return np.hstack([c, r[:, None]]).tolist()
 
 
-def fit_mesh_bytes(data: bytes, fmt: str, spheres: int, max_faces: int | None = None) -> list[list[float]]:
+def fit_mesh_bytes(data: bytes, fmt: str, spheres: int, max_faces: int | None = None,
+                   stop: Callable[[], bool] | None = None) -> list[list[float]]:
     """Spheres ``[x, y, z, r]`` fitted to an uploaded closed mesh of a declared format, read from
-    memory only (:func:`tiles.meshes.mesh_from_bytes`), within the fill budget."""
+    memory only (:func:`tiles.meshes.mesh_from_bytes`), within the fill budget. ``stop`` is asked
+    between the stages and at each k-means iteration: True raises :class:`compute.errors.Cancelled`."""
     from tiles.meshes import MAX_FACES, interior_of, mesh_from_bytes
 
     if not 1 <= spheres <= facts.SPHERES_PER_MESH:
         raise BlockerError(f"sphere_count must be in 1..{facts.SPHERES_PER_MESH}")
+
+    def checkpoint() -> None:
+        if stop is not None and stop():
+            raise Cancelled("the sphere fit was stopped")
+
     mesh = mesh_from_bytes(data, fmt, max_faces or MAX_FACES)
+    checkpoint()
     interior, pitch = interior_of(mesh, "solid", f"the {fmt} upload")
-    return _fit(interior, pitch, spheres)
+    checkpoint()
+    return _fit(interior, pitch, spheres, stop)
 
 
 _FITS: dict[tuple[str, float, int, str], list[list[float]]] = {}

@@ -14,6 +14,7 @@ import uuid
 from collections.abc import Callable
 
 from compute.errors import InvalidParameter
+from service import memory
 from tiles.errors import IngestTooLarge, TileError
 from tiles.ingest import ingest, native_zoom, open_upload, parse_zooms, plan_tiles
 from tiles.store import TileStore
@@ -162,6 +163,7 @@ def run(st: TileStore, job: dict, body: bytes, zooms: tuple[int, int] | None, ti
         with lock:
             job["heartbeat"] = time.time()
             st.put_job(job["id"], job)
+        memory.give_back()  # the upload's arrays, freed, go back to the system
 
 
 def start(st: TileStore, layer: str, body: bytes, zooms: tuple[int, int] | None, tile_size: int, max_tiles: int,

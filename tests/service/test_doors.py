@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from service.http.caching import HotTiles
@@ -329,3 +331,193 @@ def test_slow_or_missing_headers_are_dropped_and_connections_capped(tmp_path) ->
         assert codes and all(c.startswith(b"HTTP/1.1 503") for c in codes), codes  # 12 open, the cap is 8
         for s in held:
             s.close()
+
+
+def test_a_running_fit_stops_when_its_client_goes() -> None:
+    """A mesh fit went on after its client had gone (256 spheres: 10 s of k-means for nobody). The pool
+    tells a stoppable job once every caller has left; the fit stops at its next k-means iteration."""
+    import asyncio
+    import threading
+    import time
+
+    import pytest
+    import trimesh
+
+    from compute.errors import Cancelled
+    from service.errors import Abandoned
+    from service.http.pool import ComputePool
+    from service.jobs import blockers as bl
+
+    glb = trimesh.creation.icosphere(subdivisions=5).export(file_type="glb")
+    asked = []
+    with pytest.raises(Cancelled):
+        bl.fit_mesh_bytes(glb, "glb", 64, stop=lambda: asked.append(1) or len(asked) > 3)
+    assert len(asked) == 4  # load, fill, then the k-means iterations: stopped at the second
+    ended = threading.Event()
+    outcome: list[BaseException] = []
+
+    def job(stop):  # noqa: ANN001, ANN202
+        try:
+            return bl.fit_mesh_bytes(glb, "glb", 256, stop=stop)
+        except BaseException as exc:
+            outcome.append(exc)
+            raise
+        finally:
+            ended.set()
+
+    async def main() -> float:
+        pool = ComputePool(threads=1, limit=4)
+        t0 = time.perf_counter()
+        left = t0 + 0.3
+
+        async def gone() -> bool:
+            return time.perf_counter() > left
+
+        with pytest.raises(Abandoned):
+            await pool.run("fit", job, gone=gone, poll_s=0.05, stoppable=True)
+        await asyncio.to_thread(ended.wait, 30)
+        pool.close()
+        return time.perf_counter() - t0
+
+    took = asyncio.run(main())
+    assert ended.is_set() and outcome and isinstance(outcome[0], Cancelled)
+    assert took < 1.5, took  # the whole fit takes seconds
+
+
+def test_the_process_gives_memory_back_after_large_work(tmp_path) -> None:
+    """RSS stayed at 553 MB after one 16-band ingest, from 150 MB. Measured on a real server process:
+    its RSS after a 16-band 2000² ingest returns to within 48 MB of where it started."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    import httpx
+    import rasterio
+    from rasterio.transform import from_origin
+
+    from tests.benchmarks.soak import free_port, rss_mb
+
+    def bands(n: int) -> bytes:
+        tif = tmp_path / f"bands{n}.tif"
+        with rasterio.open(tif, "w", driver="GTiff", width=n, height=n, count=16, dtype="float32", crs="EPSG:4326",
+                           transform=from_origin(-119.5, 37.6, 0.6 / n, 0.6 / n), tiled=True,
+                           compress="deflate") as ds:
+            for b in range(16):
+                ds.write((np.add.outer(np.arange(n), np.arange(n)) * 0.01 + 1000 + b).astype(np.float32), b + 1)
+        return tif.read_bytes()
+
+    def ingested(layer: str, body: bytes) -> float:
+        """Post an upload, wait for its job; the peak RSS seen meanwhile."""
+        r = httpx.post(base + f"/layers/{layer}/dem", content=body, headers={"Authorization": "Bearer t"},
+                       timeout=120)
+        assert r.status_code == 202, r.text
+        peak = rss_mb(p.pid)
+        for _ in range(1200):
+            job = httpx.get(base + f"/jobs/{r.json()['id']}").json()
+            peak = max(peak, rss_mb(p.pid))
+            if job["state"] in ("done", "failed"):
+                break
+            time.sleep(0.1)
+        assert job["state"] == "done", job
+        time.sleep(0.5)
+        return peak
+
+    port = free_port()
+    base = f"http://127.0.0.1:{port}"
+    env = {**os.environ, "TERRASHADE_WRITE_TOKEN": "t", "PYTHONPATH": str(Path(__file__).parents[2])}
+    p = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1", "--port", str(port),
+                          "--store", str(tmp_path / "s.sqlite"), "--no-demo"], env=env, stdout=subprocess.DEVNULL,
+                         stderr=subprocess.DEVNULL)
+    try:
+        for _ in range(600):
+            try:
+                if httpx.get(base + "/readyz").status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.1)
+        ingested("small", bands(256))  # GDAL and the ingest's modules loaded, GDAL's block cache in use
+        start = rss_mb(p.pid)
+        peak = ingested("bands", bands(2000))
+        after = rss_mb(p.pid)
+        assert peak > start + 40, (start, peak)  # the job did take memory
+        assert after < start + 48, (start, peak, after)
+    finally:
+        p.terminate()
+        p.wait(10)
+
+
+def test_memory_attacks_against_a_server_in_an_address_space_limit(tmp_path) -> None:
+    """The memory attacks of issue 25 replayed on a real server process whose address space is capped at
+    3 GiB (as before, 600 junk-parameter GETs of a 4 MB transfer tile would hold 2.4 GB; a GLB fan-out
+    passed 10 GB): every answer is the refusal or the tile, the server stays up, and its RSS rises by no
+    more than the hot cache's bound plus 48 MB."""
+    import json
+    import os
+    import resource
+    import subprocess
+    import sys
+    import time
+
+    import httpx
+
+    from tests.benchmarks.soak import free_port, hostile_set, rss_mb
+
+    cap = 3 << 30
+
+    def limited() -> None:
+        resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
+
+    port = free_port()
+    base = f"http://127.0.0.1:{port}"
+    env = {**os.environ, "TERRASHADE_WRITE_TOKEN": "soak", "PYTHONPATH": str(Path(__file__).parents[2]),
+           "TERRASHADE_DIRECTIONS": "8", "TERRASHADE_HOT_CACHE_MB": "32"}
+    p = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1", "--port", str(port),
+                          "--store", str(tmp_path / "s.sqlite")], env=env, stdout=subprocess.DEVNULL,
+                         stderr=subprocess.PIPE, preexec_fn=limited)  # noqa: PLW1509 - a limit, no locks taken
+    try:
+        for _ in range(1200):
+            try:
+                if httpx.get(base + "/readyz").status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            assert p.poll() is None, p.stderr.read().decode()[-2000:] if p.stderr else ""
+            time.sleep(0.1)
+        auth = {"Authorization": "Bearer soak"}
+        tile = base + "/layers/sierra/tiles/WebMercatorQuad/12/691/1587.npy"
+        q = {"product": "transfer", "datetime": "2026-12-13T18:00Z"}
+        with httpx.Client(timeout=120) as c:
+            assert c.get(tile, params=q).status_code == 200
+            c.put(base + "/layers/soak/blockers", headers=auth, json={"blockers": [
+                {"id": "plane", "lon": -119.35, "lat": 36.62, "height_m": 800, "radius_m": 40}]})
+            start = rss_mb(p.pid)
+            for i in range(600):
+                r = c.get(tile, params={**q, f"junk{i}": "1"})
+                assert r.status_code == 200 and len(r.content) > 4_000_000
+            hot = rss_mb(p.pid)
+
+        async def replay() -> list[str]:
+            async with httpx.AsyncClient(timeout=60) as ac:
+                out = []
+                for name, attack in hostile_set():
+                    if name == "unfinished head":
+                        continue  # no memory in it, and 10 s of waiting
+                    ok = await attack(ac, base)
+                    if ok is not True:
+                        out.append(f"{name}: {ok}")
+                return out
+
+        import asyncio
+
+        wrong = [w for _ in range(3) for w in asyncio.run(replay())]
+        after = rss_mb(p.pid)
+        assert wrong == [], wrong
+        assert p.poll() is None
+        assert hot - start < 32 + 48, (start, hot)
+        assert after - start < 32 + 48, (start, hot, after)
+        print(json.dumps({"start": start, "after_junk": hot, "after_hostile": after}))
+    finally:
+        p.terminate()
+        p.wait(10)

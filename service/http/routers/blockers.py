@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import uuid
+from collections.abc import Callable
 from typing import Annotated, Literal, TypeVar, get_args
 
 from fastapi import APIRouter, Query, Request
@@ -12,7 +13,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ValidationError
 
-from service import facts
+from service import facts, memory
 from service.http.body import read_body
 from service.http.models import BatchDocument, BlockerDocument, BlockerEdit
 from service.http.state import Layer, Read, Store, Svc, Write, pooled
@@ -79,8 +80,14 @@ async def post_blockers(request: Request, svc: Svc, st: Store, layer: Layer,
     if mesh_format is not None:
         if lon is None or lat is None or height_m is None:
             raise bl.BlockerError("a mesh upload needs lon, lat and height_m")
-        spheres = await pooled(svc, f"mesh:{uuid.uuid4().hex}", lambda: bl.fit_mesh_bytes(
-            body, mesh_format, sphere_count, svc.settings.max_mesh_faces), request)
+        def fit(stop: Callable[[], bool]) -> list[list[float]]:
+            try:
+                return bl.fit_mesh_bytes(body, mesh_format, sphere_count, svc.settings.max_mesh_faces, stop=stop)
+            finally:
+                memory.give_back()
+
+        # stopped at its next k-means iteration once the client has gone (nobody else waits for a fit)
+        spheres = await pooled(svc, f"mesh:{uuid.uuid4().hex}", fit, request, stoppable=True)
         items = [bl.check({"id": id, "kind": "mesh", "lon": lon, "lat": lat, "height_m": height_m,
                            "spheres": spheres})]
     else:
