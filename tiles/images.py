@@ -242,11 +242,12 @@ class NpyWriter:
 def encode_image(pixels: np.ndarray, fmt: str, channel_names: list[str], *, half: bool = False,
                  attributes: dict[str, str] | None = None) -> tuple[str, bytes]:
     """``(media type, bytes)`` of ``pixels (channels, rows, cols)`` as a ``png``, ``webp`` (lossless),
-    ``exr`` or ``tif`` image in memory."""
+    ``exr`` or ``tif`` image in memory, the same bytes for the same pixels (no time of writing)."""
     media = {"png": "image/png", "webp": "image/webp", "jpg": "image/jpeg", "exr": "image/x-exr", "tif": "image/tiff"}
     if fmt not in media:
         raise ImageError(f"cannot encode an image as {fmt!r}; use {', '.join(media)}")
     attrs = dict(attributes or {})
+    attrs.setdefault("DateTime", "")  # no time of writing in the file: one tile, one byte string, whenever made
     if fmt == "webp":
         attrs["compression"] = "lossless"
     try:

@@ -82,9 +82,13 @@ CREATE TABLE IF NOT EXISTS hf_logsh (
 """
 
 _ADDED_COLUMNS = (("dem_tiles", "hmin", "REAL"), ("dem_tiles", "hmax", "REAL"),
-                  ("results", "sun_az", "REAL"), ("results", "sun_el", "REAL"))
+                  ("results", "sun_az", "REAL"), ("results", "sun_el", "REAL"),
+                  ("results", "used", "REAL"), ("hf_logsh", "used", "REAL"))
 """Columns added after schema 1's first release (``ALTER TABLE`` on open): a DEM tile's height
-range, the sun a cached result was shaded with (for blocker sun-shadow invalidation)."""
+range, the sun a cached result was shaded with (for blocker sun-shadow invalidation), when a cached
+entry was last read (eviction goes least recently used first)."""
+TOUCH_FLUSH = 1024
+"""Reads of cached entries remembered in memory before their times are written (and at each eviction)."""
 
 _DEM_COLUMNS = "layer, z, x, y, version, encoding, data, sha256, deleted, minx, miny, maxx, maxy, created, hmin, hmax"
 
@@ -279,9 +283,12 @@ class TileStore:
         if cache_mb is not None and not (math.isfinite(cache_mb) and cache_mb > 0):
             raise BadParameter(f"cache size must be a positive number of MiB, got {cache_mb}")
         self.cache_limit = None if cache_mb is None else int(cache_mb * (1 << 20))
-        """Bytes the result and HF log-SH caches may hold together (None: unbounded); oldest go first."""
+        """Bytes the result and HF log-SH caches may hold together (None: unbounded); the least recently
+        used go first."""
         self._since_check = 0
         self._evict_lock = threading.Lock()
+        self._touched: dict[tuple[str, tuple], float] = {}  # ("r", (key,)) | ("h", (layer, z, x, y, phash)) -> time
+        self._touch_lock = threading.Lock()
         self._local = threading.local()
         if not self.path.exists() and not create:
             raise StoreError(f"no tile store at {self.path}")
@@ -312,7 +319,7 @@ class TileStore:
     def _migrate(self) -> None:
         """Add what stores made by older terrashade versions lack (columns, the identity)."""
         con = self._conn()
-        cols = {t: {r[1] for r in con.execute(f"PRAGMA table_info({t})")} for t in ("dem_tiles", "results")}
+        cols = {t: {r[1] for r in con.execute(f"PRAGMA table_info({t})")} for t in ("dem_tiles", "results", "hf_logsh")}
         todo = [f"ALTER TABLE {t} ADD COLUMN {c} {kind}" for t, c, kind in _ADDED_COLUMNS if c not in cols[t]]
         has_id = con.execute("SELECT 1 FROM meta WHERE key = 'identity'").fetchone() is not None
         if not todo and has_id:
@@ -733,16 +740,17 @@ class TileStore:
             self.evict(self.cache_limit)
 
     def evict(self, limit_bytes: int, keep: float = 0.8) -> int:
-        """Drop the oldest cached results and HF log-SH arrays until the caches hold at most
+        """Drop the least recently used cached results and HF log-SH arrays until the caches hold at most
         ``keep · limit_bytes`` (when they hold more than ``limit_bytes``); returns rows dropped.
         Evicted entries are recomputed on demand: nothing but time is lost."""
         total = self.cache_bytes()
         if total <= limit_bytes:
             return 0
+        self.flush_touches()
         target = int(keep * limit_bytes)
         rows = self._conn().execute(
-            "SELECT 'r', id, length(data), created FROM results UNION ALL "
-            "SELECT 'h', rowid, length(data), created FROM hf_logsh ORDER BY 4").fetchall()
+            "SELECT 'r', id, length(data), COALESCE(used, created) FROM results UNION ALL "
+            "SELECT 'h', rowid, length(data), COALESCE(used, created) FROM hf_logsh ORDER BY 4").fetchall()
         drop_r: list[tuple[int]] = []
         drop_h: list[tuple[int]] = []
         for kind, rid, size, _ in rows:
@@ -759,7 +767,32 @@ class TileStore:
     def get_result(self, key: str) -> tuple[str, bytes] | None:
         """``(media_type, data)`` of a cached result, or None."""
         row = self._conn().execute("SELECT media_type, data FROM results WHERE key = ?", (key,)).fetchone()
-        return None if row is None else (row[0], bytes(row[1]))
+        if row is None:
+            return None
+        self._touch("r", (key,))
+        return row[0], bytes(row[1])
+
+    def _touch(self, kind: str, ident: tuple) -> None:
+        """Remember that a cached entry was read now (written with the next flush)."""
+        with self._touch_lock:
+            self._touched[(kind, ident)] = time.time()
+            full = len(self._touched) >= TOUCH_FLUSH
+        if full:
+            self.flush_touches()
+
+    def flush_touches(self) -> None:
+        """Write the remembered read times of cached entries (this process's), so that eviction, in
+        any process on the store, drops the least recently used first."""
+        with self._touch_lock:
+            touched, self._touched = self._touched, {}
+        if not touched:
+            return
+        r = [(t, k[0]) for (kind, k), t in touched.items() if kind == "r"]
+        h = [(t, *k) for (kind, k), t in touched.items() if kind == "h"]
+        with self._tx() as con:
+            con.executemany("UPDATE results SET used = ? WHERE key = ?", r)
+            con.executemany("UPDATE hf_logsh SET used = ? WHERE layer = ? AND z = ? AND x = ? AND y = ? AND "
+                            "params_hash = ?", h)
 
     def _stale(self, where: str, args: tuple, box: Box) -> list[StaleResult]:
         rows = self._conn().execute(
@@ -853,8 +886,8 @@ class TileStore:
         if len(blob) > MAX_ARRAY_BYTES:
             raise ValueError(f"HF log-SH of {len(blob)} bytes exceeds {MAX_ARRAY_BYTES >> 20} MiB")
         with self._tx() as con:
-            con.execute("INSERT OR REPLACE INTO hf_logsh VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-                        (layer, z, x, y, phash, int(dem_version), blob, time.time()))
+            con.execute("INSERT OR REPLACE INTO hf_logsh (layer, z, x, y, params_hash, dem_version, data, created) "
+                        "VALUES (?, ?, ?, ?, ?, ?, ?, ?)", (layer, z, x, y, phash, int(dem_version), blob, time.time()))
         self._maybe_evict(len(blob))
 
     def get_hf_logsh(self, layer: str, z: int, x: int, y: int, phash: str, dem_version: int) -> np.ndarray | None:
@@ -864,6 +897,7 @@ class TileStore:
             (layer, z, x, y, phash)).fetchone()
         if row is None or int(row[0]) != int(dem_version):
             return None
+        self._touch("h", (layer, z, x, y, phash))
         return array_from_bytes(bytes(row[1]))
 
 

@@ -97,3 +97,19 @@ def test_a_scanline_image_with_a_missing_window_is_refused_and_leaves_nothing(tm
             images.ScanlineWriter(out, 8, 8, ["R", "G", "B", "A"], np.uint8) as w:
         w.write(np.zeros((4, 4, 8), np.uint8), 0, 0)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_an_encoded_tile_is_the_same_bytes_whenever_made() -> None:
+    """OpenEXR and TIFF carried the time of writing: one tile encoded a second apart was two byte
+    strings under one ETag (a cached tile unequal to a fresh one)."""
+    import time as _time
+
+    import numpy as np
+
+    from tiles.images import encode_image
+
+    px = np.random.default_rng(1).random((3, 8, 8)).astype(np.float32)
+    for fmt, kw in (("exr", {"half": True}), ("tif", {})):
+        a = encode_image(px, fmt, ["R", "G", "B"], **kw)[1]
+        _time.sleep(1.05)
+        assert encode_image(px, fmt, ["R", "G", "B"], **kw)[1] == a, fmt

@@ -291,6 +291,24 @@ def test_the_caches_are_bounded_oldest_first(tmp_path) -> None:
         TileStore(tmp_path / "d.sqlite", cache_mb=-1)
 
 
+def test_the_caches_keep_what_is_read(tmp_path) -> None:
+    """Eviction went by creation time, so the most requested tiles, made first, went first and were
+    shaded again (1.5 s warm answers in the soak). Reads now count: the least recently used go."""
+    s = TileStore(tmp_path / "c.sqlite", cache_mb=1.0)
+    s.create_layer("dem")
+    keys = []
+    for i in range(40):
+        k = result_key("dem", 8, 20 + i, 20, "svf", "p", {"dem": 0, "blockers": 0, "i": i}, "c")
+        s.put_result(k, layer="dem", z=8, x=20 + i, y=20, product="svf", phash="p", inputs={"dem": 0},
+                     code_version="c", media_type="image/png", data=bytes([i]) * 60_000,
+                     window=window_box(8, 20 + i, 20, 256, 10))
+        keys.append(k)
+        assert s.get_result(keys[0]) is not None  # the first, read after every write: never evicted
+    assert s.cache_bytes() <= 1 << 20 and s.get_result(keys[1]) is None
+    other = TileStore(tmp_path / "c.sqlite")  # another process's view: the read times are in the store
+    assert other._conn().execute("SELECT used FROM results WHERE key = ?", (keys[0],)).fetchone()[0] is not None
+
+
 @pytest.fixture
 def locker(store):
     """A second connection to ``store``'s file, closed after the test whatever happens."""
