@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out
 
-.PHONY: all run test test-slow bench lint tables clean
+.PHONY: all run test test-slow bench lint tables clean gallery soak
 
 all: test
 
@@ -44,6 +44,12 @@ bench: $(STAMP)
 	$(BIN)/python tests/benchmarks/bench_batch.py
 	$(BIN)/python tests/benchmarks/bench_render.py
 	$(BIN)/python tests/benchmarks/bench_exact.py
+
+gallery: $(STAMP)  # the README's pictures, from the demo DEM (docs/images/*.webp)
+	$(BIN)/python docs/gallery.py
+
+soak: $(STAMP)  # 30 minutes of mixed and hostile load against one server (docs/operations.md)
+	$(BIN)/python tests/benchmarks/soak.py --minutes 30
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -16,7 +16,7 @@ import logging
 import os
 import threading
 from collections.abc import Callable
-from typing import Any, Generic, Protocol
+from typing import TYPE_CHECKING, Any, Generic, Protocol
 
 import numpy as np
 
@@ -29,6 +29,9 @@ from .lighting import Lighting
 from .params import TerrainParams
 from .shading import Material
 from .stages import A, DeviceArray, NumpyStages, OpenCLStages, Stages
+
+if TYPE_CHECKING:
+    from .frame import FrameRenderer
 
 BACKEND_ENV = "TERRASHADE_BACKEND"
 FALLBACK_ENV = "TERRASHADE_ALLOW_NUMPY_FALLBACK"
@@ -87,6 +90,11 @@ class Backend(Protocol):
     def points(self, height: np.ndarray, grid: Grid, points: np.ndarray, normals: np.ndarray,
                spheres: np.ndarray | None = None, **kw: Any) -> tuple[np.ndarray, np.ndarray]:
         """``(vis (N, 16), ao (N,))`` of shading points above a height field (see :mod:`compute.points`)."""
+        ...
+
+    def renderer(self, height: np.ndarray, grid: Grid, lighting: Lighting, material: Material,
+                 params: TerrainParams | None = None, **kw: Any) -> FrameRenderer:
+        """A frame renderer on this backend's device (its calls serialised with the backend's)."""
         ...
 
 
@@ -159,6 +167,15 @@ class StagedBackend(Generic[A]):
         with self._lock:
             return self.stages.points(height, grid, points, normals, spheres, **kw)
 
+    def renderer(self, height: np.ndarray, grid: Grid, lighting: Lighting, material: Material,
+                 params: TerrainParams | None = None, **kw: Any) -> FrameRenderer:
+        """A :class:`compute.frame.FrameRenderer` on this backend's device whose every call holds the
+        backend's lock: frames and tiles share one device and one queue, never at once."""
+        from .frame import FrameRenderer
+
+        return FrameRenderer(height, grid, lighting, material, params, getattr(self, "runtime", None),
+                             lock=self._lock, **kw)
+
 
 class NumpyBackend(StagedBackend[np.ndarray]):
     """The float64 numpy references; always available (calls run concurrently: no lock)."""
@@ -182,7 +199,8 @@ class OpenCLBackend(StagedBackend[DeviceArray]):
         self.runtime = get_runtime(device)
         self.device = self.runtime.label
         self.runtime.probe()  # a broken device or compiler fails at selection; programs build on first use
-        super().__init__(OpenCLStages(self.runtime), threading.Lock())
+        # reentrant: a renderer's public calls hold it and call one another
+        super().__init__(OpenCLStages(self.runtime), threading.RLock())
 
     @property
     def last_kernel_s(self) -> float:
@@ -217,3 +235,22 @@ def select(name: str | None = None, *, device: str | None = None, allow_fallback
             raise
         log.warning("OpenCL unavailable (%s); using the numpy backend", exc)
         return NumpyBackend()
+
+
+def devices() -> list[dict[str, Any]]:
+    """The OpenCL devices a backend can run on (``terrashade devices``): per device its ``key`` (for
+    ``--device``), ``label``, OpenCL ``version``, compute ``units``, ``memory_mib`` and whether it is the
+    ``default``; empty when there is none. The edges ask here rather than the runtime."""
+    from . import cl_runtime
+
+    found = cl_runtime.list_devices()
+    if not found:
+        return []
+    default = cl_runtime.choose_device()
+    return [{"key": key, "label": label, "version": dev.version.split()[1], "units": dev.max_compute_units,
+             "memory_mib": dev.global_mem_size >> 20, "default": dev == default} for key, label, dev in found]
+
+
+DEVICE_ENV = "TERRASHADE_OPENCL_DEVICE"
+"""The environment variable naming the default device (:data:`compute.cl_runtime.DEVICE_ENV`, the same)."""
+

@@ -26,6 +26,8 @@ Radiance is linear RGB in the light's units (:mod:`compute.lighting`).
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -353,16 +355,31 @@ def reach_box(spheres: np.ndarray, grid: Grid, height: np.ndarray, lighting: Lig
 # --- the renderer ---------------------------------------------------------------------------------------------
 
 
+def _locked(fn: Any) -> Any:
+    """A renderer method that holds the renderer's lock (the backend's) while it runs."""
+
+    @functools.wraps(fn)
+    def call(self: FrameRenderer, *args: Any, **kw: Any) -> Any:
+        with self._lock:
+            return fn(self, *args, **kw)
+
+    return call
+
+
 class FrameRenderer:
     """Frames of one DEM under one light (see the module docstring); the terrain's lit state is kept
     between frames until :meth:`set_height` or :meth:`set_lighting` changes it.
 
-    ``runtime`` None renders with the numpy references (float64, slow: tests and small frames).
+    ``runtime`` None renders with the numpy references (float64, slow: tests and small frames). ``lock``
+    (a reentrant lock) is held by every public call: :meth:`compute.backend.StagedBackend.renderer` gives
+    its own, so that frames and the backend's other work never use the device at once.
     """
 
     def __init__(self, height: np.ndarray, grid: Grid, lighting: Lighting, terrain_material: shading.Material,
                  params: TerrainParams | None = None, runtime: CLRuntime | None = None, *,
-                 point_radius_m: float | None = None) -> None:
+                 point_radius_m: float | None = None,
+                 lock: contextlib.AbstractContextManager[Any] | None = None) -> None:
+        self._lock = lock if lock is not None else contextlib.nullcontext()
         self.grid = grid
         self.params = params or TerrainParams(directions=16)
         self.runtime = runtime
@@ -377,6 +394,7 @@ class FrameRenderer:
         """``numpy`` or ``opencl``."""
         return self.stages.name
 
+    @_locked
     def set_height(self, height: np.ndarray) -> None:
         """A new height field (or the first): the terrain is lit again at the next frame."""
         self.height = self.stages.heights(height, self.grid)
@@ -384,12 +402,14 @@ class FrameRenderer:
         self._device: dict = {}
         self._texture: tuple[bytes, np.ndarray] | None = None
 
+    @_locked
     def set_lighting(self, lighting: Lighting) -> None:
         """A new light: the terrain is lit again at the next frame."""
         self.lighting = lighting
         self._lit = None
         self._texture = None
 
+    @_locked
     def terrain_texture(self, spheres: np.ndarray) -> np.ndarray:
         """The terrain's radiance ``(3, rows, cols)`` at its pixels with ``spheres``' shadows: the blockers'
         pass runs on the window they can reach (:func:`reach_box`), the rest is the terrain's own picture."""
@@ -420,12 +440,14 @@ class FrameRenderer:
     def _window_grid(self, r0: int, r1: int, c0: int, c1: int) -> Grid:
         return Grid(self.grid.dx[r0:r1], self.grid.ys[r0:r1])
 
+    @_locked
     def primary(self, camera: Camera, meshes: Meshes) -> GBuffer:
         """Primary visibility of every pixel."""
         if self.runtime is None:
             return view.primary_reference(self.height, self.grid, camera, meshes)
         return view.primary_opencl(self.runtime, self.height, self.grid, camera, meshes, cache=self._device)
 
+    @_locked
     def shade_meshes(self, pts: np.ndarray, nrm: np.ndarray, eye: np.ndarray, scene: Scene,
                      mat_of: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(rgb, vis)`` of mesh shading points."""
@@ -439,6 +461,7 @@ class FrameRenderer:
                                  self.lighting, directions=d, eps=eps, radius_m=rad, owners=mat_of,
                                  sphere_owner=scene.sphere_mesh, cache=self._device)
 
+    @_locked
     def render(self, camera: Camera, scene: Scene | None = None) -> Frame:
         """One frame of the scene seen by the camera."""
         scene = scene or Scene()

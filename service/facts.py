@@ -8,6 +8,9 @@ defaults (:class:`compute.terrain.TerrainParams`); what the edges offer of them 
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
+from compute.errors import InvalidParameter
 from compute.render import RENDER_PRODUCTS
 from compute.spherefit import MAX_SPHERES_PER_MESH
 from compute.terrain import BLOCKER_PRODUCTS
@@ -18,21 +21,83 @@ from tiles.grid import TILE_SIZES
 
 SHADE_PRODUCTS = TERRAIN_RASTER_PRODUCTS + RENDER_PRODUCTS
 """Products of ``terrashade shade`` (rasters of a whole DEM)."""
-TILE_FORMATS: dict[str, tuple[str, ...]] = {
-    "svf": ("png", "webp", "tif", "npy"), "ao": ("png", "webp", "tif", "npy"),
-    "vis": ("exr", "npy", "tif"), "logvis": ("exr", "npy", "tif"),
-    "shaded": ("png", "webp", "jpg", "exr", "npy"), "transfer": ("exr", "npy", "tif", "png", "webp"),
-    "horizon": ("webp", "png", "npy"),
-}
-"""Tile products and the formats each can be encoded as (the first is the default). ``png`` and
-``webp`` transfer and horizon tiles are the client layouts of :mod:`tiles.packed` (8-bit RGB cells
-a browser decodes); ``npy`` horizons are the full-size float degrees."""
 PACKED_FORMATS = ("png", "webp")
 """Formats of the packed client layouts (transfer, horizon)."""
-PACKED_PRODUCTS = ("transfer", "horizon")
+
+
+@dataclass(frozen=True)
+class TileProduct:
+    """What every edge and job asks of a tile product: one row of :data:`TILES` (issue 26). Code reads
+    the row; product names are compared only here and where the edges parse them."""
+
+    name: str
+    formats: tuple[str, ...]
+    """The formats it is encoded as; the first is the default."""
+    lit: bool = False
+    """Lit by a light and a sun at the layer's place (the render products): needs lighting and a material."""
+    horizon: str = "auto"
+    """The horizon mode of its sweeps (:class:`compute.terrain.TerrainParams`): ``exact`` or ``auto``."""
+    vis_domain: str = "primal"
+    """Its visibility route: ``log`` (blockers add their log-SH) or ``primal``."""
+    blockers: str = "none"
+    """How sphere blockers enter: ``none`` (the terrain's alone), ``sky`` (their solid angle above the
+    window's own horizons, closed form: :mod:`compute.skyblock`), ``log`` (the log route itself),
+    ``ratio`` or ``difference`` (the tile without blockers carries their shadow:
+    :func:`compute.terrain.compose_blockers`)."""
+    sun_shadow: bool = False
+    """Blockers cast the directional sun's shadow too (their reach includes the sun's direction)."""
+    packed: str | None = None
+    """Its packed client layout in :data:`PACKED_FORMATS` (:mod:`tiles.packed`), or None."""
+    normals: bool = False
+    """Its packed layout carries the tile's normals after its bands."""
+    directions: int | None = None
+    """Its own default number of directions, or None: the sky's (settings, CLI)."""
+    picture: str | None = None
+    """How it is drawn in png/webp when not packed: ``rgba`` (8-bit sRGB, exposure) or ``grey`` (0..1)."""
+    channels: str | None = None
+    """Its float channels' names: ``sh`` (the 16 SH bands), ``rgb``, or None (the product's name)."""
+
+    def packs(self, fmt: str | None) -> bool:
+        """Whether its tiles in ``fmt`` are the packed client layout."""
+        return self.packed is not None and fmt in PACKED_FORMATS
+
+
+HORIZON_DIRECTIONS = 32
+"""Directions of ``horizon`` tiles (the client's sun test) when a request names none: measured on the
+demo DEM (tests/benchmarks/bench_client.py), 16 directions leave p99 13/255 against the server's
+exact sun horizon, 32 leave 3/255 (the issue's bar is 4) for 70 KB more per tile."""
+TILES = {p.name: p for p in (
+    TileProduct("svf", ("png", "webp", "tif", "npy"), blockers="sky", picture="grey"),
+    TileProduct("ao", ("png", "webp", "tif", "npy"), blockers="sky", picture="grey"),
+    TileProduct("vis", ("exr", "npy", "tif"), vis_domain="log", blockers="log"),
+    TileProduct("logvis", ("exr", "npy", "tif"), vis_domain="log", blockers="log"),
+    TileProduct("shaded", ("png", "webp", "jpg", "exr", "npy"), lit=True, blockers="ratio", sun_shadow=True,
+                picture="rgba", channels="rgb"),
+    TileProduct("transfer", ("exr", "npy", "tif", "png", "webp"), lit=True, blockers="difference",
+                packed="transfer", normals=True, channels="sh"),
+    TileProduct("horizon", ("webp", "png", "npy"), horizon="exact", packed="horizon",
+                directions=HORIZON_DIRECTIONS),
+)}
+"""The tile products. ``png`` and ``webp`` transfer and horizon tiles are the client layouts of
+:mod:`tiles.packed` (8-bit RGB cells a browser decodes); ``npy`` horizons are the full-size float
+degrees."""
+TILE_FORMATS: dict[str, tuple[str, ...]] = {p.name: p.formats for p in TILES.values()}
+"""Tile products and the formats each can be encoded as (the first is the default)."""
+PACKED_PRODUCTS = tuple(p.name for p in TILES.values() if p.packed)
 """Products with a packed client layout (:mod:`tiles.packed`) in :data:`PACKED_FORMATS`."""
-TILE_PRODUCTS = tuple(TILE_FORMATS)
-TILE_RENDER_PRODUCTS = tuple(p for p in TILE_PRODUCTS if p in RENDER_PRODUCTS)
+TILE_PRODUCTS = tuple(TILES)
+TILE_RENDER_PRODUCTS = tuple(p.name for p in TILES.values() if p.lit)
+assert set(TILE_RENDER_PRODUCTS) <= set(RENDER_PRODUCTS)
+
+
+def tile_product(name: str) -> TileProduct:
+    """The row of a tile product; :class:`compute.errors.InvalidParameter` naming the choices otherwise."""
+    try:
+        return TILES[name]
+    except KeyError:
+        raise InvalidParameter(f"tile product must be one of {', '.join(TILES)}, got {name!r}") from None
+
+
 BLOCKER_SHADE_PRODUCTS = (*BLOCKER_PRODUCTS, *RENDER_PRODUCTS)
 """Products ``terrashade shade --blockers`` makes with blocker shadows."""
 MEDIA_TYPES = {"png": "image/png", "webp": "image/webp", "jpg": "image/jpeg", "exr": "image/x-exr",
@@ -63,10 +128,6 @@ CURVATURE_FROM_M = 10_000.0
 0.4° at 100 km)."""
 DIRECTIONS = 16
 """Horizon directions (azimuths) of the sky's visibility."""
-HORIZON_DIRECTIONS = 32
-"""Directions of ``horizon`` tiles (the client's sun test) when a request names none: measured on the
-demo DEM (tests/benchmarks/bench_client.py), 16 directions leave p99 13/255 against the server's
-exact sun horizon, 32 leave 3/255 (the issue's bar is 4) for 70 KB more per tile."""
 SUN = (315.0, 45.0)
 """Sun azimuth and elevation without a date (the cartographic north-west light), degrees."""
 SKY = "cie:12"

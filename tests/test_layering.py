@@ -4,6 +4,8 @@
 * the job layer (``service.jobs``) imports no web and no CLI code;
 * the HTTP room (``service.http``) and the CLI room (``service.cli``) never import each other;
 * the service's shared modules (facts, errors, settings) import no room;
+* the device has one door: no module outside ``compute`` imports pyopencl, the OpenCL runtime or the
+  stages (the backend, which holds the device's lock, is the only way in; issue 26);
 * no import cycle anywhere.
 
 Checked on the source, so it holds for lazy imports inside functions too.
@@ -22,13 +24,14 @@ WEB = {"fastapi", "starlette", "uvicorn", "pydantic_settings", "prometheus_clien
 PACKAGES = ("compute", "tiles", "service")
 RULES = {
     "compute": WEB | {"service", "tiles", "distributed", "dask"},
-    "tiles": WEB | {"service", "compute"},
+    "tiles": WEB | {"service", "compute", "pyopencl"},
     "service.jobs": WEB | {"argparse", "service.http", "service.cli"},
     "service.http": {"service.cli", "argparse"},
     "service.cli": {"service.http", "fastapi", "starlette"},
     "service.facts": WEB | {"service.jobs", "service.http", "service.cli"},
     "service.errors": WEB | {"service.jobs", "service.http", "service.cli"},
     "service.settings": {"service.jobs", "service.http", "service.cli"},
+    "service": {"pyopencl", "compute.cl_runtime", "compute.stages"},
 }
 """Module (or package) prefix → what it may not import (top-level names or dotted prefixes)."""
 

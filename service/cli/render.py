@@ -184,7 +184,6 @@ def _store_place(args: argparse.Namespace, doc: Any, cams: list) -> tuple[Any, A
 
 def cmd_render(args: argparse.Namespace, settings: Settings) -> int:
     """``terrashade render``."""
-    from compute.frame import FrameRenderer
     from compute.params import TerrainParams
     from service.jobs import footage, frames
 
@@ -208,8 +207,8 @@ def cmd_render(args: argparse.Namespace, settings: Settings) -> int:
             items = frames.bodies(doc, folder, args.allow_external_meshes)
     if albedo is not None:
         raise BadParameter("--albedo: a render takes one albedo (a number or R,G,B), not a raster")
-    renderer = FrameRenderer(place.heights, place.grid, lighting, material,
-                             TerrainParams(directions=args.directions), getattr(backend, "runtime", None))
+    renderer = backend.renderer(place.heights, place.grid, lighting, material,
+                                TerrainParams(directions=args.directions))
     bar = opt.progress(len(times), args.quiet, unit="frame", desc="render")
     seq = frames.render_frames(renderer, items, place, cams, times, size)
 

@@ -306,17 +306,15 @@ def cmd_points(args: argparse.Namespace, settings: Settings) -> int:
 
 def cmd_devices(args: argparse.Namespace, settings: Settings) -> int:
     """``terrashade devices``."""
-    from compute.cl_runtime import DEVICE_ENV, choose_device, list_devices
+    from compute.backend import DEVICE_ENV, devices
     from compute.errors import DeviceUnavailable
 
-    devices = list_devices()
-    if not devices:
+    found = devices()
+    if not found:
         raise DeviceUnavailable("no OpenCL device found")
-    default = choose_device()
-    for key, label, dev in devices:
-        mark = "*" if dev == default else " "
-        print(f"{mark} {key}  {label}  (OpenCL {dev.version.split()[1]}, {dev.max_compute_units} units, "
-              f"{dev.global_mem_size >> 20} MiB)")
+    for d in found:
+        print(f"{'*' if d['default'] else ' '} {d['key']}  {d['label']}  (OpenCL {d['version']}, {d['units']} units, "
+              f"{d['memory_mib']} MiB)")
     print(f"(* = default; choose with --device or {DEVICE_ENV})")
     return EXIT_OK
 

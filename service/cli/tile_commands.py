@@ -15,13 +15,13 @@ from typing import Any
 
 import numpy as np
 
-from compute.terrain import TerrainParams
 from service import facts
 from service.cli import options as opt
 from service.errors import EXIT_OK, BatchError, Interrupted, UsageError
+from service.jobs import tile_requests
 from service.jobs import tiles as tilejobs
 from service.jobs.encoding import packed_layout
-from service.jobs.lighting import TilePlace, is_raster_path, place_in_raster, place_in_store
+from service.jobs.lighting import TileLight, TilePlace, is_raster_path, layer_place, parse_rgb, place_in_raster
 from service.settings import Settings
 from tiles import archives, codecs, grid
 from tiles.errors import BadParameter, DiskFull
@@ -98,7 +98,7 @@ def cmd_tiles(args: argparse.Namespace, settings: Settings) -> int:
 
 def _render(args: argparse.Namespace) -> bool:
     """Whether the product is lit; a usage error for lighting options on other products."""
-    render = args.product in facts.TILE_RENDER_PRODUCTS
+    render = facts.tile_product(args.product).lit
     if not render:
         opt.refuse_render_options(args, args.product)
     elif is_raster_path(args.albedo):
@@ -106,18 +106,39 @@ def _render(args: argparse.Namespace) -> bool:
     return render
 
 
-def _job(args: argparse.Namespace, place: TilePlace | None) -> tilejobs.TileJob:
-    """The tile job of the command line; the render products lit with the sun at ``place``."""
-    lighting = material = None
-    describe: dict = {}
+def _tile_light(args: argparse.Namespace) -> TileLight | None:
+    """The command line's lighting as the HTTP query would say it (then the CLI's job is the server's, to
+    the bit), or None when it uses options a tile request cannot give (environment maps, SH light, RGB
+    irradiances or albedo, specular, a view, another sun mode or glossy route)."""
+    said = opt.render_options(args)
+    beyond = ("sun_mode", "envmap", "envmap_scale", "envmap_rotation", "sh_light", "specular", "phong_exponent",
+              "glossy", "view")
+    if any(said.get(k, False) for k in beyond):
+        return None
+    sun_e = parse_rgb(args.sun_irradiance, "--sun-irradiance")
+    sky_e = parse_rgb(args.sky_irradiance, "--sky-irradiance")
+    albedo = parse_rgb(args.albedo if args.albedo is not None else f"{facts.ALBEDO:g}", "--albedo")
+    if any(len(set(v.tolist())) != 1 for v in (sun_e, sky_e, albedo)):
+        return None
+    return TileLight(sun_azimuth=args.sun_azimuth, sun_elevation=args.sun_elevation, datetime=args.datetime,
+                     sky=args.sky or facts.SKY, sky_irradiance=float(sky_e[0]), sun_irradiance=float(sun_e[0]),
+                     albedo=float(albedo[0]))
+
+
+def _job(args: argparse.Namespace, place: TilePlace | None, backend_id: str) -> tilejobs.TileJob:
+    """The tile job of the command line (:func:`service.jobs.tile_requests.tile_job`, as the server's);
+    the render products lit with the sun at ``place``."""
+    light = custom = None
     if place is not None:
-        lighting, material, _ = opt.render_setup(args, place)
-        describe = {k: str(getattr(args, k)) for k in sorted(args.render_defaults)}
-        describe["sun_place"] = [round(v, 6) for v in place.centre_lonlat()]
+        light = _tile_light(args)
+        if light is None:
+            lighting, material, _ = opt.render_setup(args, place)
+            custom = (lighting, material, {k: str(getattr(args, k)) for k in sorted(args.render_defaults)})
+        else:
+            opt.render_setup(args, place)  # its checks and warnings (a night picture)
     directions = args.directions or tilejobs.default_directions(args.product, facts.DIRECTIONS)
-    params = TerrainParams(directions=directions, horizon="exact" if args.product == "horizon" else "auto")
-    return tilejobs.TileJob(args.product, params, lighting, material,
-                            radius_m=args.radius, fmt=args.format, exposure=args.exposure, describe=describe)
+    return tile_requests.tile_job(args.product, args.format, light=light, place=place, backend_id=backend_id,
+                                  directions=directions, radius_m=args.radius, exposure=args.exposure, custom=custom)
 
 
 def _packed_layout(job: tilejobs.TileJob, size: int) -> dict:
@@ -133,8 +154,8 @@ def _tiles_of_raster(args: argparse.Namespace, settings: Settings) -> int:
     from tiles.ingest import native_zoom
 
     src = opt.source_path(args)
-    if args.layer is not None or args.no_cache:
-        raise UsageError("--layer and --no-cache apply with --store")
+    if args.layer is not None or args.no_cache or args.no_blockers:
+        raise UsageError("--layer, --no-cache and --no-blockers apply with --store")
     render = _render(args)
     with open_raster(src) as ds:
         native = native_zoom(ds, args.tile_size)
@@ -146,7 +167,7 @@ def _tiles_of_raster(args: argparse.Namespace, settings: Settings) -> int:
     out = args.output
     if out.exists() and not archives.is_ours(out) and not args.overwrite and not args.resume:
         raise UsageError(f"{out} exists and was not written by terrashade; use --overwrite to replace it")
-    job = _job(args, place)
+    job = _job(args, place, f"{args.backend or settings.backend}:{args.device or settings.device}")
     tasks = batch.plan(src, zooms, args.tile_size, args.metatile, args.bbox)
     total = sum(len(t.tiles) for t in tasks)
     if not total:
@@ -240,13 +261,10 @@ def _tiles_of_store(args: argparse.Namespace, settings: Settings) -> int:
     lay = store.layer(args.layer)
     render = _render(args)
     todo, zooms = _todo(store, args)
-    place = None
-    if render:  # one sun at the centre of the area
-        boxes = np.array([grid.bounds(*t) for t in todo])
-        box = (float(boxes[:, 0].min()), float(boxes[:, 1].min()), float(boxes[:, 2].max()), float(boxes[:, 3].max()))
-        place = place_in_store(store, args.layer, box, max(zooms), fallback=todo[len(todo) // 2])
-    job = _job(args, place)
+    place = layer_place(store, args.layer) if render else None  # the layer's one sun, as the server's
     backend = opt.backend(args, settings)
+    job = _job(args, place, tilejobs.backend_id(backend))
+    scene = None if args.no_blockers else args.layer  # the layer's blockers shadow its tiles, as served
     md = {"name": f"{args.layer} {args.product}", "type": "overlay", "tileSize": lay.tile_size,
           "description": f"terrashade {args.product} of layer {args.layer}", "product": args.product,
           **_packed_layout(job, lay.tile_size)}
@@ -256,7 +274,8 @@ def _tiles_of_store(args: argparse.Namespace, settings: Settings) -> int:
     try:
         with archives.open_writer(args.output, job.fmt or "", md) as out:
             for z, x, y in todo:
-                res = tilejobs.render_tile(store, args.layer, z, x, y, job, backend, use_cache=not args.no_cache)
+                res = tilejobs.render_tile(store, args.layer, z, x, y, job, backend, scene=scene,
+                                           use_cache=not args.no_cache)
                 hits += res.cached
                 incomplete += not res.meta.get("complete", True)
                 out.write(z, x, y, res.data)

@@ -78,7 +78,7 @@ def add_parsers(sub: argparse._SubParsersAction, common: argparse.ArgumentParser
                          "sun, Earth curvature included; farther annuli are read from coarser zooms)")
     opt.add_directions(ti, per_product=True)
     opt.add_backend(ti)
-    ti.add_argument("--no-cache", action="store_true", help="do not read or write the store's result cache")
+    _store_tile_options(ti)
     ti.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     opt.add_render_options(ti)
 
@@ -97,3 +97,9 @@ def _lazy(name: str) -> Callable[[argparse.Namespace, Settings], int]:
 
 
 COMMANDS = {"ingest": _lazy("cmd_ingest"), "export": _lazy("cmd_export"), "tiles": _lazy("cmd_tiles")}
+
+
+def _store_tile_options(ti: argparse.ArgumentParser) -> None:
+    """``tiles --store``'s own options."""
+    ti.add_argument("--no-cache", action="store_true", help="do not read or write the store's result cache")
+    ti.add_argument("--no-blockers", action="store_true", help="with --store: leave the layer's blockers out")

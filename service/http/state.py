@@ -16,7 +16,8 @@ from compute.backend import Backend
 from service.errors import Forbidden, OutsideData, StartingUp, Unauthorized
 from service.http.caching import HotTiles, private_if
 from service.http.pool import ComputePool
-from service.jobs.lighting import TilePlace, place_in_store
+from service.jobs.lighting import TilePlace, layer_place
+from service.jobs.tiles import backend_id
 from service.settings import Settings
 from tiles.errors import BadParameter, TileNotFound
 from tiles.store import TileStore, check_name
@@ -67,17 +68,14 @@ class Service:
     @property
     def backend_id(self) -> str:
         """The backend and device results are computed on (part of every cache key)."""
-        return f"{getattr(self.backend, 'name', None)}:{getattr(self.backend, 'device', None)}"
+        return backend_id(self.backend)
 
     def place(self, layer: str) -> TilePlace:
         """Where a layer's sun is computed: the centre of its bounds (one sun for all its tiles)."""
         assert self.store is not None
         with self._place_lock:
             if layer not in self._places:
-                s = self.store.layer_summary(layer)
-                if not s["tiles"]:
-                    raise TileNotFound(f"layer {layer!r} has no tiles")
-                self._places[layer] = place_in_store(self.store, layer, tuple(s["bounds"]), s["maxzoom"])
+                self._places[layer] = layer_place(self.store, layer)
             return self._places[layer]
 
     def forget_place(self, layer: str) -> None:

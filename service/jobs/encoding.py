@@ -19,7 +19,7 @@ class TileJob(Protocol):
 
 def is_packed(product: str, fmt: str | None) -> bool:
     """Whether tiles of ``product`` in ``fmt`` are a packed client layout (:mod:`tiles.packed`)."""
-    return product in facts.PACKED_PRODUCTS and fmt in facts.PACKED_FORMATS
+    return facts.tile_product(product).packs(fmt)
 
 
 def packed_layout(product: str, fmt: str | None, size: int, directions: int) -> dict | None:
@@ -37,27 +37,28 @@ def encode(bands: np.ndarray, job: TileJob) -> tuple[str, bytes]:
     assert fmt is not None  # (set by TileJob)
     from tiles import images
 
-    if is_packed(job.product, fmt):
+    spec = facts.tile_product(job.product)
+    if spec.packs(fmt):
         from tiles import packed
 
-        rgb = (packed.pack_transfer(bands[:16], bands[16:19]) if job.product == "transfer"
+        rgb = (packed.pack_transfer(bands[:16], bands[16:19]) if spec.packed == "transfer"
                else packed.pack_horizon(bands))
         return images.encode_image(rgb, fmt, ["R", "G", "B"])
     if fmt == "npy":
         from tiles.store import array_to_bytes
 
         return "application/x-npy", array_to_bytes(bands.astype(np.float32))
-    if job.product == "shaded" and fmt in ("png", "webp"):
+    if spec.picture == "rgba" and fmt in ("png", "webp"):
         return images.encode_image(images.to_8bit(bands, job.exposure), fmt, ["R", "G", "B", "A"])
-    if job.product == "shaded" and fmt == "jpg":  # lossy, no alpha: no data is black
+    if spec.picture == "rgba" and fmt == "jpg":  # lossy, no alpha: no data is black
         return images.encode_image(images.to_8bit(bands, job.exposure)[:3], "jpg", ["R", "G", "B"],
                                    attributes={"Compression": "jpeg:90"})
-    if job.product in ("svf", "ao") and fmt in ("png", "webp"):
+    if spec.picture == "grey" and fmt in ("png", "webp"):
         ok = np.isfinite(bands[0])
         grey = np.where(ok, np.round(np.clip(np.nan_to_num(bands[0]), 0.0, 1.0) * 255.0), 0).astype(np.uint8)
         return images.encode_image(np.stack([grey, np.where(ok, 255, 0).astype(np.uint8)]), fmt, ["Y", "A"])
-    names = (images.transfer_channel_names() if job.product == "transfer" else
-             ["R", "G", "B"] if job.product == "shaded" else
+    names = (images.transfer_channel_names() if spec.channels == "sh" else
+             ["R", "G", "B"] if spec.channels == "rgb" else
              [job.product] if bands.shape[0] == 1 else [f"{job.product}{i:02d}" for i in range(bands.shape[0])])
     return images.encode_image(bands, fmt, names, half=fmt == "exr",
                                attributes={"terrashade:basis": images.SH_BASIS_NOTE} if bands.shape[0] == 16 else None)

@@ -243,6 +243,17 @@ def place_in_store(store: Any, layer: str, box: tuple[float, float, float, float
     return TilePlace(lon, lat, h if h is not None else np.zeros((4, 4), np.float32))
 
 
+def layer_place(store: Any, layer: str) -> TilePlace:
+    """The one sun place of a layer, whichever edge shades it: the centre of its bounds, with the heights
+    of its tile there at its deepest zoom (:func:`place_in_store`)."""
+    from tiles.errors import TileNotFound
+
+    s = store.layer_summary(layer)
+    if not s["tiles"]:
+        raise TileNotFound(f"layer {layer!r} has no tiles")
+    return place_in_store(store, layer, tuple(s["bounds"]), s["maxzoom"])
+
+
 def place_in_raster(ds: Any, band: int) -> TilePlace:
     """The one sun place of a raster's tile pyramid: the centre of its lon/lat bounds."""
     from rasterio.warp import transform

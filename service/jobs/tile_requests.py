@@ -1,5 +1,6 @@
-"""Tile requests (the HTTP edge's): the job of a request, and every store look-up it needs before
-anything is shaded, in one worker-thread hop."""
+"""Tile requests of every edge: the one job builder (:func:`tile_job`) that HTTP tiles, ``terrashade
+tiles`` (from a store or a raster) and batch pyramids call, and every store look-up a request needs
+before anything is shaded, in one worker-thread hop (:func:`look_up`)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,8 @@ from collections.abc import Callable
 from dataclasses import astuple, dataclass
 
 from compute.errors import InvalidParameter
+from compute.lighting import Lighting
+from compute.shading import Material
 from compute.terrain import TerrainParams
 from service import facts
 from service.errors import OutsideData
@@ -16,21 +19,33 @@ from tiles.errors import TileNotFound
 from tiles.store import TileStore
 
 
-def request_job(product: str, fmt: str, *, light: TileLight, place: TilePlace | None, backend_id: str,
-                directions: int = facts.DIRECTIONS, radius_m: float | None = None,
-                exposure: float = facts.EXPOSURE_EV) -> TileJob:
-    """The job of a tile request (HTTP): ``vis``/``logvis`` on the log route, the render products lit
-    by ``light`` with the one sun of the layer at ``place``."""
-    params = TerrainParams(directions=directions, vis_domain="log" if product in ("vis", "logvis") else "primal",
-                           horizon="exact" if product == "horizon" else "auto")
+def tile_params(product: str, directions: int) -> TerrainParams:
+    """The terrain parameters of a tile job: its product's visibility route and horizon mode
+    (:data:`service.facts.TILES`)."""
+    spec = facts.tile_product(product)
+    return TerrainParams(directions=directions, vis_domain=spec.vis_domain, horizon=spec.horizon)
+
+
+def tile_job(product: str, fmt: str | None, *, light: TileLight | None, place: TilePlace | None, backend_id: str,
+             directions: int = facts.DIRECTIONS, radius_m: float | None = None, exposure: float = facts.EXPOSURE_EV,
+             custom: tuple[Lighting, Material, dict] | None = None) -> TileJob:
+    """The job of a tile, whichever edge asks: the render products lit by ``light`` with the one sun
+    of the layer (or raster) at ``place``. ``custom``: lighting, material and their canonical
+    description for options a :class:`TileLight` cannot say (the command line's environment maps,
+    RGB irradiances, specular); the same options give the same job, key and bytes from every edge."""
+    params = tile_params(product, directions)
     lighting = material = None
     describe: dict = {}
-    if product in facts.TILE_RENDER_PRODUCTS:
+    if facts.tile_product(product).lit:
         if place is None:
             raise InvalidParameter(f"the {product} product needs a sun place")
         where = place.key()
-        lighting, material = tile_lighting(light, where)
-        describe = {"light": list(astuple(light)), "place": list(where)}
+        if custom is not None:
+            lighting, material, said = custom
+            describe = {"lighting": said, "place": list(where)}
+        else:
+            lighting, material = tile_lighting(light or TileLight(), where)
+            describe = {"light": list(astuple(light or TileLight())), "place": list(where)}
     describe["backend"] = backend_id
     return TileJob(product, params, lighting, material, radius_m=radius_m, fmt=fmt, exposure=exposure,
                    describe=describe)

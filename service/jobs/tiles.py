@@ -28,7 +28,7 @@ from compute.terrain import TerrainParams
 from service import facts
 from service.jobs import code_version
 from service.jobs.blocker_sets import scene_spheres
-from service.jobs.encoding import encode, is_packed
+from service.jobs.encoding import encode
 from service.jobs.reach import Reach, far_field, reach, reach_note, sky_azimuths
 from service.jobs.shadows import relevant_spheres
 from tiles import grid, halo
@@ -52,17 +52,19 @@ class TileJob:
     """Canonical parameters for the cache key (the caller's request, with defaults filled in)."""
 
     def __post_init__(self) -> None:
-        formats = facts.TILE_FORMATS.get(self.product)
-        if formats is None:
-            raise InvalidParameter(f"tile product must be one of {', '.join(facts.TILE_PRODUCTS)}, got "
-                                   f"{self.product!r}")
-        if self.product in facts.TILE_RENDER_PRODUCTS and (self.lighting is None or self.material is None):
+        formats = self.spec.formats
+        if self.spec.lit and (self.lighting is None or self.material is None):
             raise InvalidParameter(f"the {self.product} product needs lighting and a material")
         self.fmt = (self.fmt or formats[0]).lower()
         if self.fmt not in formats:
             raise InvalidParameter(f"{self.product} tiles are encoded as {', '.join(formats)}, not {self.fmt}")
         if self.radius_m is not None and not (math.isfinite(self.radius_m) and self.radius_m > 0):
             raise InvalidParameter(f"radius must be a positive number of metres, got {self.radius_m}")
+
+    @property
+    def spec(self) -> facts.TileProduct:
+        """The product's row of :data:`service.facts.TILES`."""
+        return facts.tile_product(self.product)
 
     @property
     def terrain_hash(self) -> str:
@@ -87,21 +89,26 @@ class TileJob:
     @property
     def carries_normals(self) -> bool:
         """Packed transfer tiles: the client's layout carries the normals after the 16 bands."""
-        return self.product == "transfer" and is_packed(self.product, self.fmt)
+        return self.spec.normals and self.spec.packs(self.fmt)
 
     @property
     def sun(self) -> SunPosition | None:
         """The directional sun whose blocker shadows this job shades (a ``SunPosition``), or None."""
-        if self.product != "shaded" or self.lighting is None:
+        if not self.spec.sun_shadow or self.lighting is None:
             return None
         light = self.lighting.resolved()
         return light.sun if light.directional_sun else None
 
 
+def backend_id(backend: Backend | None) -> str:
+    """The backend and device results are computed on (part of every cache key)."""
+    return f"{getattr(backend, 'name', None)}:{getattr(backend, 'device', None)}"
+
+
 def default_directions(product: str, sky_directions: int) -> int:
-    """Directions of a tile job that names none: horizon tiles' own default (the client's sun test,
-    :data:`service.facts.HORIZON_DIRECTIONS`), else the sky's (settings or CLI)."""
-    return facts.HORIZON_DIRECTIONS if product == "horizon" else sky_directions
+    """Directions of a tile job that names none: its product's own default (horizon tiles: the client's
+    sun test, :data:`service.facts.HORIZON_DIRECTIONS`), else the sky's (settings or CLI)."""
+    return facts.tile_product(product).directions or sky_directions
 
 
 def job_reach(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJob) -> Reach:
@@ -158,13 +165,13 @@ def shade_window(h: halo.Halo, job: TileJob, backend: Backend, spheres: np.ndarr
     ``sun_far`` the window's far field (:func:`window_far`), ``params`` the job's by default."""
     g = frame_grid(h.frame)
     p = params or job.params
-    if job.product == "horizon":  # the client's horizons: exact sweeps, like the sun's
-        out = backend.terrain(h.heights, g, "horizon", replace(p, horizon="exact"), far=far)
-    elif job.product in facts.TILE_RENDER_PRODUCTS:
+    if job.spec.lit:
         assert job.lighting is not None and job.material is not None
         out = backend.render(h.heights, g, job.product, p, job.lighting, job.material, spheres, far=far,
                              sun_far=sun_far)
-    else:
+    else:  # (horizon tiles: exact sweeps, like the sun's, whatever params say)
+        if job.spec.horizon != "auto":
+            p = replace(p, horizon=job.spec.horizon)
         out = backend.terrain(h.heights, g, job.product, p, None, spheres, far=far)
     return np.ascontiguousarray(h.crop(np.asarray(out, dtype=np.float32)))
 
@@ -195,7 +202,7 @@ def keyed(store: TileStore, layer: str, z: int, x: int, y: int, job: TileJob,
     rch = job_reach(store, layer, z, x, y, job)
     box = rch.box(z, x, y)
     inputs: dict = {"dem": store.dem_version(layer, box, max_zoom=z), "blockers": 0, "reach": rch.key}
-    ss = scene_spheres(store, scene) if job.product != "horizon" else None  # (horizons: the terrain alone)
+    ss = scene_spheres(store, scene) if job.spec.blockers != "none" else None  # (horizons: the terrain alone)
     spheres: list[dict] = []
     if ss is not None and len(ss.lonlat):
         sun = job.sun
@@ -261,7 +268,8 @@ def blocker_pass(store: TileStore, layer: str, z: int, x: int, y: int, job: Tile
     from the tile with a one-pixel halo, so tile borders match."""
     from compute.terrain import compose_blockers
 
-    if job.product in ("ao", "svf"):  # the spheres' solid angle above the window's own horizons, closed form
+    how = job.spec.blockers
+    if how == "sky":  # the spheres' solid angle above the window's own horizons, closed form
         w = window_far(store, layer, z, x, y, job, backend, sun=False)
         return shade_window(w.halo, job, backend, spheres_in_frame(w.halo.frame, spheres), far=w.far,
                             params=w.params)
@@ -278,7 +286,7 @@ def blocker_pass(store: TileStore, layer: str, z: int, x: int, y: int, job: Tile
     def cast(sph: np.ndarray, output: str) -> np.ndarray:
         return np.asarray(be.cast(heights, g, hf, sph, output, nrm), dtype=np.float32)
 
-    if job.product in ("vis", "logvis"):
+    if how == "log":
         return cast(local, job.product)
     base = terrain_bands(store, layer, z, x, y, job, backend)
     sun = None
@@ -294,7 +302,7 @@ def blocker_pass(store: TileStore, layer: str, z: int, x: int, y: int, job: Tile
 
     clear = _cached_array(store, layer, z, x, y, job, "clear:" + job.bands_hash, lambda: render(None, hf))
     shaded = render(local, cast(local, "logvis"))
-    return compose_blockers(base, shaded, clear, "ratio" if job.product == "shaded" else "difference")
+    return compose_blockers(base, shaded, clear, how)
 
 
 def window_normals(h: halo.Halo) -> np.ndarray:

@@ -17,7 +17,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from compute.backend import Backend
-from compute.frame import FrameRenderer, MeshMaterial, Scene
+from compute.frame import MeshMaterial, Scene
 from compute.params import TerrainParams
 from compute.view import Meshes
 from service import facts
@@ -156,13 +156,11 @@ def render_view(store: TileStore, layer: str, req: ViewRequest, prep: Prepared, 
     from service.jobs.frames import camera_of
     from tiles.images import encode_image
 
-    runtime = getattr(backend, "runtime", None)
-    if runtime is None and req.width * req.height > NUMPY_VIEW_PIXELS:
+    if backend.name == "numpy" and req.width * req.height > NUMPY_VIEW_PIXELS:
         raise BadParameter(f"width x height: the numpy backend renders views of at most {NUMPY_VIEW_PIXELS} pixels")
     place, frame = store_place(store, layer, req, prep)
     lighting, material = tile_lighting(req.light, (req.lon, req.lat, float(np.nanmean(place.heights))))
-    renderer = FrameRenderer(place.heights, place.grid, lighting, material, TerrainParams(directions=req.directions),
-                             runtime)
+    renderer = backend.renderer(place.heights, place.grid, lighting, material, TerrainParams(directions=req.directions))
     f = renderer.render(camera_of(req.camera_key(), place, (req.width, req.height)),
                         _scene(store, layer, frame, prep) if req.blockers else Scene())
     if req.fmt == "exr":

@@ -37,7 +37,7 @@ def _checked(q: TileQuery, tms: str, z: int, x: int, y: int, fmt: str) -> None:
         grid.check_tile(z, x, y)
     except TileOutOfGrid as exc:
         raise OutsideData(str(exc)) from None
-    if fmt == "jpg" and q.product != "shaded":
+    if fmt == "jpg" and "jpg" not in facts.tile_product(q.product).formats:
         raise InvalidParameter(f"format: jpg is lossy and for shaded pictures only, not {q.product}")
     webmap.check_format(q.product, fmt)
 
@@ -48,10 +48,10 @@ def directions_of(svc: Service, q: TileQuery) -> int:
 
 
 def _job_of(svc: Service, layer: str, q: TileQuery, fmt: str) -> jobs.TileJob:
-    place = svc.place(layer) if q.product in facts.TILE_RENDER_PRODUCTS else None
-    return tile_requests.request_job(q.product, fmt, light=q.light, place=place, backend_id=svc.backend_id,
-                            directions=directions_of(svc, q),
-                            radius_m=q.radius_m or svc.settings.radius_m, exposure=q.exposure)
+    place = svc.place(layer) if facts.tile_product(q.product).lit else None
+    return tile_requests.tile_job(q.product, fmt, light=q.light, place=place, backend_id=svc.backend_id,
+                                  directions=directions_of(svc, q), radius_m=q.radius_m or svc.settings.radius_m,
+                                  exposure=q.exposure)
 
 
 async def _look_up(request: Request, svc: Service, st: TileStore, layer: str, z: int, x: int, y: int,
@@ -162,6 +162,6 @@ async def tilejson(request: Request, response: Response, svc: Svc, st: Store, la
     fmt = webmap.check_format(q.product, fmt)
     pairs = [(k, v) for k, v in request.query_params.multi_items() if k not in ("format", "directions")]
     directions = directions_of(svc, q)
-    if q.product == "horizon" or q.directions is not None:  # (explicit: the layout depends on it)
+    if facts.tile_product(q.product).directions is not None or q.directions is not None:  # the layout depends on it
         pairs.append(("directions", str(directions)))
     return await asyncio.to_thread(webmap.tilejson, st, layer, base, q.product, fmt, pairs, directions)
