@@ -30,30 +30,35 @@ PICTURES = [
      ["shade", str(DEM), "--product", "svf"]),
     ("sunrise", "A winter sunrise (2026-12-21 07:30 PST): long shadows from the exact horizons",
      ["shade", str(DEM), "--product", "shaded", "--datetime", "2026-12-21T07:30-08:00"]),
-    ("blocker", "A 900 m sphere blocker's soft shadow, the sun low in the south-east",
+    ("blocker", "A 900 m sphere blocker's shadow, sun and sky, in a 9.6 km window (the sun at 135°/20°)",
      ["shade", str(DEM), "--product", "shaded", "--sun-azimuth", "135", "--sun-elevation", "20",
       "--blockers", "{scene}"]),
     ("frame", "A frame of the renderer: the terrain from 3 600 m with the sphere and its shadows",
      ["render", str(DEM), "--scene", "{scene}", "--camera=-119.31,37.40,3900", "--look-at=-119.25,37.44,3100",
-      "--size", "960x540", "--frames", "0:0", "--datetime", "2026-06-21T17:00-07:00"]),
+      "--size", "960x540", "--frames", "0:0", "--datetime", "2026-06-21T17:00-07:00", "--albedo", "0.3,0.38,0.22"]),
 ]
+CROPS = {"blocker": (300, 285, 320, 320)}
+"""Full-size windows (x, y, width, height) shown instead of the whole picture: the sphere's shadow."""
 
 
 def terrashade(*argv: str) -> None:
     """Run ``terrashade ARGV`` (this interpreter, this tree), printing the command."""
     cmd = [sys.executable, "-m", "service.cli", *argv]
-    print("terrashade " + " ".join(argv[0:1] + [a if " " not in a else repr(a) for a in argv[1:]]), flush=True)
+    print("terrashade " + " ".join(a if " " not in a else repr(a) for a in argv), flush=True)
     subprocess.run(cmd, cwd=ROOT, check=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
 
 
-def small(src: Path, dst: Path, width: int, lossless: bool) -> None:
-    """``src`` scaled to ``width`` pixels wide, as WebP."""
+def small(src: Path, dst: Path, width: int, lossless: bool, crop: tuple[int, int, int, int] | None = None) -> None:
+    """``src`` (its ``crop`` window) scaled to ``width`` pixels wide, as WebP."""
     import OpenImageIO as oiio
 
     buf = oiio.ImageBuf(str(src))
+    if crop is not None:
+        x, y, w, h = crop
+        buf = oiio.ImageBufAlgo.cut(buf, oiio.ROI(x, x + w, y, y + h, 0, 1, 0, buf.nchannels))
     spec = buf.spec()
-    if spec.nchannels == 2:  # grey and alpha: grey
-        buf = oiio.ImageBufAlgo.channels(buf, (0,))
+    if spec.nchannels <= 2:  # grey (and alpha): grey as RGB, WebP's least
+        buf = oiio.ImageBufAlgo.channels(buf, (0, 0, 0))
     elif spec.nchannels == 4:
         buf = oiio.ImageBufAlgo.channels(buf, (0, 1, 2))
     h = round(spec.height * width / spec.width)
@@ -125,7 +130,7 @@ def main() -> None:
                 continue
             full = Path(d) / f"{name}.png"
             terrashade(*[a.replace("{scene}", str(scene)) for a in argv], "-o", str(full), "-q")
-            small(full, args.out / f"{name}.webp", args.width, lossless=name == "svf")
+            small(full, args.out / f"{name}.webp", args.width, lossless=name == "svf", crop=CROPS.get(name))
             captions[name] = caption
         if not only or "viewer" in only:
             shot = Path(d) / "viewer.png"
