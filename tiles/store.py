@@ -10,8 +10,8 @@ Embedded by default (stdlib :mod:`sqlite3`, no server). What it holds:
 * **Results**: encoded tiles keyed by layer, z/x/y, product, parameter hash, input versions and
   code version (:func:`result_key`), each with the EPSG:3857 box of the window it was shaded
   from (tile plus halo), in an R*Tree for invalidation queries.
-* **HF log-SH** per tile and terrain-parameter hash, at the DEM version it was computed from,
-  so that a blocker change re-runs only blockers and exponentiation.
+* **Per-tile arrays** (the HF log-SH, bands without blockers, clear renders) per tile and parameter
+  hash, at the DEM version they came from: a blocker change re-runs only blockers and exponentiation.
 
 Input versions of a window are *effective* versions: the newest DEM tile version (or blocker
 change) whose box intersects the window. A result therefore stays valid (same key) until
@@ -283,8 +283,7 @@ class TileStore:
         if cache_mb is not None and not (math.isfinite(cache_mb) and cache_mb > 0):
             raise BadParameter(f"cache size must be a positive number of MiB, got {cache_mb}")
         self.cache_limit = None if cache_mb is None else int(cache_mb * (1 << 20))
-        """Bytes the result and HF log-SH caches may hold together (None: unbounded); the least recently
-        used go first."""
+        """Bytes the result and per-tile array caches may hold together (None: unbounded); LRU first."""
         self._since_check = 0
         self._evict_lock = threading.Lock()
         self._touched: dict[tuple[str, tuple], float] = {}  # ("r", (key,)) | ("h", (layer, z, x, y, phash)) -> time
@@ -723,7 +722,7 @@ class TileStore:
         self._maybe_evict(len(data))
 
     def cache_bytes(self) -> int:
-        """Bytes held by cached results and HF log-SH arrays."""
+        """Bytes held by cached results and per-tile arrays."""
         con = self._conn()
         a = con.execute("SELECT COALESCE(SUM(length(data)), 0) FROM results").fetchone()[0]
         b = con.execute("SELECT COALESCE(SUM(length(data)), 0) FROM hf_logsh").fetchone()[0]
@@ -740,7 +739,7 @@ class TileStore:
             self.evict(self.cache_limit)
 
     def evict(self, limit_bytes: int, keep: float = 0.8) -> int:
-        """Drop the least recently used cached results and HF log-SH arrays until the caches hold at most
+        """Drop the least recently used cached results and per-tile arrays until the caches hold at most
         ``keep · limit_bytes`` (when they hold more than ``limit_bytes``); returns rows dropped.
         Evicted entries are recomputed on demand: nothing but time is lost."""
         total = self.cache_bytes()
@@ -781,8 +780,7 @@ class TileStore:
             self.flush_touches()
 
     def flush_touches(self) -> None:
-        """Write the remembered read times of cached entries (this process's), so that eviction, in
-        any process on the store, drops the least recently used first."""
+        """Write this process's remembered read times: eviction, in any process, goes LRU first."""
         with self._touch_lock:
             touched, self._touched = self._touched, {}
         if not touched:
@@ -873,25 +871,27 @@ class TileStore:
         row = self._conn().execute("SELECT doc FROM jobs WHERE id = ?", (job_id,)).fetchone()
         return None if row is None else json.loads(row[0])
 
-    # --- HF log-SH ------------------------------------------------------------------------
+    # --- per-tile arrays (HF log-SH, bands, clear renders) ---------------------------------
 
-    def put_hf_logsh(self, layer: str, z: int, x: int, y: int, phash: str, dem_version: int,
-                     logsh: np.ndarray) -> None:
-        """Cache a tile's terrain log-SH (band-major ``(16, size, size)``) at the DEM version it used."""
+    def put_array(self, layer: str, z: int, x: int, y: int, phash: str, dem_version: int,
+                  logsh: np.ndarray) -> None:
+        """Cache a per-tile array at the DEM version it used, under a tag of what it is and its
+        parameters (``phash``): the terrain's HF log-SH (band-major ``(16, size, size)``), a tile's
+        float bands without blockers, its clear render (the SQL table keeps its first name, ``hf_logsh``)."""
         z, x, y = grid.check_tile(z, x, y)
         a = np.asarray(logsh, dtype=np.float32)
         if a.ndim != 3:
             raise ValueError(f"a cached tile array is (bands, rows, cols), got {a.shape}")
         blob = array_to_bytes(a)
         if len(blob) > MAX_ARRAY_BYTES:
-            raise ValueError(f"HF log-SH of {len(blob)} bytes exceeds {MAX_ARRAY_BYTES >> 20} MiB")
+            raise ValueError(f"a per-tile array of {len(blob)} bytes exceeds {MAX_ARRAY_BYTES >> 20} MiB")
         with self._tx() as con:
             con.execute("INSERT OR REPLACE INTO hf_logsh (layer, z, x, y, params_hash, dem_version, data, created) "
                         "VALUES (?, ?, ?, ?, ?, ?, ?, ?)", (layer, z, x, y, phash, int(dem_version), blob, time.time()))
         self._maybe_evict(len(blob))
 
-    def get_hf_logsh(self, layer: str, z: int, x: int, y: int, phash: str, dem_version: int) -> np.ndarray | None:
-        """The cached log-SH if it was computed from ``dem_version``, else None."""
+    def get_array(self, layer: str, z: int, x: int, y: int, phash: str, dem_version: int) -> np.ndarray | None:
+        """The cached per-tile array of ``phash`` if it was computed from ``dem_version``, else None."""
         row = self._conn().execute(
             "SELECT dem_version, data FROM hf_logsh WHERE layer = ? AND z = ? AND x = ? AND y = ? AND params_hash = ?",
             (layer, z, x, y, phash)).fetchone()

@@ -145,25 +145,11 @@ def refuse_render_options(args: argparse.Namespace, what: str) -> None:
 
 
 def render_setup(args: argparse.Namespace, place: Any) -> tuple[Any, Any, Path | None]:
-    """Lighting, material and albedo raster path of a shaded/transfer request at a sun place."""
+    """Lighting, material and albedo raster path of a shaded/transfer request at a sun place
+    (:func:`service.jobs.lighting.light_setup` of the options), with the night picture's warning."""
     from service.jobs import lighting
 
-    opts = lighting.LightOptions(
-        sun_azimuth=args.sun_azimuth, sun_elevation=args.sun_elevation, datetime=args.datetime,
-        sun_irradiance=lighting.parse_rgb(args.sun_irradiance, "sun irradiance"), sun_mode=args.sun_mode,
-        sky=args.sky, sky_irradiance=lighting.parse_rgb(args.sky_irradiance, "sky irradiance"),
-        envmap=args.envmap, envmap_scale=args.envmap_scale, envmap_rotation=args.envmap_rotation,
-        sh_light=args.sh_light,
-    )
-    light = lighting.build_lighting(opts, place)
-    albedo_path = Path(args.albedo) if lighting.is_raster_path(args.albedo) else None
-    if albedo_path is not None and not albedo_path.is_file():
-        raise lighting.InvalidParameter(f"--albedo {args.albedo}: neither a number, R,G,B nor an existing raster")
-    material = lighting.build_material(None if albedo_path else args.albedo, args.specular, args.phong_exponent,
-                                       args.view, args.glossy)
-    if albedo_path is not None:  # validate the raster's size and values before the horizons run
-        rows, cols = place.shape
-        lighting.read_albedo_window(albedo_path, (rows, cols), (0, min(rows, 1)), (0, min(cols, 1)))
+    light, material, albedo_path = lighting.light_setup(place, **{k: getattr(args, k) for k in lighting.SETUP_FIELDS})
     sun = light.sun
     if args.product == "shaded" and sun is not None and sun.below_horizon and args.sun_mode != "none":
         print(f"terrashade: warning: the sun is below the horizon (elevation {sun.elevation_deg:.2f} deg): "

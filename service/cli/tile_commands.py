@@ -133,7 +133,11 @@ def _job(args: argparse.Namespace, place: TilePlace | None, backend_id: str) -> 
         light = _tile_light(args)
         if light is None:
             lighting, material, _ = opt.render_setup(args, place)
-            custom = (lighting, material, {k: str(getattr(args, k)) for k in sorted(args.render_defaults)})
+            said = {k: str(getattr(args, k)) for k in sorted(args.render_defaults)}
+            for k in ("envmap", "sh_light"):  # files: their content, not only their name, keys the tiles
+                if getattr(args, k) is not None:
+                    said[k + "_sha256"] = hashlib.sha256(Path(getattr(args, k)).read_bytes()).hexdigest()
+            custom = (lighting, material, said)
         else:
             opt.render_setup(args, place)  # its checks and warnings (a night picture)
     directions = args.directions or tilejobs.default_directions(args.product, facts.DIRECTIONS)

@@ -25,13 +25,14 @@ from importlib import metadata
 from pathlib import Path
 
 RESULT_SOURCES = (("compute", ("*.py", "kernels/*", "tables/*")), ("tiles", ("*.py",)),
-                  ("service", ("jobs/*.py", "facts.py", "cli/options.py", "cli/tiles.py", "cli/tile_commands.py")))
+                  ("service", ("jobs/*.py", "facts.py")))
 """Every file whose change can change a cached tile: the compute core (Python stages, kernels,
 fitted tables), the tile side (halos, frames, codecs, images), the job layer (jobs, lighting,
-materials, sun places, blockers), the facts it takes its defaults from, and the CLI modules that
-turn options into the jobs ``terrashade tiles --store`` caches (``tests/service/test_trust.py``
-checks that every module building a job is listed). Over-inclusive on purpose (a docstring edit in
-a job module re-keys every tile): a stale tile is worse than a re-render."""
+materials, sun places, blockers) and the facts it takes its defaults from. The edges only parse:
+what they hand a job (its light, its options) is in the job's key, so their code is not here
+(``tests/service/test_trust.py`` checks that every module building a job or its light is listed).
+Over-inclusive on purpose (a docstring edit in a job module re-keys every tile): a stale tile is
+worse than a re-render."""
 
 
 @lru_cache(maxsize=1)

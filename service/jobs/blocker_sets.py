@@ -99,7 +99,8 @@ def edit_layer(store: TileStore, layer: str, fn: Callable[[list[dict]], tuple[li
         b = union_box(shadow_boxes(touched, az, el))
         return [] if b is None else [b]
 
-    return v, new, len(store.stale_for_blockers(layer, blocker_footprints(touched), shadows))
+    # results shaded with the old blockers where they changed: dropped now (a blocker moved back is shaded again)
+    return v, new, store.purge(r.key for r in store.stale_for_blockers(layer, blocker_footprints(touched), shadows))
 
 
 _SCENES: dict[tuple, SceneSpheres] = {}

@@ -372,5 +372,7 @@ def fit_mesh(path: str | Path, spheres: int, fill: str = "solid") -> list[list[f
     key = (str(p.resolve()), p.stat().st_mtime if p.exists() else 0.0, spheres, fill)
     if key not in _FITS:
         interior, pitch = mesh_interior(p, fill)
+        if len(_FITS) >= 64:  # bounded, oldest first
+            _FITS.pop(next(iter(_FITS)))
         _FITS[key] = _fit(interior, pitch, spheres)
     return [list(s) for s in _FITS[key]]

@@ -54,7 +54,8 @@ def put_dem(store: TileStore, name: str, z: int, x: int, y: int, body: bytes, en
         assert old is not None
         v, same, stale = old.version, True, 0
     else:
-        same, stale = False, len(store.stale_for_dem(name, z, x, y))
+        # the results the new version outdates can never be served again: they go now, not at eviction
+        same, stale = False, store.purge(r.key for r in store.stale_for_dem(name, z, x, y))
     return ({"layer": name, "z": z, "x": x, "y": y, "version": v, "unchanged": same, "stale_results": stale},
             old is None)
 

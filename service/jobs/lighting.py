@@ -363,3 +363,33 @@ def day_of_lights(light: TileLight, place: tuple[float, float, float], date: str
     return {"date": day.isoformat(), "step_minutes": step_minutes, "time": "local mean solar time",
             "utc_offset_hours": lon / 15.0, "lights": lights,
             **{k: doc[k] for k in ("albedo", "exposure", "place", "basis", "conventions")}}
+
+
+SETUP_FIELDS = ("sun_azimuth", "sun_elevation", "datetime", "sun_irradiance", "sun_mode", "sky", "sky_irradiance",
+                "envmap", "envmap_scale", "envmap_rotation", "sh_light", "albedo", "specular", "phong_exponent",
+                "view", "glossy")
+"""The lighting and material options :func:`light_setup` takes (the command line's, by name)."""
+
+
+def light_setup(place: Any, *, sun_azimuth: float | None, sun_elevation: float | None, datetime: str | None,
+                sun_irradiance: str, sun_mode: str, sky: str | None, sky_irradiance: str, envmap: Path | None,
+                envmap_scale: float, envmap_rotation: float, sh_light: Path | None, albedo: str | None,
+                specular: str | None, phong_exponent: float, view: str | None,
+                glossy: str) -> tuple[lt.Lighting, Material, Path | None]:
+    """Lighting, material and albedo raster path of a shaded/transfer job at a sun place, from the
+    options as written (irradiances and albedo ``E`` or ``R,G,B``; an albedo may name a raster,
+    whose size and values are checked before the horizons run)."""
+    opts = LightOptions(sun_azimuth=sun_azimuth, sun_elevation=sun_elevation, datetime=datetime,
+                        sun_irradiance=parse_rgb(sun_irradiance, "sun irradiance"), sun_mode=sun_mode, sky=sky,
+                        sky_irradiance=parse_rgb(sky_irradiance, "sky irradiance"), envmap=envmap,
+                        envmap_scale=envmap_scale, envmap_rotation=envmap_rotation, sh_light=sh_light)
+    light = build_lighting(opts, place)
+    albedo_path = Path(albedo) if is_raster_path(albedo) else None
+    if albedo_path is not None and not albedo_path.is_file():
+        raise InvalidParameter(f"--albedo {albedo}: neither a number, R,G,B nor an existing raster")
+    material = build_material(None if albedo_path else albedo, specular, phong_exponent, view, glossy)
+    if albedo_path is not None:
+        rows, cols = place.shape
+        read_albedo_window(albedo_path, (rows, cols), (0, min(rows, 1)), (0, min(cols, 1)))
+    return light, material, albedo_path
+

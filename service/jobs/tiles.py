@@ -242,11 +242,11 @@ def _cached_array(store: TileStore, layer: str, z: int, x: int, y: int, job: Til
     rch = job_reach(store, layer, z, x, y, job)
     version = store.dem_version(layer, rch.box(z, x, y), max_zoom=z)
     tag = params_hash({"tag": tag, "terrain": job.terrain_hash, "reach": rch.key})
-    got = store.get_hf_logsh(layer, z, x, y, tag, version)
+    got = store.get_array(layer, z, x, y, tag, version)
     if got is not None:
         return got
     a = np.ascontiguousarray(make(), dtype=np.float32)
-    store.put_hf_logsh(layer, z, x, y, tag, version, a)
+    store.put_array(layer, z, x, y, tag, version, a)
     return a
 
 

@@ -230,12 +230,12 @@ def test_blocker_invalidation_uses_old_and_new_footprints(store) -> None:
 def test_hf_logsh_cache_is_tied_to_the_dem_version(store) -> None:
     v = store.put_dem("dem", 5, 3, 4, _tile(1))
     a = np.random.default_rng(0).normal(size=(16, 256, 256)).astype(np.float32)
-    store.put_hf_logsh("dem", 5, 3, 4, "p", v, a)
-    assert np.array_equal(store.get_hf_logsh("dem", 5, 3, 4, "p", v), a)
-    assert store.get_hf_logsh("dem", 5, 3, 4, "p", v + 1) is None
-    assert store.get_hf_logsh("dem", 5, 3, 4, "q", v) is None
+    store.put_array("dem", 5, 3, 4, "p", v, a)
+    assert np.array_equal(store.get_array("dem", 5, 3, 4, "p", v), a)
+    assert store.get_array("dem", 5, 3, 4, "p", v + 1) is None
+    assert store.get_array("dem", 5, 3, 4, "q", v) is None
     with pytest.raises(ValueError, match="bands, rows, cols"):
-        store.put_hf_logsh("dem", 5, 3, 4, "p", v, a[0])
+        store.put_array("dem", 5, 3, 4, "p", v, a[0])
 
 
 def test_threads_share_a_store(store) -> None:
@@ -283,8 +283,8 @@ def test_the_caches_are_bounded_oldest_first(tmp_path) -> None:
     assert s.cache_bytes() <= 1 << 20
     assert s.get_result(keys[-1]) is not None and s.get_result(keys[0]) is None  # the oldest went first
     a = np.zeros((16, 256, 256), np.float32)
-    s.put_hf_logsh("dem", 8, 20, 20, "p", 1, a)  # 4 MiB, more than the whole cache: everything goes
-    assert s.cache_bytes() <= 1 << 20 and s.get_hf_logsh("dem", 8, 20, 20, "p", 1) is None
+    s.put_array("dem", 8, 20, 20, "p", 1, a)  # 4 MiB, more than the whole cache: everything goes
+    assert s.cache_bytes() <= 1 << 20 and s.get_array("dem", 8, 20, 20, "p", 1) is None
     assert s.evict(1 << 20) == 0
     assert s.integrity_check() == "ok"
     with pytest.raises(ValueError, match="cache size"):
