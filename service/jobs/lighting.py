@@ -384,7 +384,7 @@ def light_setup(place: Any, *, sun_azimuth: float | None, sun_elevation: float |
                         sky_irradiance=parse_rgb(sky_irradiance, "sky irradiance"), envmap=envmap,
                         envmap_scale=envmap_scale, envmap_rotation=envmap_rotation, sh_light=sh_light)
     light = build_lighting(opts, place)
-    albedo_path = Path(albedo) if is_raster_path(albedo) else None
+    albedo_path = Path(albedo) if albedo is not None and is_raster_path(albedo) else None
     if albedo_path is not None and not albedo_path.is_file():
         raise InvalidParameter(f"--albedo {albedo}: neither a number, R,G,B nor an existing raster")
     material = build_material(None if albedo_path else albedo, specular, phong_exponent, view, glossy)
