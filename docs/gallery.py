@@ -72,43 +72,23 @@ def small(src: Path, dst: Path, width: int, lossless: bool, crop: tuple[int, int
 
 def viewer_screenshot(path: Path) -> None:
     """The viewer of ``terrashade serve`` on the demo, in headless Chromium."""
-    import socket
-
-    import httpx
-
     sys.path.insert(0, str(ROOT))
     from tests.browser import MISSING, chromium
+    from tests.served import server_process
 
     if MISSING:
         print(f"viewer: skipped ({MISSING})")
         return
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    with tempfile.TemporaryDirectory() as d:
-        env = {**os.environ, "PYTHONPATH": str(ROOT), "TERRASHADE_WRITE_TOKEN": "gallery"}
-        proc = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--port", str(port), "--store",
-                                 f"{d}/s.sqlite"], cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
-                                stderr=subprocess.DEVNULL)
+    with tempfile.TemporaryDirectory() as d, \
+            server_process(Path(d) / "s.sqlite", {"TERRASHADE_WRITE_TOKEN": "gallery"}) as (_, base):
+        driver = chromium(size=(960, 640))
         try:
-            for _ in range(600):
-                try:
-                    if httpx.get(f"http://127.0.0.1:{port}/readyz", timeout=1).status_code == 200:
-                        break
-                except httpx.HTTPError:
-                    pass
-                time.sleep(0.1)
-            driver = chromium(size=(960, 640))
-            try:
-                driver.get(f"http://127.0.0.1:{port}/")
-                time.sleep(25)  # the first tiles shade (cold) and load
-                driver.save_screenshot(str(path))
-            finally:
-                driver.quit()
-            print(f"viewer: screenshot of http://127.0.0.1:{port}/")
+            driver.get(f"{base}/")
+            time.sleep(25)  # the first tiles shade (cold) and load
+            driver.save_screenshot(str(path))
         finally:
-            proc.terminate()
-            proc.wait(10)
+            driver.quit()
+        print(f"viewer: screenshot of {base}/")
 
 
 def main() -> None:

@@ -27,10 +27,10 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import os
 import random
-import socket
 import statistics
 import struct
 import subprocess
@@ -66,12 +66,6 @@ SLACK = {"rss_mb": 96.0, "files": 16, "store_mb": 16.0}
 def pct(values: list[float], q: float) -> float:
     v = sorted(values)
     return v[min(len(v) - 1, int(round(q * (len(v) - 1))))] if v else float("nan")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @dataclass
@@ -338,29 +332,14 @@ async def monitor(soak: Soak, pids: list[int], store: Path, rows: list[dict]) ->
             return
 
 
-def start_servers(n: int, store: Path) -> tuple[list[subprocess.Popen], list[str]]:
-    env = {**os.environ, "TERRASHADE_WRITE_TOKEN": TOKEN, "PYTHONPATH": str(ROOT), "TERRASHADE_CACHE_MB": str(CACHE_MB)}
-    procs, bases = [], []
-    for _ in range(n):  # one after the other: the first makes the store and its demo layer
-        port = free_port()
-        base = f"http://127.0.0.1:{port}"
-        proc = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1", "--port",
-                                 str(port), "--store", str(store)], env=env, cwd=ROOT,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        procs.append(proc)
-        bases.append(base)
-        for _ in range(1200):
-            try:
-                if httpx.get(f"{base}/readyz", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if proc.poll() is not None:
-                raise SystemExit(f"terrashade serve exited with {proc.returncode}")
-            time.sleep(0.1)
-        else:
-            raise SystemExit("the server did not become ready")
-    return procs, bases
+def start_servers(n: int, store: Path, stack: contextlib.ExitStack) -> tuple[list[subprocess.Popen], list[str]]:
+    """``n`` servers on one store (:func:`tests.served.server_process`), stopped with ``stack``."""
+    from tests.served import server_process
+
+    env = {"TERRASHADE_WRITE_TOKEN": TOKEN, "TERRASHADE_CACHE_MB": str(CACHE_MB)}
+    # one after the other: the first makes the store and its demo layer
+    started = [stack.enter_context(server_process(store, env, ready_s=300.0)) for _ in range(n)]
+    return [p for p, _ in started], [b for _, b in started]
 
 
 def verdict(rows: list[dict], warmup: int) -> bool:
@@ -407,42 +386,33 @@ def main() -> None:
     args = ap.parse_args()
     if args.verdict_of:
         raise SystemExit(0 if verdict(json.loads(args.verdict_of.read_text()), args.warmup) else 1)
-    with tempfile.TemporaryDirectory() as d:
+    with tempfile.TemporaryDirectory() as d, contextlib.ExitStack() as stack:
         store = Path(d) / "soak.sqlite"
-        procs, bases = start_servers(args.processes, store)
-        try:
-            with httpx.Client(timeout=120) as c:  # the warm set, shaded once
-                for x, y in WARM_TILES:
-                    for b in bases:
-                        c.get(b + TILE.format(x=x, y=y, fmt="png"), params={"datetime": DT})
-                c.get(bases[0] + TILE.format(x=691, y=1587, fmt="npy"), params={"product": "transfer", "datetime": DT})
-            print(f"soak: {args.minutes:g} min, {args.processes} server process(es) on one store, warm-up "
-                  f"{args.warmup} min; per minute (RSS and files per server):")
-            print(" min   reqs wrong warm p50 warm p99 warm max  cold  503     rss MB   files store MB")
-            soak = Soak(bases, args.minutes, tuple(args.loads.split(",")))
-            rows: list[dict] = []
+        procs, bases = start_servers(args.processes, store, stack)
+        with httpx.Client(timeout=120) as c:  # the warm set, shaded once
+            for x, y in WARM_TILES:
+                for b in bases:
+                    c.get(b + TILE.format(x=x, y=y, fmt="png"), params={"datetime": DT})
+            c.get(bases[0] + TILE.format(x=691, y=1587, fmt="npy"), params={"product": "transfer", "datetime": DT})
+        print(f"soak: {args.minutes:g} min, {args.processes} server process(es) on one store, warm-up "
+              f"{args.warmup} min; per minute (RSS and files per server):")
+        print(" min   reqs wrong warm p50 warm p99 warm max  cold  503     rss MB   files store MB")
+        soak = Soak(bases, args.minutes, tuple(args.loads.split(",")))
+        rows: list[dict] = []
 
-            async def both() -> None:
-                await asyncio.gather(soak.run(), monitor(soak, [p.pid for p in procs], store, rows))
+        async def both() -> None:
+            await asyncio.gather(soak.run(), monitor(soak, [p.pid for p in procs], store, rows))
 
-            asyncio.run(both())
-            if args.json:
-                args.json.write_text(json.dumps(rows, indent=1))
-            print("slowest warm answers: " + "; ".join(f"{ms:.0f} ms {what}" for ms, what in soak.slowest[::-1]))
-            print("verdict:")
-            ok = verdict(rows, args.warmup)
-            for p in procs:
-                if p.poll() is not None:
-                    print(f"  FAIL a server exited with {p.returncode}")
-                    ok = False
-        finally:
-            for p in procs:
-                p.terminate()
-            for p in procs:
-                try:
-                    p.wait(10)
-                except subprocess.TimeoutExpired:
-                    p.kill()
+        asyncio.run(both())
+        if args.json:
+            args.json.write_text(json.dumps(rows, indent=1))
+        print("slowest warm answers: " + "; ".join(f"{ms:.0f} ms {what}" for ms, what in soak.slowest[::-1]))
+        print("verdict:")
+        ok = verdict(rows, args.warmup)
+        for p in procs:
+            if p.poll() is not None:
+                print(f"  FAIL a server exited with {p.returncode}")
+                ok = False
     raise SystemExit(0 if ok else 1)
 
 

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
 from service.http.caching import HotTiles
@@ -387,16 +385,14 @@ def test_a_running_fit_stops_when_its_client_goes() -> None:
 def test_the_process_gives_memory_back_after_large_work(tmp_path) -> None:
     """RSS stayed at 553 MB after one 16-band ingest, from 150 MB. Measured on a real server process:
     its RSS after a 16-band 2000² ingest returns to within 48 MB of where it started."""
-    import os
-    import subprocess
-    import sys
     import time
 
     import httpx
     import rasterio
     from rasterio.transform import from_origin
 
-    from tests.benchmarks.soak import free_port, rss_mb
+    from tests.benchmarks.soak import rss_mb
+    from tests.served import server_process
 
     def bands(n: int) -> bytes:
         tif = tmp_path / f"bands{n}.tif"
@@ -423,29 +419,13 @@ def test_the_process_gives_memory_back_after_large_work(tmp_path) -> None:
         time.sleep(0.5)
         return peak
 
-    port = free_port()
-    base = f"http://127.0.0.1:{port}"
-    env = {**os.environ, "TERRASHADE_WRITE_TOKEN": "t", "PYTHONPATH": str(Path(__file__).parents[2])}
-    p = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1", "--port", str(port),
-                          "--store", str(tmp_path / "s.sqlite"), "--no-demo"], env=env, stdout=subprocess.DEVNULL,
-                         stderr=subprocess.DEVNULL)
-    try:
-        for _ in range(600):
-            try:
-                if httpx.get(base + "/readyz").status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.1)
+    with server_process(tmp_path / "s.sqlite", {"TERRASHADE_WRITE_TOKEN": "t"}, ("--no-demo",)) as (p, base):
         ingested("small", bands(256))  # GDAL and the ingest's modules loaded, GDAL's block cache in use
         start = rss_mb(p.pid)
         peak = ingested("bands", bands(2000))
         after = rss_mb(p.pid)
         assert peak > start + 40, (start, peak)  # the job did take memory
         assert after < start + 48, (start, peak, after)
-    finally:
-        p.terminate()
-        p.wait(10)
 
 
 def test_memory_attacks_against_a_server_in_an_address_space_limit(tmp_path) -> None:
@@ -454,37 +434,20 @@ def test_memory_attacks_against_a_server_in_an_address_space_limit(tmp_path) -> 
     passed 10 GB): every answer is the refusal or the tile, the server stays up, and its RSS rises by no
     more than the hot cache's bound plus 48 MB."""
     import json
-    import os
     import resource
-    import subprocess
-    import sys
-    import time
 
     import httpx
 
-    from tests.benchmarks.soak import free_port, hostile_set, rss_mb
+    from tests.benchmarks.soak import hostile_set, rss_mb
+    from tests.served import server_process
 
     cap = 3 << 30
 
     def limited() -> None:
         resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
 
-    port = free_port()
-    base = f"http://127.0.0.1:{port}"
-    env = {**os.environ, "TERRASHADE_WRITE_TOKEN": "soak", "PYTHONPATH": str(Path(__file__).parents[2]),
-           "TERRASHADE_DIRECTIONS": "8", "TERRASHADE_HOT_CACHE_MB": "32"}
-    p = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1", "--port", str(port),
-                          "--store", str(tmp_path / "s.sqlite")], env=env, stdout=subprocess.DEVNULL,
-                         stderr=subprocess.PIPE, preexec_fn=limited)  # noqa: PLW1509 - a limit, no locks taken
-    try:
-        for _ in range(1200):
-            try:
-                if httpx.get(base + "/readyz").status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            assert p.poll() is None, p.stderr.read().decode()[-2000:] if p.stderr else ""
-            time.sleep(0.1)
+    env = {"TERRASHADE_WRITE_TOKEN": "soak", "TERRASHADE_DIRECTIONS": "8", "TERRASHADE_HOT_CACHE_MB": "32"}
+    with server_process(tmp_path / "s.sqlite", env, preexec_fn=limited) as (p, base):
         auth = {"Authorization": "Bearer soak"}
         tile = base + "/layers/sierra/tiles/WebMercatorQuad/12/691/1587.npy"
         q = {"product": "transfer", "datetime": "2026-12-13T18:00Z"}
@@ -518,6 +481,3 @@ def test_memory_attacks_against_a_server_in_an_address_space_limit(tmp_path) -> 
         assert hot - start < 32 + 48, (start, hot)
         assert after - start < 32 + 48, (start, hot, after)
         print(json.dumps({"start": start, "after_junk": hot, "after_hostile": after}))
-    finally:
-        p.terminate()
-        p.wait(10)
