@@ -10,7 +10,9 @@ Anything else is a bug: HTTP 500 / exit 1 with a log line, never "bad input".
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
+from typing import Literal
 
 from compute.errors import Cancelled, DeviceUnavailable, InvalidParameter, KernelBuildError
 from tiles.errors import (
@@ -124,3 +126,17 @@ UNEXPECTED = Outcome(500, EXIT_FAILURE)
 def outcome(exc: BaseException) -> Outcome | None:
     """The outcome of a domain error, or None for an unexpected one."""
     return next((o for cls, o in OUTCOMES if isinstance(exc, cls)), None)
+
+
+_PARAMETER = re.compile(r"<([a-z][a-z0-9_]*)>")
+CLI_FLAGS = {"radius_m": "--radius"}
+"""Parameters whose command-line flag is not their name with dashes."""
+
+
+def in_words_of(message: str, edge: Literal["cli", "http"]) -> str:
+    """A domain error's message as an edge says it: the core and the jobs name a parameter as
+    ``<sun_azimuth>``; the command line says ``--sun-azimuth``, the HTTP API ``sun_azimuth`` (its query
+    parameter or field)."""
+    if edge == "cli":
+        return _PARAMETER.sub(lambda m: CLI_FLAGS.get(m[1], "--" + m[1].replace("_", "-")), message)
+    return _PARAMETER.sub(lambda m: m[1], message)

@@ -19,7 +19,7 @@ OVER = {
     "compute/frame.py": 492, "compute/horizon.py": 967, "compute/stages.py": 416, "compute/view.py": 460,
     "compute/horizon.py:far_reference": 61, "compute/shading.py:shade_opencl": 61,
     "compute/skyblock.py:occlusion": 61,
-    "tiles/archives.py": 415, "tiles/images.py": 401, "tiles/store.py": 941,
+    "tiles/archives.py": 415, "tiles/images.py": 401,
     "tiles/codecs.py:encode": 70, "tiles/meshes.py:gltf_cost": 69, "tiles/meshes.py:check_mesh_bytes": 68,
 }
 """Sizes over the bar, as they stood (lines): the most each may have."""
@@ -62,3 +62,20 @@ def test_the_bar_catches_growth() -> None:
     assert too_long({"service/x.py": 401, "compute/horizon.py": 968, "tiles/y.py:f": 61}) == {
         "service/x.py": 401, "compute/horizon.py": 968, "tiles/y.py:f": 61}
     assert too_long({"compute/horizon.py": 967, "tiles/y.py:f": 60}) == {}
+
+
+MAX_CLASS_METHODS = 24
+
+
+def test_no_class_owns_more_than_a_room_of_methods() -> None:
+    """Issue 26 D7: the store was one class of 54 methods over six aggregates; now no class defines more
+    than :data:`MAX_CLASS_METHODS` (the store's aggregates are classes of their own)."""
+    big = {}
+    for pkg in PACKAGES:
+        for p in sorted((ROOT / pkg).rglob("*.py")):
+            for node in ast.walk(ast.parse(p.read_text())):
+                if isinstance(node, ast.ClassDef):
+                    n = sum(isinstance(b, ast.FunctionDef | ast.AsyncFunctionDef) for b in node.body)
+                    if n > MAX_CLASS_METHODS:
+                        big[f"{p.relative_to(ROOT)}:{node.name}"] = n
+    assert big == {}

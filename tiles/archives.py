@@ -367,7 +367,7 @@ class Journal:
         if row is not None and row[0] != signature:
             self._con.close()
             raise ArchiveError(f"{self.path} belongs to a different job (other source, parameters or zooms); "
-                               "run without --resume to start over")
+                               "run without <resume> to start over")
         self.empty: set[tuple[int, int, int]] = {(int(z), int(x), int(y)) for z, x, y in
                                                   self._con.execute("SELECT z, x, y FROM empty")}
 

@@ -14,21 +14,17 @@ takes a new version, so a kept extent is never stale).
 from __future__ import annotations
 
 import math
-import threading
-from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from . import grid
+from .lru import Lru
 from .store import TileStore
 
 PixelBox = tuple[int, int, int, int]
 """``(col0, row0, col1, row1)``: global pixels of one zoom, ends exclusive."""
-_KEEP = 256
-_kept: OrderedDict[tuple[str, str, int], LayerExtent] = OrderedDict()
-_lock = threading.Lock()
 
 
 @dataclass(frozen=True)
@@ -127,20 +123,19 @@ def _computed(store: TileStore, layer: str, version: int) -> LayerExtent | None:
                        None if hs is None else (float(hs[0]), float(hs[1])))
 
 
+_KEPT: Lru[tuple[str, str, int], LayerExtent] = Lru(256)
+"""Layer extents, by store and layer version."""
+
+
 def layer_extent(store: TileStore, layer: str) -> LayerExtent | None:
     """A layer's extent (None when it has no live tile), computed once per layer version."""
     store.layer(layer)  # TileNotFound for no layer
     version = store.layer_version(layer)
     key = (store.identity, layer, version)
-    with _lock:
-        kept = _kept.get(key)
-        if kept is not None:
-            _kept.move_to_end(key)
-            return kept
-    got = _computed(store, layer, version)  # (outside the lock: two threads may both compute it once)
+    kept = _KEPT.get(key)
+    if kept is not None:
+        return kept
+    got = _computed(store, layer, version)  # (two threads may both compute it once)
     if got is not None:
-        with _lock:
-            _kept[key] = got
-            while len(_kept) > _KEEP:
-                _kept.popitem(last=False)
+        _KEPT.put(key, got)
     return got

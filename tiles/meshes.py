@@ -7,15 +7,16 @@ fill, cached per file (path, size, mtime), so each mesh is filled once per proce
 
 from __future__ import annotations
 
+import hashlib
 import io
 import os
-from functools import lru_cache
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .errors import TileError
+from .lru import Lru
 
 if TYPE_CHECKING:
     from trimesh import Trimesh
@@ -251,13 +252,12 @@ def interior_of(mesh: Trimesh, fill: str = "solid", name: str = "the mesh") -> t
     return np.asarray(pts, dtype=np.float64), pitch
 
 
-@lru_cache(maxsize=64)
-def _interior_cached(path: str, size: int, mtime: float, fill: str) -> tuple[np.ndarray, float]:
-    return interior_of(_load(path, None, f"mesh {path}", MAX_FACES), fill, f"mesh {path}")
+_INTERIORS: Lru[tuple[str, str], tuple[np.ndarray, float]] = Lru(64)
+"""Voxel fills of mesh files, by the file's content digest and the fill."""
 
 
 def mesh_interior(path: str | os.PathLike[str], fill: str = "solid") -> tuple[np.ndarray, float]:
-    """Voxel centres filling a closed mesh (its own frame) and the voxel pitch, cached per file."""
+    """Voxel centres filling a closed mesh (its own frame) and the voxel pitch, cached per file content."""
     p = Path(path)
     if p.suffix.lower() not in FORMATS:
         raise UnsupportedMesh(f"mesh {p}: unsupported format {p.suffix!r}; expected one of {', '.join(FORMATS)}")
@@ -265,5 +265,7 @@ def mesh_interior(path: str | os.PathLike[str], fill: str = "solid") -> tuple[np
         raise UnsupportedMesh(f"mesh {p}: no such file")
     if fill not in ("solid", "hull"):
         raise UnsupportedMesh(f"mesh {p}: fill must be 'solid' or 'hull', got {fill!r}")
-    st = p.stat()
-    return _interior_cached(str(p.resolve()), st.st_size, st.st_mtime, fill)
+    digest = hashlib.sha256(p.read_bytes()).hexdigest()
+    name = f"mesh {p.resolve()}"
+    return _INTERIORS.get_or_make((digest, fill), lambda: interior_of(_load(str(p.resolve()), None, name, MAX_FACES),
+                                                                       fill, name))

@@ -133,7 +133,7 @@ class DemReader:
             dx = np.full(rows, float(pixel_size))
             dy = np.full(rows, float(pixel_size))
         elif not georef:
-            raise UnsupportedDEM(f"{p}: the raster has no georeference; give the pixel size in metres (--pixel-size)")
+            raise UnsupportedDEM(f"{p}: the raster has no georeference; give the pixel size in metres (<pixel_size>)")
         elif self.transform.b != 0 or self.transform.d != 0:
             raise UnsupportedDEM(f"{p}: rotated or sheared geotransforms are not supported")
         else:

@@ -186,7 +186,7 @@ def _meshes(entries: object, crs: str | None, dem: Any, p: Path, allow_external:
         mp = mp if mp.is_absolute() else p.parent / mp
         if not allow_external and not mp.resolve().is_relative_to(p.parent.resolve()):
             raise UnsupportedScene(f"{where}: path {m['path']!r} leaves the scene's folder; move the mesh beside "
-                                   "the scene or pass --allow-external-meshes")
+                                   "the scene or pass <allow_external_meshes>")
         pos = to_pixels(np.array([[*map(float, m["position"]), 1.0]]), crs, dem, p)[0]
         out.append(MeshEntry(mp, (float(pos[0]), float(pos[1]), float(pos[2])),
                              (float(q[0]), float(q[1]), float(q[2]), float(q[3])),

@@ -119,13 +119,13 @@ def main(argv: list[str] | None = None) -> int:
 
 def _fail(exc: Exception, debug: bool) -> int:
     """The exit code of a failure (the one table), with a one-line message."""
-    from service.errors import EXIT_FAILURE, outcome
+    from service.errors import EXIT_FAILURE, in_words_of, outcome
 
     o = outcome(exc)
     if debug and (o is None or o.status >= 500):  # a bug, a build log, a device: the traceback helps
         raise exc
     if o is not None:
-        print(f"terrashade: error: {exc}", file=sys.stderr)
+        print(f"terrashade: error: {in_words_of(str(exc), 'cli')}", file=sys.stderr)
         return o.exit
     if isinstance(exc, sqlite3.Error):
         print(f"terrashade: error: tile store: {exc}", file=sys.stderr)

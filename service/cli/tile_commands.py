@@ -10,6 +10,7 @@ import os
 import sqlite3
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -179,6 +180,7 @@ def _tiles_of_raster(args: argparse.Namespace, settings: Settings) -> int:
     journal = archives.Journal(out, _signature(src, job, zooms, args), resume=args.resume)
     pyramid, bar, t0 = None, None, time.perf_counter()
     try:
+        job = _with_range(src, job, args.band)
         pyramid = _far_pyramid(src, out, job, tasks, args)
         bj = batch.BatchJob(str(src.resolve()), job, args.tile_size, args.band, args.device or settings.device,
                             args.backend or settings.backend, pyramid=None if pyramid is None else str(pyramid))
@@ -225,14 +227,21 @@ def _remove_store(path: Path) -> None:
         p.unlink(missing_ok=True)
 
 
-def _far_pyramid(src: Path, out: Path, job: tilejobs.TileJob, tasks: list, args: argparse.Namespace) -> Path | None:
-    """The coarser zooms of the source as a tile store beside the output, built once (None when the
-    near field holds the whole range); the job's range is resolved first (default: a 1° sun's
-    horizon over the raster's relief)."""
+def _with_range(src: Path, job: tilejobs.TileJob, band: int) -> tilejobs.TileJob:
+    """The job with its range resolved (default: a 1° sun's horizon over the raster's relief)."""
     from service.jobs import batch, reach
 
-    if job.radius_m is None:
-        job.radius_m = reach.default_radius_m(batch.source_relief(src, args.band), job.params.refraction)
+    if job.radius_m is not None:
+        return job
+    return replace(job, radius_m=reach.default_radius_m(batch.source_relief(src, band), job.params.refraction))
+
+
+def _far_pyramid(src: Path, out: Path, job: tilejobs.TileJob, tasks: list, args: argparse.Namespace) -> Path | None:
+    """The coarser zooms of the source as a tile store beside the output, built once (None when the
+    near field holds the whole range of the job, whose range is resolved)."""
+    from service.jobs import batch
+
+    assert job.radius_m is not None
     zooms = batch.far_zooms(tasks, args.tile_size, job.radius_m)
     if zooms is None:
         return None
@@ -278,8 +287,8 @@ def _tiles_of_store(args: argparse.Namespace, settings: Settings) -> int:
     try:
         with archives.open_writer(args.output, job.fmt or "", md) as out:
             for z, x, y in todo:
-                res = tilejobs.render_tile(store, args.layer, z, x, y, job, backend, scene=scene,
-                                           use_cache=not args.no_cache)
+                task = tilejobs.tile_task(store, args.layer, z, x, y, job, scene)
+                res = tilejobs.render_tile(task, backend, use_cache=not args.no_cache)
                 hits += res.cached
                 incomplete += not res.meta.get("complete", True)
                 out.write(z, x, y, res.data)

@@ -16,7 +16,7 @@ from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
-from service.errors import OUTCOMES, Abandoned, OutsideData, QueueFull, outcome
+from service.errors import OUTCOMES, Abandoned, OutsideData, QueueFull, in_words_of, outcome
 from service.http.state import Service
 
 log = logging.getLogger("terrashade")
@@ -28,7 +28,7 @@ def detail(exc: BaseException) -> str:
         return "too many tiles in the queue; retry"
     if isinstance(exc, Abandoned):
         return f"not computed: {exc}; retry"
-    return str(exc)
+    return in_words_of(str(exc), "http")
 
 
 def finite_json(v: object) -> object:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import hmac
 import secrets
-import threading
 from collections.abc import Callable
 from typing import Annotated, Any
 
@@ -16,7 +15,6 @@ from compute.backend import Backend
 from service.errors import Forbidden, OutsideData, StartingUp, Unauthorized
 from service.http.caching import HotTiles, private_if
 from service.http.pool import ComputePool
-from service.jobs.lighting import TilePlace, layer_place
 from service.jobs.tiles import backend_id
 from service.settings import Settings
 from tiles.errors import BadParameter, TileNotFound
@@ -57,8 +55,6 @@ class Service:
         self.write_token = settings.write_token or secrets.token_urlsafe(24)
         self.generated_token = settings.write_token is None
         self.ready = False
-        self._places: dict[str, TilePlace] = {}
-        self._place_lock = threading.Lock()
         self.hot = HotTiles(max_bytes=int(settings.hot_cache_mb * (1 << 20)))
         self.cache_control = private_if(settings.cache_control, settings.read_token is not None)
         """Cache-Control of tiles: ``public`` becomes ``private`` when reads need a token (a shared
@@ -69,19 +65,6 @@ class Service:
     def backend_id(self) -> str:
         """The backend and device results are computed on (part of every cache key)."""
         return backend_id(self.backend)
-
-    def place(self, layer: str) -> TilePlace:
-        """Where a layer's sun is computed: the centre of its bounds (one sun for all its tiles)."""
-        assert self.store is not None
-        with self._place_lock:
-            if layer not in self._places:
-                self._places[layer] = layer_place(self.store, layer)
-            return self._places[layer]
-
-    def forget_place(self, layer: str) -> None:
-        """Recompute a layer's sun place after its tiles change."""
-        with self._place_lock:
-            self._places.pop(layer, None)
 
     def may_read(self, token: str | None) -> bool:
         """Whether a token may read: anyone when no read token is set, else the read or the write token."""

@@ -24,7 +24,7 @@ from functools import lru_cache
 from importlib import metadata
 from pathlib import Path
 
-RESULT_SOURCES = (("compute", ("*.py", "kernels/*", "tables/*")), ("tiles", ("*.py",)),
+RESULT_SOURCES = (("compute", ("**/*.py", "kernels/*", "tables/*")), ("tiles", ("**/*.py",)),
                   ("service", ("jobs/*.py", "facts.py")))
 """Every file whose change can change a cached tile: the compute core (Python stages, kernels,
 fitted tables), the tile side (halos, frames, codecs, images), the job layer (jobs, lighting,

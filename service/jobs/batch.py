@@ -23,7 +23,7 @@ import math
 import os
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -155,10 +155,11 @@ def shade_metatile(b: BatchJob, mt: Metatile) -> list[tuple[int, int, int, bytes
 
     size = b.tile_size
     radius = b.job.radius_m or facts.RADIUS_M
-    r_px = halo.reach_pixels(radius, mt.z, mt.y0, size, mt.ny)
-    near = halo.near_pixels(r_px) if b.pyramid is not None else halo.halo_pixels(radius, mt.z, mt.y0, size)
-    levels = halo.far_plan(mt.z, mt.x0, mt.y0, size, near_px=near, reach_px=r_px, nx=mt.nx, ny=mt.ny) \
-        if b.pyramid is not None else []
+    if b.pyramid is None:  # the whole range at full resolution: refused past the halo limit
+        halo.halo_pixels(radius, mt.z, mt.y0, size)
+    rch = reach.plan(mt.z, mt.x0, mt.y0, size, halo.reach_pixels(radius, mt.z, mt.y0, size, mt.ny), b.job.params,
+                     minzoom=0 if b.pyramid is not None else mt.z, nx=mt.nx, ny=mt.ny)  # (the tiles' planner)
+    near, levels = rch.near_px, rch.levels
     frame = grid.TileFrame(mt.z, mt.y0 * size - near, mt.x0 * size - near, mt.ny * size + 2 * near,
                            mt.nx * size + 2 * near, size)
     with open_raster(b.source) as ds:
@@ -170,9 +171,7 @@ def shade_metatile(b: BatchJob, mt: Metatile) -> list[tuple[int, int, int, bytes
     h = halo.Halo(heights, frame, (slice(near, near + mt.ny * size), slice(near, near + mt.nx * size)), {})
     be = backend_here(b)
     far = sun_far = None
-    params = b.job.params
-    if r_px * halo.min_spacing(mt.z, mt.y0, size, mt.ny) > facts.CURVATURE_FROM_M:  # as the server's (reach)
-        params = replace(params, curvature=True)
+    params = rch.params(b.job.params)
     if levels and b.pyramid is not None:
         sun = b.job.sun
         azs = [*reach.sky_azimuths(params.directions), *([] if sun is None else [sun.azimuth_deg])]
@@ -265,7 +264,7 @@ class Engine:
                 self.client = Client(self.scheduler, timeout=f"{CONNECT_TIMEOUT_S}s")
         except (OSError, TimeoutError) as exc:
             raise BatchError(f"cannot reach the Dask scheduler at {self.scheduler} within {CONNECT_TIMEOUT_S:.0f} s "
-                             f"({type(exc).__name__}); start one (`dask scheduler`) or use --scheduler local") from None
+                             f"({type(exc).__name__}); start one (`dask scheduler`) or use <scheduler> local") from None
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -4,17 +4,16 @@ flattened to spheres for the tile jobs."""
 
 from __future__ import annotations
 
-import contextlib
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Literal
 
 from service import facts
 from service.jobs.blockers import BatchOp, BlockerError, flatten, patch, stored
 from service.jobs.shadows import SceneSpheres, blocker_footprints, shadow_boxes
 from tiles.errors import TileNotFound
+from tiles.lru import Lru
 from tiles.store import TileStore, union_box
-
-EditFn = Callable[[list[dict]], tuple[list[dict], list[dict]]]
-"""An edit of a blocker list: ``current -> (new list, blockers touched)``."""
 
 
 def current(store: TileStore, layer: str) -> tuple[int, list[dict]]:
@@ -78,16 +77,33 @@ def replaced(cur: list[dict], items: list[dict]) -> tuple[list[dict], list[dict]
     return items, cur + items
 
 
-def edit_layer(store: TileStore, layer: str, fn: Callable[[list[dict]], tuple[list[dict], list[dict]]]
-               ) -> tuple[int, list[dict], int]:
-    """Read-modify-write of a layer's blockers (``fn(current) -> (new, blockers touched)``):
+@dataclass(frozen=True)
+class Change:
+    """An edit of a layer's blockers, as data (each edge parses its request into one): ``add`` new
+    blockers (their ids must be new), ``replace`` them all, or apply batch ``ops`` as one version."""
+
+    kind: Literal["add", "replace", "ops"]
+    blockers: tuple[dict, ...] = ()
+    ops: tuple[BatchOp, ...] = ()
+
+    def apply(self, cur: list[dict]) -> tuple[list[dict], list[dict]]:
+        """The new list and the blockers touched (old and new)."""
+        if self.kind == "add":
+            return added(cur, list(self.blockers))
+        if self.kind == "replace":
+            return replaced(cur, list(self.blockers))
+        return apply_ops(cur, self.ops)
+
+
+def edit_layer(store: TileStore, layer: str, change: Change) -> tuple[int, list[dict], int]:
+    """Read-modify-write of a layer's blockers, in the store's transaction:
     ``(version, blockers, stale tiles)``, the stale tiles counted from the touched blockers' sky
     footprints and sun shadows."""
     store.layer(layer)
     touched: list[dict] = []
 
     def edit(cur: list[dict]) -> tuple[list[dict], list]:
-        new, changed = fn(cur)
+        new, changed = change.apply(cur)
         touched.extend(flatten(changed))
         return new, blocker_footprints(touched)
 
@@ -103,7 +119,8 @@ def edit_layer(store: TileStore, layer: str, fn: Callable[[list[dict]], tuple[li
     return v, new, store.purge(r.key for r in store.stale_for_blockers(layer, blocker_footprints(touched), shadows))
 
 
-_SCENES: dict[tuple, SceneSpheres] = {}
+_SCENES: Lru[tuple, SceneSpheres] = Lru(64)
+"""Flattened blocker sets, by store and scene version."""
 
 
 def scene_spheres(store: TileStore, scene: str | None) -> SceneSpheres | None:
@@ -113,15 +130,10 @@ def scene_spheres(store: TileStore, scene: str | None) -> SceneSpheres | None:
     v = store.blockers_head(scene)
     if v == 0:
         return None
-    k = (store.identity, str(store.path), scene, v)
-    hit = _SCENES.get(k)
+    hit = _SCENES.get((store.identity, scene, v))
     if hit is not None:
         return hit
     v, bl = store.get_blockers(scene)  # the newest set in one read (version v may be pruned by now)
-    k = (store.identity, str(store.path), scene, v)
     out = SceneSpheres.of(v, flatten(bl))
-    if len(_SCENES) >= 64:
-        with contextlib.suppress(StopIteration, KeyError, RuntimeError):  # another thread evicted first
-            _SCENES.pop(next(iter(_SCENES)))
-    _SCENES[k] = out
+    _SCENES.put((store.identity, scene, v), out)
     return out

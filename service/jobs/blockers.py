@@ -19,6 +19,7 @@ ground they can change, so an edit invalidates exactly the tiles under old and n
 
 from __future__ import annotations
 
+import hashlib
 import math
 import re
 import uuid
@@ -43,6 +44,7 @@ from compute.errors import Cancelled, InvalidParameter
 from compute.spherefit import SphereSet, fit_spheres
 from service import facts
 from service.jobs.shadows import blocker_footprints
+from tiles.lru import Lru
 
 ID_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.~-]{0,63}")
 """Blocker ids: 1-64 URL-safe characters (they appear in URL paths)."""
@@ -358,21 +360,18 @@ def fit_mesh_bytes(data: bytes, fmt: str, spheres: int, max_faces: int | None = 
     return _fit(interior, pitch, spheres, stop)
 
 
-_FITS: dict[tuple[str, float, int, str], list[list[float]]] = {}
+_FITS: Lru[tuple[str, int, str], list[list[float]]] = Lru(64)
+"""Sphere fits of mesh files, by the file's content digest, count and fill."""
 
 
 def fit_mesh(path: str | Path, spheres: int, fill: str = "solid") -> list[list[float]]:
     """Spheres ``[x, y, z, r]`` fitted to a closed mesh file (OBJ, PLY, STL, glTF/GLB), once per
-    file version, count and fill in this process."""
+    file content, count and fill in this process."""
     from tiles.meshes import mesh_interior
 
     if not 1 <= spheres <= facts.SPHERES_PER_MESH:
         raise BlockerError(f"sphere_count must be in 1..{facts.SPHERES_PER_MESH}")
     p = Path(path)
-    key = (str(p.resolve()), p.stat().st_mtime if p.exists() else 0.0, spheres, fill)
-    if key not in _FITS:
-        interior, pitch = mesh_interior(p, fill)
-        if len(_FITS) >= 64:  # bounded, oldest first
-            _FITS.pop(next(iter(_FITS)))
-        _FITS[key] = _fit(interior, pitch, spheres)
-    return [list(s) for s in _FITS[key]]
+    digest = hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else str(p)
+    fits = _FITS.get_or_make((digest, spheres, fill), lambda: _fit(*mesh_interior(p, fill), spheres))
+    return [list(s) for s in fits]

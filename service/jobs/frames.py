@@ -118,7 +118,7 @@ def bodies(doc: RenderDocument, folder: Path, allow_external: bool = False) -> l
             p = Path(b.mesh_file) if Path(b.mesh_file).is_absolute() else folder / b.mesh_file
             if not allow_external and not p.resolve().is_relative_to(folder.resolve()):
                 raise UnsupportedScene(f"mesh_file {b.mesh_file!r} leaves the scene's folder; move the mesh beside "
-                                       "the scene or pass --allow-external-meshes")
+                                       "the scene or pass <allow_external_meshes>")
             if p not in meshes:
                 if p.suffix.lower() not in FORMATS:
                     raise UnsupportedScene(f"mesh_file {b.mesh_file!r}: not one of {', '.join(FORMATS)}")
@@ -182,6 +182,6 @@ def render_frames(renderer: FrameRenderer, items: list[Body], place: Place, came
                   times: list[float], size: tuple[int, int]) -> Iterator[Frame]:
     """Frames at the given times."""
     if not cameras:
-        raise BadParameter("no camera: give --camera (or a look-at) or a camera path in the scene")
+        raise BadParameter("no camera: give <camera> (or a look-at) or a camera path in the scene")
     for t in times:
         yield renderer.render(camera_of(camera_at(cameras, t), place, size), scene_at(items, place, t))

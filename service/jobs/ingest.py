@@ -11,7 +11,6 @@ import socket
 import threading
 import time
 import uuid
-from collections.abc import Callable
 
 from compute.errors import InvalidParameter
 from service import memory
@@ -109,10 +108,9 @@ def plan_upload(body: bytes, zooms: tuple[int, int] | None, tile_size: int, max_
     return n
 
 
-def run(st: TileStore, job: dict, body: bytes, zooms: tuple[int, int] | None, tile_size: int, max_tiles: int,
-        done_hook: Callable[[str], None] | None = None) -> None:
+def run(st: TileStore, job: dict, body: bytes, zooms: tuple[int, int] | None, tile_size: int, max_tiles: int) -> None:
     """Run an ingest job (in its own thread): progress and a heartbeat in the store, the result or
-    the error in the job; ``done_hook(layer)`` when the layer's tiles changed."""
+    the error in the job."""
 
     job["state"] = "running"
     st.put_job(job["id"], job)
@@ -143,8 +141,6 @@ def run(st: TileStore, job: dict, body: bytes, zooms: tuple[int, int] | None, ti
         job["result"] = {"minzoom": rep.minzoom, "maxzoom": rep.maxzoom, "tiles": rep.tiles, "written": rep.written,
                          "unchanged": rep.unchanged, "bounds": list(rep.bounds)}
         job["state"] = "done"
-        if done_hook is not None:
-            done_hook(job["layer"])
     except (TileError, InvalidParameter, OSError) as exc:
         job["state"] = "failed"
         job["error"] = scrub(str(exc))
@@ -166,15 +162,15 @@ def run(st: TileStore, job: dict, body: bytes, zooms: tuple[int, int] | None, ti
         memory.give_back()  # the upload's arrays, freed, go back to the system
 
 
-def start(st: TileStore, layer: str, body: bytes, zooms: tuple[int, int] | None, tile_size: int, max_tiles: int,
-          done_hook: Callable[[str], None] | None = None) -> dict:
+def start(st: TileStore, layer: str, body: bytes, zooms: tuple[int, int] | None, tile_size: int,
+          max_tiles: int) -> dict:
     """Check and plan an upload, record its job and start it: the job as first recorded."""
     planned = plan_upload(body, zooms, tile_size, max_tiles)
     job_id = uuid.uuid4().hex[:16]
     job = {"id": job_id, "layer": layer, "state": "queued", "progress": 0, "total": planned, "result": None,
            "error": None, **owner()}
     st.put_job(job_id, job)
-    threading.Thread(target=run, args=(st, dict(job), body, zooms, tile_size, max_tiles, done_hook),
+    threading.Thread(target=run, args=(st, dict(job), body, zooms, tile_size, max_tiles),
                      daemon=True).start()
     return job
 

@@ -1,9 +1,8 @@
 """Compose the light and the material of a shading request from user options and a place.
 
-The sun comes from angles or from a date and time at a place (:class:`SunPlace`: a DEM raster's
-centre, or the centre of a tile area, :func:`place_in_store` / :func:`place_in_raster`; true north
-azimuths turned to grid north with the CRS's meridian convergence); skies, environment maps and
-raw SH coefficients add up to one SH light. Both edges build their lighting here.
+The sun comes from angles or from a date and time at a place (:class:`SunPlace`: a DEM raster's centre, or
+the centre of a tile area; true north azimuths turned to grid north with the CRS's meridian convergence);
+skies, environment maps and raw SH coefficients add up to one SH light. Both edges build their lighting here.
 """
 
 from __future__ import annotations
@@ -22,6 +21,8 @@ from compute.errors import InvalidParameter
 from compute.shading import Material, view_direction
 from compute.sun import VALID_YEARS, SunPosition, parse_datetime, solar_position
 from service import facts
+from tiles.errors import TileNotFound
+from tiles.lru import Lru
 
 log = logging.getLogger("terrashade")
 
@@ -75,11 +76,11 @@ def sun_position(opts: LightOptions, reader: SunPlace) -> SunPosition:
     north = reader.grid_north_deg()
     if opts.datetime is not None:
         if opts.sun_azimuth is not None or opts.sun_elevation is not None:
-            raise InvalidParameter("give either --datetime or --sun-azimuth/--sun-elevation, not both")
+            raise InvalidParameter("give either <datetime> or <sun_azimuth>/<sun_elevation>, not both")
         centre = reader.centre_lonlat()
         if centre is None:
-            raise InvalidParameter("--datetime needs a georeferenced DEM (to place the sun); use --sun-azimuth "
-                                   "and --sun-elevation instead")
+            raise InvalidParameter("<datetime> needs a georeferenced DEM (to place the sun); use <sun_azimuth> "
+                                   "and <sun_elevation> instead")
         when = parse_datetime(opts.datetime)
         lon, lat = centre
         alt = altitude_m(reader)
@@ -151,7 +152,7 @@ def build_material(albedo: str | None, specular: str | None, phong_exponent: flo
         try:
             az, el = (float(x) for x in view.split(","))
         except ValueError:
-            raise InvalidParameter(f"--view must be AZIMUTH,ELEVATION in degrees, got {view!r}") from None
+            raise InvalidParameter(f"<view> must be AZIMUTH,ELEVATION in degrees, got {view!r}") from None
         v = view_direction(az, el)
     return Material(alb, spec, phong_exponent, v, glossy)
 
@@ -243,15 +244,19 @@ def place_in_store(store: Any, layer: str, box: tuple[float, float, float, float
     return TilePlace(lon, lat, h if h is not None else np.zeros((4, 4), np.float32))
 
 
+_PLACES: Lru[tuple, TilePlace] = Lru(256)  # layers' sun places, by store and layer version
+
+
 def layer_place(store: Any, layer: str) -> TilePlace:
     """The one sun place of a layer, whichever edge shades it: the centre of its bounds, with the heights
-    of its tile there at its deepest zoom (:func:`place_in_store`)."""
-    from tiles.errors import TileNotFound
+    of its tile there at its deepest zoom (:func:`place_in_store`), kept per layer version."""
+    def make() -> TilePlace:
+        s = store.layer_summary(layer)
+        if not s["tiles"]:
+            raise TileNotFound(f"layer {layer!r} has no tiles")
+        return place_in_store(store, layer, tuple(s["bounds"]), s["maxzoom"])
 
-    s = store.layer_summary(layer)
-    if not s["tiles"]:
-        raise TileNotFound(f"layer {layer!r} has no tiles")
-    return place_in_store(store, layer, tuple(s["bounds"]), s["maxzoom"])
+    return _PLACES.get_or_make((store.identity, layer, store.layer_version(layer)), make)
 
 
 def place_in_raster(ds: Any, band: int) -> TilePlace:
@@ -386,7 +391,7 @@ def light_setup(place: Any, *, sun_azimuth: float | None, sun_elevation: float |
     light = build_lighting(opts, place)
     albedo_path = Path(albedo) if albedo is not None and is_raster_path(albedo) else None
     if albedo_path is not None and not albedo_path.is_file():
-        raise InvalidParameter(f"--albedo {albedo}: neither a number, R,G,B nor an existing raster")
+        raise InvalidParameter(f"<albedo> {albedo}: neither a number, R,G,B nor an existing raster")
     material = build_material(None if albedo_path else albedo, specular, phong_exponent, view, glossy)
     if albedo_path is not None:
         rows, cols = place.shape

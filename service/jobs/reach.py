@@ -90,9 +90,21 @@ def reach(store: TileStore, layer: str, z: int, x: int, y: int, radius_m: float 
     if ext is not None and z <= minzoom:  # no coarser zoom: the near field takes the range, to the data's edge
         r0, r1, c0, c1 = ext.pixel_box(z, size, ext.bounds)
         r_px = min(r_px, max(y * size - r0, r1 - (y + 1) * size, x * size - c0, c1 - (x + 1) * size, 0) + 2)
+    return plan(z, x, y, size, r_px, params, minzoom=minzoom, near_px=near_px,
+                data_box=None if ext is None else (lambda zc: ext.pixel_box(zc, size)))
+
+
+def plan(z: int, x: int, y: int, size: int, reach_px: int, params: TerrainParams, *, minzoom: int, nx: int = 1,
+         ny: int = 1, near_px: int = halo.NEAR_PX,
+         data_box: Callable[[int], tuple[int, int, int, int] | None] | None = None) -> Reach:
+    """The reach of a block of ``nx`` × ``ny`` tiles from x, y out to ``reach_px`` zoom-z pixels, its far
+    field read from the zooms down to ``minzoom`` (``z``: none, the near window takes the range): the one
+    planner of tiles (:func:`reach`) and batch metatiles (:mod:`service.jobs.batch`)."""
+    s = halo.min_spacing(z, y, size, ny)
+    r_px = reach_px
     near = halo.near_pixels(r_px, near_px) if z > minzoom else min(r_px, halo.MAX_HALO_PX)
-    levels = halo.far_plan(z, x, y, size, near_px=near, reach_px=r_px, minzoom=minzoom,
-                           data_box=None if ext is None else (lambda zc: ext.pixel_box(zc, size)))
+    levels = halo.far_plan(z, x, y, size, near_px=near, reach_px=r_px, nx=nx, ny=ny, minzoom=minzoom,
+                           data_box=data_box)
     if levels:
         last = levels[-1]
         outer = max(last.region[0], last.frame.rows - last.region[1], last.region[2], last.frame.cols - last.region[3])

@@ -55,7 +55,7 @@ def _mesh_file(path: Path, m: SceneMeshBlocker, allow_external: bool) -> list[li
     mp = mp if mp.is_absolute() else path.parent / mp
     if not allow_external and not mp.resolve().is_relative_to(path.parent.resolve()):
         raise UnsupportedScene(f"scene {path}: mesh_file {m.mesh_file!r} leaves the scene's folder; move the mesh "
-                               "beside the scene or pass --allow-external-meshes")
+                               "beside the scene or pass <allow_external_meshes>")
     return updated_spheres(fit_mesh(mp, m.sphere_count, m.fill), m.sphere_updates)
 
 

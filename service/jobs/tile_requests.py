@@ -4,7 +4,7 @@ before anything is shaded, in one worker-thread hop (:func:`look_up`)."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Container
 from dataclasses import astuple, dataclass
 
 from compute.errors import InvalidParameter
@@ -13,8 +13,9 @@ from compute.shading import Material
 from compute.terrain import TerrainParams
 from service import facts
 from service.errors import OutsideData
-from service.jobs.lighting import TileLight, TilePlace, tile_lighting
-from service.jobs.tiles import KeyedTile, TileJob, job_reach, keyed
+from service.jobs.lighting import TileLight, TilePlace, layer_place, tile_lighting
+from service.jobs.reach import reach
+from service.jobs.tile_task import TileJob, TileTask, tile_task
 from tiles.errors import TileNotFound
 from tiles.store import TileStore
 
@@ -52,37 +53,61 @@ def tile_job(product: str, fmt: str | None, *, light: TileLight | None, place: T
 
 
 @dataclass(frozen=True)
+class TileAsk:
+    """A tile request in domain words, as an edge parses it (the HTTP query, the command line's flags):
+    what :func:`look_up` needs to build the job, the task and the key."""
+
+    product: str
+    fmt: str | None = None
+    light: TileLight | None = None
+    directions: int = facts.DIRECTIONS
+    radius_m: float | None = None
+    exposure: float = facts.EXPOSURE_EV
+    blockers: bool = True
+    """Whether the layer's blockers shadow the tile."""
+    tilesize: int | None = None
+    """The tile size the client expects (None: the layer's)."""
+
+
+@dataclass(frozen=True)
 class Found:
-    """A tile request looked up: the store clock it was read at, its job, key and ETag, and the
-    cached result (None when not cached, or when the client's copy is fresh)."""
+    """A tile request looked up: the store clock it was read at, its task and ETag, and the cached
+    result (None when not cached, or when the client holds the ETag already)."""
 
     clock: int
-    job: TileJob
-    keyed: KeyedTile
+    task: TileTask
     etag: str
     hit: tuple[str, bytes] | None
 
+    @property
+    def job(self) -> TileJob:
+        """The task's job."""
+        return self.task.job
 
-def look_up(store: TileStore, layer: str, z: int, x: int, y: int, make_job: Callable[[], TileJob], *,
-            scene: str | None, tilesize: int | None, max_work: int, fresh: Callable[[str], bool]) -> Found | None:
+
+def look_up(store: TileStore, layer: str, z: int, x: int, y: int, ask: TileAsk, *, backend_id: str, max_work: int,
+            held: Container[str] = ()) -> Found | None:
     """Every store look-up of a tile request, nothing shaded (one worker-thread hop): None when the
-    layer has no DEM tile there. A job whose halo × directions passes ``max_work`` is refused."""
+    layer has no DEM tile there. A job whose halo × directions passes ``max_work`` is refused; the
+    cached result is read once, unless the client holds its ETag (``held``)."""
     clock = store.clock
     try:
         lay = store.layer(layer)
     except TileNotFound as exc:
         raise OutsideData(str(exc)) from None
-    if tilesize is not None and tilesize != lay.tile_size:
-        raise InvalidParameter(f"tilesize: layer {layer!r} has {lay.tile_size}-px tiles, not {tilesize}")
+    if ask.tilesize is not None and ask.tilesize != lay.tile_size:
+        raise InvalidParameter(f"tilesize: layer {layer!r} has {lay.tile_size}-px tiles, not {ask.tilesize}")
     if not store.has_dem(layer, z, x, y):
         return None
-    job = make_job()
-    rch = job_reach(store, layer, z, x, y, job)
+    place = layer_place(store, layer) if facts.tile_product(ask.product).lit else None
+    job = tile_job(ask.product, ask.fmt, light=ask.light, place=place, backend_id=backend_id,
+                   directions=ask.directions, radius_m=ask.radius_m, exposure=ask.exposure)
+    rch = reach(store, layer, z, x, y, job.radius_m, job.params)
     work = rch.work(job.params.directions)
     if work > max_work:
         raise InvalidParameter(f"radius_m/directions: a {rch.reach_m:.0f} m range at zoom {z} with "
                                f"{job.params.directions} directions is {work} pixel-directions, more than the "
                                f"{max_work} a tile may shade (TERRASHADE_MAX_TILE_WORK)")
-    k = keyed(store, layer, z, x, y, job, scene)
-    etag = f'"{k.key[:40]}"'
-    return Found(clock, job, k, etag, None if fresh(etag) else store.get_result(k.key))
+    t = tile_task(store, layer, z, x, y, job, layer if ask.blockers else None, reach=rch)
+    etag = f'"{t.key[:40]}"'
+    return Found(clock, t, etag, None if etag in held else store.get_result(t.key))

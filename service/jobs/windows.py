@@ -51,7 +51,7 @@ def plan_windows(shape: tuple[int, int], bytes_per_pixel: int, budget: int, halo
     if side < 64:
         raise InvalidParameter(f"the memory budget ({budget / (1 << 20):.1f} MiB, $TERRASHADE_MEMORY_MB) is too small "
                                f"for a window with a halo of {halo} px: raise $TERRASHADE_MEMORY_MB, or use fewer "
-                               "--directions")
+                               "<directions>")
     out = []
     for r0 in range(0, rows, side):
         for c0 in range(0, cols, side):
@@ -239,7 +239,7 @@ def plan_shade(shape: tuple[int, int], spacing_m: float, params: TerrainParams, 
             raise InvalidParameter(
                 f"the memory budget ({budget / (1 << 20):.1f} MiB, $TERRASHADE_MEMORY_MB) cannot hold the far "
                 f"field's coarser copies of a {shape[1]} x {shape[0]} raster ({levels_bytes / (1 << 20):.0f} MiB) "
-                f"and a window: raise $TERRASHADE_MEMORY_MB, or limit the range with --radius")
+                f"and a window: raise $TERRASHADE_MEMORY_MB, or limit the range with <radius_m>")
         bpp += 8 * params.directions  # the core's far field from the levels: (u, w) per direction
         side = math.sqrt((budget - levels_bytes) / bpp)
         # the near halo: NEAR_HALO_PX, less where the budget leaves small windows (a core of at least a

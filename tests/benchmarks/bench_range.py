@@ -212,7 +212,7 @@ def accuracy(st: TileStore, layer: str, be, z: int, d: int = 16) -> tuple[float,
     errs, lit = [], []
     for t in ts:
         job = tj.TileJob("horizon", TerrainParams(directions=d, horizon="exact"), fmt="npy")
-        w = tj.window_far(st, layer, *t, job, be, sun=False)
+        w = tj.window_far(tj.tile_task(st, layer, *t, job), be, sun=False)
         out = tj.shade_far(w, job, be)
         i, j = t[2] - ys[0], t[1] - xs[0]
         r = ref[:, i * 256:(i + 1) * 256, j * 256:(j + 1) * 256]

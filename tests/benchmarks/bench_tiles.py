@@ -61,10 +61,10 @@ def main() -> None:
         def tiles() -> None:
             for j in range(3):
                 for i in range(3):
-                    w = tilejobs.window_far(store, "sierra", z, x0 + i, y0 + j, job, be)
+                    w = tilejobs.window_far(tilejobs.tile_task(store, "sierra", z, x0 + i, y0 + j, job), be)
                     tilejobs.shade_far(w, job, be)
 
-        rch = tilejobs.job_reach(store, "sierra", z, x0 + 1, y0 + 1, job)
+        rch = tilejobs.tile_task(store, "sierra", z, x0 + 1, y0 + 1, job).reach
 
         def mosaic() -> None:  # the whole range at full resolution, as before issue 16
             w = halo.assemble(store.fetcher("sierra"), z, x0, y0, size=rch.size, radius_px=rch.reach_px, nx=3, ny=3)
@@ -75,9 +75,10 @@ def main() -> None:
         row("9 tiles one by one (svf)", best(tiles, args.repeat), best(mosaic, args.repeat), "one 3x3 mosaic window")
 
         t = (z, x0 + 1, y0 + 1)
-        fresh = best(lambda: tilejobs.render_tile(store, "sierra", *t, job, be, use_cache=False), args.repeat)
-        tilejobs.render_tile(store, "sierra", *t, job, be)
-        hit = best(lambda: tilejobs.render_tile(store, "sierra", *t, job, be), args.repeat)
+        task = tilejobs.tile_task(store, "sierra", *t, job)
+        fresh = best(lambda: tilejobs.render_tile(task, be, use_cache=False), args.repeat)
+        tilejobs.render_tile(task, be)
+        hit = best(lambda: tilejobs.render_tile(tilejobs.tile_task(store, "sierra", *t, job), be), args.repeat)
         row("cached tile (svf PNG)", hit, fresh, "shading it (window + encode)")
 
         vjob = tilejobs.TileJob("vis", TerrainParams(directions=16, vis_domain="log"), radius_m=args.radius, fmt="npy")
@@ -86,11 +87,13 @@ def main() -> None:
         hmax = float(np.nanmax(store.dem_heights("sierra", *t)))
         spheres = [{"lon": float(a), "lat": float(b), "height_m": hmax + 80.0, "radius_m": 30.0} for a, b in
                    zip(lon, lat, strict=True)]
-        tilejobs.hf_logsh(store, "sierra", *t, vjob, be)  # fill the HF cache
-        cached = best(lambda: tilejobs.blocker_pass(store, "sierra", *t, vjob, spheres, be), args.repeat)
+        vtask = tilejobs.tile_task(store, "sierra", *t, vjob)
+        tilejobs.hf_logsh(vtask, be)  # fill the HF cache
+        cached = best(lambda: tilejobs.blocker_pass(tilejobs.tile_task(store, "sierra", *t, vjob), be, spheres),
+                      args.repeat)
 
         def full() -> None:
-            w = tilejobs.window(store, "sierra", *t, vjob)
+            w = tilejobs.window(tilejobs.tile_task(store, "sierra", *t, vjob))
             tilejobs.shade_window(w, vjob, be, tilejobs.spheres_in_frame(w.frame, spheres))
 
         row("blocker change on cached HF log-SH", cached, best(full, args.repeat), "full pipeline with spheres")

@@ -192,7 +192,8 @@ def test_raster_batches_take_the_far_field_from_a_pyramid_built_once(tmp_path, c
     tile = array_from_bytes(next(d for z, x, y, d in got if (z, x, y) == t))
     st = TileStore(tmp_path / "s.sqlite")
     ingest(demo_dem(), st, "sierra", zooms=(zooms[0], 12))
-    served = array_from_bytes(tilejobs.render_tile(st, "sierra", *t, job, cl_backend, use_cache=False).data)
+    task = tilejobs.tile_task(st, "sierra", *t, job)
+    served = array_from_bytes(tilejobs.render_tile(task, cl_backend, use_cache=False).data)
     assert abs(float(tile.mean()) - float(served.mean())) < 1e-3 and float(abs(tile - served).max()) < 0.02
     # without the pyramid the whole 30 km is read at full resolution (the old way): the same tile, slower
     old = batch.shade_metatile(batch.BatchJob(str(demo_dem()), job), mt)

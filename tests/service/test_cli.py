@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ast
 import json
 import re
 
@@ -371,9 +372,11 @@ def test_a_raster_whose_far_field_exceeds_the_budget_is_refused_before_any_work(
     """A 60 000² raster's coarser copies alone (4.6 GiB) exceed 640 MiB: a clear error naming the options
     that act, raised while planning (it was a ValueError from a negative window budget)."""
     from compute.terrain import TerrainParams
+    from service.errors import in_words_of
 
-    with pytest.raises(InvalidParameter, match=r"TERRASHADE_MEMORY_MB.*--radius"):
+    with pytest.raises(InvalidParameter, match=r"TERRASHADE_MEMORY_MB.*<radius_m>") as exc:
         windows.plan_shade((60000, 60000), 1.0, TerrainParams(directions=16), "opencl", 3, True, 640)
+    assert "--radius" in in_words_of(str(exc.value), "cli")  # (the job names the parameter; the edge, its flag)
     small = windows.plan_shade((60000, 60000), 1.0, TerrainParams(directions=16, radius_m=200.0), "opencl", 3, True,
                                640)
     assert small.far_levels == 0 and small.halo_px == 200
@@ -421,3 +424,38 @@ def test_levels_built_from_strips_equal_the_whole_rasters() -> None:
         want, dx, dy = raster_far.halve(want, dx, dy)
         assert np.array_equal(lv.heights[k], want, equal_nan=True)
         assert np.allclose(lv.dx[k], dx) and np.allclose(lv.dy[k], dy)
+
+
+def test_domain_errors_name_parameters_and_each_edge_spells_them() -> None:
+    """Issue 26 D6: the jobs raise in domain words (``<sun_azimuth>``); the command line says its flag and
+    the HTTP API its parameter, and no message in the jobs, the core or the tiles names a CLI flag."""
+    from pathlib import Path
+
+    from service.errors import in_words_of
+
+    msg = "give either <datetime> or <sun_azimuth>/<sun_elevation>; limit the range with <radius_m>; a < b"
+    assert in_words_of(msg, "cli") == ("give either --datetime or --sun-azimuth/--sun-elevation; limit the range "
+                                       "with --radius; a < b")
+    assert in_words_of(msg, "http") == "give either datetime or sun_azimuth/sun_elevation; limit the range with " \
+                                       "radius_m; a < b"
+    root = Path(__file__).resolve().parents[2]
+    flag = re.compile(r"(?<![\w-])--[a-z]")
+    for folder in ("compute", "tiles", "service/jobs"):
+        for f in (root / folder).rglob("*.py"):
+            for text in _message_strings(ast.parse(f.read_text())):
+                assert not flag.search(text), f"{f.relative_to(root)} names a CLI flag: {text!r}"
+
+
+def _message_strings(tree: ast.AST) -> list[str]:
+    """The string constants of a module that are not docstrings nor argparse declarations."""
+    skip: set[int] = set()
+    for node in ast.walk(tree):
+        body = getattr(node, "body", None)
+        if isinstance(body, list) and body and isinstance(body[0], ast.Expr) \
+                and isinstance(body[0].value, ast.Constant):
+            skip.add(id(body[0].value))
+        if isinstance(node, ast.Call) and getattr(node.func, "attr", "") == "add_argument":
+            skip.update(id(n) for n in ast.walk(node))
+    return [n.value for n in ast.walk(tree) if isinstance(n, ast.Constant) and isinstance(n.value, str)
+            and id(n) not in skip]
+

@@ -112,3 +112,39 @@ def test_views_and_tiles_at_once_equal_their_serial_selves(tmp_path) -> None:
     with make_client(tmp_path / "together") as b, ThreadPoolExecutor(6) as ex:
         together = list(ex.map(lambda pq: fetch(b, *pq), order))
     assert together == alone
+
+
+@pytest.mark.parametrize("product", ["shaded", "vis", "svf"])
+def test_a_cold_tile_computes_its_reach_once_and_reads_the_cache_once(served, monkeypatch, product) -> None:
+    """Issue 26 D3: one TileTask per request. A cold tile with a blocker in reach plans its reach once
+    (it was 3, up to 9 with blockers) and reads the result cache once (it was twice); a warm one the same."""
+    from service.jobs import reach as reach_mod
+    from service.jobs import tile_requests, tile_task
+    from tiles.store import TileStore
+
+    client, _, _ = served
+    w, s, e, n = grid.bounds(Z, X, Y)
+    ball = {"id": "ball", "lon": (w + e) / 2, "lat": (s + n) / 2, "height_m": 3300.0, "radius_m": 150.0}
+    calls = {"reach": 0, "get_result": 0}
+
+    def counted(name, fn):
+        def f(*a, **k):
+            calls[name] += 1
+            return fn(*a, **k)
+        return f
+
+    monkeypatch.setattr(tile_requests, "reach", counted("reach", reach_mod.reach))
+    monkeypatch.setattr(tile_task, "tile_reach", counted("reach", reach_mod.reach))
+    monkeypatch.setattr(TileStore, "get_result", counted("get_result", TileStore.get_result))
+    try:
+        assert client.put("/layers/sierra/blockers", json={"blockers": [ball]}, headers=AUTH).status_code == 200
+        for warm in (False, True):
+            calls.update(reach=0, get_result=0)
+            params = {"exposure": 0.25 if product == "shaded" else None}  # (a key no other test made)
+            params["junk"] = "warm" if warm else None  # (past the in-memory hot tiles, to the store)
+            body = _http_tile(client, product, **{k: v for k, v in params.items() if v is not None},
+                              **({"radius_m": RADIUS + 1} if product != "shaded" else {}))
+            assert body
+            assert calls == {"reach": 1, "get_result": 1}, (warm, calls)
+    finally:
+        client.put("/layers/sierra/blockers", json={"blockers": []}, headers=AUTH)

@@ -59,7 +59,7 @@ def test_tiles_match_the_whole_mosaic(store, cl_backend) -> None:
         for dx in (2, 3):
             t = (12, xs[dx], ys[dy])
             job = tj.TileJob("horizon", TerrainParams(directions=8, horizon="exact"), fmt="npy")
-            w = tj.window_far(store, "sierra", *t, job, cl_backend, sun=False)
+            w = tj.window_far(tj.tile_task(store, "sierra", *t, job), cl_backend, sun=False)
             assert w.far is not None and w.params.curvature
             out = tj.shade_far(w, job, cl_backend)
             r = ref[:, dy * 256:(dy + 1) * 256, dx * 256:(dx + 1) * 256]
@@ -80,9 +80,9 @@ def test_tiles_match_the_whole_mosaic(store, cl_backend) -> None:
 def test_the_reach_is_in_the_cache_key(store, cl_backend) -> None:
     """Tiles with different ranges have different keys, and the key holds the resolved range."""
     z, x, y = store.dem_tiles("sierra", 12)[10]
-    a = tj.keyed(store, "sierra", z, x, y, tj.TileJob("svf", radius_m=None, fmt="npy"))
-    b = tj.keyed(store, "sierra", z, x, y, tj.TileJob("svf", radius_m=8000.0, fmt="npy"))
+    a = tj.tile_task(store, "sierra", z, x, y, tj.TileJob("svf", radius_m=None, fmt="npy"))
+    b = tj.tile_task(store, "sierra", z, x, y, tj.TileJob("svf", radius_m=8000.0, fmt="npy"))
     assert a.key != b.key and a.inputs["reach"] != b.inputs["reach"]
-    res = tj.render_tile(store, "sierra", z, x, y, tj.TileJob("svf", radius_m=None, fmt="npy"), cl_backend,
-                         use_cache=False)
+    res = tj.render_tile(tj.tile_task(store, "sierra", z, x, y, tj.TileJob("svf", radius_m=None, fmt="npy")),
+                         cl_backend, use_cache=False)
     assert res.meta["reach"]["far_zooms"] == [11, 10, 9, 8] and res.meta["reach"]["curvature"]

@@ -51,8 +51,8 @@ def test_blocker_pass_equals_the_window_route(store, cl_backend) -> None:
     """Cached HF log-SH + spheres on the tile = the full pipeline with spheres over the window."""
     job = tilejobs.TileJob("vis", TerrainParams(directions=16, vis_domain="log"), radius_m=3000.0)
     s = [_sphere_over(store, TILE)]
-    got = tilejobs.blocker_pass(store, "sierra", *TILE, job, s, cl_backend)
-    w = tilejobs.window(store, "sierra", *TILE, job)
+    got = tilejobs.blocker_pass(tilejobs.tile_task(store, "sierra", *TILE, job), cl_backend, s)
+    w = tilejobs.window(tilejobs.tile_task(store, "sierra", *TILE, job))
     want = tilejobs.shade_window(w, job, cl_backend, tilejobs.spheres_in_frame(w.frame, s))
     assert got.shape == want.shape == (16, 256, 256)
     assert np.nanmax(np.abs(got - want)) < 1e-3
@@ -65,24 +65,24 @@ def test_a_moved_blocker_reruns_only_blockers_and_exponentiation(store, cl_backe
     job = tilejobs.TileJob("vis", TerrainParams(directions=8, vis_domain="log"), radius_m=2000.0, fmt="npy")
     s1 = [_sphere_over(store, TILE, 100, 100)]
     store.put_blockers("air", s1, shadows.blocker_footprints(s1))
-    r1 = tilejobs.render_tile(store, "sierra", *TILE, job, be, scene="air")
+    r1 = tilejobs.render_tile(tilejobs.tile_task(store, "sierra", *TILE, job, "air"), be)
     assert be.terrain_calls == 1 and not r1.cached and r1.meta["blockers"] == 1
     s2 = [_sphere_over(store, TILE, 150, 160)]
     fp = shadows.blocker_footprints(s1) + shadows.blocker_footprints(s2)
     store.put_blockers("air", s2, fp)
     stale = store.stale_for_blockers("air", fp)
     assert (TILE[1], TILE[2]) in {(r.x, r.y) for r in stale}
-    r2 = tilejobs.render_tile(store, "sierra", *TILE, job, be, scene="air")
+    r2 = tilejobs.render_tile(tilejobs.tile_task(store, "sierra", *TILE, job, "air"), be)
     assert be.terrain_calls == 1 and not r2.cached  # HF log-SH from the cache, blockers re-run
     a1, a2 = array_from_bytes(r1.data), array_from_bytes(r2.data)
     assert np.nanmax(np.abs(a1 - a2)) > 0.05
-    r3 = tilejobs.render_tile(store, "sierra", *TILE, job, be, scene="air")
+    r3 = tilejobs.render_tile(tilejobs.tile_task(store, "sierra", *TILE, job, "air"), be)
     assert r3.cached and r3.data == r2.data
     # a DEM change inside the window invalidates the HF cache too
     h = store.dem_heights("sierra", 12, 692, 1587)
     store.put_dem("sierra", 12, 692, 1587, h + 50.0, allow_nodata=True)
     assert (TILE[1], TILE[2]) in {(r.x, r.y) for r in store.stale_for_dem("sierra", 12, 692, 1587)}
-    tilejobs.render_tile(store, "sierra", *TILE, job, be, scene="air")
+    tilejobs.render_tile(tilejobs.tile_task(store, "sierra", *TILE, job, "air"), be)
     assert be.terrain_calls == 2
     store.put_dem("sierra", 12, 692, 1587, h, allow_nodata=True)
 
@@ -90,11 +90,11 @@ def test_a_moved_blocker_reruns_only_blockers_and_exponentiation(store, cl_backe
 def test_result_cache_hits_and_misses(store, cl_backend) -> None:
     be = Counting(cl_backend)
     job = tilejobs.TileJob("svf", TerrainParams(directions=8), radius_m=1500.0)
-    a = tilejobs.render_tile(store, "sierra", 12, 690, 1587, job, be)
-    b = tilejobs.render_tile(store, "sierra", 12, 690, 1587, job, be)
+    a = tilejobs.render_tile(tilejobs.tile_task(store, "sierra", 12, 690, 1587, job), be)
+    b = tilejobs.render_tile(tilejobs.tile_task(store, "sierra", 12, 690, 1587, job), be)
     assert not a.cached and b.cached and a.data == b.data and be.terrain_calls == 1
     other = tilejobs.TileJob("svf", TerrainParams(directions=16), radius_m=1500.0)
-    assert not tilejobs.render_tile(store, "sierra", 12, 690, 1587, other, be).cached
+    assert not tilejobs.render_tile(tilejobs.tile_task(store, "sierra", 12, 690, 1587, other), be).cached
 
 
 def test_bad_jobs() -> None:
@@ -122,8 +122,8 @@ def test_render_blocker_pass_equals_the_window_route(store, cl_backend, product)
     job = tilejobs.TileJob(product, TerrainParams(directions=16), Lighting(cie_sky(12, sun, 0.25), sun, 1.0),
                            Material(0.5), radius_m=3000.0, fmt="npy")
     s = [_sphere_over(store, TILE, 120, 140, above=40.0, r=30.0)]
-    got = tilejobs.blocker_pass(store, "sierra", *TILE, job, s, cl_backend)
-    w = tilejobs.window(store, "sierra", *TILE, job)
+    got = tilejobs.blocker_pass(tilejobs.tile_task(store, "sierra", *TILE, job), cl_backend, s)
+    w = tilejobs.window(tilejobs.tile_task(store, "sierra", *TILE, job))
     want = tilejobs.shade_window(w, job, cl_backend, tilejobs.spheres_in_frame(w.frame, s))  # the rule, whole
     clear = tilejobs.shade_window(w, job, cl_backend)
     scale = float(np.nanmax(np.abs(want)))
@@ -143,8 +143,8 @@ def test_sky_blocker_pass_is_the_closed_form_over_the_tiles_own_horizons(store, 
 
     job = tilejobs.TileJob(product, TerrainParams(directions=16), radius_m=3000.0, fmt="npy")
     s = [_sphere_over(store, TILE, 128, 128, above=300.0)]  # in a valley: above most of its reach
-    got = tilejobs.blocker_pass(store, "sierra", *TILE, job, s, cl_backend)
-    w = tilejobs.window_far(store, "sierra", *TILE, job, cl_backend, sun=False)
+    got = tilejobs.blocker_pass(tilejobs.tile_task(store, "sierra", *TILE, job), cl_backend, s)
+    w = tilejobs.window_far(tilejobs.tile_task(store, "sierra", *TILE, job), cl_backend, sun=False)
     g = tilejobs.frame_grid(w.halo.frame)
     params = w.params
     slopes = np.tan(np.radians(cl_backend.terrain(w.halo.heights, g, "horizon", params, far=w.far)))
@@ -152,7 +152,7 @@ def test_sky_blocker_pass_is_the_closed_form_over_the_tiles_own_horizons(store, 
     sph = tilejobs.spheres_in_frame(w.halo.frame, s)
     nrm = normals(w.halo.heights, g) if product == "ao" else None
     want = w.halo.crop(skyblock.with_spheres(base, terrain_points(w.halo.heights, g), slopes, sph, nrm)[None])
-    clear = tilejobs.terrain_bands(store, "sierra", *TILE, job, cl_backend)
+    clear = tilejobs.terrain_bands(tilejobs.tile_task(store, "sierra", *TILE, job), cl_backend)
     assert got.shape == clear.shape == (1, 256, 256)
     assert np.nanmax(np.abs(got - want)) < 2e-4  # horizons read back as degrees (float32) here
     moved = got != clear

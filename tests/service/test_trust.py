@@ -377,15 +377,15 @@ def test_blockers_across_the_antimeridian_reach_the_tile(tmp_path) -> None:
     st.put_blockers("air", [{"id": "a", "lon": -179.98, "lat": grid.bounds(*t)[1] + 0.1, "height_m": 300.0,
                              "radius_m": 500.0}], [])
     job = tilejobs.TileJob("svf", TerrainParams(directions=8), radius_m=3000.0)
-    assert tilejobs.keyed(st, "fiji", *t, job, "air").spheres  # 21 km east across 180°, inside its reach
+    assert tilejobs.tile_task(st, "fiji", *t, job, "air").spheres  # 21 km east across 180°, inside its reach
     ss = bs_scene_spheres(st, "air")
     box = grid.xy_bounds(*t)
     assert shadows.sun_shadow_reaches(ss, box, (10.0, 10.0), SunPosition(90.0, 10.0)).all()  # sun in the east
     # a DEM change just across 180° re-keys the tile whose window reaches there
     st.put_dem("fiji", 10, 0, 561, np.full((256, 256), 10.0, np.float32))
-    before = tilejobs.keyed(st, "fiji", *t, job).key
+    before = tilejobs.tile_task(st, "fiji", *t, job).key
     st.put_dem("fiji", 10, 0, 561, np.full((256, 256), 900.0, np.float32))
-    assert tilejobs.keyed(st, "fiji", *t, job).key != before
+    assert tilejobs.tile_task(st, "fiji", *t, job).key != before
     assert len(wrapped_boxes((-2.1e7, 0.0, -1.9e7, 1.0))) == 2
 
 
@@ -415,7 +415,7 @@ def test_etags_differ_across_stores(tmp_path) -> None:
         st = TileStore(tmp_path / f"{name}.sqlite")
         st.create_layer("l")
         st.put_dem("l", 10, 1, 1, np.full((256, 256), 100.0 + dh, np.float32))
-        keys.append(tilejobs.keyed(st, "l", 10, 1, 1, tilejobs.TileJob("svf", TerrainParams(directions=8))).key)
+        keys.append(tilejobs.tile_task(st, "l", 10, 1, 1, tilejobs.TileJob("svf", TerrainParams(directions=8))).key)
     assert keys[0] != keys[1]
 
 

@@ -104,14 +104,14 @@ def _shade_tiles(store, layer, z, x0, y0, job, backend):
     out = np.zeros((3 * S, 3 * S), np.float32)
     for j in range(3):
         for i in range(3):
-            w = tilejobs.window_far(store, layer, z, x0 + i, y0 + j, job, backend)
+            w = tilejobs.window_far(tilejobs.tile_task(store, layer, z, x0 + i, y0 + j, job), backend)
             out[j * S:(j + 1) * S, i * S:(i + 1) * S] = tilejobs.shade_far(w, job, backend)[0]
     return out
 
 
 def _shade_mosaic(store, layer, z, x0, y0, job, backend):
     """The 3 x 3 block in one window holding the whole range at full resolution."""
-    rch = tilejobs.job_reach(store, layer, z, x0 + 1, y0 + 1, job)
+    rch = tilejobs.tile_task(store, layer, z, x0 + 1, y0 + 1, job).reach
     w = halo.assemble(store.fetcher(layer), z, x0, y0, size=rch.size, radius_px=rch.reach_px,
                       near_rings=job.near_rings, nx=3, ny=3)
     return tilejobs.shade_window(w, job, backend, params=rch.params(job.params))[0]

@@ -188,7 +188,7 @@ def test_512_pixel_tiles_ingest_and_shade(tmp_path, cl_backend) -> None:
     rep = ingest(demo_dem(), s, "big", zooms=(10, 11), tile_size=512)
     assert s.layer("big").tile_size == 512 and rep.tiles == len(s.dem_tiles("big"))
     z, x, y = max(s.dem_tiles("big", 11), key=lambda t: np.isfinite(s.dem_heights("big", *t)).mean())
-    res = tilejobs.render_tile(s, "big", z, x, y, tilejobs.TileJob("svf", TerrainParams(directions=8),
-                                                                    radius_m=3000.0), cl_backend)
+    job = tilejobs.TileJob("svf", TerrainParams(directions=8), radius_m=3000.0)
+    res = tilejobs.render_tile(tilejobs.tile_task(s, "big", z, x, y, job), cl_backend)
     assert res.media_type == "image/png" and res.data[:4] == b"\x89PNG"
     assert res.meta["tile_size"] == 512

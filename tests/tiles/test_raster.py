@@ -68,7 +68,7 @@ def test_nodata_becomes_nan(tmp_path) -> None:
         (lambda d: d / "missing.tif", UnreadableDEM, "no such file"),
         (lambda d: d, UnreadableDEM, "directory"),
         (lambda d: (d / "junk.tif").write_bytes(b"not a raster at all" * 10) and d / "junk.tif", UnreadableDEM, None),
-        (lambda d: write_tif(d / "nogeo.tif", np.zeros((4, 4), np.float32), crs=None), UnsupportedDEM, "--pixel-size"),
+        (lambda d: write_tif(d / "nogeo.tif", np.zeros((4, 4), np.float32), crs=None), UnsupportedDEM, "<pixel_size>"),
         (lambda d: write_tif(d / "allnan.tif", np.full((4, 4), -9999, np.float32), nodata=-9999), UnsupportedDEM,
          "every pixel is nodata"),
     ],

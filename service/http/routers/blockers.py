@@ -43,9 +43,9 @@ async def parsed(request: Request, model: type[M]) -> M:
                                                 include_input=False)) from None
 
 
-async def _edit(st: Store, name: str, fn: sets.EditFn, status: int = 200,
+async def _edit(st: Store, name: str, change: sets.Change, status: int = 200,
                 extra: dict | None = None) -> JSONResponse:
-    v, blockers, stale = await asyncio.to_thread(sets.edit_layer, st, name, fn)
+    v, blockers, stale = await asyncio.to_thread(sets.edit_layer, st, name, change)
     return JSONResponse({"layer": name, "version": v, "count": len(blockers), "stale_tiles": stale, **(extra or {})},
                         status_code=status)
 
@@ -97,7 +97,7 @@ async def post_blockers(request: Request, svc: Svc, st: Store, layer: Layer,
             errors = exc.errors(include_url=False, include_context=False, include_input=False)  # no raw bytes
             raise RequestValidationError(errors) from None
         items = [bl.stored(b) for b in doc.blockers]
-    return await _edit(st, layer, lambda cur: sets.added(cur, items), 201, {"ids": [b["id"] for b in items]})
+    return await _edit(st, layer, sets.Change("add", tuple(items)), 201, {"ids": [b["id"] for b in items]})
 
 
 @router.put("/layers/{layer}/blockers", dependencies=[Write], summary="replace every blocker",
@@ -106,7 +106,7 @@ async def put_blockers(request: Request, st: Store, layer: Layer) -> JSONRespons
     """Every blocker replaced."""
     doc = await parsed(request, BlockerDocument)
     items = [bl.stored(b) for b in doc.blockers]
-    return await _edit(st, layer, lambda cur: sets.replaced(cur, items))
+    return await _edit(st, layer, sets.Change("replace", tuple(items)))
 
 
 @router.patch("/layers/{layer}/blockers/{blocker_id}", dependencies=[Write],
@@ -115,13 +115,13 @@ async def put_blockers(request: Request, st: Store, layer: Layer) -> JSONRespons
 async def patch_blocker(request: Request, st: Store, layer: Layer, blocker_id: BlockerId) -> JSONResponse:
     """One blocker edited."""
     edit = await parsed(request, BlockerEdit)
-    return await _edit(st, layer, lambda cur: sets.apply_ops(cur, [BatchOp(op="patch", id=blocker_id, edit=edit)]))
+    return await _edit(st, layer, sets.Change("ops", ops=(BatchOp(op="patch", id=blocker_id, edit=edit),)))
 
 
 @router.delete("/layers/{layer}/blockers/{blocker_id}", dependencies=[Write], summary="remove one blocker")
 async def delete_blocker(st: Store, layer: Layer, blocker_id: BlockerId) -> JSONResponse:
     """One blocker removed."""
-    return await _edit(st, layer, lambda cur: sets.apply_ops(cur, [BatchOp(op="delete", id=blocker_id)]))
+    return await _edit(st, layer, sets.Change("ops", ops=(BatchOp(op="delete", id=blocker_id),)))
 
 
 @router.post("/layers/{layer}/blockers:batch", dependencies=[Write],
@@ -130,4 +130,4 @@ async def delete_blocker(st: Store, layer: Layer, blocker_id: BlockerId) -> JSON
 async def batch_blockers(request: Request, st: Store, layer: Layer) -> JSONResponse:
     """Many updates, one version."""
     doc = await parsed(request, BatchDocument)
-    return await _edit(st, layer, lambda cur: sets.apply_ops(cur, doc.ops), extra={"ops": len(doc.ops)})
+    return await _edit(st, layer, sets.Change("ops", ops=tuple(doc.ops)), extra={"ops": len(doc.ops)})

@@ -9,6 +9,7 @@ from fastapi import APIRouter, Query, Request
 from fastapi.responses import JSONResponse, Response
 
 from service import facts
+from service.errors import in_words_of
 from service.http.body import read_body
 from service.http.caching import etag_matches
 from service.http.models import binary_body
@@ -43,8 +44,6 @@ async def put_dem(request: Request, svc: Svc, st: Store, layer: Layer, z: int, x
     """Store one DEM tile; the results it changes go stale."""
     body = await read_body(request)
     doc, created = await asyncio.to_thread(layers.put_dem, st, layer, z, x, y, body, encoding)
-    if not doc["unchanged"]:
-        svc.forget_place(layer)
     return JSONResponse(doc, status_code=201 if created else 200)
 
 
@@ -75,8 +74,7 @@ async def post_dem(request: Request, svc: Svc, st: Store, layer: Layer,
     body = await read_body(request)
     if not body:
         raise BadParameter("the body must be a GeoTIFF")
-    job = await asyncio.to_thread(ingest.start, st, layer, body, zr, tile_size, svc.settings.max_ingest_tiles,
-                                  svc.forget_place)
+    job = await asyncio.to_thread(ingest.start, st, layer, body, zr, tile_size, svc.settings.max_ingest_tiles)
     return JSONResponse(job, status_code=202, headers={"Location": f"/jobs/{job['id']}"})
 
 
@@ -86,4 +84,4 @@ async def get_job(st: Store, job_id: str) -> dict:
     job = await asyncio.to_thread(ingest.status, st, job_id)
     if job is None:
         raise TileNotFound(f"no job {job_id!r}")
-    return job
+    return {**job, "error": in_words_of(job["error"], "http")} if job.get("error") else job

@@ -12,7 +12,7 @@ from fastapi.responses import Response
 
 from service.http.caching import etag_matches
 from service.http.models import LightQuery, light_query
-from service.http.state import Layer, Read, Svc
+from service.http.state import Layer, Read, Store, Svc
 from service.jobs import code_version, lighting
 
 router = APIRouter(tags=["light"])
@@ -21,12 +21,13 @@ router = APIRouter(tags=["light"])
 @router.get("/layers/{layer}/light", dependencies=[Read],
             summary="the SH sky, sun and conventions the layer's shaded tiles use (one light, or a day of them)",
             responses={200: {"content": {"application/json": {}}}, 304: {"description": "not modified"}})
-async def light(request: Request, svc: Svc, layer: Layer, q: Annotated[LightQuery, Depends(light_query)]) -> Response:
+async def light(request: Request, svc: Svc, st: Store, layer: Layer,
+                q: Annotated[LightQuery, Depends(light_query)]) -> Response:
     """The light document (ETag; 304 when it matches): with ``date``, a day of lights every
     ``step_minutes`` of the layer's local mean solar time."""
 
     def make() -> bytes:
-        place = svc.place(layer).key()
+        place = lighting.layer_place(st, layer).key()
         doc = (lighting.day_of_lights(q.light, place, q.date, q.step_minutes, q.exposure) if q.date is not None
                else lighting.light_document(q.light, place, q.exposure))  # (a day is kept: lru_cache)
         return json.dumps({**doc, "layer": layer}, separators=(",", ":"), allow_nan=False).encode()

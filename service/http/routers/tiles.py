@@ -47,24 +47,32 @@ def directions_of(svc: Service, q: TileQuery) -> int:
     return q.directions or jobs.default_directions(q.product, svc.settings.directions)
 
 
-def _job_of(svc: Service, layer: str, q: TileQuery, fmt: str) -> jobs.TileJob:
-    place = svc.place(layer) if facts.tile_product(q.product).lit else None
-    return tile_requests.tile_job(q.product, fmt, light=q.light, place=place, backend_id=svc.backend_id,
-                                  directions=directions_of(svc, q), radius_m=q.radius_m or svc.settings.radius_m,
-                                  exposure=q.exposure)
+def _ask(svc: Service, q: TileQuery, fmt: str) -> tile_requests.TileAsk:
+    """The request in domain words."""
+    return tile_requests.TileAsk(q.product, fmt, light=q.light, directions=directions_of(svc, q),
+                                 radius_m=q.radius_m or svc.settings.radius_m, exposure=q.exposure,
+                                 blockers=q.blockers, tilesize=q.tilesize)
+
+
+class _Held:
+    """The ETags an ``If-None-Match`` header holds (weak tags and ``*`` included), as a container."""
+
+    def __init__(self, if_none_match: str | None) -> None:
+        self.header = if_none_match
+
+    def __contains__(self, etag: object) -> bool:
+        return isinstance(etag, str) and etag_matches(self.header, etag)
 
 
 async def _look_up(request: Request, svc: Service, st: TileStore, layer: str, z: int, x: int, y: int,
                    q: TileQuery, fmt: str) -> tile_requests.Found:
-    inm = request.headers.get("if-none-match")
     pool = svc.pool
     assert pool is not None
     pool.reserve()  # refused before any look-up: overload answers fast
     try:
         found = await asyncio.to_thread(
-            tile_requests.look_up, st, layer, z, x, y, lambda: _job_of(svc, layer, q, fmt),
-            scene=layer if q.blockers else None, tilesize=q.tilesize, max_work=svc.settings.max_tile_work,
-            fresh=lambda etag: etag_matches(inm, etag))
+            tile_requests.look_up, st, layer, z, x, y, _ask(svc, q, fmt), backend_id=svc.backend_id,
+            max_work=svc.settings.max_tile_work, held=_Held(request.headers.get("if-none-match")))
     finally:
         pool.release()
     if found is None:
@@ -102,16 +110,15 @@ async def tile(request: Request, svc: Svc, st: Store, layer: TileLayer,
         del r.headers["content-length"]  # unknown until rendered
         return r
     svc.metrics.cache.labels("miss").inc()
-    scene = layer if q.blockers else None
 
     def work() -> jobs.TileResult:
         assert svc.backend is not None
         t0 = time.perf_counter()
-        r = jobs.render_tile(st, layer, z, x, y, found.job, svc.backend, scene=scene, key=found.keyed)
+        r = jobs.shade_tile(found.task, svc.backend)  # (looked up once, in look_up)
         svc.metrics.compute.labels(q.product).observe(time.perf_counter() - t0)
         return r
 
-    res = await pooled(svc, found.keyed.key, work, request)
+    res = await pooled(svc, found.task.key, work, request)
     if not res.meta.get("complete", True):
         headers["X-Terrashade-Halo"] = "incomplete"
     else:
