@@ -51,13 +51,17 @@ gallery: $(STAMP)  # the README's pictures, from the demo DEM (docs/images/*.web
 soak: $(STAMP)  # 30 minutes of mixed and hostile load against one server (docs/operations.md)
 	$(BIN)/python tests/benchmarks/soak.py --minutes 30
 
+MYPY_TREE := build/mypy/terrashade
+
 lint: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/mypy
-	$(BIN)/python -m compute.tables --check
+	@# mypy follows no import hook: it reads the one import name through a tree of links to the folders
+	@mkdir -p $(MYPY_TREE) && for d in compute tiles service; do ln -sfn ../../../$$d $(MYPY_TREE)/$$d; done
+	MYPYPATH=build/mypy $(BIN)/mypy
+	$(BIN)/python -m terrashade.compute.runtime.tables --check
 
 tables: $(STAMP)
-	$(BIN)/python -m compute.tables
+	$(BIN)/python -m terrashade.compute.runtime.tables
 
 clean:
 	rm -rf $(VENV) $(OUT) .pytest_cache .ruff_cache .hypothesis

@@ -9,18 +9,18 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from .errors import ComputeError, DeviceUnavailable, InvalidParameter, KernelBuildError
+from terrashade.compute.errors import ComputeError, DeviceUnavailable, InvalidParameter, KernelBuildError
 
-_LAZY = {"exp": ".exp", "sh": ".sh", "Backend": ".backend", "NumpyBackend": ".backend", "OpenCLBackend": ".backend",
-         "select": ".backend"}
+_LAZY = {"Backend": ".runtime.backend", "NumpyBackend": ".runtime.backend", "OpenCLBackend": ".runtime.backend",
+         "select": ".runtime.backend"}
 """Names imported on first use, so that ``compute.errors`` or ``compute.geometry`` alone stay light."""
 
 
 def __getattr__(name: str) -> Any:
     if name not in _LAZY:
-        raise AttributeError(f"module 'compute' has no attribute {name!r}")
+        raise AttributeError(f"module 'terrashade.compute' has no attribute {name!r}")
     mod = importlib.import_module(_LAZY[name], __name__)
-    return mod if name in ("exp", "sh") else getattr(mod, name)
+    return getattr(mod, name)
 
 __all__ = [
     "Backend",
@@ -30,7 +30,5 @@ __all__ = [
     "KernelBuildError",
     "NumpyBackend",
     "OpenCLBackend",
-    "exp",
     "select",
-    "sh",
 ]

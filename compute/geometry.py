@@ -18,8 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import InvalidParameter
-from .layouts import EDGE_PX
+from terrashade.compute.errors import InvalidParameter
+from terrashade.compute.runtime.layouts import EDGE_PX
 
 EARTH_RADIUS_M = 6_371_008.8
 """Mean Earth radius (IUGG), metres."""

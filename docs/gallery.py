@@ -43,7 +43,7 @@ CROPS = {"blocker": (300, 285, 320, 320)}
 
 def terrashade(*argv: str) -> None:
     """Run ``terrashade ARGV`` (this interpreter, this tree), printing the command."""
-    cmd = [sys.executable, "-m", "service.cli", *argv]
+    cmd = [sys.executable, "-m", "terrashade.service.cli", *argv]
     print("terrashade " + " ".join(a if " " not in a else repr(a) for a in argv), flush=True)
     subprocess.run(cmd, cwd=ROOT, check=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
 

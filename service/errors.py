@@ -14,8 +14,8 @@ import re
 from dataclasses import dataclass
 from typing import Literal
 
-from compute.errors import Cancelled, DeviceUnavailable, InvalidParameter, KernelBuildError
-from tiles.errors import (
+from terrashade.compute.errors import Cancelled, DeviceUnavailable, InvalidParameter, KernelBuildError
+from terrashade.tiles.errors import (
     BadParameter,
     BadTileData,
     CorruptTile,
@@ -27,7 +27,7 @@ from tiles.errors import (
     TileNotFound,
     TileOutOfGrid,
 )
-from tiles.meshes import MeshTooCostly
+from terrashade.tiles.meshes import MeshTooCostly
 
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE, EXIT_INPUT, EXIT_DEVICE, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 130
 

@@ -3,19 +3,18 @@
 The argparse options (:mod:`service.cli`), the pydantic fields (:mod:`service.http.models`,
 :mod:`service.jobs.blockers`) and the settings (:mod:`service.settings`) take their values from
 here; a default or a limit changes in this file only. The compute core keeps its own parameter
-defaults (:class:`compute.terrain.TerrainParams`); what the edges offer of them is read off it.
+defaults (:class:`compute.pipeline.terrain.TerrainParams`); what the edges offer of them is read off it.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-from compute.errors import InvalidParameter
-from compute.render import RENDER_PRODUCTS
-from compute.spherefit import MAX_SPHERES_PER_MESH
-from compute.terrain import BLOCKER_PRODUCTS
-from compute.terrain import PRODUCTS as TERRAIN_RASTER_PRODUCTS
-from tiles.grid import TILE_SIZES
+from terrashade.compute.blockers.fit import MAX_SPHERES_PER_MESH
+from terrashade.compute.errors import InvalidParameter
+from terrashade.compute.pipeline.radiance import RENDER_PRODUCTS
+from terrashade.compute.pipeline.terrain import BLOCKER_PRODUCTS, PRODUCTS as TERRAIN_RASTER_PRODUCTS
+from terrashade.tiles.grid import TILE_SIZES
 
 # --- products and formats -------------------------------------------------------------------
 
@@ -36,14 +35,14 @@ class TileProduct:
     lit: bool = False
     """Lit by a light and a sun at the layer's place (the render products): needs lighting and a material."""
     horizon: str = "auto"
-    """The horizon mode of its sweeps (:class:`compute.terrain.TerrainParams`): ``exact`` or ``auto``."""
+    """The horizon mode of its sweeps (:class:`compute.pipeline.terrain.TerrainParams`): ``exact`` or ``auto``."""
     vis_domain: str = "primal"
     """Its visibility route: ``log`` (blockers add their log-SH) or ``primal``."""
     blockers: str = "none"
     """How sphere blockers enter: ``none`` (the terrain's alone), ``sky`` (their solid angle above the
-    window's own horizons, closed form: :mod:`compute.skyblock`), ``log`` (the log route itself),
+    window's own horizons, closed form: :mod:`compute.blockers.sky`), ``log`` (the log route itself),
     ``ratio`` or ``difference`` (the tile without blockers carries their shadow:
-    :func:`compute.terrain.compose_blockers`)."""
+    :func:`compute.pipeline.terrain.compose_blockers`)."""
     sun_shadow: bool = False
     """Blockers cast the directional sun's shadow too (their reach includes the sun's direction)."""
     packed: str | None = None

@@ -11,8 +11,8 @@ from typing import Any, Literal
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from compute.backend import flag
-from service import facts
+from terrashade.compute.runtime.backend import flag
+from terrashade.service import facts
 
 
 class Settings(BaseSettings):
@@ -85,7 +85,7 @@ class Settings(BaseSettings):
     @field_validator("allow_numpy_fallback", "debug", mode="before")
     @classmethod
     def _flag(cls, v: object) -> object:
-        """Flags read as compute reads them (:func:`compute.backend.flag`)."""
+        """Flags read as compute reads them (:func:`compute.runtime.backend.flag`)."""
         return flag(v) if isinstance(v, str) else v
 
     @field_validator("backend", mode="before")
@@ -98,7 +98,7 @@ class Settings(BaseSettings):
         :class:`service.http.server.GuardedH11`, named by its import path), at most
         ``max_connections`` connections and requests at once (more get 503), idle keep-alive
         connections closed after :data:`facts.KEEP_ALIVE_S` and heads bounded to :data:`facts.MAX_HEAD_BYTES`."""
-        return {"http": "service.http.server:GuardedH11", "limit_concurrency": self.max_connections,
+        return {"http": "terrashade.service.http.server:GuardedH11", "limit_concurrency": self.max_connections,
                 "timeout_keep_alive": facts.KEEP_ALIVE_S, "h11_max_incomplete_event_size": facts.MAX_HEAD_BYTES}
 
     @property

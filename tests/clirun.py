@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from service import cli
+from terrashade.service import cli
 
 
 def run(capsys, *argv: str) -> tuple[int, str, str]:

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from compute import backend as backend_mod
-from compute.errors import DeviceUnavailable
+from terrashade.compute.errors import DeviceUnavailable
+from terrashade.compute.runtime import backend as backend_mod
 
 ROOT = Path(__file__).resolve().parent.parent
 SHARED_DATA = ROOT.parent / "shared" / "data"
@@ -16,7 +16,7 @@ SHARED_DATA = ROOT.parent / "shared" / "data"
 
 def _opencl_specs() -> list[str]:
     try:
-        from compute.cl_runtime import list_devices
+        from terrashade.compute.runtime.opencl import list_devices
 
         return [key for key, _, _ in list_devices()]
     except DeviceUnavailable:
@@ -72,8 +72,8 @@ def shared_data() -> Path:
 def window_budget_mb(mb: float, render: bool = False) -> str:
     """``$TERRASHADE_MEMORY_MB`` that leaves ``mb`` MiB to a shade's windows: the budget is the whole
     process's, less what it holds besides its windows (more for the render products) and GDAL's block cache."""
-    from service import facts
-    from service.jobs.windows import gdal_cache_mb
+    from terrashade.service import facts
+    from terrashade.service.jobs.windows import gdal_cache_mb
 
     own = facts.RENDER_BASELINE_MB if render else facts.PROCESS_BASELINE_MB
     return str(own + gdal_cache_mb() + mb)

@@ -35,7 +35,8 @@ def server_process(store: Path, env: dict[str, str] | None = None, args: tuple[s
     port = free_port()
     base = f"http://127.0.0.1:{port}"
     log = tempfile.TemporaryFile()  # (a pipe nobody reads would stall a long-running server once full)
-    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1", "--port", str(port),
+    proc = subprocess.Popen([sys.executable, "-m", "terrashade.service.cli", "serve", "--host", "127.0.0.1", "--port",
+                             str(port),
                              "--store", str(store), *args], cwd=ROOT,
                             env={**os.environ, "PYTHONPATH": str(ROOT), **(env or {})},
                             stdout=subprocess.DEVNULL, stderr=log,

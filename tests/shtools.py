@@ -1,4 +1,4 @@
-"""Independent ground-truth helpers for the SH tests (no code shared with compute.sh's fast paths)."""
+"""Independent ground-truth helpers for the SH tests (no code shared with compute.sh.basis's fast paths)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from compute import sh
+from terrashade.compute.sh import basis as sh
 
 
 def random_unit(rng: np.random.Generator, n: int) -> np.ndarray:

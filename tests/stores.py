@@ -6,7 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from tiles.store import TileStore
+from terrashade.tiles.store import TileStore
 
 BACKENDS = ["sqlite"]
 """Every backend behind :mod:`tiles.store.interfaces`."""

@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 
-from compute import geometry as hz
-from compute.pyramid import bilinear
+from terrashade.compute import geometry as hz
+from terrashade.compute.horizon.pyramid import bilinear
 
 
 def fractal(

@@ -49,7 +49,7 @@ def test_kubernetes_manifests_validate(name: str) -> None:
 
 
 def test_every_service_setting_is_documented() -> None:
-    from service.settings import Settings
+    from terrashade.service.settings import Settings
 
     text = (DEPLOY / "README.md").read_text()
     for name in Settings.model_fields:
@@ -76,8 +76,8 @@ def _bytes(v: str) -> int:
 
 def test_the_proxy_puts_the_services_bounds_on_its_doors() -> None:
     """deploy/nginx: the edge's limits are the service's own (issue 25), so the two cannot drift."""
-    from service import facts
-    from service.settings import Settings
+    from terrashade.service import facts
+    from terrashade.service.settings import Settings
 
     d = nginx_directives(NGINX.read_text())
     s = Settings()

@@ -22,24 +22,27 @@ from tests.conftest import ROOT
 
 WEB = {"fastapi", "starlette", "uvicorn", "pydantic_settings", "prometheus_client", "xstatic", "httpx"}
 PACKAGES = ("compute", "tiles", "service")
+T = "terrashade."
 RULES = {
-    "compute": WEB | {"service", "tiles", "distributed", "dask"},
-    "tiles": WEB | {"service", "compute", "pyopencl"},
-    "service.jobs": WEB | {"argparse", "service.http", "service.cli"},
-    "service.http": {"service.cli", "argparse"},
-    "service.cli": {"service.http", "fastapi", "starlette"},
-    "service.facts": WEB | {"service.jobs", "service.http", "service.cli"},
-    "service.errors": WEB | {"service.jobs", "service.http", "service.cli"},
-    "service.settings": {"service.jobs", "service.http", "service.cli"},
-    "service": {"pyopencl", "compute.cl_runtime", "compute.stages"},
+    T + "compute": WEB | {T + "service", T + "tiles", "distributed", "dask"},
+    T + "tiles": WEB | {T + "service", T + "compute", "pyopencl"},
+    T + "service.jobs": WEB | {"argparse", T + "service.http", T + "service.cli"},
+    T + "service.http": {T + "service.cli", "argparse"},
+    T + "service.cli": {T + "service.http", "fastapi", "starlette"},
+    T + "service.facts": WEB | {T + "service.jobs", T + "service.http", T + "service.cli"},
+    T + "service.errors": WEB | {T + "service.jobs", T + "service.http", T + "service.cli"},
+    T + "service.settings": {T + "service.jobs", T + "service.http", T + "service.cli"},
+    T + "service": {"pyopencl", T + "compute.runtime.opencl", T + "compute.runtime.stages"},
 }
 """Module (or package) prefix → what it may not import (top-level names or dotted prefixes)."""
 
 
 def _module(path: Path) -> str:
+    """The import name of a source file: ``terrashade.`` and its path (tests: the path alone)."""
     rel = path.relative_to(ROOT).with_suffix("")
     parts = list(rel.parts)
-    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+    name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+    return name if parts[0] == "tests" else T + name
 
 
 def _imports(path: Path) -> set[str]:
@@ -77,8 +80,9 @@ def test_rooms_import_only_what_they_may(prefix: str) -> None:
 
 
 def test_the_rules_catch_a_crossing() -> None:
-    assert _hits({"service.http.state", "numpy"}, RULES["service.cli"]) == ["service.http.state"]
-    assert _hits({"service.httpx"}, {"service.http"}) == []
+    assert _hits({"terrashade.service.http.state", "numpy"}, RULES["terrashade.service.cli"]) == \
+        ["terrashade.service.http.state"]
+    assert _hits({"terrashade.service.httpx"}, {"terrashade.service.http"}) == []
 
 
 def _graph() -> dict[str, set[str]]:
@@ -136,3 +140,12 @@ def test_no_import_cycle() -> None:
 
 def test_the_cycle_finder_finds_one() -> None:
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+
+
+def test_one_import_name() -> None:
+    """Issue 26 D8: the project is imported as ``terrashade.compute``, ``terrashade.tiles`` and
+    ``terrashade.service`` everywhere (the tests and benchmarks too); no file imports the folders' bare
+    names, which an installed terrashade does not provide (``tests/test_packaging.py``)."""
+    files = _files() + sorted((ROOT / "tests").rglob("*.py")) + sorted((ROOT / "docs").rglob("*.py"))
+    bare = {str(p.relative_to(ROOT)): _hits(_imports(p), set(PACKAGES)) for p in files}
+    assert not {k: v for k, v in bare.items() if v}

@@ -16,9 +16,10 @@ MAX_MODULE_LINES = 400
 MAX_FUNCTION_LINES = 60
 PACKAGES = ("service", "compute", "tiles")
 OVER = {
-    "compute/frame.py": 492, "compute/horizon.py": 967, "compute/stages.py": 416, "compute/view.py": 460,
-    "compute/horizon.py:far_reference": 61, "compute/shading.py:shade_opencl": 61,
-    "compute/skyblock.py:occlusion": 61,
+    "compute/render/frame.py": 496, "compute/horizon/sweeps.py": 973, "compute/runtime/stages.py": 420,
+    "compute/render/view.py": 460,  # (+4 to +6 lines in three: their imports under the one import name, issue 26)
+    "compute/horizon/sweeps.py:far_reference": 61, "compute/shading/shade.py:shade_opencl": 61,
+    "compute/blockers/sky.py:occlusion": 61,
     "tiles/archives.py": 415, "tiles/images.py": 401,
     "tiles/codecs.py:encode": 70, "tiles/meshes.py:gltf_cost": 69, "tiles/meshes.py:check_mesh_bytes": 68,
 }
@@ -59,9 +60,9 @@ def test_the_ratchet_holds_only_what_is_still_over() -> None:
 
 
 def test_the_bar_catches_growth() -> None:
-    assert too_long({"service/x.py": 401, "compute/horizon.py": 968, "tiles/y.py:f": 61}) == {
-        "service/x.py": 401, "compute/horizon.py": 968, "tiles/y.py:f": 61}
-    assert too_long({"compute/horizon.py": 967, "tiles/y.py:f": 60}) == {}
+    assert too_long({"service/x.py": 401, "compute/horizon/sweeps.py": 974, "tiles/y.py:f": 61}) == {
+        "service/x.py": 401, "compute/horizon/sweeps.py": 974, "tiles/y.py:f": 61}
+    assert too_long({"compute/horizon/sweeps.py": 973, "tiles/y.py:f": 60}) == {}
 
 
 MAX_CLASS_METHODS = 24

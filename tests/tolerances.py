@@ -194,7 +194,7 @@ SPHERE_SHADOW_MESH = 0.05
 """Issue 17: the same on a vertical mesh face (the ratio with and without the sphere; order-4 V about a
 horizontal normal: measured 0.032)."""
 SKY_SPHERE_CLOSED_FORM = 1e-4
-"""Issue 24 D5: svf and ao under one sphere (compute/skyblock.py) against √(1 − r²/d²) and 1 − r²/d² at
+"""Issue 24 D5: svf and ao under one sphere (compute/blockers/sky.py) against √(1 − r²/d²) and 1 − r²/d² at
 its foot (the ring quadrature of a cap about the zenith is exact there up to round-off)."""
 SKY_SPHERE_BRUTE = 1e-4
 """Issue 24 D5: what one sphere takes from svf or ao, closed form per azimuth against midpoint sampling

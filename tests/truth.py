@@ -7,9 +7,9 @@ import math
 
 import numpy as np
 
-from compute import geometry as geo
-from compute import horizon as hz
-from compute import sh
+from terrashade.compute import geometry as geo
+from terrashade.compute.horizon import sweeps as hz
+from terrashade.compute.sh import basis as sh
 
 
 def lines_brute_force(
@@ -22,10 +22,10 @@ def lines_brute_force(
     refraction: float = geo.REFRACTION_COEFFICIENT,
 ) -> np.ndarray:
     """Ground truth for the horizons: max slope to *every* point ahead on the same sweep line within ``radius_m``
-    (its steps and the midpoints between them, :func:`compute.horizon.line_midpoints`).
+    (its steps and the midpoints between them, :func:`compute.horizon.sweeps.line_midpoints`).
 
     O(N · line length) per direction (vectorised over lines). With ``radius_m=None`` it equals
-    :func:`compute.horizon.exact_reference` (the hull sweep only skips points that cannot be the maximum); with
+    :func:`compute.horizon.sweeps.exact_reference` (the hull sweep only skips points that cannot be the maximum); with
     a radius it is the exact horizon at that range, the reference for ``multires``.
     """
     geo.check_directions(directions)
@@ -99,8 +99,10 @@ def shading_errors(h: np.ndarray, grid: geo.Grid, sky_type: int = 12, sun_elev: 
     Truth: exact horizons at 256 azimuths, binary visibility, quadrature of the same band-limited
     CIE sky, and the sun's disc above the exact horizon in its azimuth (one of the 256).
     """
-    from compute import lighting, render, shading, terrain, visibility
-    from compute.sun import SunPosition, disc_fraction_above
+    from terrashade.compute.horizon import visibility
+    from terrashade.compute.pipeline import radiance as render, terrain
+    from terrashade.compute.shading import lighting, shade as shading
+    from terrashade.compute.shading.sun import SunPosition, disc_fraction_above
 
     k = 96  # compass 135°
     sun = SunPosition(360.0 * k / 256, sun_elev)
@@ -239,7 +241,7 @@ def ray_march_oracle(
 
 def own_point_lines_brute_force(h: np.ndarray, grid: geo.Grid, sl: hz.SweepLines, min_dist_m: float,
                                 inv2r: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """Oracle of :func:`compute.horizon.far_reference`: for every pixel, the largest slope from its own
+    """Oracle of :func:`compute.horizon.sweeps.far_reference`: for every pixel, the largest slope from its own
     point to *every* point of its line a (through or just past it) and of its line b (the one before)
     at least ``min_dist_m`` ahead; no hull. ``(t_a, t_b)``, NaN where a line has no such point."""
     rows, cols = h.shape

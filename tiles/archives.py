@@ -23,8 +23,8 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from . import grid
-from .errors import TileError, disk_full_as_error
+from terrashade.tiles import grid
+from terrashade.tiles.errors import TileError, disk_full_as_error
 
 KINDS = ("pmtiles", "mbtiles", "dir")
 GENERATOR = "terrashade"
@@ -96,7 +96,7 @@ class _Base:
 
 def _temp_beside(path: Path, suffix: str) -> Path:
     """A temporary file next to ``path`` with the permissions a plain ``open`` would give."""
-    from .raster import _umask
+    from terrashade.tiles.raster import _umask
 
     with disk_full_as_error(path):
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)

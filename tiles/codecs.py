@@ -44,8 +44,8 @@ from typing import Any
 
 import numpy as np
 
-from .errors import BadParameter, CorruptTile, HeightsOutOfRange, WrongPixelFormat, WrongTileShape
-from .grid import TILE_SIZES
+from terrashade.tiles.errors import BadParameter, CorruptTile, HeightsOutOfRange, WrongPixelFormat, WrongTileShape
+from terrashade.tiles.grid import TILE_SIZES
 
 VALID_RANGE = (-12_000.0, 9_000.0)
 """Heights outside this interval (metres) are refused as absurd."""

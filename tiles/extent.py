@@ -19,9 +19,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import grid
-from .lru import Lru
-from .store import TileStore
+from terrashade.tiles import grid
+from terrashade.tiles.lru import Lru
+from terrashade.tiles.store import TileStore
 
 PixelBox = tuple[int, int, int, int]
 """``(col0, row0, col1, row1)``: global pixels of one zoom, ends exclusive."""

@@ -12,7 +12,7 @@ ground (the ratio is ``(1 − e² sin²φ)/(1 − e²)``, up to 0.67 % at the eq
 ``cos φ`` row by row, so both arrays are per row.
 
 :class:`TileFrame` places a raster of global pixels (a tile, or a tile with a halo) in metres:
-the frame of :class:`compute.horizon.Grid` (x east = ``(c − (W−1)/2)·dx[r]``, y north = the
+the frame of :class:`compute.horizon.sweeps.Grid` (x east = ``(c − (W−1)/2)·dx[r]``, y north = the
 row's northing from the centre row, z = height), and the true local east–north–up frame of
 the centre on the ellipsoid (through geocentric coordinates, PROJ).
 """
@@ -25,7 +25,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from .errors import TileOutOfGrid
+from terrashade.tiles.errors import TileOutOfGrid
 
 TILE_SIZES = (256, 512)
 MAX_ZOOM = 24
@@ -240,7 +240,7 @@ class TileFrame:
     """A raster of zoom-``z`` global pixels ``[row0, row0 + rows) × [col0, col0 + cols)`` in metres.
 
     ``dx``/``dy`` are per-row ground spacings; ``ys`` the northing of each row relative to the
-    centre row, built exactly as :meth:`compute.horizon.Grid.from_spacing` builds it, so
+    centre row, built exactly as :meth:`compute.horizon.sweeps.Grid.from_spacing` builds it, so
     ``Grid.from_spacing(f.dx, f.dy, origin=f.origin, line_spacing=f.line_spacing)`` is this frame.
     """
 
@@ -265,7 +265,7 @@ class TileFrame:
 
     @property
     def line_spacing(self) -> tuple[float, float]:
-        """Square nominal spacing for :class:`compute.horizon.Grid`: sweep-line directions are then
+        """Square nominal spacing for :class:`compute.horizon.sweeps.Grid`: sweep-line directions are then
         Web Mercator pixel-space azimuths (conformal on the sphere; on WGS84 they differ from ground
         azimuths by less than 0.2°), the same lines for every tile of a zoom, so windows of
         neighbouring tiles shade without seams. Distances stay geodesic (``dx``, ``ys``)."""

@@ -30,8 +30,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from . import grid
-from .errors import BadParameter, TileNotFound
+from terrashade.tiles import grid
+from terrashade.tiles.errors import BadParameter, TileNotFound
 
 Fetch = Callable[[int, int, int], "np.ndarray | None"]
 """``fetch(z, x, y)`` → float32 heights ``(size, size)`` (NaN = no data) or None when absent."""

@@ -25,12 +25,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .errors import BadParameter, DiskFull, TileError, disk_full_as_error
+from terrashade.tiles.errors import BadParameter, DiskFull, TileError, disk_full_as_error
 
 if TYPE_CHECKING:
     import OpenImageIO
 
-    from .raster import DemReader, HeightField, RasterWriter
+    from terrashade.tiles.raster import DemReader, HeightField, RasterWriter
 
 SH_BASIS_NOTE = ("real orthonormal SH, order 4 (16 coefficients), index l(l+1)+m, no Condon-Shortley phase; "
                  "theta from +z (up), phi from +x (east) towards +y (north); coefficients of "
@@ -361,7 +361,7 @@ class ImageSink:
         self._writer: RasterWriter | ScanlineWriter | NpyWriter | None = None
 
     def __enter__(self) -> ImageSink:
-        from .raster import RasterWriter
+        from terrashade.tiles.raster import RasterWriter
 
         rows, cols = self.like.shape
         w: RasterWriter | ScanlineWriter | NpyWriter

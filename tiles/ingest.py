@@ -27,9 +27,9 @@ from typing import Any
 
 import numpy as np
 
-from . import grid
-from .errors import BadParameter, IngestTooLarge, UnreadableDEM, UnsupportedDEM
-from .store import TileStore
+from terrashade.tiles import grid
+from terrashade.tiles.errors import BadParameter, IngestTooLarge, UnreadableDEM, UnsupportedDEM
+from terrashade.tiles.store import TileStore
 
 Dataset = Any
 """An open rasterio dataset (``rasterio.io.DatasetReader``; rasterio ships no type information)."""
@@ -136,7 +136,7 @@ def lonlat_bounds(ds: Dataset) -> tuple[float, float, float, float]:
 
 def native_zoom(ds: Dataset, size: int) -> int:
     """The zoom whose ground pixel size is nearest (in log scale) to the raster's own."""
-    from .raster import ground_spacing
+    from terrashade.tiles.raster import ground_spacing
 
     dx, dy = ground_spacing(ds.crs, ds.transform, ds.height, ds.width)
     native = float(np.median(np.concatenate([dx, dy])))

@@ -1,6 +1,6 @@
 """Meshes (OBJ, PLY, STL, glTF/GLB through trimesh) to the interior points that fill them.
 
-The sphere fit itself is pure geometry in :mod:`compute.spherefit`; this module does the file
+The sphere fit itself is pure geometry in :mod:`compute.blockers.fit`; this module does the file
 side: loading, the closed-mesh check (with a convex-hull fallback on request) and the voxel
 fill, cached per file (path, size, mtime), so each mesh is filled once per process.
 """
@@ -15,8 +15,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .errors import TileError
-from .lru import Lru
+from terrashade.tiles.errors import TileError
+from terrashade.tiles.lru import Lru
 
 if TYPE_CHECKING:
     from trimesh import Trimesh

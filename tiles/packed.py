@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import BadParameter
+from terrashade.tiles.errors import BadParameter
 
 COLUMNS = 3
 """Cells across every packed image."""
@@ -167,7 +167,7 @@ def pack_horizon(horizon_deg: np.ndarray) -> np.ndarray:
     h = np.asarray(horizon_deg)
     if h.ndim != 3 or h.shape[1] != h.shape[2] or h.shape[1] % 2:
         raise BadParameter(f"horizons must be (D, s, s) with an even s, got {h.shape}")
-    from .codecs import fill_nodata
+    from terrashade.tiles.codecs import fill_nodata
 
     small = np.stack([fill_nodata(b) for b in half(h)])  # (the transfer tile marks no data)
     return _atlas(np.stack([c.encode(v) for c, v in zip(horizon_channels(h.shape[0]), small, strict=True)]))

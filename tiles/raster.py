@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import UnreadableDEM, UnsupportedDEM
+from terrashade.tiles.errors import UnreadableDEM, UnsupportedDEM
 
 MAX_PIXELS = 1 << 31
 """Refuse rasters with more pixels than this (2 Gpx): a clear error instead of an allocation failure."""
@@ -63,7 +63,7 @@ def ground_spacing(crs: Any, transform: Any, rows: int, cols: int) -> tuple[np.n
     """
     from rasterio.warp import transform as warp
 
-    from .grid import geodesic_distance
+    from terrashade.tiles.grid import geodesic_distance
 
     c = cols / 2.0
     r = np.arange(rows, dtype=np.float64) + 0.5

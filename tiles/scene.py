@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import TileError
+from terrashade.tiles.errors import TileError
 
 MAX_SPHERES = 100_000
 MAX_SCENE_BYTES = 64 << 20

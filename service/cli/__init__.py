@@ -24,15 +24,14 @@ log = logging.getLogger("terrashade")
 
 def _topics() -> tuple:
     """The command modules, each with ``add_parsers(sub, common)`` and ``COMMANDS``."""
-    from service.cli import render, serve, shade, tiles
+    from terrashade.service.cli import render, serve, shade, tiles
 
     return (shade, tiles, render, serve)
 
 
 def version() -> str:
     """The installed distribution's version (``terrashade --version``)."""
-    from importlib.metadata import PackageNotFoundError
-    from importlib.metadata import version as dist_version
+    from importlib.metadata import PackageNotFoundError, version as dist_version
 
     try:
         return dist_version("terrashade")
@@ -92,9 +91,9 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     from pydantic import ValidationError
 
-    from service import facts
-    from service.errors import EXIT_INTERRUPTED, EXIT_USAGE
-    from service.settings import Settings
+    from terrashade.service import facts
+    from terrashade.service.errors import EXIT_INTERRUPTED, EXIT_USAGE
+    from terrashade.service.settings import Settings
 
     # GDAL's block cache defaults to 5 % of RAM (1.2 GB on 24 GB), outside any budget of ours
     os.environ.setdefault("GDAL_CACHEMAX", str(facts.GDAL_CACHE_MB))
@@ -119,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _fail(exc: Exception, debug: bool) -> int:
     """The exit code of a failure (the one table), with a one-line message."""
-    from service.errors import EXIT_FAILURE, in_words_of, outcome
+    from terrashade.service.errors import EXIT_FAILURE, in_words_of, outcome
 
     o = outcome(exc)
     if debug and (o is None or o.status >= 500):  # a bug, a build log, a device: the traceback helps

@@ -1,5 +1,5 @@
-"""``python -m service.cli``."""
+"""``python -m terrashade.service.cli``."""
 
-from service.cli import main
+from terrashade.service.cli import main
 
 raise SystemExit(main())

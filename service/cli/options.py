@@ -8,11 +8,11 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from compute import backend as backend_mod
-from compute.backend import Backend
-from service import facts
-from service.errors import UsageError
-from service.settings import Settings
+from terrashade.compute.runtime import backend as backend_mod
+from terrashade.compute.runtime.backend import Backend
+from terrashade.service import facts
+from terrashade.service.errors import UsageError
+from terrashade.service.settings import Settings
 
 
 def positive_int(text: str) -> int:
@@ -60,7 +60,7 @@ def add_source(p: argparse.ArgumentParser, store: bool = False) -> None:
 
 def source_path(args: argparse.Namespace) -> Path:
     """The DEM raster of ``add_source``."""
-    from tiles import demo_dem
+    from terrashade.tiles import demo_dem
 
     return Path(demo_dem()) if args.demo else Path(args.dem)
 
@@ -147,7 +147,7 @@ def refuse_render_options(args: argparse.Namespace, what: str) -> None:
 def render_setup(args: argparse.Namespace, place: Any) -> tuple[Any, Any, Path | None]:
     """Lighting, material and albedo raster path of a shaded/transfer request at a sun place
     (:func:`service.jobs.lighting.light_setup` of the options), with the night picture's warning."""
-    from service.jobs import lighting
+    from terrashade.service.jobs import lighting
 
     light, material, albedo_path = lighting.light_setup(place, **{k: getattr(args, k) for k in lighting.SETUP_FIELDS})
     sun = light.sun

@@ -1,4 +1,4 @@
-"""``terrashade render``: perspective frames of a DEM and animated meshes (:mod:`compute.frame`).
+"""``terrashade render``: perspective frames of a DEM and animated meshes (:mod:`compute.render.frame`).
 
 The scene is a render scene file (:mod:`service.jobs.views`) or one of the talk's three scenes
 (``--showcase``, built by :mod:`service.jobs.showcase`); the camera comes from the scene's path or
@@ -15,18 +15,18 @@ import time
 from pathlib import Path
 from typing import Any
 
-from service import facts
-from service.cli import options as opt
-from service.errors import EXIT_OK
-from service.settings import Settings
-from tiles.errors import BadParameter
+from terrashade.service import facts
+from terrashade.service.cli import options as opt
+from terrashade.service.errors import EXIT_OK
+from terrashade.service.settings import Settings
+from terrashade.tiles.errors import BadParameter
 
 log = logging.getLogger("terrashade")
 
 
 def add_parsers(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:
     """The ``render`` parser."""
-    from service.jobs.showcase import SCENES
+    from terrashade.service.jobs.showcase import SCENES
 
     p = sub.add_parser("render", parents=[common], help="render perspective frames of a DEM and animated meshes",
                        description="Frames of a DEM with animated mesh blockers: soft sky and sun shadows of the "
@@ -74,7 +74,7 @@ def _size(text: str) -> tuple[int, int]:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
         raise BadParameter(f"--size must be WxH, got {text!r}") from None
-    from compute.camera import MAX_PIXELS
+    from terrashade.compute.render.camera import MAX_PIXELS
 
     if not (16 <= w <= 8192 and 16 <= h <= 8192 and w * h <= MAX_PIXELS):
         raise BadParameter(f"--size must be 16..8192 on each side and at most {MAX_PIXELS} pixels, got {w}x{h}")
@@ -95,10 +95,10 @@ def _scene(args: argparse.Namespace) -> tuple[Any, Path, Path | None]:
     """(document, its folder, the DEM)."""
     from pydantic import ValidationError
 
-    from service.jobs import showcase
-    from service.jobs.blockers import BlockerError, message
-    from service.jobs.views import RenderDocument
-    from tiles.scene import read_json
+    from terrashade.service.jobs import showcase
+    from terrashade.service.jobs.blockers import BlockerError, message
+    from terrashade.service.jobs.views import RenderDocument
+    from terrashade.tiles.scene import read_json
 
     if args.store is not None:
         path, dem = args.scene, None
@@ -122,7 +122,7 @@ def _scene(args: argparse.Namespace) -> tuple[Any, Path, Path | None]:
 
 
 def _cameras(args: argparse.Namespace, doc: Any) -> list:
-    from service.jobs.views import CameraKey, Target
+    from terrashade.service.jobs.views import CameraKey, Target
 
     if args.camera is None:
         if args.look_at is not None:
@@ -139,9 +139,9 @@ def _cameras(args: argparse.Namespace, doc: Any) -> list:
 
 def _open(dem: Path) -> Any:
     """The DEM, refused with the render's reason when it has no georeference."""
-    from tiles.errors import UnsupportedDEM
-    from tiles.raster import DemReader
-    from tiles.scene import UnsupportedScene
+    from terrashade.tiles.errors import UnsupportedDEM
+    from terrashade.tiles.raster import DemReader
+    from terrashade.tiles.scene import UnsupportedScene
 
     try:
         return DemReader(dem)
@@ -157,10 +157,10 @@ def _store_place(args: argparse.Namespace, doc: Any, cams: list) -> tuple[Any, A
     sun's place (the window's centre)."""
     import numpy as np
 
-    from service.jobs import view_requests
-    from service.jobs.lighting import TileLight, TilePlace
-    from service.jobs.views import RenderBlocker
-    from tiles.store import TileStore
+    from terrashade.service.jobs import view_requests
+    from terrashade.service.jobs.lighting import TileLight, TilePlace
+    from terrashade.service.jobs.views import RenderBlocker
+    from terrashade.tiles.store import TileStore
 
     if args.layer is None:
         raise BadParameter("--store needs --layer")
@@ -184,8 +184,8 @@ def _store_place(args: argparse.Namespace, doc: Any, cams: list) -> tuple[Any, A
 
 def cmd_render(args: argparse.Namespace, settings: Settings) -> int:
     """``terrashade render``."""
-    from compute.params import TerrainParams
-    from service.jobs import footage, frames
+    from terrashade.compute.pipeline.params import TerrainParams
+    from terrashade.service.jobs import footage, frames
 
     args.product = "shaded"
     size = _size(args.size)

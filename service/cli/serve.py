@@ -9,9 +9,9 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
-from service.cli import options as opt
-from service.errors import EXIT_OK, UsageError
-from service.settings import Settings
+from terrashade.service.cli import options as opt
+from terrashade.service.errors import EXIT_OK, UsageError
+from terrashade.service.settings import Settings
 
 
 def add_parsers(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:
@@ -58,7 +58,7 @@ def cmd_serve(args: argparse.Namespace, settings: Settings) -> int:
               f"{token}", flush=True)
     elif token_file is not None:
         print(f"terrashade: write token in {token_file}", flush=True)
-    uvicorn.run("service.http:app_from_env", factory=True, host=settings.host, port=settings.port,
+    uvicorn.run("terrashade.service.http:app_from_env", factory=True, host=settings.host, port=settings.port,
                 workers=args.workers, log_level="warning" if not args.verbose else "info", **settings.uvicorn_options())
     return EXIT_OK
 
@@ -76,9 +76,9 @@ def write_token(path: Path, fresh: str) -> tuple[str, bool]:
 
 
 def _prepare_demo(settings: Settings) -> None:
-    from tiles import demo_dem
-    from tiles.ingest import ingest
-    from tiles.store import TileStore
+    from terrashade.tiles import demo_dem
+    from terrashade.tiles.ingest import ingest
+    from terrashade.tiles.store import TileStore
 
     st = TileStore(settings.store)
     if not st.layers():

@@ -15,17 +15,17 @@ from pathlib import Path
 
 import numpy as np
 
-from compute.geometry import Grid, check_directions
-from compute.horizon import LINE_SCHEDULE, PIXEL_SCHEDULE, MarchSchedule
-from compute.terrain import HORIZON_MODES, VIS_DOMAINS, TerrainParams, band_names
-from compute.visibility import EPS_HF
-from service import facts
-from service.cli import options as opt
-from service.errors import EXIT_OK, UsageError
-from service.jobs import windows
-from service.settings import Settings
-from tiles.errors import BadParameter, UnsupportedDEM
-from tiles.raster import DemReader
+from terrashade.compute.geometry import Grid, check_directions
+from terrashade.compute.horizon.sweeps import LINE_SCHEDULE, PIXEL_SCHEDULE, MarchSchedule
+from terrashade.compute.horizon.visibility import EPS_HF
+from terrashade.compute.pipeline.terrain import HORIZON_MODES, VIS_DOMAINS, TerrainParams, band_names
+from terrashade.service import facts
+from terrashade.service.cli import options as opt
+from terrashade.service.errors import EXIT_OK, UsageError
+from terrashade.service.jobs import windows
+from terrashade.service.settings import Settings
+from terrashade.tiles.errors import BadParameter, UnsupportedDEM
+from terrashade.tiles.raster import DemReader
 
 log = logging.getLogger("terrashade")
 
@@ -154,7 +154,7 @@ def band_tags(args: argparse.Namespace, params: TerrainParams, reader: DemReader
 
 def _checked(args: argparse.Namespace, dem: Path) -> bool:
     """Whether the product is lit; usage errors for options that do not go with it."""
-    from tiles.images import check_output
+    from terrashade.tiles.images import check_output
 
     render = args.product in facts.TILE_RENDER_PRODUCTS
     if render:
@@ -178,7 +178,7 @@ def _context(args: argparse.Namespace, settings: Settings, dem: Path, reader: De
              render: bool) -> tuple[windows.ShadeContext, list[str]]:
     scene = None
     if args.blockers is not None:
-        from service.jobs.scenes import scene_spheres
+        from terrashade.service.jobs.scenes import scene_spheres
 
         scene = scene_spheres(args.blockers, reader, args.allow_external_meshes)
         log.info("%d sphere blockers", len(scene))
@@ -186,7 +186,7 @@ def _context(args: argparse.Namespace, settings: Settings, dem: Path, reader: De
     lighting = material = albedo = None
     if render:
         lighting, material, albedo = opt.render_setup(args, reader)
-        from compute.render import band_names as render_bands
+        from terrashade.compute.pipeline.radiance import band_names as render_bands
 
         names = render_bands(args.product)
     else:
@@ -201,8 +201,8 @@ def _context(args: argparse.Namespace, settings: Settings, dem: Path, reader: De
 
 def cmd_shade(args: argparse.Namespace, settings: Settings) -> int:
     """``terrashade shade``."""
-    from tiles.images import ImageSink
-    from tiles.raster import RasterWriter
+    from terrashade.tiles.images import ImageSink
+    from terrashade.tiles.raster import RasterWriter
 
     dem = opt.source_path(args)
     render = _checked(args, dem)
@@ -215,7 +215,7 @@ def cmd_shade(args: argparse.Namespace, settings: Settings) -> int:
         spacing = float(min(reader.dx.min(), reader.dy.min()))
         plan = windows.plan_shade(reader.shape, spacing, params, backend.name, len(names), render, settings.memory_mb)
         if plan.far_levels:
-            from service.jobs.raster_far import build_levels
+            from terrashade.service.jobs.raster_far import build_levels
 
             ctx = replace(ctx, levels=build_levels(reader, plan.far_levels), far_range_px=plan.far_range_px,
                           spacing_m=spacing, near_px=plan.halo_px)
@@ -256,7 +256,7 @@ def warn_buried(spheres: np.ndarray, reader: DemReader, height: np.ndarray | Non
     """Warn (and go on) about spheres buried under the terrain."""
     if len(spheres) == 0:
         return
-    from service.jobs.scenes import below_terrain
+    from terrashade.service.jobs.scenes import below_terrain
 
     if height is None:
         r0, r1 = int(max(0, np.floor(spheres[:, 0].min()))), int(np.ceil(spheres[:, 0].max())) + 1
@@ -276,8 +276,8 @@ def warn_buried(spheres: np.ndarray, reader: DemReader, height: np.ndarray | Non
 
 def cmd_points(args: argparse.Namespace, settings: Settings) -> int:
     """``terrashade points``: through the backend, as the HTTP route (:mod:`service.jobs.points`)."""
-    from service.jobs import points as point_jobs
-    from tiles.images import atomic_path
+    from terrashade.service.jobs import points as point_jobs
+    from terrashade.tiles.images import atomic_path
 
     eps = EPS_HF if args.eps is None else args.eps
     if not 0.0 < eps < 1.0:
@@ -306,8 +306,8 @@ def cmd_points(args: argparse.Namespace, settings: Settings) -> int:
 
 def cmd_devices(args: argparse.Namespace, settings: Settings) -> int:
     """``terrashade devices``."""
-    from compute.backend import DEVICE_ENV, devices
-    from compute.errors import DeviceUnavailable
+    from terrashade.compute.errors import DeviceUnavailable
+    from terrashade.compute.runtime.backend import DEVICE_ENV, devices
 
     found = devices()
     if not found:

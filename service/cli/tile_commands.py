@@ -16,18 +16,24 @@ from typing import Any
 
 import numpy as np
 
-from service import facts
-from service.cli import options as opt
-from service.errors import EXIT_OK, BatchError, Interrupted, UsageError
-from service.jobs import tile_requests
-from service.jobs import tiles as tilejobs
-from service.jobs.encoding import packed_layout
-from service.jobs.lighting import TileLight, TilePlace, is_raster_path, layer_place, parse_rgb, place_in_raster
-from service.settings import Settings
-from tiles import archives, codecs, grid
-from tiles.errors import BadParameter, DiskFull
-from tiles.ingest import ingest, open_raster, parse_zooms
-from tiles.store import TileStore
+from terrashade.service import facts
+from terrashade.service.cli import options as opt
+from terrashade.service.errors import EXIT_OK, BatchError, Interrupted, UsageError
+from terrashade.service.jobs import tile_requests, tiles as tilejobs
+from terrashade.service.jobs.encoding import packed_layout
+from terrashade.service.jobs.lighting import (
+    TileLight,
+    TilePlace,
+    is_raster_path,
+    layer_place,
+    parse_rgb,
+    place_in_raster,
+)
+from terrashade.service.settings import Settings
+from terrashade.tiles import archives, codecs, grid
+from terrashade.tiles.errors import BadParameter, DiskFull
+from terrashade.tiles.ingest import ingest, open_raster, parse_zooms
+from terrashade.tiles.store import TileStore
 
 log = logging.getLogger("terrashade")
 
@@ -155,8 +161,8 @@ def _packed_layout(job: tilejobs.TileJob, size: int) -> dict:
 
 def _tiles_of_raster(args: argparse.Namespace, settings: Settings) -> int:
     """``terrashade tiles DEM``: the pyramid of a raster, on Dask or in this process."""
-    from service.jobs import batch  # (Dask: imported for the batch only, not by every command)
-    from tiles.ingest import native_zoom
+    from terrashade.service.jobs import batch  # (Dask: imported for the batch only, not by every command)
+    from terrashade.tiles.ingest import native_zoom
 
     src = opt.source_path(args)
     if args.layer is not None or args.no_cache or args.no_blockers:
@@ -229,7 +235,7 @@ def _remove_store(path: Path) -> None:
 
 def _with_range(src: Path, job: tilejobs.TileJob, band: int) -> tilejobs.TileJob:
     """The job with its range resolved (default: a 1° sun's horizon over the raster's relief)."""
-    from service.jobs import batch, reach
+    from terrashade.service.jobs import batch, reach
 
     if job.radius_m is not None:
         return job
@@ -239,7 +245,7 @@ def _with_range(src: Path, job: tilejobs.TileJob, band: int) -> tilejobs.TileJob
 def _far_pyramid(src: Path, out: Path, job: tilejobs.TileJob, tasks: list, args: argparse.Namespace) -> Path | None:
     """The coarser zooms of the source as a tile store beside the output, built once (None when the
     near field holds the whole range of the job, whose range is resolved)."""
-    from service.jobs import batch
+    from terrashade.service.jobs import batch
 
     assert job.radius_m is not None
     zooms = batch.far_zooms(tasks, args.tile_size, job.radius_m)

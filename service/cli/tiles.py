@@ -16,9 +16,9 @@ import argparse
 from collections.abc import Callable
 from pathlib import Path
 
-from service import facts
-from service.cli import options as opt
-from service.settings import Settings
+from terrashade.service import facts
+from terrashade.service.cli import options as opt
+from terrashade.service.settings import Settings
 
 
 def add_parsers(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:
@@ -87,7 +87,7 @@ def _lazy(name: str) -> Callable[[argparse.Namespace, Settings], int]:
     """A command run from :mod:`service.cli.tile_commands`, imported when it runs (not by every command)."""
 
     def run(args: argparse.Namespace, settings: Settings) -> int:
-        from service.cli import tile_commands
+        from terrashade.service.cli import tile_commands
 
         fn: Callable[[argparse.Namespace, Settings], int] = getattr(tile_commands, name)
         return fn(args, settings)

@@ -26,16 +26,16 @@ from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.staticfiles import StaticFiles
 
-from compute import backend as backend_mod
-from service import memory
-from service.http import errors
-from service.http.middleware import HotPathMiddleware
-from service.http.pool import ComputePool, lower_other_threads
-from service.http.routers import blockers, layers, light, operations, points, tiles, views, webmap
-from service.http.state import Service
-from service.jobs import code_version, ingest
-from service.settings import Settings
-from tiles.store import TileStore
+from terrashade.compute.runtime import backend as backend_mod
+from terrashade.service import memory
+from terrashade.service.http import errors
+from terrashade.service.http.middleware import HotPathMiddleware
+from terrashade.service.http.pool import ComputePool, lower_other_threads
+from terrashade.service.http.routers import blockers, layers, light, operations, points, tiles, views, webmap
+from terrashade.service.http.state import Service
+from terrashade.service.jobs import code_version, ingest
+from terrashade.service.settings import Settings
+from terrashade.tiles.store import TileStore
 
 log = logging.getLogger("terrashade")
 CLIENT_DIR = Path(__file__).resolve().parents[1] / "static"
@@ -61,8 +61,8 @@ def _lifespan(svc: Service):  # noqa: ANN202 - FastAPI's lifespan protocol
                                          allow_fallback=settings.allow_numpy_fallback)
         svc.pool = ComputePool(settings.compute_threads, settings.queue_size, settings.max_wait_s)
         if settings.demo and not store.layers():
-            from tiles import demo_dem
-            from tiles.ingest import ingest as ingest_raster
+            from terrashade.tiles import demo_dem
+            from terrashade.tiles.ingest import ingest as ingest_raster
 
             log.info("ingesting the demo DEM as layer 'sierra'")
             await asyncio.to_thread(ingest_raster, demo_dem(), store, "sierra", zooms=(10, 12))

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from fastapi import Request
 
-from service.errors import TooLarge
+from terrashade.service.errors import TooLarge
 
 
 async def read_body(request: Request, limit: int | None = None) -> bytes:

@@ -16,8 +16,8 @@ from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
-from service.errors import OUTCOMES, Abandoned, OutsideData, QueueFull, in_words_of, outcome
-from service.http.state import Service
+from terrashade.service.errors import OUTCOMES, Abandoned, OutsideData, QueueFull, in_words_of, outcome
+from terrashade.service.http.state import Service
 
 log = logging.getLogger("terrashade")
 

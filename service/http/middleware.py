@@ -10,8 +10,8 @@ from typing import Any
 
 from fastapi.middleware.cors import CORSMiddleware
 
-from service.http.caching import etag_matches, scope_bearer, scope_token, strip_token
-from service.http.state import Service
+from terrashade.service.http.caching import etag_matches, scope_bearer, scope_token, strip_token
+from terrashade.service.http.state import Service
 
 log = logging.getLogger("terrashade")
 
@@ -32,7 +32,7 @@ async def send_json(send: Any, status: int, detail: str, extra: list | None = No
 def token_routes(app: Any) -> list[tuple[set[str], Any, str | None]]:
     """``(methods, path regex, "write" | "read" | None)`` of every route of an app, nested routers walked:
     the token each needs, read off its dependencies (``Write``, ``Read``)."""
-    from service.http.state import require_read, require_write
+    from terrashade.service.http.state import require_read, require_write
 
     out: list[tuple[set[str], Any, str | None]] = []
 

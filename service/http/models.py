@@ -9,12 +9,12 @@ from typing import Any, Literal, get_args
 
 from fastapi import Query
 
-from compute.errors import InvalidParameter
-from compute.sun import parse_datetime
-from service import facts
-from service.jobs.blockers import BatchDocument, BlockerDocument, BlockerEdit
-from service.jobs.lighting import STEP_MINUTES, TileLight
-from service.jobs.points import PointsIn
+from terrashade.compute.errors import InvalidParameter
+from terrashade.compute.shading.sun import parse_datetime
+from terrashade.service import facts
+from terrashade.service.jobs.blockers import BatchDocument, BlockerDocument, BlockerEdit
+from terrashade.service.jobs.lighting import STEP_MINUTES, TileLight
+from terrashade.service.jobs.points import PointsIn
 
 __all__ = ["BatchDocument", "BlockerDocument", "BlockerEdit", "PointsIn", "TileQuery", "tile_query", "TileProduct",
            "TileFormat", "binary_body", "LightQuery", "light_query"]

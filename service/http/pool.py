@@ -14,7 +14,7 @@ from collections.abc import Awaitable, Callable
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
-from service.errors import Abandoned, QueueFull
+from terrashade.service.errors import Abandoned, QueueFull
 
 COMPUTE_NICE = 10
 """CPU priority (nice) of compute threads: below the event loop's, so that under load refusals and

@@ -10,7 +10,7 @@ from typing import Any
 
 from uvicorn.protocols.http.h11_impl import H11Protocol
 
-from service import facts
+from terrashade.service import facts
 
 
 class GuardedH11(H11Protocol):

@@ -7,18 +7,17 @@ import secrets
 from collections.abc import Callable
 from typing import Annotated, Any
 
-from fastapi import Depends, Request
-from fastapi import Path as PathParam
+from fastapi import Depends, Path as PathParam, Request
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
 
-from compute.backend import Backend
-from service.errors import Forbidden, OutsideData, StartingUp, Unauthorized
-from service.http.caching import HotTiles, private_if
-from service.http.pool import ComputePool
-from service.jobs.tiles import backend_id
-from service.settings import Settings
-from tiles.errors import BadParameter, TileNotFound
-from tiles.store import TileStore, check_name
+from terrashade.compute.runtime.backend import Backend
+from terrashade.service.errors import Forbidden, OutsideData, StartingUp, Unauthorized
+from terrashade.service.http.caching import HotTiles, private_if
+from terrashade.service.http.pool import ComputePool
+from terrashade.service.jobs.tiles import backend_id
+from terrashade.service.settings import Settings
+from terrashade.tiles.errors import BadParameter, TileNotFound
+from terrashade.tiles.store import TileStore, check_name
 
 
 class Metrics:

@@ -30,15 +30,14 @@ from typing import Any
 import numpy as np
 from distributed import WorkerPlugin
 
-from compute.backend import Backend
-from service import facts
-from service.errors import BatchError
-from service.jobs import reach
-from service.jobs import tiles as tilejobs
-from tiles import grid, halo
-from tiles.archives import Journal
-from tiles.errors import BadParameter
-from tiles.store import TileStore
+from terrashade.compute.runtime.backend import Backend
+from terrashade.service import facts
+from terrashade.service.errors import BatchError
+from terrashade.service.jobs import reach, tiles as tilejobs
+from terrashade.tiles import grid, halo
+from terrashade.tiles.archives import Journal
+from terrashade.tiles.errors import BadParameter
+from terrashade.tiles.store import TileStore
 
 log = logging.getLogger("terrashade")
 
@@ -82,7 +81,7 @@ class BatchJob:
 def plan(source: str | Path, zooms: tuple[int, int], tile_size: int = 256, metatile: int = DEFAULT_METATILE,
          bbox: tuple[float, float, float, float] | None = None) -> list[Metatile]:
     """Metatiles covering every tile of the zooms that meets the raster (and ``bbox``)."""
-    from tiles.ingest import lonlat_bounds, open_raster
+    from terrashade.tiles.ingest import lonlat_bounds, open_raster
 
     if not 1 <= metatile <= 16:
         raise BadParameter(f"metatile must be 1..16 tiles, got {metatile}")
@@ -111,7 +110,7 @@ def process_backend(name: str | None, device: str | None) -> Backend:
     """This process's backend (one OpenCL context per process)."""
     key = (name, device)
     if key not in _BACKENDS:
-        from compute import backend as backend_mod
+        from terrashade.compute.runtime import backend as backend_mod
 
         _BACKENDS[key] = backend_mod.select(name, device=device)
     return _BACKENDS[key]
@@ -151,7 +150,7 @@ def shade_metatile(b: BatchJob, mt: Metatile) -> list[tuple[int, int, int, bytes
     """Shade one metatile: ``[(z, x, y, encoded tile)]`` of its tiles that hold data. The near field is
     the source reprojected around the metatile, the far field the pyramid's coarser zooms (as the
     tile server's, :mod:`service.jobs.reach`)."""
-    from tiles.ingest import open_raster, reproject_window
+    from terrashade.tiles.ingest import open_raster, reproject_window
 
     size = b.tile_size
     radius = b.job.radius_m or facts.RADIUS_M
@@ -199,7 +198,7 @@ def shade_metatile(b: BatchJob, mt: Metatile) -> list[tuple[int, int, int, bytes
 def source_relief(source: str | Path, band: int = 1) -> float:
     """Highest minus lowest height of a raster, metres, from a decimated read (at most 1024 px a side;
     overviews when it has them)."""
-    from tiles.ingest import open_raster
+    from terrashade.tiles.ingest import open_raster
 
     with open_raster(source) as ds:
         rows, cols = ds.height, ds.width
@@ -230,7 +229,7 @@ def far_zooms(tasks: list[Metatile], tile_size: int, radius_m: float) -> tuple[i
 def build_pyramid(source: str | Path, path: Path, zooms: tuple[int, int], tile_size: int, band: int) -> str:
     """The source's zooms ``zooms`` as a tile store at ``path`` (built once per batch: the finest by
     reprojection, each coarser one by 2 x 2 averaging), for the far field of every metatile."""
-    from tiles.ingest import ingest
+    from terrashade.tiles.ingest import ingest
 
     path.unlink(missing_ok=True)
     with TileStore(path) as st:

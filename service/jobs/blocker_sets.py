@@ -8,12 +8,12 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Literal
 
-from service import facts
-from service.jobs.blockers import BatchOp, BlockerError, flatten, patch, stored
-from service.jobs.shadows import SceneSpheres, blocker_footprints, shadow_boxes
-from tiles.errors import TileNotFound
-from tiles.lru import Lru
-from tiles.store import TileStore, union_box
+from terrashade.service import facts
+from terrashade.service.jobs.blockers import BatchOp, BlockerError, flatten, patch, stored
+from terrashade.service.jobs.shadows import SceneSpheres, blocker_footprints, shadow_boxes
+from terrashade.tiles.errors import TileNotFound
+from terrashade.tiles.lru import Lru
+from terrashade.tiles.store import TileStore, union_box
 
 
 def current(store: TileStore, layer: str) -> tuple[int, list[dict]]:

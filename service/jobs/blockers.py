@@ -40,11 +40,11 @@ from pydantic import (
     model_validator,
 )
 
-from compute.errors import Cancelled, InvalidParameter
-from compute.spherefit import SphereSet, fit_spheres
-from service import facts
-from service.jobs.shadows import blocker_footprints
-from tiles.lru import Lru
+from terrashade.compute.blockers.fit import SphereSet, fit_spheres
+from terrashade.compute.errors import Cancelled, InvalidParameter
+from terrashade.service import facts
+from terrashade.service.jobs.shadows import blocker_footprints
+from terrashade.tiles.lru import Lru
 
 ID_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.~-]{0,63}")
 """Blocker ids: 1-64 URL-safe characters (they appear in URL paths)."""
@@ -344,7 +344,7 @@ def fit_mesh_bytes(data: bytes, fmt: str, spheres: int, max_faces: int | None = 
     """Spheres ``[x, y, z, r]`` fitted to an uploaded closed mesh of a declared format, read from
     memory only (:func:`tiles.meshes.mesh_from_bytes`), within the fill budget. ``stop`` is asked
     between the stages and at each k-means iteration: True raises :class:`compute.errors.Cancelled`."""
-    from tiles.meshes import MAX_FACES, interior_of, mesh_from_bytes
+    from terrashade.tiles.meshes import MAX_FACES, interior_of, mesh_from_bytes
 
     if not 1 <= spheres <= facts.SPHERES_PER_MESH:
         raise BlockerError(f"sphere_count must be in 1..{facts.SPHERES_PER_MESH}")
@@ -367,7 +367,7 @@ _FITS: Lru[tuple[str, int, str], list[list[float]]] = Lru(64)
 def fit_mesh(path: str | Path, spheres: int, fill: str = "solid") -> list[list[float]]:
     """Spheres ``[x, y, z, r]`` fitted to a closed mesh file (OBJ, PLY, STL, glTF/GLB), once per
     file content, count and fill in this process."""
-    from tiles.meshes import mesh_interior
+    from terrashade.tiles.meshes import mesh_interior
 
     if not 1 <= spheres <= facts.SPHERES_PER_MESH:
         raise BlockerError(f"sphere_count must be in 1..{facts.SPHERES_PER_MESH}")

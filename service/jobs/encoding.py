@@ -6,7 +6,7 @@ from typing import Protocol
 
 import numpy as np
 
-from service import facts
+from terrashade.service import facts
 
 
 class TileJob(Protocol):
@@ -26,7 +26,7 @@ def packed_layout(product: str, fmt: str | None, size: int, directions: int) -> 
     """The layout of packed client tiles (what their TileJSON or archive metadata carries), else None."""
     if not is_packed(product, fmt):
         return None
-    from tiles import packed
+    from terrashade.tiles import packed
 
     return packed.layout(product, size, directions)
 
@@ -35,17 +35,17 @@ def encode(bands: np.ndarray, job: TileJob) -> tuple[str, bytes]:
     """``(media type, bytes)`` of a tile's bands in the job's format."""
     fmt = job.fmt
     assert fmt is not None  # (set by TileJob)
-    from tiles import images
+    from terrashade.tiles import images
 
     spec = facts.tile_product(job.product)
     if spec.packs(fmt):
-        from tiles import packed
+        from terrashade.tiles import packed
 
         rgb = (packed.pack_transfer(bands[:16], bands[16:19]) if spec.packed == "transfer"
                else packed.pack_horizon(bands))
         return images.encode_image(rgb, fmt, ["R", "G", "B"])
     if fmt == "npy":
-        from tiles.store import array_to_bytes
+        from terrashade.tiles.store import array_to_bytes
 
         return "application/x-npy", array_to_bytes(bands.astype(np.float32))
     if spec.picture == "rgba" and fmt in ("png", "webp"):

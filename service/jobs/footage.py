@@ -15,10 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from compute.frame import Frame
-from service import facts
-from tiles.errors import BadParameter
-from tiles.images import atomic_path, check_exposure, to_8bit, write_oiio
+from terrashade.compute.render.frame import Frame
+from terrashade.service import facts
+from terrashade.tiles.errors import BadParameter
+from terrashade.tiles.images import atomic_path, check_exposure, to_8bit, write_oiio
 
 IMAGE_FORMATS = (".png", ".jpg", ".jpeg", ".exr")
 FRAME_RE = re.compile(r"frame_\d{5}\.png")

@@ -1,4 +1,4 @@
-"""Render scenes placed over a DEM and rendered frame by frame (:class:`compute.frame.FrameRenderer`).
+"""Render scenes placed over a DEM and rendered frame by frame (:class:`compute.render.frame.FrameRenderer`).
 
 A :class:`Place` is heights in a compute grid plus the map from WGS 84 degrees to its local metres:
 a whole DEM raster (:func:`raster_place`, the CLI) or a window of a tile-store layer
@@ -17,14 +17,14 @@ from typing import Any
 
 import numpy as np
 
-from compute.camera import Camera
-from compute.frame import Frame, FrameRenderer, MeshMaterial, Scene
-from compute.geometry import Grid
-from compute.spherefit import quaternion_matrix
-from compute.view import Meshes
-from service import facts
-from service.jobs.views import CameraKey, RenderBlocker, RenderDocument, camera_at, pose_at, spheres_at
-from tiles.errors import BadParameter
+from terrashade.compute.blockers.fit import quaternion_matrix
+from terrashade.compute.geometry import Grid
+from terrashade.compute.render.camera import Camera
+from terrashade.compute.render.frame import Frame, FrameRenderer, MeshMaterial, Scene
+from terrashade.compute.render.view import Meshes
+from terrashade.service import facts
+from terrashade.service.jobs.views import CameraKey, RenderBlocker, RenderDocument, camera_at, pose_at, spheres_at
+from terrashade.tiles.errors import BadParameter
 
 ICOSPHERE_SUBDIVISIONS = 2
 """Spheres drawn without a mesh file are icospheres of 320 triangles."""
@@ -53,8 +53,8 @@ class Place:
 
 def raster_place(reader: Any) -> Place:
     """A whole georeferenced DEM raster as a place."""
-    from tiles.errors import UnsupportedDEM
-    from tiles.scene import UnsupportedScene, spheres_local, to_pixels
+    from terrashade.tiles.errors import UnsupportedDEM
+    from terrashade.tiles.scene import UnsupportedScene, spheres_local, to_pixels
 
     rows, cols = reader.shape
     if rows * cols > facts.MAX_RENDER_DEM_PIXELS:
@@ -104,9 +104,9 @@ def bodies(doc: RenderDocument, folder: Path, allow_external: bool = False) -> l
     """Every blocker's geometry, mesh files read and fitted once (relative to the scene's folder). A mesh file
     is read from memory as the format its suffix declares, refused if it refers to other files
     (:func:`tiles.meshes.mesh_from_bytes`)."""
-    from service.jobs.blockers import fit_mesh
-    from tiles.meshes import FORMATS, mesh_from_bytes
-    from tiles.scene import UnsupportedScene
+    from terrashade.service.jobs.blockers import fit_mesh
+    from terrashade.tiles.meshes import FORMATS, mesh_from_bytes
+    from terrashade.tiles.scene import UnsupportedScene
 
     out, meshes = [], {}
     for b in doc.blockers:

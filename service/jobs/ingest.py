@@ -12,11 +12,11 @@ import threading
 import time
 import uuid
 
-from compute.errors import InvalidParameter
-from service import memory
-from tiles.errors import IngestTooLarge, TileError
-from tiles.ingest import ingest, native_zoom, open_upload, parse_zooms, plan_tiles
-from tiles.store import TileStore
+from terrashade.compute.errors import InvalidParameter
+from terrashade.service import memory
+from terrashade.tiles.errors import IngestTooLarge, TileError
+from terrashade.tiles.ingest import ingest, native_zoom, open_upload, parse_zooms, plan_tiles
+from terrashade.tiles.store import TileStore
 
 log = logging.getLogger("terrashade")
 

@@ -5,11 +5,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from service.errors import OutsideData
-from tiles import codecs, grid
-from tiles.errors import TileNotFound
-from tiles.store import DemTile as StoredDem
-from tiles.store import TileStore
+from terrashade.service.errors import OutsideData
+from terrashade.tiles import codecs, grid
+from terrashade.tiles.errors import TileNotFound
+from terrashade.tiles.store import DemTile as StoredDem, TileStore
 
 
 def describe(store: TileStore, name: str) -> dict:
@@ -81,7 +80,7 @@ class DemTile:
 def dem_tile(store: TileStore, name: str, z: int, x: int, y: int, encoding: str, fmt: str | None) -> DemTile:
     """A stored DEM tile in an encoding (404 a cache may keep when the layer has none there); its
     ETag names the code version too, as the encoding of the same heights can change with it."""
-    from service.jobs import code_version
+    from terrashade.service.jobs import code_version
 
     t = store.get_dem(name, *grid.check_tile(z, x, y))
     if t is None:

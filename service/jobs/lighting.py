@@ -16,13 +16,13 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from compute import lighting as lt
-from compute.errors import InvalidParameter
-from compute.shading import Material, view_direction
-from compute.sun import VALID_YEARS, SunPosition, parse_datetime, solar_position
-from service import facts
-from tiles.errors import TileNotFound
-from tiles.lru import Lru
+from terrashade.compute.errors import InvalidParameter
+from terrashade.compute.shading import lighting as lt
+from terrashade.compute.shading.shade import Material, view_direction
+from terrashade.compute.shading.sun import VALID_YEARS, SunPosition, parse_datetime, solar_position
+from terrashade.service import facts
+from terrashade.tiles.errors import TileNotFound
+from terrashade.tiles.lru import Lru
 
 log = logging.getLogger("terrashade")
 
@@ -114,7 +114,7 @@ def load_sh_light(path: Path) -> np.ndarray:
 
 
 def build_lighting(opts: LightOptions, reader: SunPlace) -> lt.Lighting:
-    """The :class:`compute.lighting.Lighting` of the options on this DEM."""
+    """The :class:`compute.shading.lighting.Lighting` of the options on this DEM."""
     sun = sun_position(opts, reader)
     sky = opts.sky if opts.sky is not None else ("none" if (opts.envmap or opts.sh_light) else facts.SKY)
     kind, n = lt.parse_sky(sky)
@@ -125,7 +125,7 @@ def build_lighting(opts: LightOptions, reader: SunPlace) -> lt.Lighting:
         assert n is not None
         coeffs += lt.cie_sky(n, sun, lt.check_rgb(opts.sky_irradiance, "sky irradiance"))
     if opts.envmap is not None:
-        from tiles.images import read_envmap
+        from terrashade.tiles.images import read_envmap
 
         img = read_envmap(opts.envmap)
         try:
@@ -144,7 +144,7 @@ def build_lighting(opts: LightOptions, reader: SunPlace) -> lt.Lighting:
 
 def build_material(albedo: str | None, specular: str | None, phong_exponent: float, view: str | None,
                    glossy: str, albedo_raster: np.ndarray | None = None) -> Material:
-    """The :class:`compute.shading.Material` of the options (an albedo raster comes pre-read)."""
+    """The :class:`compute.shading.shade.Material` of the options (an albedo raster comes pre-read)."""
     alb: Any = albedo_raster if albedo_raster is not None else parse_rgb(albedo or str(facts.ALBEDO), "albedo")
     spec = parse_rgb(specular or "0", "specular colour")
     v = np.array([0.0, 0.0, 1.0])
@@ -234,7 +234,7 @@ def place_in_store(store: Any, layer: str, box: tuple[float, float, float, float
                    fallback: tuple[int, int, int] | None = None) -> TilePlace:
     """The one sun place of a tile area: the centre of its lon/lat ``box``, with the heights of the
     layer's tile there at ``zoom`` (else of the ``fallback`` tile, else none) for the altitude."""
-    from tiles import grid
+    from terrashade.tiles import grid
 
     w, s, e, n = box
     lon, lat = (w + e) / 2, (s + n) / 2
@@ -263,7 +263,7 @@ def place_in_raster(ds: Any, band: int) -> TilePlace:
     """The one sun place of a raster's tile pyramid: the centre of its lon/lat bounds."""
     from rasterio.warp import transform
 
-    from tiles.ingest import lonlat_bounds
+    from terrashade.tiles.ingest import lonlat_bounds
 
     w, s, e, n = lonlat_bounds(ds)
     lon, lat = (w + e) / 2, (s + n) / 2

@@ -1,5 +1,5 @@
 """Shading points on meshes above a DEM: SH visibility and ao from the terrain (offset marching)
-and sphere blockers, always through :meth:`compute.backend.Backend.points`.
+and sphere blockers, always through :meth:`compute.runtime.backend.Backend.points`.
 
 Two sources, one route: a layer of a tile store (HTTP, points in lon/lat/height,
 :func:`shade_in_store`) and a DEM raster (CLI, a points file in the raster's CRS,
@@ -15,15 +15,15 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, Field
 
-from compute.backend import Backend
-from compute.geometry import Grid
-from compute.points import below_terrain as _below
-from service import facts
-from service.jobs.blockers import flatten
-from service.jobs.tiles import frame_grid, spheres_in_frame
-from tiles import grid, halo
-from tiles.errors import BadParameter, TileNotFound
-from tiles.store import TileStore
+from terrashade.compute.blockers.points import below_terrain as _below
+from terrashade.compute.geometry import Grid
+from terrashade.compute.runtime.backend import Backend
+from terrashade.service import facts
+from terrashade.service.jobs.blockers import flatten
+from terrashade.service.jobs.tiles import frame_grid, spheres_in_frame
+from terrashade.tiles import grid, halo
+from terrashade.tiles.errors import BadParameter, TileNotFound
+from terrashade.tiles.store import TileStore
 
 CONVENTIONS = ("vis: order-4 real SH (16, index l(l+1)+m, no Condon-Shortley phase, x east, y north, z up); "
                "ao: cosine-weighted visible fraction about the normal")
@@ -97,9 +97,9 @@ def shade_in_raster(backend: Backend, reader: Any, points_path: Path, scene_path
                     allow_external: bool = False, **kw: Any) -> RasterPoints:
     """The points of a points file (its CRS, default the raster's) over a whole DEM raster, with
     the blockers of a scene file (the CLI's ``terrashade points``)."""
-    from service.jobs.scenes import scene_spheres
-    from tiles.errors import UnsupportedDEM
-    from tiles.scene import load_points, spheres_local
+    from terrashade.service.jobs.scenes import scene_spheres
+    from terrashade.tiles.errors import UnsupportedDEM
+    from terrashade.tiles.scene import load_points, spheres_local
 
     h = reader.read()
     if not np.isfinite(h).any():

@@ -6,8 +6,8 @@ raster, as a tile's come from coarser zooms (:func:`tiles.halo.far_plan`, ``comp
 far field"): level ℓ is the 2^ℓ × 2^ℓ block mean of the raster and serves the distances from
 ``a_ℓ = NEAR_HALO_PX · 2^(ℓ−1)`` to ``2 a_ℓ`` pixels (the last level the rest of the range), so a far
 pixel spans at most 2/NEAR_HALO_PX of its distance. Each level's window is swept with delayed
-insertion (:mod:`compute.farfield`) and raises the near horizons by the maximum
-(:func:`compute.farfield.lift`). Memory: the levels together hold a third of the raster's float32
+insertion (:mod:`compute.horizon.farfield`) and raises the near horizons by the maximum
+(:func:`compute.horizon.farfield.lift`). Memory: the levels together hold a third of the raster's float32
 heights; a window's far field is its directions × its core at each level's resolution.
 """
 
@@ -20,9 +20,9 @@ from typing import Any
 
 import numpy as np
 
-from compute.backend import Backend
-from compute.farfield import FarField, FarLevelField
-from compute.geometry import Grid
+from terrashade.compute.geometry import Grid
+from terrashade.compute.horizon.farfield import FarField, FarLevelField
+from terrashade.compute.runtime.backend import Backend
 
 NEAR_HALO_PX = 256
 """Full-resolution halo of a window whose range reaches past it (the exact near field's window)."""

@@ -6,7 +6,7 @@ A tile's horizons come from two parts (compute/README.md, "The far field"):
   it (or the whole range when shorter), exact hull sweeps at full resolution;
 * the **far field**: each farther annulus from the zoom whose pixels are about 2/NEAR_PX of its
   distance (:func:`tiles.halo.far_plan`), read at that zoom's own resolution and swept with delayed
-  insertion (:mod:`compute.farfield`); the horizons are the maximum of both.
+  insertion (:mod:`compute.horizon.farfield`); the horizons are the maximum of both.
 
 The range defaults to the horizon of a 1° sun over the layer's relief (Earth curvature and refraction
 included, :func:`compute.geometry.horizon_reach_m`): 120 km for 3 000 m of relief. Curvature is on
@@ -21,17 +21,17 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from compute.farfield import FarField, FarLevelField
-from compute.geometry import Grid, horizon_reach_m
-from service import facts
-from tiles import halo
-from tiles.extent import layer_extent
-from tiles.grid import TileFrame
-from tiles.store import TileStore, window_box
+from terrashade.compute.geometry import Grid, horizon_reach_m
+from terrashade.compute.horizon.farfield import FarField, FarLevelField
+from terrashade.service import facts
+from terrashade.tiles import halo
+from terrashade.tiles.extent import layer_extent
+from terrashade.tiles.grid import TileFrame
+from terrashade.tiles.store import TileStore, window_box
 
 if TYPE_CHECKING:
-    from compute.backend import Backend
-    from compute.terrain import TerrainParams
+    from terrashade.compute.pipeline.terrain import TerrainParams
+    from terrashade.compute.runtime.backend import Backend
 
 
 @dataclass(frozen=True)

@@ -15,9 +15,9 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
-from compute.spherefit import SphereSet
-from service import facts
-from service.jobs.blockers import (
+from terrashade.compute.blockers.fit import SphereSet
+from terrashade.service import facts
+from terrashade.service.jobs.blockers import (
     BlockerError,
     SceneDocument,
     SceneMeshBlocker,
@@ -26,7 +26,7 @@ from service.jobs.blockers import (
     message,
     updated_spheres,
 )
-from tiles.scene import MeshEntry, UnsupportedScene, load_scene_full, read_json, to_pixels
+from terrashade.tiles.scene import MeshEntry, UnsupportedScene, load_scene_full, read_json, to_pixels
 
 log = logging.getLogger("terrashade")
 def mesh_sphere_set(entry: MeshEntry) -> SphereSet:

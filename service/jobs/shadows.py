@@ -12,14 +12,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from compute.blockers import SIN_MIN
-from compute.sun import SunPosition
-from tiles import grid
-from tiles.store import sphere_box
+from terrashade.compute.blockers.spheres import SIN_MIN
+from terrashade.compute.shading.sun import SunPosition
+from terrashade.tiles import grid
+from terrashade.tiles.store import sphere_box
 
 
 def blocker_reach_m(radius_m: float) -> float:
-    """How far from its centre a sphere of ``radius_m`` darkens the sky (``compute.blockers.SIN_MIN``)."""
+    """How far from its centre a sphere of ``radius_m`` darkens the sky (``compute.blockers.spheres.SIN_MIN``)."""
     return float(radius_m) / SIN_MIN
 
 

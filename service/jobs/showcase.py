@@ -1,7 +1,7 @@
 """The talk's three scenes, built here: a synthetic DEM, meshes, fitted spheres, an animation and a
 camera path per scene, written as files that ``terrashade render`` reads like any user's.
 
-``python -m service.jobs.showcase NAME FOLDER`` (or ``terrashade render --showcase NAME``) writes
+``python -m terrashade.service.jobs.showcase NAME FOLDER`` (or ``terrashade render --showcase NAME``) writes
 ``dem.tif`` (UTM 32N, on the central meridian so grid north is true north), the meshes (PLY) and
 ``scene.json``. Everything is procedural (trimesh primitives, sums of sines): no downloads.
 
@@ -75,7 +75,7 @@ def _qmul(p: list[float], q: list[float]) -> list[float]:
 
 
 def _rotate(q: list[float], v: np.ndarray) -> np.ndarray:
-    from compute.spherefit import quaternion_matrix
+    from terrashade.compute.blockers.fit import quaternion_matrix
 
     return quaternion_matrix(q) @ np.asarray(v, float)
 
@@ -99,7 +99,7 @@ def _fitted(m: Any, count: int) -> list[list[float]]:
     on a copy whose triangles are at most 1/24 of its size (the fitter's voxels are 1/48)."""
     import tempfile
 
-    from service.jobs.blockers import fit_mesh
+    from terrashade.service.jobs.blockers import fit_mesh
 
     fine = m.subdivide_to_size(max_edge=float(max(m.extents)) / 24.0, max_iter=12)
     with tempfile.TemporaryDirectory() as d:
@@ -317,10 +317,10 @@ def build(name: str, folder: Path) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m service.jobs.showcase NAME FOLDER``."""
+    """``python -m terrashade.service.jobs.showcase NAME FOLDER``."""
     args = sys.argv[1:] if argv is None else argv
     if len(args) != 2 or args[0] not in SCENES:
-        print(f"usage: python -m service.jobs.showcase {{{','.join(SCENES)}}} FOLDER", file=sys.stderr)
+        print(f"usage: python -m terrashade.service.jobs.showcase {{{','.join(SCENES)}}} FOLDER", file=sys.stderr)
         return 2
     print(f"wrote {build(args[0], Path(args[1]))}")
     return 0

@@ -7,17 +7,17 @@ from __future__ import annotations
 from collections.abc import Container
 from dataclasses import astuple, dataclass
 
-from compute.errors import InvalidParameter
-from compute.lighting import Lighting
-from compute.shading import Material
-from compute.terrain import TerrainParams
-from service import facts
-from service.errors import OutsideData
-from service.jobs.lighting import TileLight, TilePlace, layer_place, tile_lighting
-from service.jobs.reach import reach
-from service.jobs.tile_task import TileJob, TileTask, tile_task
-from tiles.errors import TileNotFound
-from tiles.store import TileStore
+from terrashade.compute.errors import InvalidParameter
+from terrashade.compute.pipeline.terrain import TerrainParams
+from terrashade.compute.shading.lighting import Lighting
+from terrashade.compute.shading.shade import Material
+from terrashade.service import facts
+from terrashade.service.errors import OutsideData
+from terrashade.service.jobs.lighting import TileLight, TilePlace, layer_place, tile_lighting
+from terrashade.service.jobs.reach import reach
+from terrashade.service.jobs.tile_task import TileJob, TileTask, tile_task
+from terrashade.tiles.errors import TileNotFound
+from terrashade.tiles.store import TileStore
 
 
 def tile_params(product: str, directions: int) -> TerrainParams:

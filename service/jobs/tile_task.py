@@ -14,20 +14,19 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from compute.backend import Backend
-from compute.errors import InvalidParameter
-from compute.lighting import Lighting
-from compute.shading import Material
-from compute.sun import SunPosition
-from compute.terrain import TerrainParams
-from service import facts
-from service.jobs import code_version
-from service.jobs.blocker_sets import scene_spheres
-from service.jobs.reach import Reach
-from service.jobs.reach import reach as tile_reach
-from service.jobs.shadows import relevant_spheres
-from tiles import grid
-from tiles.store import TileStore, params_hash, result_key
+from terrashade.compute.errors import InvalidParameter
+from terrashade.compute.pipeline.terrain import TerrainParams
+from terrashade.compute.runtime.backend import Backend
+from terrashade.compute.shading.lighting import Lighting
+from terrashade.compute.shading.shade import Material
+from terrashade.compute.shading.sun import SunPosition
+from terrashade.service import facts
+from terrashade.service.jobs import code_version
+from terrashade.service.jobs.blocker_sets import scene_spheres
+from terrashade.service.jobs.reach import Reach, reach as tile_reach
+from terrashade.service.jobs.shadows import relevant_spheres
+from terrashade.tiles import grid
+from terrashade.tiles.store import TileStore, params_hash, result_key
 
 
 @dataclass

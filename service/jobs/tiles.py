@@ -15,20 +15,23 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from compute.backend import Backend
-from compute.farfield import FarField
-from compute.geometry import Grid
-from compute.terrain import TerrainParams
-from service.jobs import code_version
-from service.jobs.encoding import encode
-from service.jobs.reach import Reach, far_field, reach_note, sky_azimuths
-from service.jobs.tile_task import TileJob, TileTask
-from service.jobs.tile_task import backend_id as backend_id
-from service.jobs.tile_task import default_directions as default_directions
-from service.jobs.tile_task import tile_task as tile_task
-from tiles import grid, halo
-from tiles.lru import Lru
-from tiles.store import params_hash
+from terrashade.compute.geometry import Grid
+from terrashade.compute.horizon.farfield import FarField
+from terrashade.compute.pipeline.terrain import TerrainParams
+from terrashade.compute.runtime.backend import Backend
+from terrashade.service.jobs import code_version
+from terrashade.service.jobs.encoding import encode
+from terrashade.service.jobs.reach import Reach, far_field, reach_note, sky_azimuths
+from terrashade.service.jobs.tile_task import (
+    TileJob,
+    TileTask,
+    backend_id as backend_id,
+    default_directions as default_directions,
+    tile_task as tile_task,
+)
+from terrashade.tiles import grid, halo
+from terrashade.tiles.lru import Lru
+from terrashade.tiles.store import params_hash
 
 
 def window(t: TileTask) -> halo.Halo:
@@ -132,13 +135,13 @@ def terrain_bands(t: TileTask, backend: Backend) -> np.ndarray:
 
 def blocker_pass(t: TileTask, backend: Backend, spheres: list[dict] | None = None) -> np.ndarray:
     """A tile with sphere blockers (the task's, or ``spheres``), by the rule every product follows
-    (:func:`compute.terrain.compose_blockers`): the tile without blockers (cached) carries the
+    (:func:`compute.pipeline.terrain.compose_blockers`): the tile without blockers (cached) carries the
     blockers' shadow measured on the log route, from the cached HF log-SH with and without the
     spheres (only the blockers, the exponentiation and the shading run when the DEM is unchanged).
     ``vis``/``logvis`` are the log route itself; ``svf``/``ao`` are the window's terrain pass with the
-    spheres in closed form above its horizons (:mod:`compute.skyblock`), as the CLI's. Normals come
+    spheres in closed form above its horizons (:mod:`compute.blockers.sky`), as the CLI's. Normals come
     from the tile with a one-pixel halo, so tile borders match."""
-    from compute.terrain import compose_blockers
+    from terrashade.compute.pipeline.terrain import compose_blockers
 
     job = t.job
     spheres = t.spheres if spheres is None else spheres
@@ -178,14 +181,14 @@ def blocker_pass(t: TileTask, backend: Backend, spheres: list[dict] | None = Non
 
 def window_normals(h: halo.Halo) -> np.ndarray:
     """Unit normals ``(3, rows, cols)`` of the block inside an assembled window, float32."""
-    from compute.visibility import normals
+    from terrashade.compute.horizon.visibility import normals
 
     return np.ascontiguousarray(h.crop(np.asarray(normals(h.heights, frame_grid(h.frame)), dtype=np.float32)))
 
 
 def _ring_normals(ring: halo.Halo) -> np.ndarray:
     """Unit normals ``(3, size, size)`` (east, north, up) of the tile inside a one-pixel halo."""
-    from compute.visibility import normals
+    from terrashade.compute.horizon.visibility import normals
 
     return normals(ring.heights, frame_grid(ring.frame))[:, 1:-1, 1:-1]
 

@@ -16,20 +16,20 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from compute.backend import Backend
-from compute.frame import MeshMaterial, Scene
-from compute.params import TerrainParams
-from compute.view import Meshes
-from service import facts
-from service.jobs import code_version
-from service.jobs.blockers import flatten
-from service.jobs.frames import Place, sphere_parts
-from service.jobs.lighting import TileLight, tile_lighting
-from service.jobs.tiles import frame_grid, spheres_in_frame
-from service.jobs.views import CameraKey, Target
-from tiles import grid, halo
-from tiles.errors import BadParameter, TileNotFound
-from tiles.store import TileStore, window_box
+from terrashade.compute.pipeline.params import TerrainParams
+from terrashade.compute.render.frame import MeshMaterial, Scene
+from terrashade.compute.render.view import Meshes
+from terrashade.compute.runtime.backend import Backend
+from terrashade.service import facts
+from terrashade.service.jobs import code_version
+from terrashade.service.jobs.blockers import flatten
+from terrashade.service.jobs.frames import Place, sphere_parts
+from terrashade.service.jobs.lighting import TileLight, tile_lighting
+from terrashade.service.jobs.tiles import frame_grid, spheres_in_frame
+from terrashade.service.jobs.views import CameraKey, Target
+from terrashade.tiles import grid, halo
+from terrashade.tiles.errors import BadParameter, TileNotFound
+from terrashade.tiles.store import TileStore, window_box
 
 NUMPY_VIEW_PIXELS = 128 * 128
 """Largest view the numpy backend renders (the references are slow)."""
@@ -131,8 +131,8 @@ def store_place(store: TileStore, layer: str, req: ViewRequest, prep: Prepared) 
 
 def layer_blockers(store: TileStore, layer: str, prep: Prepared) -> list[dict]:
     """The layer's blockers (at the prepared version) that can reach the window, as render-scene blockers."""
-    from compute.layouts import SIN_MIN
-    from tiles.store import sphere_box
+    from terrashade.compute.runtime.layouts import SIN_MIN
+    from terrashade.tiles.store import sphere_box
 
     _, every = store.get_blockers(layer, prep.blockers_version or None)
     x0, y0, x1, y1 = prep.box
@@ -152,9 +152,9 @@ def layer_blockers(store: TileStore, layer: str, prep: Prepared) -> list[dict]:
 
 def render_view(store: TileStore, layer: str, req: ViewRequest, prep: Prepared, backend: Backend) -> tuple[str, bytes]:
     """``(media type, bytes)`` of the view."""
-    from service.jobs.footage import pixels_8bit
-    from service.jobs.frames import camera_of
-    from tiles.images import encode_image
+    from terrashade.service.jobs.footage import pixels_8bit
+    from terrashade.service.jobs.frames import camera_of
+    from terrashade.tiles.images import encode_image
 
     if backend.name == "numpy" and req.width * req.height > NUMPY_VIEW_PIXELS:
         raise BadParameter(f"width x height: the numpy backend renders views of at most {NUMPY_VIEW_PIXELS} pixels")

@@ -25,7 +25,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from service import facts
+from terrashade.service import facts
 
 _STRICT = ConfigDict(extra="forbid", allow_inf_nan=False)
 RGB = list[float]
@@ -190,7 +190,7 @@ def spheres_at(b: RenderBlocker, spheres: np.ndarray, t: float) -> np.ndarray:
     s = np.array(spheres, dtype=np.float64, copy=True)
     for i in sorted({k.index for k in b.sphere_keys}):
         if i >= len(s):
-            from service.jobs.blockers import BlockerError
+            from terrashade.service.jobs.blockers import BlockerError
 
             raise BlockerError(f"blocker {b.id or ''}: sphere_keys index {i} is past its {len(s)} spheres")
         keys = [k for k in b.sphere_keys if k.index == i]

@@ -13,12 +13,12 @@ import math
 from collections.abc import Iterable
 from urllib.parse import quote, urlencode
 
-from compute.errors import InvalidParameter
-from service import facts
-from service.jobs.encoding import packed_layout
-from tiles.errors import TileNotFound
-from tiles.extent import LayerExtent, layer_extent
-from tiles.store import TileStore
+from terrashade.compute.errors import InvalidParameter
+from terrashade.service import facts
+from terrashade.service.jobs.encoding import packed_layout
+from terrashade.tiles.errors import TileNotFound
+from terrashade.tiles.extent import LayerExtent, layer_extent
+from terrashade.tiles.store import TileStore
 
 TILEJSON_VERSION = "3.0.0"
 ATTRIBUTION = "terrashade"

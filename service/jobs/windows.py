@@ -16,18 +16,18 @@ from typing import Any
 
 import numpy as np
 
-from compute.backend import Backend
-from compute.errors import InvalidParameter
-from compute.farfield import FarField
-from compute.geometry import Grid
-from compute.lighting import Lighting
-from compute.shading import Material
-from compute.terrain import TerrainParams
-from service import facts
-from service.jobs.lighting import read_albedo_window
-from service.jobs.raster_far import NEAR_HALO_PX, RasterLevels, level_count, window_far
-from tiles.raster import DemReader
-from tiles.scene import spheres_local
+from terrashade.compute.errors import InvalidParameter
+from terrashade.compute.geometry import Grid
+from terrashade.compute.horizon.farfield import FarField
+from terrashade.compute.pipeline.terrain import TerrainParams
+from terrashade.compute.runtime.backend import Backend
+from terrashade.compute.shading.lighting import Lighting
+from terrashade.compute.shading.shade import Material
+from terrashade.service import facts
+from terrashade.service.jobs.lighting import read_albedo_window
+from terrashade.service.jobs.raster_far import NEAR_HALO_PX, RasterLevels, level_count, window_far
+from terrashade.tiles.raster import DemReader
+from terrashade.tiles.scene import spheres_local
 
 
 @dataclass(frozen=True)
@@ -64,7 +64,7 @@ def plan_windows(shape: tuple[int, int], bytes_per_pixel: int, budget: int, halo
 
 def multires_alignment(radius_px: float) -> int:
     """Pixels per texel of the coarsest pyramid level the march reads, times 4 (tap reach)."""
-    from compute.horizon import PIXEL_SCHEDULE as sched
+    from terrashade.compute.horizon.sweeps import PIXEL_SCHEDULE as sched
 
     level = float(sched.levels(sched.taus(max(radius_px, 1.0)), 64).max())
     return 1 << (int(math.ceil(level)) + 2)
@@ -114,7 +114,7 @@ def shade_window_task(ctx: ShadeContext, w: Window, reader: Any = None, backend:
     """The core of one window (``None`` when its padded window holds no data)."""
     reader = reader or _reader(ctx)
     if backend is None:
-        from service.jobs.batch import backend_here  # (Dask only when a window runs on it)
+        from terrashade.service.jobs.batch import backend_here  # (Dask only when a window runs on it)
 
         backend = backend_here(ctx)
     pr0, pr1, pc0, pc1 = w.padded
@@ -146,7 +146,7 @@ def _far(ctx: ShadeContext, w: Window, backend: Backend, azimuths_deg: np.ndarra
     """The window's far field from the raster's coarser levels (None: the window holds the whole range)."""
     if ctx.levels is None:
         return None
-    from compute.geometry import compass_azimuths
+    from terrashade.compute.geometry import compass_azimuths
 
     az = compass_azimuths(ctx.params.directions) if azimuths_deg is None else np.radians(np.asarray(azimuths_deg))
     return window_far(ctx.levels, backend, w.core, w.padded, ctx.spacing_m, ctx.far_range_px, az,
@@ -157,14 +157,14 @@ class ShadeEngine:
     """Windows of ``terrashade shade`` on Dask (:meth:`service.batch.Engine.stream`)."""
 
     def __init__(self, scheduler: str, workers: int | None) -> None:
-        from service.jobs.batch import Engine  # (Dask is imported only for a shade on it)
+        from terrashade.service.jobs.batch import Engine  # (Dask is imported only for a shade on it)
 
         self._engine = Engine(scheduler, workers).__enter__()
 
     def map_windows(self, ctx: ShadeContext, windows: list[Window],
                     bar: Any) -> Iterator[tuple[Window, np.ndarray | None]]:
         """``(window, core)`` as they complete, one worker's worth in flight."""
-        from service.jobs.batch import OpenCLPlugin
+        from terrashade.service.jobs.batch import OpenCLPlugin
 
         for w, res in self._engine.stream(shade_window_task, ctx, windows, lambda w: f"window-{w.core[0]}-{w.core[2]}",
                                           OpenCLPlugin(ctx.backend, ctx.device), self._engine.n_workers()):

@@ -17,10 +17,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from compute import horizon as hz  # noqa: E402
-from tests.benchmarks.calibrate_eps import DEMS  # noqa: E402
-from tests.truth import shading_errors  # noqa: E402
-from tiles.raster import read_dem  # noqa: E402
+from terrashade.compute.horizon import sweeps as hz
+from terrashade.tiles.raster import read_dem
+from tests.benchmarks.calibrate_eps import DEMS
+from tests.truth import shading_errors
 
 CASES = [(12, 20.0), (12, 45.0), (5, 45.0)]
 

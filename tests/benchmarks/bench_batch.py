@@ -25,7 +25,8 @@ def measure(argv: list[str]) -> tuple[float, float, str]:
     """``(seconds, peak RSS of the process tree in MB, last output line)`` of a CLI run."""
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     t0 = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, "-m", "service.cli", *argv], env=env, cwd=ROOT, stdout=subprocess.PIPE,
+    proc = subprocess.Popen([sys.executable, "-m", "terrashade.service.cli", *argv], env=env, cwd=ROOT,
+                            stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     peak = 0
     p = psutil.Process(proc.pid)

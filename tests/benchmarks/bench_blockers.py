@@ -20,14 +20,16 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from compute import backend as backend_mod  # noqa: E402
-from compute import blockers  # noqa: E402
-from compute import horizon as hz  # noqa: E402
-from compute import points as points_mod  # noqa: E402
-from compute.terrain import TerrainParams  # noqa: E402
-from tests.benchmarks.bench_sh import best_of as best  # noqa: E402
-from tiles import demo_dem  # noqa: E402
-from tiles.raster import read_dem  # noqa: E402
+from terrashade.compute.blockers import (
+    points as points_mod,
+    spheres as blockers,
+)
+from terrashade.compute.horizon import sweeps as hz
+from terrashade.compute.pipeline.terrain import TerrainParams
+from terrashade.compute.runtime import backend as backend_mod
+from terrashade.tiles import demo_dem
+from terrashade.tiles.raster import read_dem
+from tests.benchmarks.bench_sh import best_of as best
 
 
 def scene(h: np.ndarray, grid: hz.Grid, n: int, rng: np.random.Generator) -> np.ndarray:

@@ -40,9 +40,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from tests.rasters import decode_rgb as decode  # noqa: E402
-from tests.service.conftest import free_port  # noqa: E402
-from tiles import packed  # noqa: E402
+from terrashade.tiles import packed
+from tests.rasters import decode_rgb as decode
+from tests.service.conftest import free_port
 
 TILE = "/layers/sierra/tiles/WebMercatorQuad/12/{x}/{y}.{fmt}"
 TARGETS = {"bytes_kb": 250.0, "mean": 1.0, "p99": 4.0, "relight_ms": 50.0}
@@ -53,7 +53,8 @@ SKIES = ("cie:12", "uniform")
 
 def serve(store: Path) -> tuple[subprocess.Popen, str]:
     port = free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--store", str(store), "--port", str(port)],
+    proc = subprocess.Popen([sys.executable, "-m", "terrashade.service.cli", "serve", "--store", str(store),
+                             "--port", str(port)],
                             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     base = f"http://127.0.0.1:{port}"
     for _ in range(600):

@@ -16,6 +16,7 @@ the OpenCL time of the horizons of the whole DEM
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 import time
 from pathlib import Path
@@ -25,19 +26,20 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from compute import backend as backend_mod  # noqa: E402
-from compute import horizon as hz  # noqa: E402
-from compute.geometry import Grid  # noqa: E402
-from tests.compute.test_horizon import sharp_scenes  # noqa: E402
-from tests.truth import ray_march_oracle  # noqa: E402
-from tiles.raster import read_dem  # noqa: E402
+from terrashade.compute.geometry import Grid
+from terrashade.compute.horizon import sweeps as hz
+from terrashade.compute.runtime import backend as backend_mod
+from terrashade.tiles.raster import read_dem
+from tests.compute.test_horizon import sharp_scenes
+from tests.truth import ray_march_oracle
 
 BEFORE = "0811aed"
 """The last commit of the line-blended sweep (with midpoints)."""
 
 
 def before_module():  # noqa: ANN201 - a module loaded from git, or None
-    """``compute/horizon.py`` as of :data:`BEFORE`, loaded as ``compute._horizon_before`` (None without git)."""
+    """``compute/horizon.py`` as of :data:`BEFORE` (before the sub-packages: its relative imports are
+    pointed at the modules' places now), loaded as ``terrashade.compute._horizon_before`` (None without git)."""
     import importlib.util
     import subprocess
     import types
@@ -47,9 +49,11 @@ def before_module():  # noqa: ANN201 - a module loaded from git, or None
                              text=True, check=True).stdout
     except (OSError, subprocess.CalledProcessError):
         return None
-    spec = importlib.util.spec_from_loader("compute._horizon_before", loader=None)
+    moved = {"": "runtime", "layouts": "runtime.layouts", "pyramid": "horizon.pyramid", "cl_runtime": "runtime.opencl"}
+    src = re.sub(r"from \.(\w*) import", lambda m: f"from terrashade.compute.{moved.get(m[1], m[1])} import", src)
+    spec = importlib.util.spec_from_loader("terrashade.compute._horizon_before", loader=None)
     mod = types.ModuleType(spec.name)
-    mod.__package__ = "compute"
+    mod.__package__ = "terrashade.compute"
     sys.modules[spec.name] = mod  # dataclasses look their module up
     exec(compile(src, f"{BEFORE}:compute/horizon.py", "exec"), mod.__dict__)  # noqa: S102 - our own history
     return mod
@@ -96,7 +100,7 @@ def main() -> None:
             if top.any():
                 roof = max(roof, float(got[:, top].max()))
         print(f"  near_steps {k}: {stats(np.concatenate(errs))}  highest flat-top horizon {roof:5.2f}")
-    from compute.terrain import TerrainParams
+    from terrashade.compute.pipeline.terrain import TerrainParams
 
     for march in ("lines", "pixels"):  # SN08's marches, to the scenes' size (their sharp-feature error)
         errs, roof = [], -np.inf

@@ -36,10 +36,10 @@ CASES = ("auto-opencl", "exact-opencl", "multires-opencl", "pixels-opencl", "exa
 def run_case(case: str, dem: Path, directions: int, radius: float, out: Path) -> dict:
     """In the child process: time one case, save its slopes and svf."""
     sys.path.insert(0, str(ROOT))
-    from compute import backend as backend_mod
-    from compute import horizon as hz
-    from compute.terrain import TerrainParams
-    from tiles.raster import read_dem
+    from terrashade.compute.horizon import sweeps as hz
+    from terrashade.compute.pipeline.terrain import TerrainParams
+    from terrashade.compute.runtime import backend as backend_mod
+    from terrashade.tiles.raster import read_dem
 
     mode, be_name = case.split("-")
     march = "pixels" if mode == "pixels" else "lines"
@@ -65,9 +65,9 @@ def run_case(case: str, dem: Path, directions: int, radius: float, out: Path) ->
 def equal_radius_reference(dem: Path, directions: int, radius: float) -> tuple[tuple[slice, slice], np.ndarray]:
     """Exact horizons (deg) within ``radius`` on the central 200² pixels, from a crop with a full-radius margin."""
     sys.path.insert(0, str(ROOT))
-    from compute import geometry as hz
+    from terrashade.compute import geometry as hz
+    from terrashade.tiles.raster import read_dem
     from tests.truth import lines_brute_force
-    from tiles.raster import read_dem
 
     d = read_dem(dem)
     rows, cols = d.shape
@@ -142,7 +142,7 @@ def wall(cmd: list[str], repeat: int = 3) -> float:
 
 def startup_commands() -> str:
     """``terrashade --version`` and ``--help``, best of 5 whole processes."""
-    exe = [sys.executable, "-m", "service.cli"]
+    exe = [sys.executable, "-m", "terrashade.service.cli"]
     v = min(timed([*exe, "--version"])[0] for _ in range(5))
     h = min(timed([*exe, "--help"])[0] for _ in range(5))
     return f"terrashade --version {v:.2f} s, --help {h:.2f} s (target <= 0.2 s)"
@@ -154,12 +154,13 @@ def whole_process(dem: Path, directions: int, radius: float, pairs: int = 3) -> 
     import re
 
     sys.path.insert(0, str(ROOT))
-    from compute.visibility import svf_reference
+    from terrashade.compute.horizon.visibility import svf_reference
+    from terrashade.tiles.raster import read_dem
     from tests.truth import ray_march_oracle
-    from tiles.raster import read_dem
 
     with tempfile.TemporaryDirectory() as tmp:
-        ours_cmd = [sys.executable, "-m", "service.cli", "shade", str(dem), "-o", f"{tmp}/svf.tif", "--product",
+        ours_cmd = [sys.executable, "-m", "terrashade.service.cli", "shade", str(dem), "-o", f"{tmp}/svf.tif",
+                    "--product",
                     "svf", "--directions", str(directions), "-q", "-v"]
         py, how = rvt_python()
         (Path(tmp) / "rvt_svf.py").write_text(RVT_SCRIPT)
@@ -186,7 +187,7 @@ def whole_process(dem: Path, directions: int, radius: float, pairs: int = 3) -> 
         else:
             print(f"RVT: {how}; recorded {RVT_RECORDED_S:.1f} s: {RVT_RECORDED_S / ow:.1f}x (target >= 8x)")
         print(startup_commands())
-        hor = subprocess.run([sys.executable, "-m", "service.cli", "shade", str(dem), "-o", f"{tmp}/hor.tif",
+        hor = subprocess.run([sys.executable, "-m", "terrashade.service.cli", "shade", str(dem), "-o", f"{tmp}/hor.tif",
                               "--product", "horizon", "--north", "grid", "--directions", str(directions), "-q"],
                              capture_output=True)
         if hor.returncode != 0:
@@ -203,7 +204,7 @@ def whole_process(dem: Path, directions: int, radius: float, pairs: int = 3) -> 
     ok = np.argwhere(np.isfinite(d.height))
     pick = ok[rng.choice(len(ok), size=min(2000, len(ok)), replace=False)]
     rr, cc = pick[:, 0], pick[:, 1]
-    from compute.geometry import Grid
+    from terrashade.compute.geometry import Grid
 
     t = ray_march_oracle(d.height, Grid.from_spacing(d.dx, d.dy), directions, pixels=(rr, cc))
     ref_deg = np.degrees(np.arctan(t))

@@ -18,8 +18,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from tests.benchmarks.bench_batch import measure  # noqa: E402
-from tiles import demo_dem  # noqa: E402
+from terrashade.tiles import demo_dem
+from tests.benchmarks.bench_batch import measure
 
 TARGET_MB = 2048
 

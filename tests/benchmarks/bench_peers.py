@@ -193,9 +193,9 @@ def svf_of(deg: np.ndarray) -> np.ndarray:
 def own_cell(dem: Path, azimuths_grid: np.ndarray, sel: slice, ours: np.ndarray) -> np.ndarray:
     """Where our horizon is the pixel's own surface (reached within 1.5 pixels): there the DEM says nothing
     about the surface's shape inside the cell, and bilinear patches and triangles disagree by design."""
-    from compute import geometry as geo
+    from terrashade.compute import geometry as geo
+    from terrashade.tiles.raster import read_dem
     from tests.truth import ray_march_oracle
-    from tiles.raster import read_dem
 
     d = read_dem(dem)
     grid = geo.Grid.from_spacing(d.dx, d.dy)
@@ -223,7 +223,7 @@ def main() -> None:
     sys.path.insert(0, str(ROOT))
     import rasterio
 
-    from tiles.raster import DemReader
+    from terrashade.tiles.raster import DemReader
 
     with DemReader(a.dem) as rd:
         north = rd.grid_north_deg()
@@ -242,7 +242,7 @@ def main() -> None:
               f"({4 * a.subdiv ** 2} triangles), WGS84 Earth-centred, {HORIZON_ACC_DEG}° accuracy: {w:.1f} s")
         results: dict[str, tuple[np.ndarray, float]] = {}
         for name, extra in (("terrashade exact --curvature", ["--curvature"]), ("terrashade exact (flat)", [])):
-            cmd = [sys.executable, "-m", "service.cli", "shade", str(a.dem), "-o", str(tmpd / "ours.tif"),
+            cmd = [sys.executable, "-m", "terrashade.service.cli", "shade", str(a.dem), "-o", str(tmpd / "ours.tif"),
                    "--product", "horizon", "--horizon", "exact", "--directions", str(a.directions), "-q", *extra]
             w, _ = run(cmd)
             with rasterio.open(tmpd / "ours.tif") as ds:

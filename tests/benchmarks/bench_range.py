@@ -27,14 +27,13 @@ from pathlib import Path
 
 import numpy as np
 
-from compute.backend import select
-from compute.sun import SunPosition, disc_fraction_above
-from compute.terrain import TerrainParams
-from service.jobs import reach as rmod
-from service.jobs import tiles as tj
-from tiles import demo_dem, grid, halo
-from tiles.extent import layer_extent
-from tiles.store import TileStore
+from terrashade.compute.pipeline.terrain import TerrainParams
+from terrashade.compute.runtime.backend import select
+from terrashade.compute.shading.sun import SunPosition, disc_fraction_above
+from terrashade.service.jobs import reach as rmod, tiles as tj
+from terrashade.tiles import demo_dem, grid, halo
+from terrashade.tiles.extent import layer_extent
+from terrashade.tiles.store import TileStore
 
 SHARED = Path(__file__).resolve().parents[3] / "shared" / "data"
 BIGTUJUNGA = SHARED / "topotoolbox-dems" / "bigtujunga.tif"
@@ -178,7 +177,7 @@ def seam_ratio(mosaic: np.ndarray, size: int) -> float:
 
 
 def bench_seams(be, quick: bool) -> None:
-    from tiles.ingest import ingest
+    from terrashade.tiles.ingest import ingest
 
     print("\n== seams at a low sun: border step / interior step over 6 x 6 z13 tiles of the demo DEM ==")
     with tempfile.TemporaryDirectory() as d:
@@ -224,7 +223,7 @@ def accuracy(st: TileStore, layer: str, be, z: int, d: int = 16) -> tuple[float,
 
 
 def bench_accuracy(be, quick: bool) -> None:
-    from tiles.ingest import ingest, native_zoom, open_raster
+    from terrashade.tiles.ingest import ingest, native_zoom, open_raster
 
     print("\n== tile horizons against the whole mosaic's exact horizons (16 directions, unlimited range) ==")
     sources = [("demo (sierra)", demo_dem(), (8, 12))]

@@ -29,14 +29,14 @@ SPHERES = {"wrecking-ball": 402, "whale": 50, "cone-man": 25}
 
 
 def _setup(name: str, folder: Path):  # noqa: ANN202 - a bench helper
-    from compute.cl_runtime import get_runtime
-    from compute.frame import FrameRenderer
-    from compute.lighting import Lighting, cie_sky
-    from compute.params import TerrainParams
-    from compute.shading import Material
-    from compute.sun import SunPosition
-    from service.jobs import frames, showcase, views
-    from tiles.raster import DemReader
+    from terrashade.compute.pipeline.params import TerrainParams
+    from terrashade.compute.render.frame import FrameRenderer
+    from terrashade.compute.runtime.opencl import get_runtime
+    from terrashade.compute.shading.lighting import Lighting, cie_sky
+    from terrashade.compute.shading.shade import Material
+    from terrashade.compute.shading.sun import SunPosition
+    from terrashade.service.jobs import frames, showcase, views
+    from terrashade.tiles.raster import DemReader
 
     path = showcase.build(name, folder)
     doc = views.RenderDocument.model_validate(json.loads(path.read_text()))
@@ -51,7 +51,7 @@ def _setup(name: str, folder: Path):  # noqa: ANN202 - a bench helper
 
 
 def _run(name: str, folder: Path, n: int, size: tuple[int, int], changing: bool) -> dict:
-    from service.jobs import frames, views
+    from terrashade.service.jobs import frames, views
 
     doc, place, items, ren = _setup(name, folder)
     times = [min(i / doc.fps, doc.length_s) for i in range(n + 1)]
@@ -79,7 +79,7 @@ def _run(name: str, folder: Path, n: int, size: tuple[int, int], changing: bool)
 def _whole(n: int, size: str) -> float:
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "service.cli", "render", "--showcase", "cone-man", "--workdir",
+        subprocess.run([sys.executable, "-m", "terrashade.service.cli", "render", "--showcase", "cone-man", "--workdir",
                         str(Path(d) / "w"), "-o", str(Path(d) / "clip.mp4"), "--size", size, "--frames", f"0:{n - 1}",
                         "-q"], check=True)
         return time.perf_counter() - t0
@@ -93,7 +93,7 @@ def main() -> int:
     ap.add_argument("--no-whole", action="store_true", help="skip the whole-process run")
     a = ap.parse_args()
     w, h = (int(v) for v in a.size.split("x"))
-    from compute.cl_runtime import get_runtime
+    from terrashade.compute.runtime.opencl import get_runtime
 
     print(f"device: {get_runtime().label}; {a.frames} frames at {w} x {h} after one warm-up frame")
     print(f"{'scene':<14} {'spheres':>7} {'cover':>6} {'static HF':>10} {'HF changing':>12} {'talk (GTX 480)':>15} "

@@ -173,7 +173,8 @@ def main() -> None:
     base = f"http://127.0.0.1:{port}"
     with tempfile.TemporaryDirectory() as d:
         env = {**os.environ, "TERRASHADE_WRITE_TOKEN": TOKEN, "PYTHONPATH": str(ROOT)}
-        proc = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1", "--port",
+        proc = subprocess.Popen([sys.executable, "-m", "terrashade.service.cli", "serve", "--host", "127.0.0.1",
+                                 "--port",
                                  str(port), "--store", str(Path(d) / "s.sqlite"), "--workers",
                                  str(args.server_workers)], env=env, cwd=ROOT,
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)

@@ -13,8 +13,8 @@ import time
 
 import numpy as np
 
-from compute import backend as backend_mod
-from compute.errors import DeviceUnavailable
+from terrashade.compute.errors import DeviceUnavailable
+from terrashade.compute.runtime import backend as backend_mod
 
 
 def terrain_like(n: int, rng: np.random.Generator) -> np.ndarray:

@@ -19,12 +19,19 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from compute import backend as backend_mod  # noqa: E402
-from compute import lighting, shading, terrain  # noqa: E402
-from compute.geometry import Grid  # noqa: E402
-from compute.sun import SunPosition  # noqa: E402
-from tiles import demo_dem, images  # noqa: E402
-from tiles.raster import read_dem  # noqa: E402
+from terrashade.compute.geometry import Grid
+from terrashade.compute.pipeline import terrain
+from terrashade.compute.runtime import backend as backend_mod
+from terrashade.compute.shading import (
+    lighting,
+    shade as shading,
+)
+from terrashade.compute.shading.sun import SunPosition
+from terrashade.tiles import (
+    demo_dem,
+    images,
+)
+from terrashade.tiles.raster import read_dem
 
 TARGET_S = 0.3
 

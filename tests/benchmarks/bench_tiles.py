@@ -25,13 +25,18 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from compute import backend as backend_mod  # noqa: E402
-from compute.terrain import TerrainParams  # noqa: E402
-from service.jobs import tiles as tilejobs  # noqa: E402
-from tests.benchmarks.bench_sh import best_of as best  # noqa: E402
-from tiles import codecs, demo_dem, grid, halo  # noqa: E402
-from tiles.ingest import ingest  # noqa: E402
-from tiles.store import TileStore  # noqa: E402
+from terrashade.compute.pipeline.terrain import TerrainParams
+from terrashade.compute.runtime import backend as backend_mod
+from terrashade.service.jobs import tiles as tilejobs
+from terrashade.tiles import (
+    codecs,
+    demo_dem,
+    grid,
+    halo,
+)
+from terrashade.tiles.ingest import ingest
+from terrashade.tiles.store import TileStore
+from tests.benchmarks.bench_sh import best_of as best
 
 BLOCK = (12, 690, 1586)
 
@@ -103,7 +108,7 @@ def main() -> None:
         h = codecs.decode(fuji.read_bytes(), "mapbox")
         src = "fuji.png"
     else:
-        from tiles.raster import read_dem
+        from terrashade.tiles.raster import read_dem
 
         h = np.nan_to_num(read_dem(demo_dem()).height[:512, :512], nan=1000.0)
         src = "demo DEM"

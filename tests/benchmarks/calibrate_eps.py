@@ -24,10 +24,16 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from compute import exp, sh, visibility  # noqa: E402
-from compute import horizon as hz  # noqa: E402
-from tests.truth import oracle_visibility, reference_shading  # noqa: E402
-from tiles.raster import read_dem  # noqa: E402
+from terrashade.compute.horizon import (
+    sweeps as hz,
+    visibility,
+)
+from terrashade.compute.sh import (
+    basis as sh,
+    exp,
+)
+from terrashade.tiles.raster import read_dem
+from tests.truth import oracle_visibility, reference_shading
 
 DEMS = {
     "sierra": "topocalc/sierra_30m.tif",
@@ -56,7 +62,7 @@ def shade(v: np.ndarray, nrm: np.ndarray, light: np.ndarray) -> np.ndarray:
 
 def study(shared: Path, pixels: int, directions: int, rng: np.random.Generator) -> dict[str, dict[str, np.ndarray]]:
     """Relative shading errors per DEM and method, all lights pooled."""
-    from compute.backend import select
+    from terrashade.compute.runtime.backend import select
 
     be = select("auto")
     li = lights()

@@ -18,10 +18,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from compute import horizon as hz  # noqa: E402
-from compute.geometry import Grid  # noqa: E402
-from tests.benchmarks.bench_exact import before_module  # noqa: E402
-from tests.truth import ray_march_oracle  # noqa: E402
+from terrashade.compute.geometry import Grid
+from terrashade.compute.horizon import sweeps as hz
+from tests.benchmarks.bench_exact import before_module
+from tests.truth import ray_march_oracle
 
 SUN_AZIMUTH_DEG, SUN_ELEVATION_DEG = 120.0, 10.0
 OTHER_SUNS_DEG = (135.0, 160.0)

@@ -167,7 +167,7 @@ class Soak:
             await asyncio.sleep(10.0)
 
     async def writes(self, c: httpx.AsyncClient) -> None:
-        from tiles import codecs
+        from terrashade.tiles import codecs
 
         dems = [codecs.encode(np.full((256, 256), v, np.float32) + np.arange(256, dtype=np.float32)[None],
                               "terrarium") for v in (500.0, 600.0)]

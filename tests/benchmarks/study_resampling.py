@@ -33,8 +33,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from tiles import demo_dem, grid  # noqa: E402
-from tiles.ingest import open_raster, reproject_window  # noqa: E402
+from terrashade.tiles import (
+    demo_dem,
+    grid,
+)
+from terrashade.tiles.ingest import open_raster, reproject_window
 
 TILES = [(690, 1587), (691, 1587), (690, 1588), (691, 1588), (690, 1589), (691, 1586), (692, 1587), (692, 1588)]
 """The z12 tiles the demo DEM covers completely."""

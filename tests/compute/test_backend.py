@@ -7,8 +7,8 @@ import logging
 import numpy as np
 import pytest
 
-from compute import backend, cl_runtime
-from compute.errors import DeviceUnavailable, KernelBuildError
+from terrashade.compute.errors import DeviceUnavailable, KernelBuildError
+from terrashade.compute.runtime import backend, opencl as cl_runtime
 from tests.conftest import OPENCL_DEVICES
 
 

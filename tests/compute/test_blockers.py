@@ -8,8 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from compute import blockers, exp, sh
-from compute.geometry import Grid
+from terrashade.compute.blockers import spheres as blockers
+from terrashade.compute.geometry import Grid
+from terrashade.compute.sh import basis as sh, exp
 from tests import tolerances as tol
 from tests.shtools import random_unit
 
@@ -141,8 +142,7 @@ def test_bad_spheres(spheres: np.ndarray, match: str) -> None:
 
 # --- cast onto the terrain ------------------------------------------------------------------------
 
-from compute import horizon as hz  # noqa: E402
-from compute import visibility as vis  # noqa: E402
+from terrashade.compute.horizon import sweeps as hz, visibility as vis  # noqa: E402
 from tests.terrain import fractal  # noqa: E402
 
 
@@ -189,8 +189,8 @@ def test_ao_with_blockers_never_brightens(scene, backend_name: str) -> None:
     """ao with blockers = the terrain's exact ao × the SH shadow ratio: out of reach it is the
     terrain's ao to the bit, nowhere brighter (regression: the SH-route ao was up to 0.23
     brighter than the exact ao in steep terrain, 2026-12)."""
-    from compute import backend as bm
-    from compute import terrain
+    from terrashade.compute.pipeline import terrain
+    from terrashade.compute.runtime import backend as bm
     from tests.conftest import OPENCL_DEVICES
 
     if backend_name == "opencl" and not OPENCL_DEVICES:
@@ -217,7 +217,7 @@ def test_sphere_over_flat_ground_darkens_ao_analytically() -> None:
     th = math.asin(20.0 / 50.0)
     assert ao[20, 20] == pytest.approx(base[20, 20] * (1 - math.sin(th) ** 2), abs=0.02)
     assert np.all(ao <= base + 1e-9)
-    from compute import terrain
+    from terrashade.compute.pipeline import terrain
 
     exact = terrain.shade_terrain_reference(h, grid, "ao", terrain.TerrainParams(), spheres=sphere)[0]
     assert exact[20, 20] == pytest.approx(1 - math.sin(th) ** 2, abs=0.02)  # flat: terrain ao is 1
@@ -230,8 +230,8 @@ def test_vis_out_of_every_reach_is_bit_identical(scene, backend_name: str, vis_d
     """Issue 24: one small sphere in a corner; every pixel it cannot reach keeps its value without
     blockers to the bit, whatever the vis route (vis took the log route everywhere once a blocker was
     given: a blocker 2 km away moved the DC of every pixel, 1.772 -> 2.447)."""
-    from compute import backend as bm
-    from compute import terrain
+    from terrashade.compute.pipeline import terrain
+    from terrashade.compute.runtime import backend as bm
     from tests.conftest import OPENCL_DEVICES
 
     if backend_name == "opencl" and not OPENCL_DEVICES:

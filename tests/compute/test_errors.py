@@ -5,10 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from compute import backend, blockers, exp, horizon, lighting, shading, terrain
-from compute.errors import ComputeError, InvalidParameter
-from compute.geometry import Grid, check_directions, check_height, effective_radius
-from compute.sun import SunPosition
+from terrashade.compute.blockers import spheres as blockers
+from terrashade.compute.errors import ComputeError, InvalidParameter
+from terrashade.compute.geometry import Grid, check_directions, check_height, effective_radius
+from terrashade.compute.horizon import sweeps as horizon
+from terrashade.compute.pipeline import terrain
+from terrashade.compute.runtime import backend
+from terrashade.compute.sh import exp
+from terrashade.compute.shading import lighting, shade as shading
+from terrashade.compute.shading.sun import SunPosition
 
 BAD = {
     "terrain params: horizon mode": (lambda: terrain.TerrainParams(horizon="fastest"), "horizon mode"),

@@ -6,11 +6,10 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
+from hypothesis import given, settings, strategies as st
 from hypothesis.extra.numpy import arrays
 
-from compute import exp, sh
+from terrashade.compute.sh import basis as sh, exp
 from tests import tolerances as tol
 from tests.shtools import random_unit, terrain_log_vectors
 

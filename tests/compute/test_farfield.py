@@ -8,11 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from compute import farfield as ff
-from compute import geometry as geo
-from compute import horizon as hz
-from compute.errors import InvalidParameter
-from compute.geometry import Grid
+from terrashade.compute import geometry as geo
+from terrashade.compute.errors import InvalidParameter
+from terrashade.compute.geometry import Grid
+from terrashade.compute.horizon import farfield as ff, sweeps as hz
 from tests import tolerances as tol
 from tests.terrain import fractal
 
@@ -107,8 +106,8 @@ def _far_field(rng: np.random.Generator, d: int, shape: tuple[int, int]) -> ff.F
 def test_lift_kernel_matches_reference(cl_backend, field: tuple[np.ndarray, Grid]) -> None:
     """horizon.cl:horizon_far_lift against lift_reference, through the pipeline: NaN levels add nothing,
     nodata stays NaN, pixels off the block keep the near field."""
-    from compute.backend import NumpyBackend
-    from compute.terrain import TerrainParams
+    from terrashade.compute.pipeline.terrain import TerrainParams
+    from terrashade.compute.runtime.backend import NumpyBackend
 
     h, g = field
     params = TerrainParams(directions=4, horizon="exact")

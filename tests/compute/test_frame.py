@@ -12,15 +12,18 @@ import math
 import numpy as np
 import pytest
 
-from compute import frame, pipeline, points, sh, view
-from compute.camera import Camera
-from compute.geometry import Grid
-from compute.lighting import Lighting, cie_sky, uniform_sky
-from compute.params import TerrainParams
-from compute.pyramid import bilinear
-from compute.shading import Material
-from compute.stages import NumpyStages, OpenCLStages
-from compute.sun import SunPosition
+from terrashade.compute.blockers import points
+from terrashade.compute.geometry import Grid
+from terrashade.compute.horizon.pyramid import bilinear
+from terrashade.compute.pipeline import routes as pipeline
+from terrashade.compute.pipeline.params import TerrainParams
+from terrashade.compute.render import frame, view
+from terrashade.compute.render.camera import Camera
+from terrashade.compute.runtime.stages import NumpyStages, OpenCLStages
+from terrashade.compute.sh import basis as sh
+from terrashade.compute.shading.lighting import Lighting, cie_sky, uniform_sky
+from terrashade.compute.shading.shade import Material
+from terrashade.compute.shading.sun import SunPosition
 from tests import tolerances as tol
 from tests.terrain import fractal
 
@@ -148,7 +151,7 @@ def test_shade_mesh_kernel_matches_reference(hills, scene_light, cl_backend, rng
 def test_top_down_orthographic_frame_reproduces_the_shaded_product(scene_light, backend) -> None:
     """Issue 17's check: an orthographic camera on the pixel centres equals ``shaded`` of the same window,
     mean |Δ| ≤ 1/255 in 8-bit sRGB (measured: 0 on both backends)."""
-    from tiles.images import to_8bit
+    from terrashade.tiles.images import to_8bit
 
     h = (fractal(np.random.default_rng(3), 64) * 0.6).astype(np.float32)
     g = Grid.regular(64, 20.0)

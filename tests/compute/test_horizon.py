@@ -8,9 +8,9 @@ import numpy as np
 import pyopencl as cl
 import pytest
 
-from compute import geometry as geo
-from compute import horizon as hz
-from compute.geometry import Grid
+from terrashade.compute import geometry as geo
+from terrashade.compute.geometry import Grid
+from terrashade.compute.horizon import sweeps as hz
 from tests import tolerances as tol
 from tests.terrain import fractal
 from tests.truth import lines_brute_force, own_point_lines_brute_force, ray_march_oracle

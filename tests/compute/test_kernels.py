@@ -8,8 +8,8 @@ import numpy as np
 import pyopencl as cl
 import pytest
 
-from compute import exp, sh
-from compute.cl_runtime import BUILD_OPTIONS, kernel_dir
+from terrashade.compute.runtime.opencl import BUILD_OPTIONS, kernel_dir
+from terrashade.compute.sh import basis as sh, exp
 from tests import tolerances as tol
 from tests.shtools import random_unit, terrain_log_vectors
 
@@ -95,7 +95,7 @@ __kernel void probe(__global const float *dirs, __global float *basis, __global 
 
 
 def test_header_conventions_match_python(cl_backend, rng: np.random.Generator) -> None:
-    """sh_common.h's sh_index, basis and ZH rotation agree with compute.sh (one convention)."""
+    """sh_common.h's sh_index, basis and ZH rotation agree with compute.sh.basis (one convention)."""
     rt = cl_backend.runtime
     prg = cl.Program(rt.context, _PROBE).build(options=[*BUILD_OPTIONS, "-I", str(kernel_dir())])
     n = 256

@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from compute import horizon as hz
-from compute import points as pt
-from compute import sh
-from compute.geometry import Grid
+from terrashade.compute.blockers import points as pt
+from terrashade.compute.geometry import Grid
+from terrashade.compute.horizon import sweeps as hz
+from terrashade.compute.sh import basis as sh
 from tests.terrain import fractal
 
 

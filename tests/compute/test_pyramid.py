@@ -6,7 +6,7 @@ import numpy as np
 import pyopencl as cl
 import pytest
 
-from compute import pyramid
+from terrashade.compute.horizon import pyramid
 
 
 def test_reference_levels() -> None:

@@ -5,9 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from compute import horizon as hz
-from compute import visibility as vis
-from compute.geometry import Grid
+from terrashade.compute.geometry import Grid
+from terrashade.compute.horizon import sweeps as hz, visibility as vis
 from tests import tolerances as tol
 from tests.terrain import bilinear_ray_horizons
 from tests.truth import lines_brute_force, ray_march_oracle
@@ -21,7 +20,7 @@ DEMS = {
 
 
 def crop(shared_data, name: str, size: int, r0: int = 100, c0: int = 100) -> tuple[np.ndarray, Grid]:
-    from tiles.raster import read_dem
+    from terrashade.tiles.raster import read_dem
 
     d = read_dem(shared_data / DEMS[name])
     r0, c0 = min(r0, d.shape[0] - size), min(c0, d.shape[1] - size)

@@ -6,11 +6,10 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
+from hypothesis import given, settings, strategies as st
 from hypothesis.extra.numpy import arrays
 
-from compute import sh
+from terrashade.compute.sh import basis as sh
 from tests import tolerances as tol
 from tests.shtools import frame, gaunt_real_tensor, project_cap, random_unit
 

@@ -7,9 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from compute import brdf, exp, lighting, render, sh, shading, terrain
-from compute.geometry import Grid
-from compute.sun import SunPosition
+from terrashade.compute.geometry import Grid
+from terrashade.compute.pipeline import radiance as render, terrain
+from terrashade.compute.sh import basis as sh, exp
+from terrashade.compute.shading import brdf, lighting, shade as shading
+from terrashade.compute.shading.sun import SunPosition
 from tests.terrain import fractal
 from tests.tolerances import (
     COS_LAW,
@@ -338,7 +340,7 @@ def test_kernel_matches_reference_with_spheres(cl_backend, hill) -> None:
 def test_pixels_no_sphere_reaches_are_the_picture_without_blockers(backend, hill, product) -> None:
     """The one rule for blockers: out of every sphere's reach (r / SIN_MIN) the picture with blockers
     is the picture without them, exactly; inside, shaded only darkens."""
-    from compute.blockers import SIN_MIN
+    from terrashade.compute.blockers.spheres import SIN_MIN
 
     h, grid = hill
     top = float(h.max())
@@ -391,8 +393,8 @@ def test_bad_material(kw: dict, match: str) -> None:
 def test_render_from_a_given_logvis_equals_the_whole_route(rng, backend, product) -> None:
     """``render(..., logvis=, sun_slopes=, nrm=)`` (the tile service's blocker pass on a cached HF
     log-SH) gives what the whole log route gives with the spheres; kernel vs reference as elsewhere."""
-    from compute import blockers, visibility
-    from compute import horizon as hz
+    from terrashade.compute.blockers import spheres as blockers
+    from terrashade.compute.horizon import sweeps as hz, visibility
 
     h = fractal(rng, 48)
     g = Grid.regular(48, 30.0)

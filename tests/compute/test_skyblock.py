@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from compute import skyblock
-from compute.geometry import Grid, sh_azimuths
+from terrashade.compute.blockers import sky as skyblock
+from terrashade.compute.geometry import Grid, sh_azimuths
 from tests import tolerances as tol
 
 D = 36
@@ -121,8 +121,8 @@ def test_product_at_a_spheres_foot_is_unbiased_and_free_of_eps(backend_name: str
     """The issue's case through the terrain products: one sphere on flat ground; at its foot svf
     √(1 − r²/d²) = 0.866 (the SH log ratio gave 0.904, 0.824 at ε = 0.02) and ao 1 − r²/d², the same at
     every ε."""
-    from compute import backend as bm
-    from compute import terrain
+    from terrashade.compute.pipeline import terrain
+    from terrashade.compute.runtime import backend as bm
     from tests.conftest import OPENCL_DEVICES
 
     if backend_name == "opencl" and not OPENCL_DEVICES:

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from compute.spherefit import SphereSet, fit_spheres, quaternion_matrix
-from tiles.meshes import UnsupportedMesh, mesh_interior
+from terrashade.compute.blockers.fit import SphereSet, fit_spheres, quaternion_matrix
+from terrashade.tiles.meshes import UnsupportedMesh, mesh_interior
 
 SHAPES = {
     "box": (lambda: trimesh.creation.box(extents=[20, 8, 5]),

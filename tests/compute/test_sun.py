@@ -8,7 +8,7 @@ from datetime import UTC, datetime, timedelta, timezone
 import numpy as np
 import pytest
 
-from compute import sun
+from terrashade.compute.shading import sun
 from tests.tolerances import QUAD_EXACT, SUN_POSITION_DEG
 
 

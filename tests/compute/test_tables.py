@@ -1,4 +1,4 @@
-"""The generated device headers are what `python -m compute.tables` writes today."""
+"""The generated device headers are what `python -m terrashade.compute.runtime.tables` writes today."""
 
 from __future__ import annotations
 
@@ -6,13 +6,13 @@ import re
 
 import pytest
 
-from compute import layouts, tables
-from compute.cl_runtime import kernel_dir
+from terrashade.compute.runtime import layouts, tables
+from terrashade.compute.runtime.opencl import kernel_dir
 
 
 @pytest.mark.parametrize(("path", "render"), tables.GENERATED, ids=lambda v: getattr(v, "name", ""))
 def test_generated_header_is_current(path, render) -> None:
-    assert path.read_text() == render(), "run `python -m compute.tables`"
+    assert path.read_text() == render(), "run `python -m terrashade.compute.runtime.tables`"
 
 
 def test_check_mode(capsys) -> None:
@@ -30,7 +30,7 @@ def test_check_mode_reports_a_stale_header(tmp_path, monkeypatch, capsys) -> Non
 
 
 def test_layouts_header_holds_every_declaration() -> None:
-    """Every enum member, constant and layout field of compute.layouts is #defined with its value."""
+    """Every enum member, constant and layout field of compute.runtime.layouts is #defined with its value."""
     defines = dict(re.findall(r"^#define (\w+) (\S+)$", tables.LAYOUTS_HEADER.read_text(), re.M))
     for prefix, enum in layouts.ENUMS:
         for m in enum:

@@ -7,10 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from compute import exp, sh, terrain, visibility
-from compute import geometry as geo
-from compute import horizon as hz
-from compute.geometry import Grid
+from terrashade.compute import geometry as geo
+from terrashade.compute.geometry import Grid
+from terrashade.compute.horizon import sweeps as hz, visibility
+from terrashade.compute.pipeline import terrain
+from terrashade.compute.sh import basis as sh, exp
 from tests import tolerances as tol
 from tests.shtools import project_below_horizon
 from tests.terrain import fractal

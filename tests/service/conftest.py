@@ -10,8 +10,8 @@ import time
 import pytest
 from fastapi.testclient import TestClient
 
-from service.http import create_app
-from service.settings import Settings
+from terrashade.service.http import create_app
+from terrashade.service.settings import Settings
 
 TOKEN = "test-token"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}

@@ -10,8 +10,8 @@ import numpy as np
 import OpenImageIO as oiio
 import pytest
 
+from terrashade.tiles import codecs
 from tests.service.conftest import AUTH, make_client
-from tiles import codecs
 
 T = "/layers/sierra/tiles/WebMercatorQuad/12/691/1587"
 
@@ -35,9 +35,9 @@ def _read(data: bytes, ext: str, tmp_path) -> tuple[np.ndarray, list[str]]:
 
 def test_operations(client) -> None:
     h = client.get("/healthz").json()
-    import compute.backend
+    from terrashade.compute.runtime import backend
 
-    want = compute.backend.select().name  # the backend this machine selects, not any of the two
+    want = backend.select().name  # the backend this machine selects, not any of the two
     assert h["status"] == "ok" and h["store"]["reachable"] and h["backend"] == want
     assert client.get("/readyz").json()["ready"]
     spec = client.get("/openapi.json").json()
@@ -141,7 +141,7 @@ def test_edge_dem_tiles_have_no_walls(client, encoding) -> None:
     assert 0.05 < ok.mean() < 0.95
     r = client.get(url, params={"encoding": encoding})
     assert r.status_code == 200 and r.headers["content-type"] == "image/png", r.text
-    from service.jobs import code_version
+    from terrashade.service.jobs import code_version
 
     assert code_version().rsplit("+", 1)[-1] in r.headers["etag"]  # tiles cached before the fill revalidate
     got = codecs.decode(r.content, encoding)  # strict: no transparent pixel
@@ -224,7 +224,7 @@ def test_blockers_shade_tiles_and_invalidate(client) -> None:
     base = "/layers/sierra/blockers"
     params = {"product": "vis"}
     clear = np.load(io.BytesIO(client.get(f"{T}.npy", params=params).content))
-    from tiles import grid
+    from terrashade.tiles import grid
 
     f = grid.TileFrame.for_tile(12, 691, 1587)
     lon, lat = f.lonlat(np.array([128.0]), np.array([128.0]))
@@ -348,7 +348,7 @@ def test_every_body_has_the_upload_limit(tmp_path) -> None:
 def test_views_of_a_layer(client, tmp_path) -> None:
     """Issue 17: GET /layers/{layer}/views.{fmt}: a frame from a camera over the layer, ETag and 304,
     a sphere blocker drawn and shadowing, bad cameras refused before any work."""
-    from tiles.images import read_oiio
+    from terrashade.tiles.images import read_oiio
 
     cam = {"lon": -119.27, "lat": 37.43, "height_m": 3600, "look_lon": -119.25, "look_lat": 37.44,
            "look_height_m": 3000, "width": 96, "height": 64, "range_m": 3000, "directions": 8}

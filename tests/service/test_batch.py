@@ -8,12 +8,11 @@ import time
 
 import pytest
 
-from compute.terrain import TerrainParams
-from service.jobs import batch
-from service.jobs import tiles as tilejobs
+from terrashade.compute.pipeline.terrain import TerrainParams
+from terrashade.service.jobs import batch, tiles as tilejobs
+from terrashade.tiles import archives, demo_dem
 from tests.clirun import run
 from tests.conftest import window_budget_mb
-from tiles import archives, demo_dem
 
 ZOOMS = (11, 12)
 ARGS = ["--zoom", "11-12", "--product", "svf", "--radius", "2000", "--directions", "8", "-q"]
@@ -27,7 +26,7 @@ def _job() -> batch.BatchJob:
 def reference(tmp_path_factory):
     """The pyramid shaded in this process."""
     out = tmp_path_factory.mktemp("ref") / "ref.pmtiles"
-    from service import cli
+    from terrashade.service import cli
 
     assert cli.main(["tiles", "--demo", "-o", str(out), "--scheduler", "sync", *ARGS]) == 0
     return out
@@ -153,7 +152,7 @@ def test_shade_windows_on_a_local_cluster_equal_one_process(capsys, tmp_path, mo
 
 
 def test_a_full_disk_stops_cleanly_and_resumes(capsys, tmp_path, monkeypatch, reference) -> None:
-    from tiles.errors import DiskFull
+    from terrashade.tiles.errors import DiskFull
 
     calls = {"n": 0}
     real_record = archives.Journal.record
@@ -178,8 +177,8 @@ def test_a_full_disk_stops_cleanly_and_resumes(capsys, tmp_path, monkeypatch, re
 def test_raster_batches_take_the_far_field_from_a_pyramid_built_once(tmp_path, cl_backend, monkeypatch) -> None:
     """Issue 16: ``terrashade tiles DEM`` reads the far field from the source's coarser zooms, built once
     into a store, as the tile server reads its layer's: a batch tile equals the server's tile."""
-    from tiles.ingest import ingest
-    from tiles.store import TileStore, array_from_bytes
+    from terrashade.tiles.ingest import ingest
+    from terrashade.tiles.store import TileStore, array_from_bytes
 
     job = tilejobs.TileJob("svf", TerrainParams(directions=8), radius_m=30_000.0, fmt="npy")
     t = (12, 691, 1587)

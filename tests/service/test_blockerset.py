@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from geographiclib.geodesic import Geodesic
 
-from service.jobs import blockers as bs
+from terrashade.service.jobs import blockers as bs
 
 
 def test_a_sphere_is_checked_and_kept() -> None:
@@ -61,8 +61,8 @@ def test_edits() -> None:
 
 
 def test_footprints_reach_fifty_radii() -> None:
-    from compute.blockers import SIN_MIN
-    from tiles import grid
+    from terrashade.compute.blockers.spheres import SIN_MIN
+    from terrashade.tiles import grid
 
     b = bs.check({"lon": 11.0, "lat": 47.0, "height_m": 900, "radius_m": 10})
     (box,) = bs.footprints([b])

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import rasterio
 
-from compute.errors import InvalidParameter
-from service import cli
-from service.jobs import windows
+from terrashade.compute.errors import InvalidParameter
+from terrashade.service import cli
+from terrashade.service.jobs import windows
 from tests.clirun import run
 from tests.conftest import window_budget_mb
 from tests.rasters import write_tif
@@ -153,7 +153,7 @@ def test_usage_errors(capsys) -> None:
 
 
 def test_device_unavailable_exit_code(capsys, tmp_path, dem, monkeypatch) -> None:
-    from compute import cl_runtime
+    from terrashade.compute.runtime import opencl as cl_runtime
 
     monkeypatch.setattr(cl_runtime, "list_devices", lambda: [])
     c, _, err = run(capsys, "shade", str(dem), "-o", str(tmp_path / "o.tif"), "--backend", "opencl")
@@ -286,9 +286,9 @@ def test_mesh_blocker_through_the_cli(capsys, tmp_path, dem) -> None:
 def test_horizon_bands_look_from_true_north(capsys, tmp_path) -> None:
     """Issue 16: on a projected raster (UTM, 0.6° of meridian convergence here) horizon band k looks at
     360k/D degrees from true north unless ``--north grid``, and its tags say which."""
-    from compute import horizon as hz
-    from compute.geometry import Grid
-    from tiles.raster import DemReader
+    from terrashade.compute.geometry import Grid
+    from terrashade.compute.horizon import sweeps as hz
+    from terrashade.tiles.raster import DemReader
 
     h = fractal(np.random.default_rng(6), 80).astype(np.float32)
     path = write_tif(tmp_path / "utm.tif", h)
@@ -319,7 +319,7 @@ def test_version_answers_before_the_pipeline_is_imported(capsys) -> None:
     import sys
 
     code = ("import sys; from service.cli import main; rc = main(['--version']); "
-            "print(sorted(m for m in ('numpy', 'pydantic', 'compute') if m in sys.modules)); sys.exit(rc)")
+            "print(sorted(m for m in ('numpy', 'pydantic', 'terrashade.compute') if m in sys.modules)); sys.exit(rc)")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     first, loaded = p.stdout.strip().splitlines()
     assert first.startswith("terrashade ") and loaded == "[]"
@@ -342,7 +342,7 @@ def test_exact_windows_read_the_far_field_from_coarser_levels(capsys, tmp_path, 
 
 
 def test_raster_levels_are_nan_aware_block_means() -> None:
-    from service.jobs.raster_far import halve, level_count
+    from terrashade.service.jobs.raster_far import halve, level_count
 
     h = np.arange(15, dtype=np.float32).reshape(3, 5)
     h[0, 0] = np.nan
@@ -359,11 +359,11 @@ def test_top_level_help_is_the_parsers_and_imports_nothing(capsys) -> None:
     import subprocess
     import sys
 
-    from service.cli import build_parser, help_parser
+    from terrashade.service.cli import build_parser, help_parser
 
     assert help_parser().format_help() == build_parser().format_help()
     code = ("import sys; from service.cli import main; rc = main(['--help']); "
-            "print(sorted(m for m in ('numpy', 'pydantic', 'compute') if m in sys.modules)); sys.exit(rc)")
+            "print(sorted(m for m in ('numpy', 'pydantic', 'terrashade.compute') if m in sys.modules)); sys.exit(rc)")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert "render perspective frames" in p.stdout and p.stdout.strip().splitlines()[-1] == "[]"
 
@@ -371,8 +371,8 @@ def test_top_level_help_is_the_parsers_and_imports_nothing(capsys) -> None:
 def test_a_raster_whose_far_field_exceeds_the_budget_is_refused_before_any_work() -> None:
     """A 60 000² raster's coarser copies alone (4.6 GiB) exceed 640 MiB: a clear error naming the options
     that act, raised while planning (it was a ValueError from a negative window budget)."""
-    from compute.terrain import TerrainParams
-    from service.errors import in_words_of
+    from terrashade.compute.pipeline.terrain import TerrainParams
+    from terrashade.service.errors import in_words_of
 
     with pytest.raises(InvalidParameter, match=r"TERRASHADE_MEMORY_MB.*<radius_m>") as exc:
         windows.plan_shade((60000, 60000), 1.0, TerrainParams(directions=16), "opencl", 3, True, 640)
@@ -385,8 +385,8 @@ def test_a_raster_whose_far_field_exceeds_the_budget_is_refused_before_any_work(
 def test_the_budget_is_the_whole_processs(monkeypatch) -> None:
     """Issue 24 D6: the memory budget is the process's peak: what it holds before its first window and
     GDAL's block cache come off before windows are sized, and a budget they exhaust is refused by name."""
-    from compute.terrain import TerrainParams
-    from service import facts
+    from terrashade.compute.pipeline.terrain import TerrainParams
+    from terrashade.service import facts
 
     monkeypatch.setenv("GDAL_CACHEMAX", "64")
     assert windows.gdal_cache_mb() == 64.0
@@ -404,7 +404,7 @@ def test_the_budget_is_the_whole_processs(monkeypatch) -> None:
 def test_levels_built_from_strips_equal_the_whole_rasters() -> None:
     """Issue 24 D6: every level is built from strips of the one before (a 10 000² DSM's second level made
     float64 temporaries of the whole first level); the same values as halving whole rasters."""
-    from service.jobs import raster_far
+    from terrashade.service.jobs import raster_far
 
     rng = np.random.default_rng(4)
     h = rng.normal(size=(2 * raster_far.STRIP_ROWS + 301, 517)).astype(np.float32)
@@ -431,7 +431,7 @@ def test_domain_errors_name_parameters_and_each_edge_spells_them() -> None:
     the HTTP API its parameter, and no message in the jobs, the core or the tiles names a CLI flag."""
     from pathlib import Path
 
-    from service.errors import in_words_of
+    from terrashade.service.errors import in_words_of
 
     msg = "give either <datetime> or <sun_azimuth>/<sun_elevation>; limit the range with <radius_m>; a < b"
     assert in_words_of(msg, "cli") == ("give either --datetime or --sun-azimuth/--sun-elevation; limit the range "

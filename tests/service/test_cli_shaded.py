@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 import rasterio
 
+from terrashade.tiles import images
 from tests.clirun import run
 from tests.conftest import window_budget_mb
 from tests.rasters import write_tif
 from tests.terrain import fractal
-from tiles import images
 
 
 @pytest.fixture

@@ -6,16 +6,16 @@ import numpy as np
 import OpenImageIO as oiio
 import pytest
 
+from terrashade.tiles import archives, codecs
+from terrashade.tiles.store import TileStore
 from tests.clirun import run
 from tests.rasters import write_tif
-from tiles import archives, codecs
-from tiles.store import TileStore
 
 
 @pytest.fixture(scope="module")
 def store(tmp_path_factory):
     d = tmp_path_factory.mktemp("cli")
-    from service import cli
+    from terrashade.service import cli
 
     assert cli.main(["ingest", "--demo", "--store", str(d / "s.sqlite"), "--layer", "sierra", "--zooms", "11-12"]) == 0
     return d / "s.sqlite"
@@ -62,7 +62,7 @@ def hill(tmp_path_factory):
     r, c = np.meshgrid(np.arange(96.0), np.arange(96.0), indexing="ij")
     dem = write_tif(d / "hill.tif", (1500.0 + 300.0 * np.exp(-((r - 48) ** 2 + (c - 48) ** 2) / 600.0))
                     .astype(np.float32))
-    from service import cli
+    from terrashade.service import cli
 
     assert cli.main(["ingest", str(dem), "--store", str(d / "s.sqlite"), "--layer", "hill", "--zooms", "9-11"]) == 0
     return d / "s.sqlite"
@@ -105,7 +105,7 @@ def test_tiles_shades_every_stored_zoom_by_default(capsys, tmp_path, hill) -> No
 def test_packed_client_tiles_carry_their_layout(capsys, tmp_path, hill) -> None:
     """Packed horizon tiles from the CLI: 32 directions by default, the layout in the archive's
     metadata (a reader decodes them as it would from the TileJSON), WebP tiles."""
-    from tiles import packed
+    from terrashade.tiles import packed
 
     out = tmp_path / "hz.pmtiles"
     code, _, err = run(capsys, "tiles", "--store", str(hill), "--layer", "hill", "--product", "horizon", "--format",

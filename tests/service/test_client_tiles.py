@@ -9,11 +9,11 @@ import io
 import numpy as np
 import pytest
 
-from service.jobs.lighting import TileLight, tile_lighting
+from terrashade.service.jobs.lighting import TileLight, tile_lighting
+from terrashade.tiles import packed
 from tests import tolerances as tol
 from tests.rasters import decode_rgb
 from tests.service.conftest import AUTH
-from tiles import packed
 
 T = "/layers/sierra/tiles/WebMercatorQuad/12/691/1588"
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from service.http.caching import HotTiles
+from terrashade.service.http.caching import HotTiles
 
 T = "/layers/sierra/tiles/WebMercatorQuad/12/691/1587"
 
@@ -43,9 +43,9 @@ def test_junk_parameters_do_not_grow_the_server(client) -> None:
 def test_names_and_ids_are_matched_whole(client) -> None:
     """``PUT /layers/sierra%0A/…`` created a layer "sierra\\n" (``^…$`` with ``match`` lets a trailing
     newline through) and a blocker id "nl\\n" was stored."""
+    from terrashade.tiles.errors import BadParameter
+    from terrashade.tiles.store import check_name
     from tests.service.conftest import AUTH
-    from tiles.errors import BadParameter
-    from tiles.store import check_name
 
     for bad in ("sierra\n", "a\nb", "x\r"):
         try:
@@ -128,7 +128,7 @@ def test_dem_history_is_bounded(tmp_path) -> None:
     """300 PUTs alternating two contents of one tile added 46 MB and kept 409 versions of it."""
     import sqlite3
 
-    from tiles.store import TileStore
+    from terrashade.tiles.store import TileStore
 
     s = TileStore(tmp_path / "s.sqlite", keep_dem_versions=4)
     s.create_layer("d", tile_size=256)
@@ -181,7 +181,7 @@ def test_a_killed_ingest_job_is_failed_at_once_after_a_restart() -> None:
     import sys
     import time
 
-    from service.jobs import ingest
+    from terrashade.service.jobs import ingest
 
     p = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
     try:
@@ -225,7 +225,7 @@ def test_meshes_are_counted_before_they_are_expanded() -> None:
     and PLY/OBJ/STL from their headers, before trimesh sees them."""
     import pytest
 
-    from tiles.meshes import MeshTooCostly, check_mesh_bytes
+    from terrashade.tiles.meshes import MeshTooCostly, check_mesh_bytes
 
     cube = {"primitives": [{"attributes": {"POSITION": 0}, "indices": 1}]}
     accessors = [{"count": 8, "type": "VEC3", "componentType": 5126}, {"count": 36, "type": "SCALAR",
@@ -263,8 +263,8 @@ def test_a_tiff_whose_data_lies_fails_its_job_with_a_clean_message(tmp_path) -> 
     from rasterio.io import MemoryFile
     from rasterio.transform import from_origin
 
-    from service.jobs import ingest
-    from tiles.store import TileStore
+    from terrashade.service.jobs import ingest
+    from terrashade.tiles.store import TileStore
 
     h = np.random.default_rng(2).normal(1000, 50, (512, 512)).astype(np.float32)
     with MemoryFile() as mem:
@@ -293,8 +293,8 @@ def test_slow_or_missing_headers_are_dropped_and_connections_capped(tmp_path) ->
 
     import httpx
 
-    from service.http.server import GuardedH11
-    from service.settings import Settings
+    from terrashade.service.http.server import GuardedH11
+    from terrashade.service.settings import Settings
     from tests.service.conftest import running_server
 
     class Quick(GuardedH11):
@@ -341,10 +341,10 @@ def test_a_running_fit_stops_when_its_client_goes() -> None:
     import pytest
     import trimesh
 
-    from compute.errors import Cancelled
-    from service.errors import Abandoned
-    from service.http.pool import ComputePool
-    from service.jobs import blockers as bl
+    from terrashade.compute.errors import Cancelled
+    from terrashade.service.errors import Abandoned
+    from terrashade.service.http.pool import ComputePool
+    from terrashade.service.jobs import blockers as bl
 
     glb = trimesh.creation.icosphere(subdivisions=5).export(file_type="glb")
     asked = []

@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import pytest
 
-from compute.errors import KernelBuildError
-from service import cli
-from service.cli import shade
-from service.errors import EXIT_FAILURE, OUTCOMES, UNEXPECTED, Outcome, outcome
+from terrashade.compute.errors import KernelBuildError
+from terrashade.service import cli
+from terrashade.service.cli import shade
+from terrashade.service.errors import EXIT_FAILURE, OUTCOMES, UNEXPECTED, Outcome, outcome
+from terrashade.tiles.errors import DiskFull
 from tests.service.conftest import make_client
-from tiles.errors import DiskFull
 
 
 def _instance(cls: type[BaseException]) -> BaseException:

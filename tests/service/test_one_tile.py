@@ -7,10 +7,10 @@ from __future__ import annotations
 
 import pytest
 
-from service import facts
+from terrashade.service import facts
+from terrashade.tiles import archives, grid
 from tests.clirun import run
 from tests.service.conftest import AUTH, make_client
-from tiles import archives, grid
 
 Z, X, Y = 12, 691, 1587
 DT = "2026-12-13T10:00-08:00"
@@ -73,7 +73,7 @@ def test_the_server_and_the_command_line_make_the_same_tile(capsys, served) -> N
 def test_a_cli_lighting_the_server_cannot_say_keeps_its_own_key(capsys, served) -> None:
     """An RGB irradiance is beyond a tile request: the job carries the command line's own lighting and a
     key of its own, never the server's."""
-    from service.cli import tile_commands
+    from terrashade.service.cli import tile_commands
 
     client, store, d = served
     a = _cli_tile(capsys, store, d / "grey.mbtiles", "shaded", "--sun-irradiance", "3,3,3")
@@ -81,7 +81,7 @@ def test_a_cli_lighting_the_server_cannot_say_keeps_its_own_key(capsys, served) 
     assert a == _http_tile(client, "shaded", sun_irradiance=3) and b != a
     import argparse
 
-    from service.cli import build_parser
+    from terrashade.service.cli import build_parser
 
     ns = build_parser().parse_args(["tiles", "--store", str(store), "--layer", "sierra", "-o", "x.pmtiles",
                                     "--sun-irradiance", "3,2.5,2"])
@@ -118,9 +118,8 @@ def test_views_and_tiles_at_once_equal_their_serial_selves(tmp_path) -> None:
 def test_a_cold_tile_computes_its_reach_once_and_reads_the_cache_once(served, monkeypatch, product) -> None:
     """Issue 26 D3: one TileTask per request. A cold tile with a blocker in reach plans its reach once
     (it was 3, up to 9 with blockers) and reads the result cache once (it was twice); a warm one the same."""
-    from service.jobs import reach as reach_mod
-    from service.jobs import tile_requests, tile_task
-    from tiles.store import TileStore
+    from terrashade.service.jobs import reach as reach_mod, tile_requests, tile_task
+    from terrashade.tiles.store import TileStore
 
     client, _, _ = served
     w, s, e, n = grid.bounds(Z, X, Y)

@@ -7,14 +7,14 @@ import ast
 
 import pytest
 
-from service import facts
+from terrashade.service import facts
 from tests.conftest import ROOT
 
 BLOCKER_RULES = {"none", "sky", "log", "ratio", "difference"}
 
 
 def test_every_row_is_whole() -> None:
-    from compute.render import RENDER_PRODUCTS
+    from terrashade.compute.pipeline.radiance import RENDER_PRODUCTS
 
     for p in facts.TILES.values():
         assert p.formats and set(p.formats) <= set(facts.MEDIA_TYPES), p.name

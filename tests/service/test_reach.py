@@ -6,16 +6,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from compute.geometry import horizon_reach_m
-from compute.terrain import TerrainParams
-from service import facts
-from service.jobs import reach as rmod
-from service.jobs import tiles as tj
+from terrashade.compute.geometry import horizon_reach_m
+from terrashade.compute.pipeline.terrain import TerrainParams
+from terrashade.service import facts
+from terrashade.service.jobs import reach as rmod, tiles as tj
+from terrashade.tiles import demo_dem, grid, halo
+from terrashade.tiles.extent import layer_extent
+from terrashade.tiles.ingest import ingest
+from terrashade.tiles.store import TileStore
 from tests import tolerances as tol
-from tiles import demo_dem, grid, halo
-from tiles.extent import layer_extent
-from tiles.ingest import ingest
-from tiles.store import TileStore
 
 
 @pytest.fixture(scope="module")

@@ -10,11 +10,11 @@ import httpx
 import numpy as np
 import pytest
 
+from terrashade.tiles import packed
 from tests import tolerances as tol
 from tests.browser import MISSING, chromium, severe
 from tests.service.conftest import AUTH, running_server
 from tests.service.test_client_tiles import _rgb
-from tiles import packed
 
 pytestmark = pytest.mark.skipif(MISSING is not None, reason=MISSING or "")
 TILES = [[691, 1587], [692, 1588]]

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from service.jobs import views
+from terrashade.service.jobs import views
 from tests.clirun import run
 from tests.rasters import write_tif
 from tests.terrain import fractal
@@ -76,7 +76,7 @@ def test_animation_interpolates_poses_spheres_and_cameras() -> None:
 def test_render_a_scene_to_a_frame_a_sequence_and_a_video(dem, tmp_path, capsys) -> None:
     import imageio_ffmpeg
 
-    from tiles.images import read_oiio
+    from terrashade.tiles.images import read_oiio
 
     scene = _scene(dem, tmp_path)
     png = tmp_path / "f.png"
@@ -137,7 +137,7 @@ def test_render_refuses_bad_scenes(dem, tmp_path, capsys) -> None:
 
 
 def test_the_showcase_scenes_build_with_the_talks_sphere_counts(tmp_path) -> None:
-    from service.jobs import frames, showcase
+    from terrashade.service.jobs import frames, showcase
 
     for name, count in (("wrecking-ball", 402), ("whale", 50), ("cone-man", 25)):
         path = showcase.build(name, tmp_path / name)

@@ -9,11 +9,11 @@ import logging
 import numpy as np
 import pytest
 
-from service.jobs import blockers as bl
-from service.jobs.scenes import scene_spheres
+from terrashade.service.jobs import blockers as bl
+from terrashade.service.jobs.scenes import scene_spheres
+from terrashade.tiles import demo_dem
+from terrashade.tiles.raster import DemReader
 from tests.service.conftest import AUTH
-from tiles import demo_dem
-from tiles.raster import DemReader
 
 SPHERE = {"id": "s", "lon": -119.25, "lat": 37.45, "height_m": 3200.0, "radius_m": 40.0}
 

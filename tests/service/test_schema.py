@@ -7,8 +7,8 @@ import schemathesis
 from fastapi.testclient import TestClient
 from hypothesis import HealthCheck, given, settings
 
-from service.http import create_app
-from service.settings import Settings
+from terrashade.service.http import create_app
+from terrashade.service.settings import Settings
 from tests.service.conftest import AUTH, TOKEN
 
 EXAMPLES = 8

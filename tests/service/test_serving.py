@@ -10,10 +10,10 @@ import threading
 import httpx
 import pytest
 
-from service.errors import QueueFull
-from service.http import create_app
-from service.http.pool import ComputePool
-from service.settings import Settings
+from terrashade.service.errors import QueueFull
+from terrashade.service.http import create_app
+from terrashade.service.http.pool import ComputePool
+from terrashade.service.settings import Settings
 from tests.service.conftest import TOKEN, running_server
 
 

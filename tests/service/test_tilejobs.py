@@ -5,12 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from compute.terrain import TerrainParams
-from service.jobs import shadows
-from service.jobs import tiles as tilejobs
-from tiles import demo_dem, grid
-from tiles.ingest import ingest
-from tiles.store import TileStore, array_from_bytes
+from terrashade.compute.pipeline.terrain import TerrainParams
+from terrashade.service.jobs import shadows, tiles as tilejobs
+from terrashade.tiles import demo_dem, grid
+from terrashade.tiles.ingest import ingest
+from terrashade.tiles.store import TileStore, array_from_bytes
 
 TILE = (12, 691, 1587)
 
@@ -113,9 +112,9 @@ def test_render_blocker_pass_equals_the_window_route(store, cl_backend, product)
     """Shaded and transfer tiles with blockers from the cached HF log-SH, the cached sun sweep and
     the cached tile without blockers equal the whole pipeline over the window with the spheres in
     it, which follows the same rule (the primal picture carrying the log route's shadow)."""
-    from compute.lighting import Lighting, cie_sky
-    from compute.shading import Material
-    from compute.sun import SunPosition
+    from terrashade.compute.shading.lighting import Lighting, cie_sky
+    from terrashade.compute.shading.shade import Material
+    from terrashade.compute.shading.sun import SunPosition
     from tests.tolerances import F32_SHADE_SUN_SPHERES
 
     sun = SunPosition(150.0, 25.0)
@@ -137,9 +136,9 @@ def test_sky_blocker_pass_is_the_closed_form_over_the_tiles_own_horizons(store, 
     """Issue 24 D5: a tile's svf/ao with a blocker is its window's terrain pass with the sphere's solid
     angle above the horizons in closed form: equal to the compute core's on the same horizons, out of
     reach the tile without blockers to the bit, and never brighter."""
-    from compute import skyblock
-    from compute.blockers import terrain_points
-    from compute.visibility import normals
+    from terrashade.compute.blockers import sky as skyblock
+    from terrashade.compute.blockers.spheres import terrain_points
+    from terrashade.compute.horizon.visibility import normals
 
     job = tilejobs.TileJob(product, TerrainParams(directions=16), radius_m=3000.0, fmt="npy")
     s = [_sphere_over(store, TILE, 128, 128, above=300.0)]  # in a valley: above most of its reach

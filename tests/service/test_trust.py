@@ -16,12 +16,12 @@ import httpx
 import numpy as np
 import pytest
 
-from service.errors import Abandoned, QueueFull
-from service.http.pool import ComputePool
-from service.jobs import shadows
-from service.jobs.blocker_sets import scene_spheres as bs_scene_spheres
+from terrashade.service.errors import Abandoned, QueueFull
+from terrashade.service.http.pool import ComputePool
+from terrashade.service.jobs import shadows
+from terrashade.service.jobs.blocker_sets import scene_spheres as bs_scene_spheres
+from terrashade.tiles import grid
 from tests.service.conftest import AUTH, TOKEN, make_client, running_server
-from tiles import grid
 
 ORIGIN = {"Origin": "https://map.example"}
 TILE = (12, 691, 1587)
@@ -58,8 +58,8 @@ def test_a_tiff_that_is_not_a_geotiff_reads_no_sibling(tmp_path) -> None:
     is read from memory with sibling files off."""
     import rasterio
 
-    from tiles.errors import UnsupportedDEM
-    from tiles.ingest import open_upload
+    from terrashade.tiles.errors import UnsupportedDEM
+    from terrashade.tiles.ingest import open_upload
 
     p = tmp_path / "plain.tif"
     with rasterio.open(p, "w", driver="GTiff", width=8, height=8, count=1, dtype="float32") as ds:
@@ -97,7 +97,7 @@ def test_trimesh_is_new_enough() -> None:
 
 
 def test_scene_mesh_paths_stay_in_the_scene_folder(tmp_path) -> None:
-    from tiles.scene import UnsupportedScene, load_scene_full
+    from terrashade.tiles.scene import UnsupportedScene, load_scene_full
 
     inner = tmp_path / "scene"
     inner.mkdir()
@@ -112,7 +112,7 @@ def test_scene_mesh_paths_stay_in_the_scene_folder(tmp_path) -> None:
 
 
 def test_envmaps_are_hdr_or_exr_by_content(tmp_path) -> None:
-    from tiles.images import ImageError, read_envmap
+    from terrashade.tiles.images import ImageError, read_envmap
 
     p = tmp_path / "sky.hdr"
     p.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(64))  # a PNG named .hdr
@@ -271,7 +271,7 @@ def test_the_app_uses_the_wait_bound_it_is_given(tmp_path) -> None:
 
 
 def test_blocker_history_is_pruned(tmp_path) -> None:
-    from tiles.store import TileStore
+    from terrashade.tiles.store import TileStore
 
     st = TileStore(tmp_path / "s.sqlite", keep_blocker_versions=4)
     for i in range(30):
@@ -281,7 +281,7 @@ def test_blocker_history_is_pruned(tmp_path) -> None:
 
 
 def test_jobs_of_a_dead_process_are_failed(tmp_path) -> None:
-    from tiles.store import TileStore
+    from terrashade.tiles.store import TileStore
 
     st = TileStore(tmp_path / "s.sqlite")
     st.put_job("dead", {"id": "dead", "state": "running", "owner": "elsewhere:1", "heartbeat": time.time() - 1e4})
@@ -365,10 +365,10 @@ def test_tiles_no_blocker_reaches_are_the_tiles_without_blockers(tmp_path) -> No
 
 
 def test_blockers_across_the_antimeridian_reach_the_tile(tmp_path) -> None:
-    from compute.sun import SunPosition
-    from compute.terrain import TerrainParams
-    from service.jobs import tiles as tilejobs
-    from tiles.store import TileStore, wrapped_boxes
+    from terrashade.compute.pipeline.terrain import TerrainParams
+    from terrashade.compute.shading.sun import SunPosition
+    from terrashade.service.jobs import tiles as tilejobs
+    from terrashade.tiles.store import TileStore, wrapped_boxes
 
     st = TileStore(tmp_path / "s.sqlite")
     st.create_layer("fiji")
@@ -406,9 +406,9 @@ def test_a_tile_past_the_work_budget_is_refused(tmp_path) -> None:
 
 
 def test_etags_differ_across_stores(tmp_path) -> None:
-    from compute.terrain import TerrainParams
-    from service.jobs import tiles as tilejobs
-    from tiles.store import TileStore
+    from terrashade.compute.pipeline.terrain import TerrainParams
+    from terrashade.service.jobs import tiles as tilejobs
+    from terrashade.tiles.store import TileStore
 
     keys = []
     for name, dh in (("a", 0.0), ("b", 10.0)):
@@ -420,7 +420,7 @@ def test_etags_differ_across_stores(tmp_path) -> None:
 
 
 def test_dem_tile_etags_differ_across_stores(tmp_path) -> None:
-    from tiles import codecs
+    from terrashade.tiles import codecs
 
     tags = []
     for i, name in enumerate(("a", "b")):
@@ -435,12 +435,13 @@ def test_dem_tile_etags_differ_across_stores(tmp_path) -> None:
 def test_the_code_version_covers_every_result_source() -> None:
     from pathlib import Path
 
-    from service import jobs as tilejobs
+    from terrashade.service import jobs as tilejobs
 
     root = Path(tilejobs.__file__).resolve().parents[2]
     covered = {str(p.relative_to(root)) for pkg, pats in tilejobs.RESULT_SOURCES for pat in pats
                for p in (root / pkg).glob(pat)}
-    for f in ("compute/horizon.py", "compute/shading.py", "compute/tables/sphere_log_zh.npz", "compute/kernels/sh.cl",
+    for f in ("compute/horizon/sweeps.py", "compute/shading/shade.py", "compute/tables/sphere_log_zh.npz",
+              "compute/kernels/sh.cl",
               "tiles/halo.py", "tiles/codecs.py", "tiles/images.py", "service/jobs/tiles.py",
               "service/jobs/lighting.py", "service/jobs/blockers.py", "service/facts.py"):
         assert f in covered, f
@@ -518,7 +519,7 @@ def test_the_write_token_is_kept_printed_once_and_never_logged(tmp_path, caplog)
     import logging
     import os
 
-    from service.cli.serve import write_token as _write_token
+    from terrashade.service.cli.serve import write_token as _write_token
 
     p = tmp_path / "s.sqlite.token"
     tok, made = _write_token(p, "fresh-token")

@@ -8,8 +8,8 @@ from urllib.parse import parse_qsl, urlsplit
 import numpy as np
 import pytest
 
-from service import facts
-from tiles import grid
+from terrashade.service import facts
+from terrashade.tiles import grid
 
 BASE = "http://testserver"
 TILE = {"z": 12, "x": 691, "y": 1587}

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from tiles import archives
-from tiles.errors import DiskFull
+from terrashade.tiles import archives
+from terrashade.tiles.errors import DiskFull
 
 TILES = {(3, 1, 2): b"a" * 10, (3, 2, 2): b"bb", (4, 5, 5): b"a" * 10, (2, 0, 1): b"cc"}
 

@@ -5,12 +5,11 @@ from __future__ import annotations
 import numpy as np
 import OpenImageIO as oiio
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
+from hypothesis import given, settings, strategies as st
 
+from terrashade.tiles import codecs, grid
+from terrashade.tiles.errors import CorruptTile, HeightsOutOfRange, WrongPixelFormat, WrongTileShape
 from tests.conftest import SHARED_DATA
-from tiles import codecs, grid
-from tiles.errors import CorruptTile, HeightsOutOfRange, WrongPixelFormat, WrongTileShape
 
 FUJI = SHARED_DATA / "martini" / "fuji.png"
 FUJI_TIF = SHARED_DATA / "martini" / "fuji_z10_906_404_decoded.tif"

@@ -8,7 +8,7 @@ import sqlite3
 
 import pytest
 
-from tiles.errors import DiskFull, StoreBusy, StoreError, TileError, disk_full_as_error, is_disk_full
+from terrashade.tiles.errors import DiskFull, StoreBusy, StoreError, TileError, disk_full_as_error, is_disk_full
 
 
 def test_disk_full_is_an_enospc_os_error_of_the_family() -> None:

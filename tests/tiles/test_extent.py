@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tiles import extent, grid
-from tiles.store import TileStore
+from terrashade.tiles import extent, grid
+from terrashade.tiles.store import TileStore
 
 
 def _brute(tiles, size, boxes):

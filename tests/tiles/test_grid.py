@@ -6,13 +6,12 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
+from hypothesis import given, settings, strategies as st
 
-from compute.geometry import Grid
+from terrashade.compute.geometry import Grid
+from terrashade.tiles import grid
+from terrashade.tiles.errors import TileOutOfGrid
 from tests.tolerances import GROUND_SPACING_CLOSED_FORM
-from tiles import grid
-from tiles.errors import TileOutOfGrid
 
 WGS84_A = 6378137.0
 WGS84_F = 1 / 298.257223563

@@ -5,14 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from compute.terrain import TerrainParams
-from service.jobs import tiles as tilejobs
+from terrashade.compute.pipeline.terrain import TerrainParams
+from terrashade.service.jobs import tiles as tilejobs
+from terrashade.tiles import demo_dem, grid, halo
+from terrashade.tiles.errors import TileNotFound
+from terrashade.tiles.ingest import ingest
+from terrashade.tiles.store import TileStore
 from tests.terrain import fractal
 from tests.tolerances import TILE_SEAM_EXACT, TILE_SEAM_SVF_MAX, TILE_SEAM_SVF_MEAN
-from tiles import demo_dem, grid, halo
-from tiles.errors import TileNotFound
-from tiles.ingest import ingest
-from tiles.store import TileStore
 
 S = 256
 

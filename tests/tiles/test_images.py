@@ -9,8 +9,8 @@ import tempfile
 import numpy as np
 import pytest
 
-from tiles import images
-from tiles.errors import DiskFull
+from terrashade.tiles import images
+from terrashade.tiles.errors import DiskFull
 
 
 def _no_space(*args: object, **kwargs: object) -> None:
@@ -27,7 +27,7 @@ def test_a_full_disk_writing_an_array_is_disk_full(tmp_path, monkeypatch) -> Non
 
 
 def test_a_full_disk_in_a_sink_is_disk_full(tmp_path, monkeypatch) -> None:
-    from tiles.raster import HeightField
+    from terrashade.tiles.raster import HeightField
 
     hf = HeightField(np.zeros((4, 4), np.float32), np.ones(4), np.ones(4))
     out = tmp_path / "t.npy"
@@ -51,7 +51,7 @@ def test_sinks_stream_windows_in_any_order_to_the_whole_picture(tmp_path, ext) -
     windows arriving out of order give the picture written whole, and only incomplete rows are held."""
     import OpenImageIO as oiio
 
-    from tiles.raster import HeightField
+    from terrashade.tiles.raster import HeightField
 
     rows, cols = 37, 50
     rng = np.random.default_rng(5)
@@ -106,7 +106,7 @@ def test_an_encoded_tile_is_the_same_bytes_whenever_made() -> None:
 
     import numpy as np
 
-    from tiles.images import encode_image
+    from terrashade.tiles.images import encode_image
 
     px = np.random.default_rng(1).random((3, 8, 8)).astype(np.float32)
     for fmt, kw in (("exr", {"half": True}), ("tif", {})):

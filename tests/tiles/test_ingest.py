@@ -11,11 +11,11 @@ import rasterio
 from rasterio.warp import transform
 from scipy.ndimage import map_coordinates
 
+from terrashade.tiles import demo_dem, grid
+from terrashade.tiles.errors import HeightsOutOfRange, UnreadableDEM, UnsupportedDEM
+from terrashade.tiles.ingest import ingest, native_zoom, parse_zooms
+from terrashade.tiles.store import TileStore
 from tests.rasters import write_tif
-from tiles import demo_dem, grid
-from tiles.errors import HeightsOutOfRange, UnreadableDEM, UnsupportedDEM
-from tiles.ingest import ingest, native_zoom, parse_zooms
-from tiles.store import TileStore
 
 
 @pytest.fixture(scope="module")
@@ -110,7 +110,7 @@ def test_tiles_keep_the_slopes_of_a_turned_source_grid(tmp_path) -> None:
     """Smooth waves on a grid turned 14° against the tiles' at nearly their resolution: the stored
     tile's slope field matches the one of the exact heights (relative RMS error 0.02, roughness
     0.97), where GDAL's bilinear blurs and cross-hatches it (0.105, 0.83)."""
-    from tiles.ingest import open_raster, reproject_window
+    from terrashade.tiles.ingest import open_raster, reproject_window
 
     path, (x, y), height = _rotated_waves(tmp_path)
     res = grid.pixel_size_m(12)
@@ -181,8 +181,8 @@ def test_parse_zooms() -> None:
 
 
 def test_512_pixel_tiles_ingest_and_shade(tmp_path, cl_backend) -> None:
-    from compute.terrain import TerrainParams
-    from service.jobs import tiles as tilejobs
+    from terrashade.compute.pipeline.terrain import TerrainParams
+    from terrashade.service.jobs import tiles as tilejobs
 
     s = TileStore(tmp_path / "s.sqlite")
     rep = ingest(demo_dem(), s, "big", zooms=(10, 11), tile_size=512)

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from tiles import packed
-from tiles.errors import BadParameter
+from terrashade.tiles import packed
+from terrashade.tiles.errors import BadParameter
 
 
 def _transfer(size: int = 16, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

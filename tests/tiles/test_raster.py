@@ -9,10 +9,10 @@ import pytest
 import rasterio
 from rasterio.transform import from_origin
 
+from terrashade.tiles import demo_dem
+from terrashade.tiles.errors import UnreadableDEM, UnsupportedDEM
+from terrashade.tiles.raster import DemReader, RasterWriter, read_dem, write_raster
 from tests.rasters import write_tif
-from tiles import demo_dem
-from tiles.errors import UnreadableDEM, UnsupportedDEM
-from tiles.raster import DemReader, RasterWriter, read_dem, write_raster
 
 
 def test_demo_dem_is_bundled() -> None:

@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
+from terrashade.tiles.raster import DemReader
+from terrashade.tiles.scene import UnsupportedScene, load_scene, spheres_local
 from tests.rasters import write_tif
-from tiles.raster import DemReader
-from tiles.scene import UnsupportedScene, load_scene, spheres_local
 
 
 @pytest.fixture
@@ -41,7 +41,7 @@ def test_lonlat_coordinates(tmp_path, dem) -> None:
 
 
 def test_local_frame(tmp_path, dem) -> None:
-    from compute.geometry import Grid
+    from terrashade.compute.geometry import Grid
 
     with DemReader(dem) as r:
         grid = Grid.from_spacing(r.dx, r.dy)
@@ -77,7 +77,7 @@ def test_bad_scenes(tmp_path, dem, doc, match: str) -> None:
 
 
 def test_too_many_spheres(tmp_path, dem, monkeypatch) -> None:
-    import tiles.scene as mod
+    from terrashade.tiles import scene as mod
 
     monkeypatch.setattr(mod, "MAX_SPHERES", 2)
     doc = {"spheres": [{"center": [0, 0, 0], "radius": 1}] * 3}

@@ -13,9 +13,9 @@ import time
 import numpy as np
 import pytest
 
+from terrashade.tiles.errors import DiskFull, StoreBusy, StoreError, TileError, TileNotFound
+from terrashade.tiles.store import TileStore, tile_box
 from tests.conftest import ROOT
-from tiles.errors import DiskFull, StoreBusy, StoreError, TileError, TileNotFound
-from tiles.store import TileStore, tile_box
 
 
 @pytest.fixture
@@ -60,7 +60,7 @@ def test_bad_layers_names_and_files(tmp_path, store) -> None:
 WRITER = r"""
 import sys, numpy as np
 sys.path.insert(0, sys.argv[2])
-from tiles.store import TileStore
+from terrashade.tiles.store import TileStore
 s = TileStore(sys.argv[1])
 s.create_layer("dem", exist_ok=True)
 i = 0
@@ -175,7 +175,7 @@ def test_a_full_disk_is_disk_full_and_writes_nothing(store) -> None:
 
 
 def test_busy_and_full_are_told_apart_from_other_sqlite_errors(tmp_path) -> None:
-    from tiles.store.sqlite import _store_error
+    from terrashade.tiles.store.sqlite import _store_error
 
     assert isinstance(_store_error(tmp_path, sqlite3.OperationalError("database is locked")), StoreBusy)
     assert isinstance(_store_error(tmp_path, sqlite3.OperationalError("database or disk is full")), DiskFull)

@@ -9,10 +9,10 @@ import json
 import numpy as np
 import pytest
 
+from terrashade.tiles import codecs, grid
+from terrashade.tiles.errors import HeightsOutOfRange, TileNotFound, WrongTileShape
+from terrashade.tiles.store import interfaces, params_hash, result_key, sphere_box, tile_box, window_box
 from tests.stores import BACKENDS, StoreMaker
-from tiles import codecs, grid
-from tiles.errors import HeightsOutOfRange, TileNotFound, WrongTileShape
-from tiles.store import interfaces, params_hash, result_key, sphere_box, tile_box, window_box
 
 
 @pytest.fixture(params=BACKENDS)

@@ -14,11 +14,11 @@ window changes, and the invalidation queries (:meth:`TileStore.stale_for_dem`,
 
 from __future__ import annotations
 
-from .arrays import SqliteArrays
-from .blockers import SqliteBlockers
-from .dem import SqliteDemTiles
-from .jobs import SqliteJobs
-from .model import (
+from terrashade.tiles.store.arrays import SqliteArrays
+from terrashade.tiles.store.blockers import SqliteBlockers
+from terrashade.tiles.store.dem import SqliteDemTiles
+from terrashade.tiles.store.jobs import SqliteJobs
+from terrashade.tiles.store.model import (
     MAX_ARRAY_BYTES,
     Box,
     DemTile,
@@ -36,7 +36,7 @@ from .model import (
     window_box,
     wrapped_boxes,
 )
-from .sqlite import SCHEMA_VERSION, TOUCH_FLUSH
+from terrashade.tiles.store.sqlite import SCHEMA_VERSION, TOUCH_FLUSH
 
 __all__ = ["MAX_ARRAY_BYTES", "SCHEMA_VERSION", "TOUCH_FLUSH", "Box", "DemTile", "Layer", "StaleResult", "TileStore",
            "array_from_bytes", "array_to_bytes", "check_name", "content_hash", "params_hash",

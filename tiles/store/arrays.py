@@ -9,9 +9,9 @@ import time
 
 import numpy as np
 
-from .. import grid
-from .model import MAX_ARRAY_BYTES, array_from_bytes, array_to_bytes
-from .results import SqliteResults
+from terrashade.tiles import grid
+from terrashade.tiles.store.model import MAX_ARRAY_BYTES, array_from_bytes, array_to_bytes
+from terrashade.tiles.store.results import SqliteResults
 
 
 class SqliteArrays(SqliteResults):

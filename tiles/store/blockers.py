@@ -10,9 +10,9 @@ import time
 from collections.abc import Callable, Iterable
 from typing import Any
 
-from ..errors import TileNotFound
-from .model import Box, check_name, union_box
-from .sqlite import SqliteBase
+from terrashade.tiles.errors import TileNotFound
+from terrashade.tiles.store.model import Box, check_name, union_box
+from terrashade.tiles.store.sqlite import SqliteBase
 
 
 class SqliteBlockers(SqliteBase):

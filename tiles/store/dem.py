@@ -18,10 +18,20 @@ from typing import Any
 
 import numpy as np
 
-from .. import codecs, grid
-from ..errors import BadParameter, TileNotFound, WrongTileShape
-from .model import Box, DemTile, Layer, check_name, content_hash, lonlat_of, tile_box, union_box, wrapped_boxes
-from .sqlite import SqliteBase
+from terrashade.tiles import codecs, grid
+from terrashade.tiles.errors import BadParameter, TileNotFound, WrongTileShape
+from terrashade.tiles.store.model import (
+    Box,
+    DemTile,
+    Layer,
+    check_name,
+    content_hash,
+    lonlat_of,
+    tile_box,
+    union_box,
+    wrapped_boxes,
+)
+from terrashade.tiles.store.sqlite import SqliteBase
 
 _DEM_COLUMNS = "layer, z, x, y, version, encoding, data, sha256, deleted, minx, miny, maxx, maxy, created, hmin, hmax"
 

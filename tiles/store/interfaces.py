@@ -14,7 +14,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from .model import Box, DemTile, Layer, StaleResult
+from terrashade.tiles.store.model import Box, DemTile, Layer, StaleResult
 
 
 @runtime_checkable

@@ -6,7 +6,7 @@ import json
 import time
 from collections.abc import Iterable
 
-from .sqlite import SqliteBase
+from terrashade.tiles.store.sqlite import SqliteBase
 
 
 class SqliteJobs(SqliteBase):

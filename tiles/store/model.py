@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import codecs, grid
-from ..errors import BadParameter
+from terrashade.tiles import codecs, grid
+from terrashade.tiles.errors import BadParameter
 
 NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
 MAX_ARRAY_BYTES = 256 << 20

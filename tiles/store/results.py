@@ -11,9 +11,9 @@ import json
 import time
 from collections.abc import Callable, Iterable
 
-from .. import grid
-from .model import Box, StaleResult, shift_box, tile_box, wrapped_boxes
-from .sqlite import TOUCH_FLUSH, SqliteBase
+from terrashade.tiles import grid
+from terrashade.tiles.store.model import Box, StaleResult, shift_box, tile_box, wrapped_boxes
+from terrashade.tiles.store.sqlite import TOUCH_FLUSH, SqliteBase
 
 
 class SqliteResults(SqliteBase):

@@ -18,7 +18,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, Self
 
-from ..errors import BadParameter, DiskFull, StoreBusy, StoreError, is_disk_full
+from terrashade.tiles.errors import BadParameter, DiskFull, StoreBusy, StoreError, is_disk_full
 
 SCHEMA_VERSION = 1
 _SCHEMA = """

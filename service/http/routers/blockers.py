@@ -7,19 +7,17 @@ import uuid
 from collections.abc import Callable
 from typing import Annotated, Literal, TypeVar, get_args
 
-from fastapi import APIRouter, Query, Request
-from fastapi import Path as PathParam
+from fastapi import APIRouter, Path as PathParam, Query, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ValidationError
 
-from service import facts, memory
-from service.http.body import read_body
-from service.http.models import BatchDocument, BlockerDocument, BlockerEdit
-from service.http.state import Layer, Read, Store, Svc, Write, pooled
-from service.jobs import blocker_sets as sets
-from service.jobs import blockers as bl
-from service.jobs.blockers import BatchOp
+from terrashade.service import facts, memory
+from terrashade.service.http.body import read_body
+from terrashade.service.http.models import BatchDocument, BlockerDocument, BlockerEdit
+from terrashade.service.http.state import Layer, Read, Store, Svc, Write, pooled
+from terrashade.service.jobs import blocker_sets as sets, blockers as bl
+from terrashade.service.jobs.blockers import BatchOp
 
 router = APIRouter(tags=["blockers"])
 BlockerId = Annotated[str, PathParam(min_length=1, max_length=64, description="blocker id")]

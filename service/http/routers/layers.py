@@ -8,15 +8,15 @@ from typing import Literal, get_args
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import JSONResponse, Response
 
-from service import facts
-from service.errors import in_words_of
-from service.http.body import read_body
-from service.http.caching import etag_matches
-from service.http.models import binary_body
-from service.http.state import Layer, Read, Store, Svc, Write
-from service.jobs import ingest, layers
-from tiles.errors import BadParameter, TileNotFound
-from tiles.ingest import parse_zooms
+from terrashade.service import facts
+from terrashade.service.errors import in_words_of
+from terrashade.service.http.body import read_body
+from terrashade.service.http.caching import etag_matches
+from terrashade.service.http.models import binary_body
+from terrashade.service.http.state import Layer, Read, Store, Svc, Write
+from terrashade.service.jobs import ingest, layers
+from terrashade.tiles.errors import BadParameter, TileNotFound
+from terrashade.tiles.ingest import parse_zooms
 
 router = APIRouter(tags=["layers"])
 DemEncoding = Literal["mapbox", "terrarium", "float", "float32", "gray16", "exr"]

@@ -10,10 +10,10 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Request
 from fastapi.responses import Response
 
-from service.http.caching import etag_matches
-from service.http.models import LightQuery, light_query
-from service.http.state import Layer, Read, Store, Svc
-from service.jobs import code_version, lighting
+from terrashade.service.http.caching import etag_matches
+from terrashade.service.http.models import LightQuery, light_query
+from terrashade.service.http.state import Layer, Read, Store, Svc
+from terrashade.service.jobs import code_version, lighting
 
 router = APIRouter(tags=["light"])
 

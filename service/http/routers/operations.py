@@ -10,13 +10,13 @@ from fastapi import APIRouter
 from fastapi.responses import HTMLResponse, JSONResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
-from service import facts
-from service.errors import StartingUp
-from service.http.state import Svc
-from service.jobs import code_version
-from tiles import grid
-from tiles.errors import TileNotFound
-from tiles.images import SH_BASIS_NOTE, transfer_channel_names
+from terrashade.service import facts
+from terrashade.service.errors import StartingUp
+from terrashade.service.http.state import Svc
+from terrashade.service.jobs import code_version
+from terrashade.tiles import grid
+from terrashade.tiles.errors import TileNotFound
+from terrashade.tiles.images import SH_BASIS_NOTE, transfer_channel_names
 
 router = APIRouter()
 VIEWER = Path(__file__).resolve().parents[2] / "viewer.html"

@@ -9,12 +9,12 @@ from fastapi import APIRouter, Request
 from fastapi.exceptions import RequestValidationError
 from pydantic import ValidationError
 
-from service import facts
-from service.errors import TooLarge
-from service.http.body import read_body
-from service.http.models import PointsIn
-from service.http.state import Layer, Read, Store, Svc, pooled
-from service.jobs import points as jobs
+from terrashade.service import facts
+from terrashade.service.errors import TooLarge
+from terrashade.service.http.body import read_body
+from terrashade.service.http.models import PointsIn
+from terrashade.service.http.state import Layer, Read, Store, Svc, pooled
+from terrashade.service.jobs import points as jobs
 
 router = APIRouter(tags=["tiles"])
 

@@ -6,21 +6,19 @@ import asyncio
 import time
 from typing import TYPE_CHECKING, Annotated, Literal
 
-from fastapi import APIRouter, Depends, Query, Request
-from fastapi import Path as PathParam
+from fastapi import APIRouter, Depends, Path as PathParam, Query, Request
 from fastapi.responses import Response
 
-from compute.errors import InvalidParameter
-from service import facts
-from service.errors import OutsideData, UsageError
-from service.http.caching import etag_matches, strip_token
-from service.http.models import TileFormat, TileQuery, tile_query
-from service.http.state import Layer, Read, Service, Store, Svc, TileLayer, pooled
-from service.jobs import tile_requests, webmap
-from service.jobs import tiles as jobs
-from tiles import grid
-from tiles.errors import TileOutOfGrid
-from tiles.store import TileStore
+from terrashade.compute.errors import InvalidParameter
+from terrashade.service import facts
+from terrashade.service.errors import OutsideData, UsageError
+from terrashade.service.http.caching import etag_matches, strip_token
+from terrashade.service.http.models import TileFormat, TileQuery, tile_query
+from terrashade.service.http.state import Layer, Read, Service, Store, Svc, TileLayer, pooled
+from terrashade.service.jobs import tile_requests, tiles as jobs, webmap
+from terrashade.tiles import grid
+from terrashade.tiles.errors import TileOutOfGrid
+from terrashade.tiles.store import TileStore
 
 router = APIRouter(tags=["tiles"])
 if TYPE_CHECKING:

@@ -5,14 +5,13 @@ from __future__ import annotations
 import asyncio
 from typing import TYPE_CHECKING, Annotated, Literal
 
-from fastapi import APIRouter, Query, Request
-from fastapi import Path as PathParam
+from fastapi import APIRouter, Path as PathParam, Query, Request
 from fastapi.responses import Response
 
-from compute.errors import InvalidParameter
-from service import facts
-from service.http.caching import etag_matches
-from service.http.models import (
+from terrashade.compute.errors import InvalidParameter
+from terrashade.service import facts
+from terrashade.service.http.caching import etag_matches
+from terrashade.service.http.models import (
     ALBEDO,
     DATETIME,
     EXPOSURE,
@@ -23,9 +22,9 @@ from service.http.models import (
     SUN_IRRADIANCE,
     check_light,
 )
-from service.http.state import Layer, Read, Store, Svc, pooled
-from service.jobs import view_requests as jobs
-from service.jobs.lighting import TileLight
+from terrashade.service.http.state import Layer, Read, Store, Svc, pooled
+from terrashade.service.jobs import view_requests as jobs
+from terrashade.service.jobs.lighting import TileLight
 
 router = APIRouter(tags=["views"])
 if TYPE_CHECKING:

@@ -11,11 +11,11 @@ from typing import Annotated, Literal, get_args
 from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import Response
 
-from service import facts
-from service.http.models import TileQuery, tile_query
-from service.http.routers.tiles import document_cache, public_base
-from service.http.state import Layer, Read, Store, Svc
-from service.jobs import webmap
+from terrashade.service import facts
+from terrashade.service.http.models import TileQuery, tile_query
+from terrashade.service.http.routers.tiles import document_cache, public_base
+from terrashade.service.http.state import Layer, Read, Store, Svc
+from terrashade.service.jobs import webmap
 
 router = APIRouter(tags=["web maps"])
 MapDemEncoding = Literal["mapbox", "terrarium"]

@@ -1,0 +1,1 @@
+"""Horizons: exact hull sweeps and SN08 marching, the far field, height pyramids, visibility from horizons."""

@@ -1,0 +1,1 @@
+"""The frame renderer: cameras, primary visibility against the height field and meshes, frames."""

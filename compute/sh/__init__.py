@@ -1,0 +1,1 @@
+"""SH algebra: the real SH basis, batched products and exponentiation."""

@@ -1,0 +1,1 @@
+"""Shading: the sun, SH environment light, BRDF lobes and per-pixel radiance."""
