@@ -22,7 +22,8 @@ class Settings(BaseSettings):
 
     host: str = Field("127.0.0.1", description="address to listen on")
     port: int = Field(8000, ge=0, le=65535, description="port to listen on (0: any free port)")
-    store: Path = Field(Path("terrashade.sqlite"), description="tile store (SQLite file; created if absent)")
+    store: str | Path = Field(Path("terrashade.sqlite"), description="tile store: a SQLite file (created if absent) "
+                                                                     "or a postgresql:// URL (replicas share it)")
     demo: bool = Field(True, description="ingest the bundled demo DEM as layer 'sierra' when the store has no layer")
     write_token: str | None = Field(None, description="bearer token every write needs; a random one is made and "
                                                       "printed at start when unset")

@@ -26,14 +26,23 @@ def test_dockerfile_is_well_formed() -> None:
 
 
 def test_compose_file() -> None:
+    """Two replicas over one PostgreSQL store (migrated once before they start), a cache at the edge."""
     doc = yaml.safe_load((DEPLOY / "docker-compose.yml").read_text())
-    assert {"service", "scheduler", "worker"} <= set(doc["services"])
-    assert "store" in doc["volumes"]
-    assert any("8786" in " ".join(s.get("command", [])) for s in doc["services"].values())
-    assert doc["services"]["service"]["healthcheck"]["test"][-1].endswith("/readyz")
+    services = doc["services"]
+    assert {"db", "migrate", "service", "proxy", "scheduler", "worker"} <= set(services)
+    assert "store" in doc["volumes"] and "db" in doc["volumes"]
+    assert any("8786" in " ".join(s.get("command", [])) for s in services.values())
+    svc = services["service"]
+    assert svc["healthcheck"]["test"][-1].endswith("/readyz") and svc["deploy"]["replicas"] >= 2
+    assert svc["environment"]["TERRASHADE_STORE"].startswith("postgresql://terrashade@db:")
+    assert services["migrate"]["command"] == ["terrashade", "db", "upgrade"]
+    assert svc["depends_on"]["migrate"]["condition"] == "service_completed_successfully"
+    assert "PGPASSWORD" in svc["environment"] and "password" not in svc["environment"]["TERRASHADE_STORE"]
+    d = nginx_directives(NGINX.read_text())
+    assert d["proxy_cache"] == [["terrashade_tiles"]] and d["proxy_cache_revalidate"] == [["on"]]
 
 
-@pytest.mark.parametrize("name", ["service.yaml", "dask.yaml"])
+@pytest.mark.parametrize("name", ["service.yaml", "single.yaml", "dask.yaml", "replicated.yaml", "postgres.yaml"])
 def test_kubernetes_manifests_validate(name: str) -> None:
     kv = pytest.importorskip("kubernetes_validate")
     docs = [d for d in yaml.safe_load_all((DEPLOY / "k8s" / name).read_text()) if d]
@@ -41,11 +50,20 @@ def test_kubernetes_manifests_validate(name: str) -> None:
     for d in docs:
         kv.validate(d, K8S_VERSION, strict=True)
     kinds = {d["kind"] for d in docs}
-    assert "Deployment" in kinds and "Service" in kinds
-    if name == "service.yaml":
-        c = next(d for d in docs if d["kind"] == "Deployment")["spec"]["template"]["spec"]["containers"][0]
+    want = {"service.yaml": {"Service", "Ingress"}, "single.yaml": {"Deployment", "PersistentVolumeClaim"},
+            "dask.yaml": {"Deployment", "Service"}, "replicated.yaml": {"Deployment", "PodDisruptionBudget"},
+            "postgres.yaml": {"StatefulSet", "Service"}}
+    assert want[name] <= kinds
+    if name in ("single.yaml", "replicated.yaml"):
+        dep = next(d for d in docs if d["kind"] == "Deployment")["spec"]
+        c = dep["template"]["spec"]["containers"][0]
         assert c["readinessProbe"]["httpGet"]["path"] == "/readyz"
         assert c["livenessProbe"]["httpGet"]["path"] == "/healthz"
+    if name == "replicated.yaml":  # several replicas, the store's URL and password from a Secret
+        assert dep["replicas"] >= 2
+        env = {e["name"]: e for e in c["env"]}
+        assert env["TERRASHADE_STORE"]["valueFrom"]["secretKeyRef"]["name"] == "terrashade-db"
+        assert env["PGPASSWORD"]["valueFrom"]["secretKeyRef"]["key"] == "password"
 
 
 def test_every_service_setting_is_documented() -> None:
@@ -145,6 +163,9 @@ def test_nginx_in_front_of_a_server(tmp_path) -> None:
             assert r.headers["cache-control"] == direct.headers["cache-control"]
             again = httpx.get(url, params=q, headers={"If-None-Match": r.headers["etag"]}, timeout=30)
             assert again.status_code == 304 and again.headers["etag"] == r.headers["etag"]
+            kept = httpx.get(url, params=q, timeout=30)  # the edge's cache keeps a public tile, its bytes and ETag
+            assert r.headers["x-cache-status"] == "MISS" and kept.headers["x-cache-status"] == "HIT"
+            assert kept.content == r.content and kept.headers["etag"] == r.headers["etag"]
             with socket.create_connection(("127.0.0.1", pport)) as big:
                 big.sendall(b"PUT /layers/sierra/blockers HTTP/1.1\r\nHost: x\r\nContent-Length: 104857600\r\n\r\n")
                 big.settimeout(5)

@@ -48,6 +48,7 @@ COMMANDS_HELP = (
     ("tiles", "shade a tile pyramid into PMTiles, MBTiles or z/x/y"),
     ("render", "render perspective frames of a DEM and animated meshes"),
     ("serve", "run the HTTP tile service (FastAPI on uvicorn)"),
+    ("db", "set up or upgrade a tile store's schema (a PostgreSQL database)"),
 )
 """The commands and their one-line help, in the parser's order: ``terrashade --help`` prints them without
 importing the commands' modules (``test_cli.py`` checks that both parsers print the same help)."""

@@ -37,6 +37,13 @@ def number(text: str) -> float:
     return v
 
 
+def store_location(text: str) -> str | Path:
+    """A ``--store``: a ``postgresql://`` URL as given, else a SQLite file's path."""
+    from terrashade.tiles.store import is_database_url
+
+    return text if is_database_url(text) else Path(text)
+
+
 def bbox(text: str) -> tuple[float, float, float, float]:
     """``west,south,east,north`` in degrees."""
     try:
@@ -55,7 +62,7 @@ def add_source(p: argparse.ArgumentParser, store: bool = False) -> None:
     src.add_argument("dem", nargs="?", type=Path, help="input DEM raster (GeoTIFF, COG, any GDAL raster)")
     src.add_argument("--demo", action="store_true", help="use the bundled demo DEM (Sierra Nevada, 30 m)")
     if store:
-        src.add_argument("--store", type=Path, help="shade a tile store's layer instead of a raster")
+        src.add_argument("--store", type=store_location, help="shade a tile store's layer instead of a raster")
 
 
 def source_path(args: argparse.Namespace) -> Path:

@@ -34,7 +34,8 @@ def add_parsers(sub: argparse._SubParsersAction, common: argparse.ArgumentParser
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("dem", nargs="?", type=Path, help="a georeferenced DEM raster")
     src.add_argument("--showcase", choices=SCENES, help="build and render one of the talk's scenes")
-    src.add_argument("--store", type=Path, help="render a tile store's layer (with --layer) and its blockers")
+    src.add_argument("--store", type=opt.store_location,
+                     help="render a tile store's layer (with --layer) and its blockers")
     p.add_argument("--layer", default=None, help="the store's layer (with --store)")
     p.add_argument("--range", type=opt.number, default=facts.VIEW_RANGE_M, metavar="M",
                    help=f"with --store: terrain read around the first camera (default {facts.VIEW_RANGE_M:g} m, "
@@ -168,7 +169,7 @@ def _store_place(args: argparse.Namespace, doc: Any, cams: list) -> tuple[Any, A
         raise BadParameter(f"--range must be within (0, {facts.MAX_VIEW_RANGE_M:g}] metres, got {args.range}")
     if not cams:
         raise BadParameter("no camera: give --camera (or a look-at) or a camera path in the scene")
-    if not args.store.is_file():
+    if isinstance(args.store, Path) and not args.store.is_file():
         raise BadParameter(f"--store {args.store}: no such tile store")
     c = cams[0]
     store = TileStore(args.store, create=False)

@@ -12,6 +12,7 @@ from pydantic import ValidationError
 from terrashade.service.cli import options as opt
 from terrashade.service.errors import EXIT_OK, UsageError
 from terrashade.service.settings import Settings
+from terrashade.tiles.store import TileStore, is_database_url
 
 
 def add_parsers(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:
@@ -21,8 +22,15 @@ def add_parsers(sub: argparse._SubParsersAction, common: argparse.ArgumentParser
                                     "settings come from TERRASHADE_* environment variables (see README).")
     sv.add_argument("--host", default=None, help="address to listen on (default 127.0.0.1)")
     sv.add_argument("--port", type=int, default=None, help="port (default 8000)")
-    sv.add_argument("--store", type=Path, default=None, help="tile store (default terrashade.sqlite)")
+    sv.add_argument("--store", type=opt.store_location, default=None,
+                    help="tile store: a SQLite file (default terrashade.sqlite) or a postgresql:// URL")
     sv.add_argument("--no-demo", action="store_true", help="do not ingest the demo DEM into an empty store")
+    db = sub.add_parser("db", parents=[common], help="set up or upgrade a tile store's schema (a PostgreSQL database)",
+                        description="Apply the schema migrations a store lacks, once (under an advisory lock), and "
+                                    "print its schema version; serve and ingest do it too when they open a store.")
+    db.add_argument("action", choices=["upgrade"], help="upgrade: apply the migrations the store lacks")
+    db.add_argument("--store", type=opt.store_location, default=None,
+                    help="tile store (default $TERRASHADE_STORE, else terrashade.sqlite)")
     concurrency = os.environ.get("WEB_CONCURRENCY", "1")
     sv.add_argument("--workers", type=opt.positive_int, default=int(concurrency) if concurrency.isdigit() else 1,
                     help="worker processes, each with its own OpenCL context and hot-tile cache, sharing the "
@@ -41,9 +49,14 @@ def cmd_serve(args: argparse.Namespace, settings: Settings) -> int:
     except ValidationError as exc:
         raise UsageError(f"settings: {exc.errors()[0]['loc'][0]}: {exc.errors()[0]['msg']}") from None
     token, generated, token_file = settings.write_token, False, None
-    if token is None:
-        token_file = Path(f"{settings.store}.token")
-        token, generated = write_token(token_file, secrets.token_urlsafe(24))
+    if token is None and is_database_url(settings.store):  # every replica reads the one the first made
+        with TileStore(settings.store) as st:
+            token, generated = st.kept_value("write_token", secrets.token_urlsafe(24))
+        token_file = f"the store ({st.location})"
+    elif token is None:
+        path = Path(f"{settings.store}.token")
+        token, generated = write_token(path, secrets.token_urlsafe(24))
+        token_file = str(path)
     # every worker process builds its app from the environment: pass the command line and the token on
     os.environ.update({"TERRASHADE_HOST": settings.host, "TERRASHADE_PORT": str(settings.port),
                        "TERRASHADE_STORE": str(settings.store), "TERRASHADE_DEMO": str(settings.demo).lower(),
@@ -78,7 +91,6 @@ def write_token(path: Path, fresh: str) -> tuple[str, bool]:
 def _prepare_demo(settings: Settings) -> None:
     from terrashade.tiles import demo_dem
     from terrashade.tiles.ingest import ingest
-    from terrashade.tiles.store import TileStore
 
     st = TileStore(settings.store)
     if not st.layers():
@@ -86,4 +98,13 @@ def _prepare_demo(settings: Settings) -> None:
     st.close()
 
 
-COMMANDS = {"serve": cmd_serve}
+def cmd_db(args: argparse.Namespace, settings: Settings) -> int:
+    """``terrashade db upgrade``: open the store for writing (which applies what its schema lacks)."""
+    location = args.store or settings.store
+    with TileStore(location) as st:
+        version = st.schema_version()
+    print(f"{st.location}: store schema {version} (up to date)")
+    return EXIT_OK
+
+
+COMMANDS = {"serve": cmd_serve, "db": cmd_db}

@@ -27,7 +27,7 @@ def add_parsers(sub: argparse._SubParsersAction, common: argparse.ArgumentParser
                         description="Reproject a georeferenced raster onto WebMercatorQuad tiles for a zoom "
                                     "range (coarser zooms by 2x2 averaging) and store them, versioned.")
     opt.add_source(ig)
-    ig.add_argument("--store", type=Path, required=True, help="tile store (SQLite file; created if absent)")
+    ig.add_argument("--store", type=opt.store_location, required=True, help="tile store (file, made if absent; or URL)")
     ig.add_argument("--layer", required=True, help="layer name")
     ig.add_argument("--zooms", default=None, help="zoom range, e.g. 8-12 (default: native zoom and 4 coarser)")
     ig.add_argument("--tile-size", type=int, choices=facts.TILE_SIZE_CHOICES, default=facts.TILE_SIZE,
@@ -38,7 +38,7 @@ def add_parsers(sub: argparse._SubParsersAction, common: argparse.ArgumentParser
 
     ex = sub.add_parser("export", parents=[common], help="write a layer's DEM tiles to PMTiles, MBTiles or z/x/y",
                         description="DEM tiles in a client encoding (lossless), for MapLibre raster-dem and others.")
-    ex.add_argument("--store", type=Path, required=True, help="tile store")
+    ex.add_argument("--store", type=opt.store_location, required=True, help="tile store (file or URL)")
     ex.add_argument("--layer", required=True, help="layer name")
     ex.add_argument("-o", "--output", type=Path, required=True,
                     help="output: NAME.pmtiles, NAME.mbtiles, or a folder for a z/x/y tree")

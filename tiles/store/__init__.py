@@ -14,10 +14,13 @@ window changes, and the invalidation queries (:meth:`TileStore.stale_for_dem`,
 
 from __future__ import annotations
 
-from terrashade.tiles.store.arrays import SqliteArrays
-from terrashade.tiles.store.blockers import SqliteBlockers
-from terrashade.tiles.store.dem import SqliteDemTiles
-from terrashade.tiles.store.jobs import SqliteJobs
+from typing import Any
+
+from terrashade.tiles.store.arrays import SqlArrays
+from terrashade.tiles.store.base import SCHEMA_VERSION, TOUCH_FLUSH
+from terrashade.tiles.store.blockers import SqlBlockers
+from terrashade.tiles.store.dem import SqlDemTiles
+from terrashade.tiles.store.jobs import SqlJobs
 from terrashade.tiles.store.model import (
     MAX_ARRAY_BYTES,
     Box,
@@ -36,13 +39,37 @@ from terrashade.tiles.store.model import (
     window_box,
     wrapped_boxes,
 )
-from terrashade.tiles.store.sqlite import SCHEMA_VERSION, TOUCH_FLUSH
+from terrashade.tiles.store.postgres import PgBase
+from terrashade.tiles.store.sqlite import SqliteBase
 
-__all__ = ["MAX_ARRAY_BYTES", "SCHEMA_VERSION", "TOUCH_FLUSH", "Box", "DemTile", "Layer", "StaleResult", "TileStore",
-           "array_from_bytes", "array_to_bytes", "check_name", "content_hash", "params_hash",
-           "result_key", "sphere_box", "tile_box", "union_box", "window_box", "wrapped_boxes"]
+__all__ = ["MAX_ARRAY_BYTES", "SCHEMA_VERSION", "TOUCH_FLUSH", "Box", "DemTile", "Layer", "PgStore", "SqliteStore",
+           "StaleResult", "TileStore", "array_from_bytes", "array_to_bytes", "check_name", "content_hash",
+           "is_database_url", "params_hash", "result_key", "sphere_box", "tile_box", "union_box", "window_box",
+           "wrapped_boxes"]
 
 
-class TileStore(SqliteDemTiles, SqliteBlockers, SqliteArrays, SqliteJobs):
-    """A tile store in one SQLite file; safe to share between threads (a connection per thread).
-    Every aggregate of :mod:`tiles.store.interfaces`."""
+def is_database_url(location: object) -> bool:
+    """Whether a ``--store`` names a PostgreSQL database (``postgresql://…`` or ``postgres://…``)."""
+    return isinstance(location, str) and location.startswith(("postgresql://", "postgres://"))
+
+
+class TileStore(SqlDemTiles, SqlBlockers, SqlArrays, SqlJobs):
+    """A tile store: every aggregate of :mod:`tiles.store.interfaces`, safe to share between threads.
+
+    ``TileStore(location, ...)`` opens the engine the location names: a SQLite file at a path (the
+    embedded default, :class:`SqliteStore`), a PostgreSQL database at a ``postgresql://`` URL
+    (:class:`PgStore`, for replicas that share one store)."""
+
+    def __new__(cls, location: Any, *args: Any, **options: Any) -> TileStore:
+        """The engine's store of a location."""
+        if cls is TileStore:
+            cls = PgStore if is_database_url(location) else SqliteStore
+        return super().__new__(cls)
+
+
+class SqliteStore(SqliteBase, TileStore):
+    """A tile store in one SQLite file (WAL mode, a connection per thread)."""
+
+
+class PgStore(PgBase, TileStore):
+    """A tile store in a PostgreSQL database (a connection pool; several processes and machines)."""

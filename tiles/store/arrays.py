@@ -1,4 +1,4 @@
-"""Per-tile float arrays in SQLite (the terrain's HF log-SH, a tile's bands without blockers, its clear
+"""Per-tile float arrays (SQL both engines run) (the terrain's HF log-SH, a tile's bands without blockers, its clear
 render), per tile and tag, at the DEM version they came from: a blocker change re-runs only the
 blockers and the exponentiation. The SQL table keeps its first name, ``hf_logsh``; the arrays share
 the results' byte budget (``results.py``)."""
@@ -11,11 +11,11 @@ import numpy as np
 
 from terrashade.tiles import grid
 from terrashade.tiles.store.model import MAX_ARRAY_BYTES, array_from_bytes, array_to_bytes
-from terrashade.tiles.store.results import SqliteResults
+from terrashade.tiles.store.results import SqlResults
 
 
-class SqliteArrays(SqliteResults):
-    """The array aggregate (:class:`tiles.store.interfaces.Arrays`) over SQLite."""
+class SqlArrays(SqlResults):
+    """The array aggregate (:class:`tiles.store.interfaces.Arrays`) in the SQL both engines speak."""
 
 
     def put_array(self, layer: str, z: int, x: int, y: int, phash: str, dem_version: int,
@@ -31,8 +31,10 @@ class SqliteArrays(SqliteResults):
         if len(blob) > MAX_ARRAY_BYTES:
             raise ValueError(f"a per-tile array of {len(blob)} bytes exceeds {MAX_ARRAY_BYTES >> 20} MiB")
         with self._tx() as con:
-            con.execute("INSERT OR REPLACE INTO hf_logsh (layer, z, x, y, params_hash, dem_version, data, created) "
-                        "VALUES (?, ?, ?, ?, ?, ?, ?, ?)", (layer, z, x, y, phash, int(dem_version), blob, time.time()))
+            con.execute("INSERT INTO hf_logsh (layer, z, x, y, params_hash, dem_version, data, created) "
+                        "VALUES (?, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT (layer, z, x, y, params_hash) DO UPDATE SET "
+                        "dem_version = excluded.dem_version, data = excluded.data, created = excluded.created, "
+                        "used = NULL", (layer, z, x, y, phash, int(dem_version), blob, time.time()))
         self._maybe_evict(len(blob))
 
     def get_array(self, layer: str, z: int, x: int, y: int, phash: str, dem_version: int) -> np.ndarray | None:

@@ -1,26 +1,25 @@
-"""Blocker sets per scene in SQLite, versioned on the store-wide clock; each change records the
+"""Blocker sets per scene (SQL both engines run), versioned on the store-wide clock; each change records the
 box it touched (the union of the old and new spheres' footprints), and the newest
 ``keep_blocker_versions`` sets are kept (renders in flight read the version they were keyed at)."""
 
 from __future__ import annotations
 
 import json
-import sqlite3
 import time
 from collections.abc import Callable, Iterable
 from typing import Any
 
 from terrashade.tiles.errors import TileNotFound
+from terrashade.tiles.store.base import Connection, StoreBase
 from terrashade.tiles.store.model import Box, check_name, union_box
-from terrashade.tiles.store.sqlite import SqliteBase
 
 
-class SqliteBlockers(SqliteBase):
-    """The blocker aggregate (:class:`tiles.store.interfaces.Blockers`) over SQLite."""
+class SqlBlockers(StoreBase):
+    """The blocker aggregate (:class:`tiles.store.interfaces.Blockers`) in the SQL both engines speak."""
 
 
     def _newest_blockers(self, cols: str, scene: str, version: int | None = None,
-                         con: sqlite3.Connection | None = None) -> Any:
+                         con: Connection | None = None) -> Any:
         """Columns ``cols`` of a scene's newest blocker set (or of ``version``); None when none."""
         q = f"SELECT {cols} FROM blocker_sets WHERE scene = ?"
         args: tuple = (scene,)
@@ -49,7 +48,7 @@ class SqliteBlockers(SqliteBase):
             con.execute("INSERT INTO blocker_sets VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
                         (scene, v, json.dumps(new, sort_keys=True), *(box or (None,) * 4), time.time()))
             con.execute("DELETE FROM blocker_sets WHERE scene = ? AND version < (SELECT MIN(version) FROM "
-                        "(SELECT version FROM blocker_sets WHERE scene = ? ORDER BY version DESC LIMIT ?))",
+                        "(SELECT version FROM blocker_sets WHERE scene = ? ORDER BY version DESC LIMIT ?) AS newest)",
                         (scene, scene, self.keep_blocker_versions))
         return v, new
 

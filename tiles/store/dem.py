@@ -1,9 +1,9 @@
-"""DEM layers and tiles in SQLite, versioned.
+"""DEM layers and tiles (SQL both engines run), versioned.
 
 Every write (a tile put or delete) takes the next value of the store-wide clock, so versions are
 monotonic and comparable. A tile's history is kept (``prune`` drops old versions; each write keeps
 the newest ``keep_dem_versions``); a delete is a tombstone version. The *effective* DEM version of a
-window (:meth:`SqliteDemTiles.dem_version`) is the newest tile version whose box meets it: a result
+window (:meth:`SqlDemTiles.dem_version`) is the newest tile version whose box meets it: a result
 keyed by it stays valid until something inside its window changes.
 """
 
@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import sqlite3
 import time
 from collections.abc import Callable, Iterator
 from typing import Any
@@ -20,6 +19,7 @@ import numpy as np
 
 from terrashade.tiles import codecs, grid
 from terrashade.tiles.errors import BadParameter, TileNotFound, WrongTileShape
+from terrashade.tiles.store.base import Connection, StoreBase
 from terrashade.tiles.store.model import (
     Box,
     DemTile,
@@ -31,13 +31,12 @@ from terrashade.tiles.store.model import (
     union_box,
     wrapped_boxes,
 )
-from terrashade.tiles.store.sqlite import SqliteBase
 
 _DEM_COLUMNS = "layer, z, x, y, version, encoding, data, sha256, deleted, minx, miny, maxx, maxy, created, hmin, hmax"
 
 
-class SqliteDemTiles(SqliteBase):
-    """The DEM aggregate (:class:`tiles.store.interfaces.DemTiles`) over SQLite."""
+class SqlDemTiles(StoreBase):
+    """The DEM aggregate (:class:`tiles.store.interfaces.DemTiles`) in the SQL both engines speak."""
 
 
     def create_layer(self, name: str, *, tile_size: int = 256, encoding: str = "float32",
@@ -49,7 +48,7 @@ class SqliteDemTiles(SqliteBase):
         return self.layer(name)
 
     @staticmethod
-    def _create_layer(con: sqlite3.Connection, name: str, size: int, enc: str, attrs: dict | None,
+    def _create_layer(con: Connection, name: str, size: int, enc: str, attrs: dict | None,
                       exist_ok: bool) -> None:
         row = con.execute("SELECT tile_size, encoding FROM layers WHERE name = ?", (name,)).fetchone()
         if row is not None:
@@ -61,10 +60,10 @@ class SqliteDemTiles(SqliteBase):
             con.execute("INSERT INTO layers VALUES (?, ?, ?, ?, ?)", (name, size, enc, json.dumps(attrs or {}),
                                                                       time.time()))
 
-    def layer(self, name: str) -> Layer:
-        """A layer, or :class:`TileNotFound`."""
-        row = self._conn().execute("SELECT name, tile_size, encoding, attrs FROM layers WHERE name = ?",
-                                   (name,)).fetchone()
+    def layer(self, name: str, con: Connection | None = None) -> Layer:
+        """A layer, or :class:`TileNotFound` (read in the open transaction ``con`` if given)."""
+        row = (con or self._conn()).execute("SELECT name, tile_size, encoding, attrs FROM layers WHERE name = ?",
+                                            (name,)).fetchone()
         if row is None:
             raise TileNotFound(f"no DEM layer {name!r}")
         return Layer(row[0], int(row[1]), row[2], json.loads(row[3]))
@@ -80,7 +79,7 @@ class SqliteDemTiles(SqliteBase):
         self.layer(name)
         rows = self._conn().execute(
             "SELECT z, MIN(minx), MIN(miny), MAX(maxx), MAX(maxy), COUNT(*), MAX(version), MIN(hmin), MAX(hmax) "
-            f"FROM ({self._LIVE}) GROUP BY z", (name,)).fetchall()
+            f"FROM ({self._LIVE}) AS live GROUP BY z", (name,)).fetchall()
         if not rows:
             return {"tiles": 0, "minzoom": None, "maxzoom": None, "bounds": None, "version": 0, "heights": None}
         box = union_box((r[1], r[2], r[3], r[4]) for r in rows)
@@ -99,7 +98,7 @@ class SqliteDemTiles(SqliteBase):
     # DEM tiles
 
     def _newest_dem(self, cols: str, layer: str, z: int, x: int, y: int, version: int | None = None,
-                    con: sqlite3.Connection | None = None) -> Any:
+                    con: Connection | None = None) -> Any:
         """Columns ``cols`` of a tile's newest version (or of ``version``), tombstones included; None when none."""
         q = f"SELECT {cols} FROM dem_tiles WHERE layer = ? AND z = ? AND x = ? AND y = ?"
         args: tuple = (layer, z, x, y)
@@ -132,7 +131,7 @@ class SqliteDemTiles(SqliteBase):
         rng = (float(ok.min()), float(ok.max())) if ok.size else (None, None)
         return blob, content_hash(heights), rng
 
-    def _insert_dem(self, con: sqlite3.Connection, layer: str, z: int, x: int, y: int, blob: bytes, digest: str,
+    def _insert_dem(self, con: Connection, layer: str, z: int, x: int, y: int, blob: bytes, digest: str,
                     encoding: str, skip_unchanged: bool, rng: tuple = (None, None)) -> int | None:
         if skip_unchanged:
             row = self._newest_dem("sha256", layer, z, x, y, con=con)
@@ -144,13 +143,13 @@ class SqliteDemTiles(SqliteBase):
         self._prune_dem(con, layer, z, x, y)
         return v
 
-    def _prune_dem(self, con: sqlite3.Connection, layer: str, z: int, x: int, y: int) -> None:
+    def _prune_dem(self, con: Connection, layer: str, z: int, x: int, y: int) -> None:
         """Delete a tile's versions older than its :attr:`keep_dem_versions` newest (the history is
         bounded: 300 alternating PUTs of one tile kept 409 versions). Every key of a cached result
         holds the newest version of its window, which stays."""
         con.execute("DELETE FROM dem_tiles WHERE layer = ? AND z = ? AND x = ? AND y = ? AND version < ("
                     "SELECT MIN(version) FROM (SELECT version FROM dem_tiles WHERE layer = ? AND z = ? AND x = ? "
-                    "AND y = ? ORDER BY version DESC LIMIT ?))",
+                    "AND y = ? ORDER BY version DESC LIMIT ?) AS newest)",
                     (layer, z, x, y, layer, z, x, y, self.keep_dem_versions))
 
     def put_dem(self, layer: str, z: int, x: int, y: int, data: bytes | np.ndarray, encoding: str | None = None,
@@ -219,7 +218,7 @@ class SqliteDemTiles(SqliteBase):
     def dem_tiles(self, layer: str, zoom: int | None = None) -> list[tuple[int, int, int]]:
         """``(z, x, y)`` of every live tile of a layer (one zoom, or all), sorted."""
         self.layer(layer)
-        q = f"SELECT z, x, y FROM ({self._LIVE})"
+        q = f"SELECT z, x, y FROM ({self._LIVE}) AS live"
         args: tuple = (layer,)
         if zoom is not None:
             q += " WHERE z = ?"
@@ -282,25 +281,25 @@ def _layer_args(name: str, tile_size: int, encoding: str) -> tuple[int, codecs.E
 
 
 class _Bulk:
-    """DEM writes inside one open transaction of :meth:`SqliteDemTiles.bulk`."""
+    """DEM writes inside one open transaction of :meth:`SqlDemTiles.bulk`."""
 
-    def __init__(self, store: SqliteDemTiles, con: sqlite3.Connection) -> None:
+    def __init__(self, store: SqlDemTiles, con: Connection) -> None:
         self._store = store
         self._con = con
         self._layers: dict[str, Layer] = {}
 
     def create_layer(self, name: str, *, tile_size: int = 256, encoding: str = "float32",
                      attrs: dict | None = None, exist_ok: bool = False) -> None:
-        """As :meth:`SqliteDemTiles.create_layer`, inside the bulk transaction."""
+        """As :meth:`SqlDemTiles.create_layer`, inside the bulk transaction."""
         size, enc = _layer_args(name, tile_size, encoding)
         self._store._create_layer(self._con, name, size, enc.name, attrs, exist_ok)
 
     def put_dem(self, layer: str, z: int, x: int, y: int, data: bytes | np.ndarray, encoding: str | None = None,
                 *, allow_nodata: bool = False, skip_unchanged: bool = False) -> int | None:
-        """As :meth:`SqliteDemTiles.put_dem`, inside the bulk transaction."""
+        """As :meth:`SqlDemTiles.put_dem`, inside the bulk transaction."""
         z, x, y = grid.check_tile(z, x, y)
         if layer not in self._layers:
-            self._layers[layer] = self._store.layer(layer)
+            self._layers[layer] = self._store.layer(layer, self._con)
         lay = self._layers[layer]
         blob, digest, rng = self._store._prepare_dem(lay, data, encoding, allow_nodata)
         return self._store._insert_dem(self._con, layer, z, x, y, blob, digest, lay.encoding, skip_unchanged, rng)

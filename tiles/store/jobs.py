@@ -1,4 +1,4 @@
-"""Background job records (ingests) in SQLite, as JSON documents every process on the store sees."""
+"""Background job records (ingests) (SQL both engines run), as JSON documents every process on the store sees."""
 
 from __future__ import annotations
 
@@ -6,17 +6,18 @@ import json
 import time
 from collections.abc import Iterable
 
-from terrashade.tiles.store.sqlite import SqliteBase
+from terrashade.tiles.store.base import StoreBase
 
 
-class SqliteJobs(SqliteBase):
-    """The job aggregate (:class:`tiles.store.interfaces.Jobs`) over SQLite."""
+class SqlJobs(StoreBase):
+    """The job aggregate (:class:`tiles.store.interfaces.Jobs`) in the SQL both engines speak."""
 
 
     def put_job(self, job_id: str, doc: dict) -> None:
         """Record a background job's state (JSON), so every process serving the store sees it."""
         with self._tx() as con:
-            con.execute("INSERT OR REPLACE INTO jobs VALUES (?, ?, ?)", (job_id, json.dumps(doc), time.time()))
+            con.execute("INSERT INTO jobs VALUES (?, ?, ?) ON CONFLICT (id) DO UPDATE SET doc = excluded.doc, "
+                        "updated = excluded.updated", (job_id, json.dumps(doc), time.time()))
 
     def jobs(self, states: Iterable[str] | None = None) -> list[dict]:
         """Every recorded job (in ``states`` if given)."""

@@ -1,4 +1,4 @@
-"""Cached results in SQLite: encoded tiles keyed by :func:`tiles.store.model.result_key` (layer,
+"""Cached results (SQL both engines run): encoded tiles keyed by :func:`tiles.store.model.result_key` (layer,
 z/x/y, product, parameter hash, input versions, code version), each with the EPSG:3857 box of the
 window it was shaded from in an R*Tree, so that the invalidation queries (:meth:`stale_for_dem`,
 :meth:`stale_for_blockers`) return exactly the results whose windows a change touches. The results
@@ -12,12 +12,12 @@ import time
 from collections.abc import Callable, Iterable
 
 from terrashade.tiles import grid
+from terrashade.tiles.store.base import TOUCH_FLUSH, StoreBase
 from terrashade.tiles.store.model import Box, StaleResult, shift_box, tile_box, wrapped_boxes
-from terrashade.tiles.store.sqlite import TOUCH_FLUSH, SqliteBase
 
 
-class SqliteResults(SqliteBase):
-    """The result aggregate (:class:`tiles.store.interfaces.Results`) over SQLite, and the cache budget."""
+class SqlResults(StoreBase):
+    """The result aggregate (:class:`tiles.store.interfaces.Results`) and the cache budget."""
 
 
     def put_result(self, key: str, *, layer: str, z: int, x: int, y: int, product: str, phash: str,
@@ -33,15 +33,15 @@ class SqliteResults(SqliteBase):
             if old is not None:
                 con.execute("DELETE FROM results WHERE id = ?", old)
                 con.execute("DELETE FROM results_box WHERE id = ?", old)
-            cur = con.execute(
+            (rid,) = con.execute(
                 "INSERT INTO results (key, layer, z, x, y, product, params_hash, inputs, code_version, scene, "
                 "dem_version, blockers_version, media_type, data, created, sun_az, sun_el) VALUES "
-                "(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                "(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
                 (key, layer, z, x, y, product, phash, json.dumps(inputs, sort_keys=True), code_version, scene,
                  int(inputs.get("dem", 0)), int(scene_version), media_type, bytes(data), time.time(),
-                 *(sun if sun is not None else (None, None))))
+                 *(sun if sun is not None else (None, None)))).fetchone()
             con.execute("INSERT INTO results_box VALUES (?, ?, ?, ?, ?)",
-                        (cur.lastrowid, window[0], window[2], window[1], window[3]))
+                        (rid, window[0], window[2], window[1], window[3]))
         self._maybe_evict(len(data))
 
     def cache_bytes(self) -> int:
@@ -70,20 +70,23 @@ class SqliteResults(SqliteBase):
             return 0
         self.flush_touches()
         target = int(keep * limit_bytes)
-        rows = self._conn().execute(
-            "SELECT 'r', id, length(data), COALESCE(used, created) FROM results UNION ALL "
-            "SELECT 'h', rowid, length(data), COALESCE(used, created) FROM hf_logsh ORDER BY 4").fetchall()
-        drop_r: list[tuple[int]] = []
-        drop_h: list[tuple[int]] = []
-        for kind, rid, size, _ in rows:
+        con = self._conn()
+        rows = [(float(t), int(n), "r", (rid,)) for rid, n, t in
+                con.execute("SELECT id, length(data), COALESCE(used, created) FROM results").fetchall()]
+        rows += [(float(t), int(n), "h", tuple(k)) for *k, n, t in con.execute(
+            "SELECT layer, z, x, y, params_hash, length(data), COALESCE(used, created) FROM hf_logsh").fetchall()]
+        drop_r: list[tuple] = []
+        drop_h: list[tuple] = []
+        for _, size, kind, ident in sorted(rows, key=lambda r: r[0]):
             if total <= target:
                 break
-            (drop_r if kind == "r" else drop_h).append((rid,))
-            total -= int(size)
-        with self._tx() as con:
-            con.executemany("DELETE FROM results WHERE id = ?", drop_r)
-            con.executemany("DELETE FROM results_box WHERE id = ?", drop_r)
-            con.executemany("DELETE FROM hf_logsh WHERE rowid = ?", drop_h)
+            (drop_r if kind == "r" else drop_h).append(ident)
+            total -= size
+        with self._tx() as tx:
+            tx.executemany("DELETE FROM results WHERE id = ?", drop_r)
+            tx.executemany("DELETE FROM results_box WHERE id = ?", drop_r)
+            tx.executemany("DELETE FROM hf_logsh WHERE layer = ? AND z = ? AND x = ? AND y = ? AND params_hash = ?",
+                           drop_h)
         return len(drop_r) + len(drop_h)
 
     def get_result(self, key: str) -> tuple[str, bytes] | None:

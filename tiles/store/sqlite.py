@@ -10,17 +10,16 @@ leaves nothing.
 from __future__ import annotations
 
 import contextlib
-import math
 import sqlite3
 import threading
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, Self
+from typing import Any
 
-from terrashade.tiles.errors import BadParameter, DiskFull, StoreBusy, StoreError, is_disk_full
+from terrashade.tiles.errors import DiskFull, StoreBusy, StoreError, is_disk_full
+from terrashade.tiles.store.base import SCHEMA_VERSION, StoreBase
 
-SCHEMA_VERSION = 1
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS layers (
@@ -58,8 +57,6 @@ _ADDED_COLUMNS = (("dem_tiles", "hmin", "REAL"), ("dem_tiles", "hmax", "REAL"),
 """Columns added after schema 1's first release (``ALTER TABLE`` on open): a DEM tile's height
 range, the sun a cached result was shaded with (for blocker sun-shadow invalidation), when a cached
 entry was last read (eviction goes least recently used first)."""
-TOUCH_FLUSH = 1024
-"""Reads of cached entries remembered in memory before their times are written (and at each eviction)."""
 
 _BUSY_CODES = (sqlite3.SQLITE_BUSY, sqlite3.SQLITE_LOCKED, sqlite3.SQLITE_READONLY)
 
@@ -103,27 +100,15 @@ class _Connection(sqlite3.Connection):
             raise err from exc
 
 
-class SqliteBase:
-    """The connection, transactions, clock and identity every SQLite aggregate shares."""
+class SqliteBase(StoreBase):
+    """The SQLite engine: one file in WAL mode, a connection per thread, ``BEGIN IMMEDIATE`` writes."""
 
     def __init__(self, path: str | Path, *, create: bool = True, timeout_s: float = 30.0,
                  cache_mb: float | None = None, keep_blocker_versions: int = 16, keep_dem_versions: int = 16) -> None:
         self.path = Path(path)
+        self.location = str(self.path)
         self.timeout_s = timeout_s
-        if keep_blocker_versions < 1 or keep_dem_versions < 1:
-            raise BadParameter("keep at least one version")
-        self.keep_dem_versions = int(keep_dem_versions)
-        """Versions kept per DEM tile (the newest, tombstones included); older ones go with each write."""
-        self.keep_blocker_versions = int(keep_blocker_versions)
-        """Blocker sets kept per scene (the newest); older ones are deleted with each change."""
-        if cache_mb is not None and not (math.isfinite(cache_mb) and cache_mb > 0):
-            raise BadParameter(f"cache size must be a positive number of MiB, got {cache_mb}")
-        self.cache_limit = None if cache_mb is None else int(cache_mb * (1 << 20))
-        """Bytes the result and per-tile array caches may hold together (None: unbounded); LRU first."""
-        self._since_check = 0
-        self._evict_lock = threading.Lock()
-        self._touched: dict[tuple[str, tuple], float] = {}  # ("r", (key,)) | ("h", (layer, z, x, y, phash)) -> time
-        self._touch_lock = threading.Lock()
+        self._options(cache_mb, keep_blocker_versions, keep_dem_versions)
         self._local = threading.local()
         if not self.path.exists() and not create:
             raise StoreError(f"no tile store at {self.path}")
@@ -147,9 +132,7 @@ class SqliteBase:
             self._migrate()
         except sqlite3.DatabaseError as exc:
             raise StoreError(f"{self.path} is not a terrashade tile store ({exc})") from exc
-        self.identity = self._conn().execute("SELECT value FROM meta WHERE key = 'identity'").fetchone()[0]
-        """A random id made with the store: part of every cache key and ETag, so a rebuilt store or
-        another store never answers 304 for a tile it did not serve."""
+        self.identity = self._read_identity()
 
     def _migrate(self) -> None:
         """Add what stores made by older terrashade versions lack (columns, the identity)."""
@@ -197,12 +180,6 @@ class SqliteBase:
             con.close()
             self._local.con = None
 
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
     @contextlib.contextmanager
     def _tx(self) -> Iterator[sqlite3.Connection]:
         """One ``BEGIN IMMEDIATE`` transaction: committed when the block succeeds, rolled back when
@@ -220,17 +197,6 @@ class SqliteBase:
             with contextlib.suppress(sqlite3.Error):  # SQLite may have rolled back already (a full disk)
                 con.rollback()
             raise
-
-    @staticmethod
-    def _tick(con: sqlite3.Connection) -> int:
-        (clock,) = con.execute("SELECT CAST(value AS INTEGER) + 1 FROM meta WHERE key = 'clock'").fetchone()
-        con.execute("UPDATE meta SET value = ? WHERE key = 'clock'", (str(clock),))
-        return int(clock)
-
-    @property
-    def clock(self) -> int:
-        """The newest version handed out."""
-        return int(self._conn().execute("SELECT value FROM meta WHERE key = 'clock'").fetchone()[0])
 
     def ping(self) -> bool:
         """Whether the store answers a query."""

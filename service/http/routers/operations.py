@@ -3,6 +3,7 @@ and the bundled viewer."""
 
 from __future__ import annotations
 
+import asyncio
 from importlib import metadata
 from pathlib import Path
 
@@ -15,7 +16,7 @@ from terrashade.service.errors import StartingUp
 from terrashade.service.http.state import Svc
 from terrashade.service.jobs import code_version
 from terrashade.tiles import grid
-from terrashade.tiles.errors import TileNotFound
+from terrashade.tiles.errors import StoreBusy, TileNotFound
 from terrashade.tiles.images import SH_BASIS_NOTE, transfer_channel_names
 
 router = APIRouter()
@@ -35,9 +36,12 @@ def healthz(svc: Svc) -> dict:
 
 @router.get("/readyz", tags=["operations"], summary="ready to serve tiles")
 async def readyz(svc: Svc) -> JSONResponse:
-    """200 once started, with the queue depth."""
+    """200 once started and while the store answers (a database that is down: 503, retry), with the queue
+    depth."""
     if not svc.ready:
         raise StartingUp("starting up")
+    if svc.store is None or not await asyncio.to_thread(svc.store.ping):
+        raise StoreBusy("the tile store does not answer")
     return JSONResponse({"ready": True, "queue": svc.pool.pending if svc.pool else 0})
 
 
