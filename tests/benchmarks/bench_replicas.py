@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import itertools
 import statistics
 import sys
 import tempfile
@@ -66,9 +67,13 @@ def tiles_of(location: str) -> list[tuple[int, int, int]]:
         return st.dem_tiles("sierra", 11)
 
 
-def throughput(bases: list[str], paths: list[str], seconds: float, clients: int) -> tuple[float, float]:
+_FRESH = itertools.count(3000)
+
+
+def throughput(bases: list[str], paths: list[str], seconds: float, clients: int,
+               cold: bool = False) -> tuple[float, float]:
     """Answers a second and the p50 latency (ms) of ``clients`` clients cycling over ``paths`` (each client
-    on the next replica)."""
+    on the next replica); ``cold``: every request a tile never made (a range of its own)."""
     lat: list[float] = []
     bad = [0]
     stop = time.monotonic() + seconds
@@ -80,7 +85,10 @@ def throughput(bases: list[str], paths: list[str], seconds: float, clients: int)
         with httpx.Client(timeout=120) as c:
             while time.monotonic() < stop:
                 t0 = time.perf_counter()
-                r = c.get(base + paths[k % len(paths)])
+                path = paths[k % len(paths)]
+                if cold:
+                    path = path.replace("radius_m=2000", f"radius_m={next(_FRESH)}")
+                r = c.get(base + path)
                 dt = time.perf_counter() - t0
                 with lock:
                     lat.append(dt)
@@ -106,12 +114,12 @@ def blocker_latency(a: str, b: str, tile: tuple[int, int, int], rounds: int = 10
     out = []
     with httpx.Client(timeout=120) as c:
         for i in range(rounds):
-            before = c.get(b + path).headers["etag"]
+            before = c.head(b + path).headers["etag"]
             ball = {"id": "ball", "lon": w + (e - w) * (0.3 + 0.04 * i), "lat": (s + n) / 2, "height_m": 3300.0,
                     "radius_m": 150.0}
             t0 = time.perf_counter()
             assert c.put(a + "/layers/sierra/blockers", json={"blockers": [ball]}, headers=auth).status_code == 200
-            while c.get(b + path).headers["etag"] == before:
+            while c.head(b + path).headers["etag"] == before:  # (a HEAD renders nothing)
                 time.sleep(0.005)
             out.append(time.perf_counter() - t0)
         c.put(a + "/layers/sierra/blockers", json={"blockers": []}, headers=auth)
@@ -144,8 +152,7 @@ def main() -> int:
             pb = stack.enter_context(server_process(url, ENV, ("--no-demo",)))[1]
             for name, bases in (("SQLite, 1 process", [lite_base]), ("PostgreSQL, 1 replica", [pa]),
                                 ("PostgreSQL, 2 replicas", [pa, pb])):
-                cold = [p.replace("radius_m=2000", f"radius_m={2000 + len(rows) + 1}") for p in paths]
-                c_rate, c_p50 = throughput(bases, cold, args.seconds, args.clients)
+                c_rate, c_p50 = throughput(bases, paths, args.seconds, args.clients, cold=True)
                 for base in bases:  # warm: every replica has made (or read) each tile once
                     throughput([base], paths, 1.0, 1)
                 w_rate, w_p50 = throughput(bases, paths, args.seconds, args.clients)
@@ -159,7 +166,7 @@ def main() -> int:
             for name, w_rate, _, c_rate, _ in rows[1:]:
                 print(f"  {name} / SQLite: warm {w_rate / base_w:.2f}x, cold {c_rate / base_c:.2f}x")
             lat = blocker_latency(pa, pb, tiles[len(tiles) // 2])
-            print(f"\nblocker PUT on one replica -> the other's ETag changes: median {lat * 1e3:.0f} ms")
+            print(f"\nblocker PUT on one replica -> the other's ETag changes (HEAD): median {lat * 1e3:.1f} ms")
     pg.drop_database(url)
     return 0
 
