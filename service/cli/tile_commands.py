@@ -274,6 +274,18 @@ def _todo(store: TileStore, args: argparse.Namespace) -> tuple[list[tuple[int, i
     return todo, zooms
 
 
+STORED_CHUNK = 16
+"""Stored tiles per Dask task."""
+
+
+def _stored(store: TileStore, args: argparse.Namespace, job: tilejobs.TileJob, scene: str | None, backend: Any,
+            z: int, x: int, y: int) -> tuple[bytes, bool, bool]:
+    """One stored tile in this process: its bytes, whether from the cache, whether its halo was complete."""
+    res = tilejobs.render_tile(tilejobs.tile_task(store, args.layer, z, x, y, job, scene), backend,
+                               use_cache=not args.no_cache)
+    return res.data, res.cached, bool(res.meta.get("complete", True))
+
+
 def _tiles_of_store(args: argparse.Namespace, settings: Settings) -> int:
     """``terrashade tiles --store S --layer L``."""
     store = TileStore(args.store, create=False)
@@ -290,16 +302,31 @@ def _tiles_of_store(args: argparse.Namespace, settings: Settings) -> int:
     t0 = time.perf_counter()
     bar = opt.progress(len(todo), args.quiet, unit="tile", desc="tiles")
     hits = incomplete = 0
+    scheduler = args.scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS")
+    where = backend.name
     try:
         with archives.open_writer(args.output, job.fmt or "", md) as out:
-            for z, x, y in todo:
-                task = tilejobs.tile_task(store, args.layer, z, x, y, job, scene)
-                res = tilejobs.render_tile(task, backend, use_cache=not args.no_cache)
-                hits += res.cached
-                incomplete += not res.meta.get("complete", True)
-                out.write(z, x, y, res.data)
-                if bar is not None:
-                    bar.update(1)
+            if scheduler is None and args.workers is None:  # this process, as before
+                results: Any = ((z, x, y, *_stored(store, args, job, scene, backend, z, x, y)) for z, x, y in todo)
+                for z, x, y, data, cached, complete in results:
+                    hits, incomplete = hits + cached, incomplete + (not complete)
+                    out.write(z, x, y, data)
+                    if bar is not None:
+                        bar.update(1)
+            else:  # Dask workers read the store (a database, or a file they share) and cache what they make
+                from terrashade.service.jobs import batch
+
+                sb = batch.StoreBatch(str(args.store), args.layer, job, scene, not args.no_cache,
+                                      args.backend or settings.backend, args.device or settings.device)
+                chunks = [tuple(todo[i:i + STORED_CHUNK]) for i in range(0, len(todo), STORED_CHUNK)]
+                with batch.Engine(scheduler or "local", args.workers) as eng:
+                    where = eng.name
+                    for _, res in eng.map_stored(sb, chunks):
+                        for z, x, y, data, cached, complete in res:
+                            hits, incomplete = hits + cached, incomplete + (not complete)
+                            out.write(z, x, y, data)
+                        if bar is not None:
+                            bar.update(len(res))
     finally:
         if bar is not None:
             bar.close()
@@ -307,5 +334,5 @@ def _tiles_of_store(args: argparse.Namespace, settings: Settings) -> int:
         print(f"terrashade: note: {incomplete} tile(s) had missing neighbours (filled from coarser zooms or "
               "treated as no data)", file=sys.stderr)
     print(f"wrote {args.output} ({len(todo)} {args.product} tiles, zooms {min(zooms)}-{max(zooms)}, {hits} from "
-          f"the cache, {time.perf_counter() - t0:.1f} s, {backend.name})")
+          f"the cache, {time.perf_counter() - t0:.1f} s, {where})")
     return EXIT_OK

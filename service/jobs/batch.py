@@ -23,7 +23,7 @@ import math
 import os
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -76,6 +76,45 @@ class BatchJob:
     pyramid: str | None = None
     """A tile store of the source's coarser zooms (:func:`build_pyramid`, layer ``pyramid``): the far
     field's heights; None: the whole range at full resolution from the source."""
+
+
+@dataclass(frozen=True)
+class StoreBatch:
+    """What every worker needs to shade a layer's stored tiles: the store (a ``postgresql://`` URL, or a
+    file every worker can open), the layer, the tile job, the blockers' scene, whether results are cached
+    (in the store, where the replicas serve them), the backend."""
+
+    store: str
+    layer: str
+    job: tilejobs.TileJob
+    scene: str | None
+    use_cache: bool = True
+    backend: str | None = None
+    device: str | None = None
+
+
+_STORES: dict[str, TileStore] = {}
+
+
+def store_here(location: str) -> TileStore:
+    """This process's handle on a store (one per process: a SQLite connection per thread, or a pool)."""
+    if location not in _STORES:
+        _STORES[location] = TileStore(location, create=False)
+    return _STORES[location]
+
+
+def shade_stored(b: StoreBatch, tiles: tuple[tuple[int, int, int], ...]
+                 ) -> list[tuple[int, int, int, bytes, bool, bool]]:
+    """Shade (or read from the store's cache) stored tiles of a layer, as the tile server does:
+    ``[(z, x, y, encoded tile, from the cache, halo complete)]``. The job is keyed with this worker's own
+    backend, so a result cached by any worker says where it was computed."""
+    st, be = store_here(b.store), backend_here(b)
+    job = replace(b.job, describe={**b.job.describe, "backend": tilejobs.backend_id(be)})
+    out = []
+    for z, x, y in tiles:
+        r = tilejobs.render_tile(tilejobs.tile_task(st, b.layer, z, x, y, job, b.scene), be, use_cache=b.use_cache)
+        out.append((z, x, y, r.data, r.cached, bool(r.meta.get("complete", True))))
+    return out
 
 
 def plan(source: str | Path, zooms: tuple[int, int], tile_size: int = 256, metatile: int = DEFAULT_METATILE,
@@ -290,6 +329,16 @@ class Engine:
             return
         yield from self.stream(shade_metatile, b, tasks, lambda mt: mt.key, OpenCLPlugin(b.backend, b.device),
                                in_flight)
+
+    def map_stored(self, b: StoreBatch, chunks: list[tuple[tuple[int, int, int], ...]], in_flight: int | None = None
+                   ) -> Iterator[tuple[tuple, list[tuple[int, int, int, bytes, bool, bool]]]]:
+        """Stored-tile results (:func:`shade_stored`) of each chunk as they complete."""
+        if self.client is None:
+            for ch in chunks:
+                yield ch, shade_stored(b, ch)
+            return
+        yield from self.stream(shade_stored, b, chunks, lambda ch: "stored-{}-{}-{}-{}".format(len(ch), *ch[0]),
+                               OpenCLPlugin(b.backend, b.device), in_flight)
 
     def n_workers(self) -> int:
         """Workers of the cluster (1 in this process)."""

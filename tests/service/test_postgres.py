@@ -189,3 +189,55 @@ def test_a_database_restart_is_a_503_with_retry_after_and_the_replica_recovers(t
             assert _get(base).status_code == 200
     finally:
         cluster.remove()
+
+
+def test_batch_workers_shade_a_layer_of_the_database_that_the_replicas_then_serve(capsys, db, tmp_path) -> None:
+    """``terrashade tiles --store postgresql://… --workers 1``: a Dask worker reads the layer from the
+    database and caches what it makes there; a replica then serves those tiles from the cache, the same
+    bytes as the command line in this process."""
+    w, s, e, n = grid.bounds(Z, X, Y)
+    argv = ["tiles", "--store", db, "--layer", "sierra", "--product", "svf", "--zooms", str(Z),
+            f"--bbox={w + 1e-4},{s + 1e-4},{e - 1e-4},{n - 1e-4}", "--directions", "8", "--radius", "2001", "-q"]
+    with TileStore(db) as st:
+        before = st.result_count()
+    code, out, err = run(capsys, *argv, "-o", str(tmp_path / "dask.mbtiles"), "--workers", "1")
+    assert code == 0, err
+    assert "0 from the cache" in out and "Dask, 1 worker" in out
+    with TileStore(db) as st:
+        assert st.result_count() > before  # written by the worker, into the shared store
+    code, out, err = run(capsys, *argv, "-o", str(tmp_path / "here.mbtiles"), "--no-cache")
+    assert code == 0, err
+    dask, here = (archives.read_tile(tmp_path / f"{n}.mbtiles", Z, X, Y) for n in ("dask", "here"))
+    assert dask is not None and dask == here
+    code, out, _ = run(capsys, *argv, "-o", str(tmp_path / "again.mbtiles"))
+    assert code == 0 and "1 from the cache" in out  # what the worker cached is every process's
+
+
+def test_writers_on_two_replicas_lose_nothing_and_versions_stay_strictly_increasing(db) -> None:
+    from terrashade.tiles import codecs
+
+    with server_process(db, ENV, ("--no-demo",)) as (_, a), server_process(db, ENV, ("--no-demo",)) as (_, b):
+        acked: dict[str, list[tuple[int, int]]] = {a: [], b: []}
+
+        def write(base: str, x0: int) -> None:
+            with httpx.Client(timeout=30) as c:
+                for i in range(25):
+                    h = np.full((256, 256), float(i), np.float32)
+                    r = c.put(base + f"/layers/sierra/dem/15/{x0 + i}/300", content=codecs.encode(h, "float32"),
+                              params={"encoding": "float"}, headers=AUTH)
+                    assert r.status_code == 201, r.text
+                    acked[base].append((x0 + i, int(r.json()["version"])))
+
+        threads = [threading.Thread(target=write, args=(a, 1000)), threading.Thread(target=write, args=(b, 2000))]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(120)
+        versions = [v for base in (a, b) for _, v in acked[base]]
+        assert len(versions) == 50 and len(set(versions)) == 50  # strictly increasing: no two writes share one
+        for base in (a, b):
+            assert [v for _, v in acked[base]] == sorted(v for _, v in acked[base])
+        with TileStore(db) as st:
+            for base in (a, b):
+                for x, v in acked[base]:
+                    assert st.get_dem("sierra", 15, x, 300, version=v) is not None
