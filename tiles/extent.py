@@ -123,7 +123,7 @@ def _computed(store: TileStore, layer: str, version: int) -> LayerExtent | None:
                        None if hs is None else (float(hs[0]), float(hs[1])))
 
 
-_KEPT: Lru[tuple[str, str, int], LayerExtent] = Lru(256)
+_KEPT: Lru[tuple[str, str, str, int], LayerExtent] = Lru(256)
 """Layer extents, by store and layer version."""
 
 
@@ -131,7 +131,7 @@ def layer_extent(store: TileStore, layer: str) -> LayerExtent | None:
     """A layer's extent (None when it has no live tile), computed once per layer version."""
     store.layer(layer)  # TileNotFound for no layer
     version = store.layer_version(layer)
-    key = (store.identity, layer, version)
+    key = (store.identity, store.location, layer, version)
     kept = _KEPT.get(key)
     if kept is not None:
         return kept

@@ -64,7 +64,7 @@ def cmd_serve(args: argparse.Namespace, settings: Settings) -> int:
     if settings.demo and args.workers > 1:
         _prepare_demo(settings)  # once, before the workers race for it
     host = settings.host if ":" not in settings.host else f"[{settings.host}]"
-    print(f"terrashade: viewer at http://{host}:{settings.port}/ (API docs at /docs); store {settings.store}; "
+    print(f"terrashade: viewer at http://{host}:{settings.port}/ (API docs at /docs); store {_shown(settings.store)}; "
           f"{args.workers} worker process{'es' if args.workers > 1 else ''}", flush=True)
     if generated:  # shown once, when made; never logged
         print(f"terrashade: write token (made now, kept in {token_file}, set TERRASHADE_WRITE_TOKEN to choose one): "
@@ -74,6 +74,13 @@ def cmd_serve(args: argparse.Namespace, settings: Settings) -> int:
     uvicorn.run("terrashade.service.http:app_from_env", factory=True, host=settings.host, port=settings.port,
                 workers=args.workers, log_level="warning" if not args.verbose else "info", **settings.uvicorn_options())
     return EXIT_OK
+
+
+def _shown(location: object) -> str:
+    """A store as messages show it: a database URL without its password."""
+    from terrashade.tiles.store.postgres import redacted
+
+    return redacted(str(location)) if is_database_url(location) else str(location)
 
 
 def write_token(path: Path, fresh: str) -> tuple[str, bool]:

@@ -46,9 +46,9 @@ def cmd_ingest(args: argparse.Namespace, settings: Settings) -> int:
     t0 = time.perf_counter()
     rep = ingest(dem, store, args.layer, zooms=zooms, tile_size=args.tile_size, encoding=args.encoding, band=args.band)
     w, s, e, n = rep.bounds
-    print(f"ingested {dem} into {args.store} layer {rep.layer}: zooms {rep.minzoom}-{rep.maxzoom}, {rep.tiles} tiles "
-          f"({rep.written} written, {rep.unchanged} unchanged), bounds {w:.5f},{s:.5f},{e:.5f},{n:.5f} "
-          f"in {time.perf_counter() - t0:.1f} s")
+    print(f"ingested {dem} into {store.location} layer {rep.layer}: zooms {rep.minzoom}-{rep.maxzoom}, "
+          f"{rep.tiles} tiles ({rep.written} written, {rep.unchanged} unchanged), "
+          f"bounds {w:.5f},{s:.5f},{e:.5f},{n:.5f} in {time.perf_counter() - t0:.1f} s")
     return EXIT_OK
 
 

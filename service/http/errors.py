@@ -18,6 +18,7 @@ from fastapi.responses import JSONResponse
 
 from terrashade.service.errors import OUTCOMES, Abandoned, OutsideData, QueueFull, in_words_of, outcome
 from terrashade.service.http.state import Service
+from terrashade.tiles.errors import StoreBusy
 
 log = logging.getLogger("terrashade")
 
@@ -28,6 +29,8 @@ def detail(exc: BaseException) -> str:
         return "too many tiles in the queue; retry"
     if isinstance(exc, Abandoned):
         return f"not computed: {exc}; retry"
+    if isinstance(exc, StoreBusy):  # (its message names the store: a path or a database's address)
+        return "the tile store is busy or unreachable; retry"
     return in_words_of(str(exc), "http")
 
 

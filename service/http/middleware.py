@@ -3,6 +3,7 @@ tiles answered from memory before routing."""
 
 from __future__ import annotations
 
+import asyncio
 import json
 import logging
 import time
@@ -145,7 +146,9 @@ class HotPathMiddleware:
         assert svc.store is not None
         query = scope["query_string"].decode("latin-1")
         try:
-            hot = svc.hot.get((scope["path"], strip_token(query)), svc.store.clock)
+            store = svc.store  # a database's clock is a network round trip: off the event loop
+            clock = await asyncio.to_thread(lambda: store.clock) if svc.store_is_remote else store.clock
+            hot = svc.hot.get((scope["path"], strip_token(query)), clock)
         except Exception:  # noqa: BLE001 - a store that does not answer: the route answers (503)
             return False
         if hot is None or (svc.settings.read_token is not None and not svc.may_read(scope_token(scope, query))):

@@ -17,7 +17,7 @@ from terrashade.service.http.pool import ComputePool
 from terrashade.service.jobs.tiles import backend_id
 from terrashade.service.settings import Settings
 from terrashade.tiles.errors import BadParameter, TileNotFound
-from terrashade.tiles.store import TileStore, check_name
+from terrashade.tiles.store import SqliteStore, TileStore, check_name
 
 
 class Metrics:
@@ -59,6 +59,11 @@ class Service:
         """Cache-Control of tiles: ``public`` becomes ``private`` when reads need a token (a shared
         cache must not hand a token-protected tile to anyone)."""
         self.missing_cache_control = private_if(settings.missing_cache_control, settings.read_token is not None)
+
+    @property
+    def store_is_remote(self) -> bool:
+        """Whether the store is a database (its reads are network round trips, kept off the event loop)."""
+        return self.store is not None and not isinstance(self.store, SqliteStore)
 
     @property
     def backend_id(self) -> str:

@@ -21,6 +21,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
@@ -80,9 +81,8 @@ class BatchJob:
 
 @dataclass(frozen=True)
 class StoreBatch:
-    """What every worker needs to shade a layer's stored tiles: the store (a ``postgresql://`` URL, or a
-    file every worker can open), the layer, the tile job, the blockers' scene, whether results are cached
-    (in the store, where the replicas serve them), the backend."""
+    """What every worker needs to shade a layer's stored tiles: the store (a ``postgresql://`` URL, or a file
+    every worker opens), layer, job, blockers' scene, whether results are cached there, and the backend."""
 
     store: str
     layer: str
@@ -94,20 +94,21 @@ class StoreBatch:
 
 
 _STORES: dict[str, TileStore] = {}
+_STORES_LOCK = threading.Lock()
 
 
 def store_here(location: str) -> TileStore:
     """This process's handle on a store (one per process: a SQLite connection per thread, or a pool)."""
-    if location not in _STORES:
-        _STORES[location] = TileStore(location, create=False)
-    return _STORES[location]
+    with _STORES_LOCK:
+        if location not in _STORES:
+            _STORES[location] = TileStore(location, create=False)
+        return _STORES[location]
 
 
 def shade_stored(b: StoreBatch, tiles: tuple[tuple[int, int, int], ...]
                  ) -> list[tuple[int, int, int, bytes, bool, bool]]:
-    """Shade (or read from the store's cache) stored tiles of a layer, as the tile server does:
-    ``[(z, x, y, encoded tile, from the cache, halo complete)]``. The job is keyed with this worker's own
-    backend, so a result cached by any worker says where it was computed."""
+    """Stored tiles of a layer, as the tile server makes them: ``[(z, x, y, bytes, cached, halo complete)]``,
+    keyed with this worker's own backend (a result cached by any worker says where it was computed)."""
     st, be = store_here(b.store), backend_here(b)
     job = replace(b.job, describe={**b.job.describe, "backend": tilejobs.backend_id(be)})
     out = []

@@ -130,10 +130,10 @@ def scene_spheres(store: TileStore, scene: str | None) -> SceneSpheres | None:
     v = store.blockers_head(scene)
     if v == 0:
         return None
-    hit = _SCENES.get((store.identity, scene, v))
+    hit = _SCENES.get((store.identity, store.location, scene, v))
     if hit is not None:
         return hit
     v, bl = store.get_blockers(scene)  # the newest set in one read (version v may be pruned by now)
     out = SceneSpheres.of(v, flatten(bl))
-    _SCENES.put((store.identity, scene, v), out)
+    _SCENES.put((store.identity, store.location, scene, v), out)
     return out

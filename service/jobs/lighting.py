@@ -256,7 +256,7 @@ def layer_place(store: Any, layer: str) -> TilePlace:
             raise TileNotFound(f"layer {layer!r} has no tiles")
         return place_in_store(store, layer, tuple(s["bounds"]), s["maxzoom"])
 
-    return _PLACES.get_or_make((store.identity, layer, store.layer_version(layer)), make)
+    return _PLACES.get_or_make((store.identity, store.location, layer, store.layer_version(layer)), make)
 
 
 def place_in_raster(ds: Any, band: int) -> TilePlace:

@@ -211,7 +211,7 @@ _SUN_SLOPES: Lru[tuple, np.ndarray] = Lru(256)
 def sun_slopes(t: TileTask, backend: Backend, azimuth_deg: float) -> np.ndarray:
     """The tile's exact horizon slopes in the sun's azimuth over its halo, ``(size, size)``; kept in
     memory per DEM version of the window, so a moving blocker does not re-sweep the terrain."""
-    key = (t.store.identity, t.layer, *t.tile, t.dem_version, t.job.terrain_hash, repr(t.reach.key),
+    key = (t.store.identity, t.store.location, t.layer, *t.tile, t.dem_version, t.job.terrain_hash, repr(t.reach.key),
            round(float(azimuth_deg), 6))
 
     def make() -> np.ndarray:

@@ -331,3 +331,26 @@ def test_the_caches_keep_what_is_read(make) -> None:
     other = make()  # another process's view: the read times are in the store, and its eviction goes by them
     assert other.evict(1 << 18) > 0
     assert other.get_result(keys[0]) is not None and other.get_result(keys[-4]) is None  # (3 of 60 kB kept)
+
+
+def test_concurrent_writers_of_two_processes_lose_no_edit(make) -> None:
+    """Blocker read-modify-writes from two handles (two replicas) at once keep every edit; the same
+    result or layer written by both at once is no error (each engine's own locking)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    a, b = make(), make()
+    a.create_layer("dem")
+    box = window_box(8, 20, 20, 256, 10)
+
+    def edits(s, tag: str) -> None:
+        for i in range(15):
+            s.edit_blockers("air", lambda cur, i=i: ([*cur, {"id": f"{tag}{i}"}], []))
+            s.put_result("same", layer="dem", z=8, x=20, y=20, product="svf", phash="p", inputs={"dem": 0},
+                         code_version="c", media_type="image/png", data=tag.encode() * 10, window=box)
+            s.create_layer("dem", exist_ok=True)
+
+    with ThreadPoolExecutor(2) as ex:
+        list(ex.map(edits, (a, b), ("a", "b")))
+    v, spheres = a.get_blockers("air")
+    assert sorted(s["id"] for s in spheres) == sorted(f"{t}{i}" for t in "ab" for i in range(15))
+    assert a.result_count() == 1 and a.get_result("same")[1] in (b"a" * 10, b"b" * 10)

@@ -34,7 +34,8 @@ class SqlArrays(SqlResults):
             con.execute("INSERT INTO hf_logsh (layer, z, x, y, params_hash, dem_version, data, created) "
                         "VALUES (?, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT (layer, z, x, y, params_hash) DO UPDATE SET "
                         "dem_version = excluded.dem_version, data = excluded.data, created = excluded.created, "
-                        "used = NULL", (layer, z, x, y, phash, int(dem_version), blob, time.time()))
+                        "used = NULL WHERE hf_logsh.dem_version <= excluded.dem_version",
+                        (layer, z, x, y, phash, int(dem_version), blob, time.time()))
         self._maybe_evict(len(blob))
 
     def get_array(self, layer: str, z: int, x: int, y: int, phash: str, dem_version: int) -> np.ndarray | None:

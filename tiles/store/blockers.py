@@ -41,10 +41,10 @@ class SqlBlockers(StoreBase):
         ``keep_blocker_versions`` are deleted (renders in flight read the version they were keyed at)."""
         check_name(scene, "scene")
         with self._tx() as con:
+            v = self._tick(con)  # first: the clock's lock makes the read-modify-write one at a time everywhere
             row = self._newest_blockers("spheres", scene, con=con)
             new, fps = edit(json.loads(row[0]) if row else [])
             box = union_box((f[0], f[1], f[2], f[3]) for f in fps)
-            v = self._tick(con)
             con.execute("INSERT INTO blocker_sets VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
                         (scene, v, json.dumps(new, sort_keys=True), *(box or (None,) * 4), time.time()))
             con.execute("DELETE FROM blocker_sets WHERE scene = ? AND version < (SELECT MIN(version) FROM "

@@ -50,15 +50,14 @@ class SqlDemTiles(StoreBase):
     @staticmethod
     def _create_layer(con: Connection, name: str, size: int, enc: str, attrs: dict | None,
                       exist_ok: bool) -> None:
-        row = con.execute("SELECT tile_size, encoding FROM layers WHERE name = ?", (name,)).fetchone()
-        if row is not None:
+        made = con.execute("INSERT INTO layers VALUES (?, ?, ?, ?, ?) ON CONFLICT (name) DO NOTHING",
+                           (name, size, enc, json.dumps(attrs or {}), time.time())).rowcount
+        if made != 1:  # there already (or made by another writer just now)
+            row = con.execute("SELECT tile_size, encoding FROM layers WHERE name = ?", (name,)).fetchone()
             if not exist_ok:
                 raise BadParameter(f"layer {name!r} exists")
             if (row[0], row[1]) != (size, enc):
                 raise BadParameter(f"layer {name!r} exists with {row[0]}-px {row[1]} tiles, not {size}-px {enc}")
-        else:
-            con.execute("INSERT INTO layers VALUES (?, ?, ?, ?, ?)", (name, size, enc, json.dumps(attrs or {}),
-                                                                      time.time()))
 
     def layer(self, name: str, con: Connection | None = None) -> Layer:
         """A layer, or :class:`TileNotFound` (read in the open transaction ``con`` if given)."""

@@ -22,7 +22,6 @@ import uuid
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
-from urllib.parse import urlsplit, urlunsplit
 
 from terrashade.tiles.errors import DiskFull, StoreBusy, StoreError
 from terrashade.tiles.store.base import Connection, StoreBase
@@ -39,13 +38,16 @@ WAIT_S = 3.0
 
 
 def redacted(url: str) -> str:
-    """A database URL without its password (for messages and logs)."""
-    parts = urlsplit(url)
-    if parts.password is None:
+    """A database URL without its password (in the user part or the query), for messages and logs."""
+    scheme, sep, rest = url.partition("://")
+    if not sep:
         return url
-    host = parts.hostname or ""
-    netloc = f"{parts.username or ''}:***@{host}" + (f":{parts.port}" if parts.port else "")
-    return urlunsplit((parts.scheme, netloc, parts.path, parts.query, parts.fragment))
+    netloc, slash, tail = rest.partition("/")
+    if "@" in netloc:
+        user, _, hosts = netloc.rpartition("@")
+        netloc = f"{user.split(':', 1)[0]}:***@{hosts}" if ":" in user else netloc
+    tail = re.sub(r"(?i)(password=)[^&]*", r"\1***", tail)
+    return f"{scheme}://{netloc}{slash}{tail}"
 
 
 def migrations() -> list[tuple[int, str, str]]:
@@ -140,7 +142,9 @@ class PgBase(StoreBase):
         wait = min(timeout_s, WAIT_S)  # a database away is a quick 503, not a request held for the busy timeout
         self._pool = ConnectionPool(url, min_size=1, max_size=max(size, 1), timeout=wait, open=False,
                                     check=ConnectionPool.check_connection,  # (after a database restart)
-                                    kwargs={"autocommit": True, "connect_timeout": max(1, int(wait))},
+                                    kwargs={"autocommit": True, "connect_timeout": max(1, int(wait)),
+                                            # a write behind a long one (an ingest) gives up as SQLite's does
+                                            "options": f"-c lock_timeout={int(timeout_s * 1000)}"},
                                     name=f"terrashade-{uuid.uuid4().hex[:6]}")
         self._pool.open(wait=False)
         try:
@@ -167,7 +171,8 @@ class PgBase(StoreBase):
             yield
         except pg.errors.DiskFull as exc:
             raise DiskFull(self.location, self._reason(exc)) from None
-        except (pg.OperationalError, PoolTimeout) as exc:
+        except (pg.OperationalError, pg.InterfaceError, pg.errors.ReadOnlySqlTransaction, PoolTimeout) as exc:
+            # down, restarting, failed over to a standby, or every connection busy: retry
             raise StoreBusy(f"tile store {self.location} is unreachable or busy ({self._reason(exc)})") from None
 
     def _migrate(self, create: bool) -> None:
@@ -175,6 +180,13 @@ class PgBase(StoreBase):
         may start at once); refuse a schema newer than this code, and a database never set up unless
         ``create``."""
         known = migrations()
+        if self._conn().execute("SELECT to_regclass('schema_migrations')").fetchone()[0] is not None:
+            newest = self._conn().execute("SELECT MAX(version) FROM schema_migrations").fetchone()[0]
+            if newest is not None and int(newest) >= known[-1][0]:
+                if int(newest) > known[-1][0]:
+                    raise StoreError(f"{self.location} has store schema {newest}; this terrashade reads up to "
+                                     f"{known[-1][0]} (upgrade terrashade)")
+                return  # up to date: no DDL, no lock (a role that may only read and write is enough)
         with self._tx() as tx:
             tx.execute("SELECT pg_advisory_xact_lock(?)", (MIGRATION_LOCK,))
             tx.execute("CREATE TABLE IF NOT EXISTS schema_migrations (version INTEGER PRIMARY KEY, name TEXT NOT NULL, "

@@ -33,15 +33,17 @@ class SqlResults(StoreBase):
             if old is not None:
                 con.execute("DELETE FROM results WHERE id = ?", old)
                 con.execute("DELETE FROM results_box WHERE id = ?", old)
-            (rid,) = con.execute(
+            got = con.execute(
                 "INSERT INTO results (key, layer, z, x, y, product, params_hash, inputs, code_version, scene, "
                 "dem_version, blockers_version, media_type, data, created, sun_az, sun_el) VALUES "
-                "(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
+                "(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT (key) DO NOTHING RETURNING id",
                 (key, layer, z, x, y, product, phash, json.dumps(inputs, sort_keys=True), code_version, scene,
                  int(inputs.get("dem", 0)), int(scene_version), media_type, bytes(data), time.time(),
                  *(sun if sun is not None else (None, None)))).fetchone()
+            if got is None:  # another writer stored this key just now: the same result, by its key
+                return
             con.execute("INSERT INTO results_box VALUES (?, ?, ?, ?, ?)",
-                        (rid, window[0], window[2], window[1], window[3]))
+                        (got[0], window[0], window[2], window[1], window[3]))
         self._maybe_evict(len(data))
 
     def cache_bytes(self) -> int:
