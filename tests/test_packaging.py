@@ -33,8 +33,20 @@ for bare in ("compute", "tiles", "service"):
 import terrashade.compute, terrashade.tiles, terrashade.service.cli
 from terrashade.compute.runtime.opencl import kernel_dir
 from terrashade.compute.blockers.spheres import TABLE
-assert (kernel_dir() / "sh.cl").is_file() and TABLE.is_file()
+from terrashade.tiles import demo_dem
+from terrashade.tiles.store.postgres import migrations
+assert (kernel_dir() / "sh.cl").is_file() and TABLE.is_file() and demo_dem().is_file() and migrations()
 print(terrashade.compute.__name__)
 """
     p = subprocess.run([sys.executable, "-I", "-c", code], cwd=tmp_path, capture_output=True, text=True)
     assert p.returncode == 0 and p.stdout.strip() == "terrashade.compute", p.stderr
+
+
+def test_the_command_runs_where_the_folders_are_not_on_the_path(tmp_path) -> None:
+    """The installed command from a clean directory (``-I``: no current directory on ``sys.path``): every
+    resource is found through the import name (the demo DEM was looked up as ``tiles`` and failed)."""
+    out = tmp_path / "svf.tif"
+    p = subprocess.run([sys.executable, "-I", "-m", "terrashade.service.cli", "shade", "--demo", "-o", str(out),
+                        "--product", "svf", "--directions", "4", "--radius", "300", "-q"],
+                       cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0 and out.is_file(), p.stderr

@@ -12,4 +12,4 @@ from pathlib import Path
 
 def demo_dem() -> Path:
     """Path of the bundled demo DEM (Sierra Nevada, 1100 × 1100 at 30 m; see tiles/data/README.md)."""
-    return Path(str(resources.files("tiles") / "data" / "sierra_30m.tif"))
+    return Path(str(resources.files("terrashade.tiles") / "data" / "sierra_30m.tif"))
