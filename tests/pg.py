@@ -10,11 +10,12 @@ import contextlib
 import glob
 import os
 import shutil
-import socket
 import subprocess
 import tempfile
 import uuid
 from pathlib import Path
+
+from tests.served import free_port
 
 URL_ENV = "TERRASHADE_TEST_PG_URL"
 REQUIRE_ENV = "TERRASHADE_REQUIRE_PG"
@@ -30,12 +31,6 @@ def _bindir() -> Path | None:
         return Path(found).resolve().parent
     dirs = sorted(glob.glob("/usr/lib/postgresql/*/bin"))
     return Path(dirs[-1]) if dirs else None
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class Cluster:
@@ -56,7 +51,7 @@ class Cluster:
             shutil.chown(self.root, "postgres")
             shutil.chown(self.sock, "postgres")
             self.prefix = ["runuser", "-u", "postgres", "--"]
-        self.port = _free_port()
+        self.port = free_port()
         self.url = f"postgresql://postgres@127.0.0.1:{self.port}/postgres"
         self._run("initdb", "-D", str(self.data), "-U", "postgres", "-A", "trust", "--no-sync")
         self.start()
