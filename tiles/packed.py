@@ -197,10 +197,67 @@ def horizon_at(horizon_half: np.ndarray, size: int) -> np.ndarray:
     return rows[:, :, i0] * (1 - t)[None, None, :] + rows[:, :, i1] * t[None, None, :]
 
 
+def tile_positions(z: int, x: int, y: int, heights: np.ndarray) -> np.ndarray:
+    """Pixel centres ``(3, size, size)`` of tile z/x/y in its own frame's metres (east, north, height):
+    the frame the server casts sphere shadows in (:class:`tiles.grid.TileFrame`)."""
+    from terrashade.tiles.grid import TileFrame
+
+    h = np.asarray(heights, dtype=np.float64)
+    f = TileFrame.for_tile(z, x, y, h.shape[0])
+    cols = (np.arange(h.shape[1]) - 0.5 * (h.shape[1] - 1))[None, :]
+    return np.stack([cols * f.dx[:, None], np.broadcast_to(f.ys[:, None], h.shape), h])
+
+
+def tile_spheres(z: int, x: int, y: int, size: int, spheres: list) -> np.ndarray:
+    """``(N, 4)`` ``[x, y, z, r]`` of spheres ``[lon, lat, height_m, radius_m]`` (GET …/spheres) in
+    tile z/x/y's frame."""
+    from terrashade.tiles.grid import TileFrame
+
+    a = np.asarray(spheres, dtype=np.float64).reshape(-1, 4)
+    if not len(a):
+        return np.zeros((0, 4))
+    return np.concatenate([TileFrame.for_tile(z, x, y, size).to_local(a[:, 0], a[:, 1], a[:, 2]), a[:, 3:]], axis=1)
+
+
+def _disc_overlap(d: np.ndarray, r: float, b: np.ndarray) -> np.ndarray:
+    """Part of a disc of angular radius ``r`` that a disc of radius ``b`` at angle ``d`` covers (radians,
+    flat): relight.js's ``overlap``, the server's :func:`compute.shading.sun.disc_overlap_fraction`."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        c1 = np.clip((d * d + r * r - b * b) / (2 * d * r), -1.0, 1.0)
+        c2 = np.clip((d * d + b * b - r * r) / (2 * d * b), -1.0, 1.0)
+        k = np.sqrt(np.maximum((-d + r + b) * (d + r - b) * (d - r + b) * (d + r + b), 0.0))
+        lens = (r * r * np.arccos(c1) + b * b * np.arccos(c2) - 0.5 * k) / (math.pi * r * r)
+    within = np.where(b >= r, 1.0, (b / r) ** 2)
+    return np.where(d >= b + r, 0.0, np.where(d <= np.abs(b - r), within, lens))
+
+
+def sphere_sun_cover(positions: np.ndarray, spheres: np.ndarray, direction: np.ndarray,
+                     radius_deg: float) -> np.ndarray:
+    """The part of the sun's disc ``(rows, cols)`` that spheres ``(N, 4)`` hide from points
+    ``(3, rows, cols)`` (one frame's metres): ``1 − Π (1 − overlap)``, each sphere a disc of angular
+    radius ``asin(r / d)`` at angle γ from the sun (the server's rule; a point inside a sphere sees none)."""
+    p = np.asarray(positions, dtype=np.float64)
+    s = np.asarray(direction, dtype=np.float64)
+    keep = np.ones(p.shape[1:])
+    for cx, cy, cz, r in np.asarray(spheres, dtype=np.float64).reshape(-1, 4):
+        d = np.stack([cx - p[0], cy - p[1], cz - p[2]])
+        dist = np.linalg.norm(d, axis=0)
+        along = np.einsum("k...,k->...", d, s)
+        across = np.linalg.norm(np.cross(d, s, axis=0), axis=0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            beta = np.arcsin(np.clip(r / dist, 0.0, 1.0))
+        cover = np.where(dist <= r, 1.0, _disc_overlap(np.arctan2(across, along), math.radians(radius_deg), beta))
+        keep = keep * (1.0 - cover)
+    return 1.0 - keep
+
+
 def relight_reference(transfer_rgb: np.ndarray, horizon_rgb: np.ndarray, light: dict, size: int,
-                      directions: int) -> np.ndarray:
+                      directions: int, *, positions: np.ndarray | None = None,
+                      spheres: np.ndarray | None = None) -> np.ndarray:
     """The relighting client (service/static/relight.js) in numpy: ``(4, size, size)`` 8-bit sRGB and
-    alpha of packed tiles under a light document (``sh``, ``sun``, ``albedo``, ``exposure``)."""
+    alpha of packed tiles under a light document (``sh``, ``sun``, ``albedo``, ``exposure``). With
+    ``positions`` (:func:`tile_positions`, from the DEM tile) and ``spheres`` in the tile's frame
+    (:func:`tile_spheres`), the spheres' sun shadows too."""
     t = unpack(transfer_rgb, "transfer", size)
     hz = np.nan_to_num(horizon_at(unpack(horizon_rgb, "horizon", size, directions), size), nan=-90.0)
     ok = np.isfinite(t[0])
@@ -218,6 +275,9 @@ def relight_reference(transfer_rgb: np.ndarray, horizon_rgb: np.ndarray, light: 
     h = hz[k0] + (hz[k1] - hz[k0]) * (f - math.floor(f))
     d = np.clip((sun["elevation_deg"] - h) / sun["angular_radius_deg"], -1.0, 1.0)
     vis = 1.0 - (np.arccos(d) - d * np.sqrt(1.0 - d * d)) / math.pi
+    if on and positions is not None and spheres is not None and len(spheres):
+        vis = vis * (1.0 - sphere_sun_cover(positions, spheres, np.asarray(sun["direction"]),
+                                            sun["angular_radius_deg"]))
     irr = irr + np.asarray(e_sun)[..., None, None] * (vis * cosi)[None]
     lin = np.clip(2.0 ** light.get("exposure", 0.0) * light["albedo"] * irr, 0.0, 1.0)
     srgb = np.where(lin <= 0.0031308, 12.92 * lin, 1.055 * np.power(lin, 1 / 2.4) - 0.055)

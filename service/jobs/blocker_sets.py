@@ -22,6 +22,16 @@ def current(store: TileStore, layer: str) -> tuple[int, list[dict]]:
     return store.get_blockers(layer)
 
 
+def spheres_document(store: TileStore, layer: str) -> dict:
+    """The layer's blockers as the spheres the server shades with (meshes placed, every sphere
+    ``[lon, lat, height_m, radius_m]``), for clients that cast their sun shadows themselves."""
+    store.layer(layer)
+    ss = scene_spheres(store, layer)
+    rows = [] if ss is None else ss.lonlat.tolist()
+    return {"layer": layer, "version": 0 if ss is None else ss.version, "count": len(rows),
+            "fields": ["lon", "lat", "height_m", "radius_m"], "spheres": rows}
+
+
 def apply_ops(cur: list[dict], ops: Iterable[BatchOp]) -> tuple[list[dict], list[dict]]:
     """Batch operations on a blocker list: the new list and the blockers touched (old and new)."""
     by_id = {b["id"]: b for b in cur}

@@ -26,6 +26,8 @@ VIEW_PX = (1024, 768)
 """The view a default centre and zoom fit the data into, CSS pixels."""
 STYLE_PRODUCTS = ("shaded", "svf", "ao")
 """Products a style can show as they are: pictures (transfer and horizon PNGs are packed data for shaders)."""
+TERRAIN_DELTA_ZOOM = 1
+"""MapLibre's terrain asks for DEM tiles this many zooms coarser than the map's (TerrainSourceCache.deltaZoom)."""
 BACKGROUND = "#e8e4dc"
 SKY = {"sky-color": "#88c6fc", "horizon-color": "#e6eef5", "fog-color": "#e6eef5", "sky-horizon-blend": 0.6,
        "horizon-fog-blend": 0.6, "fog-ground-blend": 1.0}
@@ -122,7 +124,8 @@ def tilejson(store: TileStore, name: str, base: str, product: str, fmt: str, pai
     dem = {"url": dem_url(base, name, "mapbox", pairs), "tiles": [dem_tiles(base, name, "mapbox", pairs)],
            "encoding": "mapbox", "tileSize": size}
     light = with_query(f"{base}/layers/{name}/light", token_pairs(pairs))
-    member: dict = {"product": product, "format": fmt, "light": light}
+    spheres = with_query(f"{base}/layers/{name}/spheres", token_pairs(pairs))
+    member: dict = {"product": product, "format": fmt, "light": light, "spheres": spheres}
     layout = packed_layout(product, fmt, size, directions)
     if layout is not None:
         member["layout"] = layout
@@ -145,7 +148,8 @@ def style(store: TileStore, name: str, base: str, pairs: Pairs) -> dict:
     ext, size = extent(store, name), store.layer(name).tile_size
     w, s, e, n = ext.bounds
     shift = math.log2(size / 512)  # MapLibre's zoom is in 512-px levels: 256-px tiles of z12 show at 11
-    zoom = min(ext.maxzoom + shift, max(ext.minzoom + shift, fit_zoom(ext.bounds, 512), 0.0))
+    # (and its terrain loads DEM tiles one zoom coarser than it draws: below minzoom + shift + 1, none)
+    zoom = min(ext.maxzoom + shift, max(ext.minzoom + shift + TERRAIN_DELTA_ZOOM, fit_zoom(ext.bounds, 512), 0.0))
     return {
         "version": 8, "name": f"terrashade {name}",
         "metadata": {"terrashade:layer": name},

@@ -114,3 +114,79 @@ def test_relit_tiles_match_the_shaded_tile(client, light) -> None:
     err = np.abs(got[:3].astype(int) - shaded[:3].astype(int))[:, ok]
     p99 = np.percentile(err, 99)
     assert err.mean() <= tol.RELIT_MEAN and p99 <= tol.RELIT_P99, (err.mean(), p99)
+
+
+def dem_heights(content: bytes) -> np.ndarray:
+    """Heights of a Terrain-RGB (``mapbox``) DEM tile, as relight.js decodes them."""
+    rgb = _rgb(content)[:3].astype(np.float64)
+    return -10000.0 + (rgb[0] * 65536 + rgb[1] * 256 + rgb[2]) * 0.1
+
+
+def shadow_sphere(client, z: int, x: int, y: int, above_m: float = 800.0, radius_m: float = 400.0) -> dict:
+    """A sphere ``above_m`` over the middle of tile z/x/y (the issue's: 400 m, 800 m up)."""
+    from terrashade.tiles.grid import TileFrame
+
+    h = dem_heights(client.get(f"/layers/sierra/dem/{z}/{x}/{y}", params={"encoding": "mapbox"}).content)
+    lon, lat = TileFrame.for_tile(z, x, y).lonlat(np.array([128.0]), np.array([128.0]))
+    return {"id": "sun-shadow", "kind": "sphere", "lon": float(lon[0]), "lat": float(lat[0]),
+            "height_m": float(h[128, 128] + above_m), "radius_m": radius_m}
+
+
+def test_the_spheres_document_is_versioned_and_etagged(client) -> None:
+    empty = client.get("/layers/sierra/spheres")
+    assert empty.status_code == 200 and empty.json()["spheres"] == [], empty.text
+    sphere = shadow_sphere(client, 12, 691, 1588)
+    assert client.put("/layers/sierra/blockers", headers=AUTH, json={"blockers": [sphere]}).status_code == 200
+    try:
+        r = client.get("/layers/sierra/spheres")
+        doc = r.json()
+        assert doc["count"] == 1 and doc["fields"] == ["lon", "lat", "height_m", "radius_m"], doc
+        assert doc["spheres"] == [[sphere["lon"], sphere["lat"], sphere["height_m"], sphere["radius_m"]]]
+        assert doc["version"] > empty.json()["version"] and r.headers["etag"] != empty.headers["etag"]
+        assert "no-cache" in r.headers["cache-control"]  # (one URL, a changing set: always revalidated)
+        again = client.get("/layers/sierra/spheres", headers={"If-None-Match": r.headers["etag"]})
+        assert again.status_code == 304 and again.headers["etag"] == r.headers["etag"]
+        tj = client.get("/layers/sierra/tilejson.json", params={"product": "transfer", "format": "webp"}).json()
+        assert tj["terrashade"]["spheres"].endswith("/layers/sierra/spheres")
+    finally:
+        client.put("/layers/sierra/blockers", headers=AUTH, json={"blockers": []})
+    assert client.get("/layers/nowhere/spheres").status_code == 404
+
+
+@pytest.mark.parametrize("light", [{"sun_azimuth": 200, "sun_elevation": 35, "sky": "cie:12"},
+                                   {"sun_azimuth": 100, "sun_elevation": 15, "sky": "uniform"}])
+def test_relit_tiles_carry_the_spheres_sun_shadows(client, light) -> None:
+    """Issue 28 D1: the client's picture with the spheres' sun shadows (DEM tile heights, the spheres
+    document) equals the server's shaded tile with blockers: mean <= 1/255 and p99 <= 4/255 over the
+    tile and within 8 px of the shadow; without them the shadow is missing (the test can fail)."""
+    from scipy import ndimage
+
+    z, x, y, d = 12, 691, 1588, 32
+    sphere = shadow_sphere(client, z, x, y)
+    if light["sun_elevation"] < 20:  # (a longer shadow, to the west: the sphere on the tile's east side)
+        sphere = {**sphere, "lon": sphere["lon"] + 0.02}
+    assert client.put("/layers/sierra/blockers", headers=AUTH, json={"blockers": [sphere]}).status_code == 200
+    try:
+        tile = f"/layers/sierra/tiles/WebMercatorQuad/{z}/{x}/{y}"
+        tr = _rgb(client.get(f"{tile}.webp", params={"product": "transfer"}).content)[:3]
+        hz = _rgb(client.get(f"{tile}.webp", params={"product": "horizon", "directions": d}).content)[:3]
+        doc = client.get("/layers/sierra/light", params=light).json()
+        shaded = _rgb(client.get(f"{tile}.png", params=light).content)
+        clear = _rgb(client.get(f"{tile}.png", params={**light, "blockers": "false"}).content)
+        heights = dem_heights(client.get(f"/layers/sierra/dem/{z}/{x}/{y}", params={"encoding": "mapbox"}).content)
+        spheres = packed.tile_spheres(z, x, y, 256, client.get("/layers/sierra/spheres").json()["spheres"])
+        got = packed.relight_reference(tr, hz, doc, 256, d, positions=packed.tile_positions(z, x, y, heights),
+                                       spheres=spheres)
+        bare = packed.relight_reference(tr, hz, doc, 256, d)
+    finally:
+        client.put("/layers/sierra/blockers", headers=AUTH, json={"blockers": []})
+    ok = shaded[3] > 0
+    dark = (clear[:3].astype(int) - shaded[:3].astype(int)).max(axis=0) > 20
+    assert dark.sum() > 300, dark.sum()  # the server's sun shadow is in the tile
+    near = ndimage.binary_dilation(dark, iterations=8) & ok
+    for where in (ok, near) if light["sun_elevation"] >= 20 else (near,):  # (a low sun's terrain: D4, below)
+        err = np.abs(got[:3].astype(int) - shaded[:3].astype(int))[:, where]
+        assert err.mean() <= tol.RELIT_MEAN and np.percentile(err, 99) <= tol.RELIT_P99, (err.mean(),
+                                                                                          np.percentile(err, 99))
+    missed = np.abs(bare[:3].astype(int) - shaded[:3].astype(int))[:, near]
+    assert np.percentile(missed, 99) > 4 * tol.RELIT_P99  # (the picture without them: the shadow is missing)

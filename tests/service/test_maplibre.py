@@ -191,6 +191,14 @@ def test_relit_terrain_in_maplibre(tmp_path, maplibre_dist) -> None:
             assert state["ready"] and state["errors"] == [], state
             assert state["version"] == VERSION and state["zoom"] == 10, state
             assert state["tiles"] == 4 and state["mosaic"]["width"] == 512, state
+            # 3-D terrain: DEM tiles loaded, and a terrain elevation at the centre (the Sierra: above 1 km)
+            wait.until(lambda d: d.execute_script(
+                "const m = window.terrashadeMap.map; return m.loaded() && m.queryTerrainElevation(m.getCenter())"))
+            dem = driver.execute_script("return performance.getEntriesByType('resource').map((e) => e.name)"
+                                        ".filter((n) => /\\/dem\\/\\d+\\//.test(n))")
+            elevation = driver.execute_script("const m = window.terrashadeMap.map;"
+                                              " return m.queryTerrainElevation(m.getCenter())")
+            assert len(dem) >= 4 and elevation > 1000, (dem, elevation)
 
             # MapLibre: terrain on, the relit picture a canvas source under a raster layer
             got = driver.execute_script("""

@@ -93,3 +93,84 @@ def test_the_viewer_relights_with_its_time_slider(server) -> None:
         assert driver.execute_script("return window.terrashade.tileErrors") == 0 and not severe(driver)
     finally:
         driver.quit()
+
+
+def test_relight_js_casts_the_spheres_sun_shadows(server) -> None:
+    """Issue 28 D1 in the browser: with the layer's spheres and the tile's DEM, relight.js draws the
+    spheres' sun shadows as its numpy reference does, and places the spheres in the tile's frame as
+    tiles/grid.py does."""
+    from tests.service.test_client_tiles import dem_heights
+
+    z, x, y = 12, 691, 1588
+    light_q = "sun_azimuth=200&sun_elevation=35&sky=cie:12"
+    base = f"{server}/layers/sierra"
+    heights = dem_heights(httpx.get(f"{base}/dem/{z}/{x}/{y}?encoding=mapbox").content)
+    from terrashade.tiles.grid import TileFrame
+
+    lon, lat = TileFrame.for_tile(z, x, y).lonlat(np.array([128.0]), np.array([128.0]))
+    sphere = {"id": "s", "kind": "sphere", "lon": float(lon[0]), "lat": float(lat[0]),
+              "height_m": float(heights[128, 128] + 800), "radius_m": 400}
+    assert httpx.put(f"{base}/blockers", headers=AUTH, json={"blockers": [sphere]}, timeout=60).status_code == 200
+    driver = chromium()
+    try:
+        driver.get(f"{server}/static/terrashade/bench.html")
+        out = driver.execute_async_script(
+            "const done = arguments[arguments.length - 1];"
+            "window.terrashadeBench.run({layer: 'sierra', z: 12, tiles: arguments[0], lights: arguments[1],"
+            " directions: 16, repeats: 2, spheres: true}).then(done).catch((e) => done({error: String(e)}));",
+            [[x, y]], [light_q])
+        assert "error" not in out, out
+        assert out["requestsDuringRelight"] == 0 and not severe(driver)
+        doc = httpx.get(f"{base}/spheres").json()
+        tile = f"{base}/tiles/WebMercatorQuad/{z}/{x}/{y}.webp"
+        tr = _rgb(httpx.get(f"{tile}?product=transfer", timeout=120).content)[:3]
+        hz = _rgb(httpx.get(f"{tile}?product=horizon&directions=16", timeout=120).content)[:3]
+    finally:
+        driver.quit()
+        httpx.put(f"{base}/blockers", headers=AUTH, json={"blockers": []}, timeout=60)
+    local = packed.tile_spheres(z, x, y, 256, doc["spheres"])
+    assert np.allclose(out["local"][0], local, atol=0.01, rtol=0), (out["local"][0], local)  # (cm: the frame)
+    w, h, size = out["width"], out["height"], out["size"]
+    got = np.moveaxis(np.frombuffer(base64.b64decode(out["lights"][0]), np.uint8).reshape(h, w, 4)[::-1][:size, :size],
+                      -1, 0)
+    light = httpx.get(f"{base}/light?{light_q}").json()
+    want = packed.relight_reference(tr, hz, light, size, 16, positions=packed.tile_positions(z, x, y, heights),
+                                    spheres=local)
+    bare = packed.relight_reference(tr, hz, light, size, 16)
+    assert ((bare[:3].astype(int) - want[:3].astype(int)).max(axis=0) > 20).sum() > 300  # the shadow is there
+    err = np.abs(got[:3].astype(int) - want[:3].astype(int))[:, want[3] > 0]
+    over = (err > 1).any(axis=0).mean()
+    assert err.mean() < tol.RELIGHT_JS_MEAN and over <= tol.RELIGHT_JS_OVER_1, (err.mean(), over)
+
+
+def test_the_viewer_retries_tiles_a_busy_server_refused(tmp_path) -> None:
+    """Issue 28 D5: with a one-job queue, most cold tiles first get 503 with Retry-After; the viewer asks
+    again after it, names the missing tiles meanwhile, and says "loaded" only once every tile is in, in
+    both the relit and the server-shaded modes."""
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    with running_server(tmp_path, queue_size=1, retry_after_s=1) as (url, _):
+        driver = chromium()
+        try:
+            driver.get(f"{url}/")
+            wait = WebDriverWait(driver, 240, poll_frequency=0.25)
+            wait.until(lambda d: d.execute_script("return window.terrashade.loadEvents > 0"))
+            s = driver.execute_script("return window.terrashade")
+            assert s["mode"] == "relit" and s["retries"] > 0 and s["tilesMissing"] == 0, s
+            said = s["statusLog"]
+            first = next(i for i, t in enumerate(said) if "tiles loaded" in t)
+            assert any("missing" in t for t in said[:first]), said  # holes were named, not called loaded
+            drawn = driver.execute_script("return window.terrashade.tilesLoaded")
+            assert drawn >= 4, s
+            retries, loads = s["retries"], s["loadEvents"]
+            driver.execute_script("const p = document.getElementById('product'); p.value = 'shaded';"
+                                  "p.dispatchEvent(new Event('change'));")
+            wait.until(lambda d: d.execute_script("return window.terrashade.loadEvents") > loads)
+            s = driver.execute_script("return window.terrashade")
+            assert s["mode"] == "shaded" and s["tilesMissing"] == 0 and s["retries"] > retries, s
+            imgs = driver.execute_script("return [...document.querySelectorAll('.leaflet-tile-loaded')]"
+                                         ".filter((i) => i.naturalWidth === 256).length")
+            logged = [e for e in severe(driver) if not (e["source"] == "network" and "status of 503" in e["message"])]
+            assert imgs >= 4 and not logged, (imgs, logged)  # (Chromium logs each 503 it was answered)
+        finally:
+            driver.quit()

@@ -3,17 +3,20 @@
 from __future__ import annotations
 
 import asyncio
+import hashlib
+import json
 import uuid
 from collections.abc import Callable
 from typing import Annotated, Literal, TypeVar, get_args
 
 from fastapi import APIRouter, Path as PathParam, Query, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 from pydantic import BaseModel, ValidationError
 
 from terrashade.service import facts, memory
 from terrashade.service.http.body import read_body
+from terrashade.service.http.caching import etag_matches, private_if
 from terrashade.service.http.models import BatchDocument, BlockerDocument, BlockerEdit
 from terrashade.service.http.state import Layer, Read, Store, Svc, Write, pooled
 from terrashade.service.jobs import blocker_sets as sets, blockers as bl
@@ -53,6 +56,22 @@ async def get_blockers(st: Store, layer: Layer) -> dict:
     """The newest blocker set."""
     v, items = await asyncio.to_thread(sets.current, st, layer)
     return {"layer": layer, "version": v, "blockers": items}
+
+
+@router.get("/layers/{layer}/spheres", dependencies=[Read],
+            summary="the spheres the layer's tiles are shaded with (meshes placed), for clients' sun shadows",
+            responses={200: {"content": {"application/json": {}}}, 304: {"description": "not modified"}})
+async def get_spheres(request: Request, svc: Svc, st: Store, layer: Layer) -> Response:
+    """Every sphere of the newest blocker set, ``[lon, lat, height_m, radius_m]`` (the relighting
+    client tests them against the sun per pixel); versioned with the set, ETag and 304."""
+    doc = await asyncio.to_thread(sets.spheres_document, st, layer)
+    body = json.dumps(doc, separators=(",", ":"), allow_nan=False).encode()
+    etag = '"spheres-' + hashlib.sha256(body).hexdigest()[:24] + '"'
+    # (revalidated every time: the set changes under the same URL; a 304 costs no body)
+    headers = {"ETag": etag, "Cache-Control": private_if("public, no-cache", svc.settings.read_token is not None)}
+    if etag_matches(request.headers.get("if-none-match"), etag):
+        return Response(status_code=304, headers=headers)
+    return Response(body, media_type="application/json", headers=headers)
 
 
 @router.post("/layers/{layer}/blockers", status_code=201, dependencies=[Write],
