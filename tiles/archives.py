@@ -69,7 +69,8 @@ class _Base:
             s = min(b[1] for b in self.boxes)
             e = max(b[2] for b in self.boxes)
             n = max(b[3] for b in self.boxes)
-            md.setdefault("bounds", [w, s, e, n])
+            md["tile_bounds"] = [w, s, e, n]  # the tiles' box, beside the data's (issue 28 D8: one convention)
+            w, s, e, n = md.setdefault("bounds", [w, s, e, n])
             md["minzoom"], md["maxzoom"] = min(self.zooms), max(self.zooms)
             md.setdefault("center", [(w + e) / 2, (s + n) / 2, min(self.zooms)])
         return md
@@ -204,6 +205,7 @@ class MBTilesWriter(_Base):
         md = self.tilejson()
         rows = {"name": md.get("name", self.path.stem), "format": self.fmt, "type": md.get("type", "baselayer"),
                 "version": str(md.get("version", "1")), "bounds": ",".join(f"{v:.8f}" for v in md["bounds"]),
+                "tile_bounds": ",".join(f"{v:.8f}" for v in md["tile_bounds"]),
                 "center": ",".join(f"{v:.8f}" for v in md["center"][:2]) + f",{int(md['center'][2])}",
                 "minzoom": str(md["minzoom"]), "maxzoom": str(md["maxzoom"])}
         for k, v in md.items():

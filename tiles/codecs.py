@@ -24,8 +24,10 @@ clients get.
 
 **No data in client tiles** (:func:`encode_for_clients`: the DEM tiles served over HTTP and
 written by ``terrashade export``): ``mapbox``, ``terrarium`` and ``gray16`` tiles have no pixel
-without a height. No-data pixels are filled with the nearest valid height of the tile
-(:func:`fill_nodata`) and the tiles are opaque: a web map reads a transparent pixel as the
+without a height. No-data pixels are filled with the tile's lowest valid height, flat (a
+nearest-height fill drew ribs past the data edge in 3-D: every edge pixel's height dragged
+outwards; a flat apron at the tile's floor is plainly no terrain, and depends on the tile alone,
+so its ETag still names everything) and the tiles are opaque: a web map reads a transparent pixel as the
 encoding's zero (−10 000 m, −32 768 m: 3-D terrain on walls, a hillshade line along the data
 edge), and browsers premultiply alpha, so the RGB under alpha 0 would not survive anyway.
 ``float32`` and ``exr`` tiles keep NaN. ``gray16`` reserves no code value: all 65 536 are
@@ -292,13 +294,14 @@ def fill_nodata(heights: np.ndarray) -> np.ndarray:
 def encode_for_clients(heights: np.ndarray, encoding: str | Encoding, *, fmt: str | None = None,
                        scale: float | None = None, offset: float | None = None) -> bytes:
     """Tile bytes for web-map clients (:func:`encode`, ``allow_nodata`` implied): ``mapbox``,
-    ``terrarium`` and ``gray16`` tiles with their no-data pixels filled with the nearest valid
-    height (:func:`fill_nodata`), opaque; ``float32`` and ``exr`` tiles with NaN there. A tile
+    ``terrarium`` and ``gray16`` tiles with their no-data pixels at the tile's lowest valid height
+    (a flat apron, see the module doc), opaque; ``float32`` and ``exr`` tiles with NaN there. A tile
     without any valid pixel is refused (:class:`HeightsOutOfRange`), as by :func:`encode`."""
     enc = resolve(encoding, fmt, scale=scale, offset=offset)
     h = np.asarray(heights, dtype=np.float64)
-    if enc.name in ("mapbox", "terrarium", "gray16"):
-        h = fill_nodata(h)
+    nodata = np.isnan(h)
+    if enc.name in ("mapbox", "terrarium", "gray16") and nodata.any() and not nodata.all():
+        h = np.where(nodata, np.nanmin(h), h)
     return encode(h, enc, allow_nodata=True)
 
 

@@ -65,6 +65,15 @@ def _zoom_range(text: str | None, available: list[int]) -> list[int]:
     return zs
 
 
+def _data_bounds(store: TileStore, layer: str) -> dict:
+    """An archive's ``bounds``: the layer's data (as its TileJSON and ``/layers`` give them; the
+    archive adds the tiles' box as ``tile_bounds``)."""
+    from terrashade.tiles.extent import layer_extent
+
+    ext = layer_extent(store, layer)
+    return {} if ext is None else {"bounds": list(ext.bounds)}
+
+
 def cmd_export(args: argparse.Namespace, settings: Settings) -> int:
     """``terrashade export``."""
     store = TileStore(args.store, create=False)
@@ -74,7 +83,7 @@ def cmd_export(args: argparse.Namespace, settings: Settings) -> int:
     zooms = _zoom_range(args.zooms, sorted({t[0] for t in tiles_}))
     fmt = {"tiff": "tif"}.get(enc.container, enc.container)
     md: dict[str, Any] = {"name": args.layer, "type": "baselayer", "description": f"terrashade DEM layer {args.layer}",
-                          "tileSize": lay.tile_size, "encoding": enc.name}
+                          "tileSize": lay.tile_size, "encoding": enc.name, **_data_bounds(store, args.layer)}
     if enc.name == "gray16":
         md.update(scale=enc.scale, offset=enc.offset)
     n = 0
@@ -87,7 +96,7 @@ def cmd_export(args: argparse.Namespace, settings: Settings) -> int:
             h = t.heights(lay.tile_size)
             same = enc.name == lay.encoding and codecs.sniff(t.data) == enc.container and \
                 (enc.name in ("float32", "exr") or not np.isnan(h).any())
-            data = t.data if same else codecs.encode_for_clients(h, enc)  # no data filled in RGB and gray16
+            data = t.data if same else codecs.encode_for_clients(h, enc)  # no data: a flat apron in RGB and gray16
             out.write(z, x, y, data)
             n += 1
     print(f"wrote {args.output} ({n} {enc.name} tiles, zooms {min(zooms)}-{max(zooms)})")
@@ -162,7 +171,7 @@ def _packed_layout(job: tilejobs.TileJob, size: int) -> dict:
 def _tiles_of_raster(args: argparse.Namespace, settings: Settings) -> int:
     """``terrashade tiles DEM``: the pyramid of a raster, on Dask or in this process."""
     from terrashade.service.jobs import batch  # (Dask: imported for the batch only, not by every command)
-    from terrashade.tiles.ingest import native_zoom
+    from terrashade.tiles.ingest import lonlat_bounds, native_zoom
 
     src = opt.source_path(args)
     if args.layer is not None or args.no_cache or args.no_blockers:
@@ -170,6 +179,10 @@ def _tiles_of_raster(args: argparse.Namespace, settings: Settings) -> int:
     render = _render(args)
     with open_raster(src) as ds:
         native = native_zoom(ds, args.tile_size)
+        data = lonlat_bounds(ds)
+    if args.bbox is not None:  # (the archive's bounds: the raster's box, within the one asked for)
+        data = (max(data[0], args.bbox[0]), max(data[1], args.bbox[1]), min(data[2], args.bbox[2]),
+                min(data[3], args.bbox[3]))
         place = place_in_raster(ds, args.band) if render else None
     zooms = parse_zooms(args.zooms, native) if args.zooms else (native, native)
     if zooms[1] > native + 1:
@@ -209,7 +222,7 @@ def _tiles_of_raster(args: argparse.Namespace, settings: Settings) -> int:
         _remove_store(out.parent / f".{out.name}.pyramid.sqlite")
     md = {"name": f"{src.stem} {args.product}", "type": "overlay", "tileSize": args.tile_size,
           "description": f"terrashade {args.product} of {src.name}", "product": args.product,
-          **_packed_layout(job, args.tile_size)}
+          **_packed_layout(job, args.tile_size), "bounds": list(data)}
     try:
         n = journal.finish(archives.open_writer(out, job.fmt or "", md))
     except (OSError, sqlite3.Error) as exc:
@@ -298,7 +311,7 @@ def _tiles_of_store(args: argparse.Namespace, settings: Settings) -> int:
     scene = None if args.no_blockers else args.layer  # the layer's blockers shadow its tiles, as served
     md = {"name": f"{args.layer} {args.product}", "type": "overlay", "tileSize": lay.tile_size,
           "description": f"terrashade {args.product} of layer {args.layer}", "product": args.product,
-          **_packed_layout(job, lay.tile_size)}
+          **_packed_layout(job, lay.tile_size), **_data_bounds(store, args.layer)}
     t0 = time.perf_counter()
     bar = opt.progress(len(todo), args.quiet, unit="tile", desc="tiles")
     hits = incomplete = 0

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from terrashade.service.errors import OutsideData
 from terrashade.tiles import codecs, grid
 from terrashade.tiles.errors import TileNotFound
+from terrashade.tiles.extent import layer_extent
 from terrashade.tiles.store import DemTile as StoredDem, TileStore
 
 
@@ -16,6 +17,9 @@ def describe(store: TileStore, name: str) -> dict:
     lay = store.layer(name)
     s = store.layer_summary(name)
     v, _ = store.get_blockers(name)
+    ext = layer_extent(store, name)  # one bounds convention (TileJSON, archives): the data's, the tiles' beside
+    s = {**s, "bounds": list(ext.bounds), "tile_bounds": list(ext.cover)} if ext is not None else \
+        {**s, "tile_bounds": s.get("bounds")}
     return {"name": name, "tile_size": lay.tile_size, "encoding": lay.encoding, **s, "blockers_version": v,
             "tilejson": f"/layers/{name}/tilejson.json", "dem_tilejson": f"/layers/{name}/dem/tilejson.json",
             "style": f"/layers/{name}/style.json"}
@@ -70,7 +74,7 @@ class DemTile:
 
     def data(self) -> bytes:
         """The tile in its encoding (the stored bytes when they already are): no data filled with
-        the nearest valid height in mapbox, terrarium and gray16, NaN in float32 and exr."""
+        a flat apron at the tile's lowest height in mapbox, terrarium and gray16, NaN in float32 and exr."""
         t, enc = self.tile, self.encoding
         if enc.name == t.encoding and enc.container in ("tiff", "exr"):
             return t.data

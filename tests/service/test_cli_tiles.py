@@ -7,6 +7,7 @@ import OpenImageIO as oiio
 import pytest
 
 from terrashade.tiles import archives, codecs
+from terrashade.tiles.extent import layer_extent
 from terrashade.tiles.store import TileStore
 from tests.clirun import run
 from tests.rasters import write_tif
@@ -70,8 +71,8 @@ def hill(tmp_path_factory):
 
 @pytest.mark.parametrize("name,enc", [("dem.pmtiles", "mapbox"), ("dem.mbtiles", "terrarium"), ("dem", "gray16")])
 def test_export_writes_every_zoom_and_fills_no_data(capsys, tmp_path, hill, name, enc) -> None:
-    """By default every stored zoom; edge tiles complete and opaque (no data: the nearest valid
-    height), nothing below the valid minimum; gray16 as well (it used to refuse edge tiles)."""
+    """By default every stored zoom; edge tiles complete and opaque (no data: a flat apron at the
+    tile's lowest height), nothing below the valid minimum; gray16 as well (it used to refuse edge tiles)."""
     out = tmp_path / name
     code, stdout, err = run(capsys, "export", "--store", str(hill), "--layer", "hill", "-o", str(out),
                             "--encoding", enc)
@@ -79,6 +80,10 @@ def test_export_writes_every_zoom_and_fills_no_data(capsys, tmp_path, hill, name
     md = archives.read_metadata(out)
     assert (int(md["minzoom"]), int(md["maxzoom"])) == (9, 11) and "zooms 9-11" in stdout
     s = TileStore(hill)
+    ext = layer_extent(s, "hill")  # the bounds of the TileJSON and /layers (issue 28 D8), the tiles' beside
+    as_list = (lambda v: [float(t) for t in v.split(",")]) if isinstance(md["bounds"], str) else list
+    assert as_list(md["bounds"]) == pytest.approx(list(ext.bounds), abs=1e-6)
+    assert as_list(md["tile_bounds"]) == pytest.approx(list(ext.cover), abs=1e-6)
     for z, x, y in s.dem_tiles("hill"):
         h = s.dem_heights("hill", z, x, y)
         ok = np.isfinite(h)
@@ -86,6 +91,7 @@ def test_export_writes_every_zoom_and_fills_no_data(capsys, tmp_path, hill, name
         got = codecs.decode(archives.read_tile(out, z, x, y), enc)  # strict: no transparent pixel
         assert got.min() >= h[ok].min() - 0.5 and got.max() <= h[ok].max() + 0.5
         assert np.max(np.abs(got[ok] - codecs.quantize(h, codecs.resolve(enc))[ok])) < 1e-3
+        assert np.ptp(got[~ok]) == 0  # (no ribs past the data edge)
 
 
 def test_tiles_shades_every_stored_zoom_by_default(capsys, tmp_path, hill) -> None:

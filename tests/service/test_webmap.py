@@ -55,8 +55,10 @@ def test_tilejson_bounds_are_the_data_and_zooms_are_stored(client) -> None:
     st = client.app.state.service.store
     assert tj["bounds"] == pytest.approx(_valid_box_by_decoding_everything(st, "sierra", 12), abs=2e-6)
     w, s, e, n = tj["bounds"]
-    cw, cs, ce, cn = lay["bounds"]  # the tile cover, the z10 tiles': wider on every side
+    assert lay["bounds"] == tj["bounds"]  # one convention (issue 28 D8): the data's, the tiles' beside it
+    cw, cs, ce, cn = lay["tile_bounds"]  # the tile cover, the z10 tiles': wider on every side
     assert cw < w < e < ce and cs < s < n < cn
+    assert client.get("/layers").json()["layers"][0]["bounds"] == tj["bounds"]
     asked = set(grid.tiles_in_bbox(w + 1e-9, s + 1e-9, e - 1e-9, n - 1e-9, 12))
     stored = set(st.dem_tiles("sierra", 12))
     assert stored <= asked and len(asked) < len(grid.tiles_in_bbox(cw, cs, ce, cn, 12)) == 64

@@ -115,9 +115,10 @@ def _channels(data: bytes, tmp_path) -> int:
 
 
 @pytest.mark.parametrize("enc,fmt", [("mapbox", "png"), ("terrarium", "png"), ("mapbox", "webp"), ("gray16", None)])
-def test_client_tiles_fill_no_data_with_the_nearest_valid_height(enc, fmt, tmp_path) -> None:
+def test_client_tiles_fill_no_data_with_a_flat_apron(enc, fmt, tmp_path) -> None:
     """No walls: nothing decodes below the valid minimum (transparent Terrain-RGB reads −10 000 m),
-    the tile is opaque and decodes as a complete tile, valid pixels as ever."""
+    the tile is opaque and decodes as a complete tile, valid pixels as ever; no ribs (issue 28 D8):
+    every no-data pixel is the tile's lowest height, flat."""
     h = _edge_tile()
     ok = np.isfinite(h)
     b = codecs.encode_for_clients(h, enc, fmt=fmt)
@@ -126,11 +127,8 @@ def test_client_tiles_fill_no_data_with_the_nearest_valid_height(enc, fmt, tmp_p
     lo, hi = float(h[ok].min()), float(h[ok].max())
     assert got.min() >= lo - e.step and got.max() <= hi + e.step
     assert np.max(np.abs(got[ok] - codecs.quantize(h, e)[ok])) < 1e-3
-    vr, vc = np.nonzero(ok)
-    for r, c in [(0, 255), (255, 255), (105, 10), (200, 250)]:  # filled from a nearest valid pixel
-        d2 = (vr - r) ** 2 + (vc - c) ** 2
-        near = d2 == d2.min()
-        assert np.min(np.abs(h[vr[near], vc[near]] - got[r, c])) <= e.step, (r, c)
+    apron = got[~ok]
+    assert np.ptp(apron) == 0 and abs(apron[0] - lo) <= e.step  # one height: nothing dragged outwards
     if fmt == "png":
         assert _channels(b, tmp_path) == (1 if enc == "gray16" else 3)
     if enc == "gray16":
