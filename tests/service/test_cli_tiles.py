@@ -82,7 +82,8 @@ def test_export_writes_every_zoom_and_fills_no_data(capsys, tmp_path, hill, name
     s = TileStore(hill)
     ext = layer_extent(s, "hill")  # the bounds of the TileJSON and /layers (issue 28 D8), the tiles' beside
     as_list = (lambda v: [float(t) for t in v.split(",")]) if isinstance(md["bounds"], str) else list
-    assert as_list(md["bounds"]) == pytest.approx(list(ext.bounds), abs=1e-6)
+    px = 360.0 / (256 << 11)  # (grown to whole pixels of the finest zoom: GDAL takes them as the raster's extent)
+    assert as_list(md["bounds"]) == pytest.approx(list(ext.bounds), abs=px)
     assert as_list(md["tile_bounds"]) == pytest.approx(list(ext.cover), abs=1e-6)
     for z, x, y in s.dem_tiles("hill"):
         h = s.dem_heights("hill", z, x, y)

@@ -11,11 +11,12 @@ from typing import Annotated, Literal, get_args
 from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import Response
 
+from terrashade.compute.errors import InvalidParameter
 from terrashade.service import facts
 from terrashade.service.http.models import TileQuery, tile_query
 from terrashade.service.http.routers.tiles import document_cache, public_base
 from terrashade.service.http.state import Layer, Read, Store, Svc
-from terrashade.service.jobs import webmap
+from terrashade.service.jobs import webmap, wmts
 
 router = APIRouter(tags=["web maps"])
 MapDemEncoding = Literal["mapbox", "terrarium"]
@@ -46,3 +47,32 @@ async def style(request: Request, response: Response, svc: Svc, st: Store, layer
     webmap.check_style_product(q.product)
     pairs = request.query_params.multi_items()
     return await asyncio.to_thread(webmap.style, st, layer, base, pairs)
+
+
+_XML = {200: {"content": {"application/xml": {}}, "description": "WMTS 1.0.0 capabilities"}}
+
+
+@router.get("/layers/{layer}/wmts/1.0.0/WMTSCapabilities.xml", dependencies=[Read], responses=_XML,
+            response_class=Response, summary="OGC WMTS 1.0.0 capabilities of a layer (QGIS, ArcGIS, OpenLayers)")
+async def wmts_capabilities(request: Request, svc: Svc, st: Store, layer: Layer) -> Response:
+    """The layer's pictures (``{layer}-shaded``, ``-svf``, ``-ao``) and its DEM (``{layer}-dem``) as
+    WMTS layers of RESTful PNG tiles on WebMercatorQuad; the request's query (lighting, ``sky``,
+    ``access_token``, …) is carried into every tile template."""
+    base = public_base(request, svc)
+    pairs = request.query_params.multi_items()
+    body = await asyncio.to_thread(wmts.capabilities, st, layer, base, pairs)
+    out = Response(body, media_type="application/xml")
+    document_cache(request, out, svc)
+    return out
+
+
+@router.get("/layers/{layer}/wmts", dependencies=[Read], responses=_XML, response_class=Response,
+            summary="WMTS key-value requests: SERVICE=WMTS&REQUEST=GetCapabilities")
+async def wmts_kvp(request: Request, svc: Svc, st: Store, layer: Layer) -> Response:
+    """``GetCapabilities`` in key-value form (what a client given the service URL asks first); tiles
+    are RESTful only (the capabilities' ``ResourceURL``)."""
+    q = {k.lower(): v for k, v in request.query_params.items()}
+    if q.get("service", "WMTS").upper() != "WMTS" or q.get("request", "GetCapabilities").lower() != "getcapabilities":
+        raise InvalidParameter("request: this WMTS answers SERVICE=WMTS&REQUEST=GetCapabilities; its tiles are "
+                               "RESTful (the capabilities' ResourceURL templates)")
+    return await wmts_capabilities(request, svc, st, layer)
