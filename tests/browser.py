@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import fcntl
+import json
+import os
 import shutil
+import subprocess
+from pathlib import Path
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 CHROMEDRIVER = shutil.which("chromedriver")
@@ -31,3 +36,43 @@ def chromium(*, webgl: bool = True, size: tuple[int, int] = (1280, 800)):  # noq
 def severe(driver) -> list[dict]:  # noqa: ANN001
     """The page's console errors."""
     return [e for e in driver.get_log("browser") if e["level"] == "SEVERE"]
+
+
+NPM = shutil.which("npm")
+CACHE = Path(os.environ.get("TERRASHADE_TEST_CACHE", "~/.cache/terrashade-test")).expanduser()
+"""Where client libraries from npm are installed once, for every test session on the machine."""
+
+
+def npm_install(package: str, version: str, folder: str = "npm") -> Path:
+    """``node_modules/PACKAGE`` of ``package@version`` from the npm registry, installed once into the test
+    cache (one install at a time: parallel sessions share it); the test skips without npm or the registry."""
+    import pytest
+
+    if not NPM:
+        pytest.skip(f"npm is not installed (it installs {package} for the page)")
+    prefix = CACHE / folder
+    home = prefix / "node_modules" / package
+
+    def installed() -> bool:
+        try:
+            return json.loads((home / "package.json").read_text()).get("version") == version
+        except (OSError, ValueError):
+            return False
+
+    if installed():
+        return home
+    prefix.mkdir(parents=True, exist_ok=True)
+    with open(prefix / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not installed():
+            cmd = [NPM, "install", "--no-save", "--no-audit", "--no-fund", "--loglevel=error", "--fetch-retries=1",
+                   "--fetch-retry-mintimeout=2000", "--fetch-retry-maxtimeout=5000", "--prefix", str(prefix),
+                   f"{package}@{version}"]
+            try:
+                r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+            except subprocess.TimeoutExpired:
+                pytest.skip(f"npm install {package}@{version} took over 300 s (no network to the npm registry?)")
+            if r.returncode != 0 or not installed():
+                said = " / ".join(line for line in (r.stderr or r.stdout).splitlines()[:3] if line.strip())
+                pytest.skip(f"npm install {package}@{version} failed (no network to the npm registry?): {said}")
+    return home

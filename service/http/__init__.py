@@ -41,7 +41,7 @@ log = logging.getLogger("terrashade")
 CLIENT_DIR = Path(__file__).resolve().parents[1] / "static"
 """The browser client (relight.js) and the example pages, served under /static/terrashade."""
 
-EXPOSED = ["ETag", "Retry-After", "X-Terrashade-Halo", "Content-Length"]
+EXPOSED = ["ETag", "Retry-After", "X-Terrashade-Halo", "X-Terrashade-Max-Error-M", "Content-Length"]
 """Response headers a cross-origin page may read."""
 DESCRIPTION = ("Soft terrain shadows from horizons and log-SH visibility, dynamic sphere blockers, shaded and SH "
                "transfer tiles on WebMercatorQuad. Angles in degrees (azimuths clockwise from true north), distances "

@@ -9,30 +9,25 @@ into a cache folder), serves its dist/ folder from another origin and hands the 
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import functools
 import http.server
-import json
-import os
 import re
 import shutil
-import subprocess
 import threading
 from pathlib import Path
 
 import pytest
 
+from tests.browser import NPM, npm_install
 from tests.service.conftest import free_port, running_server
 
 ROOT = Path(__file__).resolve().parents[2]
 PAGE = ROOT / "service" / "static" / "maplibre.html"
 PIN = re.search(r'const MAPLIBRE_VERSION = "([^"]+)"', PAGE.read_text())
 VERSION = PIN.group(1) if PIN else None
-CACHE = Path(os.environ.get("TERRASHADE_TEST_CACHE", "~/.cache/terrashade-test")).expanduser() / "npm"
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 CHROMEDRIVER = shutil.which("chromedriver")
-NPM = shutil.which("npm")
 
 pytestmark = [
     pytest.mark.skipif(not (CHROMIUM and CHROMEDRIVER), reason="Debian chromium and chromium-driver are not installed"),
@@ -40,36 +35,12 @@ pytestmark = [
 ]
 
 
-def _installed(dist: Path) -> bool:
-    try:
-        pkg = json.loads((dist.parent / "package.json").read_text())
-    except (OSError, ValueError):
-        return False
-    return pkg.get("version") == VERSION and (dist / "maplibre-gl.mjs").is_file() and \
-        (dist / "maplibre-gl.css").is_file()
-
-
 @pytest.fixture(scope="session")
 def maplibre_dist() -> Path:
     """``node_modules/maplibre-gl/dist`` of the pinned version, installed once into the cache folder."""
     assert VERSION, f"{PAGE} pins no MAPLIBRE_VERSION"
-    dist = CACHE / "node_modules" / "maplibre-gl" / "dist"
-    if _installed(dist):
-        return dist
-    CACHE.mkdir(parents=True, exist_ok=True)
-    with open(CACHE / ".lock", "w") as lock:  # one install at a time (parallel sessions share the cache)
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        if not _installed(dist):
-            cmd = [NPM, "install", "--no-save", "--no-audit", "--no-fund", "--loglevel=error", "--fetch-retries=1",
-                   "--fetch-retry-mintimeout=2000", "--fetch-retry-maxtimeout=5000", "--prefix", str(CACHE),
-                   f"maplibre-gl@{VERSION}"]
-            try:
-                r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
-            except subprocess.TimeoutExpired:
-                pytest.skip(f"npm install maplibre-gl@{VERSION} took over 300 s (no network to the npm registry?)")
-            if r.returncode != 0 or not _installed(dist):
-                said = " / ".join(line for line in (r.stderr or r.stdout).splitlines()[:3] if line.strip())
-                pytest.skip(f"npm install maplibre-gl@{VERSION} failed (no network to the npm registry?): {said}")
+    dist = npm_install("maplibre-gl", VERSION) / "dist"
+    assert (dist / "maplibre-gl.mjs").is_file() and (dist / "maplibre-gl.css").is_file(), dist
     return dist
 
 

@@ -13,10 +13,11 @@ from fastapi.responses import Response
 
 from terrashade.compute.errors import InvalidParameter
 from terrashade.service import facts
+from terrashade.service.http.caching import etag_matches
 from terrashade.service.http.models import TileQuery, tile_query
 from terrashade.service.http.routers.tiles import document_cache, public_base
 from terrashade.service.http.state import Layer, Read, Store, Svc
-from terrashade.service.jobs import webmap, wmts
+from terrashade.service.jobs import cesium, webmap, wmts
 
 router = APIRouter(tags=["web maps"])
 MapDemEncoding = Literal["mapbox", "terrarium"]
@@ -76,3 +77,33 @@ async def wmts_kvp(request: Request, svc: Svc, st: Store, layer: Layer) -> Respo
         raise InvalidParameter("request: this WMTS answers SERVICE=WMTS&REQUEST=GetCapabilities; its tiles are "
                                "RESTful (the capabilities' ResourceURL templates)")
     return await wmts_capabilities(request, svc, st, layer)
+
+
+@router.get("/layers/{layer}/cesium/layer.json", dependencies=[Read],
+            summary="Cesium terrain: the layer.json of the layer's quantized-mesh tiles (CesiumTerrainProvider)")
+async def cesium_layer(request: Request, response: Response, svc: Svc, st: Store, layer: Layer) -> dict:
+    """Levels 0 to the finest stored zoom on Web Mercator, XYZ rows, vertex normals; ``available``
+    where the data is; the tile URLs carry the layer's DEM version (and an ``access_token``)."""
+    document_cache(request, response, svc)
+    base = public_base(request, svc)
+    return await asyncio.to_thread(cesium.layer_json, st, layer, base, request.query_params.multi_items())
+
+
+@router.get("/layers/{layer}/cesium/{z}/{x}/{y}.terrain", dependencies=[Read], response_class=Response,
+            responses={200: {"content": {cesium.MEDIA_TYPE: {}}}, 304: {"description": "not modified"}},
+            summary="a quantized-mesh-1.0 terrain tile (octvertexnormals), XYZ rows")
+async def cesium_tile(request: Request, svc: Svc, st: Store, layer: Layer, z: int, x: int, y: int) -> Response:
+    """The DEM of tile z/x/y as a simplified mesh, its error stated in ``X-Terrashade-Max-Error-M``;
+    ETag by the DEM version of its window."""
+    def make() -> tuple[str, float, bytes | None]:
+        tag = cesium.etag(st, layer, z, x, y)
+        err = cesium.max_error_m(z, y, st.layer(layer).tile_size)
+        if etag_matches(request.headers.get("if-none-match"), tag):
+            return tag, err, None
+        return tag, err, cesium.terrain_tile(st, layer, z, x, y)
+
+    tag, err, body = await asyncio.to_thread(make)
+    headers = {"ETag": tag, "Cache-Control": svc.cache_control, "X-Terrashade-Max-Error-M": f"{err:.3f}"}
+    if body is None:
+        return Response(status_code=304, headers=headers)
+    return Response(body, media_type=cesium.MEDIA_TYPE, headers=headers)
