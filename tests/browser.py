@@ -34,8 +34,10 @@ def chromium(*, webgl: bool = True, size: tuple[int, int] = (1280, 800)):  # noq
 
 
 def severe(driver) -> list[dict]:  # noqa: ANN001
-    """The page's console errors."""
-    return [e for e in driver.get_log("browser") if e["level"] == "SEVERE"]
+    """The page's console errors, but Chromium's line for each 404 it was answered: a tile where a
+    layer has no data is a 404, as web maps expect, and the pages treat it as empty."""
+    return [e for e in driver.get_log("browser") if e["level"] == "SEVERE"
+            and not (e.get("source") == "network" and "status of 404" in e["message"])]
 
 
 NPM = shutil.which("npm")

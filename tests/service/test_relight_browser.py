@@ -82,6 +82,8 @@ def test_the_viewer_relights_with_its_time_slider(server) -> None:
             wait.until(lambda d, n=n: d.execute_script("return window.terrashade.relights") > n)
             frames.append(np.array(shot(grab)))
         assert driver.execute_script(tiles) == n0  # relighting fetches no tile
+        st = driver.execute_script("return window.terrashade")  # input to pixels, GPU-synced (issue 28 D3)
+        assert 0 < st["lastDrawMs"] <= st["lastRelightMs"] < 10_000, st
         assert np.abs(frames[0] - frames[2]).mean() > 2  # morning and afternoon light differ
         assert "solar" in driver.find_element("id", "timeText").text and not severe(driver)
         # a blocker edit reloads the relit tiles (their sky shadow changes), within the viewer's 5 s poll
