@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out
 
-.PHONY: all run test test-slow bench lint tables clean gallery soak
+.PHONY: all run test test-slow bench lint tables clean gallery clients soak
 
 all: test
 
@@ -47,6 +47,9 @@ bench: $(STAMP)
 
 gallery: $(STAMP)  # the README's pictures, from the demo DEM (docs/images/*.webp)
 	$(BIN)/python docs/gallery.py
+
+clients: $(STAMP)  # the client guide's pictures: viewer, MapLibre, Cesium, GDAL's WMTS (docs/images/client-*.webp)
+	$(BIN)/python docs/clients.py
 
 soak: $(STAMP)  # 30 minutes of mixed and hostile load against one server (docs/operations.md)
 	$(BIN)/python tests/benchmarks/soak.py --minutes 30

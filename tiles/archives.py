@@ -17,14 +17,11 @@ from __future__ import annotations
 
 import contextlib
 import json
-import math
 import os
 import sqlite3
 import tempfile
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from terrashade.tiles import grid
 from terrashade.tiles.errors import TileError, disk_full_as_error
@@ -43,16 +40,6 @@ def kind_of(path: str | Path) -> str:
     """``pmtiles``, ``mbtiles`` or ``dir`` from a path's suffix."""
     suffix = Path(path).suffix.lower()
     return {".pmtiles": "pmtiles", ".mbtiles": "mbtiles"}.get(suffix, "dir")
-
-
-def _on_pixels(box: list[float], z: int, size: int, within: tuple[float, float, float, float]) -> list[float]:
-    """A lon/lat box grown to whole pixels of zoom ``z`` (readers such as GDAL's MBTiles driver take the
-    bounds as the raster's extent: off the pixel grid, they would resample every tile), within ``within``."""
-    (r0, r1), (c0, c1) = grid.lonlat_to_global_pixel(z, np.array([box[0], box[2]]), np.array([box[3], box[1]]), size)
-    rows = np.array([math.floor(r0 + 1e-3), math.ceil(r1 - 1e-3)], dtype=np.float64)
-    cols = np.array([math.floor(c0 + 1e-3), math.ceil(c1 - 1e-3)], dtype=np.float64)
-    (w, e), (n, s) = grid.col_longitude(z, cols, size), grid.row_latitude(z, rows, size)
-    return [max(float(w), within[0]), max(float(s), within[1]), min(float(e), within[2]), min(float(n), within[3])]
 
 
 class _Base:
@@ -78,15 +65,10 @@ class _Base:
         """TileJSON-style metadata of what was written."""
         md: dict[str, Any] = {"tilejson": "3.0.0", "format": self.fmt, "generator": GENERATOR, **self.metadata}
         if self.boxes:
-            w = min(b[0] for b in self.boxes)
-            s = min(b[1] for b in self.boxes)
-            e = max(b[2] for b in self.boxes)
-            n = max(b[3] for b in self.boxes)
-            md["tile_bounds"] = [w, s, e, n]  # the tiles' box, beside the data's (issue 28 D8: one convention)
-            if "bounds" in md:
-                md["bounds"] = _on_pixels(md["bounds"], max(self.zooms), int(md.get("tileSize", 256)),
-                                          (w, s, e, n))
-            w, s, e, n = md.setdefault("bounds", [w, s, e, n])
+            box = [f(b[i] for b in self.boxes) for i, f in enumerate((min, min, max, max))]
+            md["tile_bounds"] = box  # beside the data's, on the pixels (GDAL takes an MBTiles' bounds as its extent)
+            md["bounds"] = grid.on_pixels(md.get("bounds", box), max(self.zooms), md.get("tileSize", 256), tuple(box))
+            w, s, e, n = md["bounds"]
             md["minzoom"], md["maxzoom"] = min(self.zooms), max(self.zooms)
             md.setdefault("center", [(w + e) / 2, (s + n) / 2, min(self.zooms)])
         return md

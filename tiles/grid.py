@@ -171,6 +171,16 @@ def lonlat_to_global_pixel(z: int, lon: np.ndarray, lat: np.ndarray, size: int =
     return (ORIGIN_SHIFT - y) / res, (lon + 180.0) * (check_size(size) * (1 << z)) / 360.0
 
 
+def on_pixels(box: list[float] | tuple[float, ...], z: int, size: int,
+              within: list[float] | tuple[float, ...]) -> list[float]:
+    """A lon/lat box ``(w, s, e, n)`` grown to whole pixels of zoom ``z``, within ``within``."""
+    (r0, r1), (c0, c1) = lonlat_to_global_pixel(z, np.array([box[0], box[2]]), np.array([box[3], box[1]]), size)
+    rows = np.array([math.floor(r0 + 1e-3), math.ceil(r1 - 1e-3)], dtype=np.float64)
+    cols = np.array([math.floor(c0 + 1e-3), math.ceil(c1 - 1e-3)], dtype=np.float64)
+    (w, e), (n, s) = col_longitude(z, cols, size), row_latitude(z, rows, size)
+    return [max(float(w), within[0]), max(float(s), within[1]), min(float(e), within[2]), min(float(n), within[3])]
+
+
 @lru_cache(maxsize=1)
 def _geod():  # noqa: ANN202 - pyproj.Geod
     from pyproj import Geod

@@ -65,6 +65,13 @@ def _zoom_range(text: str | None, available: list[int]) -> list[int]:
     return zs
 
 
+def _within(box: tuple[float, ...], bbox: tuple[float, ...] | None) -> tuple[float, ...]:
+    """``box`` (w, s, e, n) clipped to ``bbox`` when given."""
+    if bbox is None:
+        return box
+    return (max(box[0], bbox[0]), max(box[1], bbox[1]), min(box[2], bbox[2]), min(box[3], bbox[3]))
+
+
 def _data_bounds(store: TileStore, layer: str) -> dict:
     """An archive's ``bounds``: the layer's data (as its TileJSON and ``/layers`` give them; the
     archive adds the tiles' box as ``tile_bounds``)."""
@@ -179,11 +186,8 @@ def _tiles_of_raster(args: argparse.Namespace, settings: Settings) -> int:
     render = _render(args)
     with open_raster(src) as ds:
         native = native_zoom(ds, args.tile_size)
-        data = lonlat_bounds(ds)
-    if args.bbox is not None:  # (the archive's bounds: the raster's box, within the one asked for)
-        data = (max(data[0], args.bbox[0]), max(data[1], args.bbox[1]), min(data[2], args.bbox[2]),
-                min(data[3], args.bbox[3]))
         place = place_in_raster(ds, args.band) if render else None
+        data = _within(lonlat_bounds(ds), args.bbox)  # (the archive's bounds: the raster's, within --bbox)
     zooms = parse_zooms(args.zooms, native) if args.zooms else (native, native)
     if zooms[1] > native + 1:
         print(f"terrashade: warning: zoom {zooms[1]} is finer than the data (its native zoom is {native}): those "

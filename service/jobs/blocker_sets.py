@@ -32,6 +32,27 @@ def spheres_document(store: TileStore, layer: str) -> dict:
             "fields": ["lon", "lat", "height_m", "radius_m"], "spheres": rows}
 
 
+_SPHERE_BODIES: Lru[tuple, tuple[str, bytes]] = Lru(16)
+"""The spheres document's ETag and JSON body, by store and blocker-set version."""
+
+
+def spheres_body(store: TileStore, layer: str) -> tuple[str, bytes]:
+    """``(ETag, JSON bytes)`` of :func:`spheres_document`: the ETag from the set's version alone (one
+    clock read; a 304 serialises nothing), the body made once per version."""
+    import hashlib
+    import json
+
+    store.layer(layer)
+    v = store.blockers_head(layer)
+    key = (store.identity, store.location, layer, v)
+    tag = '"spheres-' + hashlib.sha256(repr(key).encode()).hexdigest()[:24] + '"'
+
+    def make() -> tuple[str, bytes]:
+        return tag, json.dumps(spheres_document(store, layer), separators=(",", ":"), allow_nan=False).encode()
+
+    return tag, _SPHERE_BODIES.get_or_make(key, make)[1]
+
+
 def apply_ops(cur: list[dict], ops: Iterable[BatchOp]) -> tuple[list[dict], list[dict]]:
     """Batch operations on a blocker list: the new list and the blockers touched (old and new)."""
     by_id = {b["id"]: b for b in cur}

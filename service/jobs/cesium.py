@@ -4,7 +4,8 @@
 **Tiles.** Web Mercator (``projection: EPSG:3857``, one tile at level 0) in the XYZ rows the rest
 of the service uses (``scheme: slippyMap``), every level from 0 to the layer's finest zoom: Cesium
 starts at level 0 and descends, so the levels coarser than the stored ones are made from the
-coarsest stored zoom (its nearest pixel at each vertex). A tile's mesh is the layer's heights on
+coarsest stored zoom (its nearest pixel at each vertex), down to :data:`COARSE_LEVELS` levels
+coarser (16 × 16 stored tiles a tile at most); coarser tiles are the ellipsoid. A tile's mesh is the layer's heights on
 the ``(size + 1)²`` lattice of pixel corners (2 × 2 means of the tile with a one-pixel halo, so
 neighbours share their edge heights), simplified by Delatin (:mod:`pydelatin`: greedy insertion of
 the worst lattice point, Garland and Heckbert's, until none is off by more than :func:`max_error_m`
@@ -30,9 +31,13 @@ import numpy as np
 
 from terrashade.service.jobs.webmap import Pairs, extent, token_pairs, with_query
 from terrashade.tiles import grid, halo
+from terrashade.tiles.lru import Lru
 from terrashade.tiles.store import TileStore
 
 MEDIA_TYPE = "application/vnd.quantized-mesh;extensions=octvertexnormals"
+COARSE_LEVELS = 4
+"""Levels coarser than the stored ones made from them: a tile of level ``minzoom − 4`` reads at most
+16 × 16 stored tiles; coarser tiles are the ellipsoid (a bound on a request's cost)."""
 ERROR_PER_PIXEL = 0.5
 """A mesh's largest height error as a share of its tile's ground pixel (at the tile's centre): half
 a pixel is 15 m at z12 on the demo, below the geometric error Cesium budgets for a level (its
@@ -133,8 +138,10 @@ def lattice(store: TileStore, name: str, z: int, x: int, y: int) -> np.ndarray:
         ok = np.isfinite(blocks)
         with np.errstate(invalid="ignore"):
             out = np.where(ok, blocks, 0.0).sum(axis=0) / ok.sum(axis=0)
-    else:
+    elif minz - z <= COARSE_LEVELS:
         out = _coarse_lattice(store, name, z, x, y, size, minz)
+    else:  # (a tile of more than 16 x 16 stored tiles: the ellipsoid, as Cesium shows it from afar)
+        out = np.full((size + 1, size + 1), np.nan)
     bad = ~np.isfinite(out)
     if bad.all():
         return np.zeros_like(out)
@@ -151,6 +158,15 @@ def etag(store: TileStore, name: str, z: int, x: int, y: int) -> str:
     v = store.dem_version(name, (x0 - pad, y0 - pad, x1 + pad, y1 + pad))
     key = f"{store.identity}:{name}:{z}/{x}/{y}:{v}:{max_error_m(z, y, size)}:{code_version()}:{maxz}"
     return '"qm-' + hashlib.sha256(key.encode()).hexdigest()[:24] + '"'
+
+
+_TILES: Lru[str, bytes] = Lru(512)
+"""Terrain tiles by ETag (content-keyed: the DEM version of the window, the error, the code)."""
+
+
+def cached_tile(store: TileStore, name: str, z: int, x: int, y: int, tag: str) -> bytes:
+    """:func:`terrain_tile`, kept by its ETag (:func:`etag`)."""
+    return _TILES.get_or_make(tag, lambda: terrain_tile(store, name, z, x, y))
 
 
 def terrain_tile(store: TileStore, name: str, z: int, x: int, y: int) -> bytes:
@@ -184,8 +200,9 @@ def terrain_tile(store: TileStore, name: str, z: int, x: int, y: int) -> bytes:
     positions = np.stack([lon, lat, h[row, col]], axis=1)
     w, s, e, n = grid.bounds(z, x, y)
     out = io.BytesIO()
-    box = tuple(float(np.float32(v)) for v in (w, s, e, n))  # (the encoder works in float32: so must its box,
+    # the encoder works in float32: its box must too, or edge vertices fall a step inside it
+    w32, s32, e32, n32 = (float(np.float32(v)) for v in (w, s, e, n))
     with np.errstate(divide="ignore", invalid="ignore"):  # (a level-0 tile has no horizon occlusion point)
-        encode(out, positions, triangles, bounds=box,                # or edge vertices fall a step inside it)
+        encode(out, positions, triangles, bounds=(w32, s32, e32, n32),
                extensions=(VertexNormalsExtension(indices=triangles, positions=positions),))
     return out.getvalue()

@@ -94,8 +94,8 @@ def _limits(parent: ET.Element, ident: str, bounds: tuple[float, float, float, f
 def capabilities(store: TileStore, name: str, base: str, pairs: Pairs) -> bytes:
     """The WMTS 1.0.0 capabilities XML of a layer; the templates carry the query ``pairs`` (but the
     ``product``, ``format`` and ``encoding`` each layer sets itself)."""
-    pairs = [(k, v) for k, v in pairs if k not in ("product", "format", "encoding", "service", "request",
-                                                  "version", "SERVICE", "REQUEST", "VERSION")]
+    pairs = [(k, v) for k, v in pairs if k.lower() not in ("product", "format", "encoding", "service", "request",
+                                                          "version")]
     ext, size = extent(store, name), store.layer(name).tile_size
     ident = f"{facts.TMS_ID}-{size}" if size != 256 else facts.TMS_ID
     root = ET.Element(_q("Capabilities"), {"version": "1.0.0"})

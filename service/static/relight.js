@@ -280,6 +280,7 @@ export class Relighter {
     if (rows <= this.sphereRows) return;
     const gl = this.gl;
     if (this.sphTex) gl.deleteTexture(this.sphTex);
+    gl.activeTexture(gl.TEXTURE5);   // (its unit: made while drawing, it must not take another sampler's)
     this.sphereRows = rows;
     this.sphTex = this._texture(gl.TEXTURE_2D, gl.RGBA32F, gl.RGBA, gl.FLOAT, SPHERES_PER_ROW, rows, 1,
                                 new Float32Array(SPHERES_PER_ROW * rows * 4), gl.NEAREST);

@@ -8,6 +8,10 @@ z12 tiles (ingested into a temporary store):
 * **result cache**: a cached tile against shading it;
 * **blocker change**: the blocker pass on the cached HF log-SH against the full pipeline with the
   spheres over the tile's window;
+* **cold tiles** (issue 28 D9): 20 z12 ``shaded`` PNG tiles one at a time, as the server makes them
+  (its job, reach and lighting: the layer's sun at a time never asked), the median against the goal
+  of 300 ms and the landed 674 ms, with the time split into read, horizons, far field, shading and
+  encode (each stage synchronised with the device);
 * **codecs**: decoding and encoding one 512² tile per encoding (the real Fuji tile when
   ``../shared/data`` is there, else the demo DEM).
 """
@@ -44,6 +48,89 @@ BLOCK = (12, 690, 1586)
 def row(name: str, ours: float, base: float, base_name: str) -> None:
     """One side-by-side line."""
     print(f"{name:<34} {ours:9.3f} s   {base_name:<28} {base:9.3f} s   ratio {ours / base:6.2f}")
+
+
+COLD_GOAL_MS, COLD_LANDED_MS = 300.0, 674.0
+STAGES = {"heights": "read", "slopes": "horizons", "sun_slopes": "horizons", "far": "far field",
+          "lift": "far field", "visibility": "shading", "shade": "shading", "to_host": "shading"}
+"""The stages of a tile's render, by the part of the split they count in."""
+
+
+def cold_tiles(store: TileStore, be: object, n: int = 20) -> None:
+    """Issue 28 D9: cold z12 shaded tiles one at a time, median and the time split."""
+    import collections
+
+    from terrashade.compute.runtime import stages as stage_mod
+    from terrashade.service.jobs import tile_requests
+    from terrashade.service.jobs.lighting import TileLight
+
+    spent: dict[str, float] = collections.defaultdict(float)
+    saved = []
+
+    def timed(c: type, name: str) -> None:
+        f = getattr(c, name)
+
+        def run(self, *a, **k):  # noqa: ANN001, ANN002, ANN003, ANN202
+            q = getattr(getattr(self, "runtime", None), "queue", None)
+            if q is not None:
+                q.finish()
+            t0 = time.perf_counter()
+            out = f(self, *a, **k)
+            if q is not None:
+                q.finish()
+            spent[STAGES[name]] += time.perf_counter() - t0
+            return out
+
+        saved.append((c, name, f))
+        setattr(c, name, run)
+
+    for c in (stage_mod.OpenCLStages, stage_mod.NumpyStages):
+        for name in STAGES:
+            if hasattr(c, name):
+                timed(c, name)
+    real_window, real_encode = tilejobs.window, tilejobs.encode
+
+    def window(t):  # noqa: ANN001, ANN202
+        t0 = time.perf_counter()
+        out = real_window(t)
+        spent["read"] += time.perf_counter() - t0
+        return out
+
+    def encode(bands, job):  # noqa: ANN001, ANN202
+        t0 = time.perf_counter()
+        out = real_encode(bands, job)
+        spent["encode"] += time.perf_counter() - t0
+        return out
+
+    tilejobs.window, tilejobs.encode = window, encode
+    try:
+        ask = tile_requests.TileAsk("shaded", "png", light=TileLight(datetime="2026-06-02T10:17Z"))
+        todo = store.dem_tiles("sierra", 12)[:n + 1]
+        times = []
+        for i, (z, x, y) in enumerate(todo):
+            f = tile_requests.look_up(store, "sierra", z, x, y, ask, backend_id=tilejobs.backend_id(be),
+                                      max_work=1 << 40)
+            assert f is not None
+            if i == 0:  # (the first compiles the kernels)
+                tilejobs.shade_tile(f.task, be, cache=False)
+                spent.clear()
+                continue
+            t0 = time.perf_counter()
+            tilejobs.shade_tile(f.task, be, cache=False)
+            times.append(time.perf_counter() - t0)
+    finally:
+        tilejobs.window, tilejobs.encode = real_window, real_encode
+        for c, name, f in saved:
+            setattr(c, name, f)
+    med = 1e3 * float(np.median(times))
+    print(f"cold z12 shaded PNG tiles, one at a time ({len(times)}): median {med:.0f} ms (p90 "
+          f"{1e3 * float(np.percentile(times, 90)):.0f}); goal {COLD_GOAL_MS:.0f} ms ({med / COLD_GOAL_MS:.2f}x), "
+          f"landed {COLD_LANDED_MS:.0f} ms ({med / COLD_LANDED_MS:.2f}x)")
+    total = sum(spent.values())
+    other = 1e3 * sum(times) - 1e3 * total
+    parts = [(k, 1e3 * v / len(times)) for k, v in sorted(spent.items(), key=lambda kv: -kv[1])]
+    print("  split per tile: " + ", ".join(f"{k} {v:.0f} ms" for k, v in parts) +
+          f", the rest (look-ups, normals, assembly) {other / len(times):.0f} ms")
 
 
 def main() -> None:
@@ -102,6 +189,8 @@ def main() -> None:
             tilejobs.shade_window(w, vjob, be, tilejobs.spheres_in_frame(w.frame, spheres))
 
         row("blocker change on cached HF log-SH", cached, best(full, args.repeat), "full pipeline with spheres")
+
+        cold_tiles(store, be)
 
     fuji = ROOT.parent / "shared" / "data" / "martini" / "fuji.png"
     if fuji.exists():

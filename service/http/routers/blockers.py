@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import hashlib
-import json
 import uuid
 from collections.abc import Callable
 from typing import Annotated, Literal, TypeVar, get_args
@@ -64,9 +62,7 @@ async def get_blockers(st: Store, layer: Layer) -> dict:
 async def get_spheres(request: Request, svc: Svc, st: Store, layer: Layer) -> Response:
     """Every sphere of the newest blocker set, ``[lon, lat, height_m, radius_m]`` (the relighting
     client tests them against the sun per pixel); versioned with the set, ETag and 304."""
-    doc = await asyncio.to_thread(sets.spheres_document, st, layer)
-    body = json.dumps(doc, separators=(",", ":"), allow_nan=False).encode()
-    etag = '"spheres-' + hashlib.sha256(body).hexdigest()[:24] + '"'
+    etag, body = await asyncio.to_thread(sets.spheres_body, st, layer)
     # (revalidated every time: the set changes under the same URL; a 304 costs no body)
     headers = {"ETag": etag, "Cache-Control": private_if("public, no-cache", svc.settings.read_token is not None)}
     if etag_matches(request.headers.get("if-none-match"), etag):

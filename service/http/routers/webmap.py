@@ -6,7 +6,7 @@ The product TileJSON (``/layers/{layer}/tilejson.json``) is the tiles router's; 
 from __future__ import annotations
 
 import asyncio
-from typing import Annotated, Literal, get_args
+from typing import Annotated, Any, Literal, get_args
 
 from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import Response
@@ -16,7 +16,7 @@ from terrashade.service import facts
 from terrashade.service.http.caching import etag_matches
 from terrashade.service.http.models import TileQuery, tile_query
 from terrashade.service.http.routers.tiles import document_cache, public_base
-from terrashade.service.http.state import Layer, Read, Store, Svc
+from terrashade.service.http.state import Layer, Read, Store, Svc, pooled
 from terrashade.service.jobs import cesium, webmap, wmts
 
 router = APIRouter(tags=["web maps"])
@@ -50,7 +50,8 @@ async def style(request: Request, response: Response, svc: Svc, st: Store, layer
     return await asyncio.to_thread(webmap.style, st, layer, base, pairs)
 
 
-_XML = {200: {"content": {"application/xml": {}}, "description": "WMTS 1.0.0 capabilities"}}
+_XML: dict[int | str, dict[str, Any]] = {200: {"content": {"application/xml": {}},
+                                               "description": "WMTS 1.0.0 capabilities"}}
 
 
 @router.get("/layers/{layer}/wmts/1.0.0/WMTSCapabilities.xml", dependencies=[Read], responses=_XML,
@@ -95,15 +96,13 @@ async def cesium_layer(request: Request, response: Response, svc: Svc, st: Store
 async def cesium_tile(request: Request, svc: Svc, st: Store, layer: Layer, z: int, x: int, y: int) -> Response:
     """The DEM of tile z/x/y as a simplified mesh, its error stated in ``X-Terrashade-Max-Error-M``;
     ETag by the DEM version of its window."""
-    def make() -> tuple[str, float, bytes | None]:
-        tag = cesium.etag(st, layer, z, x, y)
-        err = cesium.max_error_m(z, y, st.layer(layer).tile_size)
-        if etag_matches(request.headers.get("if-none-match"), tag):
-            return tag, err, None
-        return tag, err, cesium.terrain_tile(st, layer, z, x, y)
+    def look() -> tuple[str, float]:
+        return cesium.etag(st, layer, z, x, y), cesium.max_error_m(z, y, st.layer(layer).tile_size)
 
-    tag, err, body = await asyncio.to_thread(make)
+    tag, err = await asyncio.to_thread(look)
     headers = {"ETag": tag, "Cache-Control": svc.cache_control, "X-Terrashade-Max-Error-M": f"{err:.3f}"}
-    if body is None:
+    if etag_matches(request.headers.get("if-none-match"), tag):
         return Response(status_code=304, headers=headers)
+    # the mesh in the compute pool: one build per tile at a time, 503 when the queue is full, kept by ETag
+    body = await pooled(svc, f"qm:{tag}", lambda: cesium.cached_tile(st, layer, z, x, y, tag), request)
     return Response(body, media_type=cesium.MEDIA_TYPE, headers=headers)
