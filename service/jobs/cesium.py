@@ -29,7 +29,7 @@ import math
 
 import numpy as np
 
-from terrashade.service.jobs.webmap import Pairs, extent, token_pairs, with_query
+from terrashade.service.jobs.webmap import Pairs, extent, tile_cover, token_pairs, with_query
 from terrashade.tiles import grid, halo
 from terrashade.tiles.lru import Lru
 from terrashade.tiles.store import TileStore
@@ -60,14 +60,6 @@ def _ranges(store: TileStore, name: str) -> tuple[int, int, int, tuple[float, fl
     return ext.minzoom, ext.maxzoom, store.layer(name).tile_size, ext.bounds
 
 
-def _cover(z: int, bounds: tuple[float, float, float, float], size: int) -> tuple[int, int, int, int]:
-    """``(x0, y0, x1, y1)`` XYZ tiles of zoom z the box touches (inclusive)."""
-    w, s, e, n = bounds
-    (r0, r1), (c0, c1) = (v / size for v in grid.lonlat_to_global_pixel(z, np.array([w, e]), np.array([n, s]), size))
-    last = (1 << z) - 1
-    return (max(0, math.floor(c0)), max(0, math.floor(r0)), min(last, math.ceil(c1) - 1), min(last, math.ceil(r1) - 1))
-
-
 def _runs(tiles: list[tuple[int, int]]) -> list[tuple[int, int, int]]:
     """``(row, first column, last column)`` of each run of consecutive columns of ``(row, column)`` tiles."""
     out: list[tuple[int, int, int]] = []
@@ -89,7 +81,7 @@ def layer_json(store: TileStore, name: str, base: str, pairs: Pairs) -> dict:
     for tz, tx, ty in store.dem_tiles(name):
         stored.setdefault(tz, []).append((ty, tx))
     for z in range(maxz + 1):
-        x0, y0, x1, y1 = _cover(z, bounds, size)
+        x0, y0, x1, y1 = tile_cover(z, bounds, size)
         n = 1 << z
         if z in stored:  # the stored tiles exactly: runs of columns per row
             available.append([{"startX": a, "endX": b, "startY": n - 1 - r, "endY": n - 1 - r}

@@ -13,9 +13,12 @@ import math
 from collections.abc import Iterable
 from urllib.parse import quote, urlencode
 
+import numpy as np
+
 from terrashade.compute.errors import InvalidParameter
 from terrashade.service import facts
 from terrashade.service.jobs.encoding import packed_layout
+from terrashade.tiles import grid
 from terrashade.tiles.errors import TileNotFound
 from terrashade.tiles.extent import LayerExtent, layer_extent
 from terrashade.tiles.store import TileStore
@@ -102,6 +105,14 @@ def _tileset(ext: LayerExtent, name: str, tile_size: int, tiles: str) -> dict:
     return {"tilejson": TILEJSON_VERSION, "name": name, "scheme": "xyz", "tiles": [tiles], "tileSize": tile_size,
             "minzoom": ext.minzoom, "maxzoom": ext.maxzoom, "bounds": list(ext.bounds),
             "center": _centre(ext, tile_size), "attribution": ATTRIBUTION}
+
+
+def tile_cover(z: int, bounds: tuple[float, float, float, float], size: int) -> tuple[int, int, int, int]:
+    """``(x0, y0, x1, y1)``: the XYZ tiles of zoom z a lon/lat box touches (inclusive)."""
+    w, s, e, n = bounds
+    (r0, r1), (c0, c1) = (v / size for v in grid.lonlat_to_global_pixel(z, np.array([w, e]), np.array([n, s]), size))
+    last = (1 << z) - 1
+    return (max(0, math.floor(c0)), max(0, math.floor(r0)), min(last, math.ceil(c1) - 1), min(last, math.ceil(r1) - 1))
 
 
 def dem_url(base: str, name: str, encoding: str, pairs: Pairs) -> str:

@@ -14,13 +14,10 @@ the pixel is ``2π·6378137 / (size·2^z)`` metres and the scale denominator tha
 
 from __future__ import annotations
 
-import math
 from xml.etree import ElementTree as ET
 
-import numpy as np
-
 from terrashade.service import facts
-from terrashade.service.jobs.webmap import STYLE_PRODUCTS, Pairs, extent, query_string, token_pairs
+from terrashade.service.jobs.webmap import STYLE_PRODUCTS, Pairs, extent, query_string, tile_cover, token_pairs
 from terrashade.tiles import grid
 from terrashade.tiles.store import TileStore
 
@@ -78,17 +75,12 @@ def _limits(parent: ET.Element, ident: str, bounds: tuple[float, float, float, f
     link = _sub(parent, "TileMatrixSetLink")
     _sub(link, "TileMatrixSet", ident)
     lim = _sub(link, "TileMatrixSetLimits")
-    w, s, e, n = bounds
     for z in range(minzoom, maxzoom + 1):
-        px = grid.lonlat_to_global_pixel(z, np.array([w, e]), np.array([n, s]), size)
-        (r0, r1), (c0, c1) = (v / size for v in px)
-        last = (1 << z) - 1
+        x0, y0, x1, y1 = tile_cover(z, bounds, size)
         m = _sub(lim, "TileMatrixLimits")
         _sub(m, "TileMatrix", str(z))
-        _sub(m, "MinTileRow", str(max(0, math.floor(r0))))
-        _sub(m, "MaxTileRow", str(min(last, math.ceil(r1) - 1)))
-        _sub(m, "MinTileCol", str(max(0, math.floor(c0))))
-        _sub(m, "MaxTileCol", str(min(last, math.ceil(c1) - 1)))
+        for tag, v in (("MinTileRow", y0), ("MaxTileRow", y1), ("MinTileCol", x0), ("MaxTileCol", x1)):
+            _sub(m, tag, str(v))
 
 
 def capabilities(store: TileStore, name: str, base: str, pairs: Pairs) -> bytes:

@@ -122,11 +122,12 @@ def dem_heights(content: bytes) -> np.ndarray:
     return -10000.0 + (rgb[0] * 65536 + rgb[1] * 256 + rgb[2]) * 0.1
 
 
-def shadow_sphere(client, z: int, x: int, y: int, above_m: float = 800.0, radius_m: float = 400.0) -> dict:
-    """A sphere ``above_m`` over the middle of tile z/x/y (the issue's: 400 m, 800 m up)."""
+def shadow_sphere(get, z: int, x: int, y: int, above_m: float = 800.0, radius_m: float = 400.0) -> dict:  # noqa: ANN001
+    """A sphere ``above_m`` over the middle of tile z/x/y (the issue's: 400 m, 800 m up); ``get(path,
+    params=)`` asks the server (a test client's, or httpx on a base URL)."""
     from terrashade.tiles.grid import TileFrame
 
-    h = dem_heights(client.get(f"/layers/sierra/dem/{z}/{x}/{y}", params={"encoding": "mapbox"}).content)
+    h = dem_heights(get(f"/layers/sierra/dem/{z}/{x}/{y}", params={"encoding": "mapbox"}).content)
     lon, lat = TileFrame.for_tile(z, x, y).lonlat(np.array([128.0]), np.array([128.0]))
     return {"id": "sun-shadow", "kind": "sphere", "lon": float(lon[0]), "lat": float(lat[0]),
             "height_m": float(h[128, 128] + above_m), "radius_m": radius_m}
@@ -135,7 +136,7 @@ def shadow_sphere(client, z: int, x: int, y: int, above_m: float = 800.0, radius
 def test_the_spheres_document_is_versioned_and_etagged(client) -> None:
     empty = client.get("/layers/sierra/spheres")
     assert empty.status_code == 200 and empty.json()["spheres"] == [], empty.text
-    sphere = shadow_sphere(client, 12, 691, 1588)
+    sphere = shadow_sphere(client.get, 12, 691, 1588)
     assert client.put("/layers/sierra/blockers", headers=AUTH, json={"blockers": [sphere]}).status_code == 200
     try:
         r = client.get("/layers/sierra/spheres")
@@ -162,7 +163,7 @@ def test_relit_tiles_carry_the_spheres_sun_shadows(client, light) -> None:
     from scipy import ndimage
 
     z, x, y, d = 12, 691, 1588, 32
-    sphere = shadow_sphere(client, z, x, y)
+    sphere = shadow_sphere(client.get, z, x, y)
     if light["sun_elevation"] < 20:  # (a longer shadow, to the west: the sphere on the tile's east side)
         sphere = {**sphere, "lon": sphere["lon"] + 0.02}
     assert client.put("/layers/sierra/blockers", headers=AUTH, json={"blockers": [sphere]}).status_code == 200

@@ -28,18 +28,48 @@ def server(tmp_path_factory):
         yield url
 
 
-def test_relight_js_is_the_reference(server) -> None:
+def _bench(server: str, tiles: list, lights: list, **opts) -> dict:  # noqa: ANN003
+    """``window.terrashadeBench.run`` (bench.html) of z12 ``tiles`` under ``lights`` (16 directions): its
+    answer, once no request was made while relighting and the console holds no error."""
     driver = chromium()
     try:
         driver.get(f"{server}/static/terrashade/bench.html")
         out = driver.execute_async_script(
             "const done = arguments[arguments.length - 1];"
             "window.terrashadeBench.run({layer: 'sierra', z: 12, tiles: arguments[0], lights: arguments[1],"
-            " directions: 16, repeats: 4}).then(done).catch((e) => done({error: String(e)}));", TILES, LIGHTS)
+            " directions: 16, ...arguments[2]}).then(done).catch((e) => done({error: String(e)}));",
+            tiles, lights, opts)
         assert "error" not in out, out
         assert out["requestsDuringRelight"] == 0 and not severe(driver)
+        return out
     finally:
         driver.quit()
+
+
+def _like_reference(got: np.ndarray, want: np.ndarray, label: object) -> None:
+    """relight.js's pixels ``(4, s, s)`` are its numpy reference's within the named tolerances."""
+    err = np.abs(got[:3].astype(int) - want[:3].astype(int))[:, want[3] > 0]
+    over = (err > 1).any(axis=0).mean()
+    assert err.mean() < tol.RELIGHT_JS_MEAN and over <= tol.RELIGHT_JS_OVER_1, (label, err.mean(), over)
+
+
+def _open_viewer(url: str, seconds: float):  # noqa: ANN202 - (a selenium driver, its wait)
+    """The viewer at ``url`` in headless Chromium, once its first tiles are all in."""
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    driver = chromium()
+    try:
+        driver.get(f"{url}/")
+        wait = WebDriverWait(driver, seconds, poll_frequency=0.25)
+        wait.until(lambda d: d.execute_script("return window.terrashade.loadEvents > 0"))
+    except BaseException:
+        driver.quit()
+        raise
+    return driver, wait
+
+
+def test_relight_js_is_the_reference(server) -> None:
+    out = _bench(server, TILES, LIGHTS, repeats=4)
     w, h, size = out["width"], out["height"], out["size"]
     base = f"{server}/layers/sierra"
     for lq, pixels in zip(LIGHTS, out["lights"], strict=True):
@@ -52,19 +82,12 @@ def test_relight_js_is_the_reference(server) -> None:
             hz = _rgb(httpx.get(f"{tile}?product=horizon&directions=16", timeout=120).content)[:3]
             want = packed.relight_reference(tr, hz, light, size, 16)
             assert np.array_equal(got[3] > 0, want[3] > 0)
-            err = np.abs(got[:3].astype(int) - want[:3].astype(int))[:, want[3] > 0]
-            over = (err > 1).any(axis=0).mean()
-            assert err.mean() < tol.RELIGHT_JS_MEAN and over <= tol.RELIGHT_JS_OVER_1, (lq, (x, y), err.mean(), over)
+            _like_reference(got, want, (lq, (x, y)))
 
 
 def test_the_viewer_relights_with_its_time_slider(server) -> None:
-    from selenium.webdriver.support.ui import WebDriverWait
-
-    driver = chromium()
+    driver, wait = _open_viewer(server, 120)
     try:
-        driver.get(f"{server}/")
-        wait = WebDriverWait(driver, 120, poll_frequency=0.25)
-        wait.until(lambda d: d.execute_script("return window.terrashade.loadEvents > 0"))
         state = driver.execute_script("return window.terrashade")
         assert state["mode"] == "relit" and state["tilesLoaded"] > 0 and state["tileErrors"] == 0, state
         shot = driver.execute_script  # the relit canvas' pixels at two times of day
@@ -101,34 +124,21 @@ def test_relight_js_casts_the_spheres_sun_shadows(server) -> None:
     """Issue 28 D1 in the browser: with the layer's spheres and the tile's DEM, relight.js draws the
     spheres' sun shadows as its numpy reference does, and places the spheres in the tile's frame as
     tiles/grid.py does."""
-    from tests.service.test_client_tiles import dem_heights
+    from tests.service.test_client_tiles import dem_heights, shadow_sphere
 
     z, x, y = 12, 691, 1588
     light_q = "sun_azimuth=200&sun_elevation=35&sky=cie:12"
     base = f"{server}/layers/sierra"
     heights = dem_heights(httpx.get(f"{base}/dem/{z}/{x}/{y}?encoding=mapbox").content)
-    from terrashade.tiles.grid import TileFrame
-
-    lon, lat = TileFrame.for_tile(z, x, y).lonlat(np.array([128.0]), np.array([128.0]))
-    sphere = {"id": "s", "kind": "sphere", "lon": float(lon[0]), "lat": float(lat[0]),
-              "height_m": float(heights[128, 128] + 800), "radius_m": 400}
+    sphere = shadow_sphere(lambda p, **kw: httpx.get(f"{server}{p}", **kw), z, x, y)
     assert httpx.put(f"{base}/blockers", headers=AUTH, json={"blockers": [sphere]}, timeout=60).status_code == 200
-    driver = chromium()
     try:
-        driver.get(f"{server}/static/terrashade/bench.html")
-        out = driver.execute_async_script(
-            "const done = arguments[arguments.length - 1];"
-            "window.terrashadeBench.run({layer: 'sierra', z: 12, tiles: arguments[0], lights: arguments[1],"
-            " directions: 16, repeats: 2, spheres: true}).then(done).catch((e) => done({error: String(e)}));",
-            [[x, y]], [light_q])
-        assert "error" not in out, out
-        assert out["requestsDuringRelight"] == 0 and not severe(driver)
+        out = _bench(server, [[x, y]], [light_q], repeats=2, spheres=True)
         doc = httpx.get(f"{base}/spheres").json()
         tile = f"{base}/tiles/WebMercatorQuad/{z}/{x}/{y}.webp"
         tr = _rgb(httpx.get(f"{tile}?product=transfer", timeout=120).content)[:3]
         hz = _rgb(httpx.get(f"{tile}?product=horizon&directions=16", timeout=120).content)[:3]
     finally:
-        driver.quit()
         httpx.put(f"{base}/blockers", headers=AUTH, json={"blockers": []}, timeout=60)
     local = packed.tile_spheres(z, x, y, 256, doc["spheres"])
     assert np.allclose(out["local"][0], local, atol=0.01, rtol=0), (out["local"][0], local)  # (cm: the frame)
@@ -140,23 +150,16 @@ def test_relight_js_casts_the_spheres_sun_shadows(server) -> None:
                                     spheres=local)
     bare = packed.relight_reference(tr, hz, light, size, 16)
     assert ((bare[:3].astype(int) - want[:3].astype(int)).max(axis=0) > 20).sum() > 300  # the shadow is there
-    err = np.abs(got[:3].astype(int) - want[:3].astype(int))[:, want[3] > 0]
-    over = (err > 1).any(axis=0).mean()
-    assert err.mean() < tol.RELIGHT_JS_MEAN and over <= tol.RELIGHT_JS_OVER_1, (err.mean(), over)
+    _like_reference(got, want, light_q)
 
 
 def test_the_viewer_retries_tiles_a_busy_server_refused(tmp_path) -> None:
     """Issue 28 D5: with a one-job queue, most cold tiles first get 503 with Retry-After; the viewer asks
     again after it, names the missing tiles meanwhile, and says "loaded" only once every tile is in, in
     both the relit and the server-shaded modes."""
-    from selenium.webdriver.support.ui import WebDriverWait
-
     with running_server(tmp_path, queue_size=1, retry_after_s=1) as (url, _):
-        driver = chromium()
+        driver, wait = _open_viewer(url, 240)
         try:
-            driver.get(f"{url}/")
-            wait = WebDriverWait(driver, 240, poll_frequency=0.25)
-            wait.until(lambda d: d.execute_script("return window.terrashade.loadEvents > 0"))
             s = driver.execute_script("return window.terrashade")
             assert s["mode"] == "relit" and s["retries"] > 0 and s["tilesMissing"] == 0, s
             said = s["statusLog"]
