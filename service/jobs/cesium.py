@@ -144,7 +144,11 @@ def etag(store: TileStore, name: str, z: int, x: int, y: int) -> str:
     """A terrain tile's ETag: the DEM version of its window, the mesh error, the code."""
     from terrashade.service.jobs import code_version
 
-    _, maxz, size, _ = _ranges(store, name)
+    minz, maxz, size, _ = _ranges(store, name)
+    if z > maxz or (z >= minz and not store.has_dem(name, z, x, y)):  # (GET and HEAD alike: 404 before the work)
+        from terrashade.tiles.errors import TileNotFound
+
+        raise TileNotFound(f"layer {name!r} has no terrain tile {z}/{x}/{y} (down to zoom {maxz}, where its DEM is)")
     x0, y0, x1, y1 = grid.xy_bounds(z, x, y)
     pad = (x1 - x0) / size  # (the one-pixel halo; every zoom: coarser levels are made from finer ones)
     v = store.dem_version(name, (x0 - pad, y0 - pad, x1 + pad, y1 + pad))
@@ -154,6 +158,11 @@ def etag(store: TileStore, name: str, z: int, x: int, y: int) -> str:
 
 _TILES: Lru[str, bytes] = Lru(512)
 """Terrain tiles by ETag (content-keyed: the DEM version of the window, the error, the code)."""
+
+
+def kept_tile(tag: str) -> bytes | None:
+    """The terrain tile of an ETag, if it is kept."""
+    return _TILES.get(tag)
 
 
 def cached_tile(store: TileStore, name: str, z: int, x: int, y: int, tag: str) -> bytes:

@@ -68,6 +68,16 @@ def test_terrain_tiles_are_versioned_like_the_dem(client) -> None:
     t = "/layers/sierra/cesium/12/691/1588.terrain"
     a = client.get(t)
     assert client.get(t, headers={"If-None-Match": a.headers["etag"]}).status_code == 304
+    head = client.head(t)  # (kept: its true length, no body)
+    assert head.status_code == 200 and head.content == b"" and head.headers["etag"] == a.headers["etag"]
+    assert head.headers["content-length"] == str(len(a.content))
+    assert head.headers["x-terrashade-max-error-m"] == a.headers["x-terrashade-max-error-m"]
+    cold = client.head("/layers/sierra/cesium/11/345/794.terrain")  # (not built for a HEAD)
+    assert cold.status_code == 200 and cold.headers["content-type"].startswith("application/vnd.quantized-mesh")
+    st = client.app.state.service.store
+    x, y = next((x, y) for x in range(686, 696) for y in range(1583, 1593) if not st.has_dem("sierra", 12, x, y))
+    for verb in (client.get, client.head):  # a tile where the layer has no DEM: 404 either way
+        assert verb(f"/layers/sierra/cesium/12/{x}/{y}.terrain").status_code == 404
     assert client.get("/layers/sierra/cesium/13/0/0.terrain").status_code == 404
     assert client.get("/layers/sierra/cesium/0/0/0.terrain").status_code == 200  # (Cesium starts at level 0)
     st = client.app.state.service.store

@@ -103,6 +103,17 @@ async def cesium_tile(request: Request, svc: Svc, st: Store, layer: Layer, z: in
     headers = {"ETag": tag, "Cache-Control": svc.cache_control, "X-Terrashade-Max-Error-M": f"{err:.3f}"}
     if etag_matches(request.headers.get("if-none-match"), tag):
         return Response(status_code=304, headers=headers)
+    kept = cesium.kept_tile(tag)
+    if request.method == "HEAD" and kept is None:  # the headers a GET would have; nothing is built for a HEAD
+        r = Response(b"", media_type=cesium.MEDIA_TYPE, headers=headers)
+        del r.headers["content-length"]  # unknown until built
+        return r
+    if kept is not None:  # (the server sends no body for a HEAD, but its true Content-Length)
+        return Response(kept, media_type=cesium.MEDIA_TYPE, headers=headers)
     # the mesh in the compute pool: one build per tile at a time, 503 when the queue is full, kept by ETag
     body = await pooled(svc, f"qm:{tag}", lambda: cesium.cached_tile(st, layer, z, x, y, tag), request)
     return Response(body, media_type=cesium.MEDIA_TYPE, headers=headers)
+
+
+router.add_api_route("/layers/{layer}/cesium/{z}/{x}/{y}.terrain", cesium_tile, methods=["HEAD"], dependencies=[Read],
+                     include_in_schema=False)
