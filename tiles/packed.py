@@ -262,7 +262,7 @@ def relight_reference(transfer_rgb: np.ndarray, horizon_rgb: np.ndarray, light: 
     hz = np.nan_to_num(horizon_at(unpack(horizon_rgb, "horizon", size, directions), size), nan=-90.0)
     ok = np.isfinite(t[0])
     sh = np.asarray(light["sh"], dtype=np.float64)
-    irr = np.einsum("ck,kij->cij", sh, np.nan_to_num(t[:16]))
+    irr = np.maximum(np.einsum("ck,kij->cij", sh, np.nan_to_num(t[:16])), 0.0)  # (the server's clamp)
     sun = light["sun"]
     on = sun.get("mode", "directional") == "directional" and sun["elevation_deg"] + sun["angular_radius_deg"] > 0
     e_sun = np.asarray(sun["irradiance"], dtype=np.float64) if on else np.zeros(3)  # (the server's rule)

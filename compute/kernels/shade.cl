@@ -45,7 +45,7 @@ __kernel void shade(__global const float *restrict vis,      /* 16 x npix */
     for (int c = 0; c < 3; ++c) {
         float e = 0.0f;
         for (int i = 0; i < SH_N; ++i) e += v[i] * lh[c * SH_N + i];
-        rgb[c] = alb[c] * e;
+        rgb[c] = alb[c] * fmax(e, 0.0f); /* order 4 rings below zero where V is sharp: radiance is not negative */
     }
 
     /* mirror direction of the view about the normal */
@@ -69,7 +69,7 @@ __kernel void shade(__global const float *restrict vis,      /* 16 x npix */
         for (int c = 0; c < 3; ++c) {
             float e = 0.0f;
             for (int i = 0; i < SH_N; ++i) e += light[c * SH_N + i] * g[i];
-            rgb[c] += prm[SHADE_P_SPEC + c] * e;
+            rgb[c] += prm[SHADE_P_SPEC + c] * fmax(e, 0.0f);
         }
     }
 

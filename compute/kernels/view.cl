@@ -195,7 +195,7 @@ __kernel void shade_mesh(__global const float *restrict pyr, __constant const in
     for (int c = 0; c < 3; ++c) {
         float e = 0.0f;
         for (int k = 0; k < SH_N; ++k) e += light[c * SH_N + k] * tr[k];
-        rgb[c] = m[VIEW_MATERIAL_ALBEDO + c] / SH_PI * e;
+        rgb[c] = m[VIEW_MATERIAL_ALBEDO + c] / SH_PI * fmax(e, 0.0f); /* (no negative sky light: SH ringing) */
     }
     const float vx = eye[3 * i], vy = eye[3 * i + 1], vz = eye[3 * i + 2];
     const float ndv = nx * vx + ny * vy + nz * vz;
@@ -214,7 +214,7 @@ __kernel void shade_mesh(__global const float *restrict pyr, __constant const in
         for (int c = 0; c < 3; ++c) {
             float e = 0.0f;
             for (int k = 0; k < SH_N; ++k) e += light[c * SH_N + k] * g[k];
-            rgb[c] += m[VIEW_MATERIAL_SPEC + c] * e;
+            rgb[c] += m[VIEW_MATERIAL_SPEC + c] * fmax(e, 0.0f);
         }
     }
     const float sx = sun[VIEW_SUN_DIR], sy = sun[VIEW_SUN_DIR + 1], sz = sun[VIEW_SUN_DIR + 2];

@@ -198,7 +198,7 @@ def shade_mesh_reference(height: np.ndarray, grid: Grid, pts: np.ndarray, nrm: n
         kw["eps"] = eps
     vis, _ = points.shade_reference(height, grid, pts, nrm, spheres, owners=owners, sphere_owner=sphere_owner, **kw)
     h4 = sh.rotate_zh(brdf.clamped_cosine_bands()[: sh.ORDER], nrm)
-    e = sh.product(vis, h4) @ light.sh.T  # (N, 3) irradiance
+    e = np.maximum(sh.product(vis, h4) @ light.sh.T, 0.0)  # (N, 3) irradiance (no negative light: SH ringing)
     alb = np.stack([materials[k].albedo for k in mat_of]) if len(mat_of) else np.zeros((0, 3))
     spec = np.stack([materials[k].specular for k in mat_of]) if len(mat_of) else np.zeros((0, 3))
     alpha = np.array([materials[k].phong_exponent for k in mat_of])
@@ -210,7 +210,7 @@ def shade_mesh_reference(height: np.ndarray, grid: Grid, pts: np.ndarray, nrm: n
     for a in np.unique(alpha[glossy]):
         sel = glossy & (alpha == a)
         g = sh.product(vis[sel], sh.rotate_zh(_phong_zh(float(a)), refl[sel]))
-        rgb[sel] += spec[sel] * (g @ light.sh.T)
+        rgb[sel] += spec[sel] * np.maximum(g @ light.sh.T, 0.0)
     sun = light.directional
     if sun is not None:
         s = sun.direction

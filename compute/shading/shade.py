@@ -190,11 +190,13 @@ def shade_reference(
     shape = vis.shape[1:]
     alb = material.albedo_at(shape)
     lh = brdf.lh_lookup(brdf.lh_table(light.sh, lh_size), nrm)  # (3, 16, rows, cols)
-    out = alb * np.einsum("i...,ci...->c...", vis, lh)
+    # each SH sky term clamped at zero: order 4 rings below zero where visibility is sharp, and the
+    # truth is never negative, so the clamp never moves a value away from it (compute/README.md)
+    out = alb * np.maximum(np.einsum("i...,ci...->c...", vis, lh), 0.0)
     refl = brdf.reflect_view(nrm, material.view)
     if material.has_specular:
         g = glossy_vectors(vis, logvis, refl, material)
-        out = out + material.specular[:, None, None] * _dot_light(light.sh, g)
+        out = out + material.specular[:, None, None] * np.maximum(_dot_light(light.sh, g), 0.0)
     sun = light.directional
     if sun is not None:
         if sun_vis is None:

@@ -84,6 +84,7 @@ void main() {
            + uA[4] * q1.x + uA[5] * q1.y + uA[6] * q1.z + uA[7] * q1.w
            + uA[8] * q2.x + uA[9] * q2.y + uA[10] * q2.z + uA[11] * q2.w
            + uA[12] * q3.x + uA[13] * q3.y + uA[14] * q3.z + uA[15] * q3.w;
+  irr = max(irr, 0.0);   // the sky's light is never negative (order 4 rings): the server's clamp
   vec2 ne = uNDec.xy + uNDec.zw * floor(nq.rg * 255.0 + 0.5);
   float cosi = max(dot(vec3(ne, sqrt(max(0.0, 1.0 - dot(ne, ne)))), uSunDir), 0.0);
   if (cosi > 0.0 && uSunIrr != vec3(0.0)) {

@@ -321,6 +321,37 @@ def test_kernel_matches_reference(cl_backend, hill, spec: float, glossy: str, al
     assert np.abs(got - ref).max() <= F32_SHADE * np.abs(ref).max()
 
 
+def test_sky_light_is_never_negative(cl_backend) -> None:
+    """Issue 29 D1: order 4 rings below zero where visibility is sharp (the Wrecking Ball's glossy ball
+    had 26 pixels at -0.0042). Each SH sky term, diffuse and glossy, is clamped at zero, in the reference
+    and in the kernel: the truth is never negative, so the clamp never moves a value away from it."""
+    import pyopencl as cl
+
+    rng = np.random.default_rng(29)
+    shape = (12, 12)
+    vis = rng.normal(0.0, 0.6, (16, *shape))
+    vis[0] += 0.4
+    nrm = rng.normal(size=(3, *shape))
+    nrm[2] = np.abs(nrm[2]) + 0.3
+    nrm /= np.linalg.norm(nrm, axis=0)
+    light = lighting.Lighting(lighting.cie_sky(12, SunPosition(200.0, 15.0), 1.0))
+    mat = shading.Material([0.5, 0.4, 0.3], 0.4, 20.0, glossy="triple")
+    got = shading.shade_reference(vis, nrm, light, mat)
+    assert np.isfinite(got).all() and got.min() >= 0.0
+    lh = brdf.lh_lookup(brdf.lh_table(light.resolved().sh), nrm)
+    diffuse = np.einsum("i...,ci...->c...", vis, lh)
+    refl = brdf.reflect_view(nrm, mat.view)
+    glossy = np.einsum("ci,i...->c...", light.resolved().sh, shading.glossy_vectors(vis, None, refl, mat))
+    assert (diffuse < 0).mean() > 0.05 and (glossy < 0).mean() > 0.05  # (the case rings: the test can fail)
+    want = mat.albedo_at(shape) * np.maximum(diffuse, 0) + 0.4 * np.maximum(glossy, 0)
+    assert np.allclose(got, want, atol=1e-12)
+    rt = cl_backend.runtime
+    d_vis = cl.Buffer(rt.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
+                      hostbuf=np.ascontiguousarray(vis, dtype=np.float32))
+    dev = shading.shade_opencl(rt, d_vis, shape, nrm, light, mat)
+    assert dev.min() >= 0.0 and np.abs(dev - got).max() <= F32_SHADE * np.abs(got).max()
+
+
 def test_kernel_matches_reference_with_spheres(cl_backend, hill) -> None:
     h, grid = hill
     top = float(h.max())

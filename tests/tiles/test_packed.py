@@ -99,7 +99,8 @@ def _independent(t: np.ndarray, n: np.ndarray, hz: np.ndarray, light: dict) -> n
             vis = 1 - (math.acos(dd) - dd * math.sqrt(1 - dd * dd)) / math.pi
             cosi = max(0.0, sum(a * b for a, b in zip(sun["direction"], n[:, i, j], strict=True)))
             for c in range(3):
-                e = sum(light["sh"][c][q] * t[q, i, j] for q in range(16)) + sun["irradiance"][c] * vis * cosi
+                sky = max(sum(light["sh"][c][q] * t[q, i, j] for q in range(16)), 0.0)  # (never negative light)
+                e = sky + sun["irradiance"][c] * vis * cosi
                 x = min(max(2 ** light["exposure"] * light["albedo"] * e, 0.0), 1.0)
                 s = 12.92 * x if x <= 0.0031308 else 1.055 * x ** (1 / 2.4) - 0.055
                 out[c, i, j] = round(s * 255)
