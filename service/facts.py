@@ -227,3 +227,5 @@ VIEW_WINDOW_PX = 1024
 VIDEO_FORMATS = (".mp4", ".webm", ".mkv", ".mov")
 MAX_VIEW_SPHERES = 4096
 """Most blocker spheres one HTTP view draws (each an icosphere of 320 triangles)."""
+MAX_CACHED_VIEW_BYTES = 32 << 20
+"""Largest encoded view kept in the store's result cache (keyed by every input: :mod:`service.jobs.view_requests`)."""

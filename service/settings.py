@@ -67,6 +67,9 @@ class Settings(BaseSettings):
     max_connections: int = Field(512, ge=8, description="connections and requests served at once (more get 503): "
                                                           "keep it below the open-file limit")
     compute_threads: int = Field(2, ge=1, le=64, description="threads running tile jobs (one OpenCL context)")
+    view_threads: int | None = Field(None, ge=1, le=64,
+                                     description="compute threads views may hold at once (default half, at least "
+                                                 "one: tiles keep the rest)")
     queue_size: int = Field(64, ge=1, description="tile jobs waiting or running before requests get 503")
     retry_after_s: int = Field(2, ge=1, description="Retry-After of a 503 when the queue is full")
     backend: Literal["auto", "opencl", "numpy"] | None = Field(None, description="compute backend: auto, opencl or "

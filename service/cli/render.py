@@ -47,8 +47,10 @@ def add_parsers(sub: argparse._SubParsersAction, common: argparse.ArgumentParser
     cam = p.add_argument_group("camera (overrides the scene's path)")
     cam.add_argument("--camera", default=None, metavar="LON,LAT,H", help="camera position, degrees and metres")
     cam.add_argument("--look-at", default=None, metavar="LON,LAT,H", help="the point the camera looks at")
-    cam.add_argument("--heading", type=opt.number, default=0.0, metavar="DEG", help="compass heading (true north)")
-    cam.add_argument("--pitch", type=opt.number, default=-15.0, metavar="DEG", help="pitch, negative down")
+    cam.add_argument("--heading", type=opt.number, default=None, metavar="DEG",
+                     help="compass heading (true north; default 0; not with --look-at)")
+    cam.add_argument("--pitch", type=opt.number, default=None, metavar="DEG",
+                     help="pitch, negative down (default -15; not with --look-at)")
     cam.add_argument("--fov", type=opt.number, default=facts.RENDER_FOV_DEG, metavar="DEG", help="vertical fov")
     cam.add_argument("--size", default=f"{facts.RENDER_SIZE[0]}x{facts.RENDER_SIZE[1]}", metavar="WxH")
     tm = p.add_argument_group("time")
@@ -134,8 +136,10 @@ def _cameras(args: argparse.Namespace, doc: Any) -> list:
     if args.look_at is not None:
         a, b, c = _triple(args.look_at, "--look-at")
         look = Target(lon=a, lat=b, height_m=c)
-    return [CameraKey(lon=lon, lat=lat, height_m=h, heading_deg=args.heading, pitch_deg=args.pitch,
-                      fov_deg=args.fov, look_at=look)]
+    aim = {k: v for k, v in (("heading_deg", args.heading), ("pitch_deg", args.pitch)) if v is not None}
+    if look is not None and aim:
+        raise BadParameter("--look-at aims the camera; leave out --heading and --pitch with it")
+    return [CameraKey(lon=lon, lat=lat, height_m=h, fov_deg=args.fov, look_at=look, **aim)]
 
 
 def _open(dem: Path) -> Any:
@@ -177,7 +181,7 @@ def _store_place(args: argparse.Namespace, doc: Any, cams: list) -> tuple[Any, A
                                     float(args.range), True, args.directions, 0.0, "png", TileLight())
     prep = view_requests.prepare(store, args.layer, req, "cli")
     place, _ = view_requests.store_place(store, args.layer, req, prep)
-    extra = [RenderBlocker.model_validate(b) for b in view_requests.layer_blockers(store, args.layer, prep)]
+    extra = [RenderBlocker.model_validate(b) for b in prep.blockers]
     alt = float(np.nanmean(place.heights))
     return place, doc.model_copy(update={"blockers": [*doc.blockers, *extra]}), TilePlace(c.lon, c.lat, np.full(
         (5, 5), alt, np.float32))

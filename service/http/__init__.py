@@ -59,7 +59,8 @@ def _lifespan(svc: Service):  # noqa: ANN202 - FastAPI's lifespan protocol
                           keep_dem_versions=settings.keep_dem_versions)
         svc.backend = backend_mod.select(settings.backend, device=settings.device,
                                          allow_fallback=settings.allow_numpy_fallback)
-        svc.pool = ComputePool(settings.compute_threads, settings.queue_size, settings.max_wait_s)
+        svc.pool = ComputePool(settings.compute_threads, settings.queue_size, settings.max_wait_s,
+                               lanes={"view": settings.view_threads or max(1, settings.compute_threads // 2)})
         if settings.demo and not store.layers():
             from terrashade.tiles import demo_dem
             from terrashade.tiles.ingest import ingest as ingest_raster

@@ -7,10 +7,11 @@ warm tiles are answered in milliseconds while tiles shade on every cycle the loo
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import os
 import threading
 import time
-from collections.abc import Awaitable, Callable
+from collections.abc import AsyncIterator, Awaitable, Callable
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
@@ -66,7 +67,7 @@ class ComputePool:
     job that has not started ``max_wait_s`` after it was queued is dropped (:class:`Abandoned`).
     """
 
-    def __init__(self, threads: int, limit: int, max_wait_s: float = 30.0) -> None:
+    def __init__(self, threads: int, limit: int, max_wait_s: float = 30.0, lanes: dict[str, int] | None = None) -> None:
         self.executor = ThreadPoolExecutor(threads, thread_name_prefix="terrashade-compute",
                                            initializer=_lower_priority)
         self.threads = threads
@@ -79,6 +80,10 @@ class ComputePool:
         self.dropped = 0
         self._flights: dict[str, _Flight] = {}
         self._lock = threading.Lock()
+        self.lanes = dict(lanes or {})
+        """Lanes and the threads each may hold at once (:meth:`run`'s ``lane``)."""
+        self._lane_sems: dict[str, asyncio.Semaphore] = {}
+        self.lane_waiting: dict[str, int] = dict.fromkeys(self.lanes, 0)
 
     @property
     def expected_wait_s(self) -> float:
@@ -107,13 +112,18 @@ class ComputePool:
         self.reserved -= 1
 
     async def run(self, key: str, fn: Callable[..., Any], gone: Callable[[], Awaitable[bool]] | None = None,
-                  poll_s: float = 0.25, stoppable: bool = False) -> Any:
+                  poll_s: float = 0.25, stoppable: bool = False, lane: str | None = None) -> Any:
         """``fn()`` in the pool; concurrent calls with one key share one run. ``gone`` is an async
         callable telling whether this caller's client has disconnected: a job whose callers have all
         gone before it starts is not run (and gives its queue place back at once). ``stoppable``: the
         job is called as ``fn(stop)``, ``stop()`` telling whether every caller has gone since it started
         (it then stops at its next checkpoint; a job whose result is kept for others, such as a tile,
-        runs to its end instead)."""
+        runs to its end instead). ``lane``: a job of a lane (:attr:`lanes`) waits, outside the pool,
+        until fewer than the lane's threads run; at most ``limit`` wait (then :class:`QueueFull`), so a
+        burst of one lane's long jobs (views) never takes the threads from the others (tiles)."""
+        if lane is not None and key not in self._flights:
+            async with self._lane(lane, gone, poll_s):
+                return await self.run(key, fn, gone, poll_s, stoppable)
         flight = self._flights.get(key)
         if flight is not None and flight.abandoned and not self._revive(flight):
             flight = None
@@ -133,6 +143,36 @@ class ComputePool:
                     raise Abandoned("the client went away")
         finally:
             flight.waiters -= 1
+
+    @contextlib.asynccontextmanager
+    async def _lane(self, lane: str, gone: Callable[[], Awaitable[bool]] | None, poll_s: float) -> AsyncIterator[None]:
+        """Hold one of the lane's threads (waiting at most :attr:`max_wait_s`, and not for a client gone)."""
+        sem = self._lane_sems.get(lane)
+        if sem is None:
+            sem = self._lane_sems[lane] = asyncio.Semaphore(max(1, self.lanes.get(lane, 1)))
+        if sem.locked() and self.lane_waiting.get(lane, 0) >= self.limit:
+            raise QueueFull
+        self.lane_waiting[lane] = self.lane_waiting.get(lane, 0) + 1
+        deadline = time.monotonic() + self.max_wait_s
+        acquire = asyncio.ensure_future(sem.acquire())  # (one waiter, kept across polls: its place in line)
+        try:
+            while not (await asyncio.wait({acquire}, timeout=poll_s))[0]:
+                if gone is not None and await gone():
+                    raise Abandoned("the client went away")
+                if time.monotonic() > deadline:
+                    self.dropped += 1
+                    raise Abandoned(f"waited more than {self.max_wait_s:g} s for a {lane} thread")
+        except BaseException:
+            acquire.cancel()
+            if acquire.done() and not acquire.cancelled():
+                sem.release()  # (granted as it was given up)
+            raise
+        finally:
+            self.lane_waiting[lane] -= 1
+        try:
+            yield
+        finally:
+            sem.release()
 
     def _abandon(self, flight: _Flight) -> None:
         """Drop a flight nobody waits for: unstarted, it never runs and frees its place now."""

@@ -148,10 +148,12 @@ Read = Depends(require_read)
 Write = Depends(require_write)
 
 
-async def pooled(svc: Service, key: str, fn: Callable[..., Any], request: Request, stoppable: bool = False) -> Any:
+async def pooled(svc: Service, key: str, fn: Callable[..., Any], request: Request, stoppable: bool = False,
+                 lane: str | None = None) -> Any:
     """``fn()`` in the compute pool (single flight per ``key``), dropped while queued if the client
     disconnects (:class:`service.errors.Abandoned`); ``stoppable``: called as ``fn(stop)`` and stopped at
-    its checkpoints once the client has gone (:meth:`service.http.pool.ComputePool.run`)."""
+    its checkpoints once the client has gone; ``lane``: a pool lane, such as ``"view"``
+    (:meth:`service.http.pool.ComputePool.run`)."""
     if svc.pool is None:
         raise StartingUp("starting up")
-    return await svc.pool.run(key, fn, gone=request.is_disconnected, stoppable=stoppable)
+    return await svc.pool.run(key, fn, gone=request.is_disconnected, stoppable=stoppable, lane=lane)

@@ -160,9 +160,40 @@ def scene_at(items: list[Body], place: Place, t: float) -> Scene:
     return Scene(Meshes.concat(parts), tuple(mats), np.concatenate(spheres), np.concatenate(owner))
 
 
+def bilinear_height(heights: np.ndarray, row: float, col: float) -> float:
+    """The bilinear height surface at fractional pixel ``(row, col)`` (pixel centres at whole numbers),
+    clamped to the grid: what the renderer's terrain is there (NaN over no data)."""
+    rows, cols = heights.shape
+    r, c = min(max(row, 0.0), rows - 1.0), min(max(col, 0.0), cols - 1.0)
+    r0, c0 = int(math.floor(r)), int(math.floor(c))
+    r1, c1 = min(r0 + 1, rows - 1), min(c0 + 1, cols - 1)
+    fr, fc = r - r0, c - c0
+    h = heights
+    return float((h[r0, c0] * (1 - fc) + h[r0, c1] * fc) * (1 - fr) + (h[r1, c0] * (1 - fc) + h[r1, c1] * fc) * fr)
+
+
+def check_above_ground(height_m: float, ground_m: float) -> None:
+    """:class:`BadParameter` when a camera at ``height_m`` is not above the terrain's ``ground_m`` (no data:
+    no check)."""
+    if math.isfinite(ground_m) and height_m <= ground_m:
+        raise BadParameter(f"the camera is {ground_m - height_m:.1f} m under the terrain (height_m {height_m:g}; the "
+                           f"ground there is at {ground_m:.1f} m): raise height_m")
+
+
+def ground_under(place: Place, pos: np.ndarray) -> float:
+    """The terrain height under a local point (NaN off the place's grid)."""
+    ys, (rows, cols) = np.asarray(place.grid.ys, dtype=np.float64), place.heights.shape
+    if not (ys[-1] <= pos[1] <= ys[0]):
+        return math.nan
+    row = float(np.interp(-pos[1], -ys, np.arange(rows)))
+    col = pos[0] / float(np.interp(row, np.arange(rows), place.grid.dx)) + 0.5 * (cols - 1)
+    return bilinear_height(place.heights, row, col) if 0.0 <= col <= cols - 1 else math.nan
+
+
 def camera_of(key: CameraKey, place: Place, size: tuple[int, int]) -> Camera:
-    """A camera key in the place's frame (true-north heading turned to grid north)."""
+    """A camera key in the place's frame (true-north heading turned to grid north); refused under the terrain."""
     pos = place.local(key.lon, key.lat, key.height_m)
+    check_above_ground(float(pos[2]), ground_under(place, pos))
     if key.look_at is not None:
         target = place.local(key.look_at.lon, key.look_at.lat, key.look_at.height_m)
         return Camera.look_at(pos, target, fov_deg=key.fov_deg, width=size[0], height=size[1])

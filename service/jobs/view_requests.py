@@ -4,7 +4,9 @@ layer's heights and blockers, for simulator previews and flight planning.
 The heights are one window of the layer around the camera, at the finest zoom whose
 :data:`~service.facts.VIEW_WINDOW_PX`-px window holds ``range_m`` on each side; blockers are the
 layer's (each sphere drawn as an icosphere, a mesh's spheres owned by it). The ETag is a digest of
-every input: the DEM versions under the window, the blockers' version, the request and the code.
+every input: the DEM versions under the window, the blockers that reach it (their content, so the ETag
+comes back when a blocker added is removed), the request and the code. Rendered views are kept in the
+store's result cache under that digest (shared by replicas, evicted with the tiles).
 """
 
 from __future__ import annotations
@@ -59,13 +61,16 @@ class ViewRequest:
         """The camera as a render scene's key."""
         look = None if self.look_at is None else Target(lon=self.look_at[0], lat=self.look_at[1],
                                                          height_m=self.look_at[2])
+        if look is not None:
+            return CameraKey(lon=self.lon, lat=self.lat, height_m=self.height_m, fov_deg=self.fov_deg, look_at=look)
         return CameraKey(lon=self.lon, lat=self.lat, height_m=self.height_m, heading_deg=self.heading_deg,
-                         pitch_deg=self.pitch_deg, fov_deg=self.fov_deg, look_at=look)
+                         pitch_deg=self.pitch_deg, fov_deg=self.fov_deg)
 
 
 @dataclass(frozen=True)
 class Prepared:
-    """What a view reads (found by store look-ups only, nothing rendered): zoom, tile, halo and ETag."""
+    """What a view reads (found by store look-ups only, nothing rendered): zoom, tile, halo, the blockers
+    that reach it, its content key and ETag."""
 
     zoom: int
     x: int
@@ -75,6 +80,13 @@ class Prepared:
     etag: str
     blockers_version: int
     box: tuple[float, float, float, float]
+    blockers: tuple[dict, ...] = ()
+    dem_version: int = 0
+
+    @property
+    def key(self) -> str:
+        """The view's result-cache key (its ETag's digest: every input)."""
+        return "view:" + self.etag.strip('"')
 
 
 def view_zoom(lat: float, range_m: float, minzoom: int, maxzoom: int, size: int) -> int:
@@ -87,30 +99,46 @@ def view_zoom(lat: float, range_m: float, minzoom: int, maxzoom: int, size: int)
 
 
 def prepare(store: TileStore, layer: str, req: ViewRequest, backend_id: str) -> Prepared:
-    """The view's window and ETag; 404 when the layer has no DEM under the camera."""
+    """The view's window, blockers and ETag: 404 when the layer has no DEM under the camera, 422 when the
+    camera is under the terrain. The ETag is a digest of the inputs' content (the blockers that reach
+    the window, not the layer's blocker version), so a view's ETag comes back when its inputs do."""
+    from terrashade.service.jobs.frames import bilinear_height, check_above_ground
+
     lay = store.layer(layer)
     s = store.layer_summary(layer)
     if not s["tiles"]:
         raise TileNotFound(f"layer {layer!r} has no tiles")
     z = view_zoom(req.lat, req.range_m, s["minzoom"], s["maxzoom"], lay.tile_size)
     _, x, y = grid.tile_for(req.lon, req.lat, z)
-    if not store.has_dem(layer, z, x, y):
+    under = store.dem_heights(layer, z, x, y)
+    if under is None:
         raise TileNotFound(f"layer {layer!r} has no DEM tile under the camera ({z}/{x}/{y})")
+    size = lay.tile_size
+    gr, gc = grid.lonlat_to_global_pixel(z, np.array([req.lon]), np.array([req.lat]), size)
+    ground = bilinear_height(under, float(gr[0]) - y * size - 0.5, float(gc[0]) - x * size - 0.5)
+    check_above_ground(req.height_m, ground)  # (refused before any work, and never a grey picture cached)
     # the range on every side of the camera, wherever it stands in its tile
-    r = int(math.ceil(req.range_m / (grid.pixel_size_m(z, lay.tile_size) * math.cos(math.radians(req.lat)))))
+    r = int(math.ceil(req.range_m / (grid.pixel_size_m(z, size) * math.cos(math.radians(req.lat)))))
     r = min(max(r, 1), facts.VIEW_WINDOW_PX // 2)
-    box = window_box(z, x, y, lay.tile_size, r)
+    box = window_box(z, x, y, size, r)
     version = store.blockers_head(layer) if req.blockers else 0
-    inputs = {"dem": store.dem_version(layer, box, max_zoom=z), "store": store.identity, "blockers": version,
-              "zoom": z, "tile": [x, y, r], "request": asdict(req), "backend": backend_id, "code": code_version()}
+    near = tuple(near_blockers(store, layer, version, box)) if req.blockers else ()
+    dem = store.dem_version(layer, box, max_zoom=z)
+    drawn = [{k: v for k, v in b.items() if k != "id"} for b in near]  # (an id changes no pixel)
+    inputs = {"dem": dem, "store": store.identity, "blockers": drawn, "zoom": z, "tile": [x, y, r],
+              "request": asdict(req), "backend": backend_id, "code": code_version()}
     digest = hashlib.sha256(json.dumps(inputs, sort_keys=True, default=str).encode()).hexdigest()
-    return Prepared(z, x, y, r, lay.tile_size, f'"{digest[:40]}"', version, box)
+    return Prepared(z, x, y, r, size, f'"{digest[:40]}"', version, box, near, dem)
 
 
-def _scene(store: TileStore, layer: str, frame: grid.TileFrame, prep: Prepared) -> Scene:
-    """The layer's blockers (the version the ETag names) that can reach the window, as a scene: every
-    sphere an icosphere, a mesh's spheres owned by it; at most :data:`facts.MAX_VIEW_SPHERES`."""
-    bl = layer_blockers(store, layer, prep)
+def cached_view(store: TileStore, prep: Prepared) -> tuple[str, bytes] | None:
+    """``(media type, bytes)`` of a view already rendered with these inputs (the store's result cache)."""
+    return store.get_result(prep.key)
+
+
+def _scene(frame: grid.TileFrame, prep: Prepared) -> Scene:
+    """The blockers the ETag names, as a scene: every sphere an icosphere, a mesh's spheres owned by it."""
+    bl = list(prep.blockers)
     parts, spheres, owner = [], [], []
     for k, b in enumerate(bl):
         s = spheres_in_frame(frame, flatten([b]))
@@ -129,13 +157,14 @@ def store_place(store: TileStore, layer: str, req: ViewRequest, prep: Prepared) 
     return Place(w.heights, g, 0.0, lambda lon, lat, h: w.frame.to_local(lon, lat, h)), w.frame
 
 
-def layer_blockers(store: TileStore, layer: str, prep: Prepared) -> list[dict]:
-    """The layer's blockers (at the prepared version) that can reach the window, as render-scene blockers."""
+def near_blockers(store: TileStore, layer: str, version: int, box: tuple[float, float, float, float]) -> list[dict]:
+    """The layer's blockers (at ``version``) that can reach the window ``box``, as render-scene blockers:
+    at most :data:`facts.MAX_VIEW_SPHERES` spheres (refused before any work)."""
     from terrashade.compute.runtime.layouts import SIN_MIN
     from terrashade.tiles.store import sphere_box
 
-    _, every = store.get_blockers(layer, prep.blockers_version or None)
-    x0, y0, x1, y1 = prep.box
+    _, every = store.get_blockers(layer, version or None)
+    x0, y0, x1, y1 = box
 
     def near(b: dict) -> bool:
         return any(bx0 < x1 and bx1 > x0 and by0 < y1 and by1 > y0 for bx0, by0, bx1, by1 in (
@@ -158,13 +187,22 @@ def render_view(store: TileStore, layer: str, req: ViewRequest, prep: Prepared, 
 
     if backend.name == "numpy" and req.width * req.height > NUMPY_VIEW_PIXELS:
         raise BadParameter(f"width x height: the numpy backend renders views of at most {NUMPY_VIEW_PIXELS} pixels")
+    kept = cached_view(store, prep)
+    if kept is not None:  # (rendered meanwhile by an identical request, here or in another replica)
+        return kept
     place, frame = store_place(store, layer, req, prep)
     lighting, material = tile_lighting(req.light, (req.lon, req.lat, float(np.nanmean(place.heights))))
     renderer = backend.renderer(place.heights, place.grid, lighting, material, TerrainParams(directions=req.directions))
     f = renderer.render(camera_of(req.camera_key(), place, (req.width, req.height)),
-                        _scene(store, layer, frame, prep) if req.blockers else Scene())
+                        _scene(frame, prep) if req.blockers else Scene())
     if req.fmt == "exr":
         rgb = np.nan_to_num(f.rgb.astype(np.float32) * np.float32(2.0**req.exposure))
-        return encode_image(rgb, "exr", ["R", "G", "B"])
-    return encode_image(np.ascontiguousarray(pixels_8bit(f, req.exposure).transpose(2, 0, 1)), req.fmt,
-                        ["R", "G", "B"], attributes={"Compression": "jpeg:90"} if req.fmt == "jpg" else None)
+        media, data = encode_image(rgb, "exr", ["R", "G", "B"])
+    else:
+        media, data = encode_image(np.ascontiguousarray(pixels_8bit(f, req.exposure).transpose(2, 0, 1)), req.fmt,
+                                   ["R", "G", "B"], attributes={"Compression": "jpeg:90"} if req.fmt == "jpg" else None)
+    if len(data) <= facts.MAX_CACHED_VIEW_BYTES:
+        store.put_result(prep.key, layer=layer, z=prep.zoom, x=prep.x, y=prep.y, product="view", phash=prep.key,
+                         inputs={"dem": prep.dem_version}, code_version=code_version(), media_type=media, data=data,
+                         window=prep.box)
+    return media, data

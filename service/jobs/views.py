@@ -117,6 +117,12 @@ class CameraKey(Target):
     fov_deg: float = Field(facts.RENDER_FOV_DEG, ge=1.0, le=150.0)
     look_at: Target | None = None
 
+    @model_validator(mode="after")
+    def _aimed_once(self) -> CameraKey:
+        if self.look_at is not None and {"heading_deg", "pitch_deg"} & self.model_fields_set:
+            raise ValueError("a camera looks at a point or along heading_deg and pitch_deg, not both")
+        return self
+
 
 class RenderDocument(BaseModel):
     """A render scene file."""
@@ -218,5 +224,8 @@ def camera_at(keys: list[CameraKey], t: float) -> CameraKey:
                          for n in ("lon", "lat", "height_m")})
     elif a.look_at is not None or b.look_at is not None:
         look = (a if f < 0.5 else b).look_at
-    vals = {n: (1 - f) * getattr(a, n) + f * getattr(b, n) for n in ("lon", "lat", "height_m", "pitch_deg", "fov_deg")}
-    return CameraKey(t=t, heading_deg=(a.heading_deg + f * dh + 360.0) % 360.0, look_at=look, **vals)
+    vals = {n: (1 - f) * getattr(a, n) + f * getattr(b, n) for n in ("lon", "lat", "height_m", "fov_deg")}
+    if look is not None:
+        return CameraKey(t=t, look_at=look, **vals)
+    return CameraKey(t=t, heading_deg=(a.heading_deg + f * dh + 360.0) % 360.0,
+                     pitch_deg=(1 - f) * a.pitch_deg + f * b.pitch_deg, **vals)

@@ -51,11 +51,14 @@ AZIMUTHS = (10, 55, 100, 145, 190, 235, 280, 325)
 SKIES = ("cie:12", "uniform")
 
 
-def serve(store: Path) -> tuple[subprocess.Popen, str]:
+def serve(store: Path, env: dict | None = None) -> tuple[subprocess.Popen, str]:
+    import os
+
     port = free_port()
     proc = subprocess.Popen([sys.executable, "-m", "terrashade.service.cli", "serve", "--store", str(store),
                              "--port", str(port)],
-                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            env={**os.environ, **(env or {})})
     base = f"http://127.0.0.1:{port}"
     for _ in range(600):
         try:

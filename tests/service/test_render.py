@@ -40,14 +40,14 @@ def _scene(dem: Path, folder: Path) -> Path:
     lon2, lat2 = _lonlat(dem, 40.0, 0.0)
     clon, clat = _lonlat(dem, -250.0, -250.0)
     doc = {"blockers": [
-        {"kind": "sphere", "id": "ball", "lon": lon, "lat": lat, "height_m": 600.0, "radius_m": 25.0,
+        {"kind": "sphere", "id": "ball", "lon": lon, "lat": lat, "height_m": 900.0, "radius_m": 25.0,
          "material": {"albedo": [0.8, 0.2, 0.1], "specular": [0.1, 0.1, 0.1], "phong_exponent": 20},
-         "keyframes": [{"t": 0.0}, {"t": 1.0, "lon": lon2, "lat": lat2, "height_m": 650.0}]},
-        {"kind": "mesh", "id": "pair", "lon": lon, "lat": lat, "height_m": 560.0,
+         "keyframes": [{"t": 0.0}, {"t": 1.0, "lon": lon2, "lat": lat2, "height_m": 950.0}]},
+        {"kind": "mesh", "id": "pair", "lon": lon, "lat": lat, "height_m": 860.0,
          "spheres": [[-60.0, 0.0, 0.0, 10.0], [-80.0, 0.0, 0.0, 10.0]],
          "sphere_keys": [{"t": 0.0, "index": 1, "radius": 10.0}, {"t": 1.0, "index": 1, "radius": 20.0}]}],
-        "camera": [{"t": 0.0, "lon": clon, "lat": clat, "height_m": 800.0,
-                    "look_at": {"lon": lon, "lat": lat, "height_m": 560.0}}],
+        "camera": [{"t": 0.0, "lon": clon, "lat": clat, "height_m": 1000.0,
+                    "look_at": {"lon": lon, "lat": lat, "height_m": 860.0}}],
         "fps": 4, "duration_s": 1.0}
     p = folder / "scene.json"
     p.write_text(json.dumps(doc))
@@ -123,6 +123,21 @@ def test_render_refuses_bad_options(dem, tmp_path, capsys, args, words) -> None:
     assert not (tmp_path / "x.png").exists()
 
 
+def test_render_refuses_a_camera_under_the_terrain_or_aimed_twice(dem, tmp_path, capsys) -> None:
+    """Issue 29: the terrain here is 756-846 m; a camera at 700 m is refused with its depth, and a look-at
+    with a heading or pitch is refused (one of them was silently ignored)."""
+    clon, clat = _lonlat(dem, 0.0, -300.0)
+    lon, lat = _lonlat(dem, 0.0, 0.0)
+    out = tmp_path / "x.png"
+    code, _, err = run(capsys, "render", str(dem), f"--camera={clon},{clat},700", "-o", str(out), "-q")
+    assert code == 3 and "under the terrain" in err and "Traceback" not in err and not out.exists()
+    code, _, err = run(capsys, "render", str(dem), f"--camera={clon},{clat},900", f"--look-at={lon},{lat},800",
+                       "--heading", "10", "-o", str(out), "-q")
+    assert code in (2, 3) and "--look-at" in err and not out.exists()
+    with pytest.raises(ValueError, match="not both"):
+        views.CameraKey(lon=0, lat=0, height_m=10, pitch_deg=-10, look_at={"lon": 0, "lat": 0.01, "height_m": 0})
+
+
 def test_render_refuses_bad_scenes(dem, tmp_path, capsys) -> None:
     p = tmp_path / "bad.json"
     for doc, words in (({"blockers": [{"kind": "sphere", "lon": 0, "lat": 0, "height_m": 0}]}, "radius_m"),
@@ -145,6 +160,36 @@ def test_the_showcase_scenes_build_with_the_talks_sphere_counts(tmp_path) -> Non
         items = frames.bodies(doc, path.parent)
         assert sum(len(b.spheres) for b in items) == count, name
         assert doc.frame_count > 24 and doc.camera
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["cone-man", "whale", "wrecking-ball"])
+def test_every_showcase_frame_has_finite_non_negative_radiance(name, cl_backend, tmp_path) -> None:
+    """Issue 29 D1: every frame of every showcase, linear (as its EXR holds it), low sun and a clear sky:
+    no negative or non-finite radiance (the Wrecking Ball's frame 64 had 26 pixels at -0.0042)."""
+    from terrashade.compute.pipeline.params import TerrainParams
+    from terrashade.compute.render.frame import FrameRenderer
+    from terrashade.compute.shading.lighting import Lighting, cie_sky
+    from terrashade.compute.shading.shade import Material
+    from terrashade.compute.shading.sun import SunPosition
+    from terrashade.service.jobs import frames, showcase
+    from terrashade.tiles.raster import DemReader
+
+    path = showcase.build(name, tmp_path)
+    doc = views.RenderDocument.model_validate(json.loads(path.read_text()))
+    with DemReader(tmp_path / "dem.tif") as r:
+        place = frames.raster_place(r)
+    items = frames.bodies(doc, tmp_path)
+    sun = SunPosition(300.0, 12.0)
+    ren = FrameRenderer(place.heights, place.grid, Lighting(cie_sky(12, sun, 0.25), sun, np.ones(3)),
+                        Material(albedo=(0.3, 0.38, 0.22)), TerrainParams(directions=16), cl_backend.runtime)
+    worst = np.inf
+    for t in frames.frame_times(doc, None):
+        f = ren.render(frames.camera_of(views.camera_at(doc.camera, t), place, (160, 90)),
+                       frames.scene_at(items, place, t))
+        assert np.isfinite(f.rgb).all(), (name, t)
+        worst = min(worst, float(f.rgb.min()))
+    assert worst >= 0.0, (name, worst)
 
 
 @pytest.mark.slow

@@ -42,6 +42,17 @@ def _lat(d: str) -> object:
     return Query(..., ge=facts.LAT_RANGE[0], le=facts.LAT_RANGE[1], description=d)
 
 
+def _check_camera(looks: tuple, heading_deg: float | None, pitch_deg: float | None, pixels: int) -> None:
+    """422s for a camera aimed twice or by half a look-at, and for a frame past the pixel bound."""
+    if any(v is not None for v in looks) and not all(v is not None for v in looks):
+        raise InvalidParameter("look_lon, look_lat and look_height_m go together")
+    if looks[0] is not None and (heading_deg is not None or pitch_deg is not None):
+        raise InvalidParameter("look_lon, look_lat and look_height_m aim the camera; leave out heading_deg and "
+                               "pitch_deg with them")
+    if pixels > facts.MAX_VIEW_PIXELS:
+        raise InvalidParameter(f"width x height: {pixels} pixels, more than the {facts.MAX_VIEW_PIXELS} of one view")
+
+
 @router.get("/layers/{layer}/views.{fmt}", dependencies=[Read],
             summary="a perspective frame of the layer's terrain and blockers (ETag; If-None-Match gives 304)",
             responses={200: {"content": {m: {} for m in MEDIA.values()}}, 304: {"description": "not modified"}})
@@ -51,8 +62,10 @@ async def view(request: Request, svc: Svc, st: Store, layer: Layer,
                lat: Annotated[float, _lat("camera latitude, degrees")],
                height_m: Annotated[float, Query(ge=facts.HEIGHT_RANGE[0], le=facts.HEIGHT_RANGE[1],
                                                 description="camera height, metres (the DEM's datum)")],
-               heading_deg: Annotated[float, Query(ge=-360, le=360, description="compass, from true north")] = 0.0,
-               pitch_deg: Annotated[float, Query(ge=-90, le=90, description="degrees, negative down")] = -15.0,
+               heading_deg: Annotated[float | None, Query(
+                   ge=-360, le=360, description="compass, from true north (default 0; not with look_*)")] = None,
+               pitch_deg: Annotated[float | None, Query(
+                   ge=-90, le=90, description="degrees, negative down (default -15; not with look_*)")] = None,
                fov_deg: Annotated[float, Query(ge=1, le=150, description="vertical field of view")] = (
                    facts.RENDER_FOV_DEG),
                look_lon: Annotated[float | None, Query(ge=-180, le=180, description="look at (with look_lat, "
@@ -70,15 +83,13 @@ async def view(request: Request, svc: Svc, st: Store, layer: Layer,
                exposure: float = EXPOSURE, datetime: str | None = DATETIME, sun_azimuth: float | None = SUN_AZIMUTH,
                sun_elevation: float | None = SUN_ELEVATION, sky: str = SKY, sky_irradiance: float = SKY_IRRADIANCE,
                sun_irradiance: float = SUN_IRRADIANCE, albedo: float = ALBEDO) -> Response:
-    """A view: 304 when the client's copy is fresh, else rendered in the compute pool."""
+    """A view: 304 when the client's copy is fresh, the kept bytes when these inputs were rendered before,
+    else rendered in the compute pool's view lane (a burst of views leaves tiles their threads). A HEAD
+    answers GET's headers and renders nothing."""
     check_light(datetime, sun_azimuth, sun_elevation)
-    looks = (look_lon, look_lat, look_height_m)
-    if any(v is not None for v in looks) and not all(v is not None for v in looks):
-        raise InvalidParameter("look_lon, look_lat and look_height_m go together")
-    if width * height > facts.MAX_VIEW_PIXELS:
-        raise InvalidParameter(f"width x height: {width * height} pixels, more than the {facts.MAX_VIEW_PIXELS} of "
-                               "one view")
-    req = jobs.ViewRequest(lon, lat, height_m, heading_deg, pitch_deg, fov_deg,
+    _check_camera((look_lon, look_lat, look_height_m), heading_deg, pitch_deg, width * height)
+    req = jobs.ViewRequest(lon, lat, height_m, 0.0 if heading_deg is None else heading_deg,
+                           -15.0 if pitch_deg is None else pitch_deg, fov_deg,
                            None if look_lon is None else (look_lon, look_lat, look_height_m),  # type: ignore[arg-type]
                            width, height, range_m, blockers, directions, exposure, fmt,
                            TileLight(sun_azimuth, sun_elevation, datetime, sky, sky_irradiance, sun_irradiance,
@@ -87,8 +98,19 @@ async def view(request: Request, svc: Svc, st: Store, layer: Layer,
     headers = {"ETag": prep.etag, "Cache-Control": svc.cache_control, "Vary": "Accept-Encoding"}
     if etag_matches(request.headers.get("if-none-match"), prep.etag):
         return Response(status_code=304, headers=headers)
+    kept = await asyncio.to_thread(jobs.cached_view, st, prep)
+    if kept is None and request.method == "HEAD":  # GET's headers; nothing is rendered for a HEAD
+        r = Response(b"", media_type=MEDIA[fmt], headers=headers)
+        del r.headers["content-length"]  # (unknown until rendered)
+        return r
+    if kept is not None:
+        return Response(kept[1], media_type=kept[0], headers=headers)
     backend = svc.backend
     assert backend is not None
-    media, data = await pooled(svc, f"view:{prep.etag}", lambda: jobs.render_view(st, layer, req, prep, backend),
-                               request)
+    media, data = await pooled(svc, prep.key, lambda: jobs.render_view(st, layer, req, prep, backend), request,
+                               lane="view")
     return Response(data, media_type=media, headers=headers)
+
+
+router.add_api_route("/layers/{layer}/views.{fmt}", view, methods=["HEAD"], dependencies=[Read],
+                     include_in_schema=False)
