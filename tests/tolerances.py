@@ -67,6 +67,10 @@ and exp in float32, measured 2.5e-5 typical)."""
 F32_SHADE_SUN_SPHERES = 2e-3
 """float32 kernel with sphere ray tests against the sun's disc: at penumbra pixels the kernel takes a
 large sphere's edge as straight across the 0.27° disc (float-safe), the reference the exact lens."""
+F32_SUN_POINTS = 5e-3
+"""The sun's visible fraction at frame points, float32 kernel against the float64 reference: in the 0.54°
+penumbra a slope off by 1e-5 (float32 heights of hundreds of metres over a few metres) moves the fraction
+by about 1e-3 (measured: at most 3.8e-3 over 2000 points on hills with a block; 8e-7 on average)."""
 
 COS_LAW = 0.01
 """Issue 5: a flat plane under the sun alone follows cos(incidence) within 1 %."""

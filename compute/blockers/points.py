@@ -108,9 +108,11 @@ def slopes_reference(
     curvature: bool = False,
     refraction: float = REFRACTION_COEFFICIENT,
     azimuths_deg: np.ndarray | None = None,
+    min_dist_m: float = 0.0,
 ) -> np.ndarray:
     """Horizon slopes ``(D, N)`` seen from the points, σ ≥ 0 (numpy float64); ``azimuths_deg`` (compass
-    degrees) replaces the D regular directions."""
+    degrees) replaces the D regular directions; ``min_dist_m`` leaves out the samples that near (the far
+    part of a march whose near field is exact: :mod:`compute.render.sunlight`)."""
     check_directions(directions)
     sched = schedule or PIXEL_SCHEDULE
     h = check_height(height, grid).astype(np.float64)
@@ -132,6 +134,8 @@ def slopes_reference(
         best = np.zeros(len(p))  # σ ≥ 0
         for tau, lev in zip(taus, levs, strict=True):
             dist = tau * s0
+            if dist <= min_dist_m:
+                continue
             col = col0 + de * dist / dx
             row = row0 - dn * dist / dy
             inside = inside_raster(col, row, shape)

@@ -294,3 +294,170 @@ __kernel void resolve(__global const float *restrict hits, __global const float 
     }
     for (int c = 0; c < 3; ++c) rgb[c * npx + p] = out[c];
 }
+
+/* The exact highest slope of the bilinear surface h (rows x cols) seen from (col0, row0, pz) along (ax, ay)
+ * cells per metre, up to near metres: along the march the surface is quadratic in each cell, A t^2 + B t + C,
+ * so (h - pz) / t peaks at a grid-line crossing or at t^2 = (C - pz) / A inside the cell; every one is
+ * evaluated (sunlight.py:near_slopes_reference). */
+inline float near_slope(__global const float *restrict h, const int rows, const int cols, const float col0,
+                        const float row0, const float pz, const float ax, const float ay, const float near,
+                        const float hmax, const float lit_below, const float dark_above)
+{
+    /* (the march stops once the sun is wholly hidden, best >= dark_above, or once no height up to hmax
+     * further on can reach lit_below: the disc's fraction is then decided, whatever the exact maximum) */
+    float best = 0.0f, t0 = 0.0f;
+    float tc = INFINITY, tr = INFINITY, dtc = INFINITY, dtr = INFINITY;
+    if (ax > 0.0f) { tc = (floor(col0) + 1.0f - col0) / ax; dtc = 1.0f / ax; }
+    else if (ax < 0.0f) { tc = (ceil(col0) - 1.0f - col0) / ax; dtc = -1.0f / ax; }
+    if (ay > 0.0f) { tr = (floor(row0) + 1.0f - row0) / ay; dtr = 1.0f / ay; }
+    else if (ay < 0.0f) { tr = (ceil(row0) - 1.0f - row0) / ay; dtr = -1.0f / ay; }
+    const int most = (int)((fabs(ax) + fabs(ay)) * near) + 4;
+    for (int step = 0; step < most; ++step) {
+        const float t1 = fmin(fmin(tc, tr), near);
+        if (best >= dark_above || (t0 > 0.0f && (hmax - pz) < lit_below * t0)) break;
+        if (t1 > t0) {
+            const float tm = 0.5f * (t0 + t1);
+            const float cm = col0 + ax * tm, rm = row0 + ay * tm;
+            if (!(cm >= 0.0f && cm < (float)(cols - 1) && rm >= 0.0f && rm < (float)(rows - 1))) break;
+            const int j = (int)cm, i = (int)rm;
+            const size_t q = (size_t)i * cols + j;
+            const float h00 = h[q], h01 = h[q + 1], h10 = h[q + cols], h11 = h[q + cols + 1];
+            if (!(isnan(h00) || isnan(h01) || isnan(h10) || isnan(h11))) {
+                const float u0 = col0 - (float)j, v0 = row0 - (float)i;
+                const float b = h01 - h00, c = h10 - h00, d = h00 - h01 - h10 + h11;
+                const float qa = d * ax * ay, qb = b * ax + c * ay + d * (u0 * ay + v0 * ax);
+                const float qc = h00 + b * u0 + c * v0 + d * u0 * v0 - pz;
+                best = fmax(best, ((qa * t1 + qb) * t1 + qc) / t1);
+                if (qa != 0.0f && qc / qa > 0.0f) {
+                    const float ts = sqrt(qc / qa);
+                    if (ts > t0 && ts < t1) best = fmax(best, ((qa * ts + qb) * ts + qc) / ts);
+                }
+            }
+        }
+        if (t1 >= near) break;
+        if (tc <= tr) tc += dtc; else tr += dtr;
+        t0 = t1;
+    }
+    return best;
+}
+
+/* The sun's visible fraction at a point that owns no sphere (a terrain point): the exact near field, the
+ * far samples of the offset march past it, the disc above that horizon, then every sphere's disc overlap
+ * (inside a sphere: none, the shaded product's rule); numpy reference: sunlight.py:sun_points_reference. */
+inline float sun_seen(__global const float *restrict pyr, __constant const int *lay, __global const float *restrict h,
+                      __constant const float *samples, const int n_samples, __global const float4 *restrict spheres,
+                      __global const int *restrict idx, const int n_idx, __global const float *restrict sun,
+                      const int rows, const int cols,
+                      const int n_levels, const float col0, const float row0, const float dxp, const float dy,
+                      const float near, const float hmax, __global const float *restrict bmax, const int bpx,
+                      const float px, const float py, const float pz)
+{
+    if (!(sun[VIEW_SUN_RAD] > 0.0f)) return 0.0f;
+    const float ax = sun[VIEW_SUN_STEP] / dxp, ay = -sun[VIEW_SUN_STEP + 1] / dy;
+    /* the highest height the near march can meet: the blocks (bpx px) under its bounding box */
+    const int bcols = (cols + bpx - 1) / bpx, brows = (rows + bpx - 1) / bpx;
+    const float c1 = col0 + ax * near, r1 = row0 + ay * near;
+    const int bc0 = clamp((int)floor(fmin(col0, c1)) / bpx, 0, bcols - 1), bc1 = clamp((int)ceil(fmax(col0, c1)) / bpx, 0, bcols - 1);
+    const int br0 = clamp((int)floor(fmin(row0, r1)) / bpx, 0, brows - 1), br1 = clamp((int)ceil(fmax(row0, r1)) / bpx, 0, brows - 1);
+    float hnear = -INFINITY;
+    for (int br = br0; br <= br1; ++br)
+        for (int bc = bc0; bc <= bc1; ++bc) hnear = fmax(hnear, bmax[br * bcols + bc]);
+    const float lit_below = tan(radians(sun[VIEW_SUN_ELEV_DEG] - sun[VIEW_SUN_RAD_DEG]));
+    const float dark_above = sun[VIEW_SUN_ELEV_DEG] + sun[VIEW_SUN_RAD_DEG] >= 90.0f ? INFINITY :
+                             tan(radians(sun[VIEW_SUN_ELEV_DEG] + sun[VIEW_SUN_RAD_DEG]));
+    float slope = near_slope(h, rows, cols, col0, row0, pz, ax, ay, near, hnear, lit_below, dark_above);
+    if (slope < dark_above && (hmax - pz) >= lit_below * near)
+        slope = fmax(slope, point_slope(pyr, lay, n_levels, samples, n_samples, rows, cols, col0, row0, pz, ax, ay,
+                                        0.0f));
+    float sv = disc_fraction_above((sun[VIEW_SUN_ELEV_DEG] - degrees(atan(slope))) / sun[VIEW_SUN_RAD_DEG]);
+    const float sx = sun[VIEW_SUN_DIR], sy = sun[VIEW_SUN_DIR + 1], sz = sun[VIEW_SUN_DIR + 2];
+    const float rs = sun[VIEW_SUN_RAD], cos_rs = cos(rs), sin_rs = sin(rs);
+    for (int k = 0; k < n_idx && sv > 0.0f; ++k) {
+        const float4 sp = spheres[idx[k]];
+        const float ddx = sp.x - px, ddy = sp.y - py, ddz = sp.z - pz;
+        const float dist = sqrt(ddx * ddx + ddy * ddy + ddz * ddz);
+        if (dist <= sp.w) return 0.0f;
+        const float sb = sp.w / dist, cg = (ddx * sx + ddy * sy + ddz * sz) / dist;
+        if (!sun_may_cover(cg, sb, cos_rs, sin_rs)) continue;
+        sv *= 1.0f - disc_covered(acos(clamp(cg, -1.0f, 1.0f)), rs, asin(sb));
+    }
+    return sv;
+}
+
+__kernel void sun_points(__global const float *restrict pyr, __constant const int *lay,
+                         __global const float *restrict h,      /* rows x cols heights */
+                         __global const float *restrict pts,    /* N x 3 local metres */
+                         __global const float *restrict pix,    /* N POINT_PIXEL records */
+                         __constant const float *samples,       /* the far samples (MARCH_SAMPLE) */
+                         __global const float4 *restrict spheres, __global const int *restrict idx,
+                         const int n_spheres,
+                         __global const float *restrict sun,    /* VIEW_SUN */
+                         __global float *restrict sv_out, const int n_points, const int n_samples,
+                         const int rows, const int cols, const int n_levels, const float dy, const float near,
+                         const float hmax, __global const float *restrict bmax, const int bpx)
+{
+    const int i = get_global_id(0);
+    if (i >= n_points) return;
+    __global const float *px_i = pix + POINT_PIXEL_STRIDE * i;
+    sv_out[i] = sun_seen(pyr, lay, h, samples, n_samples, spheres, idx, n_spheres, sun, rows, cols, n_levels,
+                         px_i[POINT_PIXEL_COL], px_i[POINT_PIXEL_ROW], px_i[POINT_PIXEL_DX], dy, near, hmax, bmax, bpx,
+                         pts[3 * i],
+                         pts[3 * i + 1], pts[3 * i + 2]);
+}
+
+/* The sun's radiance added to the terrain pixels of a frame, decided at each hit on the bilinear surface
+ * (numpy reference: frame.py:FrameRenderer.terrain_sun with sunlight.py): the point, its normal and albedo
+ * by bilinear blends of the DEM-space rasters, the sun's visible fraction (sun_seen), then the shaded
+ * product's sun term. mat: albedo (3), specular (3), Phong exponent, view (3), albedo raster flag. */
+__kernel void terrain_sun(__global const float *restrict hits, __global const float *restrict pyr,
+                          __constant const int *lay, __global const float *restrict h,
+                          __global const float *restrict nrm,   /* 3 x rows x cols unit normals */
+                          __global const float *restrict alb,   /* 3 x rows x cols, or unused */
+                          __global const float *restrict dxs, __global const float *restrict ys,
+                          __constant const float *samples, __global const float4 *restrict spheres,
+                          __global const int *restrict bin_start, __global const int *restrict bin_spheres,
+                          const int bin_px, const int bins_across, __global const float *restrict sun,
+                          __global const float *restrict mat,
+                          __global float *restrict rgb, const int width, const int height, const int n_samples,
+                          const int rows, const int cols, const int n_levels, const float dy, const float near,
+                          const float hmax, __global const float *restrict bmax, const int bpx, const float bias)
+{
+    const int j = get_global_id(0), i = get_global_id(1);
+    if (j >= width || i >= height) return;
+    const size_t p = (size_t)i * width + j, npx = (size_t)width * height, plane = (size_t)rows * cols;
+    __global const float *hit = hits + p * VIEW_HIT_STRIDE;
+    if (hit[VIEW_HIT_T_MESH] >= 0.0f || !(hit[VIEW_HIT_T_HF] >= 0.0f) || !isfinite(hit[VIEW_HIT_U])) return;
+    const float u = clamp(hit[VIEW_HIT_U], 0.0f, (float)(cols - 1)), v = clamp(hit[VIEW_HIT_V], 0.0f, (float)(rows - 1));
+    const int c0 = min((int)u, cols - 2), r0 = min((int)v, rows - 2);
+    const float fu = u - (float)c0, fv = v - (float)r0;
+    const size_t q = (size_t)r0 * cols + c0;
+    const float w00 = (1.0f - fu) * (1.0f - fv), w01 = fu * (1.0f - fv), w10 = (1.0f - fu) * fv, w11 = fu * fv;
+#define BLEND(a, o) (w00 * (a)[(o) + q] + w01 * (a)[(o) + q + 1] + w10 * (a)[(o) + q + cols] + w11 * (a)[(o) + q + cols + 1])
+    const float dxp = dxs[r0] + fv * (dxs[r0 + 1] - dxs[r0]);
+    const float px = (u - 0.5f * (float)(cols - 1)) * dxp, py = ys[r0] + fv * (ys[r0 + 1] - ys[r0]);
+    const float pz = BLEND(h, 0) + bias;
+    if (isnan(pz)) return;
+    float nx = BLEND(nrm, 0), ny = BLEND(nrm, plane), nz = BLEND(nrm, 2 * plane);
+    const float nl = rsqrt(nx * nx + ny * ny + nz * nz);
+    nx *= nl; ny *= nl; nz *= nl;
+    const float sx = sun[VIEW_SUN_DIR], sy = sun[VIEW_SUN_DIR + 1], sz = sun[VIEW_SUN_DIR + 2];
+    const float nds = nx * sx + ny * sy + nz * sz;
+    if (!(nds > 0.0f)) return;
+    const int bin = (r0 / bin_px) * bins_across + c0 / bin_px;  /* the spheres whose shadow may reach the bin */
+    const int first = bin_start[bin];
+    const float sv = sun_seen(pyr, lay, h, samples, n_samples, spheres, bin_spheres + first, bin_start[bin + 1] - first,
+                              sun, rows, cols, n_levels, u, v, dxp, dy, near, hmax, bmax, bpx, px, py, pz);
+    if (!(sv > 0.0f)) return;
+    float spec = 0.0f;
+    const float a = mat[6];
+    if (mat[3] > 0.0f || mat[4] > 0.0f || mat[5] > 0.0f) {
+        const float vx = mat[7], vy = mat[8], vz = mat[9], ndv = nx * vx + ny * vy + nz * vz;
+        const float rds = fmax((2.0f * ndv * nx - vx) * sx + (2.0f * ndv * ny - vy) * sy + (2.0f * ndv * nz - vz) * sz, 0.0f);
+        spec = (a + 1.0f) / (2.0f * SH_PI) * pow(rds, a);
+    }
+    for (int c = 0; c < 3; ++c) {
+        const float albedo = mat[10] > 0.5f ? BLEND(alb, (size_t)c * plane) : mat[c];
+        rgb[c * npx + p] += sun[VIEW_SUN_IRR + c] * sv * (albedo / SH_PI * nds + mat[3 + c] * spec);
+    }
+#undef BLEND
+}

@@ -4,12 +4,12 @@ A frame is a hybrid of object and image space:
 
 1. **primary visibility** (:mod:`compute.render.view`): every pixel's ray meets the DEM's bilinear surface
    (multi-resolution march over the cells' max pyramid) or the nearest triangle of the meshes;
-2. **terrain pixels** read the terrain's shaded radiance in **object space**, at the DEM's pixels:
-   horizons → V → the light (:func:`compute.pipeline.routes.lit_terrain`), recomputed when the heights or the
-   light change and kept while they do not, with the spheres' shadow by the one rule for blockers
-   (:func:`compute.pipeline.routes.with_blockers`: the spheres' fitted log-ZH in 16-px bins, sh_exp, the sun's
-   ray tests); a pixel takes the bilinear blend at its hit, so a top-down orthographic camera on the
-   pixel centres reproduces the ``shaded`` product;
+2. **terrain pixels** read the terrain's sky radiance in **object space**, at the DEM's pixels: horizons →
+   V → the sky (:func:`compute.pipeline.routes.lit_terrain`), kept while heights and light stay, with the
+   spheres' sky shadow by the one rule for blockers (:func:`compute.pipeline.routes.with_blockers`), as the
+   bilinear blend at the hit; the sun is decided at the hit itself (:mod:`compute.render.sunlight`: exact
+   near horizon on the bilinear surface, spheres' ray tests), so a top-down orthographic camera on the
+   pixel centres still reproduces the ``shaded`` product and shadows are as sharp as the frame;
 3. **mesh pixels** are shading points (:func:`shade_mesh_reference`, ``view.cl:shade_mesh``): the HF's
    cast visibility by offset marching plus every sphere that does not contain the point, exactly the
    ``shade_points`` log-SH (``points_vis.h``), exponentiated, then diffuse ⟨L, V ∗ H(n)⟩, Phong by the
@@ -37,13 +37,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from terrashade.compute.blockers import points, spheres as blockers
-from terrashade.compute.blockers.spheres import is_own
 from terrashade.compute.errors import InvalidParameter
 from terrashade.compute.geometry import Grid, check_height
 from terrashade.compute.horizon.pyramid import bilinear
 from terrashade.compute.pipeline import routes as pipeline
 from terrashade.compute.pipeline.params import TerrainParams
-from terrashade.compute.render import view
+from terrashade.compute.render import sunlight, view
 from terrashade.compute.render.camera import Camera
 from terrashade.compute.render.view import MESH, SKY, TERRAIN, GBuffer, Meshes
 from terrashade.compute.runtime import layouts
@@ -158,31 +157,6 @@ def own_sphere_points(pts: np.ndarray, mesh: np.ndarray, spheres: np.ndarray, sp
     return out
 
 
-def _sun_mesh_reference(height: np.ndarray, grid: Grid, p: np.ndarray, nrm: np.ndarray, light: Lighting,
-                        spheres: np.ndarray, radius_m: float | None, owners: np.ndarray,
-                        sphere_owner: np.ndarray) -> np.ndarray:
-    """Visible fraction of the sun's disc at points ``(N,)``: the offset march's horizon in the sun's
-    azimuth, then every sphere that does not contain the point (the disc overlap of :mod:`compute.shading.sun`)."""
-    sun = light.directional
-    if sun is None:
-        return np.zeros(len(p))
-    t = points.slopes_reference(height, grid, p, 1, radius_m=radius_m, azimuths_deg=np.array([sun.azimuth_deg]))[0]
-    sv = shading.sun_visibility_reference(t, sun)
-    s, rs = sun.direction, math.radians(sun.angular_radius_deg)
-    from terrashade.compute.shading.sun import disc_overlap_fraction
-
-    for k, (cx, cy, cz, rad) in enumerate(spheres):
-        d = np.array([cx, cy, cz]) - p
-        dist = np.linalg.norm(d, axis=1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            beta = np.arcsin(np.clip(rad / dist, 0.0, 1.0))
-            gamma = np.arccos(np.clip(d @ s / dist, -1.0, 1.0))
-        own = is_own(owners, int(sphere_owner[k]), dist <= rad, np.sum(d * nrm, axis=1))
-        cover = np.where((dist <= rad) | own, 0.0, disc_overlap_fraction(gamma, rs, beta))
-        sv = sv * (1.0 - cover)
-    return sv
-
-
 def shade_mesh_reference(height: np.ndarray, grid: Grid, pts: np.ndarray, nrm: np.ndarray, eye: np.ndarray,
                          materials: list[MeshMaterial], mat_of: np.ndarray, spheres: np.ndarray, lighting: Lighting,
                          *, directions: int = 16, eps: float | None = None, radius_m: float | None = None,
@@ -218,24 +192,13 @@ def shade_mesh_reference(height: np.ndarray, grid: Grid, pts: np.ndarray, nrm: n
         lit = nds > 0
         sv = np.zeros(len(pts))
         if lit.any():
-            sv[lit] = _sun_mesh_reference(height, grid, pts[lit], nrm[lit], light, spheres, radius_m, owners[lit],
-                                          sphere_owner)
+            sv[lit] = sunlight.sun_mesh_reference(height, grid, pts[lit], nrm[lit], light, spheres, radius_m,
+                                                  owners[lit], sphere_owner)
         rds = np.maximum(refl @ s, 0.0)
         phong = (alpha + 1) / (2 * math.pi) * rds**alpha
         term = alb / math.pi * np.maximum(nds, 0.0)[:, None] + spec * phong[:, None]
         rgb += light.sun_irradiance[None] * (sv * lit)[:, None] * term
     return rgb, vis
-
-
-def _sun_record(light: Lighting) -> np.ndarray:
-    sun = light.directional
-    if sun is None:
-        return layouts.pack(layouts.VIEW_SUN, dir=(0, 0, 1), irr=(0, 0, 0), rad=0.0, elev_deg=0.0, rad_deg=1.0,
-                            step=(0, 0))
-    az = math.radians(sun.azimuth_deg)
-    return layouts.pack(layouts.VIEW_SUN, dir=sun.direction, irr=light.sun_irradiance,
-                        rad=math.radians(sun.angular_radius_deg), elev_deg=sun.elevation_deg,
-                        rad_deg=sun.angular_radius_deg, step=(math.sin(az), math.cos(az)))
 
 
 def shade_mesh_opencl(runtime: CLRuntime, height: np.ndarray, grid: Grid, pts: np.ndarray, nrm: np.ndarray,
@@ -277,7 +240,8 @@ def shade_mesh_opencl(runtime: CLRuntime, height: np.ndarray, grid: Grid, pts: n
         buf(eye.astype(np.float32)),
         buf(np.asarray(mat_of, np.int32)), buf(mats), b.pix, b.samples, b.dirs, b.tent, b.spheres,
         b.sphere_owner, b.owners, np.int32(b.n_spheres), b.table, np.int32(b.n_table), np.float32(b.inv_step_deg),
-        buf(light.sh.astype(np.float32)), buf(_sun_record(light)), d_rgb, d_vis, np.int32(n), np.int32(directions),
+        buf(light.sh.astype(np.float32)), buf(sunlight.sun_record(light)), d_rgb, d_vis, np.int32(n),
+        np.int32(directions),
         np.int32(b.n_samples), np.int32(b.rows), np.int32(b.cols), np.int32(b.n_levels), np.float32(b.dy),
         np.float32(b.inv2r), np.float32(b.log_eps), np.float32(_exp.THRESHOLDS["ps2"]), np.int32(_exp.MAX_SQUARINGS))
     cl.enqueue_copy(rt.queue, rgb, d_rgb)
@@ -311,9 +275,9 @@ def resolve_reference(camera: Camera, g: GBuffer, texture: np.ndarray | None, li
 
 
 def resolve_opencl(runtime: CLRuntime, camera: Camera, texture: np.ndarray | None, lighting: Lighting,
-                   device: dict) -> np.ndarray:
+                   device: dict, then: Any = None) -> np.ndarray:
     """:func:`resolve_reference` on the device, from the hits :func:`compute.render.view.primary_opencl` left in
-    ``device``; float32."""
+    ``device``; float32. ``then(d_rgb)`` runs on the device picture before it is read back."""
     import pyopencl as cl
 
     ctx, mf = runtime.context, cl.mem_flags
@@ -326,6 +290,8 @@ def resolve_opencl(runtime: CLRuntime, camera: Camera, texture: np.ndarray | Non
         cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=tex), np.int32(tex.shape[1]), np.int32(tex.shape[2]),
         cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=lighting.resolved().sh.astype(np.float32)),
         device["camera"], d_out, np.int32(w), np.int32(h))
+    if then is not None:
+        then(d_out)
     cl.enqueue_copy(runtime.queue, out, d_out)
     return out
 
@@ -402,6 +368,7 @@ class FrameRenderer:
     def set_height(self, height: np.ndarray) -> None:
         """A new height field (or the first): the terrain is lit again at the next frame."""
         self.height = self.stages.heights(height, self.grid)
+        self._host_height = np.asarray(height, dtype=np.float64)
         self._lit: pipeline.LitTerrain | None = None
         self._device: dict = {}
         self._texture: tuple[bytes, np.ndarray] | None = None
@@ -415,16 +382,18 @@ class FrameRenderer:
 
     @_locked
     def terrain_texture(self, spheres: np.ndarray) -> np.ndarray:
-        """The terrain's radiance ``(3, rows, cols)`` at its pixels with ``spheres``' shadows: the blockers'
-        pass runs on the window they can reach (:func:`reach_box`), the rest is the terrain's own picture."""
+        """The terrain's sky radiance ``(3, rows, cols)`` at its pixels with ``spheres``' sky shadows (the sun
+        is added per frame pixel: :meth:`terrain_sun`): the blockers' pass runs on the window they can
+        reach (:func:`reach_box`), the rest is the terrain's own picture."""
         light = self.lighting.resolved()
+        sky = Lighting(light.sh, None, light.sun_irradiance)
         if self._lit is None:
             from terrashade.compute.horizon.visibility import normals
 
-            nrm = normals(self.height, self.grid)
-            self._lit = pipeline.lit_terrain(self.stages, self.height, self.grid, "shaded", self.params, light,
-                                             self.terrain_material, nrm=nrm)
-            pipeline.clear_route(self.stages, self._lit, self.grid, light, self.terrain_material)
+            self._nrm = normals(self._host_height, self.grid)
+            self._lit = pipeline.lit_terrain(self.stages, self.height, self.grid, "shaded", self.params, sky,
+                                             self.terrain_material, nrm=self._nrm)
+            pipeline.clear_route(self.stages, self._lit, self.grid, sky, self.terrain_material)
         key = np.ascontiguousarray(spheres, np.float64).tobytes()
         if self._texture is not None and self._texture[0] == key:
             return self._texture[1]
@@ -436,13 +405,33 @@ class FrameRenderer:
             c1 = cols - c0           # every row, whatever its spacing (the blockers' pass is per pixel)
             if r1 - r0 >= 2 and c1 - c0 >= 2:
                 sub, g = self._lit.window(r0, r1, c0, c1), self._window_grid(r0, r1, c0, c1)
-                tex[:, r0:r1, c0:c1] = pipeline.with_blockers(self.stages, sub, g, light, self.terrain_material,
+                tex[:, r0:r1, c0:c1] = pipeline.with_blockers(self.stages, sub, g, sky, self.terrain_material,
                                                              np.asarray(spheres, dtype=np.float64))
         self._texture = (key, tex)
         return tex
 
     def _window_grid(self, r0: int, r1: int, c0: int, c1: int) -> Grid:
         return Grid(self.grid.dx[r0:r1], self.grid.ys[r0:r1])
+
+    @_locked
+    def terrain_sun(self, u: np.ndarray, v: np.ndarray, spheres: np.ndarray) -> np.ndarray:
+        """The sun's radiance ``(N, 3)`` at terrain hits (cell-space ``u, v``), decided at each hit on the
+        bilinear surface against the heights and the spheres (:mod:`compute.render.sunlight`)."""
+        h, light = self._host_height, self.lighting.resolved()
+        rows, cols = h.shape
+        dx = np.interp(v, np.arange(rows, dtype=np.float64), self.grid.dx)
+        z = bilinear(h, u, v) + sunlight.SURFACE_BIAS * float(np.min(self.grid.dx))
+        p = np.stack([(u - 0.5 * (cols - 1)) * dx, np.interp(v, np.arange(rows), self.grid.ys), z], axis=1)
+        sph = np.asarray(spheres, dtype=np.float64).reshape(-1, 4)
+        if self.runtime is None:
+            sv = sunlight.sun_points_reference(h, self.grid, p, light, sph, radius_m=self.point_radius_m)
+        else:
+            sv = sunlight.sun_points_opencl(self.runtime, h, self.grid, p, light, sph, radius_m=self.point_radius_m,
+                                            cache=self._device)
+        nrm = terrain_lookup(self._nrm, u, v)
+        nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+        alb = terrain_lookup(self.terrain_material.albedo_at(h.shape), u, v)
+        return sunlight.terrain_sun(np.nan_to_num(sv), nrm, alb, self.terrain_material, light)
 
     @_locked
     def primary(self, camera: Camera, meshes: Meshes) -> GBuffer:
@@ -477,10 +466,21 @@ class FrameRenderer:
         tex = self.terrain_texture(scene.spheres) if np.any(g.kind == TERRAIN) else None
         t2 = time.perf_counter()
         times["terrain"] = t2 - t1
+        sun = self.lighting.resolved().directional is not None and tex is not None
         if self.runtime is None:
             rgb = resolve_reference(camera, g, tex, self.lighting)
-        else:
-            rgb = resolve_opencl(self.runtime, camera, tex, self.lighting, self._device)
+            terr = np.nonzero(g.kind == TERRAIN)[0]
+            if sun and len(terr):
+                rgb[:, terr] += self.terrain_sun(g.u[terr], g.v[terr], scene.spheres).T
+        else:  # (the sun's pass adds to the device picture from the hits, before it is read back)
+            rt = self.runtime
+
+            def sun_pass(d_rgb: Any) -> None:
+                sunlight.terrain_sun_opencl(rt, d_rgb, (camera.width, camera.height), self._device["hits"],
+                                            self._host_height, self.grid, self._nrm, self.terrain_material,
+                                            self.lighting.resolved(), scene.spheres, radius_m=self.point_radius_m,
+                                            cache=self._device)
+            rgb = resolve_opencl(self.runtime, camera, tex, self.lighting, self._device, sun_pass if sun else None)
         t3 = time.perf_counter()
         times["resolve"] = t3 - t2
         mesh = np.nonzero(g.kind == MESH)[0]

@@ -150,7 +150,8 @@ def test_shade_mesh_kernel_matches_reference(hills, scene_light, cl_backend, rng
 
 def test_top_down_orthographic_frame_reproduces_the_shaded_product(scene_light, backend) -> None:
     """Issue 17's check: an orthographic camera on the pixel centres equals ``shaded`` of the same window,
-    mean |Δ| ≤ 1/255 in 8-bit sRGB (measured: 0 on both backends)."""
+    mean |Δ| ≤ 1/255 in 8-bit sRGB (measured: 0.003 on both backends, at most 9/255 at the two shadow-edge
+    pixels where the frame's exact near horizon of each pixel and the product's sweep disagree)."""
     from terrashade.tiles.images import to_8bit
 
     h = (fractal(np.random.default_rng(3), 64) * 0.6).astype(np.float32)
