@@ -148,10 +148,84 @@ __kernel void primary(__global const float *restrict h, __global const float *re
     res[VIEW_HIT_STEPS] = (float)steps;
 }
 
+/* The exact highest slope of the bilinear surface h (rows x cols) seen from (col0, row0, pz) along (ax, ay)
+ * cells per metre, up to near metres: along the march the surface is quadratic in each cell, A t^2 + B t + C,
+ * so (h - pz) / t peaks at a grid-line crossing or at t^2 = (C - pz) / A inside the cell; every one is
+ * evaluated (sunlight.py:near_slopes_reference). */
+inline float near_slope(__global const float *restrict h, const int rows, const int cols, const float col0,
+                        const float row0, const float pz, const float ax, const float ay, const float near,
+                        const float hmax, const float lit_below, const float dark_above)
+{
+    /* (the march stops once the sun is wholly hidden, best >= dark_above, or once no height up to hmax
+     * further on can reach lit_below: the disc's fraction is then decided, whatever the exact maximum) */
+    float best = 0.0f, t0 = 0.0f;
+    float tc = INFINITY, tr = INFINITY, dtc = INFINITY, dtr = INFINITY;
+    if (ax > 0.0f) { tc = (floor(col0) + 1.0f - col0) / ax; dtc = 1.0f / ax; }
+    else if (ax < 0.0f) { tc = (ceil(col0) - 1.0f - col0) / ax; dtc = -1.0f / ax; }
+    if (ay > 0.0f) { tr = (floor(row0) + 1.0f - row0) / ay; dtr = 1.0f / ay; }
+    else if (ay < 0.0f) { tr = (ceil(row0) - 1.0f - row0) / ay; dtr = -1.0f / ay; }
+    const int most = (int)((fabs(ax) + fabs(ay)) * near) + 4;
+    for (int step = 0; step < most; ++step) {
+        const float t1 = fmin(fmin(tc, tr), near);
+        if (best >= dark_above || (t0 > 0.0f && (hmax - pz) < lit_below * t0)) break;
+        if (t1 > t0) {
+            const float tm = 0.5f * (t0 + t1);
+            const float cm = col0 + ax * tm, rm = row0 + ay * tm;
+            if (!(cm >= 0.0f && cm < (float)(cols - 1) && rm >= 0.0f && rm < (float)(rows - 1))) break;
+            const int j = (int)cm, i = (int)rm;
+            const size_t q = (size_t)i * cols + j;
+            const float h00 = h[q], h01 = h[q + 1], h10 = h[q + cols], h11 = h[q + cols + 1];
+            if (!(isnan(h00) || isnan(h01) || isnan(h10) || isnan(h11))) {
+                const float u0 = col0 - (float)j, v0 = row0 - (float)i;
+                const float b = h01 - h00, c = h10 - h00, d = h00 - h01 - h10 + h11;
+                const float qa = d * ax * ay, qb = b * ax + c * ay + d * (u0 * ay + v0 * ax);
+                const float qc = h00 + b * u0 + c * v0 + d * u0 * v0 - pz;
+                best = fmax(best, ((qa * t1 + qb) * t1 + qc) / t1);
+                if (qa != 0.0f && qc / qa > 0.0f) {
+                    const float ts = sqrt(qc / qa);
+                    if (ts > t0 && ts < t1) best = fmax(best, ((qa * ts + qb) * ts + qc) / ts);
+                }
+            }
+        }
+        if (t1 >= near) break;
+        if (tc <= tr) tc += dtc; else tr += dtr;
+        t0 = t1;
+    }
+    return best;
+}
+
+/* The horizon slope in the sun's azimuth from (col0, row0, pz): the exact near field (near_slope, bounded by
+ * the highest block it crosses), then the far samples of the offset march past it
+ * (sunlight.py:sun_points_reference, sun_mesh_reference). */
+inline float sun_slope(__global const float *restrict pyr, __constant const int *lay, __global const float *restrict h,
+                       __constant const float *samples, const int n_samples, __global const float *restrict sun,
+                       const int rows, const int cols, const int n_levels, const float col0, const float row0,
+                       const float dxp, const float dy, const float near, const float hmax,
+                       __global const float *restrict bmax, const int bpx, const float pz)
+{
+    const float ax = sun[VIEW_SUN_STEP] / dxp, ay = -sun[VIEW_SUN_STEP + 1] / dy;
+    /* the highest height the near march can meet: the blocks (bpx px) under its bounding box */
+    const int bcols = (cols + bpx - 1) / bpx, brows = (rows + bpx - 1) / bpx;
+    const float c1 = col0 + ax * near, r1 = row0 + ay * near;
+    const int bc0 = clamp((int)floor(fmin(col0, c1)) / bpx, 0, bcols - 1), bc1 = clamp((int)ceil(fmax(col0, c1)) / bpx, 0, bcols - 1);
+    const int br0 = clamp((int)floor(fmin(row0, r1)) / bpx, 0, brows - 1), br1 = clamp((int)ceil(fmax(row0, r1)) / bpx, 0, brows - 1);
+    float hnear = -INFINITY;
+    for (int br = br0; br <= br1; ++br)
+        for (int bc = bc0; bc <= bc1; ++bc) hnear = fmax(hnear, bmax[br * bcols + bc]);
+    const float lit_below = tan(radians(sun[VIEW_SUN_ELEV_DEG] - sun[VIEW_SUN_RAD_DEG]));
+    const float dark_above = sun[VIEW_SUN_ELEV_DEG] + sun[VIEW_SUN_RAD_DEG] >= 90.0f ? INFINITY :
+                             tan(radians(sun[VIEW_SUN_ELEV_DEG] + sun[VIEW_SUN_RAD_DEG]));
+    float slope = near_slope(h, rows, cols, col0, row0, pz, ax, ay, near, hnear, lit_below, dark_above);
+    if (slope < dark_above && (hmax - pz) >= lit_below * near)
+        slope = fmax(slope, point_slope(pyr, lay, n_levels, samples, n_samples, rows, cols, col0, row0, pz, ax, ay,
+                                        0.0f));
+    return slope;
+}
+
 /* Mesh pixels; numpy reference: compute/frame.py:shade_mesh_reference. One work-item per point: the
  * log-SH of shade_points (points_vis.h), sh_exp, diffuse and Phong by triple products (V * H(n), V * F(r))
- * and the directional sun: its horizon from the same offset march in the sun's azimuth and
- * ray tests against every sphere that does not contain the point. */
+ * and the directional sun: its horizon by sun_slope (the exact near field, the offset march past it)
+ * and ray tests against every sphere that does not contain the point. */
 __kernel void shade_mesh(__global const float *restrict pyr, __constant const int *lay,
                          __global const float *restrict pts,    /* N x 3 local metres */
                          __global const float *restrict nrm,    /* N x 3 unit normals */
@@ -169,7 +243,9 @@ __kernel void shade_mesh(__global const float *restrict pyr, __constant const in
                          __global float *restrict vis_out,      /* N x 16 */
                          const int n_points, const int ndir, const int n_samples, const int rows,
                          const int cols, const int n_levels, const float dy, const float inv2r,
-                         const float log_eps, const float threshold, const int max_k)
+                         const float log_eps, const float threshold, const int max_k,
+                         __global const float *restrict hts, __constant const float *far_samples, const int n_far,
+                         const float near, const float hmax, __global const float *restrict bmax, const int bpx)
 {
     const int i = get_global_id(0);
     if (i >= n_points) return;
@@ -220,8 +296,8 @@ __kernel void shade_mesh(__global const float *restrict pyr, __constant const in
     const float sx = sun[VIEW_SUN_DIR], sy = sun[VIEW_SUN_DIR + 1], sz = sun[VIEW_SUN_DIR + 2];
     const float nds = nx * sx + ny * sy + nz * sz;
     if (sun[VIEW_SUN_RAD] > 0.0f && nds > 0.0f) {
-        const float slope = point_slope(pyr, lay, n_levels, samples, n_samples, rows, cols, col0, row0, pz,
-                                        sun[VIEW_SUN_STEP] / dxp, -sun[VIEW_SUN_STEP + 1] / dy, inv2r);
+        const float slope = sun_slope(pyr, lay, hts, far_samples, n_far, sun, rows, cols, n_levels, col0, row0, dxp,
+                                      dy, near, hmax, bmax, bpx, pz);
         float sv = disc_fraction_above((sun[VIEW_SUN_ELEV_DEG] - degrees(atan(slope))) / sun[VIEW_SUN_RAD_DEG]);
         const float rs = sun[VIEW_SUN_RAD], cos_rs = cos(rs), sin_rs = sin(rs);
         for (int k = 0; k < n_spheres && sv > 0.0f; ++k) {
@@ -295,52 +371,6 @@ __kernel void resolve(__global const float *restrict hits, __global const float 
     for (int c = 0; c < 3; ++c) rgb[c * npx + p] = out[c];
 }
 
-/* The exact highest slope of the bilinear surface h (rows x cols) seen from (col0, row0, pz) along (ax, ay)
- * cells per metre, up to near metres: along the march the surface is quadratic in each cell, A t^2 + B t + C,
- * so (h - pz) / t peaks at a grid-line crossing or at t^2 = (C - pz) / A inside the cell; every one is
- * evaluated (sunlight.py:near_slopes_reference). */
-inline float near_slope(__global const float *restrict h, const int rows, const int cols, const float col0,
-                        const float row0, const float pz, const float ax, const float ay, const float near,
-                        const float hmax, const float lit_below, const float dark_above)
-{
-    /* (the march stops once the sun is wholly hidden, best >= dark_above, or once no height up to hmax
-     * further on can reach lit_below: the disc's fraction is then decided, whatever the exact maximum) */
-    float best = 0.0f, t0 = 0.0f;
-    float tc = INFINITY, tr = INFINITY, dtc = INFINITY, dtr = INFINITY;
-    if (ax > 0.0f) { tc = (floor(col0) + 1.0f - col0) / ax; dtc = 1.0f / ax; }
-    else if (ax < 0.0f) { tc = (ceil(col0) - 1.0f - col0) / ax; dtc = -1.0f / ax; }
-    if (ay > 0.0f) { tr = (floor(row0) + 1.0f - row0) / ay; dtr = 1.0f / ay; }
-    else if (ay < 0.0f) { tr = (ceil(row0) - 1.0f - row0) / ay; dtr = -1.0f / ay; }
-    const int most = (int)((fabs(ax) + fabs(ay)) * near) + 4;
-    for (int step = 0; step < most; ++step) {
-        const float t1 = fmin(fmin(tc, tr), near);
-        if (best >= dark_above || (t0 > 0.0f && (hmax - pz) < lit_below * t0)) break;
-        if (t1 > t0) {
-            const float tm = 0.5f * (t0 + t1);
-            const float cm = col0 + ax * tm, rm = row0 + ay * tm;
-            if (!(cm >= 0.0f && cm < (float)(cols - 1) && rm >= 0.0f && rm < (float)(rows - 1))) break;
-            const int j = (int)cm, i = (int)rm;
-            const size_t q = (size_t)i * cols + j;
-            const float h00 = h[q], h01 = h[q + 1], h10 = h[q + cols], h11 = h[q + cols + 1];
-            if (!(isnan(h00) || isnan(h01) || isnan(h10) || isnan(h11))) {
-                const float u0 = col0 - (float)j, v0 = row0 - (float)i;
-                const float b = h01 - h00, c = h10 - h00, d = h00 - h01 - h10 + h11;
-                const float qa = d * ax * ay, qb = b * ax + c * ay + d * (u0 * ay + v0 * ax);
-                const float qc = h00 + b * u0 + c * v0 + d * u0 * v0 - pz;
-                best = fmax(best, ((qa * t1 + qb) * t1 + qc) / t1);
-                if (qa != 0.0f && qc / qa > 0.0f) {
-                    const float ts = sqrt(qc / qa);
-                    if (ts > t0 && ts < t1) best = fmax(best, ((qa * ts + qb) * ts + qc) / ts);
-                }
-            }
-        }
-        if (t1 >= near) break;
-        if (tc <= tr) tc += dtc; else tr += dtr;
-        t0 = t1;
-    }
-    return best;
-}
-
 /* The sun's visible fraction at a point that owns no sphere (a terrain point): the exact near field, the
  * far samples of the offset march past it, the disc above that horizon, then every sphere's disc overlap
  * (inside a sphere: none, the shaded product's rule); numpy reference: sunlight.py:sun_points_reference. */
@@ -353,22 +383,8 @@ inline float sun_seen(__global const float *restrict pyr, __constant const int *
                       const float px, const float py, const float pz)
 {
     if (!(sun[VIEW_SUN_RAD] > 0.0f)) return 0.0f;
-    const float ax = sun[VIEW_SUN_STEP] / dxp, ay = -sun[VIEW_SUN_STEP + 1] / dy;
-    /* the highest height the near march can meet: the blocks (bpx px) under its bounding box */
-    const int bcols = (cols + bpx - 1) / bpx, brows = (rows + bpx - 1) / bpx;
-    const float c1 = col0 + ax * near, r1 = row0 + ay * near;
-    const int bc0 = clamp((int)floor(fmin(col0, c1)) / bpx, 0, bcols - 1), bc1 = clamp((int)ceil(fmax(col0, c1)) / bpx, 0, bcols - 1);
-    const int br0 = clamp((int)floor(fmin(row0, r1)) / bpx, 0, brows - 1), br1 = clamp((int)ceil(fmax(row0, r1)) / bpx, 0, brows - 1);
-    float hnear = -INFINITY;
-    for (int br = br0; br <= br1; ++br)
-        for (int bc = bc0; bc <= bc1; ++bc) hnear = fmax(hnear, bmax[br * bcols + bc]);
-    const float lit_below = tan(radians(sun[VIEW_SUN_ELEV_DEG] - sun[VIEW_SUN_RAD_DEG]));
-    const float dark_above = sun[VIEW_SUN_ELEV_DEG] + sun[VIEW_SUN_RAD_DEG] >= 90.0f ? INFINITY :
-                             tan(radians(sun[VIEW_SUN_ELEV_DEG] + sun[VIEW_SUN_RAD_DEG]));
-    float slope = near_slope(h, rows, cols, col0, row0, pz, ax, ay, near, hnear, lit_below, dark_above);
-    if (slope < dark_above && (hmax - pz) >= lit_below * near)
-        slope = fmax(slope, point_slope(pyr, lay, n_levels, samples, n_samples, rows, cols, col0, row0, pz, ax, ay,
-                                        0.0f));
+    const float slope = sun_slope(pyr, lay, h, samples, n_samples, sun, rows, cols, n_levels, col0, row0, dxp, dy, near,
+                                  hmax, bmax, bpx, pz);
     float sv = disc_fraction_above((sun[VIEW_SUN_ELEV_DEG] - degrees(atan(slope))) / sun[VIEW_SUN_RAD_DEG]);
     const float sx = sun[VIEW_SUN_DIR], sy = sun[VIEW_SUN_DIR + 1], sz = sun[VIEW_SUN_DIR + 2];
     const float rs = sun[VIEW_SUN_RAD], cos_rs = cos(rs), sin_rs = sin(rs);

@@ -13,8 +13,8 @@ A frame is a hybrid of object and image space:
 3. **mesh pixels** are shading points (:func:`shade_mesh_reference`, ``view.cl:shade_mesh``): the HF's
    cast visibility by offset marching plus every sphere that does not contain the point, exactly the
    ``shade_points`` log-SH (``points_vis.h``), exponentiated, then diffuse ⟨L, V ∗ H(n)⟩, Phong by the
-   triple product ⟨L, V ∗ F(r)⟩ about the mirrored view, and the directional sun (its horizon by the same
-   march in the sun's azimuth, its disc against the spheres). A point's own spheres
+   triple product ⟨L, V ∗ F(r)⟩ about the mirrored view, and the directional sun (its horizon by the terrain
+   pixels' march, :mod:`compute.render.sunlight`; its disc against the spheres). A point's own spheres
    (:func:`compute.blockers.spheres.is_own`) are those of its mesh that contain it or are centred below its
    tangent plane (the local surface it lies on: a convex mesh never shadows itself); a hit outside
    every sphere of its mesh is first moved radially into the nearest one (:func:`own_sphere_points`).
@@ -243,7 +243,8 @@ def shade_mesh_opencl(runtime: CLRuntime, height: np.ndarray, grid: Grid, pts: n
         buf(light.sh.astype(np.float32)), buf(sunlight.sun_record(light)), d_rgb, d_vis, np.int32(n),
         np.int32(directions),
         np.int32(b.n_samples), np.int32(b.rows), np.int32(b.cols), np.int32(b.n_levels), np.float32(b.dy),
-        np.float32(b.inv2r), np.float32(b.log_eps), np.float32(_exp.THRESHOLDS["ps2"]), np.int32(_exp.MAX_SQUARINGS))
+        np.float32(b.inv2r), np.float32(b.log_eps), np.float32(_exp.THRESHOLDS["ps2"]), np.int32(_exp.MAX_SQUARINGS),
+        *sunlight.march_args(rt, h, grid, radius_m, cache if cache is not None else {"points_pyramid": (b.pyr, b.lay)}))
     cl.enqueue_copy(rt.queue, rgb, d_rgb)
     cl.enqueue_copy(rt.queue, vis, d_vis)
     return rgb, vis
@@ -474,13 +475,11 @@ class FrameRenderer:
                 rgb[:, terr] += self.terrain_sun(g.u[terr], g.v[terr], scene.spheres).T
         else:  # (the sun's pass adds to the device picture from the hits, before it is read back)
             rt = self.runtime
-
-            def sun_pass(d_rgb: Any) -> None:
-                sunlight.terrain_sun_opencl(rt, d_rgb, (camera.width, camera.height), self._device["hits"],
-                                            self._host_height, self.grid, self._nrm, self.terrain_material,
-                                            self.lighting.resolved(), scene.spheres, radius_m=self.point_radius_m,
-                                            cache=self._device)
-            rgb = resolve_opencl(self.runtime, camera, tex, self.lighting, self._device, sun_pass if sun else None)
+            sun_pass = functools.partial(
+                sunlight.terrain_sun_opencl, rt, size=(camera.width, camera.height), hits=self._device["hits"],
+                height=self._host_height, grid=self.grid, nrm=self._nrm, material=self.terrain_material,
+                light=self.lighting.resolved(), spheres=scene.spheres, radius_m=self.point_radius_m, cache=self._device)
+            rgb = resolve_opencl(rt, camera, tex, self.lighting, self._device, sun_pass if sun else None)
         t3 = time.perf_counter()
         times["resolve"] = t3 - t2
         mesh = np.nonzero(g.kind == MESH)[0]

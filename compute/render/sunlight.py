@@ -120,6 +120,22 @@ def _march_frame(height: np.ndarray, grid: Grid, p: np.ndarray, azimuth_deg: flo
     return col0, row0, math.sin(a) / dxp, np.full(len(p), -math.cos(a) / abs(grid.mean_dy))
 
 
+def sun_slopes_reference(height: np.ndarray, grid: Grid, pts: np.ndarray, azimuth_deg: float, *,
+                         radius_m: float | None = None, near_px: int = NEAR_PX) -> np.ndarray:
+    """Horizon slopes ``(N,)`` (≥ 0) from local points in a compass azimuth: the exact near field over
+    ``near_px`` pixels, the far samples of the offset march past it."""
+    h = check_height(height, grid).astype(np.float64)
+    p = np.asarray(pts, dtype=np.float64).reshape(-1, 3)
+    near = near_px * base_spacing(grid)
+    t = points.slopes_reference(h, grid, p, 1, radius_m=radius_m, azimuths_deg=np.array([azimuth_deg]),
+                                min_dist_m=near)[0]
+    for k in range(0, len(p), CHUNK):
+        col0, row0, ax, ay = _march_frame(h, grid, p[k:k + CHUNK], azimuth_deg)
+        t[k:k + CHUNK] = np.maximum(t[k:k + CHUNK], near_slopes_reference(h, col0, row0, p[k:k + CHUNK, 2], ax, ay,
+                                                                            near))
+    return t
+
+
 def sun_points_reference(height: np.ndarray, grid: Grid, pts: np.ndarray, light: Lighting, spheres: np.ndarray,
                          *, radius_m: float | None = None, near_px: int = NEAR_PX) -> np.ndarray:
     """Visible fraction of the sun's disc ``(N,)`` at local points that own no sphere (terrain points; numpy
@@ -129,14 +145,7 @@ def sun_points_reference(height: np.ndarray, grid: Grid, pts: np.ndarray, light:
     p = np.asarray(pts, dtype=np.float64).reshape(-1, 3)
     if sun is None or not len(p):
         return np.zeros(len(p))
-    h = check_height(height, grid).astype(np.float64)
-    near = near_px * base_spacing(grid)
-    t = points.slopes_reference(h, grid, p, 1, radius_m=radius_m, azimuths_deg=np.array([sun.azimuth_deg]),
-                                min_dist_m=near)[0]
-    for k in range(0, len(p), CHUNK):
-        col0, row0, ax, ay = _march_frame(h, grid, p[k:k + CHUNK], sun.azimuth_deg)
-        t[k:k + CHUNK] = np.maximum(t[k:k + CHUNK], near_slopes_reference(h, col0, row0, p[k:k + CHUNK, 2], ax, ay,
-                                                                            near))
+    t = sun_slopes_reference(height, grid, p, sun.azimuth_deg, radius_m=radius_m, near_px=near_px)
     sv = disc_fraction_above(sun.elevation_deg - np.degrees(np.arctan(t)), sun.angular_radius_deg)
     s, rs = sun.direction, math.radians(sun.angular_radius_deg)
     for cx, cy, cz, rad in np.asarray(spheres, dtype=np.float64).reshape(-1, 4):
@@ -152,12 +161,13 @@ def sun_points_reference(height: np.ndarray, grid: Grid, pts: np.ndarray, light:
 def sun_mesh_reference(height: np.ndarray, grid: Grid, p: np.ndarray, nrm: np.ndarray, light: Lighting,
                         spheres: np.ndarray, radius_m: float | None, owners: np.ndarray,
                         sphere_owner: np.ndarray) -> np.ndarray:
-    """Visible fraction of the sun's disc at points ``(N,)``: the offset march's horizon in the sun's
-    azimuth, then every sphere that does not contain the point (the disc overlap of :mod:`compute.shading.sun`)."""
+    """Visible fraction of the sun's disc at mesh points ``(N,)``: the horizon in the sun's azimuth
+    (:func:`sun_slopes_reference`), then every sphere that does not contain the point and is not its own
+    (the disc overlap of :mod:`compute.shading.sun`)."""
     sun = light.directional
     if sun is None:
         return np.zeros(len(p))
-    t = points.slopes_reference(height, grid, p, 1, radius_m=radius_m, azimuths_deg=np.array([sun.azimuth_deg]))[0]
+    t = sun_slopes_reference(height, grid, p, sun.azimuth_deg, radius_m=radius_m)
     sv = shading.sun_visibility_reference(t, sun)
     s, rs = sun.direction, math.radians(sun.angular_radius_deg)
     for k, (cx, cy, cz, rad) in enumerate(spheres):
@@ -278,7 +288,17 @@ def shadow_bins(spheres: np.ndarray, grid: Grid, height: np.ndarray, light: Ligh
     return start, flat, across
 
 
-def _device_terrain(runtime: CLRuntime, h: np.ndarray, grid: Grid, nrm: np.ndarray, radius_m: float | None,
+def march_args(runtime: CLRuntime, h: np.ndarray, grid: Grid, radius_m: float | None, cache: dict) -> tuple:
+    """The trailing arguments of ``view.cl:shade_mesh`` for its march in the sun's azimuth (``sun_slope``):
+    heights, far samples and their count, the near field's reach, the highest height, the block maxima
+    and their side; the device copies are kept in ``cache`` while the heights stay."""
+    d = _device_terrain(runtime, np.asarray(h, dtype=np.float64), grid, None, radius_m, cache)
+    samples, n_far = d[("far", radius_m)]
+    return (d["heights"], samples, np.int32(n_far), np.float32(NEAR_PX * base_spacing(grid)), np.float32(d["hmax"]),
+            d["block_max"], np.int32(BLOCK_PX))
+
+
+def _device_terrain(runtime: CLRuntime, h: np.ndarray, grid: Grid, nrm: np.ndarray | None, radius_m: float | None,
                     cache: dict) -> dict:
     """The device copies a frame's terrain sun reads, kept in ``cache`` while the heights stay: the
     heights, their max pyramid (shared with the mesh points), normals, row spacing and northings, and the
@@ -303,7 +323,7 @@ def _device_terrain(runtime: CLRuntime, h: np.ndarray, grid: Grid, nrm: np.ndarr
         pyr, lay = build_opencl(runtime, cache["heights"], h.shape, n_levels(h.shape), PIXEL_SCHEDULE.pyramid,
                                 PIXEL_SCHEDULE.blend_weight)
         cache["points_pyramid"] = (pyr, cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=layout_table(lay)))
-    if "sun_terrain" not in cache:
+    if "sun_terrain" not in cache and nrm is not None:
         cache["sun_terrain"] = {"nrm": buf(nrm), "dx": buf(grid.dx), "ys": buf(grid.ys)}
     key = ("far", radius_m)
     if key not in cache:

@@ -151,3 +151,22 @@ def test_shadow_bins_list_every_sphere_that_shades_a_point(hills) -> None:
                 assert k in listed[start[b]:start[b + 1]], (az, el, k, b)
             shaded += int((cover > 0).sum())
         assert shaded > 20  # (the case has shadows to miss)
+
+
+def test_mesh_points_take_the_same_exact_near_horizon() -> None:
+    """Points of a vertical face 5 m south of a 6 m wall, the sun 30° up from the north: lit above
+    6 − 5 tan 30° = 3.11 m, in shadow below (the mesh points' sun march is the terrain pixels')."""
+    n = 48
+    h = np.zeros((n, n), np.float32)
+    h[16, :] = 6.0
+    g = Grid.regular(n, 1.0)
+    y = (n - 1) / 2 - 16 - 5.0
+    z = np.arange(0.05, 6.0, 0.05)
+    pts = np.stack([np.zeros_like(z), np.full_like(z, y), z], axis=1)
+    nrm = np.tile([0.0, 1.0, 0.0], (len(z), 1))
+    light = Lighting(np.zeros((3, 16)), SunPosition(0.0, 30.0), np.ones(3))
+    sv = sunlight.sun_mesh_reference(h, g, pts, nrm, light, np.zeros((0, 4)), None, np.full(len(z), -1),
+                                     np.zeros(0, int))
+    k = int(np.argmax(sv > 0.5))
+    edge = z[k - 1] + (0.5 - sv[k - 1]) / (sv[k] - sv[k - 1]) * (z[k] - z[k - 1])
+    assert abs(edge - (6.0 - 5.0 * math.tan(math.radians(30.0)))) <= SHADOW_EDGE_PX, edge
