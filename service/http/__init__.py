@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import xstatic.pkg.leaflet as xleaflet
-from fastapi import FastAPI
+from fastapi import APIRouter, FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.staticfiles import StaticFiles
 
@@ -90,6 +90,20 @@ async def _no_app(scope: Any, receive: Any, send: Any) -> None:
     """The app behind the CORS configuration the hot path reads (never called)."""
 
 
+def _head_for_every_get(router: APIRouter) -> None:
+    """Every GET route of a router answers HEAD with GET's headers (the routes whose GET builds something
+    costly, tiles, views and Cesium terrain, have their own HEAD that builds nothing; the server sends no
+    body). Idempotent: the routers are the modules' own, shared by every app."""
+    from fastapi.routing import APIRoute
+
+    routes = [r for r in router.routes if isinstance(r, APIRoute)]
+    has_head = {r.path for r in routes if "HEAD" in (r.methods or ())}
+    for r in routes:
+        if "GET" in (r.methods or ()) and r.path not in has_head:
+            router.add_api_route(r.path, r.endpoint, methods=["HEAD"], dependencies=r.dependencies,
+                                 response_class=r.response_class, include_in_schema=False)
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     """The terrashade FastAPI application."""
     settings = settings or Settings()
@@ -105,6 +119,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(HotPathMiddleware, service=svc, cors=CORSMiddleware(_no_app, **cors))
     errors.install(app, svc)
     for r in (operations, layers, blockers, tiles, points, views, webmap, light):
+        _head_for_every_get(r.router)
         app.include_router(r.router)
     app.mount("/static/leaflet", StaticFiles(directory=xleaflet.BASE_DIR), name="leaflet")
     app.mount("/static/terrashade", StaticFiles(directory=CLIENT_DIR), name="client")

@@ -124,3 +124,19 @@ def test_a_full_view_lane_refuses_at_once() -> None:
             pool.close()
 
     asyncio.run(main())
+
+
+@pytest.mark.parametrize("path", [
+    "/layers", "/layers/sierra", "/layers/sierra/tilejson.json", "/layers/sierra/dem/tilejson.json",
+    "/layers/sierra/style.json", "/layers/sierra/wmts/1.0.0/WMTSCapabilities.xml",
+    "/layers/sierra/wmts?service=WMTS&request=GetCapabilities", "/layers/sierra/cesium/layer.json",
+    "/layers/sierra/dem/12/691/1587?encoding=mapbox", "/layers/sierra/spheres", "/healthz",
+])
+def test_every_get_answers_head_with_its_headers(client, path) -> None:
+    """Every door answers HEAD (it was 405 on the JSON and XML documents and the DEM tiles)."""
+    get = client.get(path, headers={"Origin": "https://example.org"})
+    head = client.head(path, headers={"Origin": "https://example.org"})
+    assert head.status_code == get.status_code == 200, (path, head.status_code, get.status_code)
+    assert head.content == b""
+    for k in ("etag", "cache-control", "content-type", "access-control-allow-origin", "vary"):
+        assert head.headers.get(k) == get.headers.get(k), (path, k)
