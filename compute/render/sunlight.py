@@ -56,16 +56,6 @@ def sun_record(light: Lighting) -> np.ndarray:
                         rad_deg=sun.angular_radius_deg, step=(math.sin(az), math.cos(az)))
 
 
-def _plain_bilinear(h: np.ndarray, c: np.ndarray, r: np.ndarray) -> np.ndarray:
-    rows, cols = h.shape
-    ok = (c >= 0) & (c <= cols - 1) & (r >= 0) & (r <= rows - 1)
-    j = np.clip(np.floor(c).astype(np.int64), 0, cols - 2)
-    i = np.clip(np.floor(r).astype(np.int64), 0, rows - 2)
-    u, v = c - j, r - i
-    val = (h[i, j] * (1 - u) + h[i, j + 1] * u) * (1 - v) + (h[i + 1, j] * (1 - u) + h[i + 1, j + 1] * u) * v
-    return np.where(ok, val, np.nan)
-
-
 def _crossings(x0: np.ndarray, a: np.ndarray, near: float, n: int) -> np.ndarray:
     """Distances ``(P, n)`` at which ``x0 + a t`` crosses whole numbers, in order (inf when ``a = 0``)."""
     k = np.arange(1, n + 1)[None, :]

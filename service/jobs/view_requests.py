@@ -99,24 +99,18 @@ def view_zoom(lat: float, range_m: float, minzoom: int, maxzoom: int, size: int)
 
 
 def prepare(store: TileStore, layer: str, req: ViewRequest, backend_id: str) -> Prepared:
-    """The view's window, blockers and ETag: 404 when the layer has no DEM under the camera, 422 when the
-    camera is under the terrain. The ETag is a digest of the inputs' content (the blockers that reach
-    the window, not the layer's blocker version), so a view's ETag comes back when its inputs do."""
-    from terrashade.service.jobs.frames import bilinear_height, check_above_ground
-
+    """The view's window, blockers and ETag: 404 when the layer has no DEM under the camera. The ETag is a
+    digest of the inputs' content (the blockers that reach the window, not the layer's blocker version),
+    so a view's ETag comes back when its inputs do."""
     lay = store.layer(layer)
     s = store.layer_summary(layer)
     if not s["tiles"]:
         raise TileNotFound(f"layer {layer!r} has no tiles")
     z = view_zoom(req.lat, req.range_m, s["minzoom"], s["maxzoom"], lay.tile_size)
     _, x, y = grid.tile_for(req.lon, req.lat, z)
-    under = store.dem_heights(layer, z, x, y)
-    if under is None:
+    if not store.has_dem(layer, z, x, y):
         raise TileNotFound(f"layer {layer!r} has no DEM tile under the camera ({z}/{x}/{y})")
     size = lay.tile_size
-    gr, gc = grid.lonlat_to_global_pixel(z, np.array([req.lon]), np.array([req.lat]), size)
-    ground = bilinear_height(under, float(gr[0]) - y * size - 0.5, float(gc[0]) - x * size - 0.5)
-    check_above_ground(req.height_m, ground)  # (refused before any work, and never a grey picture cached)
     # the range on every side of the camera, wherever it stands in its tile
     r = int(math.ceil(req.range_m / (grid.pixel_size_m(z, size) * math.cos(math.radians(req.lat)))))
     r = min(max(r, 1), facts.VIEW_WINDOW_PX // 2)
@@ -134,6 +128,24 @@ def prepare(store: TileStore, layer: str, req: ViewRequest, backend_id: str) -> 
 def cached_view(store: TileStore, prep: Prepared) -> tuple[str, bytes] | None:
     """``(media type, bytes)`` of a view already rendered with these inputs (the store's result cache)."""
     return store.get_result(prep.key)
+
+
+def kept_or_checked(store: TileStore, layer: str, req: ViewRequest, prep: Prepared) -> tuple[str, bytes] | None:
+    """The kept view (:func:`cached_view`), else None once the camera is known to stand above the terrain
+    (422 otherwise: refused before any work, never a grey picture rendered and cached). Only views that
+    were rendered are kept, so a kept view needs no check, and warm views read no DEM tile."""
+    from terrashade.service.jobs.frames import bilinear_height, check_above_ground
+
+    kept = cached_view(store, prep)
+    if kept is not None:
+        return kept
+    under = store.dem_heights(layer, prep.zoom, prep.x, prep.y)
+    if under is not None:
+        size = prep.size
+        gr, gc = grid.lonlat_to_global_pixel(prep.zoom, np.array([req.lon]), np.array([req.lat]), size)
+        check_above_ground(req.height_m, bilinear_height(under, float(gr[0]) - prep.y * size - 0.5,
+                                                         float(gc[0]) - prep.x * size - 0.5))
+    return None
 
 
 def _scene(frame: grid.TileFrame, prep: Prepared) -> Scene:

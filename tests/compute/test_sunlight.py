@@ -34,10 +34,21 @@ def hills() -> tuple[np.ndarray, Grid]:
     return h.astype(np.float32), Grid.regular(rows, 10.0)
 
 
+def _surface(h: np.ndarray, c: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """The bilinear surface at (col, row), NaN off the grid (nothing beyond the raster occludes)."""
+    rows, cols = h.shape
+    ok = (c >= 0) & (c <= cols - 1) & (r >= 0) & (r <= rows - 1)
+    j = np.clip(np.floor(c).astype(np.int64), 0, cols - 2)
+    i = np.clip(np.floor(r).astype(np.int64), 0, rows - 2)
+    u, v = c - j, r - i
+    val = (h[i, j] * (1 - u) + h[i, j + 1] * u) * (1 - v) + (h[i + 1, j] * (1 - u) + h[i + 1, j + 1] * u) * v
+    return np.where(ok, val, np.nan)
+
+
 def _on_surface(h: np.ndarray, n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     rng = np.random.default_rng(seed)
     c, r = rng.uniform(2, h.shape[1] - 3, n), rng.uniform(2, h.shape[0] - 3, n)
-    return c, r, sunlight._plain_bilinear(h.astype(np.float64), c, r) + 0.01
+    return c, r, _surface(h.astype(np.float64), c, r) + 0.01
 
 
 def test_near_horizon_is_exact_against_a_dense_march(hills) -> None:
@@ -49,7 +60,7 @@ def test_near_horizon_is_exact_against_a_dense_march(hills) -> None:
     step = 1.0 / 32.0  # metres (1/320 of a pixel)
     best = np.zeros(400)
     for t in np.array_split(np.arange(step, 640.0, step), 40):
-        v = sunlight._plain_bilinear(h.astype(np.float64), c[:, None] + ax[:, None] * t, r[:, None] + ay[:, None] * t)
+        v = _surface(h.astype(np.float64), c[:, None] + ax[:, None] * t, r[:, None] + ay[:, None] * t)
         s = (v - z[:, None]) / t
         best = np.fmax(best, np.nanmax(np.where(np.isfinite(s), s, -np.inf), axis=1))
     assert np.all(got >= best - 1e-9)  # the exact maximum is never below a sample of the same line

@@ -98,7 +98,7 @@ async def view(request: Request, svc: Svc, st: Store, layer: Layer,
     headers = {"ETag": prep.etag, "Cache-Control": svc.cache_control, "Vary": "Accept-Encoding"}
     if etag_matches(request.headers.get("if-none-match"), prep.etag):
         return Response(status_code=304, headers=headers)
-    kept = await asyncio.to_thread(jobs.cached_view, st, prep)
+    kept = await asyncio.to_thread(jobs.kept_or_checked, st, layer, req, prep)
     if kept is None and request.method == "HEAD":  # GET's headers; nothing is rendered for a HEAD
         r = Response(b"", media_type=MEDIA[fmt], headers=headers)
         del r.headers["content-length"]  # (unknown until rendered)
