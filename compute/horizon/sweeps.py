@@ -610,8 +610,8 @@ def exact_opencl_buffer(
     inv2r = np.float32(curvature_inv2r(curvature, refraction))
     lines = [sweep_lines(float(az), (rows, cols), grid) for az in azs]
     scratch = max(sl.n_lines * (cols if sl.major_is_col else rows) for sl in lines)
-    d_stack = cl.Buffer(ctx, mf.READ_WRITE, scratch * 16)  # visited points and hull, float2 each
-    d_stack_j = cl.Buffer(ctx, mf.READ_WRITE, scratch * 8)  # their major steps, int32
+    d_stack = cl.Buffer(ctx, mf.READ_WRITE, scratch * 8)  # each line's hull, float2 a vertex
+    d_stack_j = cl.Buffer(ctx, mf.READ_WRITE, scratch * 4)  # its vertices' major steps, int32
     for k, sl in enumerate(lines):
         d_ioff = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=sl.ioff)
         d_frac = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=sl.frac)

@@ -9,9 +9,12 @@
 /* PoCL keeps plain inline helpers as calls, and a call in a loop stops LLVM's loop vectoriser */
 #define ALWAYS_INLINE inline __attribute__((always_inline))
 
+/* max of a and b where b may be NaN (then a), with plain compares (vectorisable on CPUs) */
+#define MAXN(a, b) ((b) > (a) ? (b) : (a))
+
 /* The point of a line at major step j (numpy: horizon.py:line_points): its height on the bilinear
  * surface (NaN when a tap leaves the raster or is nodata), and its position s along the azimuth. */
-inline float line_point(__global const float *height, __global const float *dx, __global const float *ys,
+ALWAYS_INLINE float line_point(__global const float *height, __global const float *dx, __global const float *ys,
                         __global const int *ioff, __global const float *frac, const int line, const int base,
                         const int j, const int rows, const int cols, const int major_is_col, const float de,
                         const float dn, float *s_out)
@@ -52,19 +55,43 @@ inline void hull_push(__global float2 *st, int *sp, const float s, const float h
     *sp = n;
 }
 
+/* Whether hull vertex u is seen from the viewer (s, hh) at a larger slope than vertex v (both ahead). */
+#define SEEN_ABOVE(hull, u, v, s, hh) \
+    (((hull)[u].y - (hh)) * ((hull)[v].x - (s)) > ((hull)[v].y - (hh)) * ((hull)[u].x - (s)))
+
 /* The tangent from a viewer (s, hh) behind every vertex of the hull hull[0..sp): the slopes from the
- * viewer are unimodal along the hull, so a binary search finds the largest (numpy:
- * horizon.py:far_reference). Returns the index of the tangent vertex. */
-ALWAYS_INLINE int hull_tangent(__global const float2 *hull, const int sp, const float s, const float hh)
+ * viewer are unimodal along the hull, so the tangent is the nearest vertex k (largest stack index) with
+ * "vertex k - 1 is not seen above k" (numpy: horizon.py:hull_tangent, a binary search). Searched from
+ * k0, the previous step's tangent of the same pixel slot (-1: none): a few vertices' walk each way, as
+ * consecutive pixels' tangents sit close, and a binary search over the side it leads into when the walk
+ * runs long, O(log n) at worst. Returns the stack index of the tangent vertex. */
+ALWAYS_INLINE int hull_tangent_in(__global const float2 *hull, int lo, int hi, const float s, const float hh)
 {
-    int lo = 0, hi = sp - 1; /* i-th hull vertex from the nearest: stack index sp-1-i */
-    while (lo < hi) {
-        const int mid = (lo + hi) >> 1;
-        const float2 a = hull[sp - 1 - mid], b = hull[sp - 2 - mid];
-        if ((b.y - hh) * (a.x - s) > (a.y - hh) * (b.x - s)) lo = mid + 1;
-        else hi = mid;
+    while (lo < hi) { /* the largest k in [lo, hi] whose farther neighbour is not seen above it */
+        const int mid = (lo + hi + 1) >> 1;
+        if (SEEN_ABOVE(hull, mid - 1, mid, s, hh)) hi = mid - 1;
+        else lo = mid;
     }
-    return sp - 1 - lo;
+    return lo;
+}
+
+#define TANGENT_WALK 4
+
+ALWAYS_INLINE int hull_tangent(__global const float2 *hull, const int sp, const float s, const float hh, const int k0)
+{
+    int k = (k0 < 0 || k0 > sp - 1) ? sp - 1 : k0;
+    if (k > 0 && SEEN_ABOVE(hull, k - 1, k, s, hh)) { /* the tangent is farther */
+        for (int n = 0; n < TANGENT_WALK; ++n) {
+            --k;
+            if (!(k > 0 && SEEN_ABOVE(hull, k - 1, k, s, hh))) return k;
+        }
+        return hull_tangent_in(hull, 0, k - 1, s, hh);
+    }
+    for (int n = 0; n < TANGENT_WALK; ++n) { /* k or nearer */
+        if (k + 1 > sp - 1 || SEEN_ABOVE(hull, k, k + 1, s, hh)) return k;
+        ++k;
+    }
+    return hull_tangent_in(hull, k, sp - 1, s, hh);
 }
 
 /* The slope from pixel (r, c), its own s0 and height h0, to the point of its own ray at major step jc
@@ -97,23 +124,85 @@ ALWAYS_INLINE float ray_slope_at(__global const float *height, __global const fl
     }
     const float d = x * de + y * dn - s0;
     const float t = (hv - h0 - inv2r * d * d) / d;
-    return (d > 0.0f && !isnan(t)) ? t : NO_SLOPE;
+    return (d > 0.0f && t == t) ? t : NO_SLOPE; /* t == t: not NaN, without the builtin */
+}
+
+/* The visited points of a line not yet in its hull: a ring in private memory. A point waits there while
+ * it lies less than min_dist ahead of the queries (about near_steps + 1 steps); once FAR_FIFO steps old it
+ * is due for every later query (far_query), so it enters the hull at once when the ring is full: the same
+ * hull as waiting for the next query (horizon.py:far_reference inserts at queries only). */
+#define FAR_FIFO 64
+#define FAR_FIFO_MASK (FAR_FIFO - 1)
+
+/* Pop the hull vertices that the point p (at major step pj) hides, then push it. */
+ALWAYS_INLINE void hull_push_j(__global float2 *hull, __global int *hull_j, int *sp_io, const float2 p, const int pj)
+{
+    int m = *sp_io;
+    while (m >= 2) {
+        const float2 top = hull[m - 1], sec = hull[m - 2];
+        if ((sec.y - p.y) * (top.x - p.x) >= (top.y - p.y) * (sec.x - p.x)) --m;
+        else break;
+    }
+    hull[m] = p;
+    hull_j[m] = pj;
+    *sp_io = m + 1;
+}
+
+/* One pixel's far-field query (numpy: horizon.py:far_reference, far_from_tangents): the delayed
+ * insertion of the visited points at least min_dist ahead of the pixel's own s, the tangent from its own
+ * point (s, hh = h - s^2/2R) to the hull (from the slot's previous tangent *k_io), then its own ray
+ * sampled at the tangent's major step (and beside it when this line is the pixel's nearer one). NAN: no
+ * hull yet, or nothing on the ray there. */
+ALWAYS_INLINE float far_query(__global const float *height, __global const float *dx, __global const float *ys,
+                              __global const int *ioff, __global const float *frac, const float2 *fifo,
+                              const int *fifo_j, __global float2 *hull, __global int *hull_j, int *ins_io,
+                              int *sp_io, int *k_io, const int nv, const int rows, const int cols,
+                              const int major_is_col, const int j, const int i, const float s, const float hh,
+                              const int nearer, const float de, const float dn, const float inv2r,
+                              const float min_dist)
+{
+    int ins = *ins_io;
+    while (ins < nv && fifo[ins & FAR_FIFO_MASK].x >= s + min_dist) { /* delayed insertion, popping */
+        hull_push_j(hull, hull_j, sp_io, fifo[ins & FAR_FIFO_MASK], fifo_j[ins & FAR_FIFO_MASK]);
+        ++ins;
+    }
+    *ins_io = ins;
+    const int sp = *sp_io;
+    if (sp < 1) return NAN;
+    /* the pixel's own ray at the tangent's step and its neighbours; its own height, without the
+     * curvature term */
+    const int k = hull_tangent(hull, sp, s, hh, *k_io);
+    *k_io = k;
+    const int jt = hull_j[k];
+    const float h0 = hh + s * s * inv2r;
+    float b = ray_slope_at(height, dx, ys, ioff, frac, rows, cols, major_is_col, j, i, jt, s, h0, de, dn, inv2r);
+    if (nearer) {
+        const float b0 = ray_slope_at(height, dx, ys, ioff, frac, rows, cols, major_is_col, j, i, jt - 1, s, h0, de,
+                                      dn, inv2r);
+        const float b1 = ray_slope_at(height, dx, ys, ioff, frac, rows, cols, major_is_col, j, i, jt + 1, s, h0, de,
+                                      dn, inv2r);
+        b = MAXN(MAXN(b, b0), b1);
+    }
+    return b == NO_SLOPE ? NAN : b;
 }
 
 /* The far field of the exact horizons for one azimuth (numpy: horizon.py:far_reference). One work-item
- * per line; scratch per line 2 major_len float2 (the visited points (s, h - s^2/2R) in visit order,
- * then the hull) and 2 major_len ints (the visited points' major steps, then the hull vertices'). A
+ * per line; scratch per line major_len float2 (the hull of the visited points (s, h - s^2/2R)) and
+ * major_len ints (the hull vertices' major steps); the visited points wait in a private ring. A
  * visited point enters the hull once the sweep is min_dist behind it; at each major step the line's two
  * pixels (minor i = line + base + ioff[j]: this line is their "a" line; i + 1: their "b" line), in
  * order of decreasing s, find their tangents from their own points, then sample their own rays around
- * the tangent's major step. far_a, far_b: rows x cols slopes (NaN: nodata pixel or nothing that far). */
+ * the tangent's major step. far_a, far_b: rows x cols slopes (NaN: nodata pixel or nothing that far).
+ * The steps where neither pixel is inside the raster do nothing (skipped at once: diagonal azimuths have
+ * twice the lines, each inside the raster for part of its length); the loop calls no OpenCL builtin
+ * (PoCL keeps them as calls, about 3 ns each here): plain compares instead. */
 __kernel void horizon_exact(__global const float *height, /* rows x cols, NaN = nodata */
                             __global const float *dx,     /* per-row east-west spacing, m */
                             __global const float *ys,     /* per-row northing, m */
                             __global const int *ioff,     /* integer minor offset per major step */
                             __global const float *frac,   /* fractional minor offset per major step */
-                            __global float2 *scratch,     /* n_lines x 2 major_len */
-                            __global int *scratch_j,      /* n_lines x 2 major_len */
+                            __global float2 *scratch,     /* n_lines x major_len */
+                            __global int *scratch_j,      /* n_lines x major_len */
                             __global float *far_a, __global float *far_b,
                             const int rows, const int cols, const int major_is_col,
                             const int base, const int n_lines, const int forward,
@@ -124,71 +213,53 @@ __kernel void horizon_exact(__global const float *height, /* rows x cols, NaN = 
     const int lm = major_is_col ? cols : rows;
     const int ln = major_is_col ? rows : cols;
     const float cx = 0.5f * (float)(cols - 1);
-    __global float2 *pts = scratch + (size_t)line * (size_t)(2 * lm);
-    __global float2 *hull = pts + lm;
-    __global int *pts_j = scratch_j + (size_t)line * (size_t)(2 * lm);
-    __global int *hull_j = pts_j + lm;
-    int nv = 0, ins = 0, sp = 0;
+    __global float2 *hull = scratch + (size_t)line * (size_t)lm;
+    __global int *hull_j = scratch_j + (size_t)line * (size_t)lm;
+    float2 fifo[FAR_FIFO];
+    int fifo_j[FAR_FIFO];
+    int nv = 0, ins = 0, sp = 0, ka = -1, kb = -1;
     for (int step = 0; step < lm; ++step) {
         const int j = forward > 0 ? lm - 1 - step : step;
         const int ia = line + base + ioff[j];
-        float sq[2], hq[2];
-        int iq[2], ok[2];
-        for (int w = 0; w < 2; ++w) {
-            const int i = ia + w;
-            const int ic = clamp(i, 0, ln - 1);
-            const size_t px = major_is_col ? (size_t)ic * cols + j : (size_t)j * cols + ic;
-            const float hp = height[px];
-            const float x = major_is_col ? ((float)j - cx) * dx[ic] : ((float)ic - cx) * dx[j];
-            const float y = major_is_col ? ys[ic] : ys[j];
-            sq[w] = x * de + y * dn;
-            hq[w] = hp - sq[w] * sq[w] * inv2r;
-            iq[w] = i;
-            ok[w] = i >= 0 && i < ln && !isnan(hp);
+        if (ia < -1 || ia > ln - 1) continue; /* neither pixel inside, and no line point */
+        /* the two pixels: a (minor ia, this is their a line) and b (ia + 1, their b line) */
+        const int va = ia >= 0, vb = ia + 1 <= ln - 1;
+        const int ca = va ? ia : 0, cb = vb ? ia + 1 : ln - 1;
+        const size_t pa = major_is_col ? (size_t)ca * cols + j : (size_t)j * cols + ca;
+        const size_t pb = major_is_col ? (size_t)cb * cols + j : (size_t)j * cols + cb;
+        const float ha = height[pa], hb = height[pb];
+        const float xa = major_is_col ? ((float)j - cx) * dx[ca] : ((float)ca - cx) * dx[j];
+        const float xb = major_is_col ? ((float)j - cx) * dx[cb] : ((float)cb - cx) * dx[j];
+        const float ya = major_is_col ? ys[ca] : ys[j], yb = major_is_col ? ys[cb] : ys[j];
+        const float sa = xa * de + ya * dn, sb = xb * de + yb * dn;
+        const int oka = va && ha == ha, okb = vb && hb == hb; /* x == x: not NaN */
+        const int nearer_a = frac[j] <= 0.5f; /* the pixel's nearer line: a where its offset f <= 1/2 */
+        float ta = NAN, tb = NAN;
+        /* in order of decreasing s: the nearer-ahead pixel first, as the hull only grows towards it */
+        if (sa >= sb) {
+            if (oka) ta = far_query(height, dx, ys, ioff, frac, fifo, fifo_j, hull, hull_j, &ins, &sp, &ka, nv, rows, cols,
+                                    major_is_col, j, ia, sa, ha - sa * sa * inv2r, nearer_a, de, dn, inv2r, min_dist);
+            if (okb) tb = far_query(height, dx, ys, ioff, frac, fifo, fifo_j, hull, hull_j, &ins, &sp, &kb, nv, rows, cols,
+                                    major_is_col, j, ia + 1, sb, hb - sb * sb * inv2r, !nearer_a, de, dn, inv2r,
+                                    min_dist);
+        } else {
+            if (okb) tb = far_query(height, dx, ys, ioff, frac, fifo, fifo_j, hull, hull_j, &ins, &sp, &kb, nv, rows, cols,
+                                    major_is_col, j, ia + 1, sb, hb - sb * sb * inv2r, !nearer_a, de, dn, inv2r,
+                                    min_dist);
+            if (oka) ta = far_query(height, dx, ys, ioff, frac, fifo, fifo_j, hull, hull_j, &ins, &sp, &ka, nv, rows, cols,
+                                    major_is_col, j, ia, sa, ha - sa * sa * inv2r, nearer_a, de, dn, inv2r, min_dist);
         }
-        const int first = sq[0] >= sq[1] ? 0 : 1;
-        for (int n = 0; n < 2; ++n) {
-            const int w = n == 0 ? first : 1 - first;
-            const int i = iq[w];
-            if (i < 0 || i >= ln) continue;
-            float t = NAN;
-            if (ok[w]) {
-                while (ins < nv && pts[ins].x >= sq[w] + min_dist) { /* delayed insertion, popping */
-                    const float2 p = pts[ins];
-                    int m = sp;
-                    while (m >= 2) {
-                        const float2 top = hull[m - 1], sec = hull[m - 2];
-                        if ((sec.y - p.y) * (top.x - p.x) >= (top.y - p.y) * (sec.x - p.x)) --m;
-                        else break;
-                    }
-                    hull[m] = p;
-                    hull_j[m] = pts_j[ins];
-                    sp = m + 1;
-                    ++ins;
-                }
-                if (sp >= 1) {
-                    /* the pixel's own ray at the tangent's step and its neighbours (numpy:
-                     * horizon.py:far_from_tangents); its own height, without the curvature term */
-                    const int jt = hull_j[hull_tangent(hull, sp, sq[w], hq[w])];
-                    const float h0 = hq[w] + sq[w] * sq[w] * inv2r;
-                    /* beside the tangent too on the pixel's nearer line (a where its offset f <= 1/2) */
-                    const int nearer = (w == 0) == (frac[j] <= 0.5f);
-                    float b = NO_SLOPE;
-                    for (int dj = nearer ? -1 : 0; dj <= (nearer ? 1 : 0); ++dj)
-                        b = fmax(b, ray_slope_at(height, dx, ys, ioff, frac, rows, cols, major_is_col, j, i, jt + dj,
-                                                 sq[w], h0, de, dn, inv2r));
-                    t = b == NO_SLOPE ? NAN : b;
-                }
-            }
-            const size_t px = major_is_col ? (size_t)i * cols + j : (size_t)j * cols + i;
-            if (w == 0) far_a[px] = t;
-            else far_b[px] = t;
-        }
+        if (va) far_a[pa] = ta;
+        if (vb) far_b[pb] = tb;
         float s;
         const float hp = line_point(height, dx, ys, ioff, frac, line, base, j, rows, cols, major_is_col, de, dn, &s);
-        if (!isnan(hp)) {
-            pts[nv] = (float2)(s, hp - s * s * inv2r);
-            pts_j[nv] = j;
+        if (hp == hp) {
+            if (nv - ins == FAR_FIFO) { /* the oldest is due for every later query: into the hull now */
+                hull_push_j(hull, hull_j, &sp, fifo[ins & FAR_FIFO_MASK], fifo_j[ins & FAR_FIFO_MASK]);
+                ++ins;
+            }
+            fifo[nv & FAR_FIFO_MASK] = (float2)(s, hp - s * s * inv2r);
+            fifo_j[nv & FAR_FIFO_MASK] = j;
             ++nv;
         }
     }
@@ -206,8 +277,6 @@ ALWAYS_INLINE float metric_s(__global const float *dx, __global const float *ys,
 
 /* The largest n(tau)/d(tau) over one piece of a ray (numpy: horizon.py:segment_max), branch-free: the
  * ends and the roots of the derivative that fall inside (0, 1). */
-/* max of a and b where b may be NaN (then a), with plain compares (vectorisable on CPUs) */
-#define MAXN(a, b) ((b) > (a) ? (b) : (a))
 
 ALWAYS_INLINE float segment_max(const float na, const float nb, const float da, const float db, const float c)
 {
@@ -639,7 +708,7 @@ __kernel void horizon_far(__global const float *height, __global const float *dx
     __global float2 *pts = scratch + (size_t)g * (size_t)(2 * lm); /* visited points, in visit order */
     __global float2 *hull = pts + lm;
     __global float2 *out = uw + (size_t)out0 + (size_t)g * (size_t)lm; /* this azimuth's run of uw */
-    int nv = 0, ins = 0, sp = 0;
+    int nv = 0, ins = 0, sp = 0, kt = -1;
     for (int step = 0; step < lm; ++step) {
         const int j = forward > 0 ? lm - 1 - step : step;
         if (forward > 0 ? j < j0 : j > j1) break; /* behind every receiver */
@@ -655,7 +724,8 @@ __kernel void horizon_far(__global const float *height, __global const float *dx
                 ++ins;
             }
             if (sp >= 1) {
-                const float2 v = hull[hull_tangent(hull, sp, s, hh)];
+                kt = hull_tangent(hull, sp, s, hh, kt);
+                const float2 v = hull[kt];
                 const float d = v.x - s;
                 const float t = (v.y - hh) / d + 2.0f * inv2r * s;
                 out[j] = (float2)(t + hp / d, 1.0f / d);
