@@ -607,6 +607,7 @@ def exact_opencl_buffer(
     d_out = cl.Buffer(ctx, mf.READ_WRITE, directions * rows * cols * 4)
     d_ta = cl.Buffer(ctx, mf.READ_WRITE, rows * cols * 4)  # the far field's slopes from the two lines
     d_tb = cl.Buffer(ctx, mf.READ_WRITE, rows * cols * 4)
+    d_den = cl.Buffer(ctx, mf.READ_WRITE, rows * cols * 4)  # the near field's running denominators
     inv2r = np.float32(curvature_inv2r(curvature, refraction))
     lines = [sweep_lines(float(az), (rows, cols), grid) for az in azs]
     scratch = max(sl.n_lines * (cols if sl.major_is_col else rows) for sl in lines)
@@ -624,7 +625,7 @@ def exact_opencl_buffer(
             np.float32(near_min_dist(sl, grid, near_steps)))
         dr, dc = (sl.forward * m, sl.forward) if sl.major_is_col else (sl.forward, sl.forward * m)
         evt = near(q, (rows,), rt.serial_local_size(), d_h, d_dx, d_ys, d_frac, d_segs, np.int32(len(segs)), d_ta,
-                   d_tb, d_out, np.int32(k), np.int32(rows), np.int32(cols), np.int32(sl.major_is_col),
+                   d_tb, d_out, d_den, np.int32(k), np.int32(rows), np.int32(cols), np.int32(sl.major_is_col),
                    np.float32(sl.de), np.float32(sl.dn), np.float32(dr), np.float32(dc), inv2r)
         if progress is not None:
             evt.wait()

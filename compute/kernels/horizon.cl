@@ -275,31 +275,15 @@ ALWAYS_INLINE float metric_s(__global const float *dx, __global const float *ys,
     return (col - cx) * mix(dx[r0], dx[r1], f) * de + mix(ys[r0], ys[r1], f) * dn;
 }
 
-/* The largest n(tau)/d(tau) over one piece of a ray (numpy: horizon.py:segment_max), branch-free: the
- * ends and the roots of the derivative that fall inside (0, 1). */
-
-ALWAYS_INLINE float segment_max(const float na, const float nb, const float da, const float db, const float c)
-{
-    const int later = da > 0.0f; /* not the first piece (which starts at the pixel, da = 0) */
-    float best = later ? MAXN(nb / db, na / da) : nb / db;
-    /* an interior maximum needs a concave rise (c < 0): then the roots of the derivative's quadratic
-     * c dd tau^2 + 2 c da tau + (da (nb - na - c) - dd na) = 0, clamped into the piece */
-    const float dd = db - da;
-    const float qa = c * dd, qb = 2.0f * c * da, qc = da * (nb - na - c) - dd * na;
-    const float disc = qb * qb - 4.0f * qa * qc;
-    const float sq = __builtin_sqrtf(disc > 0.0f ? disc : 0.0f); /* the intrinsic: vectorisable */
-    const float i2 = 0.5f / qa;
-    float t1 = (-qb + sq) * i2, t2 = (-qb - sq) * i2;
-    t1 = t1 > 0.0f ? (t1 < 1.0f ? t1 : 1.0f) : 0.0f;
-    t2 = t2 > 0.0f ? (t2 < 1.0f ? t2 : 1.0f) : 0.0f;
-    const float v1 = (na + (nb - na) * t1 + c * t1 * (t1 - 1.0f)) / (da + dd * t1);
-    const float v2 = (na + (nb - na) * t2 + c * t2 * (t2 - 1.0f)) / (da + dd * t2);
-    /* clamped roots are points of the piece: their values never exceed the true maximum */
-    const int inner = later && c < 0.0f && disc >= 0.0f;
-    best = inner ? MAXN(best, v1) : best;
-    best = inner ? MAXN(best, v2) : best;
-    return best;
-}
+/* Raise the running best slope bn/bd (bd > 0; bd = 0 and bn = -1: none yet) to the candidate n/d (d > 0)
+ * where that is larger, compared crosswise (no division); a NaN candidate compares false and is dropped. */
+#define RAISE(bn, bd, n, d)                          \
+    do {                                             \
+        const float n_ = (n), d_ = (d);              \
+        const int up_ = n_ * (bd) > (bn) * d_;       \
+        (bn) = up_ ? n_ : (bn);                      \
+        (bd) = up_ ? d_ : (bd);                      \
+    } while (0)
 
 /* The exact horizon of one raster row of pixels in one azimuth (numpy: horizon.py:exact_reference):
  * the near field over the pieces of each pixel's own ray (segs: NEAR_SEG records,
@@ -308,27 +292,50 @@ ALWAYS_INLINE float segment_max(const float na, const float nb, const float da, 
  * pieces' cells sit at the same offsets from every pixel, so for one piece the row's pixels read two
  * contiguous runs of the raster: the inner loop over columns is a stream (vectorised on CPUs), without
  * clamps inside the columns where the piece stays in the raster. A piece whose cell leaves the raster
- * is skipped (a ray that leaves never comes back); a cell with a nodata corner gives NaN, which MAXN
- * drops. The row of the output holds the running maximum. The inner loops call no OpenCL builtin (PoCL
- * keeps them as calls, which stop LLVM's loop vectoriser): MAXN and __builtin_sqrtf instead. */
-ALWAYS_INLINE float piece_value(const float z00, const float z10, const float z01, const float z11, const float pa,
-                         const float qa, const float pb, const float qb, const float ua, const float ub,
-                         const float ml2, const float h0, const float step, const float inv2r, const int first)
+ * is skipped (a ray that leaves never comes back); a cell with a nodata corner gives NaN, which RAISE
+ * drops. The inner loops call no OpenCL builtin (PoCL keeps them as calls, which stop LLVM's loop
+ * vectoriser): plain compares and __builtin_sqrtf instead.
+ *
+ * Distances are counted in major steps u (d = u step): the largest n/d over the pieces is the largest
+ * n/u divided by the pixel's step once, and each piece's candidates n/u are kept as fractions (the row
+ * of the output holds the numerator of the running best, den its denominator), so a piece costs one
+ * division (its roots) where n/d took five (numpy: horizon.py:segment_max, in metres). */
+ALWAYS_INLINE void piece_raise(float *bn, float *bd, const float z00, const float z10, const float z01,
+                               const float z11, const float pa, const float qa, const float pb, const float qb,
+                               const float ua, const float ub, const float ml2, const float h0, const float kk,
+                               const int first)
 {
+    /* the rise n(tau) = na + (nb - na) tau + cc tau (tau - 1) over the piece, its distance ua + (ub - ua) tau
+     * steps; kk = inv2r step^2 turns the curvature drop inv2r d^2 into steps */
     const float a = z10 - z00, b = z01 - z00, t = z00 - z10 - z01 + z11;
-    const float da = ua * step, db = ub * step;
-    const float na = (z00 + a * pa + b * qa + t * pa * qa) - h0 - inv2r * da * da;
-    const float nb = (z00 + a * pb + b * qb + t * pb * qb) - h0 - inv2r * db * db;
-    const float cc = t * ml2 - inv2r * (db - da) * (db - da);
-    /* the first piece starts at the pixel (da = 0): its limit there is the surface's own slope */
-    const float v0 = MAXN(nb / db, (nb - cc) / db);
-    return first ? v0 : segment_max(na, nb, da, db, cc);
+    const float na = (z00 + a * pa + b * qa + t * pa * qa) - h0 - kk * ua * ua;
+    const float nb = (z00 + a * pb + b * qb + t * pb * qb) - h0 - kk * ub * ub;
+    const float dd = ub - ua;
+    const float cc = t * ml2 - kk * dd * dd;
+    /* the first piece starts at the pixel (ua = 0): its limit there is the surface's own slope (nb - cc)/ub;
+     * branch-free (a branch stops the vectoriser), its other candidates dropped as NaN */
+    RAISE(*bn, *bd, first ? MAXN(nb, nb - cc) : nb, ub);
+    RAISE(*bn, *bd, first ? NAN : na, ua);
+    /* an interior maximum needs a concave rise (cc < 0): then the roots of the derivative's quadratic
+     * cc dd tau^2 + 2 cc ua tau + (ua (nb - na - cc) - dd na) = 0, clamped into the piece (a clamped root is
+     * a point of the piece: its value never exceeds the true maximum) */
+    const float q2 = cc * dd, q1 = 2.0f * cc * ua, q0 = ua * (nb - na - cc) - dd * na;
+    const float disc = q1 * q1 - 4.0f * q2 * q0;
+    const float sq = __builtin_sqrtf(disc > 0.0f ? disc : 0.0f); /* the intrinsic: vectorisable */
+    const float i2 = 0.5f / q2;
+    float t1 = (-q1 + sq) * i2, t2 = (-q1 - sq) * i2;
+    t1 = t1 > 0.0f ? (t1 < 1.0f ? t1 : 1.0f) : 0.0f;
+    t2 = t2 > 0.0f ? (t2 < 1.0f ? t2 : 1.0f) : 0.0f;
+    const int inner = !first && cc < 0.0f && disc >= 0.0f;
+    RAISE(*bn, *bd, inner ? na + (nb - na) * t1 + cc * t1 * (t1 - 1.0f) : NAN, ua + dd * t1);
+    RAISE(*bn, *bd, inner ? na + (nb - na) * t2 + cc * t2 * (t2 - 1.0f) : NAN, ua + dd * t2);
 }
 
 __kernel void horizon_near(__global const float *restrict height, __global const float *restrict dx,
                            __global const float *restrict ys, __global const float *restrict frac,
                            __constant const float *segs, const int n_segs, __global const float *restrict far_a,
-                           __global const float *restrict far_b, __global float *restrict slopes, const int dir,
+                           __global const float *restrict far_b, __global float *restrict slopes,
+                           __global float *restrict den, const int dir,
                            const int rows, const int cols, const int major_is_col, const float de, const float dn,
                            const float dr, const float dc, const float inv2r)
 {
@@ -349,7 +356,12 @@ __kernel void horizon_near(__global const float *restrict height, __global const
     /* step(c) = sg * [((c + sg dc - cx) dx2 - (c - cx) dx[r]) de + (y2 - ys[r]) dn] = st0 + st1 c */
     const float st1 = sg_ * (dx2 - dx[r]) * de;
     const float st0 = sg_ * (((sg_ * dc - cx) * dx2 + cx * dx[r]) * de + (y2 - ys[r]) * dn);
-    for (int c = 0; c < cols; ++c) best[c] = NO_SLOPE;
+    __global float *bden = den + (size_t)r * (size_t)cols; /* the running best's denominators */
+    for (int c = 0; c < cols; ++c) {
+        best[c] = -1.0f;
+        bden[c] = 0.0f;
+    }
+    const float kk1 = inv2r * st1 * st1, kk0 = 2.0f * inv2r * st0 * st1, kkc = inv2r * st0 * st0; /* kk(c) */
     for (int k = 0; k < n_segs; ++k) {
         __constant const float *sg = segs + NEAR_SEG_STRIDE * k;
         const int dj = (int)sg[NEAR_SEG_DJ], di = (int)sg[NEAR_SEG_DI];
@@ -374,32 +386,43 @@ __kernel void horizon_near(__global const float *restrict height, __global const
         if (major_is_col) {
             /* z00 = A[c], z10 = A[c+1] (next column = next major), z01 = B[c], z11 = B[c+1] */
             for (int c = c_lo; c <= c_hi; ++c) {
-                const float v = piece_value(A[c], A[c + 1], B[c], B[c + 1], pa, qa, pb, qb, ua, ub, ml2, hrow[c],
-                                            (float)c * st1 + st0, inv2r, first);
-                best[c] = MAXN(best[c], v);
+                float bn = best[c], bd = bden[c];
+                const float fc = (float)c;
+                piece_raise(&bn, &bd, A[c], A[c + 1], B[c], B[c + 1], pa, qa, pb, qb, ua, ub, ml2, hrow[c],
+                            (kk1 * fc + kk0) * fc + kkc, first);
+                best[c] = bn;
+                bden[c] = bd;
             }
         } else if (on_line) {
             /* z00 = A[c], z10 = B[c] (next row = next major), z01 = z00, z11 = z10 (the piece stays on column c + di) */
             for (int c = c_lo; c <= c_hi; ++c) {
-                const float v = piece_value(A[c], B[c], A[c], B[c], pa, qa, pb, qb, ua, ub, ml2, hrow[c],
-                                            (float)c * st1 + st0, inv2r, first);
-                best[c] = MAXN(best[c], v);
+                float bn = best[c], bd = bden[c];
+                const float fc = (float)c;
+                piece_raise(&bn, &bd, A[c], B[c], A[c], B[c], pa, qa, pb, qb, ua, ub, ml2, hrow[c],
+                            (kk1 * fc + kk0) * fc + kkc, first);
+                best[c] = bn;
+                bden[c] = bd;
             }
         } else {
             /* z00 = A[c], z10 = B[c], z01 = A[c+1] (next column = next minor), z11 = B[c+1] */
             for (int c = c_lo; c <= c_hi; ++c) {
-                const float v = piece_value(A[c], B[c], A[c + 1], B[c + 1], pa, qa, pb, qb, ua, ub, ml2, hrow[c],
-                                            (float)c * st1 + st0, inv2r, first);
-                best[c] = MAXN(best[c], v);
+                float bn = best[c], bd = bden[c];
+                const float fc = (float)c;
+                piece_raise(&bn, &bd, A[c], B[c], A[c + 1], B[c + 1], pa, qa, pb, qb, ua, ub, ml2, hrow[c],
+                            (kk1 * fc + kk0) * fc + kkc, first);
+                best[c] = bn;
+                bden[c] = bd;
             }
         }
         (void)cstep;
     }
     /* the far field (horizon_exact): the pixel's own ray around its two lines' tangent steps */
     __global const float *fa = far_a + (size_t)r * cols, *fb = far_b + (size_t)r * cols;
-    for (int c = 0; c < cols; ++c) {
-        const float b = fmax(best[c], fmax(fa[c], fb[c]));
-        best[c] = isnan(hrow[c]) ? NAN : (b == NO_SLOPE ? 0.0f : b);
+    for (int c = 0; c < cols; ++c) { /* plain compares, as above: vectorised */
+        const float nf = bden[c] > 0.0f ? best[c] / (bden[c] * ((float)c * st1 + st0)) : NO_SLOPE;
+        const float b = MAXN(MAXN(nf, fa[c]), fb[c]);
+        const float hc = hrow[c];
+        best[c] = hc != hc ? NAN : (b == NO_SLOPE ? 0.0f : b);
     }
 }
 

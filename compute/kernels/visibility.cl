@@ -9,12 +9,15 @@ __kernel void svf(__global const float *slopes, __global float *out, const uint 
     const size_t p = get_global_id(0);
     if (p >= npix) return;
     float acc = 0.0f;
+    /* plain compares and the sqrt intrinsic: PoCL keeps fmax and rsqrt as calls, which stop the
+     * vectoriser over work-items (a NaN slope compares false and adds 0: the pixel is NaN below) */
     for (int j = 0; j < ndir; ++j) {
-        const float t = fmax(slopes[(size_t)j * npix + p], 0.0f);
-        acc += t * rsqrt(1.0f + t * t);
+        const float s = slopes[(size_t)j * npix + p];
+        const float t = s > 0.0f ? s : 0.0f;
+        acc += t / __builtin_sqrtf(1.0f + t * t);
     }
     const float t0 = slopes[p];
-    out[p] = isnan(t0) ? NAN : 1.0f - acc / (float)ndir;
+    out[p] = t0 != t0 ? NAN : 1.0f - acc / (float)ndir;
 }
 
 /* cosphi, sinphi: SH azimuth of each direction. normals: 3 x npix (east, north, up). */
