@@ -94,23 +94,35 @@ ALWAYS_INLINE int hull_tangent(__global const float2 *hull, const int sp, const 
     return hull_tangent_in(hull, k, sp - 1, s, hh);
 }
 
-/* The slope from pixel (r, c), its own s0 and height h0, to the point of its own ray at major step jc
- * (numpy: horizon.py:ray_slope_at); NO_SLOPE where there is none ahead. */
-ALWAYS_INLINE float ray_slope_at(__global const float *height, __global const float *dx, __global const float *ys,
-                          __global const int *ioff, __global const float *frac, const int rows, const int cols,
-                          const int major_is_col, const int jp, const int ip, const int jc, const float s0,
-                          const float h0, const float de, const float dn, const float inv2r)
+/* Raise the running best slope bn/bd (bd > 0; bd = 0 and bn = -1: none yet) to the candidate n/d (d > 0)
+ * where that is larger, compared crosswise (no division); a NaN candidate compares false and is dropped. */
+#define RAISE(bn, bd, n, d)                          \
+    do {                                             \
+        const float n_ = (n), d_ = (d);              \
+        const int up_ = n_ * (bd) > (bn) * d_;       \
+        (bn) = up_ ? n_ : (bn);                      \
+        (bd) = up_ ? d_ : (bd);                      \
+    } while (0)
+
+/* Raise the best slope bn/bd (RAISE) from the pixel at major step jp, minor ip, its own s0 and height h0,
+ * to the point of its own ray at major step jc (numpy: horizon.py:ray_slope_at), where there is one
+ * ahead: the sweep lines' parallel through the pixel, its minor position at jc the pixel's plus the
+ * lines' offset from jp to jc (pj = ioff[jp], fj = frac[jp]). */
+ALWAYS_INLINE void ray_raise(float *bn, float *bd, __global const float *height, __global const float *dx,
+                             __global const float *ys, __global const int *ioff, __global const float *frac,
+                             const int rows, const int cols, const int major_is_col, const int ip, const int pj,
+                             const float fj, const int jc, const float s0, const float h0, const float de,
+                             const float dn, const float inv2r)
 {
     const int lm = major_is_col ? cols : rows, ln = major_is_col ? rows : cols;
-    if (jc < 0 || jc > lm - 1) return NO_SLOPE;
-    /* the ray is the sweep lines' parallel through the pixel: the lines' offset from jp to jc */
-    const float g = frac[jc] - frac[jp];
-    int i0 = ip + ioff[jc] - ioff[jp] + (g < 0.0f ? -1 : 0);
+    if (jc < 0 || jc > lm - 1) return;
+    const float g = frac[jc] - fj;
+    int i0 = ip + ioff[jc] - pj + (g < 0.0f ? -1 : 0);
     float f = g < 0.0f ? 1.0f + g : g;
     if (f < 1e-6f) f = 0.0f;
     if (f > 1.0f - 1e-6f) { ++i0; f = 0.0f; }
     const int i1 = i0 + (f > 0.0f ? 1 : 0);
-    if (i0 < 0 || i1 > ln - 1) return NO_SLOPE;
+    if (i0 < 0 || i1 > ln - 1) return;
     const float cx = 0.5f * (float)(cols - 1);
     float hv, x, y;
     if (major_is_col) {
@@ -123,8 +135,7 @@ ALWAYS_INLINE float ray_slope_at(__global const float *height, __global const fl
         y = ys[jc];
     }
     const float d = x * de + y * dn - s0;
-    const float t = (hv - h0 - inv2r * d * d) / d;
-    return (d > 0.0f && t == t) ? t : NO_SLOPE; /* t == t: not NaN, without the builtin */
+    if (d > 0.0f) RAISE(*bn, *bd, hv - h0 - inv2r * d * d, d);
 }
 
 /* The visited points of a line not yet in its hull: a ring in private memory. A point waits there while
@@ -175,15 +186,17 @@ ALWAYS_INLINE float far_query(__global const float *height, __global const float
     *k_io = k;
     const int jt = hull_j[k];
     const float h0 = hh + s * s * inv2r;
-    float b = ray_slope_at(height, dx, ys, ioff, frac, rows, cols, major_is_col, j, i, jt, s, h0, de, dn, inv2r);
+    const int pj = ioff[j];
+    const float fj = frac[j];
+    float bn = -1.0f, bd = 0.0f;
+    ray_raise(&bn, &bd, height, dx, ys, ioff, frac, rows, cols, major_is_col, i, pj, fj, jt, s, h0, de, dn, inv2r);
     if (nearer) {
-        const float b0 = ray_slope_at(height, dx, ys, ioff, frac, rows, cols, major_is_col, j, i, jt - 1, s, h0, de,
-                                      dn, inv2r);
-        const float b1 = ray_slope_at(height, dx, ys, ioff, frac, rows, cols, major_is_col, j, i, jt + 1, s, h0, de,
-                                      dn, inv2r);
-        b = MAXN(MAXN(b, b0), b1);
+        ray_raise(&bn, &bd, height, dx, ys, ioff, frac, rows, cols, major_is_col, i, pj, fj, jt - 1, s, h0, de, dn,
+                  inv2r);
+        ray_raise(&bn, &bd, height, dx, ys, ioff, frac, rows, cols, major_is_col, i, pj, fj, jt + 1, s, h0, de, dn,
+                  inv2r);
     }
-    return b == NO_SLOPE ? NAN : b;
+    return bd > 0.0f ? bn / bd : NAN;
 }
 
 /* The far field of the exact horizons for one azimuth (numpy: horizon.py:far_reference). One work-item
@@ -274,16 +287,6 @@ ALWAYS_INLINE float metric_s(__global const float *dx, __global const float *ys,
     const float f = row - (float)r0;
     return (col - cx) * mix(dx[r0], dx[r1], f) * de + mix(ys[r0], ys[r1], f) * dn;
 }
-
-/* Raise the running best slope bn/bd (bd > 0; bd = 0 and bn = -1: none yet) to the candidate n/d (d > 0)
- * where that is larger, compared crosswise (no division); a NaN candidate compares false and is dropped. */
-#define RAISE(bn, bd, n, d)                          \
-    do {                                             \
-        const float n_ = (n), d_ = (d);              \
-        const int up_ = n_ * (bd) > (bn) * d_;       \
-        (bn) = up_ ? n_ : (bn);                      \
-        (bd) = up_ ? d_ : (bd);                      \
-    } while (0)
 
 /* The exact horizon of one raster row of pixels in one azimuth (numpy: horizon.py:exact_reference):
  * the near field over the pieces of each pixel's own ray (segs: NEAR_SEG records,
