@@ -585,9 +585,11 @@ def exact_opencl_buffer(
     azimuths: np.ndarray | None = None,
     near_steps: int = NEAR_STEPS,
 ) -> cl.Buffer:
-    """Run ``kernels/horizon.cl:horizon_exact`` (the far field, one work-item per line) and
-    ``horizon_near`` (each pixel's own ray, and the blend) for every azimuth; returns the device buffer of
-    slopes, ``(directions, rows, cols)`` float32, left on the device for the products.
+    """Run ``kernels/horizon.cl:horizon_exact`` (the far field's tangent steps, one work-item per line: the
+    hull sweep, :func:`far_reference`) and ``horizon_near`` (one work-item per row, vectorised over its
+    columns: each pixel's own ray over its near field, and sampled at its tangent steps,
+    :func:`far_from_tangents`) for every azimuth; returns the device buffer of slopes, ``(directions, rows,
+    cols)`` float32, left on the device for the products.
 
     ``progress``, if given, is called with 1 after each azimuth is enqueued and finished;
     ``azimuths`` as in :func:`exact_reference`.
@@ -605,7 +607,7 @@ def exact_opencl_buffer(
     mf = cl.mem_flags
     d_h, d_dx, d_ys = _upload_raster(ctx, h, grid)
     d_out = cl.Buffer(ctx, mf.READ_WRITE, directions * rows * cols * 4)
-    d_ta = cl.Buffer(ctx, mf.READ_WRITE, rows * cols * 4)  # the far field's slopes from the two lines
+    d_ta = cl.Buffer(ctx, mf.READ_WRITE, rows * cols * 4)  # the far field's tangent steps on the two lines, int32
     d_tb = cl.Buffer(ctx, mf.READ_WRITE, rows * cols * 4)
     d_den = cl.Buffer(ctx, mf.READ_WRITE, rows * cols * 4)  # the near field's running denominators
     inv2r = np.float32(curvature_inv2r(curvature, refraction))
@@ -624,7 +626,7 @@ def exact_opencl_buffer(
             np.int32(sl.forward), np.float32(sl.de), np.float32(sl.dn), inv2r,
             np.float32(near_min_dist(sl, grid, near_steps)))
         dr, dc = (sl.forward * m, sl.forward) if sl.major_is_col else (sl.forward, sl.forward * m)
-        evt = near(q, (rows,), rt.serial_local_size(), d_h, d_dx, d_ys, d_frac, d_segs, np.int32(len(segs)), d_ta,
+        evt = near(q, (rows,), rt.serial_local_size(), d_h, d_dx, d_ys, d_frac, d_ioff, d_segs, np.int32(len(segs)), d_ta,
                    d_tb, d_out, d_den, np.int32(k), np.int32(rows), np.int32(cols), np.int32(sl.major_is_col),
                    np.float32(sl.de), np.float32(sl.dn), np.float32(dr), np.float32(dc), inv2r)
         if progress is not None:

@@ -107,7 +107,9 @@ ALWAYS_INLINE int hull_tangent(__global const float2 *hull, const int sp, const 
 /* Raise the best slope bn/bd (RAISE) from the pixel at major step jp, minor ip, its own s0 and height h0,
  * to the point of its own ray at major step jc (numpy: horizon.py:ray_slope_at), where there is one
  * ahead: the sweep lines' parallel through the pixel, its minor position at jc the pixel's plus the
- * lines' offset from jp to jc (pj = ioff[jp], fj = frac[jp]). */
+ * lines' offset from jp to jc (pj = ioff[jp], fj = frac[jp]). Branch-free, for the vectorised loop of
+ * horizon_near: every index is clamped into the raster and a point that is not there, or not ahead,
+ * gives a NaN candidate, which RAISE drops. */
 ALWAYS_INLINE void ray_raise(float *bn, float *bd, __global const float *height, __global const float *dx,
                              __global const float *ys, __global const int *ioff, __global const float *frac,
                              const int rows, const int cols, const int major_is_col, const int ip, const int pj,
@@ -115,27 +117,33 @@ ALWAYS_INLINE void ray_raise(float *bn, float *bd, __global const float *height,
                              const float dn, const float inv2r)
 {
     const int lm = major_is_col ? cols : rows, ln = major_is_col ? rows : cols;
-    if (jc < 0 || jc > lm - 1) return;
-    const float g = frac[jc] - fj;
-    int i0 = ip + ioff[jc] - pj + (g < 0.0f ? -1 : 0);
-    float f = g < 0.0f ? 1.0f + g : g;
-    if (f < 1e-6f) f = 0.0f;
-    if (f > 1.0f - 1e-6f) { ++i0; f = 0.0f; }
-    const int i1 = i0 + (f > 0.0f ? 1 : 0);
-    if (i0 < 0 || i1 > ln - 1) return;
+    const int inside = jc >= 0 && jc <= lm - 1;
+    const int jq = inside ? jc : 0;
+    const float g = frac[jq] - fj;
+    const int neg = g < 0.0f;
+    int i0 = ip + ioff[jq] - pj - neg;
+    float f = neg ? 1.0f + g : g;
+    f = f < 1e-6f ? 0.0f : f;
+    const int up = f > 1.0f - 1e-6f;
+    i0 += up;
+    f = up ? 0.0f : f;
+    const int i1 = i0 + (f > 0.0f);
+    const int ok = inside && i0 >= 0 && i1 <= ln - 1;
+    const int a0 = ok ? i0 : 0, a1 = ok ? i1 : 0;
     const float cx = 0.5f * (float)(cols - 1);
     float hv, x, y;
     if (major_is_col) {
-        hv = (1.0f - f) * height[(size_t)i0 * cols + jc] + f * height[(size_t)i1 * cols + jc];
-        x = ((float)jc - cx) * ((1.0f - f) * dx[i0] + f * dx[i1]);
-        y = (1.0f - f) * ys[i0] + f * ys[i1];
+        hv = (1.0f - f) * height[(size_t)a0 * cols + jq] + f * height[(size_t)a1 * cols + jq];
+        x = ((float)jq - cx) * ((1.0f - f) * dx[a0] + f * dx[a1]);
+        y = (1.0f - f) * ys[a0] + f * ys[a1];
     } else {
-        hv = (1.0f - f) * height[(size_t)jc * cols + i0] + f * height[(size_t)jc * cols + i1];
-        x = ((float)i0 + f - cx) * dx[jc];
-        y = ys[jc];
+        hv = (1.0f - f) * height[(size_t)jq * cols + a0] + f * height[(size_t)jq * cols + a1];
+        x = ((float)a0 + f - cx) * dx[jq];
+        y = ys[jq];
     }
     const float d = x * de + y * dn - s0;
-    if (d > 0.0f) RAISE(*bn, *bd, hv - h0 - inv2r * d * d, d);
+    const int ahead = ok && d > 0.0f;
+    RAISE(*bn, *bd, ahead ? hv - h0 - inv2r * d * d : NAN, ahead ? d : 1.0f);
 }
 
 /* The visited points of a line not yet in its hull: a ring in private memory. A point waits there while
@@ -159,18 +167,13 @@ ALWAYS_INLINE void hull_push_j(__global float2 *hull, __global int *hull_j, int 
     *sp_io = m + 1;
 }
 
-/* One pixel's far-field query (numpy: horizon.py:far_reference, far_from_tangents): the delayed
- * insertion of the visited points at least min_dist ahead of the pixel's own s, the tangent from its own
- * point (s, hh = h - s^2/2R) to the hull (from the slot's previous tangent *k_io), then its own ray
- * sampled at the tangent's major step (and beside it when this line is the pixel's nearer one). NAN: no
- * hull yet, or nothing on the ray there. */
-ALWAYS_INLINE float far_query(__global const float *height, __global const float *dx, __global const float *ys,
-                              __global const int *ioff, __global const float *frac, const float2 *fifo,
-                              const int *fifo_j, __global float2 *hull, __global int *hull_j, int *ins_io,
-                              int *sp_io, int *k_io, const int nv, const int rows, const int cols,
-                              const int major_is_col, const int j, const int i, const float s, const float hh,
-                              const int nearer, const float de, const float dn, const float inv2r,
-                              const float min_dist)
+/* One pixel's far-field query (numpy: horizon.py:far_reference): the delayed insertion of the visited
+ * points at least min_dist ahead of the pixel's own s, then the tangent from its own point (s, hh = h -
+ * s^2/2R) to the hull, searched from the slot's previous tangent *k_io. Returns the tangent vertex's major
+ * step, -1 while the hull is empty. */
+ALWAYS_INLINE int far_query(const float2 *fifo, const int *fifo_j, __global float2 *hull, __global int *hull_j,
+                            int *ins_io, int *sp_io, int *k_io, const int nv, const float s, const float hh,
+                            const float min_dist)
 {
     int ins = *ins_io;
     while (ins < nv && fifo[ins & FAR_FIFO_MASK].x >= s + min_dist) { /* delayed insertion, popping */
@@ -179,36 +182,22 @@ ALWAYS_INLINE float far_query(__global const float *height, __global const float
     }
     *ins_io = ins;
     const int sp = *sp_io;
-    if (sp < 1) return NAN;
-    /* the pixel's own ray at the tangent's step and its neighbours; its own height, without the
-     * curvature term */
+    if (sp < 1) return -1;
     const int k = hull_tangent(hull, sp, s, hh, *k_io);
     *k_io = k;
-    const int jt = hull_j[k];
-    const float h0 = hh + s * s * inv2r;
-    const int pj = ioff[j];
-    const float fj = frac[j];
-    float bn = -1.0f, bd = 0.0f;
-    ray_raise(&bn, &bd, height, dx, ys, ioff, frac, rows, cols, major_is_col, i, pj, fj, jt, s, h0, de, dn, inv2r);
-    if (nearer) {
-        ray_raise(&bn, &bd, height, dx, ys, ioff, frac, rows, cols, major_is_col, i, pj, fj, jt - 1, s, h0, de, dn,
-                  inv2r);
-        ray_raise(&bn, &bd, height, dx, ys, ioff, frac, rows, cols, major_is_col, i, pj, fj, jt + 1, s, h0, de, dn,
-                  inv2r);
-    }
-    return bd > 0.0f ? bn / bd : NAN;
+    return hull_j[k];
 }
 
 /* The far field of the exact horizons for one azimuth (numpy: horizon.py:far_reference). One work-item
  * per line; scratch per line major_len float2 (the hull of the visited points (s, h - s^2/2R)) and
- * major_len ints (the hull vertices' major steps); the visited points wait in a private ring. A
- * visited point enters the hull once the sweep is min_dist behind it; at each major step the line's two
- * pixels (minor i = line + base + ioff[j]: this line is their "a" line; i + 1: their "b" line), in
- * order of decreasing s, find their tangents from their own points, then sample their own rays around
- * the tangent's major step. far_a, far_b: rows x cols slopes (NaN: nodata pixel or nothing that far).
- * The steps where neither pixel is inside the raster do nothing (skipped at once: diagonal azimuths have
- * twice the lines, each inside the raster for part of its length); the loop calls no OpenCL builtin
- * (PoCL keeps them as calls, about 3 ns each here): plain compares instead. */
+ * major_len ints (the hull vertices' major steps); the visited points wait in a private ring. A visited
+ * point enters the hull once the sweep is min_dist behind it; at each major step the line's two pixels
+ * (minor i = line + base + ioff[j]: this line is their "a" line; i + 1: their "b" line), in order of
+ * decreasing s, find their tangents from their own points. far_ja, far_jb: rows x cols, the tangent
+ * vertices' major steps (-1: nodata pixel or none that far), where horizon_near samples each pixel's own
+ * ray (vectorised there). The steps where neither pixel is inside the raster do nothing (skipped at
+ * once: diagonal azimuths have twice the lines, each inside the raster for part of its length); the loop
+ * calls no OpenCL builtin (PoCL keeps them as calls, about 3 ns each here): plain compares instead. */
 __kernel void horizon_exact(__global const float *height, /* rows x cols, NaN = nodata */
                             __global const float *dx,     /* per-row east-west spacing, m */
                             __global const float *ys,     /* per-row northing, m */
@@ -216,7 +205,7 @@ __kernel void horizon_exact(__global const float *height, /* rows x cols, NaN = 
                             __global const float *frac,   /* fractional minor offset per major step */
                             __global float2 *scratch,     /* n_lines x major_len */
                             __global int *scratch_j,      /* n_lines x major_len */
-                            __global float *far_a, __global float *far_b,
+                            __global int *far_ja, __global int *far_jb,
                             const int rows, const int cols, const int major_is_col,
                             const int base, const int n_lines, const int forward,
                             const float de, const float dn, const float inv2r, const float min_dist)
@@ -246,24 +235,17 @@ __kernel void horizon_exact(__global const float *height, /* rows x cols, NaN = 
         const float ya = major_is_col ? ys[ca] : ys[j], yb = major_is_col ? ys[cb] : ys[j];
         const float sa = xa * de + ya * dn, sb = xb * de + yb * dn;
         const int oka = va && ha == ha, okb = vb && hb == hb; /* x == x: not NaN */
-        const int nearer_a = frac[j] <= 0.5f; /* the pixel's nearer line: a where its offset f <= 1/2 */
-        float ta = NAN, tb = NAN;
-        /* in order of decreasing s: the nearer-ahead pixel first, as the hull only grows towards it */
+        int ja = -1, jb = -1;
+        /* in order of decreasing s: the hull only grows towards the viewers */
         if (sa >= sb) {
-            if (oka) ta = far_query(height, dx, ys, ioff, frac, fifo, fifo_j, hull, hull_j, &ins, &sp, &ka, nv, rows, cols,
-                                    major_is_col, j, ia, sa, ha - sa * sa * inv2r, nearer_a, de, dn, inv2r, min_dist);
-            if (okb) tb = far_query(height, dx, ys, ioff, frac, fifo, fifo_j, hull, hull_j, &ins, &sp, &kb, nv, rows, cols,
-                                    major_is_col, j, ia + 1, sb, hb - sb * sb * inv2r, !nearer_a, de, dn, inv2r,
-                                    min_dist);
+            if (oka) ja = far_query(fifo, fifo_j, hull, hull_j, &ins, &sp, &ka, nv, sa, ha - sa * sa * inv2r, min_dist);
+            if (okb) jb = far_query(fifo, fifo_j, hull, hull_j, &ins, &sp, &kb, nv, sb, hb - sb * sb * inv2r, min_dist);
         } else {
-            if (okb) tb = far_query(height, dx, ys, ioff, frac, fifo, fifo_j, hull, hull_j, &ins, &sp, &kb, nv, rows, cols,
-                                    major_is_col, j, ia + 1, sb, hb - sb * sb * inv2r, !nearer_a, de, dn, inv2r,
-                                    min_dist);
-            if (oka) ta = far_query(height, dx, ys, ioff, frac, fifo, fifo_j, hull, hull_j, &ins, &sp, &ka, nv, rows, cols,
-                                    major_is_col, j, ia, sa, ha - sa * sa * inv2r, nearer_a, de, dn, inv2r, min_dist);
+            if (okb) jb = far_query(fifo, fifo_j, hull, hull_j, &ins, &sp, &kb, nv, sb, hb - sb * sb * inv2r, min_dist);
+            if (oka) ja = far_query(fifo, fifo_j, hull, hull_j, &ins, &sp, &ka, nv, sa, ha - sa * sa * inv2r, min_dist);
         }
-        if (va) far_a[pa] = ta;
-        if (vb) far_b[pb] = tb;
+        if (va) far_ja[pa] = ja;
+        if (vb) far_jb[pb] = jb;
         float s;
         const float hp = line_point(height, dx, ys, ioff, frac, line, base, j, rows, cols, major_is_col, de, dn, &s);
         if (hp == hp) {
@@ -334,10 +316,34 @@ ALWAYS_INLINE void piece_raise(float *bn, float *bd, const float z00, const floa
     RAISE(*bn, *bd, inner ? na + (nb - na) * t2 + cc * t2 * (t2 - 1.0f) : NAN, ua + dd * t2);
 }
 
+/* The loop over a row's columns that samples each pixel's own ray at its far tangent steps (ja, jb; see
+ * horizon_near) and writes the row's horizons: major axis MC (a literal), the pixel's major and minor
+ * indices JP, IP. */
+#define FAR_SAMPLES_LOOP(MC, JP, IP)                                                                             \
+    _Pragma("clang loop vectorize(enable) vectorize_width(8)")                                                \
+    for (int c = 0; c < cols; ++c) {                                                                          \
+        const float hc = hrow[c];                                                                             \
+        const float nf = bden[c] > 0.0f ? best[c] / (bden[c] * ((float)c * st1 + st0)) : NO_SLOPE;              \
+        const int pj = ioff[JP];                                                                              \
+        const float fj = frac[JP];                                                                            \
+        const float s0 = ((float)c - cx) * dx_r * de + y_r * dn;                                              \
+        const int jn = fj <= 0.5f ? ja[c] : jb[c];                                                            \
+        float bn = -1.0f, bd = 0.0f;                                                                          \
+        ray_raise(&bn, &bd, height, dx, ys, ioff, frac, rows, cols, MC, IP, pj, fj, ja[c], s0, hc, de, dn, inv2r); \
+        ray_raise(&bn, &bd, height, dx, ys, ioff, frac, rows, cols, MC, IP, pj, fj, jb[c], s0, hc, de, dn, inv2r); \
+        ray_raise(&bn, &bd, height, dx, ys, ioff, frac, rows, cols, MC, IP, pj, fj, jn < 0 ? -1 : jn - 1, s0, hc, \
+                  de, dn, inv2r);                                                                             \
+        ray_raise(&bn, &bd, height, dx, ys, ioff, frac, rows, cols, MC, IP, pj, fj, jn < 0 ? -1 : jn + 1, s0, hc, \
+                  de, dn, inv2r);                                                                             \
+        const float b = MAXN(nf, bd > 0.0f ? bn / bd : NO_SLOPE);                                             \
+        best[c] = hc != hc ? NAN : (b == NO_SLOPE ? 0.0f : b);                                                \
+    }
+
 __kernel void horizon_near(__global const float *restrict height, __global const float *restrict dx,
                            __global const float *restrict ys, __global const float *restrict frac,
-                           __constant const float *segs, const int n_segs, __global const float *restrict far_a,
-                           __global const float *restrict far_b, __global float *restrict slopes,
+                           __global const int *restrict ioff, __constant const float *segs, const int n_segs,
+                           __global const int *restrict far_ja, __global const int *restrict far_jb,
+                           __global float *restrict slopes,
                            __global float *restrict den, const int dir,
                            const int rows, const int cols, const int major_is_col, const float de, const float dn,
                            const float dr, const float dc, const float inv2r)
@@ -419,13 +425,16 @@ __kernel void horizon_near(__global const float *restrict height, __global const
         }
         (void)cstep;
     }
-    /* the far field (horizon_exact): the pixel's own ray around its two lines' tangent steps */
-    __global const float *fa = far_a + (size_t)r * cols, *fb = far_b + (size_t)r * cols;
-    for (int c = 0; c < cols; ++c) { /* plain compares, as above: vectorised */
-        const float nf = bden[c] > 0.0f ? best[c] / (bden[c] * ((float)c * st1 + st0)) : NO_SLOPE;
-        const float b = MAXN(MAXN(nf, fa[c]), fb[c]);
-        const float hc = hrow[c];
-        best[c] = hc != hc ? NAN : (b == NO_SLOPE ? 0.0f : b);
+    /* the far field: the pixel's own ray at its two lines' tangent steps (horizon_exact), and beside the
+     * nearer line's (a where the pixel's offset f from it is <= 1/2; numpy: horizon.py:far_from_tangents);
+     * one loop per major axis, so that each samples with the axis a constant (vectorised with gathers,
+     * which LLVM's cost model declines unless asked) */
+    __global const int *ja = far_ja + (size_t)r * cols, *jb = far_jb + (size_t)r * cols;
+    const float y_r = ys[r], dx_r = dx[r];
+    if (major_is_col) {
+        FAR_SAMPLES_LOOP(1, c, r)
+    } else {
+        FAR_SAMPLES_LOOP(0, r, c)
     }
 }
 
