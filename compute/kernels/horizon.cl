@@ -246,8 +246,10 @@ __kernel void horizon_exact(__global const float *height, /* rows x cols, NaN = 
         }
         if (va) far_ja[pa] = ja;
         if (vb) far_jb[pb] = jb;
-        float s;
-        const float hp = line_point(height, dx, ys, ioff, frac, line, base, j, rows, cols, major_is_col, de, dn, &s);
+        /* this step's line point (horizon.py:line_points): the line runs between the two pixels, at f past a */
+        const float f = frac[j];
+        const float hp = f > 0.0f ? (va && vb ? (1.0f - f) * ha + f * hb : NAN) : (va ? ha : NAN);
+        const float s = f > 0.0f ? (1.0f - f) * sa + f * sb : sa;
         if (hp == hp) {
             if (nv - ins == FAR_FIFO) { /* the oldest is due for every later query: into the hull now */
                 hull_push_j(hull, hull_j, &sp, fifo[ins & FAR_FIFO_MASK], fifo_j[ins & FAR_FIFO_MASK]);
