@@ -115,6 +115,12 @@ class Grid:
         y = -np.concatenate([[0.0], np.cumsum(dy[:-1])])
         return cls(dx, y - 0.5 * (y[0] + y[-1]), origin, line_spacing)
 
+    def block(self, r0: int, rows: int, c0: int = 0) -> Grid:
+        """The grid of rows ``r0 .. r0 + rows`` (from column ``c0``) of this raster, for the per-pixel stages of a
+        block of receivers: their spacing and northing, and this raster's sweep lines."""
+        return Grid(self.dx[r0:r0 + rows], self.ys[r0:r0 + rows], (self.origin[0] + r0, self.origin[1] + c0),
+                    self.nominal_spacing)
+
     @property
     def nominal_spacing(self) -> tuple[float, float]:
         """(dx, dy) that define the sweep lines' slope: the whole raster's for a window."""

@@ -55,6 +55,12 @@ class Halo:
         """The block's pixels of a ``(..., rows, cols)`` array over the window."""
         return bands[..., self.inner[0], self.inner[1]]
 
+    @property
+    def block(self) -> tuple[int, int, int, int]:
+        """The block inside the window as ``(row0, rows, col0, cols)``: the receivers of its horizons."""
+        rs, cs = self.inner
+        return rs.start, rs.stop - rs.start, cs.start, cs.stop - cs.start
+
 
 def far_zoom_step(radius_px: int, size: int, near_rings: int = 1) -> int:
     """``k`` of the far field (0 when the near rings reach R)."""

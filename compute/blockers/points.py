@@ -33,6 +33,7 @@ from terrashade.compute.geometry import (
     inside_raster,
 )
 from terrashade.compute.horizon import visibility
+from terrashade.compute.horizon.multires import PIXEL_SCHEDULE, MarchSchedule
 from terrashade.compute.horizon.pyramid import (
     bilinear,
     build_opencl,
@@ -41,7 +42,6 @@ from terrashade.compute.horizon.pyramid import (
     n_levels,
     trilinear,
 )
-from terrashade.compute.horizon.sweeps import PIXEL_SCHEDULE, MarchSchedule
 from terrashade.compute.runtime import layouts
 from terrashade.compute.sh import basis as sh, exp as _exp
 

@@ -267,6 +267,14 @@ class FarField:
         return FarField(tuple(FarLevelField(lv.u[k], lv.w[k], lv.row_map, lv.col_map) for lv in self.levels),
                         self.block)
 
+    def within(self, r0: int, c0: int) -> FarField:
+        """The same far field over the raster cut at row ``r0`` and column ``c0`` (a block of receivers that
+        holds this one's: the horizons of that block alone)."""
+        b0, nr, b1, nc = self.block
+        if b0 < r0 or b1 < c0:
+            raise InvalidParameter(f"the far field's block {self.block} starts before row {r0}, column {c0}")
+        return FarField(self.levels, (b0 - r0, nr, b1 - c0, nc))
+
     def slopes(self, heights: np.ndarray) -> np.ndarray | None:
         """Far-field slopes ``(D, rows, cols)`` of the block's receivers of ``heights`` (the raster's), NaN
         where nothing lies beyond the near field; None without levels."""

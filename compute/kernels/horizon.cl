@@ -193,9 +193,10 @@ ALWAYS_INLINE int far_query(const float2 *fifo, const int *fifo_j, __global floa
  * major_len ints (the hull vertices' major steps); the visited points wait in a private ring. A visited
  * point enters the hull once the sweep is min_dist behind it; at each major step the line's two pixels
  * (minor i = line + base + ioff[j]: this line is their "a" line; i + 1: their "b" line), in order of
- * decreasing s, find their tangents from their own points. far_ja, far_jb: rows x cols, the tangent
- * vertices' major steps (-1: nodata pixel or none that far), where horizon_near samples each pixel's own
- * ray (vectorised there). The steps where neither pixel is inside the raster do nothing (skipped at
+ * decreasing s, find their tangents from their own points. far_ja, far_jb: the receiver block's (br0,
+ * bnr, bc0, bnc: rows br0 + [0, bnr), columns bc0 + [0, bnc); the whole raster, or the tile inside its
+ * halo) tangent vertices' major steps, bnr x bnc (-1: nodata pixel or none that far), where horizon_near
+ * samples each pixel's own ray (vectorised there); pixels outside the block only feed the hulls. The steps where neither pixel is inside the raster do nothing (skipped at
  * once: diagonal azimuths have twice the lines, each inside the raster for part of its length); the loop
  * calls no OpenCL builtin (PoCL keeps them as calls, about 3 ns each here): plain compares instead. */
 __kernel void horizon_exact(__global const float *height, /* rows x cols, NaN = nodata */
@@ -208,7 +209,8 @@ __kernel void horizon_exact(__global const float *height, /* rows x cols, NaN = 
                             __global int *far_ja, __global int *far_jb,
                             const int rows, const int cols, const int major_is_col,
                             const int base, const int n_lines, const int forward,
-                            const float de, const float dn, const float inv2r, const float min_dist)
+                            const float de, const float dn, const float inv2r, const float min_dist,
+                            const int br0, const int bnr, const int bc0, const int bnc)
 {
     const int line = get_global_id(0);
     if (line >= n_lines) return;
@@ -234,7 +236,12 @@ __kernel void horizon_exact(__global const float *height, /* rows x cols, NaN = 
         const float xb = major_is_col ? ((float)j - cx) * dx[cb] : ((float)cb - cx) * dx[j];
         const float ya = major_is_col ? ys[ca] : ys[j], yb = major_is_col ? ys[cb] : ys[j];
         const float sa = xa * de + ya * dn, sb = xb * de + yb * dn;
-        const int oka = va && ha == ha, okb = vb && hb == hb; /* x == x: not NaN */
+        /* the receivers (the block br0 + [0, bnr) x bc0 + [0, bnc)) ask; every pixel feeds the hull */
+        const int ra = major_is_col ? ca : j, ka_ = major_is_col ? j : ca;
+        const int rb = major_is_col ? cb : j, kb_ = major_is_col ? j : cb;
+        const int ina = va && ra >= br0 && ra < br0 + bnr && ka_ >= bc0 && ka_ < bc0 + bnc;
+        const int inb = vb && rb >= br0 && rb < br0 + bnr && kb_ >= bc0 && kb_ < bc0 + bnc;
+        const int oka = ina && ha == ha, okb = inb && hb == hb; /* x == x: not NaN */
         int ja = -1, jb = -1;
         /* in order of decreasing s: the hull only grows towards the viewers */
         if (sa >= sb) {
@@ -244,8 +251,8 @@ __kernel void horizon_exact(__global const float *height, /* rows x cols, NaN = 
             if (okb) jb = far_query(fifo, fifo_j, hull, hull_j, &ins, &sp, &kb, nv, sb, hb - sb * sb * inv2r, min_dist);
             if (oka) ja = far_query(fifo, fifo_j, hull, hull_j, &ins, &sp, &ka, nv, sa, ha - sa * sa * inv2r, min_dist);
         }
-        if (va) far_ja[pa] = ja;
-        if (vb) far_jb[pb] = jb;
+        if (ina) far_ja[(size_t)(ra - br0) * bnc + (ka_ - bc0)] = ja;
+        if (inb) far_jb[(size_t)(rb - br0) * bnc + (kb_ - bc0)] = jb;
         /* this step's line point (horizon.py:line_points): the line runs between the two pixels, at f past a */
         const float f = frac[j];
         const float hp = f > 0.0f ? (va && vb ? (1.0f - f) * ha + f * hb : NAN) : (va ? ha : NAN);
@@ -323,7 +330,7 @@ ALWAYS_INLINE void piece_raise(float *bn, float *bd, const float z00, const floa
  * indices JP, IP. */
 #define FAR_SAMPLES_LOOP(MC, JP, IP)                                                                             \
     _Pragma("clang loop vectorize(enable) vectorize_width(8)")                                                \
-    for (int c = 0; c < cols; ++c) {                                                                          \
+    for (int c = cb0; c <= cb1; ++c) {                                                                        \
         const float hc = hrow[c];                                                                             \
         const float nf = bden[c] > 0.0f ? best[c] / (bden[c] * ((float)c * st1 + st0)) : NO_SLOPE;              \
         const int pj = ioff[JP];                                                                              \
@@ -348,11 +355,15 @@ __kernel void horizon_near(__global const float *restrict height, __global const
                            __global float *restrict slopes,
                            __global float *restrict den, const int dir,
                            const int rows, const int cols, const int major_is_col, const float de, const float dn,
-                           const float dr, const float dc, const float inv2r)
+                           const float dr, const float dc, const float inv2r, const int br0, const int bnr,
+                           const int bc0, const int bnc)
 {
-    const int r = get_global_id(0);
-    if (r >= rows) return;
-    __global float *best = slopes + (size_t)dir * (size_t)rows * (size_t)cols + (size_t)r * (size_t)cols;
+    const int g = get_global_id(0);
+    if (g >= bnr) return;
+    const int r = br0 + g; /* the receiver block's rows and columns (horizon_exact); the output is bnr x bnc,
+                            * its pointers offset so that they take the raster's column index c */
+    const int cb0 = bc0, cb1 = bc0 + bnc - 1;
+    __global float *best = slopes + (size_t)dir * (size_t)bnr * (size_t)bnc + ((long)g * bnc - bc0);
     __global const float *hrow = height + (size_t)r * (size_t)cols;
     const float cx = 0.5f * (float)(cols - 1);
     /* metres along the azimuth per major step of the ray, linear in the column (numpy:
@@ -367,8 +378,8 @@ __kernel void horizon_near(__global const float *restrict height, __global const
     /* step(c) = sg * [((c + sg dc - cx) dx2 - (c - cx) dx[r]) de + (y2 - ys[r]) dn] = st0 + st1 c */
     const float st1 = sg_ * (dx2 - dx[r]) * de;
     const float st0 = sg_ * (((sg_ * dc - cx) * dx2 + cx * dx[r]) * de + (y2 - ys[r]) * dn);
-    __global float *bden = den + (size_t)r * (size_t)cols; /* the running best's denominators */
-    for (int c = 0; c < cols; ++c) {
+    __global float *bden = den + ((long)g * bnc - bc0); /* the running best's denominators */
+    for (int c = cb0; c <= cb1; ++c) {
         best[c] = -1.0f;
         bden[c] = 0.0f;
     }
@@ -385,12 +396,12 @@ __kernel void horizon_near(__global const float *restrict height, __global const
             ra = r + di; rb = ra + 1; co = dj;
             if (ra < 0 || ra > rows - 1 || (rb > rows - 1 && !on_line)) continue;
             rb = on_line ? ra : rb; /* a piece on the row line reads that row only */
-            c_lo = max(0, -dj); c_hi = min(cols - 1, cols - 2 - dj); cstep = 1;
+            c_lo = max(cb0, -dj); c_hi = min(cb1, cols - 2 - dj); cstep = 1;
         } else { /* major = rows: cell at row r + dj, column c + di */
             ra = r + dj; rb = ra + 1; co = di;
             if (ra < 0 || rb > rows - 1) continue;
-            c_lo = max(0, -di); c_hi = min(cols - 1, cols - 2 - di); cstep = 1;
-            if (on_line) c_hi = min(cols - 1, cols - 1 - di);
+            c_lo = max(cb0, -di); c_hi = min(cb1, cols - 2 - di); cstep = 1;
+            if (on_line) c_hi = min(cb1, cols - 1 - di);
         }
         __global const float *A = height + (size_t)ra * (size_t)cols + co;
         __global const float *B = height + (size_t)rb * (size_t)cols + co;
@@ -431,7 +442,7 @@ __kernel void horizon_near(__global const float *restrict height, __global const
      * nearer line's (a where the pixel's offset f from it is <= 1/2; numpy: horizon.py:far_from_tangents);
      * one loop per major axis, so that each samples with the axis a constant (vectorised with gathers,
      * which LLVM's cost model declines unless asked) */
-    __global const int *ja = far_ja + (size_t)r * cols, *jb = far_jb + (size_t)r * cols;
+    __global const int *ja = far_ja + ((long)g * bnc - bc0), *jb = far_jb + ((long)g * bnc - bc0);
     const float y_r = ys[r], dx_r = dx[r];
     if (major_is_col) {
         FAR_SAMPLES_LOOP(1, c, r)
@@ -486,7 +497,7 @@ inline float level_bilinear(__global const float *restrict p, const int rows, co
     return mix(top, bot, fv);
 }
 
-/* SN08 multi-resolution march for one azimuth (numpy reference: horizon.py:multires_reference).
+/* SN08 multi-resolution march for one azimuth (numpy reference: multires.py:multires_reference).
  * samples: MARCH_SAMPLE records (distance m, fractional level). One work-item per pixel. Built with
  * HAS_NODATA=0 for rasters without nodata: uniform control flow, no NaN tests. */
 #ifndef N_SAMPLES
@@ -553,7 +564,7 @@ inline float profile_sample(__global const float *restrict p, const int n, const
     return w > 0.0f ? ((wa > 0.0f ? wa * a : 0.0f) + (wb > 0.0f ? wb * b : 0.0f)) / w : NAN;
 }
 
-/* SN08 marching along one sweep line (numpy reference: horizon.py:multires_lines_reference).
+/* SN08 marching along one sweep line (numpy reference: multires.py:multires_lines_reference).
  * One work-item per line: the line's profile (the bilinear surface at every major step, in
  * "ahead" order), its 1-D max pyramid and the points' running maxima go to scratch (at most
  * 3 lm + n_levels floats per line); every point then marches ahead. samples: LINE_SAMPLE records. */
@@ -787,7 +798,7 @@ __kernel void horizon_far_lift(__global float *slopes, __global const float *hei
     const int R = r0 + r, C = c0 + c;
     const size_t idx = ((size_t)d * (size_t)rows + (size_t)R) * (size_t)cols + (size_t)C;
     const float t = slopes[idx];
-    if (isnan(t)) return;
+    if (t != t) return; /* nodata; plain compares below, no builtins (PoCL keeps them as calls) */
     const float hp = height[(size_t)R * cols + C];
     const int dirs = get_global_size(2);
     float best = t;
@@ -795,9 +806,12 @@ __kernel void horizon_far_lift(__global float *slopes, __global const float *hei
         __global const float *tb = table + 8 * l;
         const int off = (int)tb[0], n = (int)tb[1], m = (int)tb[2];
         const float qr = tb[3] * (float)r + tb[4], qc = tb[5] * (float)c + tb[6];
-        const int a0 = clamp((int)floor(qr), 0, n - 1), b0 = clamp((int)floor(qc), 0, m - 1);
-        const int a1 = min(a0 + 1, n - 1), b1 = min(b0 + 1, m - 1);
-        const float fr = clamp(qr - (float)a0, 0.0f, 1.0f), fc = clamp(qc - (float)b0, 0.0f, 1.0f);
+        /* the bilinear taps around (qr, qc), clamped into the level (floor of a value > -1: truncation) */
+        const int ar = (int)(qr + 1.0f) - 1, bc = (int)(qc + 1.0f) - 1;
+        const int a0 = ar < 0 ? 0 : (ar > n - 1 ? n - 1 : ar), b0 = bc < 0 ? 0 : (bc > m - 1 ? m - 1 : bc);
+        const int a1 = a0 + 1 > n - 1 ? n - 1 : a0 + 1, b1 = b0 + 1 > m - 1 ? m - 1 : b0 + 1;
+        const float gr = qr - (float)a0, gc = qc - (float)b0;
+        const float fr = gr < 0.0f ? 0.0f : (gr > 1.0f ? 1.0f : gr), fc = gc < 0.0f ? 0.0f : (gc > 1.0f ? 1.0f : gc);
         __global const float *u = uw + off + (size_t)d * n * m;
         __global const float *w = u + (size_t)dirs * n * m;
         const int ia[4] = {a0 * m + b0, a0 * m + b1, a1 * m + b0, a1 * m + b1};
@@ -805,9 +819,13 @@ __kernel void horizon_far_lift(__global float *slopes, __global const float *hei
         float ks = 0.0f, su = 0.0f, sw = 0.0f;
         for (int i = 0; i < 4; ++i) {
             const float uu = u[ia[i]], ww = w[ia[i]];
-            if (!isnan(uu) && !isnan(ww)) { ks += k[i]; su += k[i] * uu; sw += k[i] * ww; }
+            const int ok = uu == uu && ww == ww;
+            ks += ok ? k[i] : 0.0f;
+            su += ok ? k[i] * uu : 0.0f;
+            sw += ok ? k[i] * ww : 0.0f;
         }
-        if (ks > 1e-9f) best = fmax(best, (su - hp * sw) / ks);
+        const float v = (su - hp * sw) / ks;
+        best = ks > 1e-9f && v > best ? v : best;
     }
     slopes[idx] = best;
 }

@@ -13,7 +13,7 @@ import numpy as np
 
 from terrashade.compute.errors import InvalidParameter
 from terrashade.compute.geometry import REFRACTION_COEFFICIENT, Grid, check_directions, effective_radius
-from terrashade.compute.horizon.sweeps import MARCHES, MarchSchedule
+from terrashade.compute.horizon.multires import MARCHES, MarchSchedule
 from terrashade.compute.horizon.visibility import EPS_HF
 
 PRODUCTS = ("svf", "ao", "horizon", "logvis", "vis")
@@ -79,7 +79,7 @@ class TerrainParams:
         if not 0.0 < self.eps < 1.0:
             raise InvalidParameter(f"eps must be in (0, 1), got {self.eps}")
         if self.schedule is not None and not isinstance(self.schedule, MarchSchedule):
-            raise InvalidParameter("schedule must be a compute.horizon.sweeps.MarchSchedule")
+            raise InvalidParameter("schedule must be a compute.horizon.multires.MarchSchedule")
         if self.march not in MARCHES:
             raise InvalidParameter(f"march must be one of {', '.join(MARCHES)}, got {self.march!r}")
         if not (math.isfinite(self.azimuth_offset_deg) and abs(self.azimuth_offset_deg) <= 360.0):

@@ -26,6 +26,7 @@ from terrashade.compute.errors import InvalidParameter
 from terrashade.compute.geometry import Grid
 from terrashade.compute.horizon import visibility
 from terrashade.compute.horizon.farfield import FarField
+from terrashade.compute.horizon.sweeps import Block, receiver_block
 from terrashade.compute.pipeline.params import TerrainParams, check_blocker_product, check_product, check_render_product
 from terrashade.compute.runtime.layouts import CastOutput, VisDomain
 from terrashade.compute.runtime.stages import A, Progress, Stages
@@ -70,16 +71,41 @@ def _vis_domain(params: TerrainParams) -> VisDomain:
     return VisDomain.PRIMAL if params.vis_domain == "primal" else VisDomain.EXP
 
 
+@dataclass(frozen=True)
+class Receivers:
+    """A block of receivers inside a raster: the block, its heights and the grid of its rows (for the per-pixel
+    stages after the horizons, which only the block's pixels need)."""
+
+    block: Block
+    h: np.ndarray
+    grid: Grid
+
+    @classmethod
+    def of(cls, receivers: Block, h: np.ndarray, grid: Grid) -> Receivers:
+        """The block ``receivers`` of heights ``h`` on ``grid`` (checked)."""
+        b = receiver_block(receivers, h.shape)
+        r0, nr, c0, nc = b
+        return cls(b, np.ascontiguousarray(h[r0:r0 + nr, c0:c0 + nc]), grid.block(r0, nr, c0))
+
+    def cut(self, a: np.ndarray) -> np.ndarray:
+        """The block's pixels of a ``(..., rows, cols)`` array over the raster."""
+        r0, nr, c0, nc = self.block
+        return np.ascontiguousarray(a[..., r0:r0 + nr, c0:c0 + nc])
+
+
 # --- terrain products -----------------------------------------------------------------------------
 
 
 def terrain_products(stages: Stages[A], height: np.ndarray, grid: Grid, product: str, params: TerrainParams,
                      progress: Progress | None = None, spheres: np.ndarray | None = None, *,
-                     far: FarField | None = None) -> np.ndarray:
+                     far: FarField | None = None, receivers: Block | None = None) -> np.ndarray:
     """A terrain product ``(bands, rows, cols)`` on the host.
 
     ``far`` (:class:`compute.horizon.farfield.FarField`) raises the horizons by what lies beyond the raster
-    (the far field of a tile, read from coarser zooms).
+    (the far field of a tile, read from coarser zooms). ``receivers`` ``(row0, rows, col0, cols)``: the
+    product of that block only, the rest of the raster the terrain its rays cross (a tile inside its halo:
+    the same values as the whole raster's product cut to the block, for a quarter of the work); not with
+    ``spheres``.
 
     ``spheres`` (M, 4) ``[x, y, z, r]`` in the grid's local metres add sphere blockers: ``logvis`` is the
     log route (the terrain's log-SH plus the spheres' fitted log-ZH); ``vis`` (its SH vector, by
@@ -96,6 +122,18 @@ def terrain_products(stages: Stages[A], height: np.ndarray, grid: Grid, product:
         raise InvalidParameter("turned directions apply to the horizon product only (the sky products "
                                "integrate over the grid's directions)")
     h = stages.heights(height, grid)
+    if receivers is not None and params.mode != "exact":  # the marches have no receivers: the whole raster, cut
+        out = terrain_products(stages, h, grid, product, params, progress, spheres, far=far)
+        return Receivers.of(receivers, h, grid).cut(out)
+    if receivers is not None:
+        if spheres is not None:
+            raise InvalidParameter("receivers apply to products without sphere blockers")
+        rec = Receivers.of(receivers, h, grid)
+        t = stages.slopes(h, grid, params, progress, rec.block)
+        if far is not None:
+            t = stages.lift(t, far.within(rec.block[0], rec.block[2]), rec.h)
+        nrm = rec.cut(visibility.normals(h, grid)) if product == "ao" else None
+        return _terrain_product(stages, t, rec.h, rec.grid, product, params, nrm)
     t = stages.slopes(h, grid, params, progress)
     if far is not None:
         t = stages.lift(t, far, h)
@@ -146,7 +184,7 @@ def render(stages: Stages[A], height: np.ndarray, grid: Grid, product: str, para
            lighting: Lighting, material: Material, spheres: np.ndarray | None = None,
            progress: Progress | None = None, *, logvis: np.ndarray | None = None,
            sun_slopes: np.ndarray | None = None, nrm: np.ndarray | None = None, far: FarField | None = None,
-           sun_far: FarField | None = None) -> np.ndarray:
+           sun_far: FarField | None = None, receivers: Block | None = None) -> np.ndarray:
     """``(3, rows, cols)`` linear radiance (``shaded``) or ``(16, rows, cols)`` diffuse transfer (``transfer``).
 
     With ``spheres`` the picture follows the one rule for blockers: the route without them carries
@@ -155,7 +193,8 @@ def render(stages: Stages[A], height: np.ndarray, grid: Grid, product: str, para
     visibility of every pixel, blockers included), the horizons are not computed and the log route
     is taken as it is: V = sh_exp(logvis); ``sun_slopes`` (the exact horizon slope in the sun's
     azimuth) and ``nrm`` then come from the caller too (a tile cut from a larger window). ``far`` and
-    ``sun_far`` raise the sky's and the sun's horizons by a far field (:func:`terrain_products`).
+    ``sun_far`` raise the sky's and the sun's horizons by a far field, and ``receivers`` limits the picture to
+    a block (:func:`terrain_products`; not with ``spheres`` or a given ``logvis``).
     """
     check_render_product(product)
     if not isinstance(lighting, Lighting) or not isinstance(material, Material):
@@ -163,6 +202,16 @@ def render(stages: Stages[A], height: np.ndarray, grid: Grid, product: str, para
     h = stages.heights(height, grid)
     nrm = visibility.normals(h, grid) if nrm is None else np.asarray(nrm, dtype=np.float64)
     light = lighting.resolved()
+    if receivers is not None and params.mode != "exact":  # (as terrain_products)
+        out = render(stages, h, grid, product, params, lighting, material, spheres, progress, logvis=logvis,
+                     sun_slopes=sun_slopes, nrm=nrm, far=far, sun_far=sun_far)
+        return Receivers.of(receivers, h, grid).cut(out)
+    if receivers is not None:
+        if spheres is not None or logvis is not None:
+            raise InvalidParameter("receivers apply to pictures without sphere blockers or a given logvis")
+        rec = Receivers.of(receivers, h, grid)
+        return lit_terrain(stages, h, grid, product, params, light, material, progress, nrm=nrm, far=far,
+                           sun_far=sun_far, keep_log=False, receivers=rec).out
     if logvis is not None:
         _check_given(logvis, sun_slopes, h.shape, light, product)
         return _log_route(stages, h, grid, product, light, material, logvis, sun_slopes, nrm, spheres)
@@ -197,14 +246,24 @@ class LitTerrain:
 
 def lit_terrain(stages: Stages[A], h: np.ndarray, grid: Grid, product: str, params: TerrainParams, light: Lighting,
                 material: Material, progress: Progress | None = None, *, nrm: np.ndarray, far: FarField | None = None,
-                sun_far: FarField | None = None, keep_log: bool = True) -> LitTerrain:
+                sun_far: FarField | None = None, keep_log: bool = True,
+                receivers: Receivers | None = None) -> LitTerrain:
     """Horizons → V → the product without blockers, and (``keep_log``) the log-SH and sun slopes the
-    blockers' pass reads (:func:`render` for the arguments; ``light`` already resolved)."""
-    t = stages.slopes(h, grid, params, progress)
+    blockers' pass reads (:func:`render` for the arguments; ``light`` already resolved); over the block of
+    ``receivers`` only when given (``nrm`` the whole raster's)."""
+    blk = None if receivers is None else receivers.block
+    t = stages.slopes(h, grid, params, progress, blk)
+    sun = light.directional
+    st = None if sun is None else stages.sun_slopes(h, grid, sun.azimuth_deg, params.curvature, params.refraction,
+                                                   blk)
+    if receivers is not None:  # from here on, per pixel: the block's
+        far = None if far is None else far.within(receivers.block[0], receivers.block[2])
+        sun_far = None if sun_far is None else sun_far.within(receivers.block[0], receivers.block[2])
+        h, grid, nrm = receivers.h, receivers.grid, receivers.cut(nrm)
+        if np.ndim(material.albedo) == 3:  # an albedo raster over the whole raster
+            material = material.with_albedo(receivers.cut(material.albedo))
     if far is not None:
         t = stages.lift(t, far, h)
-    sun = light.directional
-    st = None if sun is None else stages.sun_slopes(h, grid, sun.azimuth_deg, params.curvature, params.refraction)
     if st is not None and sun_far is not None:
         st = stages.lift(st, sun_far, h)
     vis = stages.visibility(t, _vis_domain(params), params.eps)

@@ -179,8 +179,8 @@ def sun_points_opencl(runtime: CLRuntime, height: np.ndarray, grid: Grid, pts: n
     (``view.cl:sun_points``), float32; ``cache`` keeps the heights' pyramid and buffer between frames."""
     import pyopencl as cl
 
+    from terrashade.compute.horizon.multires import PIXEL_SCHEDULE
     from terrashade.compute.horizon.pyramid import n_levels
-    from terrashade.compute.horizon.sweeps import PIXEL_SCHEDULE
     from terrashade.compute.horizon.visibility import EPS_HF
 
     p = np.asarray(pts, dtype=np.float64).reshape(-1, 3)
@@ -295,8 +295,8 @@ def _device_terrain(runtime: CLRuntime, h: np.ndarray, grid: Grid, nrm: np.ndarr
     far samples of the march."""
     import pyopencl as cl
 
+    from terrashade.compute.horizon.multires import PIXEL_SCHEDULE
     from terrashade.compute.horizon.pyramid import build_opencl, layout_table, n_levels
-    from terrashade.compute.horizon.sweeps import PIXEL_SCHEDULE
 
     ctx, mf = runtime.context, cl.mem_flags
 

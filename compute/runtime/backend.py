@@ -23,6 +23,7 @@ import numpy as np
 from terrashade.compute.errors import DeviceUnavailable, InvalidParameter
 from terrashade.compute.geometry import Grid
 from terrashade.compute.horizon.farfield import FarField
+from terrashade.compute.horizon.sweeps import Block, receiver_block
 from terrashade.compute.pipeline import routes as pipeline
 from terrashade.compute.pipeline.params import TerrainParams
 from terrashade.compute.runtime.layouts import CastOutput
@@ -59,10 +60,10 @@ class Backend(Protocol):
 
     def terrain(self, height: np.ndarray, grid: Grid, product: str, params: TerrainParams,
                 progress: Callable[[int], None] | None = None, spheres: np.ndarray | None = None, *,
-                far: FarField | None = None) -> np.ndarray:
+                far: FarField | None = None, receivers: Block | None = None) -> np.ndarray:
         """A terrain product ``(bands, rows, cols)``, optionally with sphere blockers
-        (see :mod:`compute.pipeline.terrain`)
-        and a far field (:func:`compute.pipeline.routes.terrain_products`)."""
+        (see :mod:`compute.pipeline.terrain`), a far field and a block of receivers
+        (:func:`compute.pipeline.routes.terrain_products`)."""
         ...
 
     def render(self, height: np.ndarray, grid: Grid, product: str, params: TerrainParams, lighting: Lighting,
@@ -70,12 +71,14 @@ class Backend(Protocol):
                progress: Callable[[int], None] | None = None, **given: Any) -> np.ndarray:
         """Shaded radiance ``(3, rows, cols)`` or diffuse transfer ``(16, rows, cols)``
         (see :mod:`compute.pipeline.radiance`;
-        ``given``: ``logvis``, ``sun_slopes``, ``nrm`` computed elsewhere)."""
+        ``given``: ``logvis``, ``sun_slopes``, ``nrm`` computed elsewhere, ``far``, ``sun_far``, ``receivers``)."""
         ...
 
     def sun_horizon(self, height: np.ndarray, grid: Grid, azimuth_deg: float, curvature: bool = False,
-                    refraction: float = 0.13, far: FarField | None = None) -> np.ndarray:
-        """Exact horizon slopes ``(rows, cols)`` in one compass azimuth (degrees), raised by ``far``."""
+                    refraction: float = 0.13, far: FarField | None = None,
+                    receivers: Block | None = None) -> np.ndarray:
+        """Exact horizon slopes ``(rows, cols)`` in one compass azimuth (degrees), raised by ``far`` (of the
+        ``receivers`` block only when given)."""
         ...
 
     def far_field(self, height: np.ndarray, grid: Grid, azimuths: np.ndarray, min_dist_m: float,
@@ -127,10 +130,11 @@ class StagedBackend(Generic[A]):
 
     def terrain(self, height: np.ndarray, grid: Grid, product: str, params: TerrainParams,
                 progress: Callable[[int], None] | None = None, spheres: np.ndarray | None = None, *,
-                far: FarField | None = None) -> np.ndarray:
+                far: FarField | None = None, receivers: Block | None = None) -> np.ndarray:
         """See :func:`compute.pipeline.routes.terrain_products`."""
         with self._lock:
-            return pipeline.terrain_products(self.stages, height, grid, product, params, progress, spheres, far=far)
+            return pipeline.terrain_products(self.stages, height, grid, product, params, progress, spheres, far=far,
+                                             receivers=receivers)
 
     def render(self, height: np.ndarray, grid: Grid, product: str, params: TerrainParams, lighting: Lighting,
                material: Material, spheres: np.ndarray | None = None,
@@ -141,13 +145,20 @@ class StagedBackend(Generic[A]):
                                    progress, **given)
 
     def sun_horizon(self, height: np.ndarray, grid: Grid, azimuth_deg: float, curvature: bool = False,
-                    refraction: float = 0.13, far: FarField | None = None) -> np.ndarray:
-        """Exact horizon slopes ``(rows, cols)`` in one compass azimuth (degrees), raised by ``far``."""
+                    refraction: float = 0.13, far: FarField | None = None,
+                    receivers: Block | None = None) -> np.ndarray:
+        """Exact horizon slopes ``(rows, cols)`` in one compass azimuth (degrees), raised by ``far`` (of the
+        ``receivers`` block only when given)."""
         with self._lock:
             st = self.stages
             h = st.heights(height, grid)
-            t = st.sun_slopes(h, grid, azimuth_deg, curvature, refraction)
-            return st.to_host(t if far is None else st.lift(t, far, h))
+            t = st.sun_slopes(h, grid, azimuth_deg, curvature, refraction, receivers)
+            if far is None:
+                return st.to_host(t)
+            if receivers is not None:
+                r0, nr, c0, nc = receiver_block(receivers, h.shape)
+                far, h = far.within(r0, c0), np.ascontiguousarray(h[r0:r0 + nr, c0:c0 + nc])
+            return st.to_host(st.lift(t, far, h))
 
     def far_field(self, height: np.ndarray, grid: Grid, azimuths: np.ndarray, min_dist_m: float,
                   region: tuple[int, int, int, int], curvature: bool = True,

@@ -22,8 +22,9 @@ from typing import TYPE_CHECKING, Any, Generic, Protocol, TypeVar
 import numpy as np
 
 from terrashade.compute.blockers import points, spheres as blockers
+from terrashade.compute.errors import InvalidParameter
 from terrashade.compute.geometry import Grid, check_height
-from terrashade.compute.horizon import farfield, sweeps as horizon, visibility
+from terrashade.compute.horizon import farfield, multires, sweeps as horizon, visibility
 from terrashade.compute.pipeline.params import TerrainParams
 from terrashade.compute.runtime.layouts import CastOutput, VisDomain
 from terrashade.compute.sh import algebra as shalgebra
@@ -69,11 +70,13 @@ class Stages(Protocol[A]):
         """Validated heights in the precision the backend computes in (:func:`compute.geometry.check_height`)."""
         ...
 
-    def slopes(self, h: np.ndarray, grid: Grid, params: TerrainParams, progress: Progress | None) -> A:
+    def slopes(self, h: np.ndarray, grid: Grid, params: TerrainParams, progress: Progress | None,
+               receivers: horizon.Block | None = None) -> A:
         """Horizon slopes ``(D, rows, cols)`` by the params' horizon mode and march."""
         ...
 
-    def sun_slopes(self, h: np.ndarray, grid: Grid, azimuth_deg: float, curvature: bool, refraction: float) -> A:
+    def sun_slopes(self, h: np.ndarray, grid: Grid, azimuth_deg: float, curvature: bool, refraction: float,
+                   receivers: horizon.Block | None = None) -> A:
         """The exact horizon slope ``(rows, cols)`` in one compass azimuth (degrees): the sun's."""
         ...
 
@@ -166,13 +169,17 @@ class NumpyStages:
         """float32-checked heights, widened to float64."""
         return check_height(height, grid).astype(np.float64)
 
-    def slopes(self, h: np.ndarray, grid: Grid, params: TerrainParams, progress: Progress | None) -> np.ndarray:
-        """:func:`~compute.horizon.sweeps.exact_reference` or a multires reference."""
+    def slopes(self, h: np.ndarray, grid: Grid, params: TerrainParams, progress: Progress | None,
+               receivers: horizon.Block | None = None) -> np.ndarray:
+        """:func:`~compute.horizon.sweeps.exact_reference` (of the ``receivers`` block) or a multires reference."""
         if params.mode == "exact":
             t = horizon.exact_reference(h, grid, params.directions, curvature=params.curvature,
-                                        refraction=params.refraction, azimuths=params.azimuths_deg)
+                                        refraction=params.refraction, azimuths=params.azimuths_deg,
+                                        receivers=receivers)
         else:
-            march = horizon.multires_lines_reference if params.march == "lines" else horizon.multires_reference
+            if receivers is not None:  # (routes.py marches over the whole raster and cuts the product)
+                raise InvalidParameter("a block of receivers needs exact horizons")
+            march = multires.multires_lines_reference if params.march == "lines" else multires.multires_reference
             t = march(h, grid, params.directions, radius_m=params.march_radius(grid), schedule=params.schedule,
                       curvature=params.curvature, refraction=params.refraction)
         if progress is not None:
@@ -180,10 +187,10 @@ class NumpyStages:
         return t
 
     def sun_slopes(self, h: np.ndarray, grid: Grid, azimuth_deg: float, curvature: bool,
-                   refraction: float) -> np.ndarray:
+                   refraction: float, receivers: horizon.Block | None = None) -> np.ndarray:
         """:func:`~compute.horizon.sweeps.exact_reference` in one azimuth."""
         return horizon.exact_reference(h, grid, azimuths=np.array([azimuth_deg]), curvature=curvature,
-                                       refraction=refraction)[0]
+                                       refraction=refraction, receivers=receivers)[0]
 
     def lift(self, t: np.ndarray, far: farfield.FarField, h: np.ndarray) -> np.ndarray:
         """:func:`~compute.horizon.farfield.lift_reference`."""
@@ -289,26 +296,31 @@ class OpenCLStages:
         """float32-checked heights."""
         return check_height(height, grid)
 
-    def slopes(self, h: np.ndarray, grid: Grid, params: TerrainParams, progress: Progress | None) -> DeviceArray:
-        """:func:`~compute.horizon.sweeps.exact_opencl_buffer` or a multires kernel."""
+    def slopes(self, h: np.ndarray, grid: Grid, params: TerrainParams, progress: Progress | None,
+               receivers: horizon.Block | None = None) -> DeviceArray:
+        """:func:`~compute.horizon.sweeps.exact_opencl_buffer` (of the ``receivers`` block) or a multires kernel."""
         d = params.directions
+        _, nr, _, nc = horizon.receiver_block(receivers, h.shape)
         if params.mode == "exact":
             buf = horizon.exact_opencl_buffer(self.runtime, h, grid, d, curvature=params.curvature,
                                               refraction=params.refraction, progress=progress,
-                                              azimuths=params.azimuths_deg)
+                                              azimuths=params.azimuths_deg, receivers=receivers)
         else:
-            march = (horizon.multires_lines_opencl_buffer if params.march == "lines"
-                     else horizon.multires_opencl_buffer)
+            if receivers is not None:
+                raise InvalidParameter("a block of receivers needs exact horizons")
+            march = (multires.multires_lines_opencl_buffer if params.march == "lines"
+                     else multires.multires_opencl_buffer)
             buf = march(self.runtime, h, grid, d, radius_m=params.march_radius(grid), schedule=params.schedule,
                         curvature=params.curvature, refraction=params.refraction, progress=progress)
-        return DeviceArray(buf, (d, *h.shape))
+        return DeviceArray(buf, (d, nr, nc))
 
     def sun_slopes(self, h: np.ndarray, grid: Grid, azimuth_deg: float, curvature: bool,
-                   refraction: float) -> DeviceArray:
+                   refraction: float, receivers: horizon.Block | None = None) -> DeviceArray:
         """:func:`~compute.horizon.sweeps.exact_opencl_buffer` in one azimuth."""
+        _, nr, _, nc = horizon.receiver_block(receivers, h.shape)
         buf = horizon.exact_opencl_buffer(self.runtime, h, grid, azimuths=np.array([azimuth_deg]),
-                                          curvature=curvature, refraction=refraction)
-        return DeviceArray(buf, h.shape)
+                                          curvature=curvature, refraction=refraction, receivers=receivers)
+        return DeviceArray(buf, (nr, nc))
 
     def lift(self, t: DeviceArray, far: farfield.FarField, h: np.ndarray) -> DeviceArray:
         """:func:`~compute.horizon.farfield.lift_opencl`: in place on the device (``horizon.cl:horizon_far_lift``)."""

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from terrashade.compute.geometry import Grid, check_directions
-from terrashade.compute.horizon.sweeps import LINE_SCHEDULE, PIXEL_SCHEDULE, MarchSchedule
+from terrashade.compute.horizon.multires import LINE_SCHEDULE, PIXEL_SCHEDULE, MarchSchedule
 from terrashade.compute.horizon.visibility import EPS_HF
 from terrashade.compute.pipeline.terrain import HORIZON_MODES, VIS_DOMAINS, TerrainParams, band_names
 from terrashade.service import facts

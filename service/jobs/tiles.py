@@ -81,15 +81,17 @@ def shade_window(h: halo.Halo, job: TileJob, backend: Backend, spheres: np.ndarr
     ``sun_far`` the window's far field (:func:`window_far`), ``params`` the job's by default."""
     g = frame_grid(h.frame)
     p = params or job.params
+    rec = h.block if spheres is None else None  # only the block's pixels are shaded; the halo is terrain
     if job.spec.lit:
         assert job.lighting is not None and job.material is not None
         out = backend.render(h.heights, g, job.product, p, job.lighting, job.material, spheres, far=far,
-                             sun_far=sun_far)
+                             sun_far=sun_far, receivers=rec)
     else:  # (horizon tiles: exact sweeps, like the sun's, whatever params say)
         if job.spec.horizon != "auto":
             p = replace(p, horizon=job.spec.horizon)
-        out = backend.terrain(h.heights, g, job.product, p, None, spheres, far=far)
-    return np.ascontiguousarray(h.crop(np.asarray(out, dtype=np.float32)))
+        out = backend.terrain(h.heights, g, job.product, p, None, spheres, far=far, receivers=rec)
+    out = np.asarray(out, dtype=np.float32)
+    return np.ascontiguousarray(out if rec is not None else h.crop(out))
 
 
 def shade_far(w: Window, job: TileJob, backend: Backend) -> np.ndarray:
@@ -110,8 +112,8 @@ def hf_logsh(t: TileTask, backend: Backend) -> np.ndarray:
     DEM is unchanged (else shaded over the halo and cached)."""
     def make() -> np.ndarray:
         w = window_far(t, backend, sun=False)
-        out = backend.terrain(w.halo.heights, frame_grid(w.halo.frame), "logvis", w.params, far=w.far)
-        return w.halo.crop(np.asarray(out, dtype=np.float32))
+        return np.asarray(backend.terrain(w.halo.heights, frame_grid(w.halo.frame), "logvis", w.params, far=w.far,
+                                          receivers=w.halo.block), dtype=np.float32)
 
     return _cached_array(t, "hf", make)
 
@@ -218,8 +220,8 @@ def sun_slopes(t: TileTask, backend: Backend, azimuth_deg: float) -> np.ndarray:
         w = window_far(t, backend, sky=False)
         h, p = w.halo, w.params
         s = backend.sun_horizon(h.heights, frame_grid(h.frame), azimuth_deg, p.curvature, p.refraction,
-                                far=w.sun_far)
-        return np.ascontiguousarray(h.crop(np.asarray(s, dtype=np.float32)))
+                                far=w.sun_far, receivers=h.block)
+        return np.ascontiguousarray(s, dtype=np.float32)
 
     return _SUN_SLOPES.get_or_make(key, make)
 

@@ -64,7 +64,7 @@ def plan_windows(shape: tuple[int, int], bytes_per_pixel: int, budget: int, halo
 
 def multires_alignment(radius_px: float) -> int:
     """Pixels per texel of the coarsest pyramid level the march reads, times 4 (tap reach)."""
-    from terrashade.compute.horizon.sweeps import PIXEL_SCHEDULE as sched
+    from terrashade.compute.horizon.multires import PIXEL_SCHEDULE as sched
 
     level = float(sched.levels(sched.taus(max(radius_px, 1.0)), 64).max())
     return 1 << (int(math.ceil(level)) + 2)
@@ -128,6 +128,8 @@ def shade_window_task(ctx: ShadeContext, w: Window, reader: Any = None, backend:
                              line_spacing=ctx.line_spacing)
     spheres = None if ctx.scene is None else spheres_local(ctx.scene, grid, (pr0, pc0), h.shape)
     far = _far(ctx, w, backend, ctx.params.azimuths_deg)
+    core = (r0 - pr0, r1 - r0, c0 - pc0, c1 - c0)
+    rec = core if spheres is None else None  # only the core is shaded; the padding is terrain its rays cross
     if ctx.render:
         assert ctx.lighting is not None and ctx.material is not None
         mat = ctx.material
@@ -136,10 +138,12 @@ def shade_window_task(ctx: ShadeContext, w: Window, reader: Any = None, backend:
         sun = ctx.lighting.resolved().directional
         sun_far = None if sun is None else _far(ctx, w, backend, np.array([sun.azimuth_deg]))
         res = backend.render(h, grid, ctx.product, ctx.params, ctx.lighting, mat, spheres, progress, far=far,
-                             sun_far=sun_far)
+                             sun_far=sun_far, receivers=rec)
     else:
-        res = backend.terrain(h, grid, ctx.product, ctx.params, progress, spheres, far=far)
-    return np.ascontiguousarray(res[:, r0 - pr0 : r1 - pr0, c0 - pc0 : c1 - pc0], dtype=np.float32)
+        res = backend.terrain(h, grid, ctx.product, ctx.params, progress, spheres, far=far, receivers=rec)
+    if rec is None:
+        res = res[:, r0 - pr0 : r1 - pr0, c0 - pc0 : c1 - pc0]
+    return np.ascontiguousarray(res, dtype=np.float32)
 
 
 def _far(ctx: ShadeContext, w: Window, backend: Backend, azimuths_deg: np.ndarray | None) -> FarField | None:

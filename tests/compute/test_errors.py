@@ -8,7 +8,7 @@ import pytest
 from terrashade.compute.blockers import spheres as blockers
 from terrashade.compute.errors import ComputeError, InvalidParameter
 from terrashade.compute.geometry import Grid, check_directions, check_height, effective_radius
-from terrashade.compute.horizon import sweeps as horizon
+from terrashade.compute.horizon import multires
 from terrashade.compute.pipeline import terrain
 from terrashade.compute.runtime import backend
 from terrashade.compute.sh import exp
@@ -24,8 +24,8 @@ BAD = {
     "material: albedo": (lambda: shading.Material(albedo=1.5), "albedo"),
     "material: glossy": (lambda: shading.Material(glossy="mirror"), "glossy"),
     "material: phong exponent": (lambda: shading.Material(specular=0.2, phong_exponent=0.5), "Phong exponent"),
-    "march schedule": (lambda: horizon.MarchSchedule(samples_per_octave=0), "samples per octave"),
-    "march schedule: pyramid": (lambda: horizon.MarchSchedule(pyramid="median"), "pyramid kind"),
+    "march schedule": (lambda: multires.MarchSchedule(samples_per_octave=0), "samples per octave"),
+    "march schedule: pyramid": (lambda: multires.MarchSchedule(pyramid="median"), "pyramid kind"),
     "check_height: 1-D": (lambda: check_height(np.zeros(5), Grid.regular(5, 1.0)), "2-D"),
     "check_height: grid": (lambda: check_height(np.zeros((5, 5)), Grid.regular(4, 1.0)), "grid"),
     "check_directions": (lambda: check_directions(5000), "directions"),

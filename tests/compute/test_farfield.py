@@ -125,6 +125,40 @@ def test_lift_kernel_matches_reference(cl_backend, field: tuple[np.ndarray, Grid
     assert np.all(want[ok] >= plain[ok] - 1e-9) and np.any(want[ok] > plain[ok] + 0.1)
 
 
+@pytest.mark.parametrize("mode", ["exact", "multires"])
+def test_receivers_give_the_whole_raster_products_cut(cl_backend, field: tuple[np.ndarray, Grid], mode: str) -> None:
+    """A block of receivers with a far field: every terrain and render product of the block equals the whole
+    raster's cut to it (the tile job shades its tile only, not its halo), on both backends."""
+    from terrashade.compute.pipeline.terrain import TerrainParams
+    from terrashade.compute.runtime.backend import NumpyBackend
+    from terrashade.compute.shading.lighting import Lighting, cie_sky
+    from terrashade.compute.shading.shade import Material
+    from terrashade.compute.shading.sun import SunPosition
+
+    h, g = field
+    params = TerrainParams(directions=4, horizon=mode)
+    far = _far_field(np.random.default_rng(3), 4, h.shape)
+    blk = (far.block[0] - 2, far.block[1] + 4, far.block[2] - 3, far.block[3] + 3)  # holds the far field's
+    sun = SunPosition(200.0, 12.0)
+    sun_far = _far_field(np.random.default_rng(4), 1, h.shape)
+    light, mat = Lighting(cie_sky(4, sun, 0.3), sun, np.ones(3)), Material(specular=0.2)
+
+    def cut(a: np.ndarray) -> np.ndarray:
+        return a[..., blk[0]:blk[0] + blk[1], blk[2]:blk[2] + blk[3]]
+
+    for be in (cl_backend, NumpyBackend()):
+        for product in ("horizon", "svf", "ao", "vis"):
+            got = be.terrain(h, g, product, params, far=far, receivers=blk)
+            assert np.array_equal(got, cut(be.terrain(h, g, product, params, far=far)), equal_nan=True), product
+        for product in ("shaded", "transfer"):
+            got = be.render(h, g, product, params, light, mat, far=far, sun_far=sun_far, receivers=blk)
+            want = be.render(h, g, product, params, light, mat, far=far, sun_far=sun_far)
+            assert np.array_equal(got, cut(want), equal_nan=True), product
+    if mode == "exact":  # (a march runs over the whole raster and is cut: any block will do)
+        with pytest.raises(InvalidParameter, match="starts before"):
+                cl_backend.terrain(h, g, "svf", params, far=far, receivers=(far.block[0] + 1, 5, far.block[2], 5))
+
+
 def test_a_far_field_with_the_wrong_directions_is_refused(field: tuple[np.ndarray, Grid]) -> None:
     h, _ = field
     far = _far_field(np.random.default_rng(4), 3, h.shape)

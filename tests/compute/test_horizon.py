@@ -9,8 +9,9 @@ import pyopencl as cl
 import pytest
 
 from terrashade.compute import geometry as geo
+from terrashade.compute.errors import InvalidParameter
 from terrashade.compute.geometry import Grid
-from terrashade.compute.horizon import sweeps as hz
+from terrashade.compute.horizon import multires as mr, sweeps as hz
 from tests import tolerances as tol
 from tests.terrain import fractal
 from tests.truth import lines_brute_force, own_point_lines_brute_force, ray_march_oracle
@@ -148,7 +149,7 @@ def test_nodata_is_nan_and_never_occludes(field) -> None:
     assert np.all(np.isfinite(t[:, np.isfinite(h)]))
 
 
-@pytest.mark.parametrize("march", [hz.multires_lines_reference, hz.multires_reference])
+@pytest.mark.parametrize("march", [mr.multires_lines_reference, mr.multires_reference])
 def test_multires_vs_exact_at_equal_radius(march) -> None:
     """Issue 3 bar on a synthetic fractal (the real DEMs are in test_real_dems.py)."""
     h = fractal(np.random.default_rng(9), 128, rms_slope=0.3)
@@ -162,11 +163,11 @@ def test_multires_vs_exact_at_equal_radius(march) -> None:
 
 
 def test_multires_schedule() -> None:
-    s = hz.PIXEL_SCHEDULE
+    s = mr.PIXEL_SCHEDULE
     taus = s.taus(128)
     assert len(taus) == 15 and taus[0] == 1 and taus[-1] == 128  # 2 per octave out to R
     assert list(s.levels(np.array([1.0, 8.0, 16.0, 22.6274]), 8)[:3]) == [0.0, 0.0, 1.0]
-    assert list(hz.LINE_SCHEDULE.levels(np.array([1.0, 4.0, 8.0]), 8)) == [0.0, 0.0, 1.0]
+    assert list(mr.LINE_SCHEDULE.levels(np.array([1.0, 4.0, 8.0]), 8)) == [0.0, 0.0, 1.0]
     with pytest.raises(ValueError, match="at least one pixel"):
         s.taus(0.5)
 
@@ -214,14 +215,38 @@ def test_exact_kernel_matches_reference(cl_backend, field) -> None:
         assert np.nanmax(np.abs(a - b)) < tol.F32_SLOPE
 
 
+@pytest.mark.parametrize("block", [(0, 1, 0, 1), (10, 40, 23, 41), (30, 1, 0, 72), (0, 64, 71, 1)])
+def test_a_block_of_receivers_is_the_whole_raster_cut(cl_backend, field, block) -> None:
+    """Receivers (a tile inside its halo): the sweeps cross the whole raster, only the block asks; the kernel's
+    block equals the whole raster's horizons there bit for bit, and the reference's is its cut."""
+    h, grid = field
+    h = h.copy()
+    h[40:43, 30:36] = np.nan
+    r0, nr, c0, nc = block
+    whole = hz.exact_opencl(cl_backend.runtime, h, grid, 12, curvature=True)
+    got = hz.exact_opencl(cl_backend.runtime, h, grid, 12, curvature=True, receivers=block)
+    assert got.shape == (12, nr, nc)
+    assert np.array_equal(got, whole[:, r0:r0 + nr, c0:c0 + nc], equal_nan=True)
+    ref = hz.exact_reference(h[:64, :64], Grid.regular(64, 25.0), 4, receivers=(3, 20, 5, 30))
+    assert np.array_equal(ref, hz.exact_reference(h[:64, :64], Grid.regular(64, 25.0), 4)[:, 3:23, 5:35],
+                          equal_nan=True)
+
+
+@pytest.mark.parametrize("block", [(0, 0, 0, 5), (-1, 3, 0, 3), (0, 3, 90, 10), (2.5, 3, 0, 3)])
+def test_a_block_outside_the_raster_is_refused(field, block) -> None:
+    h, grid = field
+    with pytest.raises(InvalidParameter, match="not a block"):
+        hz.exact_reference(h, grid, 4, receivers=block)
+
+
 @pytest.mark.parametrize("with_hole", [False, True])
 def test_multires_lines_kernel_matches_reference(cl_backend, field, with_hole: bool) -> None:
     h, grid = field
     if not with_hole:
         h = np.nan_to_num(h, nan=1000.0)
     for curvature in (False, True):
-        a = hz.multires_lines_reference(h, grid, 12, radius_m=1200.0, curvature=curvature)
-        d = hz.multires_lines_opencl_buffer(cl_backend.runtime, h, grid, 12, radius_m=1200.0, curvature=curvature)
+        a = mr.multires_lines_reference(h, grid, 12, radius_m=1200.0, curvature=curvature)
+        d = mr.multires_lines_opencl_buffer(cl_backend.runtime, h, grid, 12, radius_m=1200.0, curvature=curvature)
         b = np.empty(a.shape, np.float32)
         cl.enqueue_copy(cl_backend.runtime.queue, b, d)
         assert np.array_equal(np.isnan(a), np.isnan(b))
@@ -233,8 +258,8 @@ def test_multires_kernel_matches_reference(cl_backend, field, with_hole: bool) -
     h, grid = field
     if not with_hole:
         h = np.nan_to_num(h, nan=1000.0)
-    a = hz.multires_reference(h, grid, 8, radius_m=1200.0)
-    d = hz.multires_opencl_buffer(cl_backend.runtime, h, grid, 8, radius_m=1200.0)
+    a = mr.multires_reference(h, grid, 8, radius_m=1200.0)
+    d = mr.multires_opencl_buffer(cl_backend.runtime, h, grid, 8, radius_m=1200.0)
     b = np.empty(a.shape, np.float32)
     cl.enqueue_copy(cl_backend.runtime.queue, b, d)
     assert np.array_equal(np.isnan(a), np.isnan(b))

@@ -9,7 +9,7 @@ import pytest
 
 from terrashade.compute.blockers import points as pt
 from terrashade.compute.geometry import Grid
-from terrashade.compute.horizon import sweeps as hz
+from terrashade.compute.horizon import multires as mr, sweeps as hz
 from terrashade.compute.sh import basis as sh
 from tests.terrain import fractal
 
@@ -29,7 +29,7 @@ def test_points_on_the_surface_see_the_exact_horizons(field) -> None:
     p = np.stack([x[rr, cc], y[rr, cc], h[rr, cc] + 0.01], axis=1)
     t = pt.slopes_reference(h, grid, p, 16)
     # the same march as the terrain's pixel march, from the point's own height
-    m = np.maximum(hz.multires_reference(h, grid, 16, radius_m=pt.default_radius(grid, h.shape))[:, rr, cc], 0)
+    m = np.maximum(mr.multires_reference(h, grid, 16, radius_m=pt.default_radius(grid, h.shape))[:, rr, cc], 0)
     assert np.abs(t - m).max() < 1e-3  # 1 cm of height over ≥ 25 m
     e = np.maximum(hz.exact_reference(h, grid, 16)[:, rr, cc], 0.0)
     d = np.degrees(np.arctan(t)) - np.degrees(np.arctan(e))

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from terrashade.compute.geometry import Grid
-from terrashade.compute.horizon import sweeps as hz, visibility as vis
+from terrashade.compute.horizon import multires as mr, sweeps as hz, visibility as vis
 from tests import tolerances as tol
 from tests.terrain import bilinear_ray_horizons
 from tests.truth import lines_brute_force, ray_march_oracle
@@ -62,7 +62,7 @@ def test_multires_vs_exact_at_equal_radius(shared_data, name: str, march: str) -
     """Issue 3: mean |error| ≤ 1.0°, bias ≤ 0.5°. Measured on 300² crops, lines: 0.29° / +0.08°
     and 0.42° / −0.01°; pixels: 0.42° / +0.09° and 0.56° / −0.02°."""
     h, grid = crop(shared_data, name, 200)
-    fn = hz.multires_lines_reference if march == "lines" else hz.multires_reference
+    fn = mr.multires_lines_reference if march == "lines" else mr.multires_reference
     m = deg(fn(h, grid, 16, radius_m=3000.0))
     e = deg(lines_brute_force(h, grid, 16, radius_m=3000.0))
     d = (m - e)[:, 10:-10, 10:-10]
