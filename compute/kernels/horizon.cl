@@ -219,11 +219,20 @@ __kernel void horizon_exact(__global const float *height, /* rows x cols, NaN = 
     const float cx = 0.5f * (float)(cols - 1);
     __global float2 *hull = scratch + (size_t)line * (size_t)lm;
     __global int *hull_j = scratch_j + (size_t)line * (size_t)lm;
+    /* the receivers' major steps jb0..jb1 and minor indices ib0..ib1: a line that passes no receiver does
+     * nothing, and a line stops once the sweep is behind every receiver (ioff is monotone in j: the line's
+     * pixels over jb0..jb1 lie between its pixels at the two ends) */
+    const int jb0 = major_is_col ? bc0 : br0, jb1 = jb0 + (major_is_col ? bnc : bnr) - 1;
+    const int ib0 = major_is_col ? br0 : bc0, ib1 = ib0 + (major_is_col ? bnr : bnc) - 1;
+    const int e0 = line + base + ioff[jb0], e1 = line + base + ioff[jb1];
+    const int lo = e0 < e1 ? e0 : e1, hi = e0 < e1 ? e1 : e0; /* the a pixels' minor range; b pixels: +1 */
+    if (hi < ib0 - 1 || lo > ib1) return;
     float2 fifo[FAR_FIFO];
     int fifo_j[FAR_FIFO];
     int nv = 0, ins = 0, sp = 0, ka = -1, kb = -1;
     for (int step = 0; step < lm; ++step) {
         const int j = forward > 0 ? lm - 1 - step : step;
+        if (forward > 0 ? j < jb0 : j > jb1) break; /* behind every receiver */
         const int ia = line + base + ioff[j];
         if (ia < -1 || ia > ln - 1) continue; /* neither pixel inside, and no line point */
         /* the two pixels: a (minor ia, this is their a line) and b (ia + 1, their b line) */
