@@ -92,6 +92,15 @@ class Receivers:
         r0, nr, c0, nc = self.block
         return np.ascontiguousarray(a[..., r0:r0 + nr, c0:c0 + nc])
 
+    def normals(self, h: np.ndarray, grid: Grid) -> np.ndarray:
+        """The raster's normals (:func:`~compute.horizon.visibility.normals`, local differences) at the block's
+        pixels, from the block and its one-pixel ring only."""
+        r0, nr, c0, nc = self.block
+        a0, a1 = max(r0 - 1, 0), min(r0 + nr + 1, h.shape[0])
+        b0, b1 = max(c0 - 1, 0), min(c0 + nc + 1, h.shape[1])
+        n = visibility.normals(h[a0:a1, b0:b1], grid.block(a0, a1 - a0, b0))
+        return np.ascontiguousarray(n[:, r0 - a0:r0 - a0 + nr, c0 - b0:c0 - b0 + nc])
+
 
 # --- terrain products -----------------------------------------------------------------------------
 
@@ -132,7 +141,7 @@ def terrain_products(stages: Stages[A], height: np.ndarray, grid: Grid, product:
         t = stages.slopes(h, grid, params, progress, rec.block)
         if far is not None:
             t = stages.lift(t, far.within(rec.block[0], rec.block[2]), rec.h)
-        nrm = rec.cut(visibility.normals(h, grid)) if product == "ao" else None
+        nrm = rec.normals(h, grid) if product == "ao" else None
         return _terrain_product(stages, t, rec.h, rec.grid, product, params, nrm)
     t = stages.slopes(h, grid, params, progress)
     if far is not None:
@@ -200,18 +209,19 @@ def render(stages: Stages[A], height: np.ndarray, grid: Grid, product: str, para
     if not isinstance(lighting, Lighting) or not isinstance(material, Material):
         raise InvalidParameter("render needs a compute.shading.lighting.Lighting and a compute.shading.shade.Material")
     h = stages.heights(height, grid)
-    nrm = visibility.normals(h, grid) if nrm is None else np.asarray(nrm, dtype=np.float64)
     light = lighting.resolved()
-    if receivers is not None and params.mode != "exact":  # (as terrain_products)
-        out = render(stages, h, grid, product, params, lighting, material, spheres, progress, logvis=logvis,
-                     sun_slopes=sun_slopes, nrm=nrm, far=far, sun_far=sun_far)
-        return Receivers.of(receivers, h, grid).cut(out)
-    if receivers is not None:
+    if receivers is not None and params.mode == "exact":
         if spheres is not None or logvis is not None:
             raise InvalidParameter("receivers apply to pictures without sphere blockers or a given logvis")
         rec = Receivers.of(receivers, h, grid)
+        nrm = rec.normals(h, grid) if nrm is None else rec.cut(np.asarray(nrm, dtype=np.float64))
         return lit_terrain(stages, h, grid, product, params, light, material, progress, nrm=nrm, far=far,
                            sun_far=sun_far, keep_log=False, receivers=rec).out
+    nrm = visibility.normals(h, grid) if nrm is None else np.asarray(nrm, dtype=np.float64)
+    if receivers is not None:  # the marches have no receivers: the whole raster, cut (as terrain_products)
+        out = render(stages, h, grid, product, params, lighting, material, spheres, progress, logvis=logvis,
+                     sun_slopes=sun_slopes, nrm=nrm, far=far, sun_far=sun_far)
+        return Receivers.of(receivers, h, grid).cut(out)
     if logvis is not None:
         _check_given(logvis, sun_slopes, h.shape, light, product)
         return _log_route(stages, h, grid, product, light, material, logvis, sun_slopes, nrm, spheres)
@@ -250,7 +260,7 @@ def lit_terrain(stages: Stages[A], h: np.ndarray, grid: Grid, product: str, para
                 receivers: Receivers | None = None) -> LitTerrain:
     """Horizons → V → the product without blockers, and (``keep_log``) the log-SH and sun slopes the
     blockers' pass reads (:func:`render` for the arguments; ``light`` already resolved); over the block of
-    ``receivers`` only when given (``nrm`` the whole raster's)."""
+    ``receivers`` only when given (``nrm`` the block's)."""
     blk = None if receivers is None else receivers.block
     t = stages.slopes(h, grid, params, progress, blk)
     sun = light.directional
@@ -259,7 +269,7 @@ def lit_terrain(stages: Stages[A], h: np.ndarray, grid: Grid, product: str, para
     if receivers is not None:  # from here on, per pixel: the block's
         far = None if far is None else far.within(receivers.block[0], receivers.block[2])
         sun_far = None if sun_far is None else sun_far.within(receivers.block[0], receivers.block[2])
-        h, grid, nrm = receivers.h, receivers.grid, receivers.cut(nrm)
+        h, grid = receivers.h, receivers.grid
         if np.ndim(material.albedo) == 3:  # an albedo raster over the whole raster
             material = material.with_albedo(receivers.cut(material.albedo))
     if far is not None:

@@ -154,6 +154,10 @@ def test_receivers_give_the_whole_raster_products_cut(cl_backend, field: tuple[n
             got = be.render(h, g, product, params, light, mat, far=far, sun_far=sun_far, receivers=blk)
             want = be.render(h, g, product, params, light, mat, far=far, sun_far=sun_far)
             assert np.array_equal(got, cut(want), equal_nan=True), product
+        edge = (0, 9, h.shape[1] - 20, 20)  # a corner block: its normals' one-sided differences too
+        got = be.render(h, g, "shaded", params, light, mat, receivers=edge)
+        want = be.render(h, g, "shaded", params, light, mat)[:, :9, -20:]
+        assert np.array_equal(got, want, equal_nan=True)
     if mode == "exact":  # (a march runs over the whole raster and is cut: any block will do)
         with pytest.raises(InvalidParameter, match="starts before"):
                 cl_backend.terrain(h, g, "svf", params, far=far, receivers=(far.block[0] + 1, 5, far.block[2], 5))
