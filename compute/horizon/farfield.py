@@ -101,23 +101,23 @@ def far_lines_reference(hl: np.ndarray, s_all: np.ndarray, forward: int, min_dis
 
 
 def gather_far(lu: np.ndarray, lw: np.ndarray, sl: SweepLines, shape: tuple[int, int],
-               region: Region) -> tuple[np.ndarray, np.ndarray]:
+               region: Region, line0: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Region pixels' ``(u, w)`` from line points: linear across the two lines around each pixel
-    (as :func:`compute.horizon.sweeps.gather_lines`), NaN where neither line has a value."""
+    (as :func:`compute.horizon.sweeps.gather_lines`), NaN where neither line has a value. ``lu``, ``lw``
+    hold the lines from ``line0`` on (every line the region reads)."""
     r0, r1, c0, c1 = region
-    rr, cc = np.meshgrid(np.arange(r0, r1), np.arange(c0, c1), indexing="ij")
+    rr, cc = np.arange(r0, r1)[:, None], np.arange(c0, c1)[None, :]
     i, j = (rr, cc) if sl.major_is_col else (cc, rr)
-    la = i - sl.base - sl.ioff[j]
+    la = i - sl.base - sl.ioff[j] - line0
     f = sl.frac.astype(np.float64)[j]
-    ua, ub = lu[la, j], lu[la - 1, j]
-    wa_, wb_ = lw[la, j], lw[la - 1, j]
-    ka = np.where(np.isfinite(ua), 1.0 - f, 0.0)
-    kb = np.where(np.isfinite(ub) & (f > 0), f, 0.0)
+    ua, ub, wa, wb = lu[la, j], lu[la - 1, j], lw[la, j], lw[la - 1, j]
+    oka, okb = np.isfinite(ua), np.isfinite(ub) & (f > 0)
+    ka, kb = np.where(oka, 1.0 - f, 0.0), np.where(okb, f, 0.0)
     k = ka + kb
     with np.errstate(invalid="ignore", divide="ignore"):
-        u = np.where(k > 0, (ka * np.nan_to_num(ua) + kb * np.nan_to_num(ub)) / k, np.nan)
-        w = np.where(k > 0, (ka * np.nan_to_num(wa_) + kb * np.nan_to_num(wb_)) / k, np.nan)
-    return u, w
+        u = np.where(k > 0, (ka * np.where(oka, ua, 0.0) + kb * np.where(okb, ub, 0.0)) / k, np.nan)
+        w = np.where(k > 0, (ka * np.where(oka, wa, 0.0) + kb * np.where(okb, wb, 0.0)) / k, np.nan)
+    return np.broadcast_to(u, (r1 - r0, c1 - c0)), np.broadcast_to(w, (r1 - r0, c1 - c0))
 
 
 def _azimuths(azimuths: np.ndarray) -> np.ndarray:
@@ -201,10 +201,7 @@ def far_opencl(runtime: CLRuntime, height: np.ndarray, grid: Grid, azimuths: np.
     for k, sl in enumerate(lines):
         l0, l1 = spans[k][:2]
         uw = uw_all[offsets[k]:offsets[k + 1]].reshape(l1 - l0 + 1, lms[k], 2)
-        lu = np.full((sl.n_lines, lms[k]), np.nan, dtype=np.float32)
-        lw = np.full_like(lu, np.nan)
-        lu[l0:l1 + 1], lw[l0:l1 + 1] = uw[..., 0], uw[..., 1]
-        u_out[k], w_out[k] = gather_far(lu, lw, sl, (rows, cols), reg)
+        u_out[k], w_out[k] = gather_far(uw[..., 0], uw[..., 1], sl, (rows, cols), reg, l0)
     return u_out, w_out
 
 
