@@ -25,8 +25,8 @@ inline float point_slope(__global const float *restrict pyr, __constant const in
               row < (float)rows - 1.0f + POINT_EDGE))
             continue;
         const float val = pyr_trilinear(pyr, lay, n_levels, lev, col, row);
-        if (isnan(val)) continue;
-        best = fmax(best, (val - pz - dist * dist * inv2r) / dist);
+        const float t = (val - pz - dist * dist * inv2r) / dist;
+        best = t > best ? t : best; /* a NaN sample (no valid tap) compares false */
     }
     return best;
 }
@@ -56,7 +56,7 @@ inline void point_log(__global const float *restrict pyr, __constant const int *
     for (int b = 0; b < n_spheres; ++b) {
         const float4 sp = spheres[b];
         const float vx = sp.x - px, vy = sp.y - py, vz = sp.z - pz;
-        const float d = sqrt(vx * vx + vy * vy + vz * vz);
+        const float d = __builtin_sqrtf(vx * vx + vy * vy + vz * vz); /* the intrinsic, not a call */
         const float vn = vx * nx + vy * ny + vz * nz;
         if (d <= sp.w) continue; /* inside: the point's own mesh */
         if (owner >= 0 && sphere_owner[b] == owner && vn < 0.0f) continue; /* blockers.py:is_own */

@@ -4,6 +4,10 @@
 
 #include "layouts.h" /* PYRAMID_LEVEL_*: compute/layouts.py:PYRAMID_LEVEL */
 
+/* floor of a float within int range, without the builtin (PoCL keeps floor, isnan, fmax, min as calls,
+ * about 3 ns each, and a call stops the vectoriser): truncation, one down for negative non-integers */
+#define FLOOR_INT(x) ((int)(x) - ((float)(int)(x) > (x)))
+
 /* NaN-aware bilinear sample of pyramid level `lev` at texel coordinates (u, v);
  * returns NAN when no tap is valid. lay: PYRAMID_LEVEL records (offset, rows, cols), one per level. */
 inline float pyr_bilinear(__global const float *pyr, __constant const int *lay, const int lev,
@@ -11,9 +15,8 @@ inline float pyr_bilinear(__global const float *pyr, __constant const int *lay, 
 {
     __constant const int *l = lay + PYRAMID_LEVEL_STRIDE * lev;
     const int off = l[PYRAMID_LEVEL_OFFSET], rows = l[PYRAMID_LEVEL_ROWS], cols = l[PYRAMID_LEVEL_COLS];
-    const float fu0 = floor(u), fv0 = floor(v);
-    const int c0 = (int)fu0, r0 = (int)fv0;
-    const float fu = u - fu0, fv = v - fv0;
+    const int c0 = FLOOR_INT(u), r0 = FLOOR_INT(v);
+    const float fu = u - (float)c0, fv = v - (float)r0;
     float acc = 0.0f, wsum = 0.0f;
     for (int dr = 0; dr < 2; ++dr) {
         const int rr = r0 + dr;
@@ -23,7 +26,7 @@ inline float pyr_bilinear(__global const float *pyr, __constant const int *lay, 
             const float w = wr * (dc ? fu : 1.0f - fu);
             if (rr < 0 || rr >= rows || cc < 0 || cc >= cols || w <= 0.0f) continue;
             const float val = pyr[off + rr * cols + cc];
-            if (isnan(val)) continue;
+            if (val != val) continue; /* NaN */
             acc += w * val;
             wsum += w;
         }
@@ -36,13 +39,13 @@ inline float pyr_bilinear(__global const float *pyr, __constant const int *lay, 
 inline float pyr_trilinear(__global const float *pyr, __constant const int *lay, const int n_levels,
                            const float lev, const float col, const float row)
 {
-    const int l0 = (int)floor(lev), l1 = min(l0 + 1, n_levels - 1);
+    const int l0 = FLOOR_INT(lev), l1 = l0 + 1 < n_levels - 1 ? l0 + 1 : n_levels - 1;
     const float f = lev - (float)l0;
     const float s0 = 1.0f / (float)(1 << l0), s1 = 1.0f / (float)(1 << l1);
     const float a = pyr_bilinear(pyr, lay, l0, (col + 0.5f) * s0 - 0.5f, (row + 0.5f) * s0 - 0.5f);
     if (!(f > 0.0f)) return a;
     const float b = pyr_bilinear(pyr, lay, l1, (col + 0.5f) * s1 - 0.5f, (row + 0.5f) * s1 - 0.5f);
-    return isnan(a) ? b : (isnan(b) ? a : (1.0f - f) * a + f * b);
+    return a != a ? b : (b != b ? a : (1.0f - f) * a + f * b);
 }
 
 #endif

@@ -30,7 +30,8 @@ inline float disc_covered(const float d, const float r, const float b)
  * (a small margin keeps the spheres at the edge for disc_covered to decide). */
 inline bool sun_may_cover(const float cg, const float sb, const float cos_rs, const float sin_rs)
 {
-    const float cb = sqrt(fmax(1.0f - sb * sb, 0.0f));
+    const float c2 = 1.0f - sb * sb;
+    const float cb = __builtin_sqrtf(c2 > 0.0f ? c2 : 0.0f); /* (plain: PoCL keeps sqrt and fmax as calls) */
     return cg > cb * cos_rs - sb * sin_rs - 1e-6f;
 }
 

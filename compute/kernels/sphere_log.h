@@ -10,11 +10,13 @@
 inline void sphere_add_log(__global const float *table, const int n_table, const float inv_step_deg,
                            const float sin_t, const float ax, const float ay, const float az, float *v)
 {
-    const float t = asin(fmin(sin_t, 1.0f)) * (180.0f / SH_PI) * inv_step_deg;
-    const int i0 = min((int)floor(t), n_table - 2);
+    /* (plain compares and arithmetic around asin: PoCL keeps fmin, floor, min, mix as calls) */
+    const float t = asin(sin_t < 1.0f ? sin_t : 1.0f) * (180.0f / SH_PI) * inv_step_deg;
+    const int it = (int)t; /* t >= 0: truncation is floor */
+    const int i0 = it < n_table - 2 ? it : n_table - 2;
     const float f = t - (float)i0;
     float z[4];
-    for (int k = 0; k < 4; ++k) z[k] = mix(table[4 * i0 + k], table[4 * (i0 + 1) + k], f);
+    for (int k = 0; k < 4; ++k) z[k] = table[4 * i0 + k] + (table[4 * (i0 + 1) + k] - table[4 * i0 + k]) * f;
     sh_add_rotated_zh(z, ax, ay, az, v);
 }
 

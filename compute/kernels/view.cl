@@ -11,21 +11,28 @@
 #define START_LEVEL 4
 #endif
 
+/* min and max of non-NaN floats with plain compares: PoCL keeps fmin, fmax, clamp, floor, isnan as calls
+ * (about 3 ns each here) in the per-pixel marches (FLOOR_INT: pyramid_sample.h) */
+#define MINF(a, b) ((a) < (b) ? (a) : (b))
+#define MAXF(a, b) ((a) > (b) ? (a) : (b))
+#define CLAMPI(x, lo, hi) ((x) < (lo) ? (lo) : ((x) > (hi) ? (hi) : (x)))
+
 /* First s in [0, len] where c0 + c1 s + c2 s^2 falls to zero (c0 > 0); -1 if none (view.py:_patch_roots). */
 inline float patch_root(const float c0, const float c1, const float c2, const float len)
 {
     if (c0 <= 0.0f) return 0.0f;
     float s = -1.0f;
-    if (fabs(c2) * len <= 1e-7f * (fabs(c1) + 1e-30f)) {
+    const float a2 = c2 < 0.0f ? -c2 : c2, a1 = c1 < 0.0f ? -c1 : c1;
+    if (a2 * len <= 1e-7f * (a1 + 1e-30f)) {
         if (c1 < 0.0f) s = -c0 / c1;
     } else {
         const float disc = c1 * c1 - 4.0f * c2 * c0;
         if (disc >= 0.0f) {
-            const float sq = sqrt(disc);
+            const float sq = __builtin_sqrtf(disc);
             const float q = -0.5f * (c1 + (c1 >= 0.0f ? sq : -sq));
             const float r1 = q / c2, r2 = c0 / q;
             const bool ok1 = r1 >= 0.0f && r1 <= len, ok2 = r2 >= 0.0f && r2 <= len;
-            s = ok1 && ok2 ? fmin(r1, r2) : (ok1 ? r1 : (ok2 ? r2 : -1.0f));
+            s = ok1 && ok2 ? MINF(r1, r2) : (ok1 ? r1 : (ok2 ? r2 : -1.0f));
         }
     }
     return s >= 0.0f && s <= len ? s : -1.0f;
@@ -111,17 +118,18 @@ __kernel void primary(__global const float *restrict h, __global const float *re
         __global const int *l = lay + PYRAMID_LEVEL_STRIDE * level;
         const int lr = l[PYRAMID_LEVEL_ROWS], lc = l[PYRAMID_LEVEL_COLS];
         const float scale = (float)(1 << level), inv_scale = 1.0f / scale;
-        const int cu = clamp((int)floor((pu + nu) * inv_scale), 0, lc - 1);
-        const int cv = clamp((int)floor((pv + nv) * inv_scale), 0, lr - 1);
+        const float fu_ = (pu + nu) * inv_scale, fv_ = (pv + nv) * inv_scale;
+        const int cu = CLAMPI(FLOOR_INT(fu_), 0, lc - 1);
+        const int cv = CLAMPI(FLOOR_INT(fv_), 0, lr - 1);
         const float tx = du != 0.0f ? (((float)cu + su) * scale - ou) * idu : INFINITY;
         const float ty = dv != 0.0f ? (((float)cv + sv) * scale - ov) * idv : INFINITY;
-        const float tn = fmax(fmin(fmin(tx, ty), t1), t);
+        const float tn = MAXF(MINF(MINF(tx, ty), t1), t);
         const float zm = pyr[l[PYRAMID_LEVEL_OFFSET] + cv * lc + cu];
-        const float zlo = fmin(oz + dz * t, oz + dz * tn);
-        const float tnext = fmax(tn, t + 1e-5f * (1.0f + t));
+        const float zlo = MINF(oz + dz * t, oz + dz * tn);
+        const float tnext = MAXF(tn, t + 1e-5f * (1.0f + t));
         /* leaving through a face of the parent too: climb while the face is one of the coarser level's */
         int face = tx <= ty ? cu + (int)su : cv + (int)sv;
-        if (isnan(zm) || zlo > zm) {
+        if (zm != zm || zlo > zm) { /* NaN: no data under this cell */
             t = tnext;
             while (level < n_levels - 1 && (face & 1) == 0) { face >>= 1; ++level; }
             continue;
@@ -166,7 +174,7 @@ inline float near_slope(__global const float *restrict h, const int rows, const 
     else if (ay < 0.0f) { tr = (ceil(row0) - 1.0f - row0) / ay; dtr = -1.0f / ay; }
     const int most = (int)((fabs(ax) + fabs(ay)) * near) + 4;
     for (int step = 0; step < most; ++step) {
-        const float t1 = fmin(fmin(tc, tr), near);
+        const float t1 = MINF(MINF(tc, tr), near);
         if (best >= dark_above || (t0 > 0.0f && (hmax - pz) < lit_below * t0)) break;
         if (t1 > t0) {
             const float tm = 0.5f * (t0 + t1);
@@ -175,15 +183,15 @@ inline float near_slope(__global const float *restrict h, const int rows, const 
             const int j = (int)cm, i = (int)rm;
             const size_t q = (size_t)i * cols + j;
             const float h00 = h[q], h01 = h[q + 1], h10 = h[q + cols], h11 = h[q + cols + 1];
-            if (!(isnan(h00) || isnan(h01) || isnan(h10) || isnan(h11))) {
+            if (h00 == h00 && h01 == h01 && h10 == h10 && h11 == h11) { /* no NaN corner */
                 const float u0 = col0 - (float)j, v0 = row0 - (float)i;
                 const float b = h01 - h00, c = h10 - h00, d = h00 - h01 - h10 + h11;
                 const float qa = d * ax * ay, qb = b * ax + c * ay + d * (u0 * ay + v0 * ax);
                 const float qc = h00 + b * u0 + c * v0 + d * u0 * v0 - pz;
-                best = fmax(best, ((qa * t1 + qb) * t1 + qc) / t1);
+                best = MAXF(best, ((qa * t1 + qb) * t1 + qc) / t1);
                 if (qa != 0.0f && qc / qa > 0.0f) {
-                    const float ts = sqrt(qc / qa);
-                    if (ts > t0 && ts < t1) best = fmax(best, ((qa * ts + qb) * ts + qc) / ts);
+                    const float ts = __builtin_sqrtf(qc / qa);
+                    if (ts > t0 && ts < t1) best = MAXF(best, ((qa * ts + qb) * ts + qc) / ts);
                 }
             }
         }
@@ -303,7 +311,7 @@ __kernel void shade_mesh(__global const float *restrict pyr, __constant const in
         for (int k = 0; k < n_spheres && sv > 0.0f; ++k) {
             const float4 sp = spheres[k];
             const float ddx = sp.x - px, ddy = sp.y - py, ddz = sp.z - pz;
-            const float dist = sqrt(ddx * ddx + ddy * ddy + ddz * ddz);
+            const float dist = __builtin_sqrtf(ddx * ddx + ddy * ddy + ddz * ddz);
             if (dist <= sp.w) continue; /* inside: the point's own mesh */
             if (owners[i] >= 0 && sphere_owner[k] == owners[i] &&
                 ddx * nx + ddy * ny + ddz * nz < 0.0f) continue; /* blockers.py:is_own */
@@ -391,7 +399,7 @@ inline float sun_seen(__global const float *restrict pyr, __constant const int *
     for (int k = 0; k < n_idx && sv > 0.0f; ++k) {
         const float4 sp = spheres[idx[k]];
         const float ddx = sp.x - px, ddy = sp.y - py, ddz = sp.z - pz;
-        const float dist = sqrt(ddx * ddx + ddy * ddy + ddz * ddz);
+        const float dist = __builtin_sqrtf(ddx * ddx + ddy * ddy + ddz * ddz);
         if (dist <= sp.w) return 0.0f;
         const float sb = sp.w / dist, cg = (ddx * sx + ddy * sy + ddz * sz) / dist;
         if (!sun_may_cover(cg, sb, cos_rs, sin_rs)) continue;
