@@ -7,8 +7,12 @@ horizons, V, the light). Then the whole process, as a user runs it: ``terrashade
 cone-man`` to a 30-frame clip (start-up, imports, scene building, encoding).
 
     python tests/benchmarks/bench_render.py [--frames 30] [--size 960x540] [--scenes cone-man,...]
+        [--baseline REF]
 
 Targets on the 2-core CI machine through PoCL: Cone Man ≥ 5 Hz and Wrecking Ball ≥ 2 Hz, static HF.
+``--baseline REF`` (default :data:`LANDED`; ``none`` to skip) then renders each scene's static run again
+under that commit and under this tree, one beside the other in child processes
+(:mod:`tests.benchmarks.baseline`), and prints both rates and their ratio with each one's stages.
 """
 
 from __future__ import annotations
@@ -23,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
+LANDED = "f0e6d6c"
+"""main when issue 29's D5 was taken up (the renderer with issue 29's D1 to D4)."""
 TALK_HZ = {"wrecking-ball": 15.0, "whale": 10.0, "cone-man": 68.0}
 TARGET_HZ = {"wrecking-ball": 2.0, "cone-man": 5.0}
 SPHERES = {"wrecking-ball": 402, "whale": 50, "cone-man": 25}
@@ -85,12 +91,30 @@ def _whole(n: int, size: str) -> float:
         return time.perf_counter() - t0
 
 
+def paired(ref: str, scenes: list[str], n: int, size: tuple[int, int]) -> None:
+    """Each scene's static rate under ``ref`` and under this tree, one child process beside the other."""
+    from tests.benchmarks import baseline
+
+    code = ("import json, tempfile; from pathlib import Path; from tests.benchmarks import bench_render as b\n"
+            "with tempfile.TemporaryDirectory() as d:\n"
+            f"    print(json.dumps(b._run({{name!r}}, Path(d) / 's', {n}, {size!r}, False)))")
+    print(f"\npaired with {ref} ({baseline.resolve(ref)[:10]}), static HF, {n} frames at {size[0]} x {size[1]}:")
+    for k, name in enumerate(scenes):
+        runs = {}
+        for which in ((None, ref) if k % 2 == 0 else (ref, None)):  # alternate who goes first
+            runs[which] = baseline.run_json(which, code.replace("{name!r}", repr(name)))
+        now, base = runs[None], runs[ref]
+        print(f"  {name:<14} now {now['hz']:5.2f} Hz {now['stages_ms']}\n  {'':<14} {ref} {base['hz']:5.2f} Hz "
+              f"{base['stages_ms']}\n  {'':<14} ratio {now['hz'] / base['hz']:.2f}x")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--size", default="960x540")
     ap.add_argument("--scenes", default="cone-man,whale,wrecking-ball")
     ap.add_argument("--no-whole", action="store_true", help="skip the whole-process run")
+    ap.add_argument("--baseline", default=LANDED, help="a commit to pair the static rates with ('none': skip)")
     a = ap.parse_args()
     w, h = (int(v) for v in a.size.split("x"))
     from terrashade.compute.runtime.opencl import get_runtime
@@ -107,6 +131,8 @@ def main() -> int:
             print(f"{name:<14} {SPHERES[name]:>7} {s['coverage']:>6.0%} {s['hz']:>8.2f} Hz {c['hz']:>9.2f} Hz "
                   f"{TALK_HZ[name]:>12.0f} Hz {'' if target is None else f'{target:.0f} Hz':>7}{mark}  "
                   f"{s['stages_ms']}  (ratio to talk {s['hz'] / TALK_HZ[name]:.3f})")
+    if a.baseline != "none":
+        paired(a.baseline, a.scenes.split(","), a.frames, (w, h))
     if not a.no_whole:
         n = a.frames
         t = _whole(n, a.size)

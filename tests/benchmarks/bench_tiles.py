@@ -11,7 +11,8 @@ z12 tiles (ingested into a temporary store):
 * **cold tiles** (issue 28 D9): 20 z12 ``shaded`` PNG tiles one at a time, as the server makes them
   (its job, reach and lighting: the layer's sun at a time never asked), the median against the goal
   of 300 ms and the landed 674 ms, with the time split into read, horizons, far field, shading and
-  encode (each stage synchronised with the device);
+  encode (each stage synchronised with the device), then again under ``--baseline`` (a landed commit) and
+  under this tree in child processes one beside the other (:mod:`tests.benchmarks.baseline`);
 * **codecs**: decoding and encoding one 512² tile per encoding (the real Fuji tile when
   ``../shared/data`` is there, else the demo DEM).
 """
@@ -51,13 +52,16 @@ def row(name: str, ours: float, base: float, base_name: str) -> None:
 
 
 COLD_GOAL_MS, COLD_LANDED_MS = 300.0, 674.0
+LANDED = "f0e6d6c"
+"""main when issue 28's D9 was last taken up (cold tiles 507 ms there)."""
 STAGES = {"heights": "read", "slopes": "horizons", "sun_slopes": "horizons", "far": "far field",
           "lift": "far field", "visibility": "shading", "shade": "shading", "to_host": "shading"}
 """The stages of a tile's render, by the part of the split they count in."""
 
 
-def cold_tiles(store: TileStore, be: object, n: int = 20) -> None:
-    """Issue 28 D9: cold z12 shaded tiles one at a time, median and the time split."""
+def cold_tiles(store: TileStore, be: object, n: int = 20) -> dict:
+    """Issue 28 D9: cold z12 shaded tiles one at a time, median and the time split (printed, and returned:
+    ``median_ms``, ``p90_ms``, ``split_ms``)."""
     import collections
 
     from terrashade.compute.runtime import stages as stage_mod
@@ -131,6 +135,26 @@ def cold_tiles(store: TileStore, be: object, n: int = 20) -> None:
     parts = [(k, 1e3 * v / len(times)) for k, v in sorted(spent.items(), key=lambda kv: -kv[1])]
     print("  split per tile: " + ", ".join(f"{k} {v:.0f} ms" for k, v in parts) +
           f", the rest (look-ups, normals, assembly) {other / len(times):.0f} ms")
+    return {"median_ms": med, "p90_ms": 1e3 * float(np.percentile(times, 90)),
+            "split_ms": {**{k: round(v, 1) for k, v in parts}, "rest": round(other / len(times), 1)}}
+
+
+def cold_paired(ref: str) -> None:
+    """The cold tiles under commit ``ref`` and under this tree, one child process beside the other."""
+    from tests.benchmarks import baseline
+
+    code = ("import json, tempfile; from pathlib import Path; from tests.benchmarks import bench_tiles as b\n"
+            "from terrashade.compute.runtime import backend\n"
+            "with tempfile.TemporaryDirectory() as d:\n"
+            "    store = b.TileStore(Path(d) / 's.sqlite')\n"
+            "    b.ingest(b.demo_dem(), store, 'sierra', zooms=(10, 12))\n"
+            "    print(json.dumps(b.cold_tiles(store, backend.select('auto'))))")
+    print(f"cold tiles paired with {ref} ({baseline.resolve(ref)[:10]}), each in its own process:")
+    runs = {which: baseline.run_json(which, code) for which in (ref, None)}
+    for which, r in ((None, runs[None]), (ref, runs[ref])):
+        print(f"  {which or 'now':<8} median {r['median_ms']:.0f} ms (p90 {r['p90_ms']:.0f})  {r['split_ms']}")
+    print(f"  ratio {runs[ref]['median_ms'] / runs[None]['median_ms']:.2f}x faster; goal {COLD_GOAL_MS:.0f} ms: "
+          f"{'met' if runs[None]['median_ms'] <= COLD_GOAL_MS else 'MISSED'}")
 
 
 def main() -> None:
@@ -138,6 +162,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--radius", type=float, default=5000.0, help="halo radius, metres")
     ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--baseline", default=LANDED, help="a commit to pair the cold tiles with ('none': skip)")
     args = ap.parse_args()
     be = backend_mod.select("auto")
     print(f"backend {be.name} {getattr(be, 'device', '')}; halo {args.radius:.0f} m")
@@ -191,6 +216,8 @@ def main() -> None:
         row("blocker change on cached HF log-SH", cached, best(full, args.repeat), "full pipeline with spheres")
 
         cold_tiles(store, be)
+    if args.baseline != "none":
+        cold_paired(args.baseline)
 
     fuji = ROOT.parent / "shared" / "data" / "martini" / "fuji.png"
     if fuji.exists():
