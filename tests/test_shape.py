@@ -16,7 +16,7 @@ MAX_MODULE_LINES = 400
 MAX_FUNCTION_LINES = 60
 PACKAGES = ("service", "compute", "tiles")
 OVER = {
-    "compute/render/frame.py": 496, "compute/horizon/sweeps.py": 691,  # (the marches left for multires.py)
+    "compute/render/frame.py": 496, "compute/horizon/sweeps.py": 699,  # (the marches left for multires.py)
     "compute/runtime/stages.py": 432,  # (+12: the exact stages' block of receivers, issue 28 D9)
     "compute/render/view.py": 460,  # (+4 to +6 lines in three: their imports under the one import name, issue 26)
     "compute/horizon/sweeps.py:far_reference": 61, "compute/shading/shade.py:shade_opencl": 61,
@@ -61,9 +61,9 @@ def test_the_ratchet_holds_only_what_is_still_over() -> None:
 
 
 def test_the_bar_catches_growth() -> None:
-    assert too_long({"service/x.py": 401, "compute/horizon/sweeps.py": 692, "tiles/y.py:f": 61}) == {
-        "service/x.py": 401, "compute/horizon/sweeps.py": 692, "tiles/y.py:f": 61}
-    assert too_long({"compute/horizon/sweeps.py": 691, "tiles/y.py:f": 60}) == {}
+    assert too_long({"service/x.py": 401, "compute/horizon/sweeps.py": 700, "tiles/y.py:f": 61}) == {
+        "service/x.py": 401, "compute/horizon/sweeps.py": 700, "tiles/y.py:f": 61}
+    assert too_long({"compute/horizon/sweeps.py": 699, "tiles/y.py:f": 60}) == {}
 
 
 MAX_CLASS_METHODS = 24

@@ -214,6 +214,12 @@ pixel's own point, say where its own ray is sampled. Against the per-pixel ray o
 steps cost about what 4 do (compute/README.md, "Exact horizons")."""
 
 
+MAX_NEAR_STEPS_OPENCL = 24
+"""The longest near field the far sweep's private ring of visited points allows (``horizon.cl:FAR_FIFO`` = 64
+steps: a point that old is due for every later query while the near field is under about half of it,
+allowing for windows whose rows are narrower than the lines' nominal spacing)."""
+
+
 def near_segments(sl: SweepLines, steps: int = NEAR_STEPS) -> np.ndarray:
     """The pieces of a pixel's own ray within ``steps`` major steps, one per cell it crosses:
     :data:`compute.runtime.layouts.NEAR_SEGMENT` records, the same for every pixel of the azimuth (a pixel
@@ -613,6 +619,8 @@ def exact_opencl_buffer(
 
     azs = _azimuth_list(directions, azimuths)
     directions = len(azs)
+    if not 1 <= near_steps <= MAX_NEAR_STEPS_OPENCL:
+        raise InvalidParameter(f"near_steps must be 1 to {MAX_NEAR_STEPS_OPENCL} on OpenCL, got {near_steps}")
     h = check_height(height, grid)
     rows, cols = h.shape
     blk = receiver_block(receivers, h.shape)

@@ -169,11 +169,11 @@ ALWAYS_INLINE void hull_push_j(__global float2 *hull, __global int *hull_j, int 
 
 /* One pixel's far-field query (numpy: horizon.py:far_reference): the delayed insertion of the visited
  * points at least min_dist ahead of the pixel's own s, then the tangent from its own point (s, hh = h -
- * s^2/2R) to the hull, searched from the slot's previous tangent *k_io. Returns the tangent vertex's major
- * step, -1 while the hull is empty. */
+ * s^2/2R) to the hull, searched from the slot's previous tangent *k_io (only if it is a receiver: ask).
+ * Returns the tangent vertex's major step, -1 while the hull is empty or without ask. */
 ALWAYS_INLINE int far_query(const float2 *fifo, const int *fifo_j, __global float2 *hull, __global int *hull_j,
                             int *ins_io, int *sp_io, int *k_io, const int nv, const float s, const float hh,
-                            const float min_dist)
+                            const float min_dist, const int ask)
 {
     int ins = *ins_io;
     while (ins < nv && fifo[ins & FAR_FIFO_MASK].x >= s + min_dist) { /* delayed insertion, popping */
@@ -182,7 +182,7 @@ ALWAYS_INLINE int far_query(const float2 *fifo, const int *fifo_j, __global floa
     }
     *ins_io = ins;
     const int sp = *sp_io;
-    if (sp < 1) return -1;
+    if (sp < 1 || !ask) return -1; /* (a pixel outside the receivers inserts as the whole raster's would) */
     const int k = hull_tangent(hull, sp, s, hh, *k_io);
     *k_io = k;
     return hull_j[k];
@@ -250,15 +250,21 @@ __kernel void horizon_exact(__global const float *height, /* rows x cols, NaN = 
         const int rb = major_is_col ? cb : j, kb_ = major_is_col ? j : cb;
         const int ina = va && ra >= br0 && ra < br0 + bnr && ka_ >= bc0 && ka_ < bc0 + bnc;
         const int inb = vb && rb >= br0 && rb < br0 + bnr && kb_ >= bc0 && kb_ < bc0 + bnc;
-        const int oka = ina && ha == ha, okb = inb && hb == hb; /* x == x: not NaN */
+        /* every valid pixel inserts (its s decides what is due: the hull at a receiver's query is then the
+         * whole raster's); only the receivers search their tangents */
+        const int oka = va && ha == ha, okb = vb && hb == hb; /* x == x: not NaN */
         int ja = -1, jb = -1;
         /* in order of decreasing s: the hull only grows towards the viewers */
         if (sa >= sb) {
-            if (oka) ja = far_query(fifo, fifo_j, hull, hull_j, &ins, &sp, &ka, nv, sa, ha - sa * sa * inv2r, min_dist);
-            if (okb) jb = far_query(fifo, fifo_j, hull, hull_j, &ins, &sp, &kb, nv, sb, hb - sb * sb * inv2r, min_dist);
+            if (oka) ja = far_query(fifo, fifo_j, hull, hull_j, &ins, &sp, &ka, nv, sa, ha - sa * sa * inv2r, min_dist,
+                                    ina);
+            if (okb) jb = far_query(fifo, fifo_j, hull, hull_j, &ins, &sp, &kb, nv, sb, hb - sb * sb * inv2r, min_dist,
+                                    inb);
         } else {
-            if (okb) jb = far_query(fifo, fifo_j, hull, hull_j, &ins, &sp, &kb, nv, sb, hb - sb * sb * inv2r, min_dist);
-            if (oka) ja = far_query(fifo, fifo_j, hull, hull_j, &ins, &sp, &ka, nv, sa, ha - sa * sa * inv2r, min_dist);
+            if (okb) jb = far_query(fifo, fifo_j, hull, hull_j, &ins, &sp, &kb, nv, sb, hb - sb * sb * inv2r, min_dist,
+                                    inb);
+            if (oka) ja = far_query(fifo, fifo_j, hull, hull_j, &ins, &sp, &ka, nv, sa, ha - sa * sa * inv2r, min_dist,
+                                    ina);
         }
         if (ina) far_ja[(size_t)(ra - br0) * bnc + (ka_ - bc0)] = ja;
         if (inb) far_jb[(size_t)(rb - br0) * bnc + (kb_ - bc0)] = jb;
@@ -337,24 +343,27 @@ ALWAYS_INLINE void piece_raise(float *bn, float *bd, const float z00, const floa
 /* The loop over a row's columns that samples each pixel's own ray at its far tangent steps (ja, jb; see
  * horizon_near) and writes the row's horizons: major axis MC (a literal), the pixel's major and minor
  * indices JP, IP. */
-#define FAR_SAMPLES_LOOP(MC, JP, IP)                                                                             \
-    _Pragma("clang loop vectorize(enable) vectorize_width(8)")                                                \
-    for (int c = cb0; c <= cb1; ++c) {                                                                        \
-        const float hc = hrow[c];                                                                             \
-        const float nf = bden[c] > 0.0f ? best[c] / (bden[c] * ((float)c * st1 + st0)) : NO_SLOPE;              \
-        const int pj = ioff[JP];                                                                              \
-        const float fj = frac[JP];                                                                            \
-        const float s0 = ((float)c - cx) * dx_r * de + y_r * dn;                                              \
-        const int jn = fj <= 0.5f ? ja[c] : jb[c];                                                            \
-        float bn = -1.0f, bd = 0.0f;                                                                          \
-        ray_raise(&bn, &bd, height, dx, ys, ioff, frac, rows, cols, MC, IP, pj, fj, ja[c], s0, hc, de, dn, inv2r); \
-        ray_raise(&bn, &bd, height, dx, ys, ioff, frac, rows, cols, MC, IP, pj, fj, jb[c], s0, hc, de, dn, inv2r); \
-        ray_raise(&bn, &bd, height, dx, ys, ioff, frac, rows, cols, MC, IP, pj, fj, jn < 0 ? -1 : jn - 1, s0, hc, \
-                  de, dn, inv2r);                                                                             \
-        ray_raise(&bn, &bd, height, dx, ys, ioff, frac, rows, cols, MC, IP, pj, fj, jn < 0 ? -1 : jn + 1, s0, hc, \
-                  de, dn, inv2r);                                                                             \
-        const float b = MAXN(nf, bd > 0.0f ? bn / bd : NO_SLOPE);                                             \
-        best[c] = hc != hc ? NAN : (b == NO_SLOPE ? 0.0f : b);                                                \
+#define FAR_SAMPLES_LOOP(MC, JP, IP)                                                                            \
+    _Pragma("clang loop vectorize(enable) vectorize_width(8)")                                              \
+    for (int c = cb0; c <= cb1; ++c) {                                                                      \
+        const int o = c - cb0;                                                                              \
+        const float hc = hrow[c];                                                                           \
+        const float nf = bden[o] > 0.0f ? best[o] / (bden[o] * ((float)c * st1 + st0)) : NO_SLOPE;          \
+        const int pj = ioff[JP];                                                                            \
+        const float fj = frac[JP];                                                                          \
+        const float s0 = ((float)c - cx) * dx_r * de + y_r * dn;                                            \
+        const int jn = fj <= 0.5f ? ja[o] : jb[o];                                                          \
+        float bn = -1.0f, bd = 0.0f;                                                                        \
+        ray_raise(&bn, &bd, height, dx, ys, ioff, frac, rows, cols, MC, IP, pj, fj, ja[o], s0, hc, de, dn,   \
+                  inv2r);                                                                                   \
+        ray_raise(&bn, &bd, height, dx, ys, ioff, frac, rows, cols, MC, IP, pj, fj, jb[o], s0, hc, de, dn,   \
+                  inv2r);                                                                                   \
+        ray_raise(&bn, &bd, height, dx, ys, ioff, frac, rows, cols, MC, IP, pj, fj, jn < 0 ? -1 : jn - 1, s0, \
+                  hc, de, dn, inv2r);                                                                       \
+        ray_raise(&bn, &bd, height, dx, ys, ioff, frac, rows, cols, MC, IP, pj, fj, jn < 0 ? -1 : jn + 1, s0, \
+                  hc, de, dn, inv2r);                                                                       \
+        const float b = MAXN(nf, bd > 0.0f ? bn / bd : NO_SLOPE);                                           \
+        best[o] = hc != hc ? NAN : (b == NO_SLOPE ? 0.0f : b);                                              \
     }
 
 __kernel void horizon_near(__global const float *restrict height, __global const float *restrict dx,
@@ -370,9 +379,10 @@ __kernel void horizon_near(__global const float *restrict height, __global const
     const int g = get_global_id(0);
     if (g >= bnr) return;
     const int r = br0 + g; /* the receiver block's rows and columns (horizon_exact); the output is bnr x bnc,
-                            * its pointers offset so that they take the raster's column index c */
+                            * its rows indexed by the raster's column c less cb0 */
     const int cb0 = bc0, cb1 = bc0 + bnc - 1;
-    __global float *best = slopes + (size_t)dir * (size_t)bnr * (size_t)bnc + ((long)g * bnc - bc0);
+    /* the block's row g of the output, indexed by c - cb0 */
+    __global float *best = slopes + (size_t)dir * (size_t)bnr * (size_t)bnc + (size_t)g * (size_t)bnc;
     __global const float *hrow = height + (size_t)r * (size_t)cols;
     const float cx = 0.5f * (float)(cols - 1);
     /* metres along the azimuth per major step of the ray, linear in the column (numpy:
@@ -387,10 +397,10 @@ __kernel void horizon_near(__global const float *restrict height, __global const
     /* step(c) = sg * [((c + sg dc - cx) dx2 - (c - cx) dx[r]) de + (y2 - ys[r]) dn] = st0 + st1 c */
     const float st1 = sg_ * (dx2 - dx[r]) * de;
     const float st0 = sg_ * (((sg_ * dc - cx) * dx2 + cx * dx[r]) * de + (y2 - ys[r]) * dn);
-    __global float *bden = den + ((long)g * bnc - bc0); /* the running best's denominators */
+    __global float *bden = den + (size_t)g * (size_t)bnc; /* the running best's denominators */
     for (int c = cb0; c <= cb1; ++c) {
-        best[c] = -1.0f;
-        bden[c] = 0.0f;
+        best[c - cb0] = -1.0f;
+        bden[c - cb0] = 0.0f;
     }
     const float kk1 = inv2r * st1 * st1, kk0 = 2.0f * inv2r * st0 * st1, kkc = inv2r * st0 * st0; /* kk(c) */
     for (int k = 0; k < n_segs; ++k) {
@@ -417,32 +427,32 @@ __kernel void horizon_near(__global const float *restrict height, __global const
         if (major_is_col) {
             /* z00 = A[c], z10 = A[c+1] (next column = next major), z01 = B[c], z11 = B[c+1] */
             for (int c = c_lo; c <= c_hi; ++c) {
-                float bn = best[c], bd = bden[c];
+                float bn = best[c - cb0], bd = bden[c - cb0];
                 const float fc = (float)c;
                 piece_raise(&bn, &bd, A[c], A[c + 1], B[c], B[c + 1], pa, qa, pb, qb, ua, ub, ml2, hrow[c],
                             (kk1 * fc + kk0) * fc + kkc, first);
-                best[c] = bn;
-                bden[c] = bd;
+                best[c - cb0] = bn;
+                bden[c - cb0] = bd;
             }
         } else if (on_line) {
             /* z00 = A[c], z10 = B[c] (next row = next major), z01 = z00, z11 = z10 (the piece stays on column c + di) */
             for (int c = c_lo; c <= c_hi; ++c) {
-                float bn = best[c], bd = bden[c];
+                float bn = best[c - cb0], bd = bden[c - cb0];
                 const float fc = (float)c;
                 piece_raise(&bn, &bd, A[c], B[c], A[c], B[c], pa, qa, pb, qb, ua, ub, ml2, hrow[c],
                             (kk1 * fc + kk0) * fc + kkc, first);
-                best[c] = bn;
-                bden[c] = bd;
+                best[c - cb0] = bn;
+                bden[c - cb0] = bd;
             }
         } else {
             /* z00 = A[c], z10 = B[c], z01 = A[c+1] (next column = next minor), z11 = B[c+1] */
             for (int c = c_lo; c <= c_hi; ++c) {
-                float bn = best[c], bd = bden[c];
+                float bn = best[c - cb0], bd = bden[c - cb0];
                 const float fc = (float)c;
                 piece_raise(&bn, &bd, A[c], B[c], A[c + 1], B[c + 1], pa, qa, pb, qb, ua, ub, ml2, hrow[c],
                             (kk1 * fc + kk0) * fc + kkc, first);
-                best[c] = bn;
-                bden[c] = bd;
+                best[c - cb0] = bn;
+                bden[c - cb0] = bd;
             }
         }
         (void)cstep;
@@ -451,7 +461,7 @@ __kernel void horizon_near(__global const float *restrict height, __global const
      * nearer line's (a where the pixel's offset f from it is <= 1/2; numpy: horizon.py:far_from_tangents);
      * one loop per major axis, so that each samples with the axis a constant (vectorised with gathers,
      * which LLVM's cost model declines unless asked) */
-    __global const int *ja = far_ja + ((long)g * bnc - bc0), *jb = far_jb + ((long)g * bnc - bc0);
+    __global const int *ja = far_ja + (size_t)g * bnc, *jb = far_jb + (size_t)g * bnc;
     const float y_r = ys[r], dx_r = dx[r];
     if (major_is_col) {
         FAR_SAMPLES_LOOP(1, c, r)
@@ -815,8 +825,8 @@ __kernel void horizon_far_lift(__global float *slopes, __global const float *hei
         __global const float *tb = table + 8 * l;
         const int off = (int)tb[0], n = (int)tb[1], m = (int)tb[2];
         const float qr = tb[3] * (float)r + tb[4], qc = tb[5] * (float)c + tb[6];
-        /* the bilinear taps around (qr, qc), clamped into the level (floor of a value > -1: truncation) */
-        const int ar = (int)(qr + 1.0f) - 1, bc = (int)(qc + 1.0f) - 1;
+        /* the bilinear taps around (qr, qc), clamped into the level */
+        const int ar = FLOOR_INT(qr), bc = FLOOR_INT(qc);
         const int a0 = ar < 0 ? 0 : (ar > n - 1 ? n - 1 : ar), b0 = bc < 0 ? 0 : (bc > m - 1 ? m - 1 : bc);
         const int a1 = a0 + 1 > n - 1 ? n - 1 : a0 + 1, b1 = b0 + 1 > m - 1 ? m - 1 : b0 + 1;
         const float gr = qr - (float)a0, gc = qc - (float)b0;

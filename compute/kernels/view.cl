@@ -11,10 +11,11 @@
 #define START_LEVEL 4
 #endif
 
-/* min and max of non-NaN floats with plain compares: PoCL keeps fmin, fmax, clamp, floor, isnan as calls
- * (about 3 ns each here) in the per-pixel marches (FLOOR_INT: pyramid_sample.h) */
-#define MINF(a, b) ((a) < (b) ? (a) : (b))
-#define MAXF(a, b) ((a) > (b) ? (a) : (b))
+/* min and max with plain compares: PoCL keeps fmin, fmax, clamp, floor, isnan as calls (about 3 ns each
+ * here) in the per-pixel marches (FLOOR_INT: pyramid_sample.h); as fmin and fmax when a is a number, b
+ * NaN gives a */
+#define MINF(a, b) ((b) < (a) ? (b) : (a))
+#define MAXF(a, b) ((b) > (a) ? (b) : (a))
 #define CLAMPI(x, lo, hi) ((x) < (lo) ? (lo) : ((x) > (hi) ? (hi) : (x)))
 
 /* First s in [0, len] where c0 + c1 s + c2 s^2 falls to zero (c0 > 0); -1 if none (view.py:_patch_roots). */

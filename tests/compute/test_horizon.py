@@ -239,6 +239,25 @@ def test_a_block_outside_the_raster_is_refused(field, block) -> None:
         hz.exact_reference(h, grid, 4, receivers=block)
 
 
+def test_receivers_on_narrow_columns_insert_as_the_whole_raster(cl_backend) -> None:
+    """Columns a third as wide as rows are high: along a line the queries' positions are not monotone, so a
+    pixel outside the block must still insert the points due at its own position, as in the whole raster
+    (a block whose outside pixels skipped the insertion differed at one pixel-direction here)."""
+    h = fractal(np.random.default_rng(5), 96)[:80].astype(np.float32)
+    grid = Grid.regular(80, 10.0, 30.0)
+    whole = hz.exact_opencl(cl_backend.runtime, h, grid, 16)
+    for r0, nr, c0, nc in [(10, 40, 23, 41), (20, 30, 20, 30), (5, 60, 40, 50), (30, 20, 10, 70)]:
+        got = hz.exact_opencl(cl_backend.runtime, h, grid, 16, receivers=(r0, nr, c0, nc))
+        assert np.array_equal(got, whole[:, r0:r0 + nr, c0:c0 + nc], equal_nan=True)
+
+
+def test_a_near_field_longer_than_the_sweeps_ring_is_refused(cl_backend, field) -> None:
+    """The far sweep keeps its visited points in a 64-step ring: the near field must stay well inside it."""
+    h, grid = field
+    with pytest.raises(InvalidParameter, match="near_steps must be 1 to 24"):
+        hz.exact_opencl(cl_backend.runtime, h, grid, 4, near_steps=25)
+
+
 @pytest.mark.parametrize("with_hole", [False, True])
 def test_multires_lines_kernel_matches_reference(cl_backend, field, with_hole: bool) -> None:
     h, grid = field
